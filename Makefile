@@ -1,0 +1,37 @@
+# Everything runs inside a project-local virtual environment that this
+# Makefile creates on first use, so a fresh machine needs only python3 and make.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN     = $(VENV)/bin
+STAMP   = $(VENV)/.installed-stamp
+FAULT  ?= 3:kt=0.9
+
+.PHONY: demo test lint typecheck bench campaign clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[sim,test]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/python -m sitl_sim hover --duration 10
+
+test: $(STAMP)
+	$(BIN)/python -m pytest
+
+lint: $(STAMP)
+	$(BIN)/ruff check companion sitl_sim tests benchmarks
+	$(BIN)/ruff format --check companion sitl_sim tests benchmarks
+
+typecheck: $(STAMP)
+	$(BIN)/mypy companion sitl_sim
+
+bench: $(STAMP)
+	for b in benchmarks/bench_*.py; do $(BIN)/python $$b || exit 1; done
+
+campaign: $(STAMP)
+	$(BIN)/quad-sitl campaign --scenarios paper --realizations 100 --out campaign-out
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache

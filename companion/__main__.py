@@ -1,0 +1,5 @@
+"""``python -m companion`` is ``rotor-health``."""
+
+from companion.cli import main_entry
+
+main_entry()
