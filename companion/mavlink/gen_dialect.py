@@ -24,7 +24,15 @@ import sys
 import tempfile
 from pathlib import Path
 
-__all__ = ["DEFAULT_OUTPUT", "DIALECT_XML", "generate", "generate_source", "main"]
+__all__ = [
+    "DEFAULT_OUTPUT",
+    "DIALECT_XML",
+    "generate",
+    "generate_source",
+    "installed_pymavlink_version",
+    "main",
+    "recorded_pymavlink_version",
+]
 
 _HERE = Path(__file__).resolve().parent
 DIALECT_XML = _HERE / "rotorhealth.xml"
@@ -37,6 +45,21 @@ def _pymavlink_xml_dir() -> Path:
     import pymavlink
 
     return Path(pymavlink.__file__).resolve().parent / "dialects" / "v20"
+
+
+def installed_pymavlink_version() -> str:
+    """Version of the installed pymavlink distribution."""
+    from importlib.metadata import version
+
+    return version("pymavlink")
+
+
+def recorded_pymavlink_version(module_path: Path = DEFAULT_OUTPUT) -> str | None:
+    """The pymavlink version that generated ``module_path`` (None if unrecorded)."""
+    with module_path.open(encoding="utf-8") as f:
+        first = f.readline()
+    prefix = "# mavgen of pymavlink "
+    return first[len(prefix) :].strip() if first.startswith(prefix) else None
 
 
 def _copy_includes(xml_path: Path, source_dir: Path, dest_dir: Path, seen: set[str]) -> None:
@@ -71,7 +94,12 @@ def generate_source(xml_path: Path = DIALECT_XML) -> str:
             ok = mavgen.mavgen(opts, [str(staged)])
         if ok is False or not out.is_file():
             raise RuntimeError(f"mavgen failed:\n{chatter.getvalue()}")
-        return out.read_text(encoding="utf-8")
+        # The header records the generator version: another pymavlink release may
+        # emit different (equally valid) code, which the staleness test must tell
+        # apart from an edited XML.
+        return f"# mavgen of pymavlink {installed_pymavlink_version()}\n" + out.read_text(
+            encoding="utf-8"
+        )
 
 
 def generate(output: Path = DEFAULT_OUTPUT, xml_path: Path = DIALECT_XML) -> Path:

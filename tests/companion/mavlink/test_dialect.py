@@ -10,10 +10,21 @@ from pymavlink.dialects.v20 import common as pymavlink_common
 
 from companion.mavlink import dialect
 from companion.mavlink.dialect import mavlink, new_codec
-from companion.mavlink.gen_dialect import DEFAULT_OUTPUT, generate_source
+from companion.mavlink.gen_dialect import (
+    DEFAULT_OUTPUT,
+    generate_source,
+    installed_pymavlink_version,
+    recorded_pymavlink_version,
+)
 
 
 def test_committed_module_matches_regeneration_from_xml() -> None:
+    recorded = recorded_pymavlink_version()
+    assert recorded is not None
+    if recorded != installed_pymavlink_version():
+        pytest.skip(
+            f"module generated with pymavlink {recorded}, {installed_pymavlink_version()} installed"
+        )
     assert generate_source() == Path(DEFAULT_OUTPUT).read_text(encoding="utf-8"), (
         "dialect_gen/rotorhealth.py is stale: run python -m companion.mavlink.gen_dialect"
     )
