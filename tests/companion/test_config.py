@@ -1,0 +1,173 @@
+"""Config loading: defaults, the shipped example, one-line errors, CLI overrides."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from companion import config as config_mod
+from companion.config import (
+    Config,
+    apply_overrides,
+    load_config,
+    parse_config,
+    parse_mqtt_url,
+)
+from companion.errors import ConfigError
+
+EXAMPLE = Path(__file__).resolve().parents[2] / "deploy" / "config.example.toml"
+
+
+def test_defaults_when_default_file_is_missing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(config_mod, "DEFAULT_CONFIG_PATH", tmp_path / "absent.toml")
+    cfg = load_config(None)
+    assert cfg == Config()
+    assert cfg.mavlink.connect == "udpin:0.0.0.0:14540"
+    assert cfg.mavlink.sysid is None
+    assert cfg.trigger.auto is False
+    assert cfg.state.dir == Path("/var/lib/rotor-health")
+    assert not cfg.mqtt.enabled
+
+
+def test_missing_explicit_file_is_an_error(tmp_path: Path) -> None:
+    missing = tmp_path / "nope.toml"
+    with pytest.raises(ConfigError, match=r"nope\.toml: config file not found"):
+        load_config(missing)
+
+
+def test_shipped_example_parses_and_turns_auto_trigger_on() -> None:
+    cfg = load_config(EXAMPLE)
+    assert cfg.trigger.auto is True
+    assert cfg.session.excitation_freq_hz == 5.0
+    assert cfg.session.amplitude == pytest.approx(0.013)
+    # Every key the example sets explicitly equals the code default, except the
+    # trigger: the example documents the defaults rather than inventing others.
+    assert cfg.session == Config().session
+    assert cfg.mavlink == Config().mavlink
+    assert cfg.diagnosis_kwargs()["window_periods"] == 10
+
+
+@pytest.mark.parametrize(
+    ("text", "pattern"),
+    [
+        ("[session]\nduration_s = -3\n", r"cfg\.toml: \[session\] duration_s: must be > 0"),
+        ("[session]\nduration_s = 'long'\n", r"\[session\] duration_s: must be a number"),
+        ("[trigger]\nauto = 1\n", r"\[trigger\] auto: must be true or false"),
+        ("[mavlink]\nsysid = 300\n", r"\[mavlink\] sysid: must be between 1 and 255"),
+        ("[mavlink]\nsysid = 1.5\n", r"\[mavlink\] sysid: must be an integer"),
+        ("[mavlink]\nconnect = 'udp:1.2.3.4'\n", r"\[mavlink\] connect: must start with"),
+        ("[mavlink]\nconnect = 'udpin:0.0.0.0:99999'\n", r"\[mavlink\] connect: .*1\.\.65535"),
+        ("[mavlink]\nesc_rate_hz = 50\n", r"\[mavlink\] esc_rate_hz: must be between 100"),
+        ("[mavlink]\nbogus = 1\n", r"\[mavlink\] bogus: unknown key"),
+        ("[mavlnk]\nconnect = 'x'\n", r"unknown section \[mavlnk\]"),
+        ("[mqtt]\nurl = 'http://h:1'\n", r"\[mqtt\] url: must be mqtt://"),
+        ("[mqtt]\nvehicle = 'a/b'\n", r"\[mqtt\] vehicle: must be a non-empty MQTT topic level"),
+        ("[mqtt]\nbackoff_max_s = 0.1\n", r"\[mqtt\] backoff_max_s: must be >= backoff_initial_s"),
+        ("[session]\nramp_s = 10\n", r"\[session\] ramp_s: ramp-in plus ramp-out"),
+        ("[log]\nlevel = 'loud'\n", r"\[log\] level: must be one of"),
+        ("[diagnosis]\nexcitation_freq_hz = 7\n", r"\[diagnosis\] excitation_freq_hz: set it in"),
+        ("[session\n", r"cfg\.toml: not valid TOML"),
+        ("session = 3\n", r"\[session\]: must be a table"),
+    ],
+)
+def test_errors_are_one_line_and_name_file_and_key(tmp_path: Path, text: str, pattern: str) -> None:
+    path = tmp_path / "cfg.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=pattern) as info:
+        load_config(path)
+    message = str(info.value)
+    assert "\n" not in message
+    assert message.startswith(str(path))
+
+
+def test_relative_paths_are_relative_to_the_file(tmp_path: Path) -> None:
+    path = tmp_path / "etc" / "cfg.toml"
+    path.parent.mkdir()
+    path.write_text("[mavlink]\nsigning_key = 'key.bin'\n[state]\ndir = 'state'\n")
+    cfg = load_config(path)
+    assert cfg.mavlink.signing_key == path.parent.resolve() / "key.bin"
+    assert cfg.state.dir == path.parent.resolve() / "state"
+
+
+def test_overrides_win_over_the_file_and_none_is_skipped(tmp_path: Path) -> None:
+    path = tmp_path / "cfg.toml"
+    path.write_text("[mavlink]\nconnect = 'udpin:0.0.0.0:14540'\n[trigger]\nauto = true\n")
+    cfg = apply_overrides(
+        load_config(path),
+        {
+            "mavlink.connect": "tcp:127.0.0.1:5760",
+            "state.dir": str(tmp_path / "st"),
+            "mqtt.url": "mqtt://u:p%40ss@broker:1884",
+            "trigger.auto": None,
+            "log.level": "debug",
+        },
+    )
+    assert cfg.mavlink.connect == "tcp:127.0.0.1:5760"
+    assert cfg.state.dir == tmp_path / "st"
+    assert cfg.trigger.auto is True
+    assert cfg.log.level == "debug"
+    ep = cfg.mqtt.endpoint
+    assert ep is not None
+    assert (ep.host, ep.port, ep.username, ep.password, ep.tls) == (
+        "broker",
+        1884,
+        "u",
+        "p@ss",
+        False,
+    )
+
+
+def test_bad_override_names_the_command_line() -> None:
+    with pytest.raises(ConfigError, match=r"command line: \[mavlink\] connect"):
+        apply_overrides(Config(), {"mavlink.connect": "bogus"})
+    with pytest.raises(ConfigError, match="unknown section"):
+        apply_overrides(Config(), {"nosuch.key": 1})
+    with pytest.raises(ConfigError, match=r"\[state\] bogus: unknown key"):
+        apply_overrides(Config(), {"state.bogus": 1})
+
+
+def test_vehicle_name_default_and_configured() -> None:
+    assert Config().vehicle_name(7) == "sys7"
+    cfg = parse_config("[mqtt]\nvehicle = 'quad-07'\n")
+    assert cfg.vehicle_name(7) == "quad-07"
+
+
+def test_mqtt_url_forms() -> None:
+    assert parse_mqtt_url("mqtt://h").port == 1883
+    assert parse_mqtt_url("mqtts://h").port == 8883
+    assert parse_mqtt_url("mqtts://h").tls
+    with pytest.raises(ValueError, match="no host"):
+        parse_mqtt_url("mqtt://:1883")
+    with pytest.raises(ValueError, match="invalid port"):
+        parse_mqtt_url("mqtt://h:notaport")
+
+
+def test_diagnosis_passthrough_builds_with_a_factory() -> None:
+    cfg = parse_config("[diagnosis]\nwindow_periods = 12\npairs = [[1, 2], [3, 4]]\n", "f.toml")
+
+    def factory(
+        *, excitation_freq_hz: float, window_periods: int, pairs: object
+    ) -> dict[str, object]:
+        return {"f": excitation_freq_hz, "n": window_periods, "pairs": pairs}
+
+    built = cfg.build_diagnosis_config(factory)
+    assert built == {"f": 5.0, "n": 12, "pairs": ((1, 2), (3, 4))}
+
+    bad = parse_config("[diagnosis]\nno_such_knob = 1\n", "f.toml")
+    with pytest.raises(ConfigError, match=r"f\.toml: \[diagnosis\] .*no_such_knob"):
+        bad.build_diagnosis_config(factory)
+
+
+def test_diagnosis_passthrough_against_the_real_core() -> None:
+    diag = pytest.importorskip("companion.diagnosis.config")
+    cfg = load_config(EXAMPLE)
+    dc = cfg.build_diagnosis_config(diag.DiagnosisConfig)
+    assert dc.window_periods == 10
+    assert dc.excitation_freq_hz == cfg.session.excitation_freq_hz
+    with pytest.raises(ConfigError, match=r"\[diagnosis\]"):
+        parse_config("[diagnosis]\nwindow_periods = 0\n").build_diagnosis_config(
+            diag.DiagnosisConfig
+        )
