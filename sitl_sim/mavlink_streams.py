@@ -1,0 +1,104 @@
+"""Telemetry stream scheduling in simulated time.
+
+Each (link, message id) stream has an interval; its sends fall on the grid
+``anchor + k * interval`` of simulated time, so the long-run rate is exact and
+does not drift however the physics is chunked. Pure: no clock, no sockets.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass
+
+__all__ = ["MAX_RATE_HZ", "StreamSchedule"]
+
+#: The physics runs at 1 kHz; faster streams would only repeat samples.
+MAX_RATE_HZ = 1000.0
+
+
+@dataclass
+class _Stream:
+    interval_s: float
+    anchor_s: float
+    k: int
+    generation: int
+
+
+class StreamSchedule:
+    """When each (link, message id) stream is due next, in simulated seconds.
+
+    Notes
+    -----
+    A heap holds one entry per active stream; changing or stopping a stream bumps
+    its generation so that stale heap entries are skipped lazily, which keeps
+    every operation O(log n) even when a client changes rates in a loop.
+    """
+
+    def __init__(self) -> None:
+        self._streams: dict[tuple[int, int], _Stream] = {}
+        self._heap: list[tuple[float, int, int, int]] = []  # (due_s, link, msg_id, generation)
+        self._generation = 0
+
+    def set_interval(self, link: int, msg_id: int, interval_s: float | None, now_s: float) -> None:
+        """Stream ``msg_id`` on ``link`` every ``interval_s`` from ``now_s``; None stops it.
+
+        Raises
+        ------
+        ValueError
+            ``interval_s`` is not a positive finite number.
+        """
+        key = (link, msg_id)
+        self._generation += 1
+        if interval_s is None:
+            self._streams.pop(key, None)
+            return
+        if not (math.isfinite(interval_s) and interval_s > 0.0):
+            raise ValueError(f"stream interval must be positive and finite, got {interval_s}")
+        interval_s = max(interval_s, 1.0 / MAX_RATE_HZ)
+        old = self._streams.get(key)
+        if old is not None and old.interval_s == interval_s:
+            return  # a repeated request (MAVSDK retries) must not reset the phase
+        stream = _Stream(interval_s, now_s, 0, self._generation)
+        self._streams[key] = stream
+        heapq.heappush(self._heap, (now_s, link, msg_id, stream.generation))
+
+    def interval_s(self, link: int, msg_id: int) -> float | None:
+        """The current interval of a stream, None when it is off."""
+        stream = self._streams.get((link, msg_id))
+        return None if stream is None else stream.interval_s
+
+    def next_due_s(self) -> float:
+        """Simulated time of the earliest pending send (inf when nothing streams)."""
+        self._drop_stale()
+        return self._heap[0][0] if self._heap else math.inf
+
+    def pop_due(self, now_s: float) -> list[tuple[int, int]]:
+        """All (link, msg_id) due at or before ``now_s``, each once, rescheduled.
+
+        A stream that fell behind by several periods sends once and skips ahead
+        (a real autopilot does not burst stale telemetry either).
+        """
+        due: list[tuple[int, int]] = []
+        eps = 1e-9
+        while True:
+            self._drop_stale()
+            if not self._heap or self._heap[0][0] > now_s + eps:
+                return due
+            _, link, msg_id, _ = heapq.heappop(self._heap)
+            stream = self._streams[(link, msg_id)]
+            due.append((link, msg_id))
+            stream.k = max(
+                stream.k + 1, math.floor((now_s + eps - stream.anchor_s) / stream.interval_s) + 1
+            )
+            next_s = stream.anchor_s + stream.k * stream.interval_s
+            heapq.heappush(self._heap, (next_s, link, msg_id, stream.generation))
+
+    def _drop_stale(self) -> None:
+        heap = self._heap
+        while heap:
+            _, link, msg_id, generation = heap[0]
+            stream = self._streams.get((link, msg_id))
+            if stream is not None and stream.generation == generation:
+                return
+            heapq.heappop(heap)
