@@ -1,0 +1,695 @@
+"""The one model of the quadrotor: plant (rigid body, motors, ESCs, battery,
+thermal) and the cascaded flight controller with its mixer.
+
+Written once in element-wise arithmetic over per-quantity variables, so that
+the same function integrates one vehicle with Python floats (the live
+emulator) or N vehicles with ``(N,)`` numpy arrays (the Monte Carlo batch);
+see :mod:`sitl_sim.physics.ops`.
+
+Model
+-----
+Rigid body (NED world, FRD body, quaternion body->world):
+    m dv/dt = R(q) [0, 0, -sum f_i] + [0, 0, m g] - c1 v - c2 |v| v
+    I dW/dt = tau - W x (I W) - W x h_rotors - c_rot W
+Roll and pitch torques come from the rotor positions, yaw torque is the
+reaction of each motor's electromagnetic torque net of its bearing friction
+(the friction is internal to the motor, so it does not reach the body):
+``tau_z = sum s_i (tau_em,i - b_i w_i)``, s_i = +1 for a CCW rotor.
+
+Motor + propeller, per rotor:
+    J dw/dt = Kt i - kQ w^2 - b w        thrust f = kT w^2
+    i = (d V_bus - Ke w) / R(T)           (quasi-static, see below)
+with an ESC that closes a PI speed loop on the duty cycle ``d`` (plus back-EMF
+feed-forward), saturating to [0, 1] with conditional integration. The phase
+current is quasi-static: the winding's L/R (~0.5 ms for a 28xx motor) is two
+decades faster than the 5 Hz excitation and one below the 1 ms step, so the
+electrical transient carries nothing the diagnosis can see; the rotor inertia,
+which dominates the current response at 5 Hz, is modelled.
+
+ESC DC input current (what ESC telemetry reports):
+    I_dc = (P_phase + P_q + R_esc i^2 + k_sw V |i|) / V,  P_phase = (Ke w + R i) i
+Battery: V_bus = OCV(soc) - R_int sum I_dc, with the total current of the previous
+step (a 1 ms lag that removes an algebraic loop; the bus has capacitance anyway).
+Thermal, per rotor: C dT/dt = (R + R_esc) i^2 + P_q + P_sw - (T - T_amb)/R_th;
+the winding resistance follows T (copper tempco): a slow, reversible,
+environmental effect on the current.
+
+Integration: fixed 1 ms step, semi-implicit (symplectic) Euler: velocities and
+rates first, then positions and attitude with the new values; quaternion
+renormalised every step. The fastest dynamics are the ESC speed loop (20 ms) and
+the rate loop (~40 ms), 20-40 steps per time constant: first-order accuracy is
+ample, and the method costs one derivative evaluation per step, which is what
+lets the live path run far faster than real time.
+
+Ground: a unilateral contact at z = 0 (NED): on contact the vehicle cannot sink,
+horizontal motion and body rates stop and the attitude levels (yaw kept).
+
+Controller, PX4-like cascade at fixed rates (multiples of the physics step):
+position P (50 Hz) -> velocity PI (50 Hz) -> thrust vector -> attitude P (250 Hz)
+-> rate PID (500 Hz) -> mixer. The mixer allocates [roll, pitch, yaw, thrust]
+with the inverse of the 4x4 allocation matrix, or, with yaw released
+(DIAG_HOVER), [roll, pitch, thrust] with the pseudo-inverse of its 3x4 part;
+both from :func:`sitl_sim.control.mixer.allocation`. Commands are thrusts turned
+into normalised speed references with the nominal thrust curve (the autopilot
+does not know about faults); the excitation offset is added after that.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sitl_sim.control.mixer import Allocation, allocation
+from sitl_sim.params import GRAVITY_M_S2, VehicleParams
+from sitl_sim.physics.ops import Ops
+
+__all__ = ["CoreInputs", "CoreState", "Derived", "derive", "initial_state", "step"]
+
+Num = Any  # float, or np.ndarray of shape (N,)
+
+
+@dataclass(frozen=True)
+class Derived:
+    """Constants of one model instance, precomputed from :class:`VehicleParams` (floats only)."""
+
+    n: int
+    dt_s: float
+    rate_every: int
+    attitude_every: int
+    position_every: int
+    mass_kg: float
+    ixx: float
+    iyy: float
+    izz: float
+    c_lin: float
+    c_quad: float
+    c_rot: tuple[float, float, float]
+    rotor_x: tuple[float, ...]
+    rotor_y: tuple[float, ...]
+    spin: tuple[float, ...]
+    kt_nom: float
+    kq: float
+    ke: float
+    r20: float
+    tempco: float
+    j_rotor: float
+    b0: float
+    w_max: float
+    idle: float
+    esc_kp: float
+    esc_ki: float
+    esc_q_w: float
+    esc_r: float
+    esc_ksw: float
+    c_th: float
+    r_th: float
+    t_amb: float
+    cells: float
+    ocv: tuple[float, float, float, float]
+    r_int: float
+    capacity_as: float
+    alloc: Allocation
+    # control gains
+    rate_kp: tuple[float, float, float]
+    rate_ki: tuple[float, float, float]
+    rate_kd: tuple[float, float, float]
+    att_kp: tuple[float, float, float]
+    max_tilt: float
+    pos_kp_xy: float
+    pos_kp_z: float
+    vel_kp_xy: float
+    vel_ki_xy: float
+    vel_kp_z: float
+    vel_ki_z: float
+    vmax_xy: float
+    vmax_up: float
+    vmax_down: float
+
+
+def derive(params: VehicleParams) -> Derived:
+    """Precompute the model's constants (including the ESC PI design and the mixer)."""
+    af, pp, bp, cp = params.airframe, params.propulsion, params.battery, params.control
+    dt = params.physics_dt_s
+
+    def every(period_s: float) -> int:
+        k = round(period_s / dt)
+        if k < 1 or abs(k * dt - period_s) > 1e-9:
+            raise ValueError(f"loop period {period_s} s is not a multiple of the {dt} s step")
+        return int(k)
+
+    ke = pp.ke_v_s_rad
+    hover = params.hover_omega_rad_s()
+    v_nom = bp.ocv_v(bp.initial_soc)
+    # ESC PI design: the plant from duty to speed is b / (s + a) near hover
+    # (b = Kt V / (J R), a = Kt Ke / (J R) + (2 kQ w0 + b0) / J). A PI with its zero
+    # on the plant pole, Kp = 1 / (b tau), Ki = a Kp, gives a first-order closed
+    # loop with time constant tau.
+    b = ke * v_nom / (pp.rotor_inertia_kg_m2 * pp.winding_resistance_ohm)
+    a = ke * ke / (pp.rotor_inertia_kg_m2 * pp.winding_resistance_ohm) + (
+        2.0 * pp.k_torque_nm_per_rad2_s2 * hover + pp.intrinsic_friction_nm_s_rad
+    ) / pp.rotor_inertia_kg_m2
+    esc_kp = 1.0 / (b * pp.speed_loop_time_constant_s)
+    return Derived(
+        n=params.n_rotors,
+        dt_s=dt,
+        rate_every=every(cp.rate_dt_s),
+        attitude_every=every(cp.attitude_dt_s),
+        position_every=every(cp.position_dt_s),
+        mass_kg=af.mass_kg,
+        ixx=af.inertia_kg_m2[0],
+        iyy=af.inertia_kg_m2[1],
+        izz=af.inertia_kg_m2[2],
+        c_lin=af.drag_linear_n_s_m,
+        c_quad=af.drag_quadratic_n_s2_m2,
+        c_rot=af.rotational_damping_nm_s_rad,
+        rotor_x=tuple(xy[0] for xy in params.rotor_xy_m),
+        rotor_y=tuple(xy[1] for xy in params.rotor_xy_m),
+        spin=tuple(float(s) for s in params.rotor_spin),
+        kt_nom=pp.k_thrust_n_per_rad2_s2,
+        kq=pp.k_torque_nm_per_rad2_s2,
+        ke=ke,
+        r20=pp.winding_resistance_ohm,
+        tempco=pp.copper_tempco_per_k,
+        j_rotor=pp.rotor_inertia_kg_m2,
+        b0=pp.intrinsic_friction_nm_s_rad,
+        w_max=pp.max_speed_rad_s,
+        idle=pp.idle_command,
+        esc_kp=esc_kp,
+        esc_ki=a * esc_kp,
+        esc_q_w=pp.esc_quiescent_w,
+        esc_r=pp.esc_resistance_ohm,
+        esc_ksw=pp.esc_switching_coeff,
+        c_th=pp.thermal_capacity_j_per_k,
+        r_th=pp.thermal_resistance_k_per_w,
+        t_amb=params.ambient_temperature_c,
+        cells=float(bp.cells),
+        ocv=bp.ocv_coeffs_v,
+        r_int=bp.internal_resistance_ohm,
+        capacity_as=bp.capacity_ah * 3600.0,
+        alloc=allocation(params),
+        rate_kp=cp.rate_kp,
+        rate_ki=cp.rate_ki,
+        rate_kd=cp.rate_kd,
+        att_kp=cp.attitude_kp,
+        max_tilt=cp.max_tilt_rad,
+        pos_kp_xy=cp.position_kp_xy,
+        pos_kp_z=cp.position_kp_z,
+        vel_kp_xy=cp.velocity_kp_xy,
+        vel_ki_xy=cp.velocity_ki_xy,
+        vel_kp_z=cp.velocity_kp_z,
+        vel_ki_z=cp.velocity_ki_z,
+        vmax_xy=cp.max_speed_xy_m_s,
+        vmax_up=cp.max_climb_m_s,
+        vmax_down=cp.max_descent_m_s,
+    )
+
+
+class CoreState:
+    """Mutable state of the model; each attribute is a float or an ``(N,)`` array.
+
+    Per-rotor quantities are lists indexed by rotor (index 0 = rotor 1).
+    """
+
+    __slots__ = (
+        "att_pitch",
+        "att_roll",
+        "att_yaw",
+        "duty",
+        "esc_int",
+        "i_dc",
+        "i_ph",
+        "int_p",
+        "int_q",
+        "int_r",
+        "int_vx",
+        "int_vy",
+        "int_vz",
+        "p",
+        "pitch_sp",
+        "prev_p",
+        "prev_q",
+        "prev_r",
+        "px",
+        "py",
+        "pz",
+        "q",
+        "qw",
+        "qx",
+        "qy",
+        "qz",
+        "r",
+        "rate_sp_p",
+        "rate_sp_q",
+        "rate_sp_r",
+        "roll_sp",
+        "soc",
+        "step_count",
+        "t_s",
+        "tau_em",
+        "temp_c",
+        "thrust_sp",
+        "u",
+        "u_cmd",
+        "v_bus",
+        "vx",
+        "vy",
+        "vz",
+        "w",
+    )
+
+    px: Num
+    py: Num
+    pz: Num
+    vx: Num
+    vy: Num
+    vz: Num
+    qw: Num
+    qx: Num
+    qy: Num
+    qz: Num
+    p: Num
+    q: Num
+    r: Num
+    w: list[Num]
+    esc_int: list[Num]
+    duty: list[Num]
+    i_ph: list[Num]
+    i_dc: list[Num]
+    tau_em: list[Num]
+    temp_c: list[Num]
+    u: list[Num]
+    u_cmd: list[Num]
+    soc: Num
+    v_bus: Num
+    int_vx: Num
+    int_vy: Num
+    int_vz: Num
+    int_p: Num
+    int_q: Num
+    int_r: Num
+    prev_p: Num
+    prev_q: Num
+    prev_r: Num
+    rate_sp_p: Num
+    rate_sp_q: Num
+    rate_sp_r: Num
+    roll_sp: Num
+    pitch_sp: Num
+    thrust_sp: Num
+    att_roll: Num
+    att_pitch: Num
+    att_yaw: Num
+    step_count: int
+    t_s: float
+
+    def copy(self) -> CoreState:
+        """A deep copy (arrays copied, lists new)."""
+        out = CoreState.__new__(CoreState)
+        for name in self.__slots__:
+            v = getattr(self, name)
+            if isinstance(v, list):
+                v = [x.copy() if isinstance(x, np.ndarray) else x for x in v]
+            elif isinstance(v, np.ndarray):
+                v = v.copy()
+            setattr(out, name, v)
+        return out
+
+
+class CoreInputs:
+    """Per-vehicle inputs of a step; each attribute is a float or an ``(N,)`` array.
+
+    Attributes
+    ----------
+    armed
+        1.0 when the motors may spin, 0.0 stops them (ESC off).
+    flying
+        1.0 when the flight controller's outputs drive the motors; 0.0 holds them
+        at idle and resets the integrators (armed on the ground).
+    x_sp_m, y_sp_m, z_sp_m, yaw_sp_rad
+        Position (NED) and heading setpoints.
+    yaw_release
+        1.0 in DIAG_HOVER: yaw is not controlled and not allocated.
+    offsets
+        Per-rotor excitation offsets in normalised command units, already
+        clipped and projected by the vehicle.
+    kt_scale
+        Per-rotor thrust-coefficient scale (fault x manufacturing spread).
+    friction_nms_rad
+        Per-rotor added viscous friction [N m s/rad] (fault).
+    """
+
+    __slots__ = (
+        "armed",
+        "flying",
+        "friction_nms_rad",
+        "kt_scale",
+        "offsets",
+        "x_sp_m",
+        "y_sp_m",
+        "yaw_release",
+        "yaw_sp_rad",
+        "z_sp_m",
+    )
+
+    def __init__(
+        self,
+        *,
+        armed: Num,
+        flying: Num,
+        x_sp_m: Num,
+        y_sp_m: Num,
+        z_sp_m: Num,
+        yaw_sp_rad: Num,
+        yaw_release: Num,
+        offsets: list[Num],
+        kt_scale: list[Num],
+        friction_nms_rad: list[Num],
+    ) -> None:
+        self.armed = armed
+        self.flying = flying
+        self.x_sp_m = x_sp_m
+        self.y_sp_m = y_sp_m
+        self.z_sp_m = z_sp_m
+        self.yaw_sp_rad = yaw_sp_rad
+        self.yaw_release = yaw_release
+        self.offsets = offsets
+        self.kt_scale = kt_scale
+        self.friction_nms_rad = friction_nms_rad
+
+
+def initial_state(
+    d: Derived,
+    *,
+    zeros: Num,
+    hover: bool,
+    altitude_m: float = 0.0,
+    yaw_rad: float = 0.0,
+    soc: float,
+) -> CoreState:
+    """A state at rest on the ground (``hover=False``) or trimmed in hover.
+
+    ``zeros`` is ``0.0`` for the scalar path or ``np.zeros(N)`` for a batch: it
+    fixes the shape of every attribute. The hover trim is the analytic nominal
+    equilibrium (speeds, currents, integrators): the closed loop settles the
+    residual (spread, faults) within a couple of seconds.
+    """
+    s = CoreState()
+    z = zeros
+    s.px = z + 0.0
+    s.py = z + 0.0
+    s.pz = z - altitude_m
+    s.vx = z + 0.0
+    s.vy = z + 0.0
+    s.vz = z + 0.0
+    s.qw = z + math.cos(0.5 * yaw_rad)
+    s.qx = z + 0.0
+    s.qy = z + 0.0
+    s.qz = z + math.sin(0.5 * yaw_rad)
+    s.p = z + 0.0
+    s.q = z + 0.0
+    s.r = z + 0.0
+    s.soc = z + soc
+    s.int_vx = z + 0.0
+    s.int_vy = z + 0.0
+    s.int_vz = z + 0.0
+    s.int_p = z + 0.0
+    s.int_q = z + 0.0
+    s.int_r = z + 0.0
+    s.prev_p = z + 0.0
+    s.prev_q = z + 0.0
+    s.prev_r = z + 0.0
+    s.rate_sp_p = z + 0.0
+    s.rate_sp_q = z + 0.0
+    s.rate_sp_r = z + 0.0
+    s.roll_sp = z + 0.0
+    s.pitch_sp = z + 0.0
+    s.att_roll = z + 0.0
+    s.att_pitch = z + 0.0
+    s.att_yaw = z + yaw_rad
+    c0, c1, c2, c3 = d.ocv
+    voc = d.cells * (c0 + soc * (c1 + soc * (c2 + soc * c3)))
+    weight = d.mass_kg * GRAVITY_M_S2
+    if hover:
+        w0 = math.sqrt(weight / d.n / d.kt_nom)
+        tau = d.kq * w0 * w0 + d.b0 * w0
+        i_ph = tau / d.ke
+        v = voc
+        for _ in range(20):  # fixed point for the bus sag; converges in a few rounds
+            p_ph = (d.ke * w0 + d.r20 * i_ph) * i_ph
+            i_dc = (p_ph + d.esc_q_w + d.esc_r * i_ph * i_ph) / v + d.esc_ksw * abs(i_ph)
+            v = voc - d.r_int * d.n * i_dc
+        duty = (d.ke * w0 + d.r20 * i_ph) / v
+        u0 = w0 / d.w_max
+        s.w = [z + w0 for _ in range(d.n)]
+        s.esc_int = [z + (duty - d.ke * w0 / v) for _ in range(d.n)]
+        s.duty = [z + duty for _ in range(d.n)]
+        s.i_ph = [z + i_ph for _ in range(d.n)]
+        s.i_dc = [z + i_dc for _ in range(d.n)]
+        s.tau_em = [z + tau for _ in range(d.n)]
+        s.u = [z + u0 for _ in range(d.n)]
+        s.u_cmd = [z + u0 for _ in range(d.n)]
+        s.v_bus = z + v
+        s.thrust_sp = z + weight
+    else:
+        s.w = [z + 0.0 for _ in range(d.n)]
+        s.esc_int = [z + 0.0 for _ in range(d.n)]
+        s.duty = [z + 0.0 for _ in range(d.n)]
+        s.i_ph = [z + 0.0 for _ in range(d.n)]
+        s.i_dc = [z + 0.0 for _ in range(d.n)]
+        s.tau_em = [z + 0.0 for _ in range(d.n)]
+        s.u = [z + 0.0 for _ in range(d.n)]
+        s.u_cmd = [z + 0.0 for _ in range(d.n)]
+        s.v_bus = z + voc
+        s.thrust_sp = z + 0.0
+    s.temp_c = [z + d.t_amb for _ in range(d.n)]
+    s.step_count = 0
+    s.t_s = 0.0
+    return s
+
+
+def _position_loop(s: CoreState, inp: CoreInputs, d: Derived, ops: Ops) -> None:
+    """Position P -> velocity PI -> thrust vector -> roll/pitch setpoints and thrust."""
+    dt = d.dt_s * d.position_every
+    vsx = d.pos_kp_xy * (inp.x_sp_m - s.px)
+    vsy = d.pos_kp_xy * (inp.y_sp_m - s.py)
+    vn = ops.sqrt(vsx * vsx + vsy * vsy)
+    scale = ops.minimum(1.0, d.vmax_xy / ops.maximum(vn, 1e-9))
+    vsx = vsx * scale
+    vsy = vsy * scale
+    vsz = ops.clip(d.pos_kp_z * (inp.z_sp_m - s.pz), -d.vmax_up, d.vmax_down)
+    evx = vsx - s.vx
+    evy = vsy - s.vy
+    evz = vsz - s.vz
+    fly = inp.flying
+    # Integrators bounded (anti-windup) and held at zero on the ground.
+    s.int_vx = ops.clip(s.int_vx + evx * dt, -2.0, 2.0) * fly
+    s.int_vy = ops.clip(s.int_vy + evy * dt, -2.0, 2.0) * fly
+    s.int_vz = ops.clip(s.int_vz + evz * dt, -2.0, 2.0) * fly
+    ax = d.vel_kp_xy * evx + d.vel_ki_xy * s.int_vx
+    ay = d.vel_kp_xy * evy + d.vel_ki_xy * s.int_vy
+    az = d.vel_kp_z * evz + d.vel_ki_z * s.int_vz
+    # Specific force demanded from the rotors (NED): f = a - g; keep it pointing up
+    # with at least 30 % of gravity so the attitude stays defined.
+    fx = ax
+    fy = ay
+    fz = ops.minimum(az - GRAVITY_M_S2, -0.3 * GRAVITY_M_S2)
+    cy = ops.cos(s.att_yaw)
+    sy = ops.sin(s.att_yaw)
+    f_fwd = cy * fx + sy * fy
+    f_right = -sy * fx + cy * fy
+    s.pitch_sp = ops.clip(ops.atan2(-f_fwd, -fz), -d.max_tilt, d.max_tilt) * fly
+    s.roll_sp = (
+        ops.clip(ops.atan2(f_right, ops.sqrt(f_fwd * f_fwd + fz * fz)), -d.max_tilt, d.max_tilt)
+        * fly
+    )
+    s.thrust_sp = d.mass_kg * ops.sqrt(fx * fx + fy * fy + fz * fz)
+
+
+def _attitude_loop(s: CoreState, inp: CoreInputs, d: Derived, ops: Ops) -> None:
+    """Euler attitude from the quaternion, P control to body-rate setpoints."""
+    qw, qx, qy, qz = s.qw, s.qx, s.qy, s.qz
+    roll = ops.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
+    sp = ops.clip(2.0 * (qw * qy - qz * qx), -1.0, 1.0)
+    pitch = ops.atan2(sp, ops.sqrt(1.0 - sp * sp))
+    yaw = ops.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    s.att_roll = roll
+    s.att_pitch = pitch
+    s.att_yaw = yaw
+    ey = inp.yaw_sp_rad - yaw
+    ey = ops.atan2(ops.sin(ey), ops.cos(ey))
+    s.rate_sp_p = ops.clip(d.att_kp[0] * (s.roll_sp - roll), -3.0, 3.0)
+    s.rate_sp_q = ops.clip(d.att_kp[1] * (s.pitch_sp - pitch), -3.0, 3.0)
+    s.rate_sp_r = ops.clip(d.att_kp[2] * ey, -1.5, 1.5)
+
+
+def _rate_loop_and_mixer(s: CoreState, inp: CoreInputs, d: Derived, ops: Ops) -> None:
+    """Rate PID -> torques -> allocation -> normalised motor commands."""
+    dt = d.dt_s * d.rate_every
+    fly = inp.flying
+    keep_yaw = 1.0 - inp.yaw_release
+    ep = s.rate_sp_p - s.p
+    eq = s.rate_sp_q - s.q
+    er = s.rate_sp_r - s.r
+    s.int_p = ops.clip(s.int_p + ep * dt, -0.5, 0.5) * fly
+    s.int_q = ops.clip(s.int_q + eq * dt, -0.5, 0.5) * fly
+    s.int_r = ops.clip(s.int_r + er * dt, -0.5, 0.5) * (fly * keep_yaw)
+    # Derivative on the measurement (no setpoint kick).
+    dp = (s.prev_p - s.p) / dt
+    dq = (s.prev_q - s.q) / dt
+    s.prev_p = s.p
+    s.prev_q = s.q
+    s.prev_r = s.r
+    tx = d.ixx * (d.rate_kp[0] * ep + d.rate_ki[0] * s.int_p + d.rate_kd[0] * dp) * fly
+    ty = d.iyy * (d.rate_kp[1] * eq + d.rate_ki[1] * s.int_q + d.rate_kd[1] * dq) * fly
+    tz = d.izz * (d.rate_kp[2] * er + d.rate_ki[2] * s.int_r) * (fly * keep_yaw)
+    thrust = s.thrust_sp * fly
+    full = d.alloc.full
+    red = d.alloc.reduced
+    rel = inp.yaw_release
+    inv_kt = 1.0 / d.kt_nom
+    inv_wmax = 1.0 / d.w_max
+    for i in range(d.n):
+        a = full[i]
+        b = red[i]
+        f_full = a[0] * tx + a[1] * ty + a[2] * tz + a[3] * thrust
+        f_red = b[0] * tx + b[1] * ty + b[2] * thrust
+        f = f_full + rel * (f_red - f_full)
+        # The autopilot's thrust curve is the nominal one: it knows nothing of faults.
+        u = ops.sqrt(ops.maximum(f, 0.0) * inv_kt) * inv_wmax
+        s.u_cmd[i] = ops.clip(u, d.idle, 1.0) * fly + d.idle * (1.0 - fly)
+
+
+def step(s: CoreState, inp: CoreInputs, d: Derived, ops: Ops, n_steps: int = 1) -> None:
+    """Advance the model by ``n_steps`` physics steps of ``d.dt_s``, in place."""
+    n = d.n
+    dt = d.dt_s
+    g = GRAVITY_M_S2
+    c0, c1, c2, c3 = d.ocv
+    rng_n = range(n)
+    for _ in range(n_steps):
+        k = s.step_count
+        if k % d.position_every == 0:
+            _position_loop(s, inp, d, ops)
+        if k % d.attitude_every == 0:
+            _attitude_loop(s, inp, d, ops)
+        if k % d.rate_every == 0:
+            _rate_loop_and_mixer(s, inp, d, ops)
+
+        armed = inp.armed
+        v = s.v_bus
+        inv_v = 1.0 / v
+        thrust_total = 0.0 * v
+        tau_x = 0.0 * v
+        tau_y = 0.0 * v
+        tau_z = 0.0 * v
+        h_z = 0.0 * v
+        i_total = 0.0 * v
+        for i in rng_n:
+            w = s.w[i]
+            u = ops.clip(s.u_cmd[i] + inp.offsets[i] * inp.flying, 0.0, 1.0) * armed
+            s.u[i] = u
+            w_ref = u * d.w_max
+            e = w_ref - w
+            ff = d.ke * w_ref * inv_v
+            raw = ff + d.esc_kp * e + s.esc_int[i]
+            duty = ops.clip(raw, 0.0, 1.0)
+            # Conditional integration: hold the integrator while saturated in the
+            # direction of the error (anti-windup).
+            sat = ((raw >= 1.0) & (e > 0.0)) | ((raw <= 0.0) & (e < 0.0))
+            s.esc_int[i] = (s.esc_int[i] + ops.where(sat, 0.0, d.esc_ki * e * dt)) * armed
+            duty = duty * armed
+            temp = s.temp_c[i]
+            r_w = d.r20 * (1.0 + d.tempco * (temp - 20.0))
+            i_ph = (duty * v - d.ke * w) / r_w
+            # A disarmed ESC leaves the phases floating: no current at all.
+            i_ph = i_ph * armed
+            tau_em = d.ke * i_ph
+            b = d.b0 + inp.friction_nms_rad[i]
+            kt = d.kt_nom * inp.kt_scale[i]
+            t_fric = b * w
+            t_aero = d.kq * w * w
+            w_new = ops.maximum(w + (tau_em - t_aero - t_fric) * (dt / d.j_rotor), 0.0)
+            abs_i = ops.abs(i_ph)
+            p_sw = d.esc_ksw * v * abs_i
+            p_cu = r_w * i_ph * i_ph
+            p_esc = d.esc_q_w * armed + d.esc_r * i_ph * i_ph + p_sw
+            i_dc = ((d.ke * w + r_w * i_ph) * i_ph + p_esc) * inv_v
+            s.temp_c[i] = temp + ((p_cu + p_esc) - (temp - d.t_amb) / d.r_th) * (dt / d.c_th)
+            s.duty[i] = duty
+            s.i_ph[i] = i_ph
+            s.i_dc[i] = i_dc
+            s.tau_em[i] = tau_em
+            s.w[i] = w_new
+            f = kt * w * w
+            thrust_total = thrust_total + f
+            tau_x = tau_x - d.rotor_y[i] * f
+            tau_y = tau_y + d.rotor_x[i] * f
+            tau_z = tau_z + d.spin[i] * (tau_em - t_fric)
+            h_z = h_z - d.spin[i] * d.j_rotor * w
+            i_total = i_total + i_dc
+
+        # Battery: state of charge and the bus voltage for the next step.
+        soc = s.soc - i_total * (dt / d.capacity_as)
+        s.soc = soc
+        s.v_bus = d.cells * (c0 + soc * (c1 + soc * (c2 + soc * c3))) - d.r_int * i_total
+
+        # Rotational dynamics (body frame), then attitude with the new rates.
+        p, q, r = s.p, s.q, s.r
+        dp = (
+            tau_x - (q * r * (d.izz - d.iyy)) - q * h_z - d.c_rot[0] * p
+        ) / d.ixx
+        dq = (
+            tau_y - (r * p * (d.ixx - d.izz)) + p * h_z - d.c_rot[1] * q
+        ) / d.iyy
+        dr = (tau_z - (p * q * (d.iyy - d.ixx)) - d.c_rot[2] * r) / d.izz
+        p = p + dp * dt
+        q = q + dq * dt
+        r = r + dr * dt
+        qw, qx, qy, qz = s.qw, s.qx, s.qy, s.qz
+        hdt = 0.5 * dt
+        nqw = qw - hdt * (qx * p + qy * q + qz * r)
+        nqx = qx + hdt * (qw * p + qy * r - qz * q)
+        nqy = qy + hdt * (qw * q - qx * r + qz * p)
+        nqz = qz + hdt * (qw * r + qx * q - qy * p)
+
+        # Translational dynamics (NED).
+        vx, vy, vz = s.vx, s.vy, s.vz
+        speed = ops.sqrt(vx * vx + vy * vy + vz * vz)
+        drag = d.c_lin + d.c_quad * speed
+        inv_m = 1.0 / d.mass_kg
+        # Third column of R(q): the body z axis in the world frame.
+        r13 = 2.0 * (qx * qz + qw * qy)
+        r23 = 2.0 * (qy * qz - qw * qx)
+        r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
+        vx = vx + (-r13 * thrust_total - drag * vx) * inv_m * dt
+        vy = vy + (-r23 * thrust_total - drag * vy) * inv_m * dt
+        vz = vz + ((-r33 * thrust_total - drag * vz) * inv_m + g) * dt
+        px = s.px + vx * dt
+        py = s.py + vy * dt
+        pz = s.pz + vz * dt
+
+        # Ground contact (unilateral): no sinking, no sliding, no tipping.
+        contact = pz >= 0.0
+        free = 1.0 - contact * 1.0
+        pz = pz * free
+        vz = ops.where(contact, ops.minimum(vz, 0.0), vz)
+        vx = vx * free
+        vy = vy * free
+        p = p * free
+        q = q * free
+        r = r * free
+        nqx = nqx * free
+        nqy = nqy * free
+        norm = 1.0 / ops.sqrt(nqw * nqw + nqx * nqx + nqy * nqy + nqz * nqz)
+        s.qw = nqw * norm
+        s.qx = nqx * norm
+        s.qy = nqy * norm
+        s.qz = nqz * norm
+        s.p, s.q, s.r = p, q, r
+        s.vx, s.vy, s.vz = vx, vy, vz
+        s.px, s.py, s.pz = px, py, pz
+        s.step_count = k + 1
+        s.t_s = (k + 1) * dt

@@ -1,0 +1,550 @@
+"""One simulated quadrotor: the model of :mod:`sitl_sim.physics.core` on the
+scalar back-end, plus what an autopilot adds around it: arming, takeoff and
+landing, flight modes, the DIAG_HOVER excitation intake with its safety
+envelope, fault parameters, and the ESC telemetry the noise preset makes.
+
+Pure: no sockets, no wall clock. Time is simulated time, advanced by
+:meth:`SimVehicle.advance`; the MAVLink face (:mod:`sitl_sim.mavlink_vehicle`)
+owns the pacing.
+
+Safety envelope of DIAG_HOVER (CONTRACT.md): offsets are accepted only in
+DIAG_HOVER, each is clipped to DIAG_MAX_AMP, the vector is projected onto the
+mixer's null space (so it cannot make roll, pitch or thrust torque), offsets are
+faded to zero when none has arrived for DIAG_TIMEOUT s, and after 1 s with no
+offsets or no companion heartbeat the vehicle returns to POSHOLD and says so.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from sitl_sim.control.mixer import project_offsets
+from sitl_sim.params import DEFAULT_PARAMS, VehicleParams
+from sitl_sim.physics.core import CoreInputs, CoreState, derive, initial_state, step
+from sitl_sim.physics.ops import SCALAR_OPS
+from sitl_sim.telemetry import LiveEscNoise
+
+__all__ = [
+    "CommandOutcome",
+    "EscSample",
+    "FlightMode",
+    "SimVehicle",
+    "VehicleEvent",
+]
+
+_SEV_WARNING = 4
+_SEV_NOTICE = 5
+_SEV_INFO = 6
+
+#: MAV_LANDED_STATE values.
+LANDED_ON_GROUND = 1
+LANDED_IN_AIR = 2
+LANDED_TAKEOFF = 3
+LANDED_LANDING = 4
+
+#: Leave DIAG_HOVER after this long without offsets or companion heartbeat [s] (CONTRACT).
+DIAG_LINK_TIMEOUT_S = 1.0
+#: Offsets fade to zero over this time once DIAG_TIMEOUT has passed [s].
+OFFSET_FADE_S = 0.05
+#: Steady-hover limits for DIAG_HOVER entry.
+STEADY_SPEED_M_S = 0.25
+STEADY_TILT_RAD = math.radians(5.0)
+STEADY_RATE_RAD_S = 0.3
+STEADY_POS_ERR_M = 0.5
+STEADY_FOR_S = 1.0
+#: Supervisor (mode logic) period [s]: the physics runs between its checks.
+SUPERVISOR_DT_S = 0.005
+
+
+class FlightMode(enum.IntEnum):
+    """HEARTBEAT.custom_mode values (CONTRACT.md)."""
+
+    LAND = 9
+    POSHOLD = 16
+    DIAG_HOVER = 25
+
+
+@dataclass(frozen=True)
+class CommandOutcome:
+    """Answer to a command: accepted, or refused with a reason for a STATUSTEXT."""
+
+    accepted: bool
+    reason: str = ""
+    temporary: bool = False
+
+
+@dataclass(frozen=True)
+class VehicleEvent:
+    """A message the vehicle wants to say (STATUSTEXT)."""
+
+    severity: int
+    text: str
+
+
+@dataclass(frozen=True)
+class EscSample:
+    """What the ESCs report now (noise preset applied)."""
+
+    time_s: float
+    rpm: tuple[float, ...]
+    voltage_v: tuple[float, ...]
+    current_a: tuple[float, ...]
+    temperature_c: tuple[float, ...]
+
+
+_PARAM_LIMITS = {
+    "KT": (0.2, 2.0),
+    "FRIC": (0.0, 1e-3),
+    "DIAG_MAX_AMP": (0.0, 0.2),
+    "DIAG_TIMEOUT": (0.05, 5.0),
+}
+
+
+class SimVehicle:
+    """A live simulated quadrotor (scalar path of the one model).
+
+    Parameters
+    ----------
+    params
+        Vehicle parameters (default: :data:`sitl_sim.params.DEFAULT_PARAMS`).
+    noise
+        ESC telemetry noise preset: ``none``, ``paper`` or ``realistic``.
+    seed
+        Seeds the manufacturing spread, noise and drift (reproducible runs).
+    manufacturing_spread
+        Draw each rotor's thrust coefficient within +- the params' spread.
+    """
+
+    def __init__(
+        self,
+        params: VehicleParams | None = None,
+        *,
+        noise: str = "realistic",
+        seed: int | None = None,
+        manufacturing_spread: bool = True,
+    ) -> None:
+        self.params = params or DEFAULT_PARAMS
+        self._d = derive(self.params)
+        n = self.params.n_rotors
+        rng = np.random.default_rng(seed)
+        spread = self.params.propulsion.kt_spread_frac if manufacturing_spread else 0.0
+        self._spread = [float(x) for x in 1.0 + rng.uniform(-spread, spread, n)]
+        self._noise = LiveEscNoise(noise, n, rng)
+        self._state: CoreState = initial_state(
+            self._d, zeros=0.0, hover=False, soc=self.params.battery.initial_soc
+        )
+        self._inp = CoreInputs(
+            armed=0.0,
+            flying=0.0,
+            x_sp_m=0.0,
+            y_sp_m=0.0,
+            z_sp_m=0.0,
+            yaw_sp_rad=0.0,
+            yaw_release=0.0,
+            offsets=[0.0] * n,
+            kt_scale=list(self._spread),
+            friction_nms_rad=[0.0] * n,
+        )
+        self._params: dict[str, float] = {}
+        for i in range(n):
+            self._params[f"SIM_M{i + 1}_KT"] = 1.0
+            self._params[f"SIM_M{i + 1}_FRIC"] = 0.0
+        self._params["DIAG_MAX_AMP"] = 0.08
+        self._params["DIAG_TIMEOUT"] = 0.3
+        self._mode = FlightMode.POSHOLD
+        self._armed = False
+        self._landed_state = LANDED_ON_GROUND
+        self._events: list[VehicleEvent] = []
+        self._raw_offsets = np.zeros(n)
+        self._last_offset_s = -math.inf
+        self._last_companion_hb_s = -math.inf
+        self._diag_entered_s = 0.0
+        self._steady_since_s: float | None = None
+        self._ground_since_s: float | None = None
+        self._takeoff_alt_m = 0.0
+
+    # ------------------------------------------------------------------ time
+    @property
+    def time_s(self) -> float:
+        """Simulated seconds since boot."""
+        return self._state.t_s
+
+    @property
+    def physics_dt_s(self) -> float:
+        """Physics step [s]."""
+        return self._d.dt_s
+
+    def advance(self, duration_s: float) -> None:
+        """Integrate the vehicle for ``duration_s`` simulated seconds (whole physics steps)."""
+        if not duration_s > 0.0:
+            return
+        dt = self._d.dt_s
+        target_steps = self._state.step_count + int(duration_s / dt + 1e-9)
+        chunk = max(1, round(SUPERVISOR_DT_S / dt))
+        while self._state.step_count < target_steps:
+            k = min(chunk, target_steps - self._state.step_count)
+            step(self._state, self._inp, self._d, SCALAR_OPS, k)
+            self._supervise()
+
+    # ----------------------------------------------------------------- state
+    @property
+    def armed(self) -> bool:
+        """Motors armed."""
+        return self._armed
+
+    @property
+    def landed(self) -> bool:
+        """On the ground."""
+        return self._landed_state == LANDED_ON_GROUND
+
+    @property
+    def mode(self) -> FlightMode:
+        """Current flight mode."""
+        return self._mode
+
+    @property
+    def landed_state(self) -> int:
+        """MAV_LANDED_STATE: 1 on ground, 2 in air, 3 takeoff, 4 landing."""
+        return self._landed_state
+
+    @property
+    def position_ned_m(self) -> tuple[float, float, float]:
+        """Position from home, NED [m]."""
+        s = self._state
+        return (float(s.px), float(s.py), float(s.pz))
+
+    @property
+    def velocity_ned_m_s(self) -> tuple[float, float, float]:
+        """Velocity, NED [m/s]."""
+        s = self._state
+        return (float(s.vx), float(s.vy), float(s.vz))
+
+    @property
+    def attitude_rad(self) -> tuple[float, float, float]:
+        """Roll, pitch, yaw [rad] (computed from the quaternion now)."""
+        s = self._state
+        qw, qx, qy, qz = s.qw, s.qx, s.qy, s.qz
+        roll = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
+        sp = max(-1.0, min(1.0, 2.0 * (qw * qy - qz * qx)))
+        pitch = math.asin(sp)
+        yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        return (roll, pitch, yaw)
+
+    @property
+    def body_rates_rad_s(self) -> tuple[float, float, float]:
+        """Body rates p, q, r [rad/s]."""
+        s = self._state
+        return (float(s.p), float(s.q), float(s.r))
+
+    @property
+    def battery_voltage_v(self) -> float:
+        """Bus voltage [V]."""
+        return float(self._state.v_bus)
+
+    @property
+    def battery_current_a(self) -> float:
+        """Total battery current [A]."""
+        return float(sum(self._state.i_dc))
+
+    @property
+    def battery_remaining(self) -> float:
+        """State of charge (0..1)."""
+        return max(0.0, min(1.0, float(self._state.soc)))
+
+    @property
+    def home_lat_lon_alt(self) -> tuple[float, float, float]:
+        """Home position: latitude [deg], longitude [deg], altitude AMSL [m]."""
+        return (47.397742, 8.545594, 488.0)
+
+    @property
+    def core_state(self) -> CoreState:
+        """The model's state (read-only use: tests and diagnostics)."""
+        return self._state
+
+    def esc_sample(self) -> EscSample:
+        """ESC telemetry now, with the noise preset applied (draws noise)."""
+        s = self._state
+        rpm = np.array(s.w) * (60.0 / (2.0 * math.pi))
+        volt = np.full(len(s.w), float(s.v_bus))
+        cur = np.array(s.i_dc, dtype=float)
+        rpm_n, volt_n, cur_n = self._noise.apply(s.t_s, rpm, volt, cur)
+        return EscSample(
+            time_s=s.t_s,
+            rpm=tuple(float(x) for x in rpm_n),
+            voltage_v=tuple(float(x) for x in volt_n),
+            current_a=tuple(float(x) for x in cur_n),
+            temperature_c=tuple(float(x) for x in s.temp_c),
+        )
+
+    def actuator_outputs(self) -> tuple[float, ...]:
+        """Normalised motor commands (0..1) actually applied, excitation included."""
+        return tuple(float(u) for u in self._state.u)
+
+    def is_steady_hover(self) -> bool:
+        """Airborne, holding position, level and calm for at least STEADY_FOR_S."""
+        return (
+            self._steady_since_s is not None
+            and self.time_s - self._steady_since_s >= STEADY_FOR_S - 1e-9
+        )
+
+    def _instant_steady(self) -> bool:
+        s = self._state
+        if not (self._armed and self._landed_state == LANDED_IN_AIR):
+            return False
+        speed = math.sqrt(s.vx * s.vx + s.vy * s.vy + s.vz * s.vz)
+        roll, pitch, _ = self.attitude_rad
+        rate = math.sqrt(s.p * s.p + s.q * s.q)
+        perr = math.sqrt(
+            (s.px - self._inp.x_sp_m) ** 2
+            + (s.py - self._inp.y_sp_m) ** 2
+            + (s.pz - self._inp.z_sp_m) ** 2
+        )
+        return (
+            speed < STEADY_SPEED_M_S
+            and abs(roll) < STEADY_TILT_RAD
+            and abs(pitch) < STEADY_TILT_RAD
+            and rate < STEADY_RATE_RAD_S
+            and perr < STEADY_POS_ERR_M
+        )
+
+    # -------------------------------------------------------------- commands
+    def arm(self, arm: bool, force: bool = False) -> CommandOutcome:
+        """Arm or disarm. Disarming in the air is refused unless forced."""
+        if arm:
+            if self._armed:
+                return CommandOutcome(True)
+            if not self.landed and not force:
+                return CommandOutcome(False, "Arming refused: not on ground")
+            self._armed = True
+            self._inp.armed = 1.0
+            self._inp.flying = 0.0
+            self._say(_SEV_INFO, "Armed")
+            return CommandOutcome(True)
+        if not self._armed:
+            return CommandOutcome(True)
+        if not self.landed and not force:
+            return CommandOutcome(False, "Disarm refused: vehicle in air")
+        self._disarm()
+        return CommandOutcome(True)
+
+    def _disarm(self) -> None:
+        self._armed = False
+        self._inp.armed = 0.0
+        self._inp.flying = 0.0
+        self._set_offsets_zero()
+        if self._mode is FlightMode.DIAG_HOVER:
+            self._inp.yaw_release = 0.0
+        self._mode = FlightMode.POSHOLD
+        self._say(_SEV_INFO, "Disarmed")
+
+    def takeoff(self, altitude_m: float) -> CommandOutcome:
+        """Climb to ``altitude_m`` above home (NaN: the default), then hold in POSHOLD."""
+        if not self._armed:
+            return CommandOutcome(False, "Takeoff refused: not armed")
+        alt = altitude_m
+        if not math.isfinite(alt) or alt <= 0.0:
+            alt = self.params.control.default_takeoff_alt_m
+        alt = min(alt, 100.0)
+        if self._landed_state in (LANDED_TAKEOFF, LANDED_IN_AIR) and math.isclose(
+            alt, self._takeoff_alt_m
+        ):
+            return CommandOutcome(True)  # a retried copy
+        s = self._state
+        self._takeoff_alt_m = alt
+        self._inp.x_sp_m = float(s.px)
+        self._inp.y_sp_m = float(s.py)
+        self._inp.z_sp_m = -alt
+        self._inp.yaw_sp_rad = self.attitude_rad[2]
+        self._inp.flying = 1.0
+        self._leave_diag()
+        self._mode = FlightMode.POSHOLD
+        if self._landed_state != LANDED_IN_AIR:
+            self._landed_state = LANDED_TAKEOFF
+        self._say(_SEV_INFO, f"Takeoff to {alt:.1f} m")
+        return CommandOutcome(True)
+
+    def land(self) -> CommandOutcome:
+        """Descend at the controller's descent limit and disarm on touchdown."""
+        if self._mode is FlightMode.LAND:
+            return CommandOutcome(True)
+        if not self._armed or self.landed:
+            return CommandOutcome(False, "Land refused: not flying")
+        self._leave_diag()
+        self._mode = FlightMode.LAND
+        self._landed_state = LANDED_LANDING
+        self._inp.x_sp_m = float(self._state.px)
+        self._inp.y_sp_m = float(self._state.py)
+        # A setpoint below the ground: the velocity limit sets the descent rate.
+        self._inp.z_sp_m = 1.0
+        self._say(_SEV_INFO, "Landing")
+        return CommandOutcome(True)
+
+    def set_mode(self, custom_mode: int) -> CommandOutcome:
+        """Switch flight mode (MAV_CMD_DO_SET_MODE, custom mode)."""
+        try:
+            mode = FlightMode(int(custom_mode))
+        except ValueError:
+            return CommandOutcome(False, f"Mode {custom_mode} not supported")
+        if mode is self._mode:
+            return CommandOutcome(True)
+        if mode is FlightMode.LAND:
+            return self.land()
+        if mode is FlightMode.POSHOLD:
+            if self._mode is FlightMode.DIAG_HOVER:
+                self._leave_diag()
+                self._say(_SEV_INFO, "DIAG_HOVER ended, POSHOLD")
+            elif self._mode is FlightMode.LAND and self._armed and not self.landed:
+                self._hold_here()
+                self._landed_state = LANDED_IN_AIR
+            self._mode = FlightMode.POSHOLD
+            return CommandOutcome(True)
+        # DIAG_HOVER
+        reason = self._diag_refusal()
+        if reason:
+            self._say(_SEV_WARNING, reason)
+            temporary = self._armed and self._landed_state == LANDED_IN_AIR
+            return CommandOutcome(False, reason, temporary=temporary)
+        self._mode = FlightMode.DIAG_HOVER
+        self._inp.yaw_release = 1.0
+        self._diag_entered_s = self.time_s
+        self._set_offsets_zero()
+        self._say(_SEV_INFO, "DIAG_HOVER: yaw released")
+        return CommandOutcome(True)
+
+    def _diag_refusal(self) -> str:
+        if not self._armed:
+            return "DIAG_HOVER refused: not armed"
+        if self._landed_state != LANDED_IN_AIR:
+            return "DIAG_HOVER refused: not airborne"
+        if self._mode is not FlightMode.POSHOLD:
+            return "DIAG_HOVER refused: not in POSHOLD"
+        if not self.is_steady_hover():
+            return "DIAG_HOVER refused: hover not steady"
+        return ""
+
+    def submit_offsets(self, offsets: Sequence[float]) -> None:
+        """Take raw excitation offsets (SET_ACTUATOR_CONTROL_TARGET controls[0..n-1]).
+
+        Ignored outside DIAG_HOVER. Non-finite entries count as zero.
+        """
+        if self._mode is not FlightMode.DIAG_HOVER:
+            return
+        n = self.params.n_rotors
+        raw = np.zeros(n)
+        vals = [float(x) for x in list(offsets)[:n]]
+        raw[: len(vals)] = vals
+        self._raw_offsets = project_offsets(raw, self._d.alloc, self._params["DIAG_MAX_AMP"])
+        self._last_offset_s = self.time_s
+        self._apply_offsets(1.0)
+
+    def companion_heartbeat(self) -> None:
+        """Note a HEARTBEAT from the companion (component 191)."""
+        self._last_companion_hb_s = self.time_s
+
+    # ------------------------------------------------------------ parameters
+    def param_names(self) -> list[str]:
+        """Names of the vehicle's parameters, in a stable order."""
+        return list(self._params)
+
+    def get_param(self, name: str) -> float:
+        """Value of parameter ``name`` (KeyError if unknown)."""
+        return self._params[name]
+
+    def set_param(self, name: str, value: float) -> float:
+        """Set a parameter; fault parameters act immediately. Returns the value in force."""
+        if name not in self._params:
+            raise KeyError(name)
+        v = float(value)
+        if not math.isfinite(v):
+            raise ValueError(f"{name}: value must be finite")
+        key = name.rsplit("_", 1)[-1] if name.startswith("SIM_M") else name
+        lo, hi = _PARAM_LIMITS[key]
+        if not lo <= v <= hi:
+            raise ValueError(f"{name}: {v} outside [{lo}, {hi}]")
+        self._params[name] = v
+        if name.startswith("SIM_M"):
+            i = int(name[5:].split("_", 1)[0]) - 1
+            if key == "KT":
+                self._inp.kt_scale[i] = self._spread[i] * v
+            else:
+                self._inp.friction_nms_rad[i] = v
+        return v
+
+    def pop_events(self) -> list[VehicleEvent]:
+        """STATUSTEXTs the vehicle wants to say, oldest first (and forget them)."""
+        ev, self._events = self._events, []
+        return ev
+
+    # ------------------------------------------------------------- internals
+    def _say(self, severity: int, text: str) -> None:
+        self._events.append(VehicleEvent(severity, text))
+        if len(self._events) > 100:
+            del self._events[:-100]
+
+    def _hold_here(self) -> None:
+        s = self._state
+        self._inp.x_sp_m = float(s.px)
+        self._inp.y_sp_m = float(s.py)
+        self._inp.z_sp_m = float(s.pz)
+
+    def _set_offsets_zero(self) -> None:
+        self._raw_offsets = np.zeros(self.params.n_rotors)
+        self._apply_offsets(0.0)
+
+    def _apply_offsets(self, gain: float) -> None:
+        for i, x in enumerate(self._raw_offsets):
+            self._inp.offsets[i] = float(x) * gain
+
+    def _leave_diag(self) -> None:
+        if self._mode is FlightMode.DIAG_HOVER:
+            self._mode = FlightMode.POSHOLD
+        self._inp.yaw_release = 0.0
+        # Hold the heading the vehicle drifted to, rather than snapping back.
+        self._inp.yaw_sp_rad = self.attitude_rad[2]
+        self._set_offsets_zero()
+
+    def _supervise(self) -> None:
+        t = self.time_s
+        s = self._state
+        # Steady-hover timer.
+        if self._instant_steady():
+            if self._steady_since_s is None:
+                self._steady_since_s = t
+        else:
+            self._steady_since_s = None
+        # Takeoff complete.
+        if self._landed_state == LANDED_TAKEOFF and abs(s.pz - self._inp.z_sp_m) < 0.3:
+            self._landed_state = LANDED_IN_AIR
+            self._say(_SEV_INFO, "Takeoff complete, POSHOLD")
+        # Touchdown and auto-disarm after landing.
+        on_ground = s.pz >= -1e-6
+        if self._mode is FlightMode.LAND and on_ground:
+            if self._ground_since_s is None:
+                self._ground_since_s = t
+            elif t - self._ground_since_s >= 1.0:
+                self._ground_since_s = None
+                self._landed_state = LANDED_ON_GROUND
+                self._inp.flying = 0.0
+                self._mode = FlightMode.POSHOLD
+                self._inp.z_sp_m = 0.0
+                self._say(_SEV_INFO, "Landed")
+                self._disarm()
+        elif self._mode is not FlightMode.LAND:
+            self._ground_since_s = None
+        # DIAG_HOVER envelope.
+        if self._mode is FlightMode.DIAG_HOVER:
+            since_offset = t - max(self._last_offset_s, self._diag_entered_s)
+            since_hb = t - max(self._last_companion_hb_s, self._diag_entered_s)
+            timeout = self._params["DIAG_TIMEOUT"]
+            if since_offset >= DIAG_LINK_TIMEOUT_S or since_hb >= DIAG_LINK_TIMEOUT_S:
+                why = "no offsets" if since_offset >= DIAG_LINK_TIMEOUT_S else "no companion"
+                self._leave_diag()
+                self._say(_SEV_WARNING, f"DIAG_HOVER: {why} for 1 s, back to POSHOLD")
+            elif since_offset > timeout:
+                fade = max(0.0, 1.0 - (since_offset - timeout) / OFFSET_FADE_S)
+                self._apply_offsets(fade)
