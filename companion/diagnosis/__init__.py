@@ -1,8 +1,28 @@
 """Pure diagnosis core: lock-in, sensitivities, scores, common mode, decision.
 
-No sockets, clocks or files in this package.
+No sockets, clocks or files in this package. The service feeds
+:class:`SessionAccumulator` sample by sample; the campaign calls
+:func:`analyse_session` on arrays; both run the same estimator, and
+:func:`decide` turns the resulting :class:`SessionFeatures` and the vehicle's
+:class:`Baseline` into a :class:`DiagnosisResult`.
 """
 
+from companion.diagnosis.baseline import Baseline, session_statistics
+from companion.diagnosis.config import DiagnosisConfig, null_space_pattern, quad_x_mixer
+from companion.diagnosis.decision import decide
+from companion.diagnosis.features import SessionAccumulator, SessionFeatures, analyse_session
 from companion.diagnosis.result import DiagnosisResult, Verdict
 
-__all__ = ["DiagnosisResult", "Verdict"]
+__all__ = [
+    "Baseline",
+    "DiagnosisConfig",
+    "DiagnosisResult",
+    "SessionAccumulator",
+    "SessionFeatures",
+    "Verdict",
+    "analyse_session",
+    "decide",
+    "null_space_pattern",
+    "quad_x_mixer",
+    "session_statistics",
+]

@@ -1,0 +1,302 @@
+"""A vehicle's healthy reference: centres and spreads of every decision statistic.
+
+Built from healthy :class:`SessionFeatures` of the same vehicle
+(:meth:`Baseline.from_sessions`), saved and loaded as JSON, or a documented
+default without a vehicle reference (:meth:`Baseline.default`).
+
+Statistics (one value per session; names are the keys of ``centre``/``spread``):
+
+=================  ============================================================
+``s12``, ``s34``   session medians of the pairwise scores
+``iso_m``          session median of rotor m's lock-in isolation score
+``ss_iso_m``       rotor m's steady-state isolation ``ln(P/w^3)`` vs the others
+``speed_iso_m``    rotor m's ``ln w`` vs the others (fault-type hint only)
+``ln_cm``          ``ln CM`` (CM = median over rotors of ``A_w``, rpm)
+``steady_cm``      median over rotors of ``ln(P/w^3)``
+``ln_v``           ``ln`` of the mean bus voltage
+=================  ============================================================
+
+The centre of each statistic is its median over the healthy sessions (robust
+to one bad calibration flight); its spread is the between-session standard
+deviation, which is what a new healthy session scatters by (noise, drift and
+session-to-session environment alike), bounded below by the within-session
+standard error when there are too few sessions to estimate it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from companion.diagnosis.config import DiagnosisConfig
+from companion.diagnosis.features import SessionFeatures
+from companion.errors import BaselineError
+
+__all__ = ["Baseline", "session_statistics"]
+
+_FORMAT = "rotor-health-baseline"
+_VERSION = 1
+
+# Median of n samples has ~1.25x the standard error of their mean (Gaussian).
+_MEDIAN_EFFICIENCY = 1.2533
+
+
+def session_statistics(features: SessionFeatures) -> dict[str, float]:
+    """The per-session values that the baseline and the decision compare."""
+    stats: dict[str, float] = dict(features.pair_medians())
+    iso = features.isolation_medians()
+    ss = features.steady_isolation()
+    sp = features.speed_isolation()
+    for m in range(features.n_rotors):
+        stats[f"iso_{m + 1}"] = float(iso[m])
+        stats[f"ss_iso_{m + 1}"] = float(ss[m])
+        stats[f"speed_iso_{m + 1}"] = float(sp[m])
+    cm = features.cm_rpm
+    stats["ln_cm"] = math.log(cm) if cm > 0 else math.nan
+    stats["steady_cm"] = features.steady_cm
+    v = features.mean_bus_voltage_v
+    stats["ln_v"] = math.log(v) if v > 0 else math.nan
+    return stats
+
+
+def _within_session_se(features: SessionFeatures, config: DiagnosisConfig) -> dict[str, float]:
+    """Standard error of a session median from its own window-to-window scatter."""
+    n = features.windows_used
+    if n < 2:
+        return {}
+    # Overlapping windows are not independent: count non-overlapping ones.
+    n_eff = max(n * config.window_step_periods / config.window_periods, 1.0)
+    k = _MEDIAN_EFFICIENCY / math.sqrt(n_eff)
+    out: dict[str, float] = {}
+    scores = features.pair_scores()
+    for p, name in enumerate(features.pair_names):
+        out[name] = float(np.std(scores[:, p], ddof=1)) * k
+    iso = features.isolation_scores()
+    for m in range(features.n_rotors):
+        out[f"iso_{m + 1}"] = float(np.std(iso[:, m], ddof=1)) * k
+    cm = features.cm_windows_rpm()
+    if cm.size >= 2 and np.all(cm > 0):
+        out["ln_cm"] = float(np.std(np.log(cm), ddof=1)) * k
+    return out
+
+
+def _voltage_exponent(y: np.ndarray, ln_v: np.ndarray) -> float:
+    """Least-squares slope of ``y`` on ``ln V``, kept only if it explains the scatter.
+
+    A slope is accepted when the voltage varies measurably (> 0.2 %) across at
+    least 5 sessions and the compensated scatter is at least 10 % smaller than
+    the raw one; otherwise compensation would only add the voltage noise.
+    """
+    ok = np.isfinite(y) & np.isfinite(ln_v)
+    y, x = y[ok], ln_v[ok]
+    if y.size < 5 or float(np.std(x)) < 0.002:
+        return 0.0
+    xc = x - x.mean()
+    slope = float(np.dot(xc, y - y.mean()) / np.dot(xc, xc))
+    raw = float(np.std(y, ddof=1))
+    comp = float(np.std(y - slope * x, ddof=2))
+    return slope if comp < 0.9 * raw else 0.0
+
+
+@dataclass(frozen=True)
+class Baseline:
+    """Healthy centres and spreads of one vehicle's decision statistics.
+
+    Attributes
+    ----------
+    n_rotors, pairs
+        Layout the baseline was made for; :func:`decide` refuses a mismatch.
+    centre, spread
+        Statistic name -> healthy centre / healthy standard deviation. A
+        statistic absent from ``centre`` is not used by the decision.
+    n_sessions
+        Healthy sessions behind the numbers (0 for the default).
+    cm_voltage_exponent, steady_voltage_exponent
+        Slopes of ``ln CM`` and ``steady_cm`` on ``ln V`` across the healthy
+        sessions, used to remove what the bus voltage explains (0: none).
+    source
+        ``"sessions"`` or ``"default"``.
+    """
+
+    n_rotors: int
+    pairs: tuple[tuple[int, int], ...]
+    centre: Mapping[str, float]
+    spread: Mapping[str, float]
+    n_sessions: int
+    cm_voltage_exponent: float = 0.0
+    steady_voltage_exponent: float = 0.0
+    source: str = "sessions"
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def has_cm_reference(self) -> bool:
+        """Whether a vehicle CM reference exists (no: the default baseline)."""
+        return math.isfinite(self.centre.get("ln_cm", math.nan))
+
+    @property
+    def cm_rpm(self) -> float | None:
+        """Reference CM [rpm], if any."""
+        return math.exp(self.centre["ln_cm"]) if self.has_cm_reference else None
+
+    @classmethod
+    def from_sessions(
+        cls,
+        sessions: Sequence[SessionFeatures],
+        config: DiagnosisConfig,
+        *,
+        pooled_spread: Mapping[str, float] | None = None,
+    ) -> Baseline:
+        """Calibrate from healthy sessions of one vehicle.
+
+        Parameters
+        ----------
+        sessions
+            Healthy sessions; those with fewer than ``config.min_windows``
+            valid windows are skipped.
+        config
+            Diagnosis configuration (layout and validity limits).
+        pooled_spread
+            Optional healthy spreads measured over a fleet of the same type
+            (e.g. by the campaign); where given they replace this vehicle's
+            own between-session estimate, which is poor from few sessions.
+
+        Raises
+        ------
+        BaselineError
+            If no usable session is given or the layouts disagree.
+        """
+        usable = [s for s in sessions if s.windows_used >= config.min_windows]
+        if not usable:
+            raise BaselineError("no healthy session with enough valid windows")
+        for s in usable:
+            if s.n_rotors != config.n_rotors or tuple(s.pairs) != tuple(config.pairs):
+                raise BaselineError("session layout differs from the configuration")
+        stats = [session_statistics(s) for s in usable]
+        keys = list(stats[0])
+        table = {k: np.array([st.get(k, math.nan) for st in stats]) for k in keys}
+        ln_v = table["ln_v"]
+        cm_exp = _voltage_exponent(table["ln_cm"], ln_v)
+        ss_exp = _voltage_exponent(table["steady_cm"], ln_v)
+        if cm_exp:
+            table["ln_cm"] = table["ln_cm"] - cm_exp * (ln_v - np.nanmedian(ln_v))
+        if ss_exp:
+            table["steady_cm"] = table["steady_cm"] - ss_exp * (ln_v - np.nanmedian(ln_v))
+        within: dict[str, list[float]] = {}
+        for s in usable:
+            for k, v in _within_session_se(s, config).items():
+                within.setdefault(k, []).append(v)
+        centre: dict[str, float] = {}
+        spread: dict[str, float] = {}
+        for k, col in table.items():
+            finite = col[np.isfinite(col)]
+            if finite.size == 0:
+                continue
+            centre[k] = float(np.median(finite))
+            between = float(np.std(finite, ddof=1)) if finite.size >= 3 else math.nan
+            w = float(np.median(within[k])) if within.get(k) else math.nan
+            candidates = [x for x in (between, w) if math.isfinite(x)]
+            spread[k] = max(candidates) if candidates else math.nan
+        if pooled_spread:
+            for k, v in pooled_spread.items():
+                if k in centre and math.isfinite(v):
+                    spread[k] = float(v)
+        return cls(
+            n_rotors=config.n_rotors,
+            pairs=tuple(config.pairs),
+            centre=centre,
+            spread=spread,
+            n_sessions=len(usable),
+            cm_voltage_exponent=cm_exp,
+            steady_voltage_exponent=ss_exp,
+        )
+
+    @classmethod
+    def default(cls, config: DiagnosisConfig) -> Baseline:
+        """A baseline for a vehicle never calibrated: no CM, no steady-state reference.
+
+        Pairwise and isolation scores are centred on 0 (a perfectly matched
+        vehicle) with ``config.default_pair_spread`` /
+        ``config.default_isolation_spread`` as healthy spread; these cover
+        the realistic ESC-telemetry noise of a 20 s session and a few
+        percent of rotor-to-rotor manufacturing spread (docs/DIAGNOSIS.md).
+        The common-mode and steady-state statistics need the vehicle's own
+        reference and are left out, so the result's ``cm`` is ``None``.
+        """
+        centre: dict[str, float] = {}
+        spread: dict[str, float] = {}
+        for i, j in config.pairs:
+            centre[f"s{i}{j}"] = 0.0
+            spread[f"s{i}{j}"] = config.default_pair_spread
+        for m in range(config.n_rotors):
+            centre[f"iso_{m + 1}"] = 0.0
+            spread[f"iso_{m + 1}"] = config.default_isolation_spread
+        return cls(
+            n_rotors=config.n_rotors,
+            pairs=tuple(config.pairs),
+            centre=centre,
+            spread=spread,
+            n_sessions=0,
+            source="default",
+        )
+
+    def to_json(self) -> str:
+        """Strict JSON text (NaN stored as null)."""
+
+        def clean(d: Mapping[str, float]) -> dict[str, float | None]:
+            return {k: (v if math.isfinite(v) else None) for k, v in d.items()}
+
+        return json.dumps(
+            {
+                "format": _FORMAT,
+                "version": _VERSION,
+                "n_rotors": self.n_rotors,
+                "pairs": [list(p) for p in self.pairs],
+                "centre": clean(self.centre),
+                "spread": clean(self.spread),
+                "n_sessions": self.n_sessions,
+                "cm_voltage_exponent": self.cm_voltage_exponent,
+                "steady_voltage_exponent": self.steady_voltage_exponent,
+                "source": self.source,
+                "extra": dict(self.extra),
+            },
+            sort_keys=True,
+            allow_nan=False,
+        )
+
+    @classmethod
+    def from_json(cls, text: str) -> Baseline:
+        """Inverse of :meth:`to_json`.
+
+        Raises
+        ------
+        BaselineError
+            If the text is not a baseline of a known version.
+        """
+        try:
+            data = json.loads(text)
+            if data.get("format") != _FORMAT or int(data.get("version", -1)) != _VERSION:
+                raise BaselineError("not a rotor-health baseline of a known version")
+
+            def restore(d: Mapping[str, Any]) -> dict[str, float]:
+                return {str(k): (math.nan if v is None else float(v)) for k, v in d.items()}
+
+            return cls(
+                n_rotors=int(data["n_rotors"]),
+                pairs=tuple((int(p[0]), int(p[1])) for p in data["pairs"]),
+                centre=restore(data["centre"]),
+                spread=restore(data["spread"]),
+                n_sessions=int(data["n_sessions"]),
+                cm_voltage_exponent=float(data.get("cm_voltage_exponent", 0.0)),
+                steady_voltage_exponent=float(data.get("steady_voltage_exponent", 0.0)),
+                source=str(data.get("source", "sessions")),
+                extra=dict(data.get("extra", {})),
+            )
+        except BaselineError:
+            raise
+        except (ValueError, TypeError, KeyError, IndexError, AttributeError) as exc:
+            raise BaselineError(f"unreadable baseline: {exc}") from exc

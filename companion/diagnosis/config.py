@@ -1,0 +1,221 @@
+"""Configuration of the diagnosis core: excitation, windows, validity limits, bands.
+
+Every limit here is documented with the physical reason for its default, so
+that a field engineer can tell which one to move and why. Nothing in this
+module is tuned to make a particular test or campaign pass: the decision
+bands proper are calibrated from healthy sessions (:class:`Baseline`), these
+are only the absolute floors and the validity gates.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.errors import ConfigError
+
+__all__ = ["DiagnosisConfig", "null_space_pattern", "quad_x_mixer"]
+
+
+def quad_x_mixer(arm_m: float = 1.0) -> np.ndarray:
+    """Controlled-output matrix ``M`` (3 x 4) of a quad-X with yaw released.
+
+    Rows are roll torque, pitch torque and total thrust per unit rotor thrust;
+    columns are the rotors in the MAVLink autopilot order (1 front-right CCW,
+    2 rear-left CCW, 3 front-left CW, 4 rear-right CW). METHOD.md section 1.
+    """
+    return np.array(
+        [
+            [-arm_m, +arm_m, +arm_m, -arm_m],
+            [+arm_m, -arm_m, +arm_m, -arm_m],
+            [1.0, 1.0, 1.0, 1.0],
+        ]
+    )
+
+
+def null_space_pattern(mixer: np.ndarray) -> tuple[float, ...]:
+    """The excitation pattern: the null space of ``mixer``, scaled to ``max|n| = 1``.
+
+    Computed by SVD rather than hard-coded so that the same code serves
+    larger airframes. The sign is fixed so that the first non-zero entry is
+    positive (for the quad-X this gives ``[+1, +1, -1, -1]``).
+
+    Raises
+    ------
+    ConfigError
+        If the null space is not one-dimensional (a larger null space needs a
+        choice of direction that the caller must make explicitly).
+    """
+    m = np.atleast_2d(np.asarray(mixer, dtype=float))
+    _, sv, vt = np.linalg.svd(m)
+    rank = int(np.sum(sv > 1e-9 * max(sv.max(initial=0.0), 1.0)))
+    null_dim = m.shape[1] - rank
+    if null_dim != 1:
+        raise ConfigError(f"mixer null space has dimension {null_dim}; give the pattern explicitly")
+    n = vt[-1]
+    n = n / np.max(np.abs(n))
+    first = n[np.flatnonzero(np.abs(n) > 1e-9)[0]]
+    n = n * np.sign(first)
+    return tuple(float(round(v, 12)) for v in n)
+
+
+def _default_pattern() -> tuple[float, ...]:
+    return null_space_pattern(quad_x_mixer())
+
+
+@dataclass(frozen=True)
+class DiagnosisConfig:
+    """Everything the diagnosis core needs besides the data and the baseline.
+
+    Attributes
+    ----------
+    excitation_freq_hz
+        Null-space excitation frequency ``f_e`` [Hz].
+    window_periods
+        ``N``: whole excitation periods per lock-in window (``N >= 10``, i.e.
+        2 s at 5 Hz, METHOD.md section 2).
+    window_step_periods
+        Start-to-start distance of consecutive windows in periods; ``5`` with
+        ``N = 10`` gives half-overlapping windows. Windows sit on a fixed
+        grid of vehicle time (``k * step``), so a streaming and a batch
+        analysis of the same samples see exactly the same windows.
+    n_rotors
+        Number of rotors (ESC channels).
+    pairs
+        1-based rotor pairs for the pairwise scores: the diagonal pairs,
+        rotors of equal spin direction (METHOD.md section 3).
+    excitation_pattern
+        Null-space pattern ``n`` (scaled to ``max|n| = 1``) onto which the
+        applied actuator commands are projected to obtain the reference.
+        Default: SVD of the quad-X mixer, ``(+1, +1, -1, -1)``.
+    trend_order
+        Degree of the polynomial trend fitted jointly with the sinusoid in
+        each window (``1``: ``[sin, cos, 1, t]``). See
+        :mod:`companion.diagnosis.lockin` for why a fitted trend replaces the
+        paper's moving average.
+    min_samples_per_period
+        Fewer valid samples than this per excitation period (per rotor, per
+        window) make the window invalid. 5 per period is far above Nyquist
+        for a known frequency, and 40 % of a 250 Hz stream's nominal
+        density at 5 Hz, so heavy but survivable loss still passes.
+    max_gap_s
+        Largest allowed hole between consecutive samples of one rotor
+        (including the window edges) [s]. Default: a quarter period; a longer
+        hole makes the fit rely on few cycles' phases and biases its trend.
+    min_reference_amplitude
+        Smallest excitation amplitude (normalised command, after projection
+        on the pattern) accepted as "excitation applied". The companion sends
+        a few percent of hover command; ten times less means it is off.
+    min_snr
+        Smallest amplitude-to-standard-error ratio of the speed response and
+        of the reference in a window. 10 gives a ~10 % amplitude error at worst
+        and keeps the log-ratios well away from their noise-driven bias.
+    min_speed_rpm
+        A rotor slower than this is considered stopped (zero rpm is a stopped
+        motor or a dead telemetry channel, not a hover).
+    max_trend_frac
+        Largest change of a rotor's mean speed across one window, as a
+        fraction of the mean: the vehicle is not in steady hover beyond it.
+    max_speed_spread_frac
+        Largest deviation of a window's mean rotor speeds from the session
+        median, as a fraction: manoeuvres or gusts between windows.
+    min_windows
+        Fewer valid windows than this make the session inconclusive.
+    band_sigma
+        Band half-width in units of the healthy spread (the baseline's
+        between-session standard deviation of each statistic).
+    pair_floor, isolation_floor, cm_floor, steady_floor
+        Absolute floors of the bands (a healthy spread estimated as
+        near-zero from a quiet calibration must not make the band zero):
+        pairwise and isolation scores in natural-log units, CM and the
+        steady-state indicator as fractions.
+    use_steady_state
+        Let the steady-state feature (``ln P/w^3`` per rotor and its median)
+        take part in the decision, not only be reported.
+    default_pair_spread, default_isolation_spread
+        Healthy spreads used by :meth:`Baseline.default` when no healthy
+        session of this vehicle exists (see docs/DIAGNOSIS.md for how they
+        were measured).
+    """
+
+    excitation_freq_hz: float = 5.0
+    window_periods: int = 10
+    window_step_periods: int = 5
+    n_rotors: int = 4
+    pairs: tuple[tuple[int, int], ...] = ((1, 2), (3, 4))
+    excitation_pattern: tuple[float, ...] = field(default_factory=_default_pattern)
+    trend_order: int = 1
+    min_samples_per_period: float = 5.0
+    max_gap_s: float = 0.05
+    min_reference_amplitude: float = 0.002
+    min_snr: float = 10.0
+    min_speed_rpm: float = 300.0
+    max_trend_frac: float = 0.05
+    max_speed_spread_frac: float = 0.10
+    min_windows: int = 3
+    band_sigma: float = 4.5
+    pair_floor: float = 0.003
+    isolation_floor: float = 0.003
+    cm_floor: float = 0.005
+    steady_floor: float = 0.003
+    use_steady_state: bool = True
+    default_pair_spread: float = 0.02
+    default_isolation_spread: float = 0.02
+
+    def __post_init__(self) -> None:
+        problems: list[str] = []
+        if not (math.isfinite(self.excitation_freq_hz) and self.excitation_freq_hz > 0):
+            problems.append("excitation_freq_hz must be > 0")
+        if self.window_periods < 1:
+            problems.append("window_periods must be >= 1")
+        if self.window_step_periods < 1:
+            problems.append("window_step_periods must be >= 1")
+        if self.n_rotors < 2:
+            problems.append("n_rotors must be >= 2")
+        if len(self.excitation_pattern) != self.n_rotors:
+            problems.append(
+                f"excitation_pattern has {len(self.excitation_pattern)} entries,"
+                f" n_rotors is {self.n_rotors}"
+            )
+        elif not any(abs(v) > 0 for v in self.excitation_pattern):
+            problems.append("excitation_pattern is all zero")
+        for pair in self.pairs:
+            if len(pair) != 2 or pair[0] == pair[1]:
+                problems.append(f"pair {pair!r} must name two different rotors")
+            elif not all(1 <= r <= self.n_rotors for r in pair):
+                problems.append(f"pair {pair!r} names a rotor outside 1..{self.n_rotors}")
+        if self.trend_order not in (0, 1, 2):
+            problems.append("trend_order must be 0, 1 or 2")
+        if self.min_windows < 1:
+            problems.append("min_windows must be >= 1")
+        if self.band_sigma <= 0:
+            problems.append("band_sigma must be > 0")
+        if problems:
+            raise ConfigError("invalid DiagnosisConfig: " + "; ".join(problems))
+
+    @property
+    def period_s(self) -> float:
+        """Excitation period [s]."""
+        return 1.0 / self.excitation_freq_hz
+
+    @property
+    def window_s(self) -> float:
+        """Lock-in window length ``T = N / f_e`` [s]."""
+        return self.window_periods / self.excitation_freq_hz
+
+    @property
+    def step_s(self) -> float:
+        """Start-to-start distance of consecutive windows [s]."""
+        return self.window_step_periods / self.excitation_freq_hz
+
+    @property
+    def min_samples_per_window(self) -> int:
+        """Fewest valid samples of one rotor that a window may hold."""
+        return max(math.ceil(self.min_samples_per_period * self.window_periods), 8)
+
+    @property
+    def pair_names(self) -> tuple[str, ...]:
+        """Score names of :attr:`pairs`: ``("s12", "s34")`` by default."""
+        return tuple(f"s{i}{j}" for i, j in self.pairs)

@@ -1,0 +1,229 @@
+"""The decision of METHOD.md section 6: features + baseline -> verdict.
+
+Order of the rules (first that fires wins):
+
+1. **Inconclusive** when the session cannot support a verdict: fewer than
+   ``min_windows`` valid windows (the reason names the commonest rejection:
+   excitation not seen, gaps, stopped rotor, not steady), non-finite scores,
+   or a baseline made for another layout.
+2. **Localised** when a pairwise score's median leaves its band
+   ``centre +- max(band_sigma * spread, pair_floor)``; its sign names the
+   rotor (positive: the pair's first rotor). Both pairs out: two rotors.
+3. **Localised** when no pair is out but a rotor's isolation score (lock-in,
+   or with ``use_steady_state`` the steady-state ``ln P/w^3``) rises above
+   its band: this names faults that the two-pair plane cannot see, such as
+   friction on both rotors of one diagonal pair. Only a *rise* names a rotor:
+   with two faulty rotors out of four, the median of "the others" of a
+   healthy rotor contains a faulty one, which pushes its score *down*.
+4. **Global** when the common-mode indicator ``dCM = CM / CM_ref - 1``
+   (bus-voltage compensated if the baseline found that this helps) or, with
+   ``use_steady_state``, the steady-state common mode leaves its band while
+   the pairwise scores stay inside.
+5. **Healthy** otherwise.
+
+A fault-type hint is attached to localised rotors where the data supports
+one: the steady-state ``ln P/w^3`` isolation rises with added friction
+(more power at the same speed) and hardly moves with thrust loss, while a
+thrust loss makes the rotor spin faster than its peers to carry its share
+(``speed_iso``). Both above band: "mixed".
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from companion.diagnosis.baseline import Baseline, session_statistics
+from companion.diagnosis.config import DiagnosisConfig
+from companion.diagnosis.features import SessionFeatures
+from companion.diagnosis.result import DiagnosisResult, Verdict
+
+__all__ = ["decide"]
+
+
+def _band(baseline: Baseline, key: str, floor: float, config: DiagnosisConfig) -> float:
+    s = baseline.spread.get(key, math.nan)
+    return max(config.band_sigma * s, floor) if math.isfinite(s) else math.nan
+
+
+def _finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+def decide(
+    features: SessionFeatures, baseline: Baseline | None, config: DiagnosisConfig
+) -> DiagnosisResult:
+    """Verdict of one session. Never raises on bad data: inconclusive with a reason.
+
+    Parameters
+    ----------
+    features
+        The session's features (:func:`analyse_session` or
+        :meth:`SessionAccumulator.features`).
+    baseline
+        The vehicle's healthy baseline; ``None`` uses :meth:`Baseline.default`
+        (pairwise and isolation scores only, ``cm`` is ``None``).
+    config
+        Diagnosis configuration (bands, validity limits).
+    """
+    try:
+        return _decide(features, baseline, config)
+    except (ArithmeticError, ValueError, TypeError, KeyError, IndexError) as exc:
+        # The boundary promise: unusable data gives a reason, never a traceback.
+        return DiagnosisResult.inconclusive(f"unusable session data: {exc}")
+
+
+def _decide(
+    features: SessionFeatures, baseline: Baseline | None, config: DiagnosisConfig
+) -> DiagnosisResult:
+    n_used = features.windows_used
+    if features.n_rotors != config.n_rotors or tuple(features.pairs) != tuple(config.pairs):
+        return DiagnosisResult.inconclusive("session analysed with another rotor layout")
+    if n_used < config.min_windows:
+        why = max(features.invalid_reasons.items(), key=lambda kv: kv[1], default=None)
+        if features.windows_total == 0:
+            detail = "no telemetry in any window"
+        elif why is not None:
+            detail = f"most rejected windows: {why[0]}"
+        else:
+            detail = "session too short"
+        return DiagnosisResult.inconclusive(
+            f"only {n_used} valid lock-in window(s), need {config.min_windows} ({detail})",
+            windows_used=n_used,
+            details={"notes": list(features.notes)},
+        )
+    base = baseline if baseline is not None else Baseline.default(config)
+    if base.n_rotors != config.n_rotors or tuple(base.pairs) != tuple(config.pairs):
+        return DiagnosisResult.inconclusive(
+            "baseline was made for another rotor layout", windows_used=n_used
+        )
+
+    stats = session_statistics(features)
+    pair_names = config.pair_names
+    s_vals = [stats[name] for name in pair_names]
+    if not all(math.isfinite(v) for v in s_vals):
+        return DiagnosisResult.inconclusive("pairwise scores are not finite", windows_used=n_used)
+    s12 = s_vals[0] if s_vals else math.nan
+    s34 = s_vals[1] if len(s_vals) > 1 else math.nan
+
+    details: dict[str, Any] = {"baseline": base.source, "notes": list(features.notes)}
+
+    # --- pairwise scores --------------------------------------------------------
+    named: set[int] = set()
+    pair_dev: dict[str, float] = {}
+    pair_band: dict[str, float] = {}
+    pair_out = False
+    for (i, j), name in zip(config.pairs, pair_names, strict=True):
+        dev = stats[name] - base.centre.get(name, 0.0)
+        band = _band(base, name, config.pair_floor, config)
+        pair_dev[name], pair_band[name] = dev, band
+        if math.isfinite(band) and abs(dev) > band:
+            pair_out = True
+            named.add(i if dev > 0 else j)
+    details["pair_deviation"] = pair_dev
+    details["pair_band"] = pair_band
+
+    # --- per-rotor isolation (lock-in and steady state) --------------------------
+    iso_dev: list[float | None] = []
+    ss_dev: list[float | None] = []
+    sp_dev: list[float | None] = []
+    iso_named: set[int] = set()
+    ss_over: set[int] = set()
+    sp_over: set[int] = set()
+    use_ss = config.use_steady_state
+    for m in range(1, config.n_rotors + 1):
+        for key, floor, devs, over, active in (
+            (f"iso_{m}", config.isolation_floor, iso_dev, iso_named, True),
+            (f"ss_iso_{m}", config.steady_floor, ss_dev, ss_over, use_ss),
+            (f"speed_iso_{m}", config.steady_floor, sp_dev, sp_over, False),
+        ):
+            if key not in base.centre or not math.isfinite(stats.get(key, math.nan)):
+                devs.append(None)
+                continue
+            dev = stats[key] - base.centre[key]
+            devs.append(dev)
+            band = _band(base, key, floor, config)
+            if math.isfinite(band) and dev > band:
+                over.add(m)
+                if active:
+                    iso_named.add(m)
+    details["isolation_deviation"] = iso_dev
+    details["steady_isolation_deviation"] = ss_dev
+    details["speed_isolation_deviation"] = sp_dev
+
+    # --- common mode ---------------------------------------------------------------
+    cm: float | None = None
+    global_flags: list[str] = []
+    if base.has_cm_reference and math.isfinite(stats["ln_cm"]):
+        ln_v_ref = base.centre.get("ln_v", math.nan)
+        comp = 0.0
+        if base.cm_voltage_exponent and math.isfinite(ln_v_ref) and math.isfinite(stats["ln_v"]):
+            comp = base.cm_voltage_exponent * (stats["ln_v"] - ln_v_ref)
+        d_ln = stats["ln_cm"] - comp - base.centre["ln_cm"]
+        cm = math.expm1(d_ln)
+        details["cm_raw"] = math.expm1(stats["ln_cm"] - base.centre["ln_cm"])
+        band = _band(base, "ln_cm", config.cm_floor, config)
+        details["cm_band"] = _finite(math.expm1(band)) if math.isfinite(band) else None
+        if math.isfinite(band) and abs(d_ln) > band:
+            global_flags.append("cm")
+    if "steady_cm" in base.centre and math.isfinite(stats["steady_cm"]):
+        ln_v_ref = base.centre.get("ln_v", math.nan)
+        comp = 0.0
+        if (
+            base.steady_voltage_exponent
+            and math.isfinite(ln_v_ref)
+            and math.isfinite(stats["ln_v"])
+        ):
+            comp = base.steady_voltage_exponent * (stats["ln_v"] - ln_v_ref)
+        d_ss = stats["steady_cm"] - comp - base.centre["steady_cm"]
+        details["steady_cm"] = math.expm1(d_ss)
+        band = _band(base, "steady_cm", config.steady_floor, config)
+        details["steady_cm_band"] = _finite(math.expm1(band)) if math.isfinite(band) else None
+        if use_ss and math.isfinite(band) and abs(d_ss) > band:
+            global_flags.append("steady_cm")
+    details["bus_voltage_v"] = _finite(features.mean_bus_voltage_v)
+    if features.mean_temperature_c is not None:
+        details["temperature_c"] = features.mean_temperature_c
+    details["global_indicators"] = global_flags
+
+    if not pair_out:
+        named = iso_named
+    if named:
+        rotors = tuple(sorted(named))
+        hints: dict[str, str] = {}
+        for m in rotors:
+            mech, aero = m in ss_over, m in sp_over
+            hints[str(m)] = (
+                "mixed"
+                if mech and aero
+                else "mechanical"
+                if mech
+                else "aerodynamic"
+                if aero
+                else "unknown"
+            )
+        details["fault_type"] = hints
+        details["localised_by"] = "pairwise" if pair_out else "isolation"
+        return DiagnosisResult(
+            Verdict.LOCALIZED,
+            rotors=rotors,
+            details=details,
+            s12=s12,
+            s34=s34,
+            cm=cm,
+            windows_used=n_used,
+        )
+    if global_flags:
+        rotors_all = tuple(range(1, config.n_rotors + 1))
+        return DiagnosisResult(
+            Verdict.GLOBAL,
+            rotors=rotors_all,
+            details=details,
+            s12=s12,
+            s34=s34,
+            cm=cm,
+            windows_used=n_used,
+        )
+    return DiagnosisResult(
+        Verdict.HEALTHY, details=details, s12=s12, s34=s34, cm=cm, windows_used=n_used
+    )

@@ -1,0 +1,597 @@
+"""Session features: what one diagnostic session measured, and how it is computed.
+
+:class:`SessionAccumulator` (streaming, one call per MAVLink message) and
+:func:`analyse_session` (arrays, for the campaign and for tests) feed the same
+lock-in sums (:mod:`companion.diagnosis.lockin`) and finish through the same
+:func:`features_from_windows`, so the service and the campaign run one
+estimator.
+
+Scores (METHOD.md sections 3-4), per valid window:
+
+* relative sensitivities ``S_I = A_I / A_w`` and ``S_P = A_P / A_w``;
+* pairwise score ``s_ij`` = the one of ``ln(S_I,i / S_I,j)``,
+  ``ln(S_P,i / S_P,j)`` with the larger magnitude, sign kept (the paper's
+  adaptive channel selection);
+* per-rotor isolation ``iso_m`` = ``ln S_m - median_{k != m} ln S_k`` with the
+  same adaptive selection, which names rotors that the two-pair plane cannot
+  see (both rotors of one diagonal pair);
+* ``CM`` = median over rotors of ``A_w``.
+
+Steady-state features (beyond the paper), per session and rotor, from the
+fitted window offsets: ``ln(P / w^3)`` (mean DC power over mean speed cubed),
+its isolation against the other rotors, its median over rotors (a second
+common-mode indicator), and the isolation of ``ln w`` (which a thrust loss
+raises and friction does not: the basis of the fault-type hint).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from companion.diagnosis.config import DiagnosisConfig
+from companion.diagnosis.lockin import (
+    CHANNELS,
+    CURRENT,
+    POWER,
+    SPEED,
+    VOLTAGE,
+    WindowEstimate,
+    WindowSums,
+    accumulate_batch,
+    reference_signal,
+    solve_window,
+    window_indices,
+)
+from companion.errors import DiagnosisError
+
+__all__ = [
+    "SessionAccumulator",
+    "SessionFeatures",
+    "adaptive_select",
+    "analyse_session",
+    "features_from_windows",
+    "isolation",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+_RPM_TO_RAD_S = 2.0 * math.pi / 60.0
+
+
+def adaptive_select(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Element-wise the one of ``a``, ``b`` with the larger magnitude, sign kept."""
+    return np.where(np.abs(a) >= np.abs(b), a, b)
+
+
+def isolation(values: FloatArray) -> FloatArray:
+    """``v_m - median_{k != m} v_k`` along the last axis (rotors)."""
+    v = np.asarray(values, dtype=float)
+    n = v.shape[-1]
+    out = np.empty_like(v)
+    for m in range(n):
+        others = np.delete(v, m, axis=-1)
+        out[..., m] = v[..., m] - np.median(others, axis=-1)
+    return out
+
+
+def _nan_to_none(value: Any) -> Any:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, tuple | list):
+        return [_nan_to_none(v) for v in value]
+    return value
+
+
+def _none_to_nan(value: Any) -> Any:
+    if value is None:
+        return math.nan
+    if isinstance(value, list | tuple):
+        return tuple(_none_to_nan(v) for v in value)
+    return float(value)
+
+
+def _tuple1(a: FloatArray) -> tuple[float, ...]:
+    return tuple(float(v) for v in np.asarray(a, dtype=float).ravel())
+
+
+def _tuple2(a: FloatArray) -> tuple[tuple[float, ...], ...]:
+    return tuple(tuple(float(v) for v in row) for row in np.asarray(a, dtype=float))
+
+
+@dataclass(frozen=True)
+class SessionFeatures:
+    """Everything the decision needs from one session (JSON via to_dict/from_dict).
+
+    Stored are the primary lock-in and steady-state measurements; every
+    score is derived from them by a property, so a stored session can be
+    re-scored by a later version of the decision.
+
+    Attributes
+    ----------
+    n_rotors, pairs, excitation_freq_hz
+        The layout and excitation this session was analysed with.
+    windows_total
+        Windows that received any data (valid or not).
+    window_start_s
+        Start time (vehicle time) of each valid window, ascending.
+    amp_speed_rpm, amp_current_a, amp_power_w
+        ``[window][rotor]`` lock-in amplitudes of the valid windows.
+    phase_speed_rad, phase_current_rad
+        Per rotor, the session's circular mean of the response phase relative
+        to the rotor's own applied excitation.
+    ref_amplitude
+        Median applied excitation amplitude (normalised command units).
+    mean_speed_rpm, mean_current_a, mean_power_w, mean_voltage_v
+        Per rotor, steady-state levels (mean of the windows' fitted offsets).
+    mean_temperature_c
+        Mean ESC temperature over the session, if reported.
+    invalid_reasons
+        Count of invalid windows by reason.
+    notes
+        Validity notes in plain words.
+    """
+
+    n_rotors: int
+    pairs: tuple[tuple[int, int], ...]
+    excitation_freq_hz: float
+    windows_total: int
+    window_start_s: tuple[float, ...]
+    amp_speed_rpm: tuple[tuple[float, ...], ...]
+    amp_current_a: tuple[tuple[float, ...], ...]
+    amp_power_w: tuple[tuple[float, ...], ...]
+    phase_speed_rad: tuple[float, ...]
+    phase_current_rad: tuple[float, ...]
+    ref_amplitude: float
+    mean_speed_rpm: tuple[float, ...]
+    mean_current_a: tuple[float, ...]
+    mean_power_w: tuple[float, ...]
+    mean_voltage_v: tuple[float, ...]
+    mean_temperature_c: float | None = None
+    invalid_reasons: Mapping[str, int] = field(default_factory=dict)
+    notes: tuple[str, ...] = ()
+
+    # ----- derived: lock-in scores -------------------------------------------------
+    @property
+    def windows_used(self) -> int:
+        """Number of valid windows."""
+        return len(self.window_start_s)
+
+    def _amps(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        shape = (self.windows_used, self.n_rotors)
+        return (
+            np.asarray(self.amp_speed_rpm, dtype=float).reshape(shape),
+            np.asarray(self.amp_current_a, dtype=float).reshape(shape),
+            np.asarray(self.amp_power_w, dtype=float).reshape(shape),
+        )
+
+    def log_sensitivities(self) -> tuple[FloatArray, FloatArray]:
+        """``(ln S_I, ln S_P)``, each ``(windows, rotors)``."""
+        a_w, a_i, a_p = self._amps()
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.log(a_i / a_w), np.log(a_p / a_w)
+
+    def pair_scores(self) -> FloatArray:
+        """``(windows, pairs)`` adaptive pairwise scores ``s_ij`` per window."""
+        ls_i, ls_p = self.log_sensitivities()
+        cols = []
+        for i, j in self.pairs:
+            cols.append(
+                adaptive_select(ls_i[:, i - 1] - ls_i[:, j - 1], ls_p[:, i - 1] - ls_p[:, j - 1])
+            )
+        return np.stack(cols, axis=-1) if cols else np.zeros((self.windows_used, 0))
+
+    def isolation_scores(self) -> FloatArray:
+        """``(windows, rotors)`` adaptive per-rotor isolation scores per window."""
+        ls_i, ls_p = self.log_sensitivities()
+        return adaptive_select(isolation(ls_i), isolation(ls_p))
+
+    @property
+    def pair_names(self) -> tuple[str, ...]:
+        """``("s12", "s34")`` for the default pairs."""
+        return tuple(f"s{i}{j}" for i, j in self.pairs)
+
+    def pair_medians(self) -> dict[str, float]:
+        """Time-median of each pairwise score over the valid windows."""
+        s = self.pair_scores()
+        return {
+            name: float(np.median(s[:, p])) if s.shape[0] else math.nan
+            for p, name in enumerate(self.pair_names)
+        }
+
+    def pair_spreads(self) -> dict[str, float]:
+        """Standard deviation of each pairwise score over the valid windows."""
+        s = self.pair_scores()
+        return {
+            name: float(np.std(s[:, p], ddof=1)) if s.shape[0] > 1 else math.nan
+            for p, name in enumerate(self.pair_names)
+        }
+
+    @property
+    def s12(self) -> float:
+        """Median score of the first pair (``(1,2)`` by default)."""
+        return next(iter(self.pair_medians().values()), math.nan)
+
+    @property
+    def s34(self) -> float:
+        """Median score of the second pair (``(3,4)`` by default)."""
+        vals = list(self.pair_medians().values())
+        return vals[1] if len(vals) > 1 else math.nan
+
+    def isolation_medians(self) -> FloatArray:
+        """Per-rotor time-median of the isolation scores."""
+        iso = self.isolation_scores()
+        return np.median(iso, axis=0) if iso.shape[0] else np.full(self.n_rotors, math.nan)
+
+    def cm_windows_rpm(self) -> FloatArray:
+        """Per-window common-mode indicator ``median_m A_w,m`` [rpm]."""
+        a_w, _, _ = self._amps()
+        return np.median(a_w, axis=1) if a_w.shape[0] else np.zeros(0)
+
+    @property
+    def cm_rpm(self) -> float:
+        """Session CM: time-median of the per-window ``median_m A_w,m`` [rpm]."""
+        cm = self.cm_windows_rpm()
+        return float(np.median(cm)) if cm.size else math.nan
+
+    # ----- derived: steady state ---------------------------------------------------
+    def ln_power_per_speed3(self) -> FloatArray:
+        """Per rotor ``ln(P / w^3)`` with ``P`` [W] and ``w`` [rad/s]."""
+        p = np.asarray(self.mean_power_w, dtype=float)
+        w = np.asarray(self.mean_speed_rpm, dtype=float) * _RPM_TO_RAD_S
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.asarray(np.log(p) - 3.0 * np.log(w), dtype=float)
+
+    def steady_isolation(self) -> FloatArray:
+        """Per rotor ``ln(P/w^3)`` against the median of the other rotors."""
+        return isolation(self.ln_power_per_speed3())
+
+    def speed_isolation(self) -> FloatArray:
+        """Per rotor ``ln w`` against the median of the other rotors."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return isolation(np.log(np.asarray(self.mean_speed_rpm, dtype=float)))
+
+    @property
+    def steady_cm(self) -> float:
+        """Median over rotors of ``ln(P/w^3)`` (second common-mode indicator)."""
+        v = self.ln_power_per_speed3()
+        return float(np.median(v)) if v.size else math.nan
+
+    @property
+    def mean_bus_voltage_v(self) -> float:
+        """Mean bus voltage over rotors and session [V]."""
+        v = np.asarray(self.mean_voltage_v, dtype=float)
+        v = v[np.isfinite(v)]
+        return float(np.mean(v)) if v.size else math.nan
+
+    # ----- serialisation -------------------------------------------------------------
+    def summary(self) -> dict[str, Any]:
+        """Derived statistics as plain JSON values (NaN -> None)."""
+        return {
+            "windows_used": self.windows_used,
+            "windows_total": self.windows_total,
+            "pair_medians": {k: _nan_to_none(v) for k, v in self.pair_medians().items()},
+            "pair_spreads": {k: _nan_to_none(v) for k, v in self.pair_spreads().items()},
+            "isolation_medians": _nan_to_none(_tuple1(self.isolation_medians())),
+            "cm_rpm": _nan_to_none(self.cm_rpm),
+            "ln_p_w3": _nan_to_none(_tuple1(self.ln_power_per_speed3())),
+            "steady_isolation": _nan_to_none(_tuple1(self.steady_isolation())),
+            "speed_isolation": _nan_to_none(_tuple1(self.speed_isolation())),
+            "steady_cm": _nan_to_none(self.steady_cm),
+            "mean_bus_voltage_v": _nan_to_none(self.mean_bus_voltage_v),
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-serialisable dict (strict JSON: NaN stored as null)."""
+        return {
+            "version": 1,
+            "n_rotors": self.n_rotors,
+            "pairs": [list(p) for p in self.pairs],
+            "excitation_freq_hz": self.excitation_freq_hz,
+            "windows_total": self.windows_total,
+            "window_start_s": _nan_to_none(self.window_start_s),
+            "amp_speed_rpm": _nan_to_none(self.amp_speed_rpm),
+            "amp_current_a": _nan_to_none(self.amp_current_a),
+            "amp_power_w": _nan_to_none(self.amp_power_w),
+            "phase_speed_rad": _nan_to_none(self.phase_speed_rad),
+            "phase_current_rad": _nan_to_none(self.phase_current_rad),
+            "ref_amplitude": _nan_to_none(self.ref_amplitude),
+            "mean_speed_rpm": _nan_to_none(self.mean_speed_rpm),
+            "mean_current_a": _nan_to_none(self.mean_current_a),
+            "mean_power_w": _nan_to_none(self.mean_power_w),
+            "mean_voltage_v": _nan_to_none(self.mean_voltage_v),
+            "mean_temperature_c": _nan_to_none(self.mean_temperature_c),
+            "invalid_reasons": dict(self.invalid_reasons),
+            "notes": list(self.notes),
+            "summary": self.summary(),
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> SessionFeatures:
+        """Inverse of :meth:`to_dict` (the ``summary`` block is ignored).
+
+        Raises
+        ------
+        DiagnosisError
+            If a field is missing or malformed.
+        """
+        try:
+            temp = data.get("mean_temperature_c")
+            return cls(
+                n_rotors=int(data["n_rotors"]),
+                pairs=tuple((int(p[0]), int(p[1])) for p in data["pairs"]),
+                excitation_freq_hz=float(data["excitation_freq_hz"]),
+                windows_total=int(data["windows_total"]),
+                window_start_s=_none_to_nan(data["window_start_s"]),
+                amp_speed_rpm=_none_to_nan(data["amp_speed_rpm"]),
+                amp_current_a=_none_to_nan(data["amp_current_a"]),
+                amp_power_w=_none_to_nan(data["amp_power_w"]),
+                phase_speed_rad=_none_to_nan(data["phase_speed_rad"]),
+                phase_current_rad=_none_to_nan(data["phase_current_rad"]),
+                ref_amplitude=_none_to_nan(data["ref_amplitude"]),
+                mean_speed_rpm=_none_to_nan(data["mean_speed_rpm"]),
+                mean_current_a=_none_to_nan(data["mean_current_a"]),
+                mean_power_w=_none_to_nan(data["mean_power_w"]),
+                mean_voltage_v=_none_to_nan(data["mean_voltage_v"]),
+                mean_temperature_c=None if temp is None else float(temp),
+                invalid_reasons={
+                    str(k): int(v) for k, v in data.get("invalid_reasons", {}).items()
+                },
+                notes=tuple(str(n) for n in data.get("notes", ())),
+            )
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise DiagnosisError(f"malformed session features: {exc}") from exc
+
+
+def _circular_mean(phase_rad: FloatArray) -> FloatArray:
+    if phase_rad.shape[0] == 0:
+        return np.full(phase_rad.shape[1:], math.nan)
+    return np.asarray(np.angle(np.mean(np.exp(1j * phase_rad), axis=0)), dtype=float)
+
+
+def features_from_windows(
+    estimates: Sequence[WindowEstimate],
+    config: DiagnosisConfig,
+    temperature_c: float | None = None,
+    notes: Sequence[str] = (),
+) -> SessionFeatures:
+    """Session features from solved windows (the common tail of both feeds).
+
+    Adds the one validity check that needs the whole session: a window whose
+    mean rotor speeds stray from the session median by more than
+    ``max_speed_spread_frac`` was not flown in the same steady hover.
+    """
+    reasons: dict[str, int] = {}
+    valid = [e for e in sorted(estimates, key=lambda e: e.index) if e.valid]
+    for e in estimates:
+        if not e.valid and e.reason is not None:
+            key = e.reason
+            reasons[key] = reasons.get(key, 0) + 1
+    if valid:
+        speeds = np.stack([e.mean[:, SPEED] for e in valid])
+        med = np.median(speeds, axis=0)
+        steady = np.all(np.abs(speeds - med) <= config.max_speed_spread_frac * med, axis=1)
+        key = "not steady (speed level differs from session)"
+        dropped = int(np.sum(~steady))
+        if dropped:
+            reasons[key] = reasons.get(key, 0) + dropped
+        valid = [e for e, ok in zip(valid, steady, strict=True) if ok]
+    r_n = config.n_rotors
+    if valid:
+        amp = np.stack([e.amplitude for e in valid])
+        mean = np.stack([e.mean for e in valid])
+        phase = np.stack([e.phase_rad for e in valid])
+        ref_amp = float(np.median([e.ref_amplitude for e in valid]))
+    else:
+        amp = np.zeros((0, r_n, len(CHANNELS)))
+        mean = np.full((1, r_n, len(CHANNELS)), np.nan)
+        phase = np.zeros((0, r_n, len(CHANNELS)))
+        ref_amp = math.nan
+    session_mean = np.mean(mean, axis=0)
+    all_notes = list(notes)
+    if not valid:
+        all_notes.append("no valid lock-in window")
+    for reason, count in sorted(reasons.items(), key=lambda kv: -kv[1]):
+        all_notes.append(f"{count} window(s) rejected: {reason}")
+    return SessionFeatures(
+        n_rotors=r_n,
+        pairs=tuple(config.pairs),
+        excitation_freq_hz=config.excitation_freq_hz,
+        windows_total=len(estimates),
+        window_start_s=tuple(float(e.start_s) for e in valid),
+        amp_speed_rpm=_tuple2(amp[:, :, SPEED]),
+        amp_current_a=_tuple2(amp[:, :, CURRENT]),
+        amp_power_w=_tuple2(amp[:, :, POWER]),
+        phase_speed_rad=_tuple1(_circular_mean(phase[:, :, SPEED])),
+        phase_current_rad=_tuple1(_circular_mean(phase[:, :, CURRENT])),
+        ref_amplitude=ref_amp,
+        mean_speed_rpm=_tuple1(session_mean[:, SPEED]),
+        mean_current_a=_tuple1(session_mean[:, CURRENT]),
+        mean_power_w=_tuple1(session_mean[:, POWER]),
+        mean_voltage_v=_tuple1(session_mean[:, VOLTAGE]),
+        mean_temperature_c=temperature_c,
+        invalid_reasons=reasons,
+        notes=tuple(all_notes),
+    )
+
+
+def _as_rotor_matrix(
+    values: npt.ArrayLike, k: int, n_rotors: int, name: str, notes: list[str]
+) -> FloatArray:
+    """(K, R) float matrix; missing rotor columns padded with NaN (and noted)."""
+    a = np.asarray(values, dtype=float)
+    if a.ndim == 1 and k == 1:
+        a = a[None, :]
+    if a.ndim != 2 or a.shape[0] != k:
+        raise DiagnosisError(f"{name} must have shape (samples, rotors); got {a.shape}")
+    if a.shape[1] < n_rotors:
+        notes.append(f"{name}: only {a.shape[1]} of {n_rotors} rotors reported")
+        a = np.concatenate([a, np.full((k, n_rotors - a.shape[1]), np.nan)], axis=1)
+    return a[:, :n_rotors]
+
+
+def analyse_session(
+    t_s: npt.ArrayLike,
+    rpm: npt.ArrayLike,
+    voltage_v: npt.ArrayLike,
+    current_a: npt.ArrayLike,
+    act_t_s: npt.ArrayLike,
+    command: npt.ArrayLike,
+    config: DiagnosisConfig,
+    temperature_c: npt.ArrayLike | None = None,
+) -> SessionFeatures:
+    """Batch form: session features from whole arrays (same estimator as streaming).
+
+    Parameters
+    ----------
+    t_s
+        (K,) ESC sample times, vehicle boot time [s]; any order, NaN allowed
+        (such samples are dropped).
+    rpm, voltage_v, current_a
+        (K, R) per-rotor ESC telemetry; NaN/inf mark lost values. Fewer than
+        ``n_rotors`` columns means the missing rotors never reported.
+    act_t_s, command
+        (L,) times and (L, R) applied normalised motor commands
+        (ACTUATOR_OUTPUT_STATUS), excitation included.
+    config
+        Diagnosis configuration.
+    temperature_c
+        Optional ESC temperatures (any shape); their finite mean is reported.
+
+    Raises
+    ------
+    DiagnosisError
+        Only for arrays of inconsistent shape (a programming error); bad
+        values never raise, they invalidate windows.
+    """
+    notes: list[str] = []
+    r_n = config.n_rotors
+    t = np.asarray(t_s, dtype=float).ravel()
+    k = t.size
+    w = _as_rotor_matrix(rpm, k, r_n, "rpm", notes)
+    v = _as_rotor_matrix(voltage_v, k, r_n, "voltage_v", notes)
+    i = _as_rotor_matrix(current_a, k, r_n, "current_a", notes)
+    ta = np.asarray(act_t_s, dtype=float).ravel()
+    c = _as_rotor_matrix(command, ta.size, r_n, "command", notes)
+
+    keep = np.isfinite(t)
+    order = np.argsort(t[keep], kind="stable")
+    t = t[keep][order]
+    x = np.stack([w, i, v * i, v], axis=-1)[keep][order]
+    valid = np.all(np.isfinite(x), axis=-1)
+
+    keep_a = np.isfinite(ta) & np.all(np.isfinite(c), axis=1)
+    order_a = np.argsort(ta[keep_a], kind="stable")
+    ta = ta[keep_a][order_a]
+    ref = reference_signal(c[keep_a][order_a], config)
+
+    sums = accumulate_batch(t, x, valid, ta, ref, config)
+    estimates = [solve_window(sums[key], config) for key in sorted(sums)]
+    temp = None
+    if temperature_c is not None:
+        tc = np.asarray(temperature_c, dtype=float)
+        tc = tc[np.isfinite(tc)]
+        temp = float(np.mean(tc)) if tc.size else None
+    return features_from_windows(estimates, config, temp, notes)
+
+
+def _padded(values: Sequence[float], n: int) -> FloatArray:
+    a = np.full(n, np.nan)
+    try:
+        src = np.asarray(values, dtype=float).ravel()[:n]
+    except (TypeError, ValueError):
+        return a
+    a[: src.size] = src
+    return a
+
+
+class SessionAccumulator:
+    """Streaming form: feed samples as they arrive, ask for features at any time.
+
+    Memory is bounded by the number of windows (a few kB each), not samples:
+    each sample updates the normal-equation sums of the (at most
+    ``ceil(N / step)``) windows containing it.
+
+    Samples should arrive in vehicle-time order per stream; a reordered
+    sample is still used, only the gap check may then differ slightly from
+    the batch form's (which sorts).
+    """
+
+    def __init__(self, config: DiagnosisConfig) -> None:
+        self._config = config
+        self._windows: dict[int, WindowSums] = {}
+        self._temp_sum = 0.0
+        self._temp_n = 0
+        self._notes: set[str] = set()
+        self.esc_samples = 0
+        self.actuator_samples = 0
+
+    @property
+    def config(self) -> DiagnosisConfig:
+        """The configuration this accumulator was built with."""
+        return self._config
+
+    def reset(self) -> None:
+        """Forget every sample (a new session)."""
+        self._windows.clear()
+        self._temp_sum = 0.0
+        self._temp_n = 0
+        self._notes.clear()
+        self.esc_samples = 0
+        self.actuator_samples = 0
+
+    def _window(self, k: int) -> WindowSums:
+        ws = self._windows.get(k)
+        if ws is None:
+            ws = WindowSums.empty(k, self._config)
+            self._windows[k] = ws
+        return ws
+
+    def add_esc(
+        self,
+        time_s: float,
+        rpm: Sequence[float],
+        voltage_v: Sequence[float],
+        current_a: Sequence[float],
+    ) -> None:
+        """One ESC_STATUS sample: vehicle time [s] and per-rotor values (NaN allowed)."""
+        t = float(time_s)
+        if not math.isfinite(t):
+            return
+        n = self._config.n_rotors
+        w, v, i = _padded(rpm, n), _padded(voltage_v, n), _padded(current_a, n)
+        x = np.stack([w, i, v * i, v], axis=-1)
+        valid = np.all(np.isfinite(x), axis=-1)
+        self.esc_samples += 1
+        for k in window_indices(t, self._config):
+            self._window(k).add_esc(t, x, valid, self._config)
+
+    def add_actuator(self, time_s: float, command: Sequence[float]) -> None:
+        """One ACTUATOR_OUTPUT_STATUS sample: applied normalised commands."""
+        t = float(time_s)
+        c = _padded(command, self._config.n_rotors)
+        if not (math.isfinite(t) and np.all(np.isfinite(c))):
+            return
+        r = float(reference_signal(c, self._config))
+        self.actuator_samples += 1
+        for k in window_indices(t, self._config):
+            self._window(k).add_reference(t, r, self._config)
+
+    def add_temperature(self, time_s: float, temperature_c: Sequence[float]) -> None:
+        """One ESC_INFO sample (information only: reported, not used in scores)."""
+        del time_s  # temperatures only enter as a session mean
+        tc = _padded(temperature_c, self._config.n_rotors)
+        tc = tc[np.isfinite(tc)]
+        self._temp_sum += float(np.sum(tc))
+        self._temp_n += int(tc.size)
+
+    def features(self) -> SessionFeatures:
+        """Features of everything fed so far (incomplete windows are not valid)."""
+        estimates = [solve_window(self._windows[k], self._config) for k in sorted(self._windows)]
+        temp = self._temp_sum / self._temp_n if self._temp_n else None
+        return features_from_windows(estimates, self._config, temp, sorted(self._notes))
