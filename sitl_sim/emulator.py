@@ -1,0 +1,375 @@
+"""``quad-sitl run``: the MAVLink quadrotor emulator (the adapter around the core).
+
+This module owns what :mod:`sitl_sim.mavlink_vehicle` must not: UDP sockets, the
+wall clock, signals and the command line. The clock paces simulated time
+against one absolute start instant (``sim = sim0 + speedup * (wall - wall0)``),
+so scheduling jitter never accumulates into drift; physics runs in short
+slices between which the event loop takes incoming datagrams.
+
+Links:
+
+``udp:HOST:PORT``
+    a socket bound to an ephemeral local port that sends to HOST:PORT and takes
+    replies on the same socket, learning the peer's address from them (as PX4's
+    SITL does). The default links are a ground station on 127.0.0.1:14550 and
+    the companion on 127.0.0.1:14540.
+``udpin:HOST:PORT``
+    a socket bound to HOST:PORT that answers whoever last sent to it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import logging
+import math
+import signal
+import socket
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Final
+
+from companion.errors import SigningError
+from sitl_sim.mavlink_signing import load_signing_key, signing_timestamp
+from sitl_sim.mavlink_vehicle import MavlinkVehicle
+
+__all__ = [
+    "DEFAULT_OUTS",
+    "FaultSpec",
+    "LinkSpec",
+    "configure_parser",
+    "fault_params",
+    "parse_fault",
+    "parse_link",
+    "run",
+    "serve",
+]
+
+log = logging.getLogger("sitl_sim.emulator")
+
+DEFAULT_OUTS: Final = ("udp:127.0.0.1:14550", "udp:127.0.0.1:14540")
+#: Wall-clock period of the pacing loop. Short enough that 250 Hz telemetry at
+#: speedup 1 leaves in ones and twos, long enough to cost little CPU when idle.
+TICK_WALL_S: Final = 0.002
+#: Longest stretch of simulated time run without letting the event loop read
+#: the sockets (so a command is never held up behind seconds of physics).
+SLICE_SIM_S: Final = 0.02
+MAX_SPEEDUP: Final = 1000.0
+
+
+@dataclass(frozen=True)
+class LinkSpec:
+    """One ``--out`` link: ``udp`` sends to (host, port); ``udpin`` binds to it."""
+
+    kind: str
+    host: str
+    port: int
+
+    def __str__(self) -> str:
+        return f"{self.kind}:{self.host}:{self.port}"
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    """One ``--fault``: rotors (1-based) and the parameter value to set on each."""
+
+    rotors: tuple[int, ...]
+    kind: str  # "kt" or "friction"
+    value: float
+
+
+def parse_link(text: str) -> LinkSpec:
+    """Parse ``udp:HOST:PORT`` / ``udpin:HOST:PORT`` (argparse type).
+
+    Raises
+    ------
+    argparse.ArgumentTypeError
+        On any other form, or a port outside 1..65535 (0 too, for ``udp``).
+    """
+    kind, sep, rest = text.partition(":")
+    host, sep2, port_text = rest.rpartition(":")
+    if not (sep and sep2) or kind not in ("udp", "udpin") or not host:
+        raise argparse.ArgumentTypeError(f"expected udp:HOST:PORT or udpin:HOST:PORT, got {text!r}")
+    host = host.strip("[]")
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"bad port in {text!r}") from None
+    low = 1 if kind == "udp" else 0
+    if not low <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"port out of range in {text!r}")
+    return LinkSpec(kind, host, port)
+
+
+def parse_fault(text: str) -> FaultSpec:
+    """Parse ``M:kt=S`` or ``M:friction=B`` with M in 1..4 or ``all`` (argparse type)."""
+    rotor_text, sep, assignment = text.partition(":")
+    kind, sep2, value_text = assignment.partition("=")
+    if not (sep and sep2):
+        raise argparse.ArgumentTypeError(f"expected M:kt=S or M:friction=B, got {text!r}")
+    rotor_text = rotor_text.strip().lower()
+    if rotor_text == "all":
+        rotors: tuple[int, ...] = (1, 2, 3, 4)
+    elif rotor_text in ("1", "2", "3", "4"):
+        rotors = (int(rotor_text),)
+    else:
+        raise argparse.ArgumentTypeError(f"rotor must be 1..4 or 'all', got {rotor_text!r}")
+    kind = kind.strip().lower()
+    if kind not in ("kt", "friction"):
+        raise argparse.ArgumentTypeError(f"fault kind must be kt or friction, got {kind!r}")
+    try:
+        value = float(value_text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"bad value in {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"fault value must be finite, got {text!r}")
+    return FaultSpec(rotors, kind, value)
+
+
+def fault_params(faults: Sequence[FaultSpec]) -> list[tuple[str, float]]:
+    """The CONTRACT parameters (name, value) that ``faults`` set, in order."""
+    suffix = {"kt": "KT", "friction": "FRIC"}
+    return [(f"SIM_M{m}_{suffix[f.kind]}", f.value) for f in faults for m in f.rotors]
+
+
+def _speedup(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"speedup must be a number, got {text!r}") from None
+    if not (math.isfinite(value) and 0 < value <= MAX_SPEEDUP):
+        raise argparse.ArgumentTypeError(f"speedup must be in (0, {MAX_SPEEDUP:g}], got {text}")
+    return value
+
+
+def _sysid(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"system id must be an integer, got {text!r}") from None
+    if not 1 <= value <= 255:
+        raise argparse.ArgumentTypeError(f"system id must be 1..255, got {value}")
+    return value
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    """Add ``quad-sitl run``'s options (CONTRACT "Commands") to ``parser``."""
+    parser.add_argument(
+        "--out",
+        action="append",
+        type=parse_link,
+        metavar="udp:HOST:PORT",
+        help="a MAVLink link (repeatable; default: "
+        + " and ".join(DEFAULT_OUTS)
+        + "); udpin:HOST:PORT listens instead",
+    )
+    parser.add_argument(
+        "--speedup", type=_speedup, default=1.0, help="simulated seconds per wall second"
+    )
+    parser.add_argument(
+        "--fault",
+        action="append",
+        type=parse_fault,
+        default=[],
+        metavar="M:kt=S|M:friction=B",
+        help="rotor fault at start (repeatable; M is 1..4 or 'all')",
+    )
+    parser.add_argument(
+        "--noise",
+        choices=("none", "paper", "realistic"),
+        default="realistic",
+        help="ESC telemetry noise preset",
+    )
+    parser.add_argument("--seed", type=int, default=None, help="reproducible noise and spread")
+    parser.add_argument("--sysid", type=_sysid, default=1, help="MAVLink system id")
+    parser.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        default=None,
+        help="require MAVLink 2 signing (32-byte key or passphrase file)",
+    )
+    parser.add_argument(
+        "--log-level",
+        choices=("debug", "info", "warning", "error"),
+        default="info",
+        help="stderr log level",
+    )
+
+
+class _LinkProtocol(asyncio.DatagramProtocol):
+    """One link's socket: hands datagrams to the core, learns the peer address."""
+
+    def __init__(self, emulator: _Emulator, index: int, peer: tuple[Any, ...] | None) -> None:
+        self._emulator = emulator
+        self._index = index
+        self.peer = peer
+        self.transport: asyncio.DatagramTransport | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        assert isinstance(transport, asyncio.DatagramTransport)
+        self.transport = transport
+
+    def datagram_received(self, data: bytes, addr: tuple[Any, ...]) -> None:
+        if self.peer != addr:
+            if self.peer is not None:
+                log.info("link %d: peer is now %s:%s", self._index, addr[0], addr[1])
+            self.peer = addr
+        self._emulator.on_datagram(self._index, data)
+
+    def error_received(self, exc: Exception) -> None:
+        # ICMP port unreachable while nobody listens yet: normal at start-up.
+        log.debug("link %d: %s", self._index, exc)
+
+
+class _Emulator:
+    """Sockets + clock around one :class:`MavlinkVehicle`."""
+
+    def __init__(self, core: MavlinkVehicle, speedup: float) -> None:
+        self.core = core
+        self.speedup = speedup
+        self.protocols: list[_LinkProtocol] = []
+        self.behind_warned = False
+
+    def on_datagram(self, index: int, data: bytes) -> None:
+        self.core.receive(index, data)
+        self.flush()
+
+    def flush(self) -> None:
+        protocols = self.protocols
+        for index, frame in self.core.drain():
+            proto = protocols[index]
+            if proto.transport is not None and proto.peer is not None:
+                proto.transport.sendto(frame, proto.peer)
+
+    async def pace(self, stop: asyncio.Event) -> None:
+        """Run simulated time at ``speedup`` x wall time until ``stop`` is set."""
+        loop = asyncio.get_running_loop()
+        core = self.core
+        wall0 = loop.time()
+        sim0 = core.time_s
+        while not stop.is_set():
+            target = sim0 + (loop.time() - wall0) * self.speedup
+            while core.time_s < target and not stop.is_set():
+                core.advance_to(min(target, core.time_s + SLICE_SIM_S))
+                self.flush()
+                await asyncio.sleep(0)  # let datagrams in between slices
+            lag_s = (sim0 + (loop.time() - wall0) * self.speedup) - core.time_s
+            if lag_s > 1.0 and not self.behind_warned:
+                self.behind_warned = True
+                log.warning("physics cannot keep up with --speedup %g", self.speedup)
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), TICK_WALL_S)
+
+
+async def _open_link(emulator: _Emulator, index: int, spec: LinkSpec) -> asyncio.DatagramTransport:
+    loop = asyncio.get_running_loop()
+    try:
+        infos = await loop.getaddrinfo(spec.host, spec.port, type=socket.SOCK_DGRAM)
+    except OSError as exc:
+        raise OSError(f"cannot resolve {spec}: {exc}") from exc
+    family, _, _, _, sockaddr = infos[0]
+    if spec.kind == "udp":
+        local: tuple[Any, ...] = ("::", 0) if family == socket.AF_INET6 else ("0.0.0.0", 0)
+        peer: tuple[Any, ...] | None = sockaddr
+    else:
+        local, peer = sockaddr, None
+    proto = _LinkProtocol(emulator, index, peer)
+    try:
+        transport, _ = await loop.create_datagram_endpoint(
+            lambda: proto, local_addr=local, family=family
+        )
+    except OSError as exc:
+        raise OSError(f"cannot open {spec}: {exc.strerror or exc}") from exc
+    emulator.protocols.append(proto)
+    sockname = transport.get_extra_info("sockname")
+    log.info("link %d: %s (local port %s)", index, spec, sockname[1] if sockname else "?")
+    return transport
+
+
+async def serve(
+    core: MavlinkVehicle,
+    links: Sequence[LinkSpec],
+    speedup: float,
+    stop: asyncio.Event | None = None,
+) -> None:
+    """Run the emulator until ``stop`` is set, or SIGINT / SIGTERM.
+
+    Raises
+    ------
+    OSError
+        A link cannot be opened (address in use, unresolvable host).
+    """
+    if len(links) != core.n_links:
+        raise ValueError("one link spec per core link is needed")
+    loop = asyncio.get_running_loop()
+    stop = stop if stop is not None else asyncio.Event()
+    emulator = _Emulator(core, speedup)
+    transports: list[asyncio.DatagramTransport] = []
+    installed: list[signal.Signals] = []
+    try:
+        for index, spec in enumerate(links):
+            transports.append(await _open_link(emulator, index, spec))
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                loop.add_signal_handler(sig, stop.set)
+                installed.append(sig)
+        log.info(
+            "quad-sitl running: sysid %d, speedup %g, %d link(s)",
+            core.system_id,
+            speedup,
+            len(links),
+        )
+        await emulator.pace(stop)
+        log.info("stopping at simulated t = %.3f s", core.time_s)
+    finally:
+        for sig in installed:
+            loop.remove_signal_handler(sig)
+        for transport in transports:
+            transport.close()
+
+
+def run(args: argparse.Namespace) -> int:
+    """``quad-sitl run``: build the vehicle from ``args`` and serve until stopped.
+
+    Returns 0 on a clean stop, 2 on bad arguments or a link that cannot be opened.
+    """
+    logging.basicConfig(
+        level=getattr(logging, str(args.log_level).upper()),
+        format="%(asctime)s %(name)s %(levelname)s: %(message)s",
+        stream=sys.stderr,
+    )
+    from sitl_sim.vehicle import SimVehicle  # the physics import is the slow part
+
+    links: list[LinkSpec] = list(args.out) if args.out else [parse_link(o) for o in DEFAULT_OUTS]
+    key: bytes | None = None
+    if args.signing_key is not None:
+        try:
+            key = load_signing_key(args.signing_key)
+        except SigningError as exc:
+            print(f"quad-sitl run: {exc}", file=sys.stderr)
+            return 2
+    try:
+        vehicle = SimVehicle(noise=args.noise, seed=args.seed)
+        for name, value in fault_params(args.fault):
+            vehicle.set_param(name, value)
+    except (KeyError, ValueError) as exc:
+        print(f"quad-sitl run: bad --fault or --noise: {exc}", file=sys.stderr)
+        return 2
+    core = MavlinkVehicle(
+        vehicle,
+        n_links=len(links),
+        system_id=args.sysid,
+        signing_key=key,
+        signing_timestamp=signing_timestamp(time.time()),
+    )
+    try:
+        asyncio.run(serve(core, links, args.speedup))
+    except OSError as exc:
+        print(f"quad-sitl run: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        pass
+    return 0
