@@ -1,0 +1,708 @@
+"""An asyncio MAVLink 2 link: UDP, TCP or serial bytes into pymavlink's parser.
+
+::
+
+    async with open_link("udpin:0.0.0.0:14540", source_system=1) as link:
+        await link.send(link.codec.heartbeat_encode(18, 8, 0, 0, 4))
+        async for msg in link:          # pymavlink message objects
+            ...
+
+Every transport feeds the generated dialect's parser (``parse_buffer``) from an
+asyncio protocol or reader callback, so nothing blocks the event loop and no thread
+is started (serial ports use ``os.open`` + ``termios`` + ``loop.add_reader``).
+Garbage, CRC failures, unknown message ids and signing rejections are counted in
+:class:`LinkStats` and logged at debug level; they never raise. Received messages
+go to a bounded queue that drops its oldest entry when full, so a flood cannot
+grow memory; ``stats.dropped`` says how often that happened.
+
+URLs (``--connect``)
+    ``udpin:HOST:PORT``   bind there; reply to whoever last sent a valid frame
+    ``udpout:HOST:PORT``  send to HOST:PORT from an ephemeral port, take replies on it
+    ``tcp:HOST:PORT``     TCP client; reconnects with backoff if the peer goes away
+    ``serial:DEVICE:BAUD``  raw 8N1 serial port (BAUD defaults to 57600)
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import errno
+import logging
+import os
+import socket
+import termios
+import time
+import tty
+from collections.abc import AsyncIterator
+from dataclasses import dataclass
+from typing import Any, Final
+
+from companion.errors import ConfigError, LinkError
+from companion.mavlink.dialect import COMPANION_COMPONENT_ID, mavlink, new_codec
+from companion.mavlink.signing import enable_signing, signing_timestamp
+
+__all__ = [
+    "DEFAULT_CONNECT",
+    "DEFAULT_QUEUE_SIZE",
+    "ConnectUrl",
+    "Link",
+    "LinkStats",
+    "SerialLink",
+    "TcpLink",
+    "UdpLink",
+    "open_link",
+    "parse_connect_url",
+]
+
+_log = logging.getLogger(__name__)
+
+DEFAULT_CONNECT: Final = "udpin:0.0.0.0:14540"
+#: Received-message queue bound: ~8 s of the heaviest expected telemetry (500 msg/s).
+DEFAULT_QUEUE_SIZE: Final = 4096
+_DEFAULT_BAUD: Final = 57600
+#: Output buffered per stream transport before frames are dropped (bounded memory
+#: when the peer stops reading: the link must never stall the service).
+_MAX_WRITE_BUFFER_BYTES: Final = 64 * 1024
+_TCP_BACKOFF_S: Final = (0.2, 5.0)
+
+
+@dataclass(frozen=True, slots=True)
+class ConnectUrl:
+    """A parsed ``--connect`` URL."""
+
+    scheme: str
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = 0
+
+    def __str__(self) -> str:
+        if self.scheme == "serial":
+            return f"serial:{self.device}:{self.baud}"
+        return f"{self.scheme}:{self.host}:{self.port}"
+
+
+def parse_connect_url(url: str) -> ConnectUrl:
+    """Parse ``udpin:H:P``, ``udpout:H:P``, ``tcp:H:P`` or ``serial:DEV[:BAUD]``.
+
+    ``udp:`` is accepted as ``udpin:`` (as in MAVProxy).
+
+    Raises
+    ------
+    ConfigError
+        The URL is malformed (a usage error, exit code 2).
+    """
+    scheme, sep, rest = url.strip().partition(":")
+    scheme = scheme.lower()
+    if not sep or not rest:
+        raise ConfigError(f"bad --connect URL {url!r}: expected SCHEME:ADDRESS")
+    if scheme == "udp":
+        scheme = "udpin"
+    if scheme == "serial":
+        device, colon, baud_text = rest.rpartition(":")
+        if not colon:
+            device, baud_text = rest, str(_DEFAULT_BAUD)
+        try:
+            baud = int(baud_text)
+        except ValueError as exc:
+            raise ConfigError(
+                f"bad --connect URL {url!r}: baud {baud_text!r} is not a number"
+            ) from exc
+        if not device or baud <= 0:
+            raise ConfigError(f"bad --connect URL {url!r}: expected serial:/dev/ttyX:BAUD")
+        return ConnectUrl("serial", device=device, baud=baud)
+    if scheme not in ("udpin", "udpout", "tcp"):
+        raise ConfigError(f"bad --connect URL {url!r}: scheme must be udpin, udpout, tcp or serial")
+    host, colon, port_text = rest.rpartition(":")
+    host = host.strip("[]")
+    try:
+        port = int(port_text)
+    except ValueError as exc:
+        raise ConfigError(f"bad --connect URL {url!r}: port {port_text!r} is not a number") from exc
+    if not colon or not host or not 0 <= port <= 65535 or (port == 0 and scheme != "udpin"):
+        raise ConfigError(f"bad --connect URL {url!r}: expected {scheme}:HOST:PORT")
+    return ConnectUrl(scheme, host=host, port=port)
+
+
+@dataclass(slots=True)
+class LinkStats:
+    """Counters of one link (monotonic; read them, do not reset them)."""
+
+    received: int = 0
+    """Valid messages accepted (queued)."""
+    bad: int = 0
+    """Frames or bytes the parser rejected: bad prefix, length or CRC."""
+    unknown: int = 0
+    """Well-formed frames with a message id this dialect does not know."""
+    rejected: int = 0
+    """Frames refused by signing (unsigned or badly signed, not whitelisted)."""
+    dropped: int = 0
+    """Received messages discarded because the queue was full (oldest first)."""
+    sent: int = 0
+    send_failed: int = 0
+    """Frames not sent: no peer known yet, transport down, or output buffer full."""
+    bytes_received: int = 0
+    bytes_sent: int = 0
+
+
+class _Closed:
+    """Queue sentinel: the link was closed."""
+
+
+_CLOSED: Final = _Closed()
+
+
+class Link:
+    """Transport-independent core: codec, signing, stats, bounded receive queue.
+
+    Subclasses provide ``_write`` (and optionally ``_open``, ``_close_transport``,
+    ``_drain``) and call :meth:`feed` with every chunk of bytes they receive.
+
+    Parameters
+    ----------
+    source_system, source_component
+        Our MAVLink address for everything we send. ``source_system`` may be changed
+        later (the vehicle proxy adopts the vehicle's system id).
+    signing_key
+        32-byte MAVLink 2 signing key: outgoing frames are signed, and incoming
+        frames that are unsigned or badly signed are rejected except HEARTBEAT
+        and RADIO_STATUS.
+    queue_size
+        Bound of the received-message queue (drop-oldest beyond it).
+    """
+
+    def __init__(
+        self,
+        *,
+        source_system: int,
+        source_component: int = COMPANION_COMPONENT_ID,
+        signing_key: bytes | None = None,
+        queue_size: int = DEFAULT_QUEUE_SIZE,
+        name: str = "link",
+    ) -> None:
+        if queue_size < 1:
+            raise ValueError("queue_size must be >= 1")
+        self.name = name
+        self.stats = LinkStats()
+        self._codec: Any = new_codec(source_system, source_component)
+        self._signed = signing_key is not None
+        if signing_key is not None:
+            enable_signing(self._codec, signing_key)
+        self._queue: asyncio.Queue[Any] = asyncio.Queue(queue_size)
+        self._closed = False
+        self._error: LinkError | None = None
+
+    # -- identity ------------------------------------------------------------------
+    @property
+    def codec(self) -> Any:
+        """The dialect codec: build messages with ``link.codec.<name>_encode(...)``."""
+        return self._codec
+
+    @property
+    def source_system(self) -> int:
+        return int(self._codec.srcSystem)
+
+    @source_system.setter
+    def source_system(self, value: int) -> None:
+        self._codec.srcSystem = int(value)
+
+    @property
+    def source_component(self) -> int:
+        return int(self._codec.srcComponent)
+
+    @property
+    def signed(self) -> bool:
+        return self._signed
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    # -- sending -------------------------------------------------------------------
+    def encode(self, msg: Any) -> bytes:
+        """Pack ``msg`` as our next frame (sequence number, signature)."""
+        codec = self._codec
+        if self._signed:
+            # A signing timestamp must never fall behind wall time, or a peer that
+            # restarts would take our frames for replays.
+            codec.signing.timestamp = max(codec.signing.timestamp, signing_timestamp(time.time()))
+        frame: bytes = msg.pack(codec)
+        codec.seq = (codec.seq + 1) % 256
+        return frame
+
+    def send_nowait(self, msg: Any) -> bool:
+        """Send ``msg`` now; False if it could not be handed to the transport.
+
+        Raises
+        ------
+        LinkError
+            The link is closed.
+        """
+        if self._closed:
+            raise LinkError(f"{self.name}: link is closed") from self._error
+        frame = self.encode(msg)
+        if self._write(frame):
+            self.stats.sent += 1
+            self.stats.bytes_sent += len(frame)
+            return True
+        self.stats.send_failed += 1
+        return False
+
+    async def send(self, msg: Any) -> bool:
+        """Send ``msg``; on stream transports wait while the peer's window is full."""
+        ok = self.send_nowait(msg)
+        await self._drain()
+        return ok
+
+    # -- receiving -----------------------------------------------------------------
+    def feed(self, data: bytes) -> int:
+        """Parse received bytes; queue the valid messages; return how many there were."""
+        stats = self.stats
+        stats.bytes_received += len(data)
+        try:
+            msgs = self._codec.parse_buffer(data)
+        except Exception as exc:  # a parser bug must not kill the link
+            stats.bad += 1
+            _log.debug("%s: parser error %r; resynchronising", self.name, exc)
+            self._reset_parser()
+            return 0
+        if not msgs:
+            return 0
+        good = 0
+        for msg in msgs:
+            msg_id = msg.get_msgId()
+            if msg_id < 0:
+                self._count_rejected(msg)
+                continue
+            good += 1
+            stats.received += 1
+            queue = self._queue
+            if queue.full():
+                queue.get_nowait()
+                stats.dropped += 1
+            queue.put_nowait(msg)
+        return good
+
+    def _count_rejected(self, msg: Any) -> None:
+        if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_UNKNOWN:
+            self.stats.unknown += 1
+            what = msg.get_type()
+        elif getattr(msg, "reason", "") == "Invalid signature":
+            self.stats.rejected += 1
+            what = "signing rejection"
+        else:
+            self.stats.bad += 1
+            what = getattr(msg, "reason", "bad data")
+        if _log.isEnabledFor(logging.DEBUG):
+            _log.debug("%s: dropped frame (%s)", self.name, what)
+
+    def _reset_parser(self) -> None:
+        codec = self._codec
+        codec.buf = bytearray()
+        codec.buf_index = 0
+        codec.expected_length = mavlink.HEADER_LEN_V1 + 2
+
+    async def recv(self) -> Any:
+        """The next received message.
+
+        Raises
+        ------
+        LinkError
+            The link was closed (or its transport failed) and the queue is empty.
+        """
+        item = await self._queue.get()
+        if item is _CLOSED:
+            # Leave the sentinel for any other waiting consumer.
+            self._queue.put_nowait(_CLOSED)
+            raise LinkError(f"{self.name}: link closed") from self._error
+        return item
+
+    def recv_nowait(self) -> Any | None:
+        """A queued message, or None if there is none right now."""
+        try:
+            item = self._queue.get_nowait()
+        except asyncio.QueueEmpty:
+            return None
+        if item is _CLOSED:
+            self._queue.put_nowait(_CLOSED)
+            return None
+        return item
+
+    def __aiter__(self) -> Link:
+        return self
+
+    async def __anext__(self) -> Any:
+        try:
+            return await self.recv()
+        except LinkError:
+            if self._error is not None:
+                raise
+            raise StopAsyncIteration from None
+
+    # -- life cycle ----------------------------------------------------------------
+    def close(self, error: LinkError | None = None) -> None:
+        """Close the transport; consumers see the end of iteration (or ``error``)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._error = error
+        with contextlib.suppress(Exception):
+            self._close_transport()
+        if self._queue.full():
+            self._queue.get_nowait()
+            self.stats.dropped += 1
+        self._queue.put_nowait(_CLOSED)
+
+    async def __aenter__(self) -> Link:
+        return self
+
+    async def __aexit__(self, *exc_info: object) -> None:
+        self.close()
+
+    async def _open(self) -> None:
+        """Open the transport."""
+
+    def _start_tasks(self, tg: asyncio.TaskGroup) -> None:
+        """Start helper tasks (they must end once the link is closed)."""
+
+    def _write(self, frame: bytes) -> bool:
+        raise NotImplementedError
+
+    def _close_transport(self) -> None:
+        """Release the transport."""
+
+    async def _drain(self) -> None:
+        """Wait until the transport accepts more output (stream transports)."""
+
+
+# -- UDP ---------------------------------------------------------------------------------
+class _DatagramProtocol(asyncio.DatagramProtocol):
+    def __init__(self, link: UdpLink) -> None:
+        self._link = link
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self._link._on_datagram(data, addr)
+
+    def error_received(self, exc: Exception) -> None:
+        # ICMP port-unreachable while the peer is not up yet: normal, keep going.
+        _log.debug("%s: %s", self._link.name, exc)
+
+
+class UdpLink(Link):
+    """``udpin`` (bind, reply to the last valid sender) or ``udpout`` (fixed peer)."""
+
+    def __init__(self, url: ConnectUrl, **kwargs: Any) -> None:
+        super().__init__(name=str(url), **kwargs)
+        self._url = url
+        self._transport: asyncio.DatagramTransport | None = None
+        self._peer: Any = None
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        """The bound (host, port); useful with port 0."""
+        if self._transport is None:
+            raise LinkError(f"{self.name}: not open")
+        sockname = self._transport.get_extra_info("sockname")
+        return str(sockname[0]), int(sockname[1])
+
+    @property
+    def peer(self) -> Any:
+        """Where we send: fixed for udpout, learnt for udpin (None until then)."""
+        return self._peer
+
+    async def _open(self) -> None:
+        loop = asyncio.get_running_loop()
+        url = self._url
+        try:
+            if url.scheme == "udpin":
+                transport, _ = await loop.create_datagram_endpoint(
+                    lambda: _DatagramProtocol(self), local_addr=(url.host, url.port)
+                )
+            else:
+                infos = await loop.getaddrinfo(url.host, url.port, type=socket.SOCK_DGRAM)
+                family, _, _, _, sockaddr = infos[0]
+                local = ("::", 0) if family == socket.AF_INET6 else ("0.0.0.0", 0)
+                transport, _ = await loop.create_datagram_endpoint(
+                    lambda: _DatagramProtocol(self), local_addr=local, family=family
+                )
+                self._peer = sockaddr
+        except OSError as exc:
+            raise LinkError(f"cannot open {url}: {exc.strerror or exc}") from exc
+        self._transport = transport
+
+    def _on_datagram(self, data: bytes, addr: Any) -> None:
+        if self._codec.buf_len() > 0:
+            # A datagram carries whole frames: a truncated one left by the previous
+            # datagram must not swallow the start of this one.
+            self.stats.bad += 1
+            self._reset_parser()
+        if self.feed(data) and self._url.scheme == "udpin":
+            self._peer = addr
+
+    def _write(self, frame: bytes) -> bool:
+        if self._transport is None or self._peer is None or self._transport.is_closing():
+            return False
+        self._transport.sendto(frame, self._peer)
+        return True
+
+    def _close_transport(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+
+
+# -- TCP ---------------------------------------------------------------------------------
+class _StreamProtocol(asyncio.Protocol):
+    def __init__(self, link: TcpLink) -> None:
+        self._link = link
+
+    def data_received(self, data: bytes) -> None:
+        self._link.feed(data)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self._link._on_connection_lost(exc)
+
+    def pause_writing(self) -> None:
+        self._link._writable.clear()
+
+    def resume_writing(self) -> None:
+        self._link._writable.set()
+
+
+class TcpLink(Link):
+    """TCP client; after a loss it reconnects with exponential backoff (0.2 .. 5 s)."""
+
+    def __init__(self, url: ConnectUrl, **kwargs: Any) -> None:
+        super().__init__(name=str(url), **kwargs)
+        self._url = url
+        self._transport: asyncio.Transport | None = None
+        self._lost = asyncio.Event()
+        self._writable = asyncio.Event()
+        self._writable.set()
+        self.reconnects = 0
+
+    @property
+    def connected(self) -> bool:
+        return self._transport is not None and not self._transport.is_closing()
+
+    async def _connect(self) -> None:
+        loop = asyncio.get_running_loop()
+        transport, _ = await loop.create_connection(
+            lambda: _StreamProtocol(self), self._url.host, self._url.port
+        )
+        self._lost.clear()
+        self._writable.set()
+        self._transport = transport
+
+    async def _open(self) -> None:
+        try:
+            await self._connect()
+        except OSError as exc:
+            raise LinkError(f"cannot connect {self._url}: {exc.strerror or exc}") from exc
+
+    def _start_tasks(self, tg: asyncio.TaskGroup) -> None:
+        tg.create_task(self._keep_connected(), name=f"{self.name} reconnect")
+
+    async def _keep_connected(self) -> None:
+        delay_s = _TCP_BACKOFF_S[0]
+        while not self.closed:
+            await self._lost.wait()
+            if self.closed:
+                return
+            await asyncio.sleep(delay_s)
+            if self.closed:
+                return
+            try:
+                await self._connect()
+            except OSError as exc:
+                _log.debug("%s: reconnect failed: %s", self.name, exc)
+                delay_s = min(delay_s * 2, _TCP_BACKOFF_S[1])
+                continue
+            self.reconnects += 1
+            delay_s = _TCP_BACKOFF_S[0]
+            _log.info("%s: reconnected", self.name)
+
+    def _on_connection_lost(self, exc: Exception | None) -> None:
+        self._transport = None
+        self._writable.set()
+        self._lost.set()
+        if not self.closed:
+            _log.warning("%s: connection lost (%s)", self.name, exc or "closed by peer")
+        # Restart the parser: a frame cut in half must not swallow the next stream.
+        self._reset_parser()
+
+    def _write(self, frame: bytes) -> bool:
+        transport = self._transport
+        if transport is None or transport.is_closing():
+            return False
+        if transport.get_write_buffer_size() > _MAX_WRITE_BUFFER_BYTES:
+            return False
+        transport.write(frame)
+        return True
+
+    async def _drain(self) -> None:
+        if not self._writable.is_set() and not self.closed:
+            await self._writable.wait()
+
+    def _close_transport(self) -> None:
+        self._lost.set()  # wakes the reconnect task so it can see we are closed
+        self._writable.set()
+        if self._transport is not None:
+            self._transport.close()
+
+
+# -- serial ------------------------------------------------------------------------------
+class SerialLink(Link):
+    """A raw serial port through ``os.open`` + ``termios`` + ``loop.add_reader``.
+
+    Notes
+    -----
+    No pyserial and no thread: the descriptor is non-blocking, reads happen in the
+    loop's reader callback, and writes that the driver cannot take at once are kept
+    in a bounded buffer flushed from a writer callback.
+    """
+
+    def __init__(self, url: ConnectUrl, **kwargs: Any) -> None:
+        super().__init__(name=str(url), **kwargs)
+        self._url = url
+        self._fd: int | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._wbuf = bytearray()
+
+    async def _open(self) -> None:
+        url = self._url
+        speed = getattr(termios, f"B{url.baud}", None)
+        if speed is None:
+            raise LinkError(f"cannot open {url}: unsupported baud rate {url.baud}")
+        try:
+            fd = os.open(url.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        except OSError as exc:
+            raise LinkError(f"cannot open {url}: {exc.strerror or exc}") from exc
+        try:
+            tty.setraw(fd, termios.TCSANOW)
+            attrs = termios.tcgetattr(fd)
+            attrs[2] |= termios.CLOCAL | termios.CREAD
+            attrs[2] &= ~termios.CRTSCTS
+            attrs[4] = attrs[5] = speed
+            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+        except termios.error as exc:
+            os.close(fd)
+            raise LinkError(f"cannot configure {url}: {exc}") from exc
+        self._fd = fd
+        self._loop = asyncio.get_running_loop()
+        self._loop.add_reader(fd, self._on_readable)
+
+    def _on_readable(self) -> None:
+        fd = self._fd
+        if fd is None:
+            return
+        while True:
+            try:
+                data = os.read(fd, 4096)
+            except BlockingIOError:
+                return
+            except OSError as exc:
+                self.close(LinkError(f"{self.name}: read failed: {exc.strerror or exc}"))
+                return
+            if not data:
+                self.close(LinkError(f"{self.name}: device closed"))
+                return
+            self.feed(data)
+
+    def _write(self, frame: bytes) -> bool:
+        fd = self._fd
+        if fd is None:
+            return False
+        if self._wbuf:
+            if len(self._wbuf) + len(frame) > _MAX_WRITE_BUFFER_BYTES:
+                return False
+            self._wbuf += frame
+            return True
+        try:
+            n = os.write(fd, frame)
+        except BlockingIOError:
+            n = 0
+        except OSError as exc:
+            if exc.errno in (errno.EIO, errno.ENXIO, errno.EBADF):
+                return False
+            raise LinkError(f"{self.name}: write failed: {exc.strerror or exc}") from exc
+        if n < len(frame):
+            self._wbuf += frame[n:]
+            assert self._loop is not None
+            self._loop.add_writer(fd, self._on_writable)
+        return True
+
+    def _on_writable(self) -> None:
+        fd = self._fd
+        if fd is None:
+            return
+        try:
+            n = os.write(fd, self._wbuf)
+        except BlockingIOError:
+            return
+        except OSError:
+            n = len(self._wbuf)  # device gone: discard, the reader will report it
+        del self._wbuf[:n]
+        if not self._wbuf and self._loop is not None:
+            self._loop.remove_writer(fd)
+
+    def _close_transport(self) -> None:
+        fd, self._fd = self._fd, None
+        if fd is None:
+            return
+        if self._loop is not None:
+            self._loop.remove_reader(fd)
+            self._loop.remove_writer(fd)
+        os.close(fd)
+
+
+# -- factory -----------------------------------------------------------------------------
+def _make_link(url: ConnectUrl, kwargs: dict[str, Any]) -> Link:
+    if url.scheme in ("udpin", "udpout"):
+        return UdpLink(url, **kwargs)
+    if url.scheme == "tcp":
+        return TcpLink(url, **kwargs)
+    return SerialLink(url, **kwargs)
+
+
+@contextlib.asynccontextmanager
+async def open_link(
+    url: str | ConnectUrl = DEFAULT_CONNECT,
+    *,
+    source_system: int,
+    source_component: int = COMPANION_COMPONENT_ID,
+    signing_key: bytes | None = None,
+    queue_size: int = DEFAULT_QUEUE_SIZE,
+) -> AsyncIterator[Link]:
+    """Open a link for the duration of an ``async with`` block.
+
+    Raises
+    ------
+    ConfigError
+        ``url`` is malformed.
+    LinkError
+        The transport could not be opened.
+    """
+    spec = parse_connect_url(url) if isinstance(url, str) else url
+    link = _make_link(
+        spec,
+        {
+            "source_system": source_system,
+            "source_component": source_component,
+            "signing_key": signing_key,
+            "queue_size": queue_size,
+        },
+    )
+    await link._open()
+    body_error: BaseException | None = None
+    async with asyncio.TaskGroup() as tg:
+        link._start_tasks(tg)
+        try:
+            yield link
+        except BaseException as exc:  # re-raised below, unwrapped
+            # Raised after the TaskGroup so callers see the body's own exception,
+            # not an ExceptionGroup around it.
+            body_error = exc
+        finally:
+            link.close()
+    if body_error is not None:
+        raise body_error
