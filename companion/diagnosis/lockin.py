@@ -63,9 +63,11 @@ from companion.diagnosis.config import DiagnosisConfig
 
 __all__ = [
     "CHANNELS",
+    "LockinFit",
     "WindowEstimate",
     "WindowSums",
     "accumulate_batch",
+    "lockin_fit",
     "reference_signal",
     "solve_window",
     "window_indices",
@@ -361,6 +363,41 @@ def _fit(
     radial = ginv[0, 0] * ux * ux + 2 * ginv[0, 1] * ux * uy + ginv[1, 1] * uy * uy
     se = np.sqrt(var * radial)
     return beta, se, var
+
+
+@dataclass(frozen=True)
+class LockinFit:
+    """One channel's lock-in fit: amplitude, phase (vs sample-time zero at
+    ``centre_s``), standard error of the amplitude, offset and trend."""
+
+    amplitude: float
+    phase_rad: float
+    amplitude_se: float
+    offset: float
+    trend: float
+    n: int
+
+
+def lockin_fit(
+    t_s: npt.ArrayLike, x: npt.ArrayLike, config: DiagnosisConfig, centre_s: float
+) -> LockinFit:
+    """Fit one channel of one window (the estimator of :func:`solve_window`).
+
+    ``x ~ A sin(w_e (t - centre_s) + phi) + trend``; samples may be non-uniform.
+    Raises ``numpy.linalg.LinAlgError`` when the samples cannot support the fit.
+    """
+    t = np.asarray(t_s, dtype=float)
+    xv = np.asarray(x, dtype=float)
+    phi = _regressors(t - centre_s, config)
+    beta, se, _ = _fit(phi.T @ phi, (phi.T @ xv)[:, None], np.array([xv @ xv]), int(t.size))
+    return LockinFit(
+        amplitude=float(np.hypot(beta[0, 0], beta[1, 0])),
+        phase_rad=float(np.arctan2(beta[1, 0], beta[0, 0])),
+        amplitude_se=float(se[0]),
+        offset=float(beta[2, 0]),
+        trend=float(beta[3, 0]) if config.trend_order >= 1 else 0.0,
+        n=int(t.size),
+    )
 
 
 def _wrap(phase_rad: FloatArray) -> FloatArray:

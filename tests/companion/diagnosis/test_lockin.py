@@ -1,0 +1,146 @@
+"""The lock-in estimator against ground truth on non-uniform, lossy samples."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.diagnosis.config import DiagnosisConfig
+from companion.diagnosis.lockin import (
+    WindowSums,
+    accumulate_batch,
+    lockin_fit,
+    reference_signal,
+    window_indices,
+)
+
+CFG = DiagnosisConfig()
+F_E = CFG.excitation_freq_hz
+
+
+def _window_samples(
+    rng: np.random.Generator, *, rate_hz: float = 200.0, loss: float = 0.2, jitter_s: float = 0.002
+) -> np.ndarray:
+    """Sample times of one 2 s window: 200 Hz nominal, 20 % lost, +-2 ms jitter."""
+    n = int(CFG.window_s * rate_hz)
+    t = np.arange(n) / rate_hz + 0.5 / rate_hz + rng.uniform(-jitter_s, jitter_s, n)
+    return np.sort(t[rng.random(n) >= loss])
+
+
+def _monte_carlo(seed: int, runs: int, sigma: float, amp: float, phase: float, **extra: float):
+    rng = np.random.default_rng(seed)
+    a_hat, p_hat, crb = [], [], []
+    for _ in range(runs):
+        t = _window_samples(rng)
+        x = amp * np.sin(2 * np.pi * F_E * (t - 1.0) + phase) + 7.0 + rng.normal(0, sigma, t.size)
+        x += extra.get("slope", 0.0) * t
+        for f_hz, a_hz in ((2.0, extra.get("a2", 0.0)), (8.0, extra.get("a8", 0.0))):
+            x += a_hz * np.sin(2 * np.pi * f_hz * t + 0.7)
+        fit = lockin_fit(t, x, CFG, centre_s=1.0)
+        a_hat.append(fit.amplitude)
+        p_hat.append(fit.phase_rad)
+        crb.append(2 * sigma**2 / t.size)
+    return np.array(a_hat), np.array(p_hat), np.array(crb)
+
+
+def test_amplitude_and_phase_unbiased_on_lossy_jittered_samples() -> None:
+    amp, phase, sigma = 1.0, 0.6, 0.5
+    a_hat, p_hat, crb = _monte_carlo(11, 600, sigma, amp, phase)
+    se_mean = math.sqrt(float(np.mean(crb)) / a_hat.size)
+    # At SNR ~ 16 the amplitude's Rician bias (sigma_A^2 / 2A) is < 1e-4: below 4 se.
+    assert abs(float(np.mean(a_hat)) - amp) < 4 * se_mean
+    assert abs(float(np.mean(p_hat)) - phase) < 4 * se_mean / amp
+
+
+def test_variance_within_cramer_rao_bound() -> None:
+    a_hat, _, crb = _monte_carlo(12, 800, 0.3, 1.0, -1.1)
+    ratio = float(np.var(a_hat, ddof=1) / np.mean(crb))
+    # var(A) >= 2 sigma^2 / N; the estimator must stay within 1.2x of it.
+    # The lower limit only guards against a test that cannot fail (sampling
+    # error of an 800-run variance is ~5 %).
+    assert 0.8 < ratio < 1.2, ratio
+
+
+def test_uncertainty_estimate_matches_scatter() -> None:
+    rng = np.random.default_rng(5)
+    ses, amps = [], []
+    for _ in range(300):
+        t = _window_samples(rng)
+        x = 2.0 * np.sin(2 * np.pi * F_E * t) + rng.normal(0, 0.4, t.size)
+        fit = lockin_fit(t, x, CFG, centre_s=1.0)
+        ses.append(fit.amplitude_se)
+        amps.append(fit.amplitude)
+    assert float(np.std(amps)) == pytest.approx(float(np.mean(ses)), rel=0.15)
+
+
+def test_interferers_and_linear_drift_rejected() -> None:
+    amp = 1.0
+    clean, _, _ = _monte_carlo(13, 300, 0.05, amp, 0.3)
+    drift, _, _ = _monte_carlo(13, 300, 0.05, amp, 0.3, slope=3.0)
+    inter, _, _ = _monte_carlo(13, 300, 0.05, amp, 0.3, a2=1.0, a8=1.0)
+    # Same noise draws: the differences are what drift and interferers leak.
+    # A linear drift lies in the model: removed exactly.
+    assert float(np.max(np.abs(drift - clean))) < 1e-9
+    # Interferers as large as the response itself, 2 Hz and 8 Hz: on 20 %
+    # random loss part of them aliases like noise, which no linear estimator
+    # avoids (~31 dB each, measured); both together at least 26 dB below the
+    # interferer amplitude, and no bias beyond 1.5 %.
+    leak = inter - clean
+    assert float(np.sqrt(np.mean(leak**2))) < 10 ** (-26 / 20) * amp
+    assert abs(float(np.mean(leak))) < 0.015 * amp
+    # The textbook product lock-in on the same lossy samples is not immune:
+    # it must be the least-squares fit doing the work, not an easy test.
+    rng = np.random.default_rng(13)
+    t = _window_samples(rng)
+    x = amp * np.sin(2 * np.pi * F_E * t) + 1.0 * np.sin(2 * np.pi * 2.0 * t) + 3.0 * t + 7.0
+    xs = 2 * np.mean(x * np.sin(2 * np.pi * F_E * t))
+    yc = 2 * np.mean(x * np.cos(2 * np.pi * F_E * t))
+    assert abs(math.hypot(xs, yc) - amp) > 0.1 * amp
+
+
+def test_window_grid_is_fixed_in_vehicle_time() -> None:
+    cfg = DiagnosisConfig(window_periods=10, window_step_periods=5)
+    assert list(window_indices(0.0, cfg)) == [-1, 0]
+    assert list(window_indices(2.5, cfg)) == [1, 2]
+    assert list(window_indices(2.0, cfg)) == [1, 2]
+    assert list(window_indices(1.999, cfg)) == [0, 1]
+
+
+def test_reference_projection_recovers_excitation_amplitude() -> None:
+    t = np.linspace(0, 2, 400, endpoint=False)
+    pattern = np.array(CFG.excitation_pattern)
+    cmd = 0.47 + 0.012 * np.sin(2 * np.pi * F_E * t)[:, None] * pattern + [0.01, -0.01, 0.0, 0.0]
+    r = reference_signal(cmd, CFG)
+    fit = lockin_fit(t, r, CFG, centre_s=1.0)
+    assert fit.amplitude == pytest.approx(0.012, rel=1e-9)
+
+
+def test_streaming_sums_equal_batch_sums() -> None:
+    rng = np.random.default_rng(3)
+    t = np.sort(rng.uniform(10.0, 16.0, 900))
+    x = rng.normal(5.0, 1.0, (t.size, CFG.n_rotors, 4))
+    valid = rng.random((t.size, CFG.n_rotors)) > 0.1
+    ta = np.arange(9.5, 16.5, 0.01)
+    ref = np.sin(2 * np.pi * F_E * ta)
+    batch = accumulate_batch(t, x, valid, ta, ref, CFG)
+    stream: dict[int, WindowSums] = {}
+    for k in range(t.size):
+        for w in window_indices(float(t[k]), CFG):
+            stream.setdefault(w, WindowSums.empty(w, CFG)).add_esc(float(t[k]), x[k], valid[k], CFG)
+    for k in range(ta.size):
+        for w in window_indices(float(ta[k]), CFG):
+            stream.setdefault(w, WindowSums.empty(w, CFG)).add_reference(
+                float(ta[k]), float(ref[k]), CFG
+            )
+    assert sorted(batch) == sorted(stream)
+    for w, b in batch.items():
+        s = stream[w]
+        np.testing.assert_allclose(b.gram, s.gram, rtol=1e-10, atol=1e-9)
+        np.testing.assert_allclose(b.xty, s.xty, rtol=1e-10, atol=1e-9)
+        np.testing.assert_allclose(b.xtx, s.xtx, rtol=1e-10)
+        np.testing.assert_array_equal(b.count, s.count)
+        np.testing.assert_allclose(b.max_gap_s, s.max_gap_s, rtol=1e-12)
+        np.testing.assert_allclose(b.ref_xty, s.ref_xty, rtol=1e-10, atol=1e-9)
+        assert b.ref_count == s.ref_count
