@@ -1,5 +1,8 @@
 """The rotor-health MAVLink 2 dialect: common.xml plus ESC_INFO (290) and ESC_STATUS (291).
 
+Also carries ArduPilot's ESC_TELEMETRY_1_TO_4 (11030, as in ardupilotmega.xml) so the
+companion understands a real ArduPilot's ESC telemetry.
+
 ``mavlink`` is the mavgen-generated module (``companion/mavlink/dialect_gen/rotorhealth.py``,
 built from ``rotorhealth.xml`` by :mod:`companion.mavlink.gen_dialect`). Use it exactly
 like ``pymavlink.dialects.v20.common``::

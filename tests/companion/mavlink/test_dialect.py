@@ -38,6 +38,16 @@ def test_esc_messages_have_upstream_ids_and_crc_extra() -> None:
     assert mavlink.WIRE_PROTOCOL_VERSION == "2.0"
 
 
+def test_ardupilot_esc_telemetry_matches_ardupilotmega() -> None:
+    from pymavlink.dialects.v20 import ardupilotmega
+
+    theirs = ardupilotmega.mavlink_map[11030]
+    ours = mavlink.mavlink_map[11030]
+    assert ours.msgname == theirs.msgname == "ESC_TELEMETRY_1_TO_4"
+    assert ours.crc_extra == theirs.crc_extra == 144
+    assert ours.fieldnames == theirs.fieldnames
+
+
 def test_bundled_pymavlink_common_still_lacks_them() -> None:
     # The reason this dialect exists; if pymavlink ever gains them the ids must agree.
     for msg_id in (290, 291):
