@@ -1,0 +1,1292 @@
+"""The diagnostic session as a pure state machine: events in, actions out.
+
+No sockets, clocks, files or asyncio here. The service feeds the session
+
+- every typed telemetry report (:mod:`companion.telemetry`), with
+  :meth:`DiagnosticSession.handle`;
+- the outcome of each mode request it executed, with
+  :meth:`DiagnosticSession.mode_outcome`;
+- timer ticks with its monotonic clock, :meth:`DiagnosticSession.tick`
+  (at least 100 Hz wall; during the excitation at least as often as
+  :meth:`DiagnosticSession.next_deadline_s` asks, i.e. faster at speedup);
+- operator requests: :meth:`DiagnosticSession.start`,
+  :meth:`DiagnosticSession.cancel`, and :meth:`DiagnosticSession.shutdown`
+  (SIGTERM, exceptions).
+
+Each call returns a list of actions, in the order they must be executed.
+
+Actions (frozen dataclasses; the service executes them)
+-------------------------------------------------------
+``RequestMode(custom_mode)``
+    Send MAV_CMD_DO_SET_MODE (param1 = 1, param2 = custom_mode) with retries
+    and ACK handling, then call ``mode_outcome(now_s, ModeOutcome(...))``
+    once: ACCEPTED, DENIED (with the vehicle's STATUSTEXT reason if any) or
+    NO_ANSWER. A later ``RequestMode`` supersedes one still being retried
+    (stop retrying the old one); its outcome need not be reported.
+``SendOffsets(offsets, time_s)``
+    Send SET_ACTUATOR_CONTROL_TARGET (group_mlx 3, controls[0..n-1] =
+    ``offsets``, the rest 0) now. ``time_s`` is the vehicle time the offsets
+    were computed for (for logs; may go in the message's time_usec).
+``StopOffsets()``
+    Stop streaming offsets. It is always preceded by a ``SendOffsets`` of
+    zeros, so "stop" holds even if only one of the two is executed.
+``StateChanged(old, new, reason)``
+    Log it and publish a session event (MQTT ``event`` topic).
+``Report(result, metadata, features)``
+    The session's end (FINISHED or ABORTED): report, store in history.
+
+States
+------
+``IDLE -> WAITING_FOR_HOVER -> REQUESTING_MODE -> RAMP_IN -> MEASURING ->
+RAMP_OUT -> RESTORING -> FINISHED``, and ``ABORTING -> ABORTED`` from any
+active state. ``WAITING_FOR_HOVER`` and ``REQUESTING_MODE`` may also end in
+``FINISHED`` with an inconclusive result (gate timeout, DIAG_HOVER refused),
+through ``RESTORING`` when the mode may have changed. A finished or aborted
+session can be started again; one object serves the service's lifetime.
+
+Safety choices (why, not what)
+------------------------------
+- Offsets are only ever non-zero in RAMP_IN, MEASURING and RAMP_OUT, never
+  exceed ``ExcitationConfig.amplitude``, and every exit from those states
+  sends zeros and StopOffsets first.
+- POSHOLD is requested on every exit path *on which the session may own the
+  flight mode*: after it asked for DIAG_HOVER, as long as the vehicle is
+  known (or may be) in DIAG_HOVER or POSHOLD. When another component put the
+  vehicle in a third mode (LAND, RTL, a pilot's choice...), the session does
+  not override it: forcing POSHOLD over a failsafe landing is the one thing
+  a diagnostic add-on must never do. The vehicle itself falls back from
+  DIAG_HOVER to POSHOLD 1 s after offsets stop (CONTRACT), a second line
+  of defence if our request is lost.
+- Loss timeouts run on the companion's clock (what is lost is the link);
+  the excitation and the measuring interval run on the vehicle's clock.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+from companion.diagnosis.result import DiagnosisResult, Verdict
+from companion.errors import ConfigError
+from companion.excitation import ExcitationConfig, VehicleClock, excitation_offsets
+from companion.telemetry import (
+    ActuatorReport,
+    AttitudeReport,
+    EscInfoReport,
+    EscReport,
+    ExtendedStateReport,
+    HeartbeatReport,
+    PositionReport,
+    StatusTextReport,
+    TelemetryReport,
+)
+
+__all__ = [
+    "CUSTOM_MODE_DIAG_HOVER",
+    "CUSTOM_MODE_LAND",
+    "CUSTOM_MODE_POSHOLD",
+    "MAV_LANDED_STATE_IN_AIR",
+    "AbortLimits",
+    "Accumulator",
+    "Action",
+    "DiagnosisBackend",
+    "DiagnosticSession",
+    "GateConfig",
+    "GateStatus",
+    "ModeOutcome",
+    "ModeRequestStatus",
+    "Report",
+    "RequestMode",
+    "SendOffsets",
+    "SessionConfig",
+    "SessionMetadata",
+    "SessionState",
+    "StateChanged",
+    "StopOffsets",
+    "TriggerSource",
+    "VehicleMonitor",
+    "mode_name",
+]
+
+CUSTOM_MODE_POSHOLD = 16
+CUSTOM_MODE_LAND = 9
+CUSTOM_MODE_DIAG_HOVER = 25
+MAV_LANDED_STATE_IN_AIR = 2
+
+_MODE_NAMES = {
+    CUSTOM_MODE_POSHOLD: "POSHOLD",
+    CUSTOM_MODE_LAND: "LAND",
+    CUSTOM_MODE_DIAG_HOVER: "DIAG_HOVER",
+}
+_LANDED_NAMES = {0: "landed state unknown", 1: "on ground", 3: "taking off", 4: "landing"}
+
+
+def mode_name(custom_mode: int | None) -> str:
+    """Readable name of a CONTRACT custom mode (``"mode 7"`` if unknown)."""
+    if custom_mode is None:
+        return "unknown mode"
+    return _MODE_NAMES.get(custom_mode, f"mode {custom_mode}")
+
+
+# ----------------------------------------------------------------------------- states, actions
+
+
+class SessionState(enum.Enum):
+    """Session states; the value is the word used in logs and MQTT events."""
+
+    IDLE = "idle"
+    WAITING_FOR_HOVER = "waiting_for_hover"
+    REQUESTING_MODE = "requesting_mode"
+    RAMP_IN = "ramp_in"
+    MEASURING = "measuring"
+    RAMP_OUT = "ramp_out"
+    RESTORING = "restoring"
+    FINISHED = "finished"
+    ABORTING = "aborting"
+    ABORTED = "aborted"
+
+    @property
+    def active(self) -> bool:
+        """True while a session runs (not IDLE, FINISHED or ABORTED)."""
+        return self not in _INACTIVE
+
+
+_INACTIVE = frozenset({SessionState.IDLE, SessionState.FINISHED, SessionState.ABORTED})
+_EXCITING = frozenset({SessionState.RAMP_IN, SessionState.MEASURING, SessionState.RAMP_OUT})
+_IN_DIAG = _EXCITING | {SessionState.REQUESTING_MODE}
+
+
+class TriggerSource(enum.Enum):
+    """Who started a session."""
+
+    AUTO = "auto"
+    GROUND_STATION = "ground_station"
+    CLI = "cli"
+
+
+class ModeRequestStatus(enum.Enum):
+    """How a mode request ended, as the MAVLink adapter saw it."""
+
+    ACCEPTED = "accepted"
+    DENIED = "denied"
+    NO_ANSWER = "no_answer"
+
+
+@dataclass(frozen=True, slots=True)
+class ModeOutcome:
+    """Fed back by the adapter after executing a :class:`RequestMode`.
+
+    ``reason`` is the vehicle's explanation for a refusal (its STATUSTEXT),
+    if it gave one.
+    """
+
+    custom_mode: int
+    status: ModeRequestStatus
+    reason: str | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class RequestMode:
+    """Ask the vehicle for a custom mode (MAV_CMD_DO_SET_MODE, with retries)."""
+
+    custom_mode: int
+
+
+@dataclass(frozen=True, slots=True)
+class SendOffsets:
+    """Send one SET_ACTUATOR_CONTROL_TARGET with these per-rotor offsets."""
+
+    offsets: tuple[float, ...]
+    time_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class StopOffsets:
+    """Stop streaming offsets (always preceded by zero offsets)."""
+
+
+@dataclass(frozen=True, slots=True)
+class StateChanged:
+    """A visible transition: log it, publish it as a session event."""
+
+    old: SessionState
+    new: SessionState
+    reason: str | None = None
+
+
+@dataclass(frozen=True)
+class SessionMetadata:
+    """What history and reports need besides the verdict.
+
+    Local times are the companion's monotonic clock as fed to the session
+    (convert to UTC at the adapter); vehicle times are vehicle boot time.
+    Means are NaN when no sample was seen.
+    """
+
+    trigger: TriggerSource
+    started_local_s: float
+    finished_local_s: float
+    started_vehicle_s: float | None
+    finished_vehicle_s: float | None
+    excitation_start_vehicle_s: float | None
+    measure_start_vehicle_s: float | None
+    measure_end_vehicle_s: float | None
+    bus_voltage_mean_v: float
+    temperature_mean_c: tuple[float, ...]
+    esc_samples: int
+    actuator_samples: int
+    offsets_sent: int
+    restore_confirmed: bool | None
+    final_state: SessionState
+
+    @property
+    def temperature_overall_mean_c(self) -> float:
+        """Mean over rotors of :attr:`temperature_mean_c` (NaN if none)."""
+        vals = [t for t in self.temperature_mean_c if math.isfinite(t)]
+        return sum(vals) / len(vals) if vals else math.nan
+
+
+@dataclass(frozen=True)
+class Report:
+    """A session ended: its result, metadata and (if measured) its features."""
+
+    result: DiagnosisResult
+    metadata: SessionMetadata
+    features: object | None = None
+
+
+Action = RequestMode | SendOffsets | StopOffsets | StateChanged | Report
+
+
+# ----------------------------------------------------------------------------- diagnosis seam
+
+
+class Accumulator(Protocol):
+    """What the session feeds (``companion.diagnosis.SessionAccumulator``)."""
+
+    def add_esc(
+        self,
+        time_s: float,
+        rpm: Sequence[float],
+        voltage_v: Sequence[float],
+        current_a: Sequence[float],
+    ) -> None: ...
+
+    def add_actuator(self, time_s: float, command: Sequence[float]) -> None: ...
+
+    def add_temperature(self, time_s: float, temperature_c: Sequence[float]) -> None: ...
+
+    def features(self) -> object: ...
+
+
+class DiagnosisBackend(Protocol):
+    """A fresh accumulator per session, and the decision on its features."""
+
+    def new_accumulator(self) -> Accumulator: ...
+
+    def decide(self, features: object, baseline: object | None) -> DiagnosisResult: ...
+
+
+# ----------------------------------------------------------------------------- configuration
+
+
+def _check_positive(problems: list[str], **values: float) -> None:
+    for name, v in values.items():
+        if not (math.isfinite(v) and v > 0):
+            problems.append(f"{name} must be > 0 (got {v})")
+
+
+@dataclass(frozen=True)
+class GateConfig:
+    """When the vehicle counts as "in steady hover" (the session's gate).
+
+    Attributes
+    ----------
+    steady_time_s
+        The motion limits must have held for this long [vehicle s].
+    max_tilt_rad
+        Largest tilt (angle between body z and vertical) in steady hover.
+        5 deg: a hovering quad in light wind sits well inside it.
+    max_horizontal_speed_m_s, max_vertical_speed_m_s
+        Velocity limits (LOCAL_POSITION_NED).
+    max_altitude_change_m
+        Largest altitude excursion within the steady interval.
+    heartbeat_timeout_s
+        No vehicle HEARTBEAT for this long [local s] = link lost (3 missed
+        1 Hz beats, the usual MAVLink convention).
+    esc_timeout_s
+        No valid sample from an ESC for this long [local s] = that ESC's
+        telemetry is lost (at >= 100 Hz, 0.5 s is 50 lost messages).
+    telemetry_timeout_s
+        Same for ATTITUDE and LOCAL_POSITION_NED [local s], without which
+        excursions cannot be watched.
+    """
+
+    steady_time_s: float = 5.0
+    max_tilt_rad: float = math.radians(5.0)
+    max_horizontal_speed_m_s: float = 0.5
+    max_vertical_speed_m_s: float = 0.3
+    max_altitude_change_m: float = 0.5
+    heartbeat_timeout_s: float = 3.0
+    esc_timeout_s: float = 0.5
+    telemetry_timeout_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        problems: list[str] = []
+        if not (math.isfinite(self.steady_time_s) and self.steady_time_s >= 0):
+            problems.append(f"steady_time_s must be >= 0 (got {self.steady_time_s})")
+        _check_positive(
+            problems,
+            max_tilt_rad=self.max_tilt_rad,
+            max_horizontal_speed_m_s=self.max_horizontal_speed_m_s,
+            max_vertical_speed_m_s=self.max_vertical_speed_m_s,
+            max_altitude_change_m=self.max_altitude_change_m,
+            heartbeat_timeout_s=self.heartbeat_timeout_s,
+            esc_timeout_s=self.esc_timeout_s,
+            telemetry_timeout_s=self.telemetry_timeout_s,
+        )
+        if problems:
+            raise ConfigError("invalid gate config: " + "; ".join(problems))
+
+
+@dataclass(frozen=True)
+class AbortLimits:
+    """Excursions that abort a running session.
+
+    The excitation is in the mixer's null space, so in DIAG_HOVER the vehicle
+    should hold attitude and position as in POSHOLD; these limits are well
+    above what steady hover shows (the gate's) and well below trouble.
+    """
+
+    max_tilt_rad: float = math.radians(15.0)
+    max_horizontal_excursion_m: float = 2.0
+    max_vertical_excursion_m: float = 1.0
+
+    def __post_init__(self) -> None:
+        problems: list[str] = []
+        _check_positive(
+            problems,
+            max_tilt_rad=self.max_tilt_rad,
+            max_horizontal_excursion_m=self.max_horizontal_excursion_m,
+            max_vertical_excursion_m=self.max_vertical_excursion_m,
+        )
+        if problems:
+            raise ConfigError("invalid abort limits: " + "; ".join(problems))
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """Session timing and limits.
+
+    Attributes
+    ----------
+    n_rotors
+        ESC channels watched and fed.
+    excitation
+        Frequency, amplitude, ramps and pattern of the offsets.
+    measure_s
+        Measuring interval [vehicle s].
+    measure_align_s
+        The measuring interval starts on a multiple of this [vehicle s]
+        (the diagnosis' window grid step, 1 s by default) so that no window
+        is cut by the start; 0 disables alignment. The excitation runs at
+        full amplitude between the end of the ramp-in and that start.
+    gate
+        Steady-hover gate and loss timeouts.
+    limits
+        Abort limits.
+    gate_timeout_s
+        Longest wait for the gate [local s] (``diagnose --timeout``).
+    mode_request_timeout_s
+        Longest wait for a mode request's outcome [local s]; the adapter's
+        own retries normally answer well before.
+    mode_confirm_timeout_s
+        After DIAG_HOVER is accepted, a HEARTBEAT must show it within this
+        [local s] (heartbeats are 1 Hz).
+    mode_confirm_grace_s
+        A POSHOLD heartbeat received this soon after the acceptance [local s]
+        is taken as sent before the switch, not as a mode change.
+    restore_timeout_s
+        Longest wait for POSHOLD to be confirmed when leaving [local s].
+    offset_rate_hz
+        Target rate of SendOffsets [per vehicle s]; CONTRACT needs >= 50.
+    """
+
+    n_rotors: int = 4
+    excitation: ExcitationConfig = field(default_factory=ExcitationConfig)
+    measure_s: float = 20.0
+    measure_align_s: float = 1.0
+    gate: GateConfig = field(default_factory=GateConfig)
+    limits: AbortLimits = field(default_factory=AbortLimits)
+    gate_timeout_s: float = 300.0
+    mode_request_timeout_s: float = 10.0
+    mode_confirm_timeout_s: float = 3.0
+    mode_confirm_grace_s: float = 0.5
+    restore_timeout_s: float = 5.0
+    offset_rate_hz: float = 100.0
+
+    def __post_init__(self) -> None:
+        problems: list[str] = []
+        if self.n_rotors < 2:
+            problems.append("n_rotors must be >= 2")
+        if len(self.excitation.pattern) != self.n_rotors:
+            problems.append(
+                f"excitation pattern has {len(self.excitation.pattern)} entries,"
+                f" n_rotors is {self.n_rotors}"
+            )
+        _check_positive(
+            problems,
+            measure_s=self.measure_s,
+            gate_timeout_s=self.gate_timeout_s,
+            mode_request_timeout_s=self.mode_request_timeout_s,
+            mode_confirm_timeout_s=self.mode_confirm_timeout_s,
+            restore_timeout_s=self.restore_timeout_s,
+        )
+        if not (math.isfinite(self.measure_align_s) and self.measure_align_s >= 0):
+            problems.append("measure_align_s must be >= 0")
+        if not (math.isfinite(self.mode_confirm_grace_s) and self.mode_confirm_grace_s >= 0):
+            problems.append("mode_confirm_grace_s must be >= 0")
+        if not (math.isfinite(self.offset_rate_hz) and self.offset_rate_hz >= 50.0):
+            problems.append(f"offset_rate_hz must be >= 50 (CONTRACT), got {self.offset_rate_hz}")
+        if problems:
+            raise ConfigError("invalid session config: " + "; ".join(problems))
+
+
+# ----------------------------------------------------------------------------- vehicle monitor
+
+
+@dataclass(frozen=True)
+class GateStatus:
+    """The gate's verdict at one instant.
+
+    Attributes
+    ----------
+    ok
+        All conditions hold, steadily for ``steady_time_s``.
+    missing
+        Every unmet condition, readable ("not armed", "on ground",
+        "ESC 3 telemetry lost", "steady for 1.2 s of 5 s").
+    blocking
+        The subset of ``missing`` that makes a session unsafe or impossible
+        now (everything except not-yet-steady motion): a ground-station start
+        is DENIED for these and merely waits for the rest.
+    steady_for_s
+        How long [vehicle s] all conditions have held continuously (0 if not).
+    """
+
+    ok: bool
+    missing: tuple[str, ...]
+    blocking: tuple[str, ...]
+    steady_for_s: float
+
+    @property
+    def reason(self) -> str:
+        """``missing`` as one phrase."""
+        return ", ".join(self.missing) if self.missing else "ready"
+
+
+class VehicleMonitor:
+    """Latest vehicle state from the reports: the gate and the loss checks.
+
+    Pure bookkeeping, O(n_rotors) per report. Owns the :class:`VehicleClock`.
+    """
+
+    def __init__(self, n_rotors: int, gate: GateConfig) -> None:
+        self._n = n_rotors
+        self._cfg = gate
+        self.clock = VehicleClock()
+        self.heartbeat: HeartbeatReport | None = None
+        self.landed_state: int | None = None
+        self.attitude: AttitudeReport | None = None
+        self.position: PositionReport | None = None
+        self.last_statustext: StatusTextReport | None = None
+        self.temperature_c: tuple[float, ...] | None = None
+        self.rebooted = False
+        self._esc_seen_s = [-math.inf] * n_rotors
+        self._esc_valid_s = [-math.inf] * n_rotors
+        self._att_ok_since: float | None = None
+        self._pos_ok_since: float | None = None
+        self._state_ok_since: float | None = None
+        self._alt_ref_m: float | None = None
+
+    # --- intake -----------------------------------------------------------------------------
+
+    def update(self, report: TelemetryReport) -> None:
+        """Take one report."""
+        if isinstance(report, EscReport):
+            self._observe_time(report.received_s, report.time_s)
+            for i in range(min(self._n, len(report.rpm))):
+                rpm = report.rpm[i]
+                if math.isfinite(rpm):
+                    self._esc_seen_s[i] = report.received_s
+                    if rpm > 0.0:
+                        self._esc_valid_s[i] = report.received_s
+        elif isinstance(report, ActuatorReport):
+            self._observe_time(report.received_s, report.time_s)
+        elif isinstance(report, AttitudeReport):
+            self._observe_time(report.received_s, report.time_s)
+            self.attitude = report
+            if tilt_rad(report) > self._cfg.max_tilt_rad:
+                self._att_ok_since = None
+            elif self._att_ok_since is None:
+                self._att_ok_since = report.time_s
+        elif isinstance(report, PositionReport):
+            self._observe_time(report.received_s, report.time_s)
+            self.position = report
+            cfg = self._cfg
+            steady = (
+                math.hypot(report.vx_m_s, report.vy_m_s) <= cfg.max_horizontal_speed_m_s
+                and abs(report.vz_m_s) <= cfg.max_vertical_speed_m_s
+                and math.isfinite(report.z_m)
+            )
+            if steady and self._alt_ref_m is not None:
+                steady = abs(report.z_m - self._alt_ref_m) <= cfg.max_altitude_change_m
+            if not steady:
+                self._pos_ok_since = None
+                self._alt_ref_m = None
+            elif self._pos_ok_since is None:
+                self._pos_ok_since = report.time_s
+                self._alt_ref_m = report.z_m
+        elif isinstance(report, EscInfoReport):
+            self._observe_time(report.received_s, report.time_s)
+            self.temperature_c = report.temperature_c
+        elif isinstance(report, HeartbeatReport):
+            self.heartbeat = report
+            if not report.armed or report.custom_mode != CUSTOM_MODE_POSHOLD:
+                self._state_ok_since = None
+        elif isinstance(report, ExtendedStateReport):
+            self.landed_state = report.landed_state
+            if report.landed_state != MAV_LANDED_STATE_IN_AIR:
+                self._state_ok_since = None
+        elif isinstance(report, StatusTextReport):
+            self.last_statustext = report
+
+    def _observe_time(self, received_s: float, time_s: float) -> None:
+        if self.clock.observe(received_s, time_s):
+            self.rebooted = True
+            self._att_ok_since = self._pos_ok_since = self._state_ok_since = None
+            self._alt_ref_m = None
+
+    # --- queries ----------------------------------------------------------------------------
+
+    def heartbeat_fresh(self, now_s: float) -> bool:
+        """A vehicle HEARTBEAT arrived within the timeout."""
+        hb = self.heartbeat
+        return hb is not None and now_s - hb.received_s <= self._cfg.heartbeat_timeout_s
+
+    def esc_problems(self, now_s: float, *, in_session: bool) -> list[str]:
+        """Readable ESC problems: lost / never seen / zero-rpm ESCs, named 1-based."""
+        timeout = self._cfg.esc_timeout_s
+        stale = [i + 1 for i in range(self._n) if now_s - self._esc_seen_s[i] > timeout]
+        if len(stale) == self._n:
+            never = all(s == -math.inf for s in self._esc_seen_s)
+            return ["no ESC telemetry" if never and not in_session else "ESC telemetry lost"]
+        out: list[str] = []
+        if stale:
+            out.append(f"ESC {', '.join(map(str, stale))} telemetry lost")
+        zero = [
+            i + 1
+            for i in range(self._n)
+            if (i + 1) not in stale and now_s - self._esc_valid_s[i] > timeout
+        ]
+        if zero:
+            out.append(f"ESC {', '.join(map(str, zero))} reports 0 rpm")
+        return out
+
+    def telemetry_problems(self, now_s: float) -> list[str]:
+        """ATTITUDE / LOCAL_POSITION_NED missing or stale."""
+        timeout = self._cfg.telemetry_timeout_s
+        out: list[str] = []
+        if self.attitude is None:
+            out.append("no attitude telemetry")
+        elif now_s - self.attitude.received_s > timeout:
+            out.append("attitude telemetry lost")
+        if self.position is None:
+            out.append("no position telemetry")
+        elif now_s - self.position.received_s > timeout:
+            out.append("position telemetry lost")
+        return out
+
+    def gate(self, now_s: float, required_mode: int = CUSTOM_MODE_POSHOLD) -> GateStatus:
+        """Evaluate the steady-hover gate at local time ``now_s``."""
+        cfg = self._cfg
+        blocking: list[str] = []
+        hb = self.heartbeat
+        if hb is None:
+            blocking.append("no heartbeat")
+        elif not self.heartbeat_fresh(now_s):
+            blocking.append("vehicle heartbeat lost")
+        else:
+            if not hb.armed:
+                blocking.append("not armed")
+            if self.landed_state != MAV_LANDED_STATE_IN_AIR:
+                blocking.append(_LANDED_NAMES.get(self.landed_state or 0, "not airborne"))
+            if hb.custom_mode != required_mode:
+                blocking.append(
+                    f"not in {mode_name(required_mode)} (in {mode_name(hb.custom_mode)})"
+                )
+        blocking += self.esc_problems(now_s, in_session=False)
+        blocking += self.telemetry_problems(now_s)
+
+        latest = self.clock.latest_time_s
+        if blocking or latest is None:
+            self._state_ok_since = None
+        elif self._state_ok_since is None:
+            self._state_ok_since = latest
+
+        waiting: list[str] = []
+        att, pos = self.attitude, self.position
+        if att is not None and self._att_ok_since is None:
+            waiting.append(
+                f"tilt {math.degrees(tilt_rad(att)):.1f} deg > "
+                f"{math.degrees(cfg.max_tilt_rad):.1f} deg"
+            )
+        if pos is not None and self._pos_ok_since is None:
+            h = math.hypot(pos.vx_m_s, pos.vy_m_s)
+            if h > cfg.max_horizontal_speed_m_s:
+                waiting.append(
+                    f"horizontal speed {h:.2f} m/s > {cfg.max_horizontal_speed_m_s:g} m/s"
+                )
+            elif abs(pos.vz_m_s) > cfg.max_vertical_speed_m_s:
+                waiting.append(
+                    f"vertical speed {abs(pos.vz_m_s):.2f} m/s > {cfg.max_vertical_speed_m_s:g} m/s"
+                )
+            else:
+                waiting.append(f"altitude changed by more than {cfg.max_altitude_change_m:g} m")
+
+        steady_for = 0.0
+        sinces = (self._att_ok_since, self._pos_ok_since, self._state_ok_since)
+        if latest is not None and not blocking and not waiting and None not in sinces:
+            steady_for = max(0.0, latest - max(s for s in sinces if s is not None))
+            if steady_for < cfg.steady_time_s:
+                waiting.append(f"steady for {steady_for:.1f} s of {cfg.steady_time_s:g} s")
+        missing = tuple(blocking + waiting)
+        return GateStatus(
+            ok=not missing, missing=missing, blocking=tuple(blocking), steady_for_s=steady_for
+        )
+
+
+def tilt_rad(att: AttitudeReport) -> float:
+    """Angle between the body z axis and the vertical [rad]."""
+    c = math.cos(att.roll_rad) * math.cos(att.pitch_rad)
+    return math.acos(max(-1.0, min(1.0, c)))
+
+
+# ----------------------------------------------------------------------------- the session
+
+
+class _Means:
+    """Running per-channel means (sum and count), NaN-aware."""
+
+    def __init__(self, n: int) -> None:
+        self.sum = [0.0] * n
+        self.count = [0] * n
+
+    def add(self, values: Sequence[float]) -> None:
+        for i in range(min(len(values), len(self.sum))):
+            v = values[i]
+            if math.isfinite(v):
+                self.sum[i] += v
+                self.count[i] += 1
+
+    def per_channel(self) -> tuple[float, ...]:
+        return tuple(s / c if c else math.nan for s, c in zip(self.sum, self.count, strict=True))
+
+    def overall(self) -> float:
+        n = sum(self.count)
+        return sum(self.sum) / n if n else math.nan
+
+
+class DiagnosticSession:
+    """One diagnostic session at a time, as a pure state machine.
+
+    Parameters
+    ----------
+    config
+        Timing, limits and excitation.
+    backend
+        Creates the accumulator and decides (``companion.diagnosis``).
+
+    Notes
+    -----
+    Every public method takes the companion's monotonic time (a report's
+    ``received_s`` for :meth:`handle`) and returns the actions to execute in
+    order. The session never raises on bad telemetry; a :class:`ConfigError`
+    only comes from invalid configuration at construction.
+    """
+
+    def __init__(self, config: SessionConfig, backend: DiagnosisBackend) -> None:
+        self.config = config
+        self._backend = backend
+        self.monitor = VehicleMonitor(config.n_rotors, config.gate)
+        self._state = SessionState.IDLE
+        self._result: DiagnosisResult | None = None
+        self._metadata: SessionMetadata | None = None
+        self._features: object | None = None
+        self._reset_run(0.0, TriggerSource.CLI, None, config.gate_timeout_s)
+
+    def _reset_run(
+        self, now_s: float, trigger: TriggerSource, baseline: object | None, gate_timeout_s: float
+    ) -> None:
+        self._trigger = trigger
+        self._baseline = baseline
+        self._gate_timeout_s = gate_timeout_s
+        self._started_local_s = now_s
+        self._started_vehicle_s: float | None = None
+        self._state_entered_s = now_s
+        self._acc: Accumulator | None = None
+        self._may_own_mode = False
+        self._mode_requested_s = now_s
+        self._accepted_s: float | None = None
+        self._diag_confirmed = False
+        self._restore_requested_s: float | None = None
+        self._restore_confirmed: bool | None = None
+        self._pending: DiagnosisResult | None = None
+        self._exc_start_v: float | None = None
+        self._meas_start_v: float | None = None
+        self._meas_end_v: float | None = None
+        self._exc_stop_v: float | None = None
+        self._pos_ref: tuple[float, float, float] | None = None
+        self._last_send_v: float | None = None
+        self._last_send_local: float | None = None
+        self._offsets_sent = 0
+        self._esc_samples = 0
+        self._act_samples = 0
+        self._voltage = _Means(1)
+        self._temperature = _Means(self.config.n_rotors)
+
+    # --- read-only view ---------------------------------------------------------------------
+
+    @property
+    def state(self) -> SessionState:
+        """Current state."""
+        return self._state
+
+    @property
+    def active(self) -> bool:
+        """A session is running (a ground-station start is TEMPORARILY_REJECTED)."""
+        return self._state.active
+
+    @property
+    def result(self) -> DiagnosisResult | None:
+        """The last finished or aborted session's result."""
+        return self._result
+
+    @property
+    def metadata(self) -> SessionMetadata | None:
+        """The last finished or aborted session's metadata."""
+        return self._metadata
+
+    @property
+    def features(self) -> object | None:
+        """The last completed measurement's SessionFeatures (None if aborted)."""
+        return self._features
+
+    def gate(self, now_s: float) -> GateStatus:
+        """The steady-hover gate now (also for triggers and progress display)."""
+        return self.monitor.gate(now_s)
+
+    def next_deadline_s(self, now_s: float) -> float | None:
+        """Local time by which the session wants its next :meth:`tick`.
+
+        During the excitation this keeps SendOffsets at ``offset_rate_hz`` of
+        vehicle time whatever the vehicle's clock rate (at ``--speedup 10``
+        ten times more often in local time); otherwise 50 ms while active,
+        None when idle.
+        """
+        if self._state in _EXCITING:
+            if self._last_send_local is None:
+                return now_s
+            period_local = 1.0 / (self.config.offset_rate_hz * self.monitor.clock.rate)
+            return self._last_send_local + period_local
+        if self._state.active:
+            return now_s + 0.05
+        return None
+
+    # --- operator ---------------------------------------------------------------------------
+
+    def start(
+        self,
+        now_s: float,
+        *,
+        trigger: TriggerSource = TriggerSource.CLI,
+        baseline: object | None = None,
+        gate_timeout_s: float | None = None,
+    ) -> list[Action]:
+        """Begin a session (IDLE/FINISHED/ABORTED -> WAITING_FOR_HOVER).
+
+        Returns no actions when a session is already running (the caller
+        decides how to answer, see :mod:`companion.trigger`).
+        """
+        if self._state.active:
+            return []
+        timeout = self.config.gate_timeout_s if gate_timeout_s is None else gate_timeout_s
+        self._reset_run(now_s, trigger, baseline, timeout)
+        self._started_vehicle_s = self.monitor.clock.now(now_s)
+        self.monitor.rebooted = False
+        actions: list[Action] = []
+        self._go(SessionState.WAITING_FOR_HOVER, now_s, f"started ({trigger.value})", actions)
+        self._check_gate(now_s, actions)
+        return actions
+
+    def cancel(self, now_s: float, reason: str = "cancelled by operator") -> list[Action]:
+        """Operator cancel: an abort with ``reason`` (no-op when idle)."""
+        actions: list[Action] = []
+        # RESTORING and ABORTING are already leaving the vehicle safe.
+        if self._state.active and self._state not in (
+            SessionState.ABORTING,
+            SessionState.RESTORING,
+        ):
+            self._abort(now_s, reason, actions)
+        return actions
+
+    def shutdown(self, now_s: float, reason: str = "service stopping") -> list[Action]:
+        """Actions that leave the vehicle safe now (SIGTERM, exceptions).
+
+        Ends any running session at once (no waiting for confirmations):
+        zero offsets, StopOffsets, POSHOLD if the session may own the mode,
+        and its Report. Safe, and idempotent, from every state.
+        """
+        actions: list[Action] = []
+        st = self._state
+        if not st.active:
+            return actions
+        if st is SessionState.RESTORING:
+            # Re-request: the adapter may have given up retrying the first one.
+            self._leave_mode(now_s, actions, force=True)
+            self._finish(now_s, self._pending or self._fallback_pending(), actions)
+        elif st is SessionState.ABORTING:
+            self._leave_mode(now_s, actions, force=True)
+            self._end_abort(now_s, actions)
+        else:
+            self._abort(now_s, reason, actions)
+            if self._state is SessionState.ABORTING:
+                self._end_abort(now_s, actions)
+        return actions
+
+    # --- events -----------------------------------------------------------------------------
+
+    def handle(self, report: TelemetryReport) -> list[Action]:
+        """Take one telemetry report (``report.received_s`` is now)."""
+        mon = self.monitor
+        mon.update(report)
+        actions: list[Action] = []
+        st = self._state
+        if not st.active:
+            return actions
+        now_s = report.received_s
+        if mon.rebooted and st in _IN_DIAG:
+            self._abort(now_s, "vehicle rebooted", actions)
+            return actions
+        if isinstance(report, EscReport):
+            if st in _EXCITING:
+                self._feed_esc(report)
+        elif isinstance(report, ActuatorReport):
+            if st in _EXCITING and self._in_measure(report.time_s):
+                assert self._acc is not None
+                self._acc.add_actuator(report.time_s, report.command)
+                self._act_samples += 1
+        elif isinstance(report, EscInfoReport):
+            if st in _EXCITING:
+                assert self._acc is not None
+                self._acc.add_temperature(report.time_s, report.temperature_c)
+                self._temperature.add(report.temperature_c)
+        elif isinstance(report, HeartbeatReport):
+            self._on_heartbeat(report, actions)
+        elif isinstance(report, ExtendedStateReport):
+            if st in _IN_DIAG and report.landed_state != MAV_LANDED_STATE_IN_AIR:
+                what = _LANDED_NAMES.get(report.landed_state, "not airborne")
+                if report.landed_state in (1, 4):
+                    # Landing or landed: never pull a landing vehicle back into POSHOLD;
+                    # it leaves DIAG_HOVER by itself once the offsets stop.
+                    self._may_own_mode = False
+                self._abort(now_s, f"vehicle {what}", actions)
+            elif st is SessionState.WAITING_FOR_HOVER:
+                self._check_gate(now_s, actions)
+        elif isinstance(report, AttitudeReport):
+            if st in _IN_DIAG:
+                tilt = tilt_rad(report)
+                lim = self.config.limits.max_tilt_rad
+                if tilt > lim:
+                    self._abort(
+                        now_s,
+                        f"attitude excursion: tilt {math.degrees(tilt):.1f} deg > "
+                        f"{math.degrees(lim):.1f} deg",
+                        actions,
+                    )
+        elif isinstance(report, PositionReport) and st in _IN_DIAG:
+            self._check_position(report, actions)
+        return actions
+
+    def mode_outcome(self, now_s: float, outcome: ModeOutcome) -> list[Action]:
+        """The adapter's outcome of a :class:`RequestMode` it executed."""
+        actions: list[Action] = []
+        st = self._state
+        if st is SessionState.REQUESTING_MODE and outcome.custom_mode == CUSTOM_MODE_DIAG_HOVER:
+            if outcome.status is ModeRequestStatus.ACCEPTED:
+                self._begin_excitation(now_s, actions)
+            elif outcome.status is ModeRequestStatus.DENIED:
+                # Refused: the mode never changed, nothing to restore.
+                self._may_own_mode = False
+                self._finish(now_s, DiagnosisResult.inconclusive(self._refusal(outcome)), actions)
+            else:
+                self._restore(
+                    now_s,
+                    DiagnosisResult.inconclusive("vehicle did not answer the DIAG_HOVER request"),
+                    actions,
+                )
+        elif (
+            st in (SessionState.RESTORING, SessionState.ABORTING)
+            and outcome.custom_mode == CUSTOM_MODE_POSHOLD
+        ):
+            self._restore_confirmed = outcome.status is ModeRequestStatus.ACCEPTED
+            self._complete_exit(now_s, actions)
+        return actions
+
+    def tick(self, now_s: float) -> list[Action]:
+        """Timer tick: timeouts, vehicle-time transitions and offsets."""
+        actions: list[Action] = []
+        st = self._state
+        if not st.active:
+            return actions
+        mon = self.monitor
+        cfg = self.config
+        if st is SessionState.WAITING_FOR_HOVER:
+            self._check_gate(now_s, actions)
+            if (
+                self._state is SessionState.WAITING_FOR_HOVER
+                and now_s - self._started_local_s > self._gate_timeout_s
+            ):
+                gate = mon.gate(now_s)
+                self._finish(
+                    now_s,
+                    DiagnosisResult.inconclusive(
+                        f"vehicle not in steady hover within {self._gate_timeout_s:g} s: "
+                        f"{gate.reason}",
+                        details={"missing": list(gate.missing)},
+                    ),
+                    actions,
+                )
+            return actions
+        if st in (SessionState.RESTORING, SessionState.ABORTING):
+            if now_s - self._state_entered_s > cfg.restore_timeout_s:
+                self._restore_confirmed = False
+                self._complete_exit(now_s, actions)
+            return actions
+        # REQUESTING_MODE, RAMP_IN, MEASURING, RAMP_OUT: watch for losses.
+        problem = self._loss(now_s)
+        if problem is not None:
+            self._abort(now_s, problem, actions)
+            return actions
+        if st is SessionState.REQUESTING_MODE:
+            if now_s - self._mode_requested_s > cfg.mode_request_timeout_s:
+                self._restore(
+                    now_s,
+                    DiagnosisResult.inconclusive("vehicle did not answer the DIAG_HOVER request"),
+                    actions,
+                )
+            return actions
+        assert self._accepted_s is not None
+        if not self._diag_confirmed and now_s - self._accepted_s > cfg.mode_confirm_timeout_s:
+            self._abort(now_s, "vehicle did not enter DIAG_HOVER", actions)
+            return actions
+        v_now = mon.clock.now(now_s)
+        if v_now is None:  # cannot happen after the gate; stay safe anyway
+            self._abort(now_s, "no vehicle time", actions)
+            return actions
+        assert self._meas_start_v is not None and self._meas_end_v is not None
+        assert self._exc_stop_v is not None
+        if self._state is SessionState.RAMP_IN and v_now >= self._meas_start_v:
+            self._go(SessionState.MEASURING, now_s, None, actions)
+        if self._state is SessionState.MEASURING and v_now >= self._meas_end_v:
+            self._go(SessionState.RAMP_OUT, now_s, None, actions)
+        if self._state is SessionState.RAMP_OUT and v_now >= self._exc_stop_v:
+            self._restore(now_s, None, actions)
+            return actions
+        self._maybe_send(now_s, v_now, actions)
+        return actions
+
+    # --- internals --------------------------------------------------------------------------
+
+    def _go(
+        self, new: SessionState, now_s: float, reason: str | None, actions: list[Action]
+    ) -> None:
+        actions.append(StateChanged(self._state, new, reason))
+        self._state = new
+        self._state_entered_s = now_s
+
+    def _check_gate(self, now_s: float, actions: list[Action]) -> None:
+        if self._state is not SessionState.WAITING_FOR_HOVER:
+            return
+        gate = self.monitor.gate(now_s)
+        if gate.ok:
+            self._go(SessionState.REQUESTING_MODE, now_s, "steady hover", actions)
+            self._may_own_mode = True
+            self._mode_requested_s = now_s
+            actions.append(RequestMode(CUSTOM_MODE_DIAG_HOVER))
+
+    def _refusal(self, outcome: ModeOutcome) -> str:
+        reason = outcome.reason
+        if not reason:
+            st = self.monitor.last_statustext
+            # The vehicle explains refusals in a STATUSTEXT next to the ACK.
+            if st is not None and st.received_s >= self._mode_requested_s - 0.5:
+                reason = st.text
+        return f"DIAG_HOVER refused by the vehicle: {reason or 'no reason given'}"
+
+    def _begin_excitation(self, now_s: float, actions: list[Action]) -> None:
+        mon = self.monitor
+        v_now = mon.clock.now(now_s)
+        if v_now is None:
+            self._abort(now_s, "no vehicle time", actions)
+            return
+        cfg = self.config
+        self._accepted_s = now_s
+        hb = mon.heartbeat
+        self._diag_confirmed = (
+            hb is not None
+            and hb.custom_mode == CUSTOM_MODE_DIAG_HOVER
+            and hb.received_s >= self._mode_requested_s
+        )
+        self._exc_start_v = v_now
+        meas_start = v_now + cfg.excitation.ramp_s
+        if cfg.measure_align_s > 0:
+            meas_start = math.ceil(meas_start / cfg.measure_align_s) * cfg.measure_align_s
+        self._meas_start_v = meas_start
+        self._meas_end_v = meas_start + cfg.measure_s
+        self._exc_stop_v = self._meas_end_v + cfg.excitation.ramp_s
+        pos = mon.position
+        self._pos_ref = None if pos is None else (pos.x_m, pos.y_m, pos.z_m)
+        self._acc = self._backend.new_accumulator()
+        self._go(SessionState.RAMP_IN, now_s, "DIAG_HOVER accepted", actions)
+        self._maybe_send(now_s, v_now, actions)
+
+    def _in_measure(self, time_s: float) -> bool:
+        lo, hi = self._meas_start_v, self._meas_end_v
+        return lo is not None and hi is not None and lo <= time_s <= hi
+
+    def _feed_esc(self, report: EscReport) -> None:
+        if not self._in_measure(report.time_s):
+            return
+        assert self._acc is not None
+        self._acc.add_esc(report.time_s, report.rpm, report.voltage_v, report.current_a)
+        self._esc_samples += 1
+        vals = [v for v in report.voltage_v if math.isfinite(v) and v > 0]
+        if vals:
+            self._voltage.add((sum(vals) / len(vals),))
+
+    def _maybe_send(self, now_s: float, v_now: float, actions: list[Action]) -> None:
+        last = self._last_send_v
+        # Half a period of headroom: a tick that comes a little early still sends.
+        if last is not None and v_now - last < 0.5 / self.config.offset_rate_hz:
+            return
+        assert self._exc_start_v is not None and self._exc_stop_v is not None
+        offsets = excitation_offsets(
+            self.config.excitation, v_now, self._exc_start_v, self._exc_stop_v
+        )
+        actions.append(SendOffsets(offsets, v_now))
+        self._last_send_v = v_now
+        self._last_send_local = now_s
+        self._offsets_sent += 1
+
+    def _stop_offsets(self, actions: list[Action]) -> None:
+        zeros = tuple(0.0 for _ in range(self.config.n_rotors))
+        actions.append(SendOffsets(zeros, self._last_send_v or 0.0))
+        actions.append(StopOffsets())
+
+    def _loss(self, now_s: float) -> str | None:
+        mon = self.monitor
+        if not mon.heartbeat_fresh(now_s):
+            return "vehicle heartbeat lost"
+        esc = mon.esc_problems(now_s, in_session=True)
+        if esc:
+            return esc[0]
+        tel = mon.telemetry_problems(now_s)
+        if tel:
+            return tel[0]
+        return None
+
+    def _on_heartbeat(self, hb: HeartbeatReport, actions: list[Action]) -> None:
+        st = self._state
+        now_s = hb.received_s
+        if st is SessionState.WAITING_FOR_HOVER:
+            self._check_gate(now_s, actions)
+            return
+        if st in (SessionState.RESTORING, SessionState.ABORTING):
+            if hb.custom_mode == CUSTOM_MODE_POSHOLD and (
+                self._restore_requested_s is None or now_s >= self._restore_requested_s
+            ):
+                self._restore_confirmed = True
+                self._complete_exit(now_s, actions)
+            elif hb.custom_mode != CUSTOM_MODE_DIAG_HOVER:
+                # Someone else took the vehicle into another mode: not ours to fight.
+                self._may_own_mode = False
+                self._restore_confirmed = False
+                self._complete_exit(now_s, actions)
+            return
+        if st not in _IN_DIAG:
+            return
+        if not hb.armed:
+            self._abort(now_s, "vehicle disarmed", actions)
+            return
+        mode = hb.custom_mode
+        if st is SessionState.REQUESTING_MODE:
+            if mode == CUSTOM_MODE_DIAG_HOVER:
+                # The heartbeat is the truth: the switch happened even if its ACK is late.
+                self._begin_excitation(now_s, actions)
+                self._diag_confirmed = True
+            elif mode != CUSTOM_MODE_POSHOLD:
+                self._foreign_mode(now_s, mode, actions)
+            return
+        if mode == CUSTOM_MODE_DIAG_HOVER:
+            self._diag_confirmed = True
+            return
+        assert self._accepted_s is not None
+        if (
+            not self._diag_confirmed
+            and mode == CUSTOM_MODE_POSHOLD
+            and now_s - self._accepted_s <= self.config.mode_confirm_grace_s
+        ):
+            return  # sent before the switch, delivered after the ACK
+        self._foreign_mode(now_s, mode, actions)
+
+    def _foreign_mode(self, now_s: float, mode: int, actions: list[Action]) -> None:
+        if mode != CUSTOM_MODE_POSHOLD:
+            self._may_own_mode = False
+        self._abort(now_s, f"mode changed by another component (to {mode_name(mode)})", actions)
+
+    def _check_position(self, pos: PositionReport, actions: list[Action]) -> None:
+        ref = self._pos_ref
+        if ref is None:
+            if self._state in _EXCITING:
+                self._pos_ref = (pos.x_m, pos.y_m, pos.z_m)
+            return
+        lim = self.config.limits
+        h = math.hypot(pos.x_m - ref[0], pos.y_m - ref[1])
+        v = abs(pos.z_m - ref[2])
+        if h > lim.max_horizontal_excursion_m:
+            self._abort(
+                pos.received_s,
+                f"position excursion: {h:.2f} m horizontally"
+                f" > {lim.max_horizontal_excursion_m:g} m",
+                actions,
+            )
+        elif v > lim.max_vertical_excursion_m:
+            self._abort(
+                pos.received_s,
+                f"position excursion: {v:.2f} m vertically > {lim.max_vertical_excursion_m:g} m",
+                actions,
+            )
+
+    def _leave_mode(self, now_s: float, actions: list[Action], *, force: bool = False) -> None:
+        """Request POSHOLD if the session may own the mode (see module Notes)."""
+        if not self._may_own_mode:
+            return
+        hb = self.monitor.heartbeat
+        if hb is not None and hb.custom_mode not in (CUSTOM_MODE_POSHOLD, CUSTOM_MODE_DIAG_HOVER):
+            self._may_own_mode = False
+            return
+        if self._restore_requested_s is None or force:
+            actions.append(RequestMode(CUSTOM_MODE_POSHOLD))
+            self._restore_requested_s = now_s
+
+    def _restore(
+        self, now_s: float, pending: DiagnosisResult | None, actions: list[Action]
+    ) -> None:
+        """Leave normally: stop offsets, POSHOLD, decide, wait for POSHOLD."""
+        was_exciting = self._state in _EXCITING
+        if was_exciting:
+            self._stop_offsets(actions)
+        self._leave_mode(now_s, actions)
+        self._go(
+            SessionState.RESTORING, now_s, None if pending is None else pending.reason, actions
+        )
+        if pending is None:
+            pending = self._decide()
+        self._pending = pending
+        if self._restore_requested_s is None:
+            self._complete_exit(now_s, actions)
+
+    def _decide(self) -> DiagnosisResult:
+        acc = self._acc
+        if acc is None:
+            return DiagnosisResult.inconclusive("no measurement")
+        try:
+            self._features = acc.features()
+            return self._backend.decide(self._features, self._baseline)
+        except Exception as exc:
+            # A numeric bug must not leave the session (and the vehicle) hanging.
+            return DiagnosisResult.inconclusive(
+                f"diagnosis failed: {type(exc).__name__}: {exc}",
+                details={"error": repr(exc)},
+            )
+
+    def _fallback_pending(self) -> DiagnosisResult:
+        return DiagnosisResult.inconclusive("session ended before a verdict")
+
+    def _abort(self, now_s: float, reason: str, actions: list[Action]) -> None:
+        if self._state in _IN_DIAG:
+            self._stop_offsets(actions)
+        self._features = None
+        self._go(SessionState.ABORTING, now_s, reason, actions)
+        self._pending = DiagnosisResult(verdict=Verdict.ABORTED, reason=reason)
+        self._leave_mode(now_s, actions)
+        if self._restore_requested_s is None:
+            self._end_abort(now_s, actions)
+        else:
+            # POSHOLD may already show (a foreign switch to POSHOLD, an early beat).
+            hb = self.monitor.heartbeat
+            if (
+                hb is not None
+                and hb.custom_mode == CUSTOM_MODE_POSHOLD
+                and hb.received_s >= self._restore_requested_s
+            ):
+                self._restore_confirmed = True
+                self._end_abort(now_s, actions)
+
+    def _end_abort(self, now_s: float, actions: list[Action]) -> None:
+        pending = self._pending
+        assert pending is not None
+        self._go(SessionState.ABORTED, now_s, pending.reason, actions)
+        self._emit_report(now_s, pending, actions)
+
+    def _complete_exit(self, now_s: float, actions: list[Action]) -> None:
+        if self._state is SessionState.ABORTING:
+            self._end_abort(now_s, actions)
+        elif self._state is SessionState.RESTORING:
+            self._finish(now_s, self._pending or self._fallback_pending(), actions)
+
+    def _finish(self, now_s: float, result: DiagnosisResult, actions: list[Action]) -> None:
+        self._go(SessionState.FINISHED, now_s, result.verdict.label, actions)
+        self._emit_report(now_s, result, actions)
+
+    def _emit_report(self, now_s: float, result: DiagnosisResult, actions: list[Action]) -> None:
+        if result.verdict is Verdict.ABORTED or self._acc is None:
+            self._features = None
+        temps = self._temperature.per_channel()
+        if all(math.isnan(t) for t in temps) and self.monitor.temperature_c is not None:
+            temps = tuple(self.monitor.temperature_c[: self.config.n_rotors])
+        meta = SessionMetadata(
+            trigger=self._trigger,
+            started_local_s=self._started_local_s,
+            finished_local_s=now_s,
+            started_vehicle_s=self._started_vehicle_s,
+            finished_vehicle_s=self.monitor.clock.now(now_s),
+            excitation_start_vehicle_s=self._exc_start_v,
+            measure_start_vehicle_s=self._meas_start_v,
+            measure_end_vehicle_s=self._meas_end_v,
+            bus_voltage_mean_v=self._voltage.overall(),
+            temperature_mean_c=temps,
+            esc_samples=self._esc_samples,
+            actuator_samples=self._act_samples,
+            offsets_sent=self._offsets_sent,
+            restore_confirmed=self._restore_confirmed,
+            final_state=self._state,
+        )
+        self._result = result
+        self._metadata = meta
+        self._may_own_mode = False
+        actions.append(Report(result, meta, self._features))

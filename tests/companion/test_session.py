@@ -1,0 +1,896 @@
+"""The diagnostic session state machine against a synthetic vehicle (fake clock).
+
+The :class:`SimVehicle` below plays both the vehicle and the service's action
+executor: it emits timestamped telemetry (vehicle clock running ``rate`` times
+the local clock, delivery delayed by a latency with random jitter), applies the
+offsets it receives (zero-order hold, with transport latency), answers mode
+requests as CONTRACT says the emulator does, and ticks the session. Nothing
+here is a wall clock.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+import random
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+from companion.diagnosis.result import DiagnosisResult, Verdict
+from companion.excitation import ExcitationConfig
+from companion.session import (
+    CUSTOM_MODE_DIAG_HOVER,
+    CUSTOM_MODE_LAND,
+    CUSTOM_MODE_POSHOLD,
+    AbortLimits,
+    Action,
+    DiagnosticSession,
+    GateConfig,
+    ModeOutcome,
+    ModeRequestStatus,
+    Report,
+    RequestMode,
+    SendOffsets,
+    SessionConfig,
+    SessionState,
+    StateChanged,
+    StopOffsets,
+    TriggerSource,
+)
+from companion.telemetry import (
+    ActuatorReport,
+    AttitudeReport,
+    EscInfoReport,
+    EscReport,
+    ExtendedStateReport,
+    HeartbeatReport,
+    PositionReport,
+    StatusTextReport,
+    TelemetryReport,
+)
+
+S = SessionState
+PATTERN = (1.0, 1.0, -1.0, -1.0)
+
+
+# ----------------------------------------------------------------------------- fake diagnosis
+
+
+class FakeAccumulator:
+    def __init__(self) -> None:
+        self.esc: list[float] = []
+        self.act: list[float] = []
+        self.temps: list[float] = []
+
+    def add_esc(
+        self,
+        time_s: float,
+        rpm: Sequence[float],
+        voltage_v: Sequence[float],
+        current_a: Sequence[float],
+    ) -> None:
+        self.esc.append(time_s)
+
+    def add_actuator(self, time_s: float, command: Sequence[float]) -> None:
+        self.act.append(time_s)
+
+    def add_temperature(self, time_s: float, temperature_c: Sequence[float]) -> None:
+        self.temps.append(time_s)
+
+    def features(self) -> object:
+        return {"esc": len(self.esc), "act": len(self.act)}
+
+
+class FakeBackend:
+    def __init__(self) -> None:
+        self.accumulators: list[FakeAccumulator] = []
+        self.decided: list[tuple[object, object | None]] = []
+
+    def new_accumulator(self) -> FakeAccumulator:
+        acc = FakeAccumulator()
+        self.accumulators.append(acc)
+        return acc
+
+    def decide(self, features: object, baseline: object | None) -> DiagnosisResult:
+        self.decided.append((features, baseline))
+        return DiagnosisResult(verdict=Verdict.HEALTHY, windows_used=17)
+
+
+# ----------------------------------------------------------------------------- synthetic vehicle
+
+
+@dataclass
+class VehicleState:
+    armed: bool = True
+    landed_state: int = 2
+    mode: int = CUSTOM_MODE_POSHOLD
+    roll_rad: float = 0.0
+    x_m: float = 0.0
+    z_m: float = -10.0
+    vx_m_s: float = 0.0
+    heartbeat: bool = True
+    esc_alive: list[bool] = field(default_factory=lambda: [True] * 4)
+    esc_zero: list[bool] = field(default_factory=lambda: [False] * 4)
+    attitude_alive: bool = True
+    time_offset_s: float = 0.0  # a reboot sets it negative
+
+
+class SimVehicle:
+    """Synthetic vehicle + action executor around one DiagnosticSession.
+
+    Parameters
+    ----------
+    rate
+        Vehicle seconds per local second (10 = ``--speedup 10``).
+    latency_s, jitter_s
+        Telemetry delivery delay: latency + exponential jitter of this mean
+        (with 2 % of the reports delayed by a further 40 ms burst).
+    tick_hz
+        Service tick rate [local Hz]; None = follow ``next_deadline_s``
+        (bounded to 1 ms .. 10 ms).
+    deny_reason
+        Refuse DIAG_HOVER with this STATUSTEXT.
+    answer_modes
+        False: mode requests never get an answer (the adapter reports NO_ANSWER).
+    current_gain
+        Per-rotor DC current response to the speed response (synthetic
+        "physics": a faulty rotor draws more current per unit speed).
+    """
+
+    def __init__(
+        self,
+        session: DiagnosticSession,
+        *,
+        rate: float = 1.0,
+        latency_s: float = 0.003,
+        jitter_s: float = 0.002,
+        tick_hz: float | None = 100.0,
+        seed: int = 1,
+        deny_reason: str | None = None,
+        answer_modes: bool = True,
+        outcome_reason: bool = True,
+        current_gain: Sequence[float] = (1.0, 1.0, 1.0, 1.0),
+        vehicle_t0_s: float = 123.4,
+        esc_hz: float = 250.0,
+    ) -> None:
+        self.session = session
+        self.rate = rate
+        self.latency_s = latency_s
+        self.jitter_s = jitter_s
+        self.tick_hz = tick_hz
+        self.rng = random.Random(seed)
+        self.deny_reason = deny_reason
+        self.answer_modes = answer_modes
+        self.outcome_reason = outcome_reason
+        self.current_gain = tuple(current_gain)
+        self.v0 = vehicle_t0_s
+        self.esc_hz = esc_hz
+        self.v = VehicleState()
+        self.now_s = 0.0
+        self._state_before: SessionState = session.state
+        self._events: list[tuple[float, int, str, object]] = []
+        self._seq = itertools.count()
+        # (local arrival at the vehicle, offsets), in arrival order
+        self._offsets_in: list[tuple[float, tuple[float, ...]]] = []
+        self.actions: list[tuple[float, SessionState, Action]] = []
+        self.sent: list[tuple[float, float, SendOffsets, SessionState]] = []  # local, v_true
+        self.mode_requests: list[tuple[float, int]] = []
+        self.hooks: list[tuple[float, Callable[[SimVehicle], None]]] = []
+        self._streams = (
+            ("esc", 1.0 / esc_hz),
+            ("act", 1.0 / esc_hz),
+            ("att", 1.0 / 50.0),
+            ("pos", 1.0 / 50.0),
+            ("escinfo", 1.0),
+            ("hb", 1.0),
+            ("ext", 1.0),
+        )
+        for name, _period in self._streams:
+            self._push(0.0, "gen", (name, 0))
+        if tick_hz is not None:
+            self._push(0.0, "tick", None)
+        else:
+            self._push(0.0, "tick", None)
+
+    # --- clock --------------------------------------------------------------------------------
+
+    def vehicle_time(self, local_s: float) -> float:
+        return self.v0 + self.v.time_offset_s + self.rate * local_s
+
+    def _push(self, t: float, kind: str, payload: object) -> None:
+        heapq.heappush(self._events, (t, next(self._seq), kind, payload))
+
+    def _delay(self) -> float:
+        d = self.latency_s + self.rng.expovariate(1.0 / self.jitter_s) if self.jitter_s else 0.0
+        if self.jitter_s == 0.0:
+            d = self.latency_s
+        if self.rng.random() < 0.02:
+            d += 0.04
+        return d
+
+    # --- physics (synthetic) ------------------------------------------------------------------
+
+    def applied_offsets(self, local_s: float) -> tuple[float, ...]:
+        """Latest offsets arrived at the vehicle, faded to 0 after 0.3 vehicle s."""
+        last: tuple[float, tuple[float, ...]] | None = None
+        # Walk back from the end: arrivals are in order, the latest is near the end.
+        for arr, off in reversed(self._offsets_in):
+            if arr <= local_s:
+                last = (arr, off)
+                break
+        if last is None or self.v.mode != CUSTOM_MODE_DIAG_HOVER:
+            return (0.0, 0.0, 0.0, 0.0)
+        if (local_s - last[0]) * self.rate > 0.3:
+            return (0.0, 0.0, 0.0, 0.0)
+        return last[1]
+
+    def _make(self, name: str, gen_local: float) -> TelemetryReport | None:
+        v = self.v
+        t_v = self.vehicle_time(gen_local)
+        rcv = gen_local + self._delay()
+        if name == "esc":
+            u = self.applied_offsets(gen_local)
+            rpm = []
+            cur = []
+            for i in range(4):
+                if not v.esc_alive[i]:
+                    rpm.append(math.nan)
+                    cur.append(math.nan)
+                    continue
+                w = 0.0 if v.esc_zero[i] else 5000.0 + 20000.0 * u[i]
+                rpm.append(w)
+                cur.append(6.0 + self.current_gain[i] * 100.0 * u[i])
+            volts = tuple(16.0 if math.isfinite(r) else math.nan for r in rpm)
+            return EscReport(rcv, t_v, tuple(rpm), volts, tuple(cur))
+        if name == "act":
+            u = self.applied_offsets(gen_local)
+            return ActuatorReport(rcv, t_v, tuple(0.5 + x for x in u))
+        if name == "att":
+            if not v.attitude_alive:
+                return None
+            return AttitudeReport(rcv, t_v, v.roll_rad, 0.0, 0.3, 0.0, 0.0, 0.0)
+        if name == "pos":
+            if not v.attitude_alive:
+                return None
+            return PositionReport(rcv, t_v, v.x_m, 0.0, v.z_m, v.vx_m_s, 0.0, 0.0)
+        if name == "escinfo":
+            return EscInfoReport(rcv, t_v, (40.0, 41.0, 42.0, 43.0), (0, 0, 0, 0))
+        if name == "hb":
+            if not v.heartbeat:
+                return None
+            return HeartbeatReport(rcv, v.armed, v.mode, 4)
+        if name == "ext":
+            if not v.heartbeat:
+                return None
+            return ExtendedStateReport(rcv, v.landed_state)
+        raise AssertionError(name)
+
+    # --- action executor ----------------------------------------------------------------------
+
+    def execute(self, actions: list[Action]) -> None:
+        for a in actions:
+            self.actions.append((self.now_s, self.session.state, a))
+            if isinstance(a, SendOffsets):
+                self.sent.append((self.now_s, self.vehicle_time(self.now_s), a, self._state_before))
+                self._offsets_in.append((self.now_s + self.latency_s, a.offsets))
+            elif isinstance(a, RequestMode):
+                self.mode_requests.append((self.now_s, a.custom_mode))
+                self._push(self.now_s + self.latency_s, "mode", a.custom_mode)
+            elif isinstance(a, StateChanged):
+                self._state_before = a.new
+
+    def _vehicle_mode_request(self, mode: int) -> None:
+        v = self.v
+        if mode == CUSTOM_MODE_DIAG_HOVER:
+            ok = v.armed and v.landed_state == 2 and v.mode == CUSTOM_MODE_POSHOLD
+            ok = ok and self.deny_reason is None
+            reason = self.deny_reason if self.deny_reason is not None else "not in steady POSHOLD"
+        else:
+            ok, reason = True, ""
+        if not self.answer_modes:
+            # The request is lost on the way: nothing changes, nothing answers.
+            out = ModeOutcome(mode, ModeRequestStatus.NO_ANSWER)
+            self._push(self.now_s + 3.0, "outcome", out)
+            return
+        if ok:
+            v.mode = mode
+        else:
+            st = StatusTextReport(self.now_s + self.latency_s, 4, reason)
+            self._push(st.received_s, "report", st)
+        status = ModeRequestStatus.ACCEPTED if ok else ModeRequestStatus.DENIED
+        out = ModeOutcome(mode, status, None if ok or not self.outcome_reason else reason)
+        self._push(self.now_s + 2 * self.latency_s, "outcome", out)
+
+    # --- loop ---------------------------------------------------------------------------------
+
+    def start(self, **kwargs: object) -> None:
+        self._state_before = self.session.state
+        self.execute(self.session.start(self.now_s, **kwargs))  # type: ignore[arg-type]
+
+    def run_until(self, t_end_s: float, stop: Callable[[SimVehicle], bool] | None = None) -> None:
+        self._state_before = self.session.state
+        self.hooks.sort(key=lambda h: h[0])
+        while self._events and self._events[0][0] <= t_end_s:
+            while self.hooks and self.hooks[0][0] <= self._events[0][0]:
+                t, hook = self.hooks.pop(0)
+                self.now_s = max(self.now_s, t)
+                hook(self)
+            t, _, kind, payload = heapq.heappop(self._events)
+            self.now_s = max(self.now_s, t)
+            if kind == "gen":
+                assert isinstance(payload, tuple)
+                name, k = payload
+                period = dict(self._streams)[name]
+                gen_local = (k * period) / self.rate
+                rep = self._make(name, gen_local)
+                if rep is not None:
+                    self._push(rep.received_s if hasattr(rep, "received_s") else t, "report", rep)
+                self._push(((k + 1) * period) / self.rate, "gen", (name, k + 1))
+            elif kind == "report":
+                assert not isinstance(payload, (tuple, type(None), int, ModeOutcome))
+                self.execute(self.session.handle(payload))  # type: ignore[arg-type]
+            elif kind == "tick":
+                self.execute(self.session.tick(self.now_s))
+                if self.tick_hz is not None:
+                    nxt = self.now_s + 1.0 / self.tick_hz
+                else:
+                    dl = self.session.next_deadline_s(self.now_s)
+                    step = 0.01 if dl is None else min(max(dl - self.now_s, 0.001), 0.01)
+                    nxt = self.now_s + step
+                self._push(nxt, "tick", None)
+            elif kind == "mode":
+                assert isinstance(payload, int)
+                self._vehicle_mode_request(payload)
+            elif kind == "outcome":
+                assert isinstance(payload, ModeOutcome)
+                self.execute(self.session.mode_outcome(self.now_s, payload))
+            if stop is not None and stop(self):
+                return
+
+    def run_to_state(self, state: SessionState, t_max_s: float = 120.0) -> None:
+        self.run_until(t_max_s, stop=lambda s: s.session.state is state)
+        assert self.session.state is state, f"never reached {state}, in {self.session.state}"
+
+    # --- views --------------------------------------------------------------------------------
+
+    def transitions(self) -> list[tuple[SessionState, SessionState, str | None]]:
+        return [(a.old, a.new, a.reason) for _, _, a in self.actions if isinstance(a, StateChanged)]
+
+    def states(self) -> list[SessionState]:
+        tr = self.transitions()
+        return [tr[0][0]] + [t[1] for t in tr] if tr else [self.session.state]
+
+    def reports(self) -> list[Report]:
+        return [a for _, _, a in self.actions if isinstance(a, Report)]
+
+
+def make_session(**overrides: object) -> tuple[DiagnosticSession, FakeBackend]:
+    kw: dict[str, object] = {
+        "measure_s": 4.0,
+        "gate": GateConfig(steady_time_s=2.0),
+        "gate_timeout_s": 60.0,
+    }
+    kw.update(overrides)
+    backend = FakeBackend()
+    return DiagnosticSession(SessionConfig(**kw), backend), backend  # type: ignore[arg-type]
+
+
+def started(
+    rate: float = 1.0, ramp_s: float = 1.0, **sim_kw: object
+) -> tuple[SimVehicle, FakeBackend]:
+    session, backend = make_session(excitation=ExcitationConfig(ramp_s=ramp_s))
+    sim = SimVehicle(session, rate=rate, **sim_kw)  # type: ignore[arg-type]
+    sim.run_until(0.5)
+    sim.start()
+    return sim, backend
+
+
+# ----------------------------------------------------------------------------- the happy path
+
+
+def test_full_session_visits_every_state_in_order() -> None:
+    sim, backend = started()
+    sim.run_to_state(S.FINISHED)
+    assert sim.states() == [
+        S.IDLE,
+        S.WAITING_FOR_HOVER,
+        S.REQUESTING_MODE,
+        S.RAMP_IN,
+        S.MEASURING,
+        S.RAMP_OUT,
+        S.RESTORING,
+        S.FINISHED,
+    ]
+    (report,) = sim.reports()
+    assert report.result.verdict is Verdict.HEALTHY
+    assert report.features == {
+        "esc": len(backend.accumulators[0].esc),
+        "act": report.metadata.actuator_samples,
+    }
+    assert sim.session.result is report.result
+    assert sim.session.metadata is report.metadata
+    assert [m for _, m in sim.mode_requests] == [CUSTOM_MODE_DIAG_HOVER, CUSTOM_MODE_POSHOLD]
+    assert sim.v.mode == CUSTOM_MODE_POSHOLD
+    assert report.metadata.restore_confirmed is True
+    assert report.metadata.final_state is S.FINISHED
+
+
+def test_measuring_feeds_only_samples_inside_the_interval() -> None:
+    sim, backend = started()
+    sim.run_to_state(S.FINISHED)
+    meta = sim.reports()[0].metadata
+    acc = backend.accumulators[0]
+    assert meta.measure_start_vehicle_s is not None and meta.measure_end_vehicle_s is not None
+    lo, hi = meta.measure_start_vehicle_s, meta.measure_end_vehicle_s
+    assert hi - lo == pytest.approx(4.0)
+    assert lo == pytest.approx(round(lo))  # aligned to the 1 s window grid
+    assert all(lo <= t <= hi for t in acc.esc + acc.act)
+    # 250 Hz over 4 s: all of them, save the 40 ms delivery burst edge effects.
+    assert len(acc.esc) >= 0.99 * 250 * 4
+    assert len(acc.act) >= 0.99 * 250 * 4
+    assert meta.bus_voltage_mean_v == pytest.approx(16.0)
+    assert meta.temperature_mean_c == pytest.approx((40.0, 41.0, 42.0, 43.0))
+    assert meta.esc_samples == len(acc.esc)
+
+
+def test_session_can_run_again_and_start_is_ignored_while_running() -> None:
+    sim, backend = started()
+    sim.run_to_state(S.MEASURING)
+    assert sim.session.start(sim.now_s) == []
+    sim.run_to_state(S.FINISHED)
+    sim.start(trigger=TriggerSource.GROUND_STATION, baseline="B")
+    sim.run_to_state(S.FINISHED, t_max_s=240.0)
+    assert len(sim.reports()) == 2
+    assert len(backend.accumulators) == 2
+    assert backend.decided[-1][1] == "B"
+    assert sim.reports()[1].metadata.trigger is TriggerSource.GROUND_STATION
+
+
+def test_diag_heartbeat_before_the_ack_starts_the_excitation() -> None:
+    session, _ = make_session()
+    sim = SimVehicle(session, answer_modes=True)
+    sim.run_until(0.5)
+    sim.start()
+    sim.run_to_state(S.REQUESTING_MODE)
+    # The vehicle switched, its ACK is lost, a heartbeat shows DIAG_HOVER.
+    sim.v.mode = CUSTOM_MODE_DIAG_HOVER
+    sim.execute(session.handle(HeartbeatReport(sim.now_s, True, CUSTOM_MODE_DIAG_HOVER, 4)))
+    assert session.state is S.RAMP_IN
+
+
+# ----------------------------------------------------------------------------- offsets
+
+
+def _check_offsets(sim: SimVehicle, amplitude: float) -> None:
+    for _, _, so, state in sim.sent:
+        assert max(abs(x) for x in so.offsets) <= amplitude + 1e-12
+        if state not in (S.RAMP_IN, S.MEASURING, S.RAMP_OUT):
+            assert all(x == 0.0 for x in so.offsets), state
+
+
+@pytest.mark.parametrize("rate", [1.0, 10.0])
+def test_offsets_bounded_only_while_exciting_and_at_least_50_hz(rate: float) -> None:
+    sim, _ = started(rate=rate, tick_hz=100.0 if rate == 1.0 else None)
+    sim.run_to_state(S.FINISHED)
+    cfg = sim.session.config.excitation
+    _check_offsets(sim, cfg.amplitude)
+    nonzero = [(loc, vt, so) for loc, vt, so, _ in sim.sent if any(so.offsets)]
+    assert nonzero
+    assert max(max(abs(x) for x in so.offsets) for _, _, so in nonzero) > 0.99 * cfg.amplitude
+    # Every offset is the pattern times one scalar.
+    for _, _, so in nonzero:
+        k = so.offsets[0]
+        assert so.offsets == pytest.approx(tuple(k * n for n in PATTERN))
+    # Rate in vehicle time: no gap above 1/50 s between consecutive sends.
+    times = [vt for _, vt, so, st in sim.sent if st in (S.RAMP_IN, S.MEASURING, S.RAMP_OUT)]
+    gaps = np.diff(times)
+    assert gaps.max() <= 1.0 / 50.0
+    # The stream ends with zeros then StopOffsets, then POSHOLD.
+    kinds = [a for _, _, a in sim.actions if isinstance(a, (SendOffsets, StopOffsets, RequestMode))]
+    last_nonzero = max(
+        i for i, a in enumerate(kinds) if isinstance(a, SendOffsets) and any(a.offsets)
+    )
+    tail = kinds[last_nonzero + 1 :]
+    assert isinstance(tail[0], SendOffsets) and not any(tail[0].offsets)
+    assert isinstance(tail[1], StopOffsets)
+    assert tail[2] == RequestMode(CUSTOM_MODE_POSHOLD)
+
+
+@pytest.mark.parametrize(("rate", "tick_hz"), [(1.0, 100.0), (1.0, None), (10.0, None)])
+def test_offsets_phase_locked_to_vehicle_time_under_jitter(
+    rate: float, tick_hz: float | None
+) -> None:
+    # Heavy jitter: 3 ms latency + exponential 5 ms, 2 % of reports 40 ms late.
+    sim, _ = started(rate=rate, tick_hz=tick_hz, jitter_s=0.005)
+    sim.run_to_state(S.FINISHED)
+    f_e = sim.session.config.excitation.frequency_hz
+    meas = [(loc, vt, so) for loc, vt, so, st in sim.sent if st is S.MEASURING]
+    assert len(meas) > 50 * 4
+    v_true = np.array([vt for _, vt, _ in meas])
+    v_est = np.array([so.time_s for _, _, so in meas])
+    err = v_est - v_true
+    # The estimate lags by about the least delivery delay (3 ms local), steadily.
+    lag_v = 0.003 * rate
+    assert np.all(err <= 1e-6 + 0.0005 * rate)
+    assert np.all(err >= -(lag_v + 0.002 * rate))
+    assert np.std(err) < 0.0005 * rate
+    # And what reaches the vehicle is a clean f_e sinusoid of vehicle time: fit it.
+    y = np.array([so.offsets[0] for _, _, so in meas])
+    w = 2 * np.pi * f_e
+    X = np.column_stack([np.sin(w * v_true), np.cos(w * v_true), np.ones_like(v_true)])
+    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
+    resid = y - X @ coef
+    amp = math.hypot(coef[0], coef[1])
+    assert amp == pytest.approx(sim.session.config.excitation.amplitude, rel=0.01)
+    assert np.sqrt(np.mean(resid**2)) < 0.02 * amp
+
+
+def test_offsets_from_a_local_clock_would_fail_the_phase_check() -> None:
+    # Negative control for the test above: at 10x, a sine of local time is not
+    # an f_e sinusoid of vehicle time, and the same fit finds nothing.
+    t_local = np.linspace(0.0, 0.4, 400)
+    v = 100.0 + 10.0 * t_local
+    y = 0.03 * np.sin(2 * np.pi * 5.0 * t_local)
+    w = 2 * np.pi * 5.0
+    X = np.column_stack([np.sin(w * v), np.cos(w * v), np.ones_like(v)])
+    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
+    assert math.hypot(coef[0], coef[1]) < 0.2 * 0.03
+
+
+def test_next_deadline_scales_with_vehicle_rate() -> None:
+    sim, _ = started(rate=10.0, tick_hz=None)
+    sim.run_to_state(S.MEASURING)
+    dl = sim.session.next_deadline_s(sim.now_s)
+    assert dl is not None
+    period_local = 1.0 / (sim.session.config.offset_rate_hz * 10.0)
+    assert dl - sim.now_s <= period_local * 1.05
+
+
+# ----------------------------------------------------------------------------- gate
+
+
+def _gate_refused(setup: Callable[[SimVehicle], None]) -> tuple[SimVehicle, Report]:
+    session, _ = make_session(gate_timeout_s=3.0)
+    sim = SimVehicle(session)
+    setup(sim)
+    sim.run_until(0.5)
+    sim.start()
+    sim.run_to_state(S.FINISHED)
+    (rep,) = sim.reports()
+    return sim, rep
+
+
+@pytest.mark.parametrize(
+    ("setup", "expected"),
+    [
+        (lambda s: setattr(s.v, "armed", False), "not armed"),
+        (lambda s: setattr(s.v, "landed_state", 1), "on ground"),
+        (lambda s: setattr(s.v, "mode", CUSTOM_MODE_LAND), "not in POSHOLD (in LAND)"),
+        (lambda s: s.v.esc_alive.__setitem__(2, False), "ESC 3 telemetry lost"),
+        (lambda s: s.v.esc_zero.__setitem__(1, True), "ESC 2 reports 0 rpm"),
+        (lambda s: setattr(s.v, "esc_alive", [False] * 4), "no ESC telemetry"),
+        (lambda s: setattr(s.v, "heartbeat", False), "no heartbeat"),
+        (lambda s: setattr(s.v, "roll_rad", math.radians(8.0)), "tilt 8.0 deg > 5.0 deg"),
+        (lambda s: setattr(s.v, "vx_m_s", 1.2), "horizontal speed 1.20 m/s > 0.5 m/s"),
+        (lambda s: setattr(s.v, "attitude_alive", False), "no attitude telemetry"),
+    ],
+)
+def test_gate_refusal_ends_inconclusive_with_what_was_missing(
+    setup: Callable[[SimVehicle], None], expected: str
+) -> None:
+    sim, rep = _gate_refused(setup)
+    assert rep.result.verdict is Verdict.INCONCLUSIVE
+    assert rep.result.reason is not None
+    assert rep.result.reason.startswith("vehicle not in steady hover within 3 s: ")
+    assert expected in rep.result.reason
+    assert sim.mode_requests == []
+    assert sim.sent == []
+    assert sim.states() == [S.IDLE, S.WAITING_FOR_HOVER, S.FINISHED]
+
+
+def test_gate_waits_for_steady_time_then_opens() -> None:
+    session, _ = make_session()
+    sim = SimVehicle(session)
+    sim.v.vx_m_s = 1.0
+    sim.run_until(0.5)
+    sim.start()
+    sim.hooks.append((5.0, lambda s: setattr(s.v, "vx_m_s", 0.0)))
+    sim.run_to_state(S.REQUESTING_MODE)
+    # Steady time is 2 vehicle s from the moment the motion settled at 5 s.
+    assert 7.0 <= sim.now_s <= 7.2
+
+
+def test_altitude_change_resets_the_steady_timer() -> None:
+    session, _ = make_session()
+    sim = SimVehicle(session)
+    sim.run_until(0.5)
+    gate = session.gate(sim.now_s)
+    assert not gate.ok and "steady for" in gate.reason
+    sim.run_until(2.6)
+    assert session.gate(sim.now_s).ok
+    sim.v.z_m -= 0.8  # climbed 0.8 m (z down)
+    sim.run_until(2.7)
+    g = session.gate(sim.now_s)
+    assert not g.ok and g.blocking == ()
+    assert "altitude changed" in g.reason or "steady for" in g.reason
+
+
+# ----------------------------------------------------------------------------- mode refusals
+
+
+@pytest.mark.parametrize("reason_via_outcome", [True, False])
+def test_diag_refusal_is_inconclusive_with_the_vehicles_reason(reason_via_outcome: bool) -> None:
+    session, _ = make_session()
+    sim = SimVehicle(
+        session, deny_reason="DIAG refused: battery low", outcome_reason=reason_via_outcome
+    )
+    sim.run_until(0.5)
+    sim.start()
+    sim.run_to_state(S.FINISHED)
+    (rep,) = sim.reports()
+    assert rep.result.verdict is Verdict.INCONCLUSIVE
+    assert rep.result.reason == "DIAG_HOVER refused by the vehicle: DIAG refused: battery low"
+    assert [m for _, m in sim.mode_requests] == [CUSTOM_MODE_DIAG_HOVER]  # nothing to restore
+    assert sim.sent == []
+    assert sim.states() == [S.IDLE, S.WAITING_FOR_HOVER, S.REQUESTING_MODE, S.FINISHED]
+
+
+def test_no_answer_is_inconclusive_and_still_restores_poshold() -> None:
+    session, _ = make_session()
+    sim = SimVehicle(session, answer_modes=False)
+    sim.v.mode = CUSTOM_MODE_POSHOLD
+    sim.run_until(0.5)
+    sim.start()
+    sim.run_to_state(S.FINISHED)
+    (rep,) = sim.reports()
+    assert rep.result.verdict is Verdict.INCONCLUSIVE
+    assert rep.result.reason == "vehicle did not answer the DIAG_HOVER request"
+    assert sim.mode_requests[-1][1] == CUSTOM_MODE_POSHOLD
+    assert not any(any(so.offsets) for _, _, so, _ in sim.sent)
+
+
+# ----------------------------------------------------------------------------- aborts
+
+
+def _lose_heartbeat(s: SimVehicle) -> None:
+    s.v.heartbeat = False
+
+
+def _reboot(s: SimVehicle) -> None:
+    s.v.time_offset_s = -s.vehicle_time(s.now_s) + 0.5
+
+
+def _cancel(s: SimVehicle) -> None:
+    s.execute(s.session.cancel(s.now_s))
+
+
+def _other_mode(mode: int) -> Callable[[SimVehicle], None]:
+    def f(s: SimVehicle) -> None:
+        s.v.mode = mode
+
+    return f
+
+
+ABORT_CASES: list[tuple[str, Callable[[SimVehicle], None], str, bool]] = [
+    (
+        "tilt",
+        lambda s: setattr(s.v, "roll_rad", math.radians(20.0)),
+        "attitude excursion: tilt 20.0 deg > 15.0 deg",
+        True,
+    ),
+    (
+        "drift",
+        lambda s: setattr(s.v, "x_m", 2.5),
+        "position excursion: 2.50 m horizontally > 2 m",
+        True,
+    ),
+    (
+        "sink",
+        lambda s: setattr(s.v, "z_m", -8.5),
+        "position excursion: 1.50 m vertically > 1 m",
+        True,
+    ),
+    (
+        "mode-poshold",
+        _other_mode(CUSTOM_MODE_POSHOLD),
+        "mode changed by another component (to POSHOLD)",
+        True,
+    ),
+    (
+        "mode-land",
+        _other_mode(CUSTOM_MODE_LAND),
+        "mode changed by another component (to LAND)",
+        False,
+    ),
+    ("heartbeat", _lose_heartbeat, "vehicle heartbeat lost", True),
+    ("esc3", lambda s: s.v.esc_alive.__setitem__(2, False), "ESC 3 telemetry lost", True),
+    ("esc-all", lambda s: setattr(s.v, "esc_alive", [False] * 4), "ESC telemetry lost", True),
+    ("esc-zero", lambda s: s.v.esc_zero.__setitem__(0, True), "ESC 1 reports 0 rpm", True),
+    ("attitude", lambda s: setattr(s.v, "attitude_alive", False), "attitude telemetry lost", True),
+    ("disarm", lambda s: setattr(s.v, "armed", False), "vehicle disarmed", True),
+    ("landing", lambda s: setattr(s.v, "landed_state", 4), "vehicle landing", False),
+    ("cancel", _cancel, "cancelled by operator", True),
+    ("reboot", _reboot, "vehicle rebooted", True),
+]
+
+
+@pytest.mark.parametrize(
+    ("cause", "reason", "poshold"),
+    [(c[1], c[2], c[3]) for c in ABORT_CASES],
+    ids=[c[0] for c in ABORT_CASES],
+)
+@pytest.mark.parametrize("when", [S.RAMP_IN, S.MEASURING, S.RAMP_OUT])
+def test_each_abort_cause_stops_offsets_and_restores_poshold(
+    cause: Callable[[SimVehicle], None], reason: str, poshold: bool, when: SessionState
+) -> None:
+    # Ramps longer than the loss timeouts, so every cause can strike in every state.
+    sim, _ = started(ramp_s=4.0)
+    sim.run_to_state(when)
+    t_cause = sim.now_s
+    n_req = len(sim.mode_requests)
+    cause(sim)
+    sim.run_to_state(S.ABORTED, t_max_s=t_cause + 10.0)
+    (rep,) = sim.reports()
+    assert rep.result.verdict is Verdict.ABORTED
+    assert rep.result.reason == reason
+    assert rep.features is None
+    assert sim.transitions()[-2][1] is S.ABORTING
+    assert sim.transitions()[-2][2] == reason
+    # Offsets stopped: zeros + StopOffsets, and nothing non-zero afterwards.
+    idx_stop = max(i for i, (_, _, a) in enumerate(sim.actions) if isinstance(a, StopOffsets))
+    _, _, before = sim.actions[idx_stop - 1]
+    assert isinstance(before, SendOffsets) and not any(before.offsets)
+    assert not any(
+        isinstance(a, SendOffsets) and any(a.offsets) for _, _, a in sim.actions[idx_stop:]
+    )
+    new_requests = [m for _, m in sim.mode_requests[n_req:]]
+    if poshold:
+        assert new_requests == [CUSTOM_MODE_POSHOLD]
+    else:
+        # Another component owns the vehicle (LAND, a landing): never fight it.
+        assert new_requests == []
+    # Detection latency: within the loss timeouts (local s) or at once.
+    assert sim.now_s - t_cause <= 3.0 + 0.2 + sim.session.config.restore_timeout_s
+
+
+def test_abort_during_mode_request_restores_poshold() -> None:
+    session, _ = make_session()
+    sim = SimVehicle(session, latency_s=0.2, jitter_s=0.001)
+    sim.run_until(0.5)
+    sim.start()
+    sim.run_to_state(S.REQUESTING_MODE)
+    sim.execute(session.cancel(sim.now_s))
+    sim.run_to_state(S.ABORTED)
+    assert [m for _, m in sim.mode_requests] == [CUSTOM_MODE_DIAG_HOVER, CUSTOM_MODE_POSHOLD]
+    assert sim.reports()[0].result.reason == "cancelled by operator"
+    assert not any(any(so.offsets) for _, _, so, _ in sim.sent)
+
+
+def test_cancel_while_waiting_for_hover_touches_nothing() -> None:
+    session, _ = make_session()
+    sim = SimVehicle(session)
+    sim.v.armed = False
+    sim.run_until(0.5)
+    sim.start()
+    sim.run_until(1.0)
+    sim.execute(session.cancel(sim.now_s))
+    assert session.state is S.ABORTED
+    assert sim.mode_requests == []
+    assert sim.reports()[0].result.reason == "cancelled by operator"
+
+
+def test_poshold_heartbeat_just_after_the_ack_is_not_a_mode_change() -> None:
+    session, _ = make_session()
+    sim = SimVehicle(session)
+    sim.run_until(0.5)
+    sim.start()
+    sim.run_to_state(S.RAMP_IN)
+    # A beat sent before the switch, delivered after the ACK.
+    sim.execute(session.handle(HeartbeatReport(sim.now_s + 0.01, True, CUSTOM_MODE_POSHOLD, 4)))
+    assert session.state is S.RAMP_IN
+    sim.run_to_state(S.FINISHED)
+
+
+def test_no_diag_heartbeat_after_accept_aborts() -> None:
+    session, _ = make_session()
+    sim = SimVehicle(session)
+    sim.run_until(0.5)
+    sim.start()
+    sim.run_to_state(S.REQUESTING_MODE)
+    # The adapter says accepted, but the vehicle never changes mode.
+    sim.execute(
+        session.mode_outcome(
+            sim.now_s, ModeOutcome(CUSTOM_MODE_DIAG_HOVER, ModeRequestStatus.ACCEPTED)
+        )
+    )
+    sim.deny_reason = "ignored"
+    sim.run_to_state(S.ABORTED)
+    reasons = [r for _, _, r in sim.transitions()]
+    assert (
+        "vehicle did not enter DIAG_HOVER" in reasons
+        or "mode changed by another component (to POSHOLD)" in reasons
+    )
+
+
+# ----------------------------------------------------------------------------- shutdown
+
+
+SHUTDOWN_FROM = [
+    S.IDLE,
+    S.WAITING_FOR_HOVER,
+    S.REQUESTING_MODE,
+    S.RAMP_IN,
+    S.MEASURING,
+    S.RAMP_OUT,
+    S.RESTORING,
+    S.ABORTING,
+    S.FINISHED,
+    S.ABORTED,
+]
+
+
+@pytest.mark.parametrize("state", SHUTDOWN_FROM, ids=[s.value for s in SHUTDOWN_FROM])
+def test_shutdown_from_every_state_is_safe(state: SessionState) -> None:
+    session, _ = make_session()
+    # Slow links so the transient states last long enough to stop in.
+    sim = SimVehicle(session, latency_s=0.15, jitter_s=0.001)
+    if state is S.WAITING_FOR_HOVER:
+        sim.v.armed = False
+    sim.run_until(0.5)
+    if state is not S.IDLE:
+        sim.start()
+    if state is S.ABORTING:
+        sim.run_to_state(S.MEASURING)
+        sim.execute(session.cancel(sim.now_s))
+    elif state is S.ABORTED:
+        sim.run_to_state(S.MEASURING)
+        sim.execute(session.cancel(sim.now_s))
+        sim.run_to_state(S.ABORTED)
+    elif state is not S.IDLE:
+        sim.run_to_state(state)
+    assert session.state is state
+    was_in_diag = state in (
+        S.REQUESTING_MODE,
+        S.RAMP_IN,
+        S.MEASURING,
+        S.RAMP_OUT,
+        S.RESTORING,
+        S.ABORTING,
+    )
+    acts = session.shutdown(sim.now_s)
+    assert not session.active
+    assert not any(isinstance(a, SendOffsets) and any(a.offsets) for a in acts)
+    assert RequestMode(CUSTOM_MODE_DIAG_HOVER) not in acts
+    if was_in_diag:
+        assert RequestMode(CUSTOM_MODE_POSHOLD) in acts
+    if state in (S.RAMP_IN, S.MEASURING, S.RAMP_OUT):
+        i = acts.index(StopOffsets())
+        zero = acts[i - 1]
+        assert isinstance(zero, SendOffsets) and not any(zero.offsets)
+    reports = [a for a in acts if isinstance(a, Report)]
+    if state.active:
+        assert len(reports) == 1
+        assert session.state in (S.ABORTED, S.FINISHED)
+    else:
+        assert acts == []
+    assert session.shutdown(sim.now_s) == []
+    # And nothing is sent on later ticks.
+    assert session.tick(sim.now_s + 1.0) == []
+
+
+# ----------------------------------------------------------------------------- config
+
+
+def test_config_rejects_slow_offsets_and_wrong_pattern() -> None:
+    from companion.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="offset_rate_hz"):
+        SessionConfig(offset_rate_hz=20.0)
+    with pytest.raises(ConfigError, match="pattern"):
+        SessionConfig(n_rotors=6, excitation=ExcitationConfig())
+    with pytest.raises(ConfigError, match="max_tilt_rad"):
+        AbortLimits(max_tilt_rad=0.0)
