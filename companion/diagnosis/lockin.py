@@ -269,8 +269,10 @@ def accumulate_batch(
             phi = _regressors(tw - ws.centre_s, config)
             m = mf[i0:i1]
             xw = xz[i0:i1]
-            ws.gram = np.einsum("nr,ni,nj->rij", m, phi, phi)
-            ws.xty = np.einsum("ni,nrc->ric", phi, xw)
+            n_w = tw.size
+            ws.gram = np.swapaxes(m.T[:, :, None] * phi[None], 1, 2) @ phi
+            r_n, c_n = xw.shape[1], xw.shape[2]
+            ws.xty = (phi.T @ xw.reshape(n_w, r_n * c_n)).reshape(-1, r_n, c_n).transpose(1, 0, 2)
             ws.xtx = np.einsum("nrc,nrc->rc", xw, xw)
             vw = valid[i0:i1]
             ws.count = vw.sum(axis=0).astype(np.int64)
@@ -336,33 +338,46 @@ class WindowEstimate:
 
 
 def _fit(
-    gram: FloatArray, xty: FloatArray, xtx: FloatArray, n: int
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Solve one least-squares fit from its sums.
+    gram: FloatArray, xty: FloatArray, xtx: FloatArray, n: npt.NDArray[np.int64]
+) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:
+    """Solve a batch of least-squares fits from their sums.
 
-    Returns coefficients (P, C), the amplitude standard error (C,), and the
-    residual variance (C,). Raises ``np.linalg.LinAlgError`` when singular.
+    Parameters
+    ----------
+    gram, xty, xtx, n
+        (B, P, P), (B, P, C), (B, C), (B,): the sums of B independent fits.
+
+    Returns
+    -------
+    beta, se, ok
+        Coefficients (B, P, C), the amplitude standard error (B, C), and
+        whether each fit was solvable (enough samples, well conditioned);
+        entries of unsolvable fits are NaN.
     """
-    p = gram.shape[0]
-    # Scale-equilibrate before solving: the columns are O(1) by construction,
-    # but a window with very few samples can still be badly conditioned.
-    if n <= p or not np.all(np.isfinite(gram)):
-        raise np.linalg.LinAlgError("too few samples")
-    cond = np.linalg.cond(gram)
-    if not math.isfinite(cond) or cond > 1e8:
-        raise np.linalg.LinAlgError("ill-conditioned window")
-    ginv = np.linalg.inv(gram)
+    b, p, _ = gram.shape
+    finite = np.all(np.isfinite(gram.reshape(b, -1)), axis=1) & (n > p)
+    safe = np.where(finite[:, None, None], gram, np.eye(p)[None])
+    # The columns are O(1) by construction; a huge condition number means the
+    # samples do not pin the sinusoid (too few, or all at one phase).
+    eig = np.linalg.eigvalsh(safe)
+    ok = finite & (eig[:, 0] > 1e-8 * np.maximum(eig[:, -1], 1e-300))
+    safe = np.where(ok[:, None, None], safe, np.eye(p)[None])
+    ginv = np.linalg.inv(safe)
     beta = ginv @ xty
-    rss = np.maximum(xtx - np.einsum("pc,pc->c", beta, xty), 0.0)
-    var = rss / (n - p)
-    amp = np.hypot(beta[0], beta[1])
+    rss = np.maximum(xtx - np.einsum("bpc,bpc->bc", beta, xty), 0.0)
+    dof = np.maximum(n - p, 1).astype(float)
+    var = rss / dof[:, None]
+    amp = np.hypot(beta[:, 0], beta[:, 1])
     # Standard error of the amplitude: the radial component of cov(X, Y).
     with np.errstate(invalid="ignore", divide="ignore"):
-        ux = np.where(amp > 0, beta[0] / amp, 1.0)
-        uy = np.where(amp > 0, beta[1] / amp, 0.0)
-    radial = ginv[0, 0] * ux * ux + 2 * ginv[0, 1] * ux * uy + ginv[1, 1] * uy * uy
+        ux = np.where(amp > 0, beta[:, 0] / amp, 1.0)
+        uy = np.where(amp > 0, beta[:, 1] / amp, 0.0)
+    g00, g01, g11 = ginv[:, 0, 0, None], ginv[:, 0, 1, None], ginv[:, 1, 1, None]
+    radial = g00 * ux * ux + 2 * g01 * ux * uy + g11 * uy * uy
     se = np.sqrt(var * radial)
-    return beta, se, var
+    beta = np.where(ok[:, None, None], beta, np.nan)
+    se = np.where(ok[:, None], se, np.nan)
+    return beta, se, ok
 
 
 @dataclass(frozen=True)
@@ -389,7 +404,15 @@ def lockin_fit(
     t = np.asarray(t_s, dtype=float)
     xv = np.asarray(x, dtype=float)
     phi = _regressors(t - centre_s, config)
-    beta, se, _ = _fit(phi.T @ phi, (phi.T @ xv)[:, None], np.array([xv @ xv]), int(t.size))
+    beta3, se2, ok = _fit(
+        (phi.T @ phi)[None],
+        (phi.T @ xv)[None, :, None],
+        np.array([[xv @ xv]]),
+        np.array([t.size], dtype=np.int64),
+    )
+    if not ok[0]:
+        raise np.linalg.LinAlgError("samples cannot support the fit")
+    beta, se = beta3[0], se2[0]
     return LockinFit(
         amplitude=float(np.hypot(beta[0, 0], beta[1, 0])),
         phase_rad=float(np.arctan2(beta[1, 0], beta[0, 0])),
@@ -425,21 +448,26 @@ def solve_window(ws: WindowSums, config: DiagnosisConfig) -> WindowEstimate:
     ):
         reason = "actuator reference has gaps"
     else:
-        try:
-            beta, se, _ = _fit(
-                ws.ref_gram, ws.ref_xty[:, None], np.array([ws.ref_xtx]), ws.ref_count
-            )
-            ref_amp = float(np.hypot(beta[0, 0], beta[1, 0]))
-            ref_phase = float(np.arctan2(beta[1, 0], beta[0, 0]))
-            ref_snr = ref_amp / float(se[0]) if se[0] > 0 else math.inf
+        beta_r, se_r, ok_r = _fit(
+            ws.ref_gram[None],
+            ws.ref_xty[None, :, None],
+            np.array([[ws.ref_xtx]]),
+            np.array([ws.ref_count], dtype=np.int64),
+        )
+        if not ok_r[0]:
+            reason = "actuator reference unusable"
+        else:
+            ref_amp = float(np.hypot(beta_r[0, 0, 0], beta_r[0, 1, 0]))
+            ref_phase = float(np.arctan2(beta_r[0, 1, 0], beta_r[0, 0, 0]))
+            se0 = float(se_r[0, 0])
+            ref_snr = ref_amp / se0 if se0 > 0 else math.inf
             if ref_amp < config.min_reference_amplitude:
                 reason = "excitation not applied (reference amplitude too small)"
             elif ref_snr < config.min_snr:
                 reason = "excitation not coherent at f_e (reference SNR too low)"
-        except np.linalg.LinAlgError:
-            reason = "actuator reference unusable"
 
     pattern = np.asarray(config.excitation_pattern, dtype=float)
+    beta_all, se_all, ok_all = _fit(ws.gram, ws.xty, ws.xtx, ws.count)
     for r in range(r_n):
         label = f"rotor {r + 1}"
         n = int(ws.count[r])
@@ -453,11 +481,10 @@ def solve_window(ws: WindowSums, config: DiagnosisConfig) -> WindowEstimate:
         ):
             reason = reason or f"{label}: telemetry gap"
             continue
-        try:
-            beta, se, _ = _fit(ws.gram[r], ws.xty[r], ws.xtx[r], n)
-        except np.linalg.LinAlgError:
+        if not ok_all[r]:
             reason = reason or f"{label}: singular fit"
             continue
+        beta, se = beta_all[r], se_all[r]
         amp[r] = np.hypot(beta[0], beta[1])
         own = 0.0 if pattern[r] >= 0 else math.pi
         phase[r] = _wrap(np.arctan2(beta[1], beta[0]) - ref_phase - own)
