@@ -30,11 +30,11 @@ import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Final
+from typing import Any, Final, cast
 
 from companion.errors import SigningError
 from sitl_sim.mavlink_signing import load_signing_key, signing_timestamp
-from sitl_sim.mavlink_vehicle import MavlinkVehicle
+from sitl_sim.mavlink_vehicle import HomePosition, MavlinkVehicle
 
 __all__ = [
     "DEFAULT_OUTS",
@@ -42,6 +42,7 @@ __all__ = [
     "LinkSpec",
     "configure_parser",
     "fault_params",
+    "main",
     "parse_fault",
     "parse_link",
     "run",
@@ -209,8 +210,7 @@ class _LinkProtocol(asyncio.DatagramProtocol):
         self.transport: asyncio.DatagramTransport | None = None
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        assert isinstance(transport, asyncio.DatagramTransport)
-        self.transport = transport
+        self.transport = cast(asyncio.DatagramTransport, transport)
 
     def datagram_received(self, data: bytes, addr: tuple[Any, ...]) -> None:
         if self.peer != addr:
@@ -250,9 +250,10 @@ class _Emulator:
         core = self.core
         wall0 = loop.time()
         sim0 = core.time_s
+        dt = core.physics_dt_s
         while not stop.is_set():
             target = sim0 + (loop.time() - wall0) * self.speedup
-            while core.time_s < target and not stop.is_set():
+            while target - core.time_s >= dt and not stop.is_set():
                 core.advance_to(min(target, core.time_s + SLICE_SIM_S))
                 self.flush()
                 await asyncio.sleep(0)  # let datagrams in between slices
@@ -358,12 +359,14 @@ def run(args: argparse.Namespace) -> int:
     except (KeyError, ValueError) as exc:
         print(f"quad-sitl run: bad --fault or --noise: {exc}", file=sys.stderr)
         return 2
+    lat_deg, lon_deg, alt_m = vehicle.home_lat_lon_alt
     core = MavlinkVehicle(
         vehicle,
         n_links=len(links),
         system_id=args.sysid,
         signing_key=key,
         signing_timestamp=signing_timestamp(time.time()),
+        home=HomePosition(lat_deg, lon_deg, alt_m),
     )
     try:
         asyncio.run(serve(core, links, args.speedup))
@@ -373,3 +376,14 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         pass
     return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m sitl_sim.emulator``: the same as ``quad-sitl run``."""
+    parser = argparse.ArgumentParser(prog="quad-sitl run", description=__doc__.splitlines()[0])
+    configure_parser(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -155,13 +155,13 @@ class _EscSample(Protocol):
     @property
     def time_s(self) -> float: ...
     @property
-    def rpm(self) -> tuple[float, float, float, float]: ...
+    def rpm(self) -> tuple[float, ...]: ...
     @property
-    def voltage_v(self) -> tuple[float, float, float, float]: ...
+    def voltage_v(self) -> tuple[float, ...]: ...
     @property
-    def current_a(self) -> tuple[float, float, float, float]: ...
+    def current_a(self) -> tuple[float, ...]: ...
     @property
-    def temperature_c(self) -> tuple[float, float, float, float]: ...
+    def temperature_c(self) -> tuple[float, ...]: ...
 
 
 class VehicleLike(Protocol):
@@ -194,7 +194,7 @@ class VehicleLike(Protocol):
 
     def advance(self, duration_s: float) -> None: ...
     def esc_sample(self) -> _EscSample: ...
-    def actuator_outputs(self) -> tuple[float, float, float, float]: ...
+    def actuator_outputs(self) -> tuple[float, ...]: ...
     def arm(self, arm: bool, force: bool = False) -> _Outcome: ...
     def takeoff(self, altitude_m: float) -> _Outcome: ...
     def land(self) -> _Outcome: ...
@@ -204,7 +204,7 @@ class VehicleLike(Protocol):
     def param_names(self) -> list[str]: ...
     def get_param(self, name: str) -> float: ...
     def set_param(self, name: str, value: float) -> float: ...
-    def pop_events(self) -> list[_Event]: ...
+    def pop_events(self) -> Sequence[_Event]: ...
 
 
 @dataclass(frozen=True)
@@ -368,6 +368,11 @@ class MavlinkVehicle:
         """Simulated seconds since boot."""
         return self._vehicle.time_s
 
+    @property
+    def physics_dt_s(self) -> float:
+        """The vehicle's physics step [s]: simulated time moves in multiples of it."""
+        return self._vehicle.physics_dt_s
+
     def counters(self, link: int) -> LinkCounters:
         """Traffic counters of ``link`` (live object)."""
         return self._links[link].counters
@@ -466,9 +471,12 @@ class MavlinkVehicle:
                 msg = built[msg_id] = self._builders[msg_id]()
             self._send(link, msg)
 
-    def _emit_events(self) -> None:
+    def _emit_events(self) -> list[str]:
+        said = []
         for event in self._vehicle.pop_events():
             self.send_statustext(event.severity, event.text)
+            said.append(event.text)
+        return said
 
     # ------------------------------------------------------------------ telemetry builders
 
@@ -816,7 +824,8 @@ class MavlinkVehicle:
         )
         if follow_up is not None:
             follow_up()
-        if reason and result in (RESULT_DENIED, RESULT_TEMPORARILY_REJECTED):
+        said = self._emit_events()
+        if reason and reason not in said:  # the vehicle may have said why itself
             self.send_statustext(SEVERITY_WARNING, reason)
 
     @staticmethod

@@ -1,0 +1,202 @@
+"""Fixtures for the emulator's integration tests: the real ``quad-sitl run`` as a subprocess
+on free ports, and a small pymavlink client over a real UDP socket."""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.util
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from companion.mavlink.dialect import mavlink, new_codec
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def free_udp_port() -> int:
+    """A UDP port that was free a moment ago (for clients that insist on binding themselves)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+class MavClient:
+    """A MAVLink endpoint on a real UDP socket (``udpin``-style: binds, learns the emulator).
+
+    Every message received is kept in :attr:`log` so tests can look back.
+    """
+
+    def __init__(self, source: tuple[int, int] = (255, 190), *, key: bytes | None = None) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.port = int(self.sock.getsockname()[1])
+        self.mav = new_codec(*source)
+        if key is not None:
+            self.mav.signing.secret_key = key
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.timestamp = int((time.time() - 1_420_070_400) * 100_000)
+        self.peer: tuple[str, int] | None = None
+        self.log: list[Any] = []
+        self.wall: list[float] = []  # arrival wall time of each entry of ``log``
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def pump(self, duration_s: float) -> list[Any]:
+        """Receive for ``duration_s``; return what arrived."""
+        end = time.monotonic() + duration_s
+        got: list[Any] = []
+        while (left := end - time.monotonic()) > 0:
+            self.sock.settimeout(max(left, 1e-3))
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except TimeoutError:
+                break
+            self.peer = addr
+            now = time.monotonic()
+            for msg in self.mav.parse_buffer(data) or []:
+                if msg.get_msgId() >= 0:
+                    got.append(msg)
+                    self.log.append(msg)
+                    self.wall.append(now)
+        return got
+
+    def wait_for(
+        self,
+        type_: str,
+        timeout_s: float = 10.0,
+        cond: Callable[[Any], bool] = lambda m: True,
+        since: int | None = None,
+    ) -> Any:
+        """The next ``type_`` message satisfying ``cond``; AssertionError after ``timeout_s``.
+
+        With ``since`` (an index into :attr:`log`), messages already received from there
+        on count too.
+        """
+        if since is not None:
+            for msg in self.log[since:]:
+                if msg.get_type() == type_ and cond(msg):
+                    return msg
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            for msg in self.pump(min(0.05, max(end - time.monotonic(), 1e-3))):
+                if msg.get_type() == type_ and cond(msg):
+                    return msg
+        raise AssertionError(f"no {type_} within {timeout_s} s")
+
+    def send(self, msg: Any) -> None:
+        assert self.peer is not None, "no emulator heard yet"
+        frame = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.sock.sendto(frame, self.peer)
+
+    def send_raw(self, data: bytes) -> None:
+        assert self.peer is not None
+        self.sock.sendto(data, self.peer)
+
+    def command(self, cmd: int, *params: float, timeout_s: float = 5.0, target: int = 1) -> int:
+        """Send COMMAND_LONG (retrying like MAVSDK, same confirmation) and return the ACK result."""
+        p = [*params, *([0.0] * (7 - len(params)))]
+        for _ in range(3):
+            self.send(mavlink.MAVLink_command_long_message(1, target, cmd, 0, *p))
+            with contextlib.suppress(AssertionError):
+                ack = self.wait_for("COMMAND_ACK", timeout_s / 3, lambda m: m.command == cmd)
+                return int(ack.result)
+        raise AssertionError(f"command {cmd} not acknowledged")
+
+    def set_rate(self, msg_id: int, rate_hz: float) -> None:
+        assert self.command(511, msg_id, 1e6 / rate_hz) == 0
+
+
+@dataclass
+class Emulator:
+    """A running ``quad-sitl run`` subprocess."""
+
+    proc: subprocess.Popen[bytes]
+    args: list[str]
+    stderr_path: Path
+    clients: list[MavClient] = field(default_factory=list)
+
+    def stderr(self) -> str:
+        return self.stderr_path.read_text(errors="replace")
+
+    def stop(self, sig: int = signal.SIGINT, timeout_s: float = 10.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+                raise AssertionError(
+                    "emulator did not stop on " + signal.Signals(sig).name
+                ) from None
+        return int(self.proc.returncode)
+
+
+def _command_prefix() -> list[str]:
+    # ``python -m sitl_sim run`` is the CONTRACT's command; while the CLI's other
+    # subcommands have not landed yet it cannot build its parser, so fall back to
+    # the emulator module's own entry point (the same configure_parser / run).
+    if importlib.util.find_spec("sitl_sim.campaign.cli") and importlib.util.find_spec(
+        "sitl_sim.hover"
+    ):
+        return [sys.executable, "-m", "sitl_sim", "run"]
+    return [sys.executable, "-m", "sitl_sim.emulator"]
+
+
+@pytest.fixture
+def start_emulator(tmp_path: Path) -> Iterator[Callable[..., Emulator]]:
+    """Factory: ``start_emulator(*extra_args, outs=[port, ...])`` starts the emulator with one
+    ``--out udp:127.0.0.1:PORT`` per port; all are stopped at teardown."""
+    started: list[Emulator] = []
+
+    def start(*extra: str, outs: Sequence[int]) -> Emulator:
+        args = [*_command_prefix(), "--seed", "7"]
+        for port in outs:
+            args += ["--out", f"udp:127.0.0.1:{port}"]
+        args += list(extra)
+        stderr_path = tmp_path / f"emulator{len(started)}.log"
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        with stderr_path.open("wb") as err:
+            proc = subprocess.Popen(args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=err, env=env)
+        emu = Emulator(proc, args, stderr_path)
+        started.append(emu)
+        return emu
+
+    yield start
+    for emu in started:
+        if emu.proc.poll() is None:
+            emu.proc.kill()
+            emu.proc.wait()
+        for client in emu.clients:
+            client.close()
+
+
+@pytest.fixture
+def emulator_with_client(
+    start_emulator: Callable[..., Emulator],
+) -> Callable[..., tuple[Emulator, MavClient]]:
+    """Factory: an emulator with one pymavlink client on its only link, heartbeat seen."""
+
+    def start(*extra: str, key: bytes | None = None) -> tuple[Emulator, MavClient]:
+        client = MavClient(key=key)
+        emu = start_emulator(*extra, outs=[client.port])
+        emu.clients.append(client)
+        try:
+            client.wait_for("HEARTBEAT", 20.0, lambda m: m.get_srcComponent() == 1)
+        except AssertionError:
+            raise AssertionError("emulator never spoke:\n" + emu.stderr()) from None
+        return emu, client
+
+    return start

@@ -1,0 +1,202 @@
+"""A pymavlink companion flies the real emulator over a real UDP socket.
+
+One flight (speedup 4, so about 8 s of wall time) checks, in order: heartbeats at 1 Hz,
+DIAG_HOVER refused on the ground, arm, takeoff to 5 m, POSHOLD, 250 Hz ESC_STATUS in
+simulated time, DIAG_HOVER accepted, 5 Hz null-space offsets visible in
+ACTUATOR_OUTPUT_STATUS and in every rotor's rpm (lock-in), excitation gone within
+DIAG_TIMEOUT + 0.1 s of the last offset and POSHOLD within 1.1 s, and a thrust fault set
+by PARAM_SET in flight raising rotor 3's rpm.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import pytest
+
+from companion.mavlink.dialect import mavlink
+from tests.sitl_sim.conftest import Emulator, MavClient
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+
+SPEEDUP = 4.0
+F_EXC_HZ = 5.0
+AMP = 0.03  # excitation amplitude, normalised command units (well under DIAG_MAX_AMP)
+NULL = np.array([1.0, 1.0, -1.0, -1.0])  # quad-X null space of roll, pitch, thrust (METHOD 1)
+
+
+def lockin(t_s: np.ndarray, x: np.ndarray, f_hz: float) -> tuple[float, float]:
+    """Amplitude and phase of the ``f_hz`` component: least squares on [sin, cos, 1, t]."""
+    w = 2 * math.pi * f_hz
+    basis = np.column_stack([np.sin(w * t_s), np.cos(w * t_s), np.ones_like(t_s), t_s - t_s[0]])
+    coef, *_ = np.linalg.lstsq(basis, x, rcond=None)
+    return float(math.hypot(coef[0], coef[1])), float(math.atan2(coef[1], coef[0]))
+
+
+def series(log: Sequence[Any], type_: str, field: str) -> tuple[np.ndarray, np.ndarray]:
+    msgs = [m for m in log if m.get_type() == type_]
+    t = np.array([m.time_usec * 1e-6 for m in msgs])
+    x = np.array([getattr(m, field)[:4] for m in msgs], dtype=float)
+    return t, x
+
+
+def window(t: np.ndarray, x: np.ndarray, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
+    keep = (t >= t0) & (t < t1)
+    return t[keep], x[keep]
+
+
+def latest_time_s(client: MavClient) -> float:
+    for msg in reversed(client.log):
+        if msg.get_type() in ("ESC_STATUS", "ACTUATOR_OUTPUT_STATUS"):
+            return float(msg.time_usec) * 1e-6
+    raise AssertionError("no timestamped telemetry yet")
+
+
+def fly_until(client: MavClient, cond: Callable[[], bool], timeout_s: float) -> None:
+    """Pump (sending the companion heartbeat) until ``cond()``; fail after ``timeout_s``."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        client.send(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+        client.pump(0.1)
+        if cond():
+            return
+    raise AssertionError("condition not reached in time")
+
+
+def test_flight_diag_hover_and_faults(
+    emulator_with_client: Callable[..., tuple[Emulator, MavClient]],
+) -> None:
+    emu, client = emulator_with_client("--speedup", str(SPEEDUP), "--noise", "realistic")
+    # The test client is the companion: system 1, component 191.
+    client.mav.srcSystem, client.mav.srcComponent = 1, 191
+
+    # --- on the ground
+    mark = len(client.log)
+    assert client.command(176, 1, 25) in (1, 2)  # DIAG_HOVER refused on the ground
+    client.wait_for("STATUSTEXT", 5, lambda m: "DIAG_HOVER refused" in m.text, since=mark)
+
+    client.set_rate(291, 250)  # ESC_STATUS
+    client.set_rate(375, 250)  # ACTUATOR_OUTPUT_STATUS
+
+    # --- arm, take off to 5 m, settle in POSHOLD
+    assert client.command(400, 1) == 0
+    assert client.command(22, 0, 0, 0, 0, 0, 0, 5.0) == 0
+    assert client.command(22, 0, 0, 0, 0, 0, 0, 5.0) == 0  # a retried copy is ACKed too
+
+    def steady_at_5m() -> bool:
+        pos = [m for m in client.log[-400:] if m.get_type() == "LOCAL_POSITION_NED"]
+        return bool(pos) and abs(pos[-1].z + 5.0) < 0.2 and abs(pos[-1].vz) < 0.1
+
+    fly_until(client, steady_at_5m, 30)
+    fly_until(client, lambda: latest_time_s(client) > 0, 5)
+    beat = client.wait_for("HEARTBEAT", 5, lambda m: m.get_srcComponent() == 1)
+    assert beat.custom_mode == 16 and beat.base_mode & 128  # POSHOLD, armed
+    assert (beat.type, beat.autopilot) == (2, 0)
+
+    # heartbeats at 1 Hz in simulated time (counted against ESC_STATUS timestamps)
+    t_esc, _ = series(client.log, "ESC_STATUS", "rpm")
+    first = next(i for i, m in enumerate(client.log) if m.get_type() == "ESC_STATUS")
+    beats = [
+        m for m in client.log[first:] if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1
+    ]
+    assert abs(len(beats) - (t_esc[-1] - t_esc[0])) <= 1.0
+
+    # requested 250 Hz ESC_STATUS at 250 Hz +- 5 % in simulated time, nothing lost
+    t_hover, _ = window(t_esc, t_esc, t_esc[-1] - 3.0, t_esc[-1] + 1)
+    rate_hz = (len(t_hover) - 1) / (t_hover[-1] - t_hover[0])
+    assert rate_hz == pytest.approx(250.0, rel=0.05)
+    assert np.all(np.diff(t_hover) > 0)
+
+    # --- DIAG_HOVER accepted in steady POSHOLD (retry while the steady timer runs)
+    end = time.monotonic() + 10
+    while (result := client.command(176, 1, 25)) != 0 and time.monotonic() < end:
+        client.pump(0.2)
+    assert result == 0
+
+    # --- stream 5 Hz null-space offsets at ~100 Hz simulated for 4 simulated seconds
+    t_diag0 = latest_time_s(client)
+    wall0 = time.monotonic()
+    sent_until = t_diag0 + 4.0
+    last_hb = 0.0
+    t_last_offset = t_diag0
+    while (t_est := t_diag0 + (time.monotonic() - wall0) * SPEEDUP) < sent_until:
+        u = AMP * math.sin(2 * math.pi * F_EXC_HZ * t_est) * NULL
+        client.send(
+            mavlink.MAVLink_set_actuator_control_target_message(
+                0, 3, 1, 1, [*u.tolist(), 0, 0, 0, 0]
+            )
+        )
+        if time.monotonic() - last_hb > 0.2:
+            client.send(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+            last_hb = time.monotonic()
+        client.pump(0.0025)
+        t_last_offset = latest_time_s(client)
+    mark = len(client.log)
+    assert client.command(511, 0, 1e6 / 50) == 0  # heartbeats at 50 Hz to time the mode change
+    fly_until(
+        client,
+        lambda: any(
+            m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 and m.custom_mode == 16
+            for m in client.log[mark:]
+        ),
+        5,
+    )
+    client.wait_for("STATUSTEXT", 2, lambda m: "back to POSHOLD" in m.text, since=mark)
+
+    # offsets show up in ACTUATOR_OUTPUT_STATUS: 5 Hz, amplitude AMP, null-space pattern
+    t_act, u_act = series(client.log, "ACTUATOR_OUTPUT_STATUS", "actuator")
+    tw, uw = window(t_act, u_act, t_diag0 + 1.0, t_last_offset - 0.2)
+    amp_phase = [lockin(tw, uw[:, m], F_EXC_HZ) for m in range(4)]
+    for amp, _ in amp_phase:
+        assert amp == pytest.approx(AMP, rel=0.25)
+    ph = [p for _, p in amp_phase]
+    same = lambda a, b: abs(math.remainder(a - b, 2 * math.pi)) < 0.5  # noqa: E731
+    assert same(ph[0], ph[1]) and same(ph[2], ph[3]) and same(ph[0], ph[2] + math.pi)
+
+    # ... and as a 5 Hz component in every rotor's rpm, well above the noise at 5 Hz before
+    t_rpm, rpm = series(client.log, "ESC_STATUS", "rpm")
+    te, re_ = window(t_rpm, rpm, t_diag0 + 1.0, t_last_offset - 0.2)
+    tq, rq = window(t_rpm, rpm, t_diag0 - 3.0, t_diag0)
+    for m in range(4):
+        excited, _ = lockin(te, re_[:, m], F_EXC_HZ)
+        quiet, _ = lockin(tq, rq[:, m], F_EXC_HZ)
+        assert excited > 10 * quiet, (m + 1, excited, quiet)
+
+    # offsets stopped: excitation gone within DIAG_TIMEOUT + 0.1 s (null-space component)
+    diag_timeout_s = 0.3
+    tg, ug = window(t_act, u_act, t_last_offset + diag_timeout_s + 0.1, t_last_offset + 1.0)
+    assert len(tg) > 50
+    null_part = ug @ NULL / 4.0
+    assert np.max(np.abs(null_part - np.median(null_part))) < 0.2 * AMP
+    # ... and POSHOLD within 1.1 s: first POSHOLD heartbeat vs the telemetry time before it
+    t_mode = None
+    t_seen = t_last_offset
+    for msg in client.log[mark:]:
+        if msg.get_type() in ("ESC_STATUS", "ACTUATOR_OUTPUT_STATUS"):
+            t_seen = msg.time_usec * 1e-6
+        elif msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1:
+            if msg.custom_mode == 16:
+                t_mode = t_seen
+                break
+    assert t_mode is not None and t_mode - t_last_offset <= 1.1
+
+    # --- PARAM_SET SIM_M3_KT=0.9 in flight raises rotor 3's rpm
+    t_before = latest_time_s(client)
+    client.send(mavlink.MAVLink_param_set_message(1, 1, b"SIM_M3_KT", 0.9, 9))
+    value = client.wait_for("PARAM_VALUE", 5, lambda m: m.param_id == "SIM_M3_KT")
+    assert value.param_value == pytest.approx(0.9)
+    fly_until(client, lambda: latest_time_s(client) > t_before + 3.0, 10)
+    t_rpm, rpm = series(client.log, "ESC_STATUS", "rpm")
+    _, before = window(t_rpm, rpm, t_before - 1.5, t_before)
+    _, after = window(t_rpm, rpm, t_before + 1.5, t_before + 3.0)
+    change = after.mean(axis=0) / before.mean(axis=0) - 1.0
+    assert change[2] > 0.01, change
+    assert change[2] > np.max(np.abs(change[[0, 1, 3]])), change
+
+    # --- land, and a clean stop on SIGINT
+    assert client.command(21) == 0
+    assert emu.stop() == 0
