@@ -178,10 +178,11 @@ def test_flight_diag_hover_and_faults(
     for msg in client.log[mark:]:
         if msg.get_type() in ("ESC_STATUS", "ACTUATOR_OUTPUT_STATUS"):
             t_seen = msg.time_usec * 1e-6
-        elif msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1:
-            if msg.custom_mode == 16:
-                t_mode = t_seen
-                break
+        elif (
+            msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1 and msg.custom_mode == 16
+        ):
+            t_mode = t_seen
+            break
     assert t_mode is not None and t_mode - t_last_offset <= 1.1
 
     # --- PARAM_SET SIM_M3_KT=0.9 in flight raises rotor 3's rpm
