@@ -1,0 +1,130 @@
+"""Decision and baseline: verdicts on synthetic sessions, and never an exception."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.diagnosis import (
+    Baseline,
+    DiagnosisConfig,
+    SessionFeatures,
+    Verdict,
+    analyse_session,
+    decide,
+)
+from companion.errors import BaselineError
+from tests.companion.diagnosis._synth import make_session
+
+CFG = DiagnosisConfig()
+
+
+def _session(seed: int, **kwargs: object) -> SessionFeatures:
+    s = make_session(np.random.default_rng(seed), **kwargs)  # type: ignore[arg-type]
+    return analyse_session(*s.arrays(), CFG)
+
+
+@pytest.fixture(scope="module")
+def baseline() -> Baseline:
+    return Baseline.from_sessions([_session(100 + k) for k in range(6)], CFG)
+
+
+def test_healthy_session_is_healthy(baseline: Baseline) -> None:
+    r = decide(_session(7), baseline, CFG)
+    assert r.verdict is Verdict.HEALTHY, r
+    assert r.cm is not None and abs(r.cm) < 0.01
+    assert r.windows_used >= CFG.min_windows
+
+
+@pytest.mark.parametrize("rotor", [1, 2, 3, 4])
+def test_single_rotor_fault_is_localised_by_sign(baseline: Baseline, rotor: int) -> None:
+    ai = np.full(4, 0.6)
+    ai[rotor - 1] *= 1.15
+    r = decide(_session(8, amp_current_a=ai), baseline, CFG)
+    assert r.verdict is Verdict.LOCALIZED, r
+    assert r.rotors == (rotor,)
+    assert r.rotor_mask == 1 << (rotor - 1)
+
+
+def test_same_pair_fault_named_by_isolation(baseline: Baseline) -> None:
+    # Both rotors of pair (1,2): the pair score cannot see it, isolation does.
+    ai = np.array([0.69, 0.69, 0.6, 0.6])
+    i0 = np.array([8.4, 8.4, 8.0, 8.0])
+    r = decide(_session(9, amp_current_a=ai, mean_current_a=i0), baseline, CFG)
+    assert abs(r.s12) < 0.05
+    assert r.verdict is Verdict.LOCALIZED, r
+    assert r.rotors == (1, 2)
+
+
+def test_common_mode_change_is_global(baseline: Baseline) -> None:
+    r = decide(_session(10, amp_speed_rpm=np.full(4, 150.0 * 0.85)), baseline, CFG)
+    assert r.verdict is Verdict.GLOBAL, r
+    assert r.cm == pytest.approx(-0.15, abs=0.01)
+
+
+def test_default_baseline_has_no_cm() -> None:
+    r = decide(_session(11), None, CFG)
+    assert r.verdict is Verdict.HEALTHY
+    assert r.cm is None
+
+
+def test_baseline_json_round_trip(baseline: Baseline) -> None:
+    again = Baseline.from_json(baseline.to_json())
+    assert again.centre == pytest.approx(dict(baseline.centre))
+    assert again.spread == pytest.approx(dict(baseline.spread))
+    assert again.n_sessions == baseline.n_sessions == 6
+    f = _session(12)
+    assert decide(f, again, CFG) == decide(f, baseline, CFG)
+    with pytest.raises(BaselineError):
+        Baseline.from_json('{"format": "something else"}')
+    with pytest.raises(BaselineError):
+        Baseline.from_json("not json")
+
+
+def test_baseline_needs_a_usable_session() -> None:
+    s = make_session(np.random.default_rng(1), duration_s=1.0)
+    with pytest.raises(BaselineError):
+        Baseline.from_sessions([analyse_session(*s.arrays(), CFG)], CFG)
+
+
+def _bad_inputs() -> dict[str, tuple[object, ...]]:
+    s = make_session(np.random.default_rng(5), duration_s=8.0)
+    t, rpm, v, i, ta, c = s.arrays()
+    nan_rpm = rpm.copy()
+    nan_rpm[:, 2] = np.nan
+    inf_cur = i.copy()
+    inf_cur[:, 0] = np.inf
+    zero = rpm.copy()
+    zero[:, 1] = 0.0
+    return {
+        "all nan": (t, np.full_like(rpm, np.nan), v, i, ta, c),
+        "rotor 3 nan": (t, nan_rpm, v, i, ta, c),
+        "inf current": (t, rpm, v, inf_cur, ta, c),
+        "zero rpm": (t, zero, v, i, ta, c),
+        "missing rotor": (t, rpm[:, :3], v[:, :3], i[:, :3], ta, c),
+        "no actuator": (t, rpm, v, i, ta[:0], c[:0]),
+        "nan times": (np.full_like(t, np.nan), rpm, v, i, ta, c),
+        "empty": (t[:0], rpm[:0], v[:0], i[:0], ta[:0], c[:0]),
+        "too short": (t[:100], rpm[:100], v[:100], i[:100], ta, c),
+    }
+
+
+@pytest.mark.parametrize("case", list(_bad_inputs()))
+def test_bad_data_gives_inconclusive_with_reason(case: str, baseline: Baseline) -> None:
+    f = analyse_session(*_bad_inputs()[case], CFG)  # type: ignore[arg-type]
+    for base in (baseline, None):
+        r = decide(f, base, CFG)
+        assert r.verdict is Verdict.INCONCLUSIVE, (case, r)
+        assert r.reason
+    assert math.isnan(decide(f, baseline, CFG).s12)
+
+
+def test_layout_mismatch_is_inconclusive(baseline: Baseline) -> None:
+    hexa = DiagnosisConfig(
+        n_rotors=6, pairs=((1, 2),), excitation_pattern=(1.0, 1.0, -1.0, -1.0, 1.0, -1.0)
+    )
+    r = decide(_session(3), baseline, hexa)
+    assert r.verdict is Verdict.INCONCLUSIVE
+    assert r.reason is not None and "layout" in r.reason
