@@ -23,21 +23,27 @@ _SUBCOMMANDS: tuple[tuple[str, str, str], ...] = (
 )
 
 
-def _build_parser() -> argparse.ArgumentParser:
+def _build_parser(chosen: str | None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="quad-sitl", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, module_name, help_text in _SUBCOMMANDS:
-        module = importlib.import_module(module_name)
         p = sub.add_parser(name, help=help_text, description=help_text)
-        module.configure_parser(p)
-        p.set_defaults(_module=module)
+        # Only the chosen subcommand's module is imported (startup cost, and the
+        # campaign's plotting stack stays out of the emulator's process).
+        if name == chosen:
+            module = importlib.import_module(module_name)
+            module.configure_parser(p)
+            p.set_defaults(_module=module)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``quad-sitl`` with ``argv`` (default: ``sys.argv[1:]``); return the exit code."""
-    parser = _build_parser()
-    args = parser.parse_args(list(argv) if argv is not None else None)
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    names = {name for name, _, _ in _SUBCOMMANDS}
+    chosen = next((a for a in args_list if not a.startswith("-")), None)
+    parser = _build_parser(chosen if chosen in names else None)
+    args = parser.parse_args(args_list)
     try:
         return int(args._module.run(args))
     except KeyboardInterrupt:

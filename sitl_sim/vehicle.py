@@ -25,7 +25,7 @@ import numpy as np
 
 from sitl_sim.control.mixer import project_offsets
 from sitl_sim.params import DEFAULT_PARAMS, VehicleParams
-from sitl_sim.physics.core import CoreInputs, CoreState, derive, initial_state, step
+from sitl_sim.physics.core import CoreInputs, CoreState, derive, electrical, initial_state, step
 from sitl_sim.physics.ops import SCALAR_OPS
 from sitl_sim.telemetry import LiveEscNoise
 
@@ -249,7 +249,7 @@ class SimVehicle:
     @property
     def battery_current_a(self) -> float:
         """Total battery current [A]."""
-        return float(sum(self._state.i_dc))
+        return float(sum(electrical(self._state, self._d, SCALAR_OPS)))
 
     @property
     def battery_remaining(self) -> float:
@@ -271,7 +271,7 @@ class SimVehicle:
         s = self._state
         rpm = np.array(s.w) * (60.0 / (2.0 * math.pi))
         volt = np.full(len(s.w), float(s.v_bus))
-        cur = np.array(s.i_dc, dtype=float)
+        cur = np.array(electrical(s, self._d, SCALAR_OPS), dtype=float)
         rpm_n, volt_n, cur_n = self._noise.apply(s.t_s, rpm, volt, cur)
         return EscSample(
             time_s=s.t_s,

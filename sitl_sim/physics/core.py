@@ -20,7 +20,7 @@ Motor + propeller, per rotor:
     J dw/dt = Kt i - kQ w^2 - b w        thrust f = kT w^2
     i = (d V_bus - Ke w) / R(T)           (quasi-static, see below)
 with an ESC that closes a PI speed loop on the duty cycle ``d`` (plus back-EMF
-feed-forward), saturating to [0, 1] with conditional integration. The phase
+feed-forward), saturating to [0, 1], its integrator clamped (anti-windup). The phase
 current is quasi-static: the winding's L/R (~0.5 ms for a 28xx motor) is two
 decades faster than the 5 Hz excitation and one below the 1 ms step, so the
 electrical transient carries nothing the diagnosis can see; the rotor inertia,
@@ -28,8 +28,9 @@ which dominates the current response at 5 Hz, is modelled.
 
 ESC DC input current (what ESC telemetry reports):
     I_dc = (P_phase + P_q + R_esc i^2 + k_sw V |i|) / V,  P_phase = (Ke w + R i) i
-Battery: V_bus = OCV(soc) - R_int sum I_dc, with the total current of the previous
-step (a 1 ms lag that removes an algebraic loop; the bus has capacitance anyway).
+Battery: V_bus = OCV(soc) - R_int sum I_dc. The slow states (charge, bus
+voltage, temperatures) are updated every 5 ms from the currents of that instant
+(no algebraic loop; the bus has capacitance anyway), see :func:`_slow_update`.
 Thermal, per rotor: C dT/dt = (R + R_esc) i^2 + P_q + P_sw - (T - T_amb)/R_th;
 the winding resistance follows T (copper tempco): a slow, reversible,
 environmental effect on the current.
@@ -77,6 +78,7 @@ class Derived:
 
     n: int
     dt_s: float
+    slow_every: int
     rate_every: int
     attitude_every: int
     position_every: int
@@ -84,6 +86,12 @@ class Derived:
     ixx: float
     iyy: float
     izz: float
+    dt_ixx: float
+    dt_iyy: float
+    dt_izz: float
+    izz_m_iyy: float
+    ixx_m_izz: float
+    iyy_m_ixx: float
     c_lin: float
     c_quad: float
     c_rot: tuple[float, float, float]
@@ -112,6 +120,8 @@ class Derived:
     r_int: float
     capacity_as: float
     alloc: Allocation
+    alloc_rows: tuple[tuple[float, ...], ...]
+    alloc_cols: tuple[Any, ...]
     # control gains
     rate_kp: tuple[float, float, float]
     rate_ki: tuple[float, float, float]
@@ -152,9 +162,12 @@ def derive(params: VehicleParams) -> Derived:
         2.0 * pp.k_torque_nm_per_rad2_s2 * hover + pp.intrinsic_friction_nm_s_rad
     ) / pp.rotor_inertia_kg_m2
     esc_kp = 1.0 / (b * pp.speed_loop_time_constant_s)
+    alloc = allocation(params)
+    rows = tuple(tuple(f) + tuple(r) for f, r in zip(alloc.full, alloc.reduced, strict=True))
     return Derived(
         n=params.n_rotors,
         dt_s=dt,
+        slow_every=every(0.005),
         rate_every=every(cp.rate_dt_s),
         attitude_every=every(cp.attitude_dt_s),
         position_every=every(cp.position_dt_s),
@@ -162,6 +175,12 @@ def derive(params: VehicleParams) -> Derived:
         ixx=af.inertia_kg_m2[0],
         iyy=af.inertia_kg_m2[1],
         izz=af.inertia_kg_m2[2],
+        dt_ixx=dt / af.inertia_kg_m2[0],
+        dt_iyy=dt / af.inertia_kg_m2[1],
+        dt_izz=dt / af.inertia_kg_m2[2],
+        izz_m_iyy=af.inertia_kg_m2[2] - af.inertia_kg_m2[1],
+        ixx_m_izz=af.inertia_kg_m2[0] - af.inertia_kg_m2[2],
+        iyy_m_ixx=af.inertia_kg_m2[1] - af.inertia_kg_m2[0],
         c_lin=af.drag_linear_n_s_m,
         c_quad=af.drag_quadratic_n_s2_m2,
         c_rot=af.rotational_damping_nm_s_rad,
@@ -189,7 +208,9 @@ def derive(params: VehicleParams) -> Derived:
         ocv=bp.ocv_coeffs_v,
         r_int=bp.internal_resistance_ohm,
         capacity_as=bp.capacity_ah * 3600.0,
-        alloc=allocation(params),
+        alloc=alloc,
+        alloc_rows=rows,
+        alloc_cols=tuple(np.array([r[j] for r in rows]).reshape(-1, 1) for j in range(7)),
         rate_kp=cp.rate_kp,
         rate_ki=cp.rate_ki,
         rate_kd=cp.rate_kd,
@@ -217,8 +238,9 @@ class CoreState:
         "att_pitch",
         "att_roll",
         "att_yaw",
-        "duty",
+        "b",
         "esc_int",
+        "esc_on",
         "i_dc",
         "i_ph",
         "int_p",
@@ -227,6 +249,8 @@ class CoreState:
         "int_vx",
         "int_vy",
         "int_vz",
+        "inv_rw",
+        "kt",
         "p",
         "pitch_sp",
         "prev_p",
@@ -248,7 +272,6 @@ class CoreState:
         "soc",
         "step_count",
         "t_s",
-        "tau_em",
         "temp_c",
         "thrust_sp",
         "u",
@@ -275,11 +298,13 @@ class CoreState:
     r: Num
     w: list[Num]
     esc_int: list[Num]
-    duty: list[Num]
+    esc_on: Num
     i_ph: list[Num]
     i_dc: list[Num]
-    tau_em: list[Num]
     temp_c: list[Num]
+    inv_rw: list[Num]
+    kt: list[Num]
+    b: list[Num]
     u: list[Num]
     u_cmd: list[Num]
     soc: Num
@@ -316,6 +341,9 @@ class CoreState:
                 v = v.copy()
             setattr(out, name, v)
         return out
+
+
+_ROTOR_FIELDS = ("w", "esc_int", "i_ph", "i_dc", "temp_c", "inv_rw", "kt", "b", "u", "u_cmd")
 
 
 class CoreInputs:
@@ -445,10 +473,9 @@ def initial_state(
         u0 = w0 / d.w_max
         s.w = [z + w0 for _ in range(d.n)]
         s.esc_int = [z + (duty - d.ke * w0 / v) for _ in range(d.n)]
-        s.duty = [z + duty for _ in range(d.n)]
         s.i_ph = [z + i_ph for _ in range(d.n)]
         s.i_dc = [z + i_dc for _ in range(d.n)]
-        s.tau_em = [z + tau for _ in range(d.n)]
+        s.esc_on = z + 1.0
         s.u = [z + u0 for _ in range(d.n)]
         s.u_cmd = [z + u0 for _ in range(d.n)]
         s.v_bus = z + v
@@ -456,17 +483,23 @@ def initial_state(
     else:
         s.w = [z + 0.0 for _ in range(d.n)]
         s.esc_int = [z + 0.0 for _ in range(d.n)]
-        s.duty = [z + 0.0 for _ in range(d.n)]
         s.i_ph = [z + 0.0 for _ in range(d.n)]
         s.i_dc = [z + 0.0 for _ in range(d.n)]
-        s.tau_em = [z + 0.0 for _ in range(d.n)]
+        s.esc_on = z + 0.0
         s.u = [z + 0.0 for _ in range(d.n)]
         s.u_cmd = [z + 0.0 for _ in range(d.n)]
         s.v_bus = z + voc
         s.thrust_sp = z + 0.0
     s.temp_c = [z + d.t_amb for _ in range(d.n)]
+    s.inv_rw = [z + 1.0 / (d.r20 * (1.0 + d.tempco * (d.t_amb - 20.0))) for _ in range(d.n)]
+    s.kt = [z + d.kt_nom for _ in range(d.n)]
+    s.b = [z + d.b0 for _ in range(d.n)]
     s.step_count = 0
     s.t_s = 0.0
+    if isinstance(zeros, np.ndarray):
+        # The array path keeps per-rotor quantities as (n, N) arrays.
+        for name in _ROTOR_FIELDS:
+            setattr(s, name, np.stack(getattr(s, name)))
     return s
 
 
@@ -546,20 +579,121 @@ def _rate_loop_and_mixer(s: CoreState, inp: CoreInputs, d: Derived, ops: Ops) ->
     ty = d.iyy * (d.rate_kp[1] * eq + d.rate_ki[1] * s.int_q + d.rate_kd[1] * dq) * fly
     tz = d.izz * (d.rate_kp[2] * er + d.rate_ki[2] * s.int_r) * (fly * keep_yaw)
     thrust = s.thrust_sp * fly
-    full = d.alloc.full
-    red = d.alloc.reduced
     rel = inp.yaw_release
-    inv_kt = 1.0 / d.kt_nom
-    inv_wmax = 1.0 / d.w_max
+    if ops.stacked:
+        s.u_cmd = _mix(d.alloc_cols, tx, ty, tz, thrust, rel, fly, d, ops)
+    else:
+        for i in range(d.n):
+            s.u_cmd[i] = _mix(d.alloc_rows[i], tx, ty, tz, thrust, rel, fly, d, ops)
+
+
+def _mix(
+    coef: tuple[Num, ...],
+    tx: Num,
+    ty: Num,
+    tz: Num,
+    thrust: Num,
+    rel: Num,
+    fly: Num,
+    d: Derived,
+    ops: Ops,
+) -> Num:
+    """Allocate torques and thrust to one rotor (scalar coefficients) or all ((n, 1) columns).
+
+    ``coef`` = the rotor's row of the full allocation (roll, pitch, yaw, thrust)
+    followed by its row of the yaw-released one (roll, pitch, thrust).
+    """
+    a0, a1, a2, a3, b0, b1, b2 = coef
+    f_full = a0 * tx + a1 * ty + a2 * tz + a3 * thrust
+    f_red = b0 * tx + b1 * ty + b2 * thrust
+    f = f_full + rel * (f_red - f_full)
+    # The autopilot's thrust curve is the nominal one: it knows nothing of faults.
+    u = ops.sqrt(ops.maximum(f, 0.0) * (1.0 / d.kt_nom)) * (1.0 / d.w_max)
+    return ops.clip(u, d.idle, 1.0) * fly + d.idle * (1.0 - fly)
+
+
+def electrical(s: CoreState, d: Derived, ops: Ops) -> list[Num]:
+    """Each ESC's DC input current [A] at the present state (what telemetry reports).
+
+    ``I_dc = ((Ke w + R i) i + P_q + R_esc i^2 + k_sw V |i|) / V``.
+    """
+    v = s.v_bus
+    inv_v = 1.0 / v
+    out = []
     for i in range(d.n):
-        a = full[i]
-        b = red[i]
-        f_full = a[0] * tx + a[1] * ty + a[2] * tz + a[3] * thrust
-        f_red = b[0] * tx + b[1] * ty + b[2] * thrust
-        f = f_full + rel * (f_red - f_full)
-        # The autopilot's thrust curve is the nominal one: it knows nothing of faults.
-        u = ops.sqrt(ops.maximum(f, 0.0) * inv_kt) * inv_wmax
-        s.u_cmd[i] = ops.clip(u, d.idle, 1.0) * fly + d.idle * (1.0 - fly)
+        i_ph = s.i_ph[i]
+        r_w = d.r20 * (1.0 + d.tempco * (s.temp_c[i] - 20.0))
+        p_in = (d.ke * s.w[i] + (r_w + d.esc_r) * i_ph) * i_ph
+        p_in = p_in + s.esc_on * d.esc_q_w + d.esc_ksw * v * ops.abs(i_ph)
+        out.append(p_in * inv_v)
+    return out
+
+
+def _slow_update(s: CoreState, inp: CoreInputs, d: Derived, ops: Ops, dt: float) -> None:
+    """Battery, bus voltage, temperatures and per-rotor coefficients (every ``slow_every`` steps).
+
+    These states have time constants of seconds to minutes (battery charge,
+    thermal) or are driven by them (winding resistance); updating them at
+    200 Hz resolves the 5 Hz excitation in the bus voltage and cuts the cost of
+    a physics step by a third. The DC currents are recomputed exactly for
+    telemetry by :func:`electrical` whenever a sample is taken.
+    """
+    s.esc_on = inp.armed
+    i_dc = electrical(s, d, ops)
+    i_total = 0.0 * s.v_bus
+    for i in range(d.n):
+        i_ph = s.i_ph[i]
+        temp = s.temp_c[i]
+        r_w = d.r20 * (1.0 + d.tempco * (temp - 20.0))
+        p_loss = (r_w + d.esc_r) * i_ph * i_ph + s.esc_on * d.esc_q_w
+        p_loss = p_loss + d.esc_ksw * s.v_bus * ops.abs(i_ph)
+        s.temp_c[i] = temp + (p_loss - (temp - d.t_amb) / d.r_th) * (dt / d.c_th)
+        s.inv_rw[i] = 1.0 / (d.r20 * (1.0 + d.tempco * (s.temp_c[i] - 20.0)))
+        s.kt[i] = d.kt_nom * inp.kt_scale[i]
+        s.b[i] = d.b0 + inp.friction_nms_rad[i]
+        i_total = i_total + i_dc[i]
+    s.i_dc = i_dc
+    c0, c1, c2, c3 = d.ocv
+    soc = s.soc - i_total * (dt / d.capacity_as)
+    s.soc = soc
+    s.v_bus = d.cells * (c0 + soc * (c1 + soc * (c2 + soc * c3))) - d.r_int * i_total
+
+
+def _rotor_block(
+    w: Num,
+    u_cmd: Num,
+    off: Num,
+    integ: Num,
+    inv_rw: Num,
+    kt: Num,
+    b: Num,
+    armed: Num,
+    fly: Num,
+    v: Num,
+    neg_sj: Num,
+    rc: tuple[float, float, float, float, float, float],
+    ops: Ops,
+) -> tuple[Num, Num, Num, Num, Num, Num, Num]:
+    """One physics step of motor + ESC for one rotor (scalars) or all rotors ((n, N) arrays).
+
+    Returns the new speed, ESC integrator, applied command, phase current, and
+    the rotor's thrust, yaw reaction torque and spin angular momentum (z, FRD,
+    without the spin sign for the torque: the caller applies it).
+    """
+    kp, ki_dt, ke, kq, w_max, dt_j = rc
+    u = ops.clip(u_cmd + off * fly, 0.0, 1.0) * armed
+    w_ref = u * w_max
+    e = w_ref - w
+    duty = ops.clip(w_ref * (ke / v) + kp * e + integ, 0.0, 1.0)
+    # Integrator clamping (anti-windup) and reset while disarmed.
+    integ = ops.clip(integ + ki_dt * e, -0.5, 0.5) * armed
+    # A disarmed ESC leaves the phases floating: no current.
+    i_ph = (duty * v - ke * w) * inv_rw * armed
+    tau_em = ke * i_ph
+    t_fric = b * w
+    w_new = ops.maximum(w + (tau_em - kq * w * w - t_fric) * dt_j, 0.0)
+    f = kt * w * w
+    return w_new, integ, u, i_ph, f, tau_em - t_fric, neg_sj * w
 
 
 def step(s: CoreState, inp: CoreInputs, d: Derived, ops: Ops, n_steps: int = 1) -> None:
@@ -567,10 +701,21 @@ def step(s: CoreState, inp: CoreInputs, d: Derived, ops: Ops, n_steps: int = 1) 
     n = d.n
     dt = d.dt_s
     g = GRAVITY_M_S2
-    c0, c1, c2, c3 = d.ocv
     rng_n = range(n)
+    rc = (d.esc_kp, d.esc_ki * dt, d.ke, d.kq, d.w_max, dt / d.j_rotor)
+    neg_y = [-y for y in d.rotor_y]
+    rx = d.rotor_x
+    spin = d.spin
+    neg_sj = [-sp * d.j_rotor for sp in d.spin]
+    inv_m_dt = dt / d.mass_kg
+    c_neg_y = np.array(neg_y).reshape(-1, 1)
+    c_rx = np.array(rx).reshape(-1, 1)
+    c_spin = np.array(spin).reshape(-1, 1)
+    c_neg_sj = np.array(neg_sj).reshape(-1, 1)
     for _ in range(n_steps):
         k = s.step_count
+        if k % d.slow_every == 0:
+            _slow_update(s, inp, d, ops, dt * d.slow_every)
         if k % d.position_every == 0:
             _position_loop(s, inp, d, ops)
         if k % d.attitude_every == 0:
@@ -579,75 +724,59 @@ def step(s: CoreState, inp: CoreInputs, d: Derived, ops: Ops, n_steps: int = 1) 
             _rate_loop_and_mixer(s, inp, d, ops)
 
         armed = inp.armed
+        fly = inp.flying
         v = s.v_bus
-        inv_v = 1.0 / v
-        thrust_total = 0.0 * v
-        tau_x = 0.0 * v
-        tau_y = 0.0 * v
-        tau_z = 0.0 * v
-        h_z = 0.0 * v
-        i_total = 0.0 * v
-        for i in rng_n:
-            w = s.w[i]
-            u = ops.clip(s.u_cmd[i] + inp.offsets[i] * inp.flying, 0.0, 1.0) * armed
-            s.u[i] = u
-            w_ref = u * d.w_max
-            e = w_ref - w
-            ff = d.ke * w_ref * inv_v
-            raw = ff + d.esc_kp * e + s.esc_int[i]
-            duty = ops.clip(raw, 0.0, 1.0)
-            # Conditional integration: hold the integrator while saturated in the
-            # direction of the error (anti-windup).
-            sat = ((raw >= 1.0) & (e > 0.0)) | ((raw <= 0.0) & (e < 0.0))
-            s.esc_int[i] = (s.esc_int[i] + ops.where(sat, 0.0, d.esc_ki * e * dt)) * armed
-            duty = duty * armed
-            temp = s.temp_c[i]
-            r_w = d.r20 * (1.0 + d.tempco * (temp - 20.0))
-            i_ph = (duty * v - d.ke * w) / r_w
-            # A disarmed ESC leaves the phases floating: no current at all.
-            i_ph = i_ph * armed
-            tau_em = d.ke * i_ph
-            b = d.b0 + inp.friction_nms_rad[i]
-            kt = d.kt_nom * inp.kt_scale[i]
-            t_fric = b * w
-            t_aero = d.kq * w * w
-            w_new = ops.maximum(w + (tau_em - t_aero - t_fric) * (dt / d.j_rotor), 0.0)
-            abs_i = ops.abs(i_ph)
-            p_sw = d.esc_ksw * v * abs_i
-            p_cu = r_w * i_ph * i_ph
-            p_esc = d.esc_q_w * armed + d.esc_r * i_ph * i_ph + p_sw
-            i_dc = ((d.ke * w + r_w * i_ph) * i_ph + p_esc) * inv_v
-            s.temp_c[i] = temp + ((p_cu + p_esc) - (temp - d.t_amb) / d.r_th) * (dt / d.c_th)
-            s.duty[i] = duty
-            s.i_ph[i] = i_ph
-            s.i_dc[i] = i_dc
-            s.tau_em[i] = tau_em
-            s.w[i] = w_new
-            f = kt * w * w
-            thrust_total = thrust_total + f
-            tau_x = tau_x - d.rotor_y[i] * f
-            tau_y = tau_y + d.rotor_x[i] * f
-            tau_z = tau_z + d.spin[i] * (tau_em - t_fric)
-            h_z = h_z - d.spin[i] * d.j_rotor * w
-            i_total = i_total + i_dc
-
-        # Battery: state of charge and the bus voltage for the next step.
-        soc = s.soc - i_total * (dt / d.capacity_as)
-        s.soc = soc
-        s.v_bus = d.cells * (c0 + soc * (c1 + soc * (c2 + soc * c3))) - d.r_int * i_total
+        if ops.stacked:
+            # Array path: all rotors at once on (n, N) arrays, constants as (n, 1).
+            off = np.asarray(inp.offsets, dtype=float).reshape(-1, 1)
+            if off.shape[0] != n:
+                off = np.stack([np.broadcast_to(o, v.shape) for o in inp.offsets])
+            w_new, integ, u, i_ph, f, t_yaw, hz = _rotor_block(
+                s.w, s.u_cmd, off, s.esc_int, s.inv_rw, s.kt, s.b, armed, fly, v, c_neg_sj, rc, ops
+            )
+            s.w, s.esc_int, s.u, s.i_ph = w_new, integ, u, i_ph
+            thrust_total = f.sum(axis=0)
+            tau_x = (c_neg_y * f).sum(axis=0)
+            tau_y = (c_rx * f).sum(axis=0)
+            tau_z = (c_spin * t_yaw).sum(axis=0)
+            h_z = hz.sum(axis=0)
+        else:
+            thrust_total = 0.0
+            tau_x = 0.0
+            tau_y = 0.0
+            tau_z = 0.0
+            h_z = 0.0
+            for i in rng_n:
+                w_new, integ, u, i_ph, f, t_yaw, hz = _rotor_block(
+                    s.w[i],
+                    s.u_cmd[i],
+                    inp.offsets[i],
+                    s.esc_int[i],
+                    s.inv_rw[i],
+                    s.kt[i],
+                    s.b[i],
+                    armed,
+                    fly,
+                    v,
+                    neg_sj[i],
+                    rc,
+                    ops,
+                )
+                s.w[i] = w_new
+                s.esc_int[i] = integ
+                s.u[i] = u
+                s.i_ph[i] = i_ph
+                thrust_total = thrust_total + f
+                tau_x = tau_x + neg_y[i] * f
+                tau_y = tau_y + rx[i] * f
+                tau_z = tau_z + spin[i] * t_yaw
+                h_z = h_z + hz
 
         # Rotational dynamics (body frame), then attitude with the new rates.
         p, q, r = s.p, s.q, s.r
-        dp = (
-            tau_x - (q * r * (d.izz - d.iyy)) - q * h_z - d.c_rot[0] * p
-        ) / d.ixx
-        dq = (
-            tau_y - (r * p * (d.ixx - d.izz)) + p * h_z - d.c_rot[1] * q
-        ) / d.iyy
-        dr = (tau_z - (p * q * (d.iyy - d.ixx)) - d.c_rot[2] * r) / d.izz
-        p = p + dp * dt
-        q = q + dq * dt
-        r = r + dr * dt
+        p = p + (tau_x - q * r * d.izz_m_iyy - q * h_z - d.c_rot[0] * p) * d.dt_ixx
+        q = q + (tau_y - r * p * d.ixx_m_izz + p * h_z - d.c_rot[1] * q) * d.dt_iyy
+        r = r + (tau_z - p * q * d.iyy_m_ixx - d.c_rot[2] * r) * d.dt_izz
         qw, qx, qy, qz = s.qw, s.qx, s.qy, s.qz
         hdt = 0.5 * dt
         nqw = qw - hdt * (qx * p + qy * q + qz * r)
@@ -657,32 +786,31 @@ def step(s: CoreState, inp: CoreInputs, d: Derived, ops: Ops, n_steps: int = 1) 
 
         # Translational dynamics (NED).
         vx, vy, vz = s.vx, s.vy, s.vz
-        speed = ops.sqrt(vx * vx + vy * vy + vz * vz)
-        drag = d.c_lin + d.c_quad * speed
-        inv_m = 1.0 / d.mass_kg
+        drag = d.c_lin + d.c_quad * ops.sqrt(vx * vx + vy * vy + vz * vz)
         # Third column of R(q): the body z axis in the world frame.
         r13 = 2.0 * (qx * qz + qw * qy)
         r23 = 2.0 * (qy * qz - qw * qx)
         r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
-        vx = vx + (-r13 * thrust_total - drag * vx) * inv_m * dt
-        vy = vy + (-r23 * thrust_total - drag * vy) * inv_m * dt
-        vz = vz + ((-r33 * thrust_total - drag * vz) * inv_m + g) * dt
+        vx = vx - (r13 * thrust_total + drag * vx) * inv_m_dt
+        vy = vy - (r23 * thrust_total + drag * vy) * inv_m_dt
+        vz = vz + g * dt - (r33 * thrust_total + drag * vz) * inv_m_dt
         px = s.px + vx * dt
         py = s.py + vy * dt
         pz = s.pz + vz * dt
 
         # Ground contact (unilateral): no sinking, no sliding, no tipping.
         contact = pz >= 0.0
-        free = 1.0 - contact * 1.0
-        pz = pz * free
-        vz = ops.where(contact, ops.minimum(vz, 0.0), vz)
-        vx = vx * free
-        vy = vy * free
-        p = p * free
-        q = q * free
-        r = r * free
-        nqx = nqx * free
-        nqy = nqy * free
+        if ops.any(contact):
+            free = 1.0 - contact * 1.0
+            pz = pz * free
+            vz = ops.where(contact, ops.minimum(vz, 0.0), vz)
+            vx = vx * free
+            vy = vy * free
+            p = p * free
+            q = q * free
+            r = r * free
+            nqx = nqx * free
+            nqy = nqy * free
         norm = 1.0 / ops.sqrt(nqw * nqw + nqx * nqx + nqy * nqy + nqz * nqz)
         s.qw = nqw * norm
         s.qx = nqx * norm

@@ -22,6 +22,8 @@ class Ops:
     """The handful of non-arithmetic functions the model needs."""
 
     __slots__ = ()
+    #: Per-rotor quantities are stacked (n, N) arrays (array path) rather than lists.
+    stacked: bool = False
 
     def sqrt(self, x: Any) -> Any:  # pragma: no cover - interface
         raise NotImplementedError
@@ -50,9 +52,13 @@ class Ops:
     def abs(self, x: Any) -> Any:  # pragma: no cover - interface
         raise NotImplementedError
 
+    def any(self, x: Any) -> bool:  # pragma: no cover - interface
+        raise NotImplementedError
+
 
 class _ScalarOps(Ops):
     __slots__ = ()
+    stacked = False
     sqrt = staticmethod(math.sqrt)  # type: ignore[assignment]
     sin = staticmethod(math.sin)  # type: ignore[assignment]
     cos = staticmethod(math.cos)  # type: ignore[assignment]
@@ -75,9 +81,14 @@ class _ScalarOps(Ops):
     def where(cond: Any, a: Any, b: Any) -> Any:
         return a if cond else b
 
+    @staticmethod
+    def any(x: Any) -> bool:
+        return bool(x)
+
 
 class _ArrayOps(Ops):
     __slots__ = ()
+    stacked = True
     sqrt = staticmethod(np.sqrt)  # type: ignore[assignment]
     sin = staticmethod(np.sin)  # type: ignore[assignment]
     cos = staticmethod(np.cos)  # type: ignore[assignment]
@@ -86,6 +97,10 @@ class _ArrayOps(Ops):
     maximum = staticmethod(np.maximum)  # type: ignore[assignment]
     where = staticmethod(np.where)  # type: ignore[assignment]
     abs = staticmethod(np.abs)  # type: ignore[assignment]
+
+    @staticmethod
+    def any(x: Any) -> bool:
+        return bool(np.any(x))
 
     @staticmethod
     def clip(x: Any, lo: Any, hi: Any) -> Any:

@@ -1,0 +1,208 @@
+"""The batch engine: the one model of :mod:`sitl_sim.physics.core`, run on the
+array back-end over N vehicles at once, each with its own faults and seed.
+
+It flies every vehicle in yaw-released diagnostic hover (DIAG_HOVER) with the
+null-space excitation applied from the start, lets the loops settle for
+``settle_s``, then records noise-free ESC telemetry and the applied commands at
+``sample_rate_hz`` for ``duration_s``. Noise is applied afterwards with
+:func:`sitl_sim.telemetry.apply_noise`, as the paper did.
+
+The live emulator runs the same model code on Python floats; a test checks that
+both paths give the same trajectories for the same inputs.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sitl_sim.params import DEFAULT_PARAMS, VehicleParams
+from sitl_sim.physics.core import (
+    CoreInputs,
+    CoreState,
+    Derived,
+    derive,
+    electrical,
+    initial_state,
+    step,
+)
+from sitl_sim.physics.ops import ARRAY_OPS
+
+__all__ = [
+    "BatchRecord",
+    "BatchSpec",
+    "excitation_pattern",
+    "manufacturing_spread",
+    "run_hover_batch",
+]
+
+#: Hover altitude of the batch vehicles [m] (well clear of the ground).
+BATCH_ALTITUDE_M = 5.0
+
+
+def _default_amplitude() -> float:
+    # 3 % of the hover command (METHOD.md section 9's reference estimate).
+    return 0.03 * DEFAULT_PARAMS.hover_command()
+
+
+@dataclass(frozen=True)
+class BatchSpec:
+    """What to fly: N vehicles' faults and seeds, and the excitation.
+
+    Attributes
+    ----------
+    kt_scale
+        (N, n_rotors) thrust-coefficient scale per vehicle and rotor.
+    friction_nms_rad
+        (N, n_rotors) added viscous friction [N m s/rad].
+    seeds
+        (N,) per-vehicle seed of the manufacturing spread.
+    duration_s
+        Recorded (excitation) time [s].
+    settle_s
+        Yaw-released hover settle time before recording [s].
+    excitation_amplitude
+        Offset amplitude in normalised command units (largest rotor).
+    excitation_freq_hz
+        Excitation frequency [Hz].
+    sample_rate_hz
+        Recorded telemetry rate [Hz]; must divide the physics rate.
+    manufacturing_spread
+        Draw each rotor's thrust coefficient within +- the params' spread.
+    """
+
+    kt_scale: NDArray[np.float64]
+    friction_nms_rad: NDArray[np.float64]
+    seeds: NDArray[np.int64]
+    duration_s: float = 20.0
+    settle_s: float = 3.0
+    excitation_amplitude: float = field(default_factory=_default_amplitude)
+    excitation_freq_hz: float = 5.0
+    sample_rate_hz: float = 200.0
+    manufacturing_spread: bool = True
+
+    @property
+    def n_vehicles(self) -> int:
+        """Number of vehicles N."""
+        return int(np.asarray(self.kt_scale).shape[0])
+
+
+@dataclass(frozen=True)
+class BatchRecord:
+    """Noise-free telemetry of N vehicles over K samples (rotor order per CONTRACT)."""
+
+    t_s: NDArray[np.float64]
+    omega_rad_s: NDArray[np.float64]
+    current_a: NDArray[np.float64]
+    voltage_v: NDArray[np.float64]
+    command: NDArray[np.float64]
+    temperature_c: NDArray[np.float64]
+
+    @property
+    def rpm(self) -> NDArray[np.float64]:
+        """Rotor speed [rpm], (N, K, n)."""
+        return self.omega_rad_s * (60.0 / (2.0 * math.pi))
+
+
+def excitation_pattern(d: Derived) -> NDArray[np.float64]:
+    """The null-space direction scaled to max |n| = 1, first rotor positive.
+
+    With a one-dimensional null space (quad-X) this is [+1, +1, -1, -1]; with a
+    larger one the first basis vector is used.
+    """
+    n = np.asarray(d.alloc.null_basis, dtype=float)[:, 0]
+    n = n / np.max(np.abs(n))
+    if n[np.flatnonzero(np.abs(n) > 1e-12)[0]] < 0:
+        n = -n
+    return n
+
+
+def manufacturing_spread(seed: int, n_rotors: int, spread_frac: float) -> NDArray[np.float64]:
+    """Per-rotor thrust-coefficient factors of one vehicle (the same draw as SimVehicle's)."""
+    rng = np.random.default_rng(seed)
+    return 1.0 + rng.uniform(-spread_frac, spread_frac, n_rotors)
+
+
+def run_hover_batch(
+    spec: BatchSpec,
+    params: VehicleParams = DEFAULT_PARAMS,
+    progress: Callable[[float], None] | None = None,
+) -> BatchRecord:
+    """Fly N vehicles in excited, yaw-released hover and record their telemetry."""
+    d = derive(params)
+    n_veh = spec.n_vehicles
+    n_rot = d.n
+    kt = np.asarray(spec.kt_scale, dtype=float).reshape(n_veh, n_rot)
+    fr = np.asarray(spec.friction_nms_rad, dtype=float).reshape(n_veh, n_rot)
+    seeds = np.asarray(spec.seeds).reshape(n_veh)
+    if spec.manufacturing_spread:
+        spread = np.stack(
+            [manufacturing_spread(int(s), n_rot, params.propulsion.kt_spread_frac) for s in seeds]
+        )
+    else:
+        spread = np.ones((n_veh, n_rot))
+    kt_eff = kt * spread
+    zeros = np.zeros(n_veh)
+    state: CoreState = initial_state(
+        d, zeros=zeros, hover=True, altitude_m=BATCH_ALTITUDE_M, soc=params.battery.initial_soc
+    )
+    pattern = excitation_pattern(d)
+    inp = CoreInputs(
+        armed=1.0,
+        flying=1.0,
+        x_sp_m=0.0,
+        y_sp_m=0.0,
+        z_sp_m=-BATCH_ALTITUDE_M,
+        yaw_sp_rad=0.0,
+        yaw_release=1.0,
+        offsets=[0.0] * n_rot,
+        kt_scale=[kt_eff[:, i].copy() for i in range(n_rot)],
+        friction_nms_rad=[fr[:, i].copy() for i in range(n_rot)],
+    )
+    every = round(1.0 / (spec.sample_rate_hz * d.dt_s))
+    if every < 1 or abs(every * d.dt_s * spec.sample_rate_hz - 1.0) > 1e-9:
+        raise ValueError("sample_rate_hz must divide the physics rate")
+    settle_steps = round(spec.settle_s / d.dt_s)
+    n_samples = round(spec.duration_s * spec.sample_rate_hz)
+    total_steps = settle_steps + n_samples * every
+    omega = np.empty((n_veh, n_samples, n_rot))
+    cur = np.empty_like(omega)
+    volt = np.empty_like(omega)
+    cmd = np.empty_like(omega)
+    temp = np.empty_like(omega)
+    t_rec = np.empty(n_samples)
+    amp = spec.excitation_amplitude
+    w_e = 2.0 * math.pi * spec.excitation_freq_hz
+    k_sample = 0
+    report_every = max(1, total_steps // 100)
+    for k in range(total_steps):
+        # The offset for the step that starts at t_s (the same time base as SimVehicle).
+        e = amp * math.sin(w_e * state.t_s)
+        for i in range(n_rot):
+            inp.offsets[i] = e * pattern[i]
+        step(state, inp, d, ARRAY_OPS, 1)
+        if k >= settle_steps and (k + 1 - settle_steps) % every == 0:
+            j = k_sample
+            t_rec[j] = state.t_s
+            i_dc = electrical(state, d, ARRAY_OPS)
+            for i in range(n_rot):
+                omega[:, j, i] = state.w[i]
+                cur[:, j, i] = i_dc[i]
+                volt[:, j, i] = state.v_bus
+                cmd[:, j, i] = state.u[i]
+                temp[:, j, i] = state.temp_c[i]
+            k_sample += 1
+        if progress is not None and (k + 1) % report_every == 0:
+            progress((k + 1) / total_steps)
+    return BatchRecord(
+        t_s=t_rec,
+        omega_rad_s=omega,
+        current_a=cur,
+        voltage_v=volt,
+        command=cmd,
+        temperature_c=temp,
+    )
