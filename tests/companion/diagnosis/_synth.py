@@ -23,7 +23,9 @@ class SynthSession:
     command: FloatArray
     kept: npt.NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
-    def arrays(self) -> tuple[FloatArray, ...]:
+    def arrays(
+        self,
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
         return (self.t_s, self.rpm, self.voltage_v, self.current_a, self.act_t_s, self.command)
 
 

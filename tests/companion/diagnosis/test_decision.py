@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -21,8 +22,8 @@ from tests.companion.diagnosis._synth import make_session
 CFG = DiagnosisConfig()
 
 
-def _session(seed: int, **kwargs: object) -> SessionFeatures:
-    s = make_session(np.random.default_rng(seed), **kwargs)  # type: ignore[arg-type]
+def _session(seed: int, **kwargs: Any) -> SessionFeatures:
+    s = make_session(np.random.default_rng(seed), **kwargs)
     return analyse_session(*s.arrays(), CFG)
 
 
@@ -89,7 +90,7 @@ def test_baseline_needs_a_usable_session() -> None:
         Baseline.from_sessions([analyse_session(*s.arrays(), CFG)], CFG)
 
 
-def _bad_inputs() -> dict[str, tuple[object, ...]]:
+def _bad_inputs() -> dict[str, tuple[np.ndarray, ...]]:
     s = make_session(np.random.default_rng(5), duration_s=8.0)
     t, rpm, v, i, ta, c = s.arrays()
     nan_rpm = rpm.copy()
@@ -113,7 +114,8 @@ def _bad_inputs() -> dict[str, tuple[object, ...]]:
 
 @pytest.mark.parametrize("case", list(_bad_inputs()))
 def test_bad_data_gives_inconclusive_with_reason(case: str, baseline: Baseline) -> None:
-    f = analyse_session(*_bad_inputs()[case], CFG)  # type: ignore[arg-type]
+    t, rpm, v, i, ta, c = _bad_inputs()[case]
+    f = analyse_session(t, rpm, v, i, ta, c, CFG)
     for base in (baseline, None):
         r = decide(f, base, CFG)
         assert r.verdict is Verdict.INCONCLUSIVE, (case, r)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -19,9 +20,9 @@ from tests.companion.diagnosis._synth import make_session
 CFG = DiagnosisConfig()
 
 
-def _features(**kwargs: object) -> SessionFeatures:
-    seed = int(kwargs.pop("seed", 0))  # type: ignore[call-overload]
-    s = make_session(np.random.default_rng(seed), **kwargs)  # type: ignore[arg-type]
+def _features(**kwargs: Any) -> SessionFeatures:
+    seed = int(kwargs.pop("seed", 0))
+    s = make_session(np.random.default_rng(seed), **kwargs)
     return analyse_session(*s.arrays(), CFG)
 
 

@@ -29,7 +29,9 @@ def _window_samples(
     return np.sort(t[rng.random(n) >= loss])
 
 
-def _monte_carlo(seed: int, runs: int, sigma: float, amp: float, phase: float, **extra: float):
+def _monte_carlo(
+    seed: int, runs: int, sigma: float, amp: float, phase: float, **extra: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
     a_hat, p_hat, crb = [], [], []
     for _ in range(runs):
