@@ -231,17 +231,18 @@ class VehicleClock:
         Number of bins kept for the envelope and the rate fit.
     nominal_rate
         Rate assumed until enough history exists for a fit.
-    reboot_jump_s
-        A vehicle time this far behind the latest one means the vehicle
-        rebooted: the history is dropped and :meth:`observe` returns True.
+    reboot_jump_s, reboot_reports
+        ``reboot_reports`` consecutive vehicle times this far behind the
+        latest one mean the vehicle rebooted: the history is dropped and
+        :meth:`observe` returns True. Fewer are late packets, ignored.
 
     Notes
     -----
     The output never goes backwards (it is clamped to the last value
-    returned), and it is O(1) per report, so feeding it every 250 Hz ESC and
-    actuator report at 10x speedup costs little. Bins age out, so the estimate
-    follows a vehicle whose rate drifts (an emulator falling behind its
-    speedup on a busy machine).
+    returned) except across a detected reboot, and it is O(1) per report, so
+    feeding it every 250 Hz ESC and actuator report at 10x speedup costs
+    little. Bins age out, so the estimate follows a vehicle whose rate drifts
+    (an emulator falling behind its speedup on a busy machine).
     """
 
     def __init__(
@@ -250,6 +251,7 @@ class VehicleClock:
         window_bins: int = 30,
         nominal_rate: float = 1.0,
         reboot_jump_s: float = 1.0,
+        reboot_reports: int = 3,
     ) -> None:
         if bin_s <= 0 or window_bins < 2 or nominal_rate <= 0:
             raise ConfigError("VehicleClock needs bin_s > 0, window_bins >= 2, nominal_rate > 0")
@@ -262,6 +264,8 @@ class VehicleClock:
         self._rate = nominal_rate
         self._latest_time_s = -math.inf
         self._last_out: float | None = None
+        self._behind = 0
+        self._reboot_reports = reboot_reports
 
     @property
     def rate(self) -> float:
@@ -286,9 +290,15 @@ class VehicleClock:
         """Take one timestamped report; True if it reveals a vehicle reboot."""
         if not (math.isfinite(received_s) and math.isfinite(time_s)):
             return False
-        rebooted = time_s < self._latest_time_s - self._reboot_jump_s
-        if rebooted:
+        rebooted = False
+        if time_s < self._latest_time_s - self._reboot_jump_s:
+            # One very late packet is not a reboot; a run of them is.
+            self._behind += 1
+            if self._behind < self._reboot_reports:
+                return False
             self.reset()
+            rebooted = True
+        self._behind = 0
         self._latest_time_s = max(self._latest_time_s, time_s)
         b = math.floor(received_s / self._bin_s)
         if b != self._current_bin:

@@ -69,7 +69,15 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
-from companion.diagnosis.result import DiagnosisResult, Verdict
+from companion.diagnosis import (
+    Baseline,
+    DiagnosisConfig,
+    DiagnosisResult,
+    SessionAccumulator,
+    SessionFeatures,
+    Verdict,
+    decide,
+)
 from companion.errors import ConfigError
 from companion.excitation import ExcitationConfig, VehicleClock, excitation_offsets
 from companion.telemetry import (
@@ -92,6 +100,7 @@ __all__ = [
     "AbortLimits",
     "Accumulator",
     "Action",
+    "CoreDiagnosis",
     "DiagnosisBackend",
     "DiagnosticSession",
     "GateConfig",
@@ -108,7 +117,9 @@ __all__ = [
     "StopOffsets",
     "TriggerSource",
     "VehicleMonitor",
+    "check_compatible",
     "mode_name",
+    "tilt_rad",
 ]
 
 CUSTOM_MODE_POSHOLD = 16
@@ -288,6 +299,59 @@ class DiagnosisBackend(Protocol):
     def new_accumulator(self) -> Accumulator: ...
 
     def decide(self, features: object, baseline: object | None) -> DiagnosisResult: ...
+
+
+class CoreDiagnosis:
+    """:class:`DiagnosisBackend` over :mod:`companion.diagnosis` (the product's).
+
+    Parameters
+    ----------
+    config
+        The diagnosis configuration; pass the session's configuration too so
+        that a mismatch (excitation frequency, pattern, rotor count) is a
+        :class:`ConfigError` at start-up instead of a session of invalid windows.
+    """
+
+    def __init__(self, config: DiagnosisConfig, session: SessionConfig | None = None) -> None:
+        if session is not None:
+            check_compatible(session, config)
+        self.config = config
+
+    def new_accumulator(self) -> SessionAccumulator:
+        """A fresh streaming accumulator."""
+        return SessionAccumulator(self.config)
+
+    def decide(self, features: object, baseline: object | None) -> DiagnosisResult:
+        """:func:`companion.diagnosis.decide`; wrong types give an inconclusive result."""
+        if not isinstance(features, SessionFeatures):
+            return DiagnosisResult.inconclusive(f"no session features ({type(features).__name__})")
+        if baseline is not None and not isinstance(baseline, Baseline):
+            return DiagnosisResult.inconclusive(f"not a baseline ({type(baseline).__name__})")
+        return decide(features, baseline, self.config)
+
+
+def check_compatible(session: SessionConfig, diagnosis: DiagnosisConfig) -> None:
+    """Raise :class:`ConfigError` unless the session excites what the diagnosis expects."""
+    problems: list[str] = []
+    exc = session.excitation
+    if session.n_rotors != diagnosis.n_rotors:
+        problems.append(f"n_rotors {session.n_rotors} != diagnosis {diagnosis.n_rotors}")
+    if not math.isclose(exc.frequency_hz, diagnosis.excitation_freq_hz, rel_tol=1e-9):
+        problems.append(
+            f"excitation frequency {exc.frequency_hz:g} Hz != diagnosis"
+            f" {diagnosis.excitation_freq_hz:g} Hz"
+        )
+    if len(exc.pattern) == len(diagnosis.excitation_pattern) and any(
+        abs(a - b) > 1e-9 for a, b in zip(exc.pattern, diagnosis.excitation_pattern, strict=True)
+    ):
+        problems.append(f"excitation pattern {exc.pattern} != {diagnosis.excitation_pattern}")
+    if session.measure_s < diagnosis.window_s * diagnosis.min_windows / 2:
+        problems.append(
+            f"measure_s {session.measure_s:g} s too short for {diagnosis.min_windows}"
+            f" windows of {diagnosis.window_s:g} s"
+        )
+    if problems:
+        raise ConfigError("session and diagnosis configs disagree: " + "; ".join(problems))
 
 
 # ----------------------------------------------------------------------------- configuration

@@ -894,3 +894,56 @@ def test_config_rejects_slow_offsets_and_wrong_pattern() -> None:
         SessionConfig(n_rotors=6, excitation=ExcitationConfig())
     with pytest.raises(ConfigError, match="max_tilt_rad"):
         AbortLimits(max_tilt_rad=0.0)
+
+
+# ----------------------------------------------------------------------------- with the real core
+
+
+def _real_session(measure_s: float = 10.0) -> DiagnosticSession:
+    from companion.diagnosis import DiagnosisConfig
+    from companion.session import CoreDiagnosis
+
+    cfg = SessionConfig(measure_s=measure_s, gate=GateConfig(steady_time_s=2.0))
+    return DiagnosticSession(cfg, CoreDiagnosis(DiagnosisConfig(), cfg))
+
+
+@pytest.mark.parametrize("rate", [1.0, 10.0])
+def test_real_lockin_sees_the_excitation_healthy(rate: float) -> None:
+    # Synthetic physics with a known 5 Hz response: the rotor speed and DC
+    # current follow the offsets the vehicle actually received (latency, hold).
+    session = _real_session()
+    sim = SimVehicle(session, rate=rate, tick_hz=100.0 if rate == 1.0 else None)
+    sim.run_until(0.5)
+    sim.start()
+    sim.run_to_state(S.FINISHED)
+    (rep,) = sim.reports()
+    res = rep.result
+    assert res.verdict is Verdict.HEALTHY, res.reason
+    # 10 s of measuring on a 1 s grid of 2 s windows: 9 whole windows.
+    assert res.windows_used >= 8
+    assert abs(res.s12) < 0.01 and abs(res.s34) < 0.01
+    assert rep.features is not None and session.features is rep.features
+
+
+def test_real_lockin_names_the_rotor_that_draws_more_current() -> None:
+    session = _real_session()
+    # Rotor 3 draws 30 % more DC current per unit of speed response.
+    sim = SimVehicle(session, current_gain=(1.0, 1.0, 1.3, 1.0))
+    sim.run_until(0.5)
+    sim.start()
+    sim.run_to_state(S.FINISHED)
+    res = sim.reports()[0].result
+    assert res.verdict is Verdict.LOCALIZED, res.reason
+    assert res.rotors == (3,)
+    assert res.s34 == pytest.approx(math.log(1.3), rel=0.1)
+    assert abs(res.s12) < 0.01
+
+
+def test_real_core_rejects_a_mismatched_excitation() -> None:
+    from companion.diagnosis import DiagnosisConfig
+    from companion.errors import ConfigError
+    from companion.session import CoreDiagnosis
+
+    cfg = SessionConfig(excitation=ExcitationConfig(frequency_hz=7.0))
+    with pytest.raises(ConfigError, match="excitation frequency"):
+        CoreDiagnosis(DiagnosisConfig(), cfg)
