@@ -1,0 +1,421 @@
+"""Session history and baseline in SQLite under the state directory.
+
+Public API (what :mod:`companion.service` and ``rotor-health calibrate`` call;
+every method is short and thread-safe, meant for ``asyncio.to_thread``)::
+
+    store = HistoryStore(state_dir)                 # opens/creates <state_dir>/history.sqlite3
+    with HistoryStore(state_dir) as store: ...      # closes on exit
+    store.record_session(report: SessionReport) -> int           # row id
+    store.sessions(vehicle=None, *, limit=None, verdicts=None) -> list[SessionRecord]
+                                                    # newest first
+    store.last_session(vehicle) -> SessionRecord | None
+    store.trend_points(vehicle, *, limit=100) -> list[TrendPoint]  # oldest first
+    store.trend(vehicle, config: TrendConfig | None = None) -> TrendAssessment
+    store.save_baseline(vehicle, data: str | Mapping, *, n_sessions: int,
+                        created_utc: datetime | None = None) -> int
+    store.load_baseline(vehicle) -> StoredBaseline | None        # the newest one
+    store.path -> Path ; store.close()
+    SCHEMA_VERSION = 1 ; DB_FILENAME = "history.sqlite3"
+
+Every failure (unwritable directory, corrupt file, a database written by a
+newer schema, a full disk) is a :class:`companion.errors.StateStoreError`
+with a one-line message naming the file; the caller decides whether to go on
+without history (the service does: a diagnosis is still worth reporting).
+
+Notes
+-----
+The schema version lives in ``PRAGMA user_version``. The database runs in
+WAL mode (readers never block the writer; a crash mid-write loses at most
+the last transaction) with ``synchronous=NORMAL``, which is durable across an
+application crash and costs no fsync per session. One connection is opened
+once and shared under a lock, so calls from ``asyncio.to_thread`` workers
+are serialised.
+
+The baseline is stored as the diagnosis core's own JSON
+(``Baseline.to_json()``), opaque here, with its creation time and the number
+of healthy sessions it was built from; saving a new one keeps the old rows
+(the newest wins), so a bad calibration can be inspected afterwards.
+
+Trend points come from sessions with a common-mode value whose verdict is
+HEALTHY or GLOBAL: a localised fault also moves the median speed response,
+and would be mistaken for a common-mode trend.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sqlite3
+import threading
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+from companion.diagnosis.result import Verdict
+from companion.errors import StateStoreError
+from companion.reports import SessionReport, iso_utc, json_safe
+from companion.trend import TrendAssessment, TrendConfig, TrendPoint, assess_trend
+
+__all__ = [
+    "DB_FILENAME",
+    "SCHEMA_VERSION",
+    "HistoryStore",
+    "SessionRecord",
+    "StoredBaseline",
+]
+
+SCHEMA_VERSION = 1
+DB_FILENAME = "history.sqlite3"
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS sessions (
+    id                INTEGER PRIMARY KEY AUTOINCREMENT,
+    vehicle           TEXT    NOT NULL,
+    started_utc       TEXT    NOT NULL,
+    finished_utc      TEXT    NOT NULL,
+    finished_s        REAL    NOT NULL,
+    trigger           TEXT,
+    verdict           INTEGER NOT NULL,
+    verdict_label     TEXT    NOT NULL,
+    rotors            TEXT    NOT NULL,
+    s12               REAL,
+    s34               REAL,
+    cm                REAL,
+    windows_used      INTEGER NOT NULL,
+    reason            TEXT,
+    baseline_present  INTEGER NOT NULL,
+    bus_voltage_v     REAL,
+    temperature_c     REAL,
+    esc_temperature_c TEXT    NOT NULL,
+    features          TEXT    NOT NULL
+);
+CREATE INDEX IF NOT EXISTS sessions_by_vehicle_time ON sessions (vehicle, finished_s);
+CREATE TABLE IF NOT EXISTS baselines (
+    id          INTEGER PRIMARY KEY AUTOINCREMENT,
+    vehicle     TEXT    NOT NULL,
+    created_utc TEXT    NOT NULL,
+    n_sessions  INTEGER NOT NULL,
+    data        TEXT    NOT NULL
+);
+CREATE INDEX IF NOT EXISTS baselines_by_vehicle ON baselines (vehicle, id);
+"""
+
+_TREND_VERDICTS = (int(Verdict.HEALTHY), int(Verdict.GLOBAL))
+
+
+@dataclass(frozen=True)
+class SessionRecord:
+    """One stored session (floats are NaN where the session had no value)."""
+
+    id: int
+    vehicle: str
+    started_utc: datetime
+    finished_utc: datetime
+    trigger: str | None
+    verdict: Verdict
+    rotors: tuple[int, ...]
+    s12: float
+    s34: float
+    cm: float | None
+    windows_used: int
+    reason: str | None
+    baseline_present: bool
+    bus_voltage_v: float
+    temperature_c: float
+    esc_temperature_c: tuple[float, ...]
+    features: Mapping[str, Any]
+
+
+@dataclass(frozen=True)
+class StoredBaseline:
+    """A baseline as stored: the diagnosis core's JSON and its provenance."""
+
+    id: int
+    vehicle: str
+    created_utc: datetime
+    n_sessions: int
+    data: str
+
+
+def _finite_or_none(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def _nan(x: float | None) -> float:
+    return math.nan if x is None else float(x)
+
+
+def _parse_utc(text: str) -> datetime:
+    return datetime.fromisoformat(text.replace("Z", "+00:00")).astimezone(UTC)
+
+
+def _mean_finite(values: Iterable[float]) -> float | None:
+    vals = [v for v in values if math.isfinite(v)]
+    return sum(vals) / len(vals) if vals else None
+
+
+class HistoryStore:
+    """The SQLite history of one companion (all vehicles it has seen).
+
+    Parameters
+    ----------
+    state_dir
+        Directory holding the database (created if missing).
+    filename
+        Database file name inside ``state_dir``.
+
+    Raises
+    ------
+    StateStoreError
+        The directory or file cannot be created, opened or read as a
+        database of a schema this version understands.
+    """
+
+    def __init__(self, state_dir: Path | str, *, filename: str = DB_FILENAME) -> None:
+        self.path = Path(state_dir) / filename
+        self._lock = threading.Lock()
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise StateStoreError(
+                f"history database {self.path}: cannot create its directory: {exc.strerror or exc}"
+            ) from exc
+        try:
+            self._conn = sqlite3.connect(
+                self.path, timeout=5.0, check_same_thread=False, isolation_level=None
+            )
+        except sqlite3.Error as exc:
+            raise StateStoreError(f"history database {self.path}: cannot open: {exc}") from exc
+        try:
+            self._init_schema()
+        except (sqlite3.Error, StateStoreError) as exc:
+            self._conn.close()
+            if isinstance(exc, StateStoreError):
+                raise
+            raise StateStoreError(
+                f"history database {self.path}: unusable ({exc}); move it aside to start afresh"
+            ) from exc
+
+    # ------------------------------------------------------------- lifecycle
+
+    def _init_schema(self) -> None:
+        c = self._conn
+        version = int(c.execute("PRAGMA user_version").fetchone()[0])
+        if version > SCHEMA_VERSION:
+            raise StateStoreError(
+                f"history database {self.path}: schema version {version} is newer than "
+                f"this rotor-health understands ({SCHEMA_VERSION})"
+            )
+        mode = str(c.execute("PRAGMA journal_mode=WAL").fetchone()[0]).lower()
+        if mode != "wal":
+            # Some filesystems (network mounts) refuse WAL; rollback journal still works.
+            c.execute("PRAGMA journal_mode=DELETE")
+        c.execute("PRAGMA synchronous=NORMAL")
+        c.execute("PRAGMA foreign_keys=ON")
+        if version < SCHEMA_VERSION:
+            try:
+                c.executescript(
+                    "BEGIN IMMEDIATE;" + _SCHEMA + f"PRAGMA user_version={SCHEMA_VERSION};COMMIT;"
+                )
+            except sqlite3.Error:
+                if c.in_transaction:
+                    c.execute("ROLLBACK")
+                raise
+        # A corrupt file can pass the header check; make it read the tables now.
+        c.execute("SELECT count(*) FROM sessions").fetchone()
+
+    def close(self) -> None:
+        """Close the connection (idempotent)."""
+        with self._lock:
+            self._conn.close()
+
+    def __enter__(self) -> HistoryStore:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def _fail(self, action: str, exc: Exception) -> StateStoreError:
+        return StateStoreError(f"history database {self.path}: cannot {action}: {exc}")
+
+    # -------------------------------------------------------------- sessions
+
+    def record_session(self, report: SessionReport) -> int:
+        """Store a finished session; returns its row id."""
+        r = report.result
+        temps = tuple(float(t) for t in report.esc_temperature_c)
+        row = (
+            report.vehicle,
+            iso_utc(report.started_utc),
+            iso_utc(report.finished_utc),
+            _as_epoch_s(report.finished_utc),
+            report.trigger,
+            int(r.verdict),
+            r.verdict.label,
+            json.dumps(list(r.rotors)),
+            _finite_or_none(r.s12),
+            _finite_or_none(r.s34),
+            _finite_or_none(r.cm),
+            int(r.windows_used),
+            r.reason,
+            int(report.baseline_present),
+            _finite_or_none(report.bus_voltage_v),
+            _mean_finite(temps),
+            json.dumps(json_safe(list(temps)), allow_nan=False),
+            json.dumps(json_safe(dict(r.details)), allow_nan=False),
+        )
+        try:
+            with self._lock:
+                cur = self._conn.execute(
+                    "INSERT INTO sessions (vehicle, started_utc, finished_utc, finished_s, "
+                    "trigger, verdict, verdict_label, rotors, s12, s34, cm, windows_used, "
+                    "reason, baseline_present, bus_voltage_v, temperature_c, "
+                    "esc_temperature_c, features) "
+                    "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    row,
+                )
+                return int(cur.lastrowid or 0)
+        except sqlite3.Error as exc:
+            raise self._fail("record the session", exc) from exc
+
+    def sessions(
+        self,
+        vehicle: str | None = None,
+        *,
+        limit: int | None = None,
+        verdicts: Iterable[Verdict] | None = None,
+    ) -> list[SessionRecord]:
+        """Stored sessions, newest first, optionally of one vehicle and some verdicts."""
+        where: list[str] = []
+        args: list[Any] = []
+        if vehicle is not None:
+            where.append("vehicle = ?")
+            args.append(vehicle)
+        if verdicts is not None:
+            codes = [int(v) for v in verdicts]
+            where.append(f"verdict IN ({', '.join('?' * len(codes))})" if codes else "0")
+            args.extend(codes)
+        sql = "SELECT * FROM sessions"
+        if where:
+            sql += " WHERE " + " AND ".join(where)
+        sql += " ORDER BY finished_s DESC, id DESC"
+        if limit is not None:
+            sql += " LIMIT ?"
+            args.append(int(limit))
+        try:
+            with self._lock:
+                cur = self._conn.execute(sql, args)
+                cols = [d[0] for d in cur.description]
+                rows = [dict(zip(cols, values, strict=True)) for values in cur.fetchall()]
+        except sqlite3.Error as exc:
+            raise self._fail("read sessions", exc) from exc
+        return [self._record(row) for row in rows]
+
+    def last_session(self, vehicle: str) -> SessionRecord | None:
+        """The newest session of ``vehicle`` (any verdict), or None."""
+        found = self.sessions(vehicle, limit=1)
+        return found[0] if found else None
+
+    @staticmethod
+    def _record(row: Mapping[str, Any]) -> SessionRecord:
+        return SessionRecord(
+            id=int(row["id"]),
+            vehicle=str(row["vehicle"]),
+            started_utc=_parse_utc(row["started_utc"]),
+            finished_utc=_parse_utc(row["finished_utc"]),
+            trigger=row["trigger"],
+            verdict=Verdict(int(row["verdict"])),
+            rotors=tuple(int(x) for x in json.loads(row["rotors"])),
+            s12=_nan(row["s12"]),
+            s34=_nan(row["s34"]),
+            cm=None if row["cm"] is None else float(row["cm"]),
+            windows_used=int(row["windows_used"]),
+            reason=row["reason"],
+            baseline_present=bool(row["baseline_present"]),
+            bus_voltage_v=_nan(row["bus_voltage_v"]),
+            temperature_c=_nan(row["temperature_c"]),
+            esc_temperature_c=tuple(_nan(x) for x in json.loads(row["esc_temperature_c"])),
+            features=json.loads(row["features"]),
+        )
+
+    # ----------------------------------------------------------------- trend
+
+    def trend_points(self, vehicle: str, *, limit: int = 100) -> list[TrendPoint]:
+        """The newest ``limit`` trend-eligible sessions of ``vehicle``, oldest first."""
+        try:
+            with self._lock:
+                rows = self._conn.execute(
+                    "SELECT finished_s, cm, bus_voltage_v, temperature_c FROM sessions "
+                    f"WHERE vehicle = ? AND cm IS NOT NULL AND verdict IN "
+                    f"({', '.join('?' * len(_TREND_VERDICTS))}) "
+                    "ORDER BY finished_s DESC, id DESC LIMIT ?",
+                    (vehicle, *_TREND_VERDICTS, int(limit)),
+                ).fetchall()
+        except sqlite3.Error as exc:
+            raise self._fail("read the trend", exc) from exc
+        return [
+            TrendPoint(time_s=float(t), cm=float(cm), bus_voltage_v=_nan(v), temperature_c=_nan(c))
+            for t, cm, v, c in reversed(rows)
+        ]
+
+    def trend(self, vehicle: str, config: TrendConfig | None = None) -> TrendAssessment:
+        """:func:`companion.trend.assess_trend` over :meth:`trend_points`."""
+        return assess_trend(self.trend_points(vehicle), config)
+
+    # -------------------------------------------------------------- baseline
+
+    def save_baseline(
+        self,
+        vehicle: str,
+        data: str | Mapping[str, Any],
+        *,
+        n_sessions: int,
+        created_utc: datetime | None = None,
+    ) -> int:
+        """Store a new baseline for ``vehicle`` (the newest one is the active one)."""
+        text = data if isinstance(data, str) else json.dumps(json_safe(data), allow_nan=False)
+        created = created_utc if created_utc is not None else datetime.now(UTC)
+        try:
+            with self._lock:
+                cur = self._conn.execute(
+                    "INSERT INTO baselines (vehicle, created_utc, n_sessions, data) "
+                    "VALUES (?, ?, ?, ?)",
+                    (vehicle, iso_utc(created), int(n_sessions), text),
+                )
+                return int(cur.lastrowid or 0)
+        except sqlite3.Error as exc:
+            raise self._fail("save the baseline", exc) from exc
+
+    def load_baseline(self, vehicle: str) -> StoredBaseline | None:
+        """The newest baseline of ``vehicle``, or None if it was never calibrated."""
+        try:
+            with self._lock:
+                row = self._conn.execute(
+                    "SELECT id, vehicle, created_utc, n_sessions, data FROM baselines "
+                    "WHERE vehicle = ? ORDER BY id DESC LIMIT 1",
+                    (vehicle,),
+                ).fetchone()
+        except sqlite3.Error as exc:
+            raise self._fail("read the baseline", exc) from exc
+        if row is None:
+            return None
+        return StoredBaseline(
+            id=int(row[0]),
+            vehicle=str(row[1]),
+            created_utc=_parse_utc(row[2]),
+            n_sessions=int(row[3]),
+            data=str(row[4]),
+        )
+
+
+def _as_epoch_s(dt: datetime) -> float:
+    aware = dt.replace(tzinfo=UTC) if dt.tzinfo is None else dt
+    return aware.timestamp()

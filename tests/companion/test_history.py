@@ -1,0 +1,200 @@
+"""SQLite history: round trips, baseline, trend points, threads, broken files."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import sqlite3
+import threading
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+
+import pytest
+
+from companion.diagnosis.result import DiagnosisResult, Verdict
+from companion.errors import StateStoreError
+from companion.history import SCHEMA_VERSION, HistoryStore
+from companion.reports import SessionReport
+from companion.trend import TrendKind
+
+T0 = datetime(2026, 12, 1, 12, 0, tzinfo=UTC)
+
+
+def _report(
+    k: int,
+    verdict: Verdict = Verdict.HEALTHY,
+    *,
+    cm: float | None = 0.0,
+    vehicle: str = "sys1",
+    voltage: float = 15.8,
+    temps: tuple[float, ...] = (30.0, 31.0, 32.0, 33.0),
+) -> SessionReport:
+    rotors = (3,) if verdict is Verdict.LOCALIZED else ()
+    reason = "too few windows" if verdict is Verdict.INCONCLUSIVE else None
+    result = DiagnosisResult(
+        verdict,
+        rotors=rotors,
+        s12=0.001 * k,
+        s34=-0.002,
+        cm=cm,
+        windows_used=7,
+        reason=reason,
+        details={"iso": [0.1, float("nan")], "k": k},
+    )
+    return SessionReport(
+        result=result,
+        vehicle=vehicle,
+        started_utc=T0 + timedelta(days=k),
+        finished_utc=T0 + timedelta(days=k, seconds=25),
+        baseline_present=cm is not None,
+        trigger="auto",
+        bus_voltage_v=voltage,
+        esc_temperature_c=temps,
+    )
+
+
+def test_round_trip_and_queries(tmp_path: Path) -> None:
+    with HistoryStore(tmp_path / "state") as store:
+        ids = [store.record_session(_report(k)) for k in range(3)]
+        ids.append(store.record_session(_report(3, Verdict.LOCALIZED, cm=-0.01)))
+        ids.append(
+            store.record_session(
+                _report(4, Verdict.INCONCLUSIVE, cm=None, temps=(math.nan,) * 4, voltage=math.nan)
+            )
+        )
+        store.record_session(_report(5, vehicle="sys2"))
+        assert len(set(ids)) == 5
+
+        all1 = store.sessions("sys1")
+        assert [r.finished_utc for r in all1] == sorted(
+            (r.finished_utc for r in all1), reverse=True
+        )
+        assert len(all1) == 5 and len(store.sessions()) == 6
+
+        loc = store.sessions("sys1", verdicts=[Verdict.LOCALIZED])
+        assert len(loc) == 1
+        rec = loc[0]
+        assert rec.rotors == (3,)
+        assert rec.cm == pytest.approx(-0.01)
+        assert rec.s12 == pytest.approx(0.003)
+        assert rec.temperature_c == pytest.approx(31.5)
+        assert rec.esc_temperature_c == (30.0, 31.0, 32.0, 33.0)
+        assert rec.bus_voltage_v == pytest.approx(15.8)
+        assert rec.started_utc == T0 + timedelta(days=3)
+        assert rec.trigger == "auto"
+        assert rec.features == {"iso": [0.1, None], "k": 3}
+
+        last = store.last_session("sys1")
+        assert last is not None and last.verdict is Verdict.INCONCLUSIVE
+        assert last.cm is None and math.isnan(last.bus_voltage_v)
+        assert math.isnan(last.temperature_c) and last.reason == "too few windows"
+        assert store.last_session("nobody") is None
+
+
+def test_persistent_wal_and_versioned(tmp_path: Path) -> None:
+    with HistoryStore(tmp_path) as store:
+        store.record_session(_report(1))
+        path = store.path
+    raw = sqlite3.connect(path)
+    try:
+        assert raw.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+        assert raw.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
+    finally:
+        raw.close()
+    with HistoryStore(tmp_path) as again:
+        assert len(again.sessions()) == 1
+
+
+def test_baseline_newest_wins(tmp_path: Path) -> None:
+    with HistoryStore(tmp_path) as store:
+        assert store.load_baseline("sys1") is None
+        store.save_baseline("sys1", '{"v": 1}', n_sessions=3, created_utc=T0)
+        store.save_baseline("sys1", {"v": 2, "x": float("nan")}, n_sessions=5)
+        store.save_baseline("sys2", '{"v": 9}', n_sessions=1)
+        b = store.load_baseline("sys1")
+        assert b is not None
+        assert json.loads(b.data) == {"v": 2, "x": None}
+        assert b.n_sessions == 5 and b.vehicle == "sys1"
+        assert b.created_utc > T0
+
+
+def test_trend_points_use_only_common_mode_sessions(tmp_path: Path) -> None:
+    with HistoryStore(tmp_path) as store:
+        store.record_session(_report(0, cm=None))  # no baseline yet
+        store.record_session(_report(1, cm=0.01))
+        store.record_session(_report(2, Verdict.LOCALIZED, cm=-0.05))
+        store.record_session(_report(3, Verdict.GLOBAL, cm=-0.04, temps=()))
+        store.record_session(_report(4, Verdict.ABORTED, cm=None))
+        pts = store.trend_points("sys1")
+        assert [p.cm for p in pts] == pytest.approx([0.01, -0.04])
+        assert pts[0].time_s < pts[1].time_s
+        assert pts[0].temperature_c == pytest.approx(31.5) and math.isnan(pts[1].temperature_c)
+        assert store.trend("sys1").kind is TrendKind.INSUFFICIENT
+
+
+def test_trend_from_a_degrading_history(tmp_path: Path) -> None:
+    with HistoryStore(tmp_path) as store:
+        for k in range(12):
+            wobble = 0.004 * (-1) ** k
+            store.record_session(_report(k, cm=-0.006 * k + wobble, voltage=15.0 + (k % 3) * 0.5))
+        assert store.trend("sys1").kind is TrendKind.DEGRADATION
+
+
+def test_thread_safe_under_concurrent_writers(tmp_path: Path) -> None:
+    store = HistoryStore(tmp_path)
+    errors: list[BaseException] = []
+
+    def writer(n: int) -> None:
+        try:
+            for k in range(40):
+                store.record_session(_report(k, vehicle=f"v{n}"))
+                store.sessions(f"v{n}", limit=1)
+        except BaseException as exc:  # pragma: no cover - reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=writer, args=(n,)) for n in range(6)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors
+    assert len(store.sessions()) == 240
+
+    async def via_to_thread() -> list[int]:
+        return await asyncio.gather(
+            *(asyncio.to_thread(store.record_session, _report(k)) for k in range(20))
+        )
+
+    ids = asyncio.run(via_to_thread())
+    assert len(set(ids)) == 20
+    store.close()
+
+
+def test_corrupt_file_is_a_state_store_error(tmp_path: Path) -> None:
+    (tmp_path / "history.sqlite3").write_bytes(b"this is not a database" * 100)
+    with pytest.raises(StateStoreError, match=r"history\.sqlite3") as info:
+        HistoryStore(tmp_path)
+    assert "\n" not in str(info.value)
+
+
+def test_newer_schema_is_refused(tmp_path: Path) -> None:
+    raw = sqlite3.connect(tmp_path / "history.sqlite3")
+    raw.execute(f"PRAGMA user_version={SCHEMA_VERSION + 1}")
+    raw.close()
+    with pytest.raises(StateStoreError, match="newer"):
+        HistoryStore(tmp_path)
+
+
+def test_unwritable_location_is_a_state_store_error(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(StateStoreError, match="cannot create its directory"):
+        HistoryStore(blocker / "state")
+
+
+def test_closed_store_raises_state_store_error(tmp_path: Path) -> None:
+    store = HistoryStore(tmp_path)
+    store.close()
+    with pytest.raises(StateStoreError):
+        store.record_session(_report(1))
