@@ -7,7 +7,9 @@
     :class:`MqttBroker` with ``host``, ``port``, ``url`` (``mqtt://host:port``)
     and ``stop()`` / ``start()`` / ``restart()`` (same port), so tests can kill
     the broker mid-run and bring it back. Tests that use it are integration
-    tests: mark them ``@pytest.mark.integration``.
+    tests: mark them ``@pytest.mark.integration``. ``RH_TEST_BROKER=amqtt`` in
+    the environment forces the amqtt fallback (to check it on a machine that
+    has mosquitto).
 
 ``free_tcp_port``
     A TCP port on 127.0.0.1 that was free a moment ago.
@@ -38,7 +40,9 @@ def pick_free_tcp_port(host: str = "127.0.0.1") -> int:
 
 
 def find_mosquitto() -> str | None:
-    """Path of the mosquitto binary, or None when it is not installed."""
+    """Path of the mosquitto binary, or None when it is not installed (or not wanted)."""
+    if os.environ.get("RH_TEST_BROKER") == "amqtt":
+        return None
     found = shutil.which("mosquitto")
     if found:
         return found
