@@ -266,6 +266,7 @@ class VehicleClock:
         self._last_out: float | None = None
         self._behind = 0
         self._reboot_reports = reboot_reports
+        self._env_closed = -math.inf
 
     @property
     def rate(self) -> float:
@@ -285,6 +286,7 @@ class VehicleClock:
         self._rate = self._nominal_rate
         self._latest_time_s = -math.inf
         self._last_out = None
+        self._env_closed = -math.inf
 
     def observe(self, received_s: float, time_s: float) -> bool:
         """Take one timestamped report; True if it reveals a vehicle reboot."""
@@ -316,6 +318,11 @@ class VehicleClock:
         return rebooted
 
     def _refit(self) -> None:
+        self._refit_rate()
+        rate = self._rate
+        self._env_closed = max(t - rate * r for r, t in self._bins)
+
+    def _refit_rate(self) -> None:
         n = len(self._bins)
         if n < 3:
             return
@@ -333,12 +340,13 @@ class VehicleClock:
 
     def now(self, now_s: float) -> float | None:
         """Estimated vehicle time at local time ``now_s``; None before any report."""
-        points = list(self._bins)
-        if self._current is not None:
-            points.append(self._current)
-        if not points:
+        cur = self._current
+        if cur is None:
             return None
-        est = max(t + self._rate * (now_s - r) for r, t in points)
+        # Envelope max_k(t_k - rate r_k) of the closed bins is cached at each
+        # bin close; only the open bin is compared here: O(1) per query.
+        env = max(self._env_closed, cur[1] - self._rate * cur[0])
+        est = env + self._rate * now_s
         if self._last_out is not None and est < self._last_out:
             est = self._last_out
         self._last_out = est

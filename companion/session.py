@@ -786,7 +786,7 @@ class DiagnosticSession:
         self.config = config
         self._backend = backend
         self.monitor = VehicleMonitor(config.n_rotors, config.gate)
-        self._state = SessionState.IDLE
+        self._set_state(SessionState.IDLE)
         self._result: DiagnosisResult | None = None
         self._metadata: SessionMetadata | None = None
         self._features: object | None = None
@@ -938,30 +938,31 @@ class DiagnosticSession:
         mon = self.monitor
         mon.update(report)
         actions: list[Action] = []
-        st = self._state
-        if not st.active:
+        if not self._active:
             return actions
+        st = self._state
+        exciting, in_diag = self._exciting, self._in_diag
         now_s = report.received_s
-        if mon.rebooted and st in _IN_DIAG:
+        if in_diag and mon.rebooted:
             self._abort(now_s, "vehicle rebooted", actions)
             return actions
         if isinstance(report, EscReport):
-            if st in _EXCITING:
+            if exciting:
                 self._feed_esc(report)
         elif isinstance(report, ActuatorReport):
-            if st in _EXCITING and self._in_measure(report.time_s):
+            if exciting and self._in_measure(report.time_s):
                 assert self._acc is not None
                 self._acc.add_actuator(report.time_s, report.command)
                 self._act_samples += 1
         elif isinstance(report, EscInfoReport):
-            if st in _EXCITING:
+            if exciting:
                 assert self._acc is not None
                 self._acc.add_temperature(report.time_s, report.temperature_c)
                 self._temperature.add(report.temperature_c)
         elif isinstance(report, HeartbeatReport):
             self._on_heartbeat(report, actions)
         elif isinstance(report, ExtendedStateReport):
-            if st in _IN_DIAG and report.landed_state != MAV_LANDED_STATE_IN_AIR:
+            if in_diag and report.landed_state != MAV_LANDED_STATE_IN_AIR:
                 what = _LANDED_NAMES.get(report.landed_state, "not airborne")
                 if report.landed_state in (1, 4):
                     # Landing or landed: never pull a landing vehicle back into POSHOLD;
@@ -971,7 +972,7 @@ class DiagnosticSession:
             elif st is SessionState.WAITING_FOR_HOVER:
                 self._check_gate(now_s, actions)
         elif isinstance(report, AttitudeReport):
-            if st in _IN_DIAG:
+            if in_diag:
                 tilt = tilt_rad(report)
                 lim = self.config.limits.max_tilt_rad
                 if tilt > lim:
@@ -981,7 +982,7 @@ class DiagnosticSession:
                         f"{math.degrees(lim):.1f} deg",
                         actions,
                     )
-        elif isinstance(report, PositionReport) and st in _IN_DIAG:
+        elif isinstance(report, PositionReport) and in_diag:
             self._check_position(report, actions)
         return actions
 
@@ -1079,8 +1080,15 @@ class DiagnosticSession:
         self, new: SessionState, now_s: float, reason: str | None, actions: list[Action]
     ) -> None:
         actions.append(StateChanged(self._state, new, reason))
-        self._state = new
+        self._set_state(new)
         self._state_entered_s = now_s
+
+    def _set_state(self, new: SessionState) -> None:
+        # Cached flags: enum hashing in set lookups is slow on the per-report path.
+        self._state = new
+        self._active = new.active
+        self._exciting = new in _EXCITING
+        self._in_diag = new in _IN_DIAG
 
     def _check_gate(self, now_s: float, actions: list[Action]) -> None:
         if self._state is not SessionState.WAITING_FOR_HOVER:
