@@ -9,15 +9,19 @@ Public API (what :mod:`companion.service` calls)::
         notifier.watchdog()                                   # WATCHDOG=1
         notifier.stopping()                                   # STOPPING=1
     watchdog_interval_s(os.environ) -> float | None           # half of WATCHDOG_USEC
+    await run_watchdog(notifier, interval_s=None)   # in the service's TaskGroup: pings
+                                                    # WATCHDOG=1 forever; returns at once
+                                                    # when there is no watchdog
 
 :meth:`SdNotifier.notify` sends raw ``KEY=VALUE`` lines. Every method returns
 ``True`` when the datagram went out and never raises or blocks: the socket is
 non-blocking, and a full or vanished socket is logged at DEBUG and ignored (a
 missed ping is systemd's business; a crash would be ours).
 
-The watchdog ping must come from inside the event loop (a periodic coroutine
-that awaits ``asyncio.sleep(interval)`` and then calls :meth:`watchdog`), so a
-stalled loop stops the pings and systemd restarts the service.
+The watchdog ping must come from inside the event loop (:func:`run_watchdog`,
+a coroutine that awaits ``asyncio.sleep(interval)`` and then calls
+:meth:`SdNotifier.watchdog`), so a stalled loop stops the pings and systemd
+restarts the service; a thread would keep pinging for a dead loop.
 
 Notes
 -----
@@ -34,13 +38,14 @@ sd_notify(3), sd_watchdog_enabled(3), systemd.service(5) ``WatchdogSec=``.
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import os
 import socket
 from collections.abc import Mapping
 from types import TracebackType
 
-__all__ = ["SdNotifier", "watchdog_interval_s"]
+__all__ = ["SdNotifier", "run_watchdog", "watchdog_interval_s"]
 
 _log = logging.getLogger(__name__)
 
@@ -173,3 +178,22 @@ class SdNotifier:
 def _one_line(text: str) -> str:
     # A newline would start a new KEY=VALUE assignment in the datagram.
     return " ".join(text.splitlines())
+
+
+async def run_watchdog(notifier: SdNotifier, interval_s: float | None = None) -> None:
+    """Send ``WATCHDOG=1`` every ``interval_s`` from the running event loop.
+
+    Parameters
+    ----------
+    notifier
+        Where to send; a disabled notifier makes this return at once.
+    interval_s
+        Ping period [s]; None takes :func:`watchdog_interval_s` from the
+        environment, and returns at once when systemd set no watchdog.
+    """
+    period = watchdog_interval_s() if interval_s is None else interval_s
+    if not notifier.enabled or period is None or period <= 0:
+        return
+    while True:
+        notifier.watchdog()
+        await asyncio.sleep(period)

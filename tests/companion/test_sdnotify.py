@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import os
 import socket
 import uuid
@@ -10,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.sdnotify import SdNotifier, watchdog_interval_s
+from companion.sdnotify import SdNotifier, run_watchdog, watchdog_interval_s
 
 
 def _recv_all(sock: socket.socket) -> list[str]:
@@ -97,3 +98,27 @@ def test_full_socket_does_not_block(path_socket: tuple[str, socket.socket]) -> N
 )
 def test_watchdog_interval(env: dict[str, str], expected: float | None) -> None:
     assert watchdog_interval_s(env) == expected
+
+
+def test_run_watchdog_pings_from_the_loop(path_socket: tuple[str, socket.socket]) -> None:
+    path, server = path_socket
+
+    async def main() -> None:
+        with SdNotifier(path) as n:
+            task = asyncio.create_task(run_watchdog(n, interval_s=0.01))
+            got: list[str] = []
+            async with asyncio.timeout(10):
+                while len(got) < 3:
+                    await asyncio.sleep(0.01)
+                    got += _recv_all(server)
+            task.cancel()
+            assert set(got) == {"WATCHDOG=1"}
+
+    asyncio.run(main())
+
+
+def test_run_watchdog_returns_without_a_watchdog(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("WATCHDOG_USEC", raising=False)
+    # No socket, or no WATCHDOG_USEC: nothing to do, the coroutine ends.
+    asyncio.run(run_watchdog(SdNotifier(None), interval_s=0.01))
+    asyncio.run(run_watchdog(SdNotifier("/nonexistent/socket")))
