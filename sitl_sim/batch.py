@@ -118,7 +118,7 @@ def excitation_pattern(d: Derived) -> NDArray[np.float64]:
     n = n / np.max(np.abs(n))
     if n[np.flatnonzero(np.abs(n) > 1e-12)[0]] < 0:
         n = -n
-    return n
+    return np.asarray(n, dtype=float)
 
 
 def manufacturing_spread(seed: int, n_rotors: int, spread_frac: float) -> NDArray[np.float64]:

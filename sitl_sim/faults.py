@@ -52,17 +52,25 @@ def parse_fault(text: str, n_rotors: int = 4) -> FaultSpec:
         try:
             rotor = int(who)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"bad fault {text!r}: rotor must be 1..{n_rotors} or 'all'") from None
+            raise argparse.ArgumentTypeError(
+                f"bad fault {text!r}: rotor must be 1..{n_rotors} or 'all'"
+            ) from None
         if not 1 <= rotor <= n_rotors:
-            raise argparse.ArgumentTypeError(f"bad fault {text!r}: rotor must be 1..{n_rotors} or 'all'")
+            raise argparse.ArgumentTypeError(
+                f"bad fault {text!r}: rotor must be 1..{n_rotors} or 'all'"
+            )
     if kind not in ("kt", "friction"):
         raise argparse.ArgumentTypeError(f"bad fault {text!r}: kind must be 'kt' or 'friction'")
     try:
         value = float(value_s)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"bad fault {text!r}: {value_s!r} is not a number") from None
-    if not math.isfinite(value) or (kind == "kt" and not 0.2 <= value <= 2.0) or (
-        kind == "friction" and not 0.0 <= value <= 1e-3
+        raise argparse.ArgumentTypeError(
+            f"bad fault {text!r}: {value_s!r} is not a number"
+        ) from None
+    if (
+        not math.isfinite(value)
+        or (kind == "kt" and not 0.2 <= value <= 2.0)
+        or (kind == "friction" and not 0.0 <= value <= 1e-3)
     ):
         lim = "0.2..2.0" if kind == "kt" else "0..1e-3 N m s/rad"
         raise argparse.ArgumentTypeError(f"bad fault {text!r}: {kind} must be within {lim}")

@@ -84,7 +84,9 @@ class RealisticNoise:
 
 def _check_preset(preset: str) -> None:
     if preset not in NOISE_PRESETS:
-        raise ValueError(f"unknown noise preset {preset!r}; choose one of {', '.join(NOISE_PRESETS)}")
+        raise ValueError(
+            f"unknown noise preset {preset!r}; choose one of {', '.join(NOISE_PRESETS)}"
+        )
 
 
 def drift_series(

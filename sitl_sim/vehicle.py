@@ -281,6 +281,10 @@ class SimVehicle:
             temperature_c=tuple(float(x) for x in s.temp_c),
         )
 
+    def applied_offsets(self) -> tuple[float, ...]:
+        """Excitation offsets in force now (clipped, projected, faded), normalised."""
+        return tuple(float(x) for x in self._inp.offsets)
+
     def actuator_outputs(self) -> tuple[float, ...]:
         """Normalised motor commands (0..1) actually applied, excitation included."""
         return tuple(float(u) for u in self._state.u)

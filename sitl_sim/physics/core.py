@@ -158,9 +158,11 @@ def derive(params: VehicleParams) -> Derived:
     # on the plant pole, Kp = 1 / (b tau), Ki = a Kp, gives a first-order closed
     # loop with time constant tau.
     b = ke * v_nom / (pp.rotor_inertia_kg_m2 * pp.winding_resistance_ohm)
-    a = ke * ke / (pp.rotor_inertia_kg_m2 * pp.winding_resistance_ohm) + (
-        2.0 * pp.k_torque_nm_per_rad2_s2 * hover + pp.intrinsic_friction_nm_s_rad
-    ) / pp.rotor_inertia_kg_m2
+    a = (
+        ke * ke / (pp.rotor_inertia_kg_m2 * pp.winding_resistance_ohm)
+        + (2.0 * pp.k_torque_nm_per_rad2_s2 * hover + pp.intrinsic_friction_nm_s_rad)
+        / pp.rotor_inertia_kg_m2
+    )
     esc_kp = 1.0 / (b * pp.speed_loop_time_constant_s)
     alloc = allocation(params)
     rows = tuple(tuple(f) + tuple(r) for f, r in zip(alloc.full, alloc.reduced, strict=True))
