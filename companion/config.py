@@ -18,6 +18,10 @@ Public API (what :mod:`companion.cli` and :mod:`companion.service` call)::
         # excitation_freq_hz from [session])
     cfg.build_diagnosis_config(factory: Callable[..., T]) -> T
         # factory(**diagnosis_kwargs()), unknown/bad keys -> ConfigError
+    cfg.build_session_config() -> companion.session.SessionConfig
+        # [session] mapped onto the session core's GateConfig / AbortLimits /
+        # ExcitationConfig (degrees -> radians)
+    cfg.build_trigger_config() -> companion.trigger.AutoTriggerConfig
     parse_mqtt_url(url: str) -> MqttEndpoint         # host, port, username, password, tls
 
 Sections (see deploy/config.example.toml for a commented file):
@@ -46,10 +50,14 @@ import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any, TypeVar, Union
+from typing import TYPE_CHECKING, Any, TypeVar, Union
 from urllib.parse import unquote, urlsplit
 
 from companion.errors import ConfigError
+
+if TYPE_CHECKING:
+    from companion.session import SessionConfig as SessionCoreConfig
+    from companion.trigger import AutoTriggerConfig as AutoTriggerCoreConfig
 
 __all__ = [
     "DEFAULT_CONFIG_PATH",
@@ -213,7 +221,6 @@ class MavlinkConfig:
     esc_info_rate_hz: float = _opt(2.0, _between(0.1, 50))
     command_timeout_s: float = _opt(0.5, _positive)
     command_retries: int = _opt(3, _between(0, 20))
-    vehicle_timeout_s: float = _opt(3.0, _positive)
 
 
 @dataclass(frozen=True)
@@ -244,13 +251,17 @@ class MqttConfig:
 class SessionConfig:
     """``[session]``: the excitation, the gate before it and the abort limits.
 
-    ``amplitude`` is in normalised motor-command units (0..1). The default
-    0.013 is 3 % of the default vehicle's hover command (about 0.43): METHOD.md
-    section 9 found the faults of interest observable at that level, it stays
-    far below the vehicle's DIAG_MAX_AMP (0.08) and the motors' saturation, and
-    being projected on the yaw null space it costs only a small yaw wobble.
-    ``excitation_freq_hz`` 5 Hz sits above the vehicle's motion bandwidth and
-    well inside the ESC speed loop's.
+    ``amplitude`` is the peak per-rotor offset in normalised motor-command
+    units (0..1). The default 0.013 is 3 % of the default vehicle's hover
+    command (about 0.43): METHOD.md section 9 estimates the faults of interest
+    observable at that level, it stays far below the vehicle's DIAG_MAX_AMP
+    (0.08) and the motors' saturation, and, projected on the yaw null space, it
+    costs only a small yaw wobble. ``excitation_freq_hz`` 5 Hz sits above the
+    vehicle's motion bandwidth and well inside the ESC speed loop's.
+
+    The gate and abort defaults are :mod:`companion.session`'s (see
+    ``GateConfig`` and ``AbortLimits`` there for their reasons); angles are in
+    degrees here because people write degrees.
     """
 
     amplitude: float = _opt(0.013, _between(1e-4, 0.2))
@@ -258,13 +269,18 @@ class SessionConfig:
     duration_s: float = _opt(20.0, _positive)
     ramp_s: float = _opt(1.0, _non_negative)
     offset_rate_hz: float = _opt(50.0, _between(50, 500))
+    gate_timeout_s: float = _opt(300.0, _positive)
     gate_max_velocity_m_s: float = _opt(0.5, _positive)
+    gate_max_vertical_velocity_m_s: float = _opt(0.3, _positive)
     gate_max_tilt_deg: float = _opt(5.0, _between(0.1, 45))
     gate_max_altitude_error_m: float = _opt(0.5, _positive)
-    steady_for_s: float = _opt(3.0, _non_negative)
-    abort_max_tilt_deg: float = _opt(20.0, _between(1, 60))
+    steady_for_s: float = _opt(5.0, _non_negative)
+    abort_max_tilt_deg: float = _opt(15.0, _between(1, 60))
     abort_max_excursion_m: float = _opt(2.0, _positive)
-    telemetry_timeout_s: float = _opt(0.5, _positive)
+    abort_max_vertical_excursion_m: float = _opt(1.0, _positive)
+    heartbeat_timeout_s: float = _opt(3.0, _positive)
+    esc_timeout_s: float = _opt(0.5, _positive)
+    telemetry_timeout_s: float = _opt(1.0, _positive)
 
 
 @dataclass(frozen=True)
@@ -272,12 +288,16 @@ class TriggerConfig:
     """``[trigger]``: when a session starts by itself.
 
     ``auto`` is off in code (a session moves the motors: nobody gets one
-    without asking) and on in the shipped example config.
+    without asking) and on in the shipped example config. ``steady_hover_s``
+    is longer than the gate's own ``steady_for_s`` so that a session never
+    starts on the first calm seconds after a manoeuvre; ``retry_interval_s``
+    spaces attempts that ended inconclusive or aborted.
     """
 
     auto: bool = _opt(False)
-    steady_hover_s: float = _opt(10.0, _non_negative)
-    min_interval_s: float = _opt(1800.0, _non_negative)
+    steady_hover_s: float = _opt(30.0, _non_negative)
+    min_interval_s: float = _opt(3600.0, _non_negative)
+    retry_interval_s: float = _opt(300.0, _non_negative)
 
 
 @dataclass(frozen=True)
@@ -327,6 +347,56 @@ class Config:
         kwargs = dict(self.diagnosis.options)
         kwargs["excitation_freq_hz"] = self.session.excitation_freq_hz
         return kwargs
+
+    def build_session_config(self) -> SessionCoreConfig:
+        """The session core's config (``companion.session.SessionConfig``) from ``[session]``."""
+        # Imported here: loading and checking a config must not pull numpy in.
+        from companion.excitation import ExcitationConfig
+        from companion.session import AbortLimits, GateConfig
+        from companion.session import SessionConfig as CoreSessionConfig
+
+        s = self.session
+        try:
+            return CoreSessionConfig(
+                excitation=ExcitationConfig(
+                    frequency_hz=s.excitation_freq_hz, amplitude=s.amplitude, ramp_s=s.ramp_s
+                ),
+                measure_s=s.duration_s,
+                gate=GateConfig(
+                    steady_time_s=s.steady_for_s,
+                    max_tilt_rad=math.radians(s.gate_max_tilt_deg),
+                    max_horizontal_speed_m_s=s.gate_max_velocity_m_s,
+                    max_vertical_speed_m_s=s.gate_max_vertical_velocity_m_s,
+                    max_altitude_change_m=s.gate_max_altitude_error_m,
+                    heartbeat_timeout_s=s.heartbeat_timeout_s,
+                    esc_timeout_s=s.esc_timeout_s,
+                    telemetry_timeout_s=s.telemetry_timeout_s,
+                ),
+                limits=AbortLimits(
+                    max_tilt_rad=math.radians(s.abort_max_tilt_deg),
+                    max_horizontal_excursion_m=s.abort_max_excursion_m,
+                    max_vertical_excursion_m=s.abort_max_vertical_excursion_m,
+                ),
+                gate_timeout_s=s.gate_timeout_s,
+                offset_rate_hz=s.offset_rate_hz,
+            )
+        except ConfigError as exc:
+            raise ConfigError(f"{self.source}: [session] {exc}") from exc
+
+    def build_trigger_config(self) -> AutoTriggerCoreConfig:
+        """The automatic policy (``companion.trigger.AutoTriggerConfig``) from ``[trigger]``."""
+        from companion.trigger import AutoTriggerConfig
+
+        t = self.trigger
+        try:
+            return AutoTriggerConfig(
+                enabled=t.auto,
+                hover_time_s=t.steady_hover_s,
+                min_interval_s=t.min_interval_s,
+                retry_interval_s=t.retry_interval_s,
+            )
+        except ConfigError as exc:
+            raise ConfigError(f"{self.source}: [trigger] {exc}") from exc
 
     def build_diagnosis_config(self, factory: Callable[..., T]) -> T:
         """``factory(**diagnosis_kwargs())`` with errors as one-line ConfigError."""

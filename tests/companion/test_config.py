@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -159,6 +160,29 @@ def test_diagnosis_passthrough_builds_with_a_factory() -> None:
     bad = parse_config("[diagnosis]\nno_such_knob = 1\n", "f.toml")
     with pytest.raises(ConfigError, match=r"f\.toml: \[diagnosis\] .*no_such_knob"):
         bad.build_diagnosis_config(factory)
+
+
+def test_session_and_trigger_configs_build_the_core_types() -> None:
+    session_mod = pytest.importorskip("companion.session")
+    trigger_mod = pytest.importorskip("companion.trigger")
+    cfg = parse_config(
+        "[session]\namplitude = 0.02\ngate_max_tilt_deg = 4.0\nabort_max_tilt_deg = 12.0\n"
+        "duration_s = 18.0\n[trigger]\nauto = true\nsteady_hover_s = 12.0\n"
+    )
+    core = cfg.build_session_config()
+    assert isinstance(core, session_mod.SessionConfig)
+    assert core.excitation.amplitude == pytest.approx(0.02)
+    assert core.excitation.frequency_hz == cfg.session.excitation_freq_hz
+    assert core.measure_s == pytest.approx(18.0)
+    assert core.gate.max_tilt_rad == pytest.approx(math.radians(4.0))
+    assert core.limits.max_tilt_rad == pytest.approx(math.radians(12.0))
+    assert core.offset_rate_hz >= 50.0
+    trig = cfg.build_trigger_config()
+    assert isinstance(trig, trigger_mod.AutoTriggerConfig)
+    assert trig.enabled and trig.hover_time_s == pytest.approx(12.0)
+    # The shipped example builds too.
+    load_config(EXAMPLE).build_session_config()
+    assert load_config(EXAMPLE).build_trigger_config().enabled
 
 
 def test_diagnosis_passthrough_against_the_real_core() -> None:
