@@ -179,7 +179,12 @@ class TriggerSource(enum.Enum):
 
 
 class ModeRequestStatus(enum.Enum):
-    """How a mode request ended, as the MAVLink adapter saw it."""
+    """How a mode request ended, as the MAVLink adapter saw it.
+
+    ACCEPTED is MAV_RESULT_ACCEPTED; DENIED is any other final MAV_RESULT
+    (DENIED, TEMPORARILY_REJECTED, FAILED, UNSUPPORTED); NO_ANSWER is no ACK
+    after the adapter's retries.
+    """
 
     ACCEPTED = "accepted"
     DENIED = "denied"
@@ -796,6 +801,7 @@ class DiagnosticSession:
         self, now_s: float, trigger: TriggerSource, baseline: object | None, gate_timeout_s: float
     ) -> None:
         self._trigger = trigger
+        self._gated = True
         self._baseline = baseline
         self._gate_timeout_s = gate_timeout_s
         self._started_local_s = now_s
@@ -879,8 +885,26 @@ class DiagnosticSession:
         trigger: TriggerSource = TriggerSource.CLI,
         baseline: object | None = None,
         gate_timeout_s: float | None = None,
+        require_gate: bool = True,
     ) -> list[Action]:
         """Begin a session (IDLE/FINISHED/ABORTED -> WAITING_FOR_HOVER).
+
+        Parameters
+        ----------
+        now_s
+            Local time.
+        trigger
+            Who asked (kept in the metadata).
+        baseline
+            The vehicle's baseline for :meth:`DiagnosisBackend.decide`, or None.
+        gate_timeout_s
+            Override of ``SessionConfig.gate_timeout_s`` (``diagnose --timeout``).
+        require_gate
+            False asks for DIAG_HOVER as soon as the vehicle's heartbeat is
+            seen and lets the *vehicle* judge (it refuses unless armed,
+            airborne and in steady POSHOLD, and says why): for tests of that
+            refusal and for experts. The session's own excursion and loss
+            checks still apply once DIAG_HOVER is accepted.
 
         Returns no actions when a session is already running (the caller
         decides how to answer, see :mod:`companion.trigger`).
@@ -889,6 +913,7 @@ class DiagnosticSession:
             return []
         timeout = self.config.gate_timeout_s if gate_timeout_s is None else gate_timeout_s
         self._reset_run(now_s, trigger, baseline, timeout)
+        self._gated = require_gate
         self._started_vehicle_s = self.monitor.clock.now(now_s)
         self.monitor.rebooted = False
         actions: list[Action] = []
@@ -941,7 +966,9 @@ class DiagnosticSession:
         if not self._active:
             return actions
         st = self._state
-        exciting, in_diag = self._exciting, self._in_diag
+        exciting = self._exciting
+        # Ungated, the vehicle alone judges its state until it accepts DIAG_HOVER.
+        in_diag = self._in_diag and (self._gated or exciting)
         now_s = report.received_s
         if in_diag and mon.rebooted:
             self._abort(now_s, "vehicle rebooted", actions)
@@ -1093,12 +1120,18 @@ class DiagnosticSession:
     def _check_gate(self, now_s: float, actions: list[Action]) -> None:
         if self._state is not SessionState.WAITING_FOR_HOVER:
             return
-        gate = self.monitor.gate(now_s)
-        if gate.ok:
-            self._go(SessionState.REQUESTING_MODE, now_s, "steady hover", actions)
-            self._may_own_mode = True
-            self._mode_requested_s = now_s
-            actions.append(RequestMode(CUSTOM_MODE_DIAG_HOVER))
+        if not self._gated:
+            if not self.monitor.heartbeat_fresh(now_s):
+                return
+            reason = "gate skipped: the vehicle decides"
+        elif self.monitor.gate(now_s).ok:
+            reason = "steady hover"
+        else:
+            return
+        self._go(SessionState.REQUESTING_MODE, now_s, reason, actions)
+        self._may_own_mode = True
+        self._mode_requested_s = now_s
+        actions.append(RequestMode(CUSTOM_MODE_DIAG_HOVER))
 
     def _refusal(self, outcome: ModeOutcome) -> str:
         reason = outcome.reason
@@ -1173,6 +1206,8 @@ class DiagnosticSession:
         mon = self.monitor
         if not mon.heartbeat_fresh(now_s):
             return "vehicle heartbeat lost"
+        if not self._gated and not self._exciting:
+            return None
         esc = mon.esc_problems(now_s, in_session=True)
         if esc:
             return esc[0]
@@ -1199,10 +1234,7 @@ class DiagnosticSession:
                 self._restore_confirmed = False
                 self._complete_exit(now_s, actions)
             return
-        if st not in _IN_DIAG:
-            return
-        if not hb.armed:
-            self._abort(now_s, "vehicle disarmed", actions)
+        if not self._in_diag:
             return
         mode = hb.custom_mode
         if st is SessionState.REQUESTING_MODE:
@@ -1210,8 +1242,15 @@ class DiagnosticSession:
                 # The heartbeat is the truth: the switch happened even if its ACK is late.
                 self._begin_excitation(now_s, actions)
                 self._diag_confirmed = True
+            elif not self._gated:
+                pass  # the vehicle answers for its own state
+            elif not hb.armed:
+                self._abort(now_s, "vehicle disarmed", actions)
             elif mode != CUSTOM_MODE_POSHOLD:
                 self._foreign_mode(now_s, mode, actions)
+            return
+        if not hb.armed:
+            self._abort(now_s, "vehicle disarmed", actions)
             return
         if mode == CUSTOM_MODE_DIAG_HOVER:
             self._diag_confirmed = True

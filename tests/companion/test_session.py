@@ -947,3 +947,22 @@ def test_real_core_rejects_a_mismatched_excitation() -> None:
     cfg = SessionConfig(excitation=ExcitationConfig(frequency_hz=7.0))
     with pytest.raises(ConfigError, match="excitation frequency"):
         CoreDiagnosis(DiagnosisConfig(), cfg)
+
+
+def test_ungated_start_lets_the_vehicle_refuse_on_the_ground() -> None:
+    session, _ = make_session()
+    sim = SimVehicle(session, deny_reason="DIAG_HOVER refused: not airborne")
+    sim.v.armed = False
+    sim.v.landed_state = 1
+    sim.v.esc_zero = [True] * 4
+    sim.run_until(1.5)
+    sim.start(require_gate=False)
+    assert sim.mode_requests == [(sim.now_s, CUSTOM_MODE_DIAG_HOVER)]
+    sim.run_to_state(S.FINISHED)
+    rep = sim.reports()[0]
+    assert rep.result.verdict is Verdict.INCONCLUSIVE
+    assert (
+        rep.result.reason == "DIAG_HOVER refused by the vehicle: DIAG_HOVER refused: not airborne"
+    )
+    assert [m for _, m in sim.mode_requests] == [CUSTOM_MODE_DIAG_HOVER]
+    assert sim.sent == []
