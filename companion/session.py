@@ -14,6 +14,16 @@ No sockets, clocks, files or asyncio here. The service feeds the session
   (SIGTERM, exceptions).
 
 Each call returns a list of actions, in the order they must be executed.
+A service loop, in outline (the adapter names are the service's)::
+
+    session = DiagnosticSession(SessionConfig(...), CoreDiagnosis(DiagnosisConfig(...)))
+    on report:            execute(session.handle(report))
+    on mode outcome:      execute(session.mode_outcome(now(), outcome))
+    every tick:           execute(session.tick(now()))
+                          sleep until min(session.next_deadline_s(now()) or +10 ms, +10 ms)
+    diagnose / MAV_CMD:   execute(session.start(now(), trigger=..., baseline=...))
+    cancel:               execute(session.cancel(now()))
+    SIGTERM / exception:  execute(session.shutdown(now()))   # then exit
 
 Actions (frozen dataclasses; the service executes them)
 -------------------------------------------------------
@@ -1339,11 +1349,14 @@ class DiagnosticSession:
         return DiagnosisResult.inconclusive("session ended before a verdict")
 
     def _abort(self, now_s: float, reason: str, actions: list[Action]) -> None:
-        if self._state in _IN_DIAG:
+        aborted_in = self._state
+        if self._in_diag:
             self._stop_offsets(actions)
         self._features = None
         self._go(SessionState.ABORTING, now_s, reason, actions)
-        self._pending = DiagnosisResult(verdict=Verdict.ABORTED, reason=reason)
+        self._pending = DiagnosisResult(
+            verdict=Verdict.ABORTED, reason=reason, details={"aborted_in": aborted_in.value}
+        )
         self._leave_mode(now_s, actions)
         if self._restore_requested_s is None:
             self._end_abort(now_s, actions)
