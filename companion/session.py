@@ -44,6 +44,10 @@ Actions (frozen dataclasses; the service executes them)
     Log it and publish a session event (MQTT ``event`` topic).
 ``Report(result, metadata, features)``
     The session's end (FINISHED or ABORTED): report, store in history.
+    ``result`` is a :class:`~companion.diagnosis.DiagnosisResult` (ABORTED
+    with the reason, INCONCLUSIVE with the reason, or the decision);
+    ``features`` the :class:`~companion.diagnosis.SessionFeatures` with
+    :class:`CoreDiagnosis` (None unless a measurement completed).
 
 States
 ------
@@ -64,7 +68,9 @@ Safety choices (why, not what)
   known (or may be) in DIAG_HOVER or POSHOLD. When another component put the
   vehicle in a third mode (LAND, RTL, a pilot's choice...), the session does
   not override it: forcing POSHOLD over a failsafe landing is the one thing
-  a diagnostic add-on must never do. The vehicle itself falls back from
+  a diagnostic add-on must never do. For the same reason a vehicle that
+  reports itself landing or on ground is not asked for POSHOLD. The vehicle
+  itself falls back from
   DIAG_HOVER to POSHOLD 1 s after offsets stop (CONTRACT), a second line
   of defence if our request is lost.
 - Loss timeouts run on the companion's clock (what is lost is the link);
