@@ -9,6 +9,8 @@ every method is short and thread-safe, meant for ``asyncio.to_thread``)::
     store.sessions(vehicle=None, *, limit=None, verdicts=None) -> list[SessionRecord]
                                                     # newest first
     store.last_session(vehicle) -> SessionRecord | None
+    store.healthy_features(vehicle, *, limit=None) -> list[Mapping]   # newest first:
+        # SessionFeatures.to_dict() of HEALTHY sessions, for calibrate
     store.trend_points(vehicle, *, limit=100) -> list[TrendPoint]  # oldest first
     store.trend(vehicle, config: TrendConfig | None = None) -> TrendAssessment
     store.save_baseline(vehicle, data: str | Mapping, *, n_sessions: int,
@@ -90,7 +92,8 @@ CREATE TABLE IF NOT EXISTS sessions (
     bus_voltage_v     REAL,
     temperature_c     REAL,
     esc_temperature_c TEXT    NOT NULL,
-    features          TEXT    NOT NULL
+    details           TEXT    NOT NULL,
+    features          TEXT
 );
 CREATE INDEX IF NOT EXISTS sessions_by_vehicle_time ON sessions (vehicle, finished_s);
 CREATE TABLE IF NOT EXISTS baselines (
@@ -108,7 +111,13 @@ _TREND_VERDICTS = (int(Verdict.HEALTHY), int(Verdict.GLOBAL))
 
 @dataclass(frozen=True)
 class SessionRecord:
-    """One stored session (floats are NaN where the session had no value)."""
+    """One stored session (floats are NaN where the session had no value).
+
+    ``details`` is the verdict's ``DiagnosisResult.details``; ``features`` the
+    diagnosis core's ``SessionFeatures.to_dict()`` (None if not measured),
+    what ``rotor-health calibrate`` rebuilds a baseline from
+    (``SessionFeatures.from_dict``).
+    """
 
     id: int
     vehicle: str
@@ -126,7 +135,8 @@ class SessionRecord:
     bus_voltage_v: float
     temperature_c: float
     esc_temperature_c: tuple[float, ...]
-    features: Mapping[str, Any]
+    details: Mapping[str, Any]
+    features: Mapping[str, Any] | None
 
 
 @dataclass(frozen=True)
@@ -271,6 +281,9 @@ class HistoryStore:
             _mean_finite(temps),
             json.dumps(json_safe(list(temps)), allow_nan=False),
             json.dumps(json_safe(dict(r.details)), allow_nan=False),
+            None
+            if report.features is None
+            else json.dumps(json_safe(report.features), allow_nan=False),
         )
         try:
             with self._lock:
@@ -278,8 +291,8 @@ class HistoryStore:
                     "INSERT INTO sessions (vehicle, started_utc, finished_utc, finished_s, "
                     "trigger, verdict, verdict_label, rotors, s12, s34, cm, windows_used, "
                     "reason, baseline_present, bus_voltage_v, temperature_c, "
-                    "esc_temperature_c, features) "
-                    "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    "esc_temperature_c, details, features) "
+                    "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                     row,
                 )
                 return int(cur.lastrowid or 0)
@@ -324,6 +337,16 @@ class HistoryStore:
         found = self.sessions(vehicle, limit=1)
         return found[0] if found else None
 
+    def healthy_features(
+        self, vehicle: str, *, limit: int | None = None
+    ) -> list[Mapping[str, Any]]:
+        """Stored features of ``vehicle``'s HEALTHY sessions, newest first."""
+        return [
+            r.features
+            for r in self.sessions(vehicle, limit=limit, verdicts=[Verdict.HEALTHY])
+            if r.features is not None
+        ]
+
     @staticmethod
     def _record(row: Mapping[str, Any]) -> SessionRecord:
         return SessionRecord(
@@ -343,7 +366,8 @@ class HistoryStore:
             bus_voltage_v=_nan(row["bus_voltage_v"]),
             temperature_c=_nan(row["temperature_c"]),
             esc_temperature_c=tuple(_nan(x) for x in json.loads(row["esc_temperature_c"])),
-            features=json.loads(row["features"]),
+            details=json.loads(row["details"]),
+            features=None if row["features"] is None else json.loads(row["features"]),
         )
 
     # ----------------------------------------------------------------- trend

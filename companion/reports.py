@@ -10,7 +10,8 @@ Public API (pure; no sockets or clocks: times are given)::
                   started_utc: datetime, finished_utc: datetime,
                   trend: TrendAssessment | None = None, baseline_present: bool = False,
                   session_id: int | None = None, trigger: str | None = None,
-                  bus_voltage_v: float = nan, esc_temperature_c: tuple[float, ...] = ())
+                  bus_voltage_v: float = nan, esc_temperature_c: tuple[float, ...] = (),
+                  features: Mapping[str, Any] | None = None)
         .statustext() -> tuple[int, str]          # (MAV_SEVERITY, "RH: ...")
         .named_values() -> list[tuple[str, float]]
             # [("RH_VERDICT", v), ("RH_ROTORS", mask), ("RH_S12", s12),
@@ -19,6 +20,9 @@ Public API (pure; no sockets or clocks: times are given)::
         .summary() -> str                         # statustext without the prefix
         .render_text() -> str                     # multi-line, for `rotor-health diagnose`
         .severity -> int
+    session_report_from(report, *, vehicle, started_utc, finished_utc, trend=None,
+                        baseline_present=False, session_id=None) -> SessionReport
+        # from companion.session.Report (result, metadata, features)
     VERDICT_TABLE: Mapping[Verdict, VerdictRow]   # severity, headline, MQTT severity label
     event_payload(kind, vehicle, at_utc, **fields) -> dict[str, Any]
     session_started_event(vehicle, at_utc, *, trigger=None, session_id=None) -> dict
@@ -42,7 +46,7 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from datetime import UTC, datetime
-from typing import Any
+from typing import Any, Protocol
 
 from companion.diagnosis.result import DiagnosisResult, Verdict
 from companion.trend import TrendAssessment, TrendKind
@@ -66,6 +70,7 @@ __all__ = [
     "json_safe",
     "session_aborted_event",
     "session_finished_event",
+    "session_report_from",
     "session_started_event",
     "session_state_event",
 ]
@@ -246,6 +251,10 @@ class SessionReport:
         Mean ESC bus voltage during the measurement [V] (NaN if unknown).
     esc_temperature_c
         Mean temperature per ESC during the measurement [degC] (empty if unknown).
+    features
+        The diagnosis core's session features as a JSON-ready mapping
+        (``SessionFeatures.to_dict()``), kept in the history for
+        ``rotor-health calibrate``; not sent over MQTT (kilobytes per session).
     """
 
     result: DiagnosisResult
@@ -258,6 +267,7 @@ class SessionReport:
     trigger: str | None = None
     bus_voltage_v: float = math.nan
     esc_temperature_c: tuple[float, ...] = ()
+    features: Mapping[str, Any] | None = None
 
     @property
     def row(self) -> VerdictRow:
@@ -403,4 +413,65 @@ def session_finished_event(report: SessionReport) -> dict[str, Any]:
         rotors=list(r.rotors),
         text=report.summary(),
         reason=r.reason,
+    )
+
+
+class _MetadataLike(Protocol):
+    @property
+    def trigger(self) -> Any: ...
+    @property
+    def bus_voltage_mean_v(self) -> float: ...
+    @property
+    def temperature_mean_c(self) -> tuple[float, ...]: ...
+
+
+class _SessionReportLike(Protocol):
+    @property
+    def result(self) -> DiagnosisResult: ...
+    @property
+    def metadata(self) -> _MetadataLike: ...
+    @property
+    def features(self) -> object | None: ...
+
+
+def session_report_from(
+    report: _SessionReportLike,
+    *,
+    vehicle: str,
+    started_utc: datetime,
+    finished_utc: datetime,
+    trend: TrendAssessment | None = None,
+    baseline_present: bool = False,
+    session_id: int | None = None,
+) -> SessionReport:
+    """Build a :class:`SessionReport` from the session core's ``Report``.
+
+    The session core keeps monotonic times; the adapter that calls this gives
+    the wall-clock (UTC) start and end. ``metadata.trigger`` may be an enum
+    (its ``value`` is used, lower-cased) or a string; ``features`` is kept if
+    it has ``to_dict()`` or is a mapping.
+    """
+    md = report.metadata
+    trig = getattr(md.trigger, "value", md.trigger)
+    feats = report.features
+    to_dict = getattr(feats, "to_dict", None)
+    features: Mapping[str, Any] | None
+    if callable(to_dict):
+        features = to_dict()
+    elif isinstance(feats, Mapping):
+        features = feats
+    else:
+        features = None
+    return SessionReport(
+        result=report.result,
+        vehicle=vehicle,
+        started_utc=started_utc,
+        finished_utc=finished_utc,
+        trend=trend,
+        baseline_present=baseline_present,
+        session_id=session_id,
+        trigger=None if trig is None else str(trig).lower(),
+        bus_voltage_v=float(md.bus_voltage_mean_v),
+        esc_temperature_c=tuple(float(t) for t in md.temperature_mean_c),
+        features=features,
     )

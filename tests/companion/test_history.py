@@ -42,7 +42,9 @@ def _report(
         reason=reason,
         details={"iso": [0.1, float("nan")], "k": k},
     )
+    features = None if verdict is Verdict.ABORTED else {"version": 1, "k": k, "x": math.nan}
     return SessionReport(
+        features=features,
         result=result,
         vehicle=vehicle,
         started_utc=T0 + timedelta(days=k),
@@ -83,13 +85,26 @@ def test_round_trip_and_queries(tmp_path: Path) -> None:
         assert rec.bus_voltage_v == pytest.approx(15.8)
         assert rec.started_utc == T0 + timedelta(days=3)
         assert rec.trigger == "auto"
-        assert rec.features == {"iso": [0.1, None], "k": 3}
+        assert rec.details == {"iso": [0.1, None], "k": 3}
+        assert rec.features == {"version": 1, "k": 3, "x": None}
 
         last = store.last_session("sys1")
         assert last is not None and last.verdict is Verdict.INCONCLUSIVE
         assert last.cm is None and math.isnan(last.bus_voltage_v)
         assert math.isnan(last.temperature_c) and last.reason == "too few windows"
         assert store.last_session("nobody") is None
+
+
+def test_healthy_features_for_calibration(tmp_path: Path) -> None:
+    with HistoryStore(tmp_path) as store:
+        store.record_session(_report(1))
+        store.record_session(_report(2, Verdict.LOCALIZED))
+        store.record_session(_report(3))
+        store.record_session(_report(4, Verdict.ABORTED, cm=None))
+        store.record_session(_report(5, vehicle="other"))
+        feats = store.healthy_features("sys1")
+        assert [f["k"] for f in feats] == [3, 1]
+        assert [f["k"] for f in store.healthy_features("sys1", limit=1)] == [3]
 
 
 def test_persistent_wal_and_versioned(tmp_path: Path) -> None:

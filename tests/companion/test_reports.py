@@ -19,6 +19,7 @@ from companion.reports import (
     json_safe,
     session_aborted_event,
     session_finished_event,
+    session_report_from,
     session_started_event,
     session_state_event,
 )
@@ -198,3 +199,40 @@ def test_render_text_names_the_rotor() -> None:
 @pytest.mark.parametrize("value", [float("nan"), float("-inf")])
 def test_json_safe_non_finite(value: float) -> None:
     assert json_safe({"x": value}) == {"x": None}
+
+
+def test_session_report_from_the_session_core_report() -> None:
+    session = pytest.importorskip("companion.session")
+    md = session.SessionMetadata(
+        trigger=session.TriggerSource.GROUND_STATION,
+        started_local_s=10.0,
+        finished_local_s=35.0,
+        started_vehicle_s=100.0,
+        finished_vehicle_s=125.0,
+        excitation_start_vehicle_s=101.0,
+        measure_start_vehicle_s=103.0,
+        measure_end_vehicle_s=123.0,
+        bus_voltage_mean_v=15.7,
+        temperature_mean_c=(30.0, 31.0, 29.5, 30.5),
+        esc_samples=5000,
+        actuator_samples=5000,
+        offsets_sent=1250,
+        restore_confirmed=True,
+        final_state=session.SessionState.FINISHED,
+    )
+    core = session.Report(
+        result=RESULTS[Verdict.LOCALIZED], metadata=md, features={"version": 1, "n_rotors": 4}
+    )
+    rep = session_report_from(
+        core,
+        vehicle="sys1",
+        started_utc=T0,
+        finished_utc=T0 + timedelta(seconds=25),
+        baseline_present=True,
+    )
+    assert rep.trigger == "ground_station"
+    assert rep.bus_voltage_v == pytest.approx(15.7)
+    assert rep.esc_temperature_c == (30.0, 31.0, 29.5, 30.5)
+    assert rep.features == {"version": 1, "n_rotors": 4}
+    assert rep.statustext()[0] == mavlink.MAV_SEVERITY_WARNING
+    assert "features" not in rep.mqtt_payload()
