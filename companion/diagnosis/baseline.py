@@ -20,7 +20,8 @@ The centre of each statistic is its median over the healthy sessions (robust
 to one bad calibration flight); its spread is the between-session standard
 deviation, which is what a new healthy session scatters by (noise, drift and
 session-to-session environment alike), bounded below by the within-session
-standard error when there are too few sessions to estimate it.
+standard error when there are too few sessions to estimate it, and widened by
+``sqrt(1 + (pi/2) / n)`` because the centre itself comes from n sessions.
 """
 
 from __future__ import annotations
@@ -205,6 +206,11 @@ class Baseline:
             for k, v in pooled_spread.items():
                 if k in centre and math.isfinite(v):
                     spread[k] = float(v)
+        # A new session is compared with a centre that is itself a median of n
+        # noisy sessions: the spread of the difference is sigma sqrt(1 + c / n),
+        # c = pi / 2 for a median (the prediction-interval form of the band).
+        inflate = math.sqrt(1.0 + _MEDIAN_EFFICIENCY**2 / len(usable))
+        spread = {k: v * inflate for k, v in spread.items()}
         return cls(
             n_rotors=config.n_rotors,
             pairs=tuple(config.pairs),

@@ -41,11 +41,12 @@ from companion.diagnosis.lockin import (
     POWER,
     SPEED,
     VOLTAGE,
-    WindowEstimate,
+    WindowEstimates,
     WindowSums,
     accumulate_batch,
     reference_signal,
-    solve_window,
+    solve_windows,
+    stack_windows,
     window_indices,
 )
 from companion.errors import DiagnosisError
@@ -55,6 +56,7 @@ __all__ = [
     "SessionFeatures",
     "adaptive_select",
     "analyse_session",
+    "analyse_sessions",
     "features_from_windows",
     "isolation",
 ]
@@ -355,38 +357,40 @@ def _circular_mean(phase_rad: FloatArray) -> FloatArray:
 
 
 def features_from_windows(
-    estimates: Sequence[WindowEstimate],
+    estimates: WindowEstimates,
     config: DiagnosisConfig,
+    session: int = 0,
     temperature_c: float | None = None,
     notes: Sequence[str] = (),
 ) -> SessionFeatures:
     """Session features from solved windows (the common tail of both feeds).
 
+    ``session`` picks one session of a multi-session :class:`WindowEstimates`.
     Adds the one validity check that needs the whole session: a window whose
     mean rotor speeds stray from the session median by more than
     ``max_speed_spread_frac`` was not flown in the same steady hover.
     """
+    v = session
     reasons: dict[str, int] = {}
-    valid = [e for e in sorted(estimates, key=lambda e: e.index) if e.valid]
-    for e in estimates:
-        if not e.valid and e.reason is not None:
-            key = e.reason
-            reasons[key] = reasons.get(key, 0) + 1
-    if valid:
-        speeds = np.stack([e.mean[:, SPEED] for e in valid])
+    for why in estimates.reasons[v] if estimates.reasons else ():
+        if why is not None:
+            reasons[why] = reasons.get(why, 0) + 1
+    keep = np.flatnonzero(estimates.valid[v]) if estimates.valid.size else np.zeros(0, int)
+    if keep.size:
+        speeds = estimates.mean[v, keep, :, SPEED]
         med = np.median(speeds, axis=0)
         steady = np.all(np.abs(speeds - med) <= config.max_speed_spread_frac * med, axis=1)
-        key = "not steady (speed level differs from session)"
         dropped = int(np.sum(~steady))
         if dropped:
+            key = "not steady (speed level differs from session)"
             reasons[key] = reasons.get(key, 0) + dropped
-        valid = [e for e, ok in zip(valid, steady, strict=True) if ok]
+        keep = keep[steady]
     r_n = config.n_rotors
-    if valid:
-        amp = np.stack([e.amplitude for e in valid])
-        mean = np.stack([e.mean for e in valid])
-        phase = np.stack([e.phase_rad for e in valid])
-        ref_amp = float(np.median([e.ref_amplitude for e in valid]))
+    if keep.size:
+        amp = estimates.amplitude[v, keep]
+        mean = estimates.mean[v, keep]
+        phase = estimates.phase_rad[v, keep]
+        ref_amp = float(np.median(estimates.ref_amplitude[v, keep]))
     else:
         amp = np.zeros((0, r_n, len(CHANNELS)))
         mean = np.full((1, r_n, len(CHANNELS)), np.nan)
@@ -394,7 +398,7 @@ def features_from_windows(
         ref_amp = math.nan
     session_mean = np.mean(mean, axis=0)
     all_notes = list(notes)
-    if not valid:
+    if not keep.size:
         all_notes.append("no valid lock-in window")
     for reason, count in sorted(reasons.items(), key=lambda kv: -kv[1]):
         all_notes.append(f"{count} window(s) rejected: {reason}")
@@ -402,8 +406,8 @@ def features_from_windows(
         n_rotors=r_n,
         pairs=tuple(config.pairs),
         excitation_freq_hz=config.excitation_freq_hz,
-        windows_total=len(estimates),
-        window_start_s=tuple(float(e.start_s) for e in valid),
+        windows_total=int(estimates.index.size),
+        window_start_s=_tuple1(estimates.start_s[keep]),
         amp_speed_rpm=_tuple2(amp[:, :, SPEED]),
         amp_current_a=_tuple2(amp[:, :, CURRENT]),
         amp_power_w=_tuple2(amp[:, :, POWER]),
@@ -490,14 +494,64 @@ def analyse_session(
     ta = ta[keep_a][order_a]
     ref = reference_signal(c[keep_a][order_a], config)
 
-    sums = accumulate_batch(t, x, valid, ta, ref, config)
-    estimates = [solve_window(sums[key], config) for key in sorted(sums)]
+    batch = accumulate_batch(
+        t, x[None], valid[None], ta, ref[None], np.ones((1, ta.size), dtype=bool), config
+    )
+    estimates = solve_windows(batch, config)
     temp = None
     if temperature_c is not None:
         tc = np.asarray(temperature_c, dtype=float)
         tc = tc[np.isfinite(tc)]
         temp = float(np.mean(tc)) if tc.size else None
-    return features_from_windows(estimates, config, temp, notes)
+    return features_from_windows(estimates, config, 0, temp, notes)
+
+
+def analyse_sessions(
+    t_s: npt.ArrayLike,
+    rpm: npt.ArrayLike,
+    voltage_v: npt.ArrayLike,
+    current_a: npt.ArrayLike,
+    act_t_s: npt.ArrayLike,
+    command: npt.ArrayLike,
+    config: DiagnosisConfig,
+    temperature_c: npt.ArrayLike | None = None,
+) -> list[SessionFeatures]:
+    """Many sessions on one shared time grid at once (the campaign's form).
+
+    Same estimator as :func:`analyse_session`, vectorised over a leading
+    session axis: ``t_s`` (K,) and ``act_t_s`` (L,) finite and ascending;
+    ``rpm``, ``voltage_v``, ``current_a`` (V, K, R) and ``command`` (V, L, R),
+    NaN allowed (a rotor-sample or actuator sample with NaN is ignored);
+    ``temperature_c`` (V, ...) optional.
+    """
+    t = np.asarray(t_s, dtype=float)
+    ta = np.asarray(act_t_s, dtype=float)
+    w = np.asarray(rpm, dtype=float)
+    v = np.asarray(voltage_v, dtype=float)
+    i = np.asarray(current_a, dtype=float)
+    c = np.asarray(command, dtype=float)
+    r_n = config.n_rotors
+    if w.ndim != 3 or w.shape[2] != r_n or w.shape[1] != t.size or v.shape != w.shape:
+        raise DiagnosisError(f"telemetry must have shape (sessions, {t.size}, {r_n})")
+    if i.shape != w.shape or c.shape != (w.shape[0], ta.size, r_n):
+        raise DiagnosisError("current/command shapes do not match the telemetry")
+    if not (np.all(np.isfinite(t)) and np.all(np.diff(t) >= 0)):
+        raise DiagnosisError("t_s must be finite and ascending")
+    if not (np.all(np.isfinite(ta)) and np.all(np.diff(ta) >= 0)):
+        raise DiagnosisError("act_t_s must be finite and ascending")
+    x = np.stack([w, i, v * i, v], axis=-1)
+    valid = np.all(np.isfinite(x), axis=-1)
+    ref_valid = np.all(np.isfinite(c), axis=-1)
+    ref = reference_signal(np.where(ref_valid[..., None], c, 0.0), config)
+    batch = accumulate_batch(t, x, valid, ta, ref, ref_valid, config)
+    estimates = solve_windows(batch, config)
+    temps: list[float | None] = [None] * w.shape[0]
+    if temperature_c is not None:
+        tc = np.asarray(temperature_c, dtype=float).reshape(w.shape[0], -1)
+        fin = np.isfinite(tc)
+        for k in range(w.shape[0]):
+            temps[k] = float(np.mean(tc[k][fin[k]])) if fin[k].any() else None
+    return [features_from_windows(estimates, config, k, temps[k]) for k in range(w.shape[0])]
 
 
 def _padded(values: Sequence[float], n: int) -> FloatArray:
@@ -592,6 +646,8 @@ class SessionAccumulator:
 
     def features(self) -> SessionFeatures:
         """Features of everything fed so far (incomplete windows are not valid)."""
-        estimates = [solve_window(self._windows[k], self._config) for k in sorted(self._windows)]
+        estimates = solve_windows(
+            stack_windows(list(self._windows.values()), self._config), self._config
+        )
         temp = self._temp_sum / self._temp_n if self._temp_n else None
-        return features_from_windows(estimates, self._config, temp, sorted(self._notes))
+        return features_from_windows(estimates, self._config, 0, temp, sorted(self._notes))

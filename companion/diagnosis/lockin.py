@@ -10,8 +10,10 @@ with ``tau = t - t_centre`` and each sample's own vehicle timestamp. The fit
 only needs the normal equations ``G = sum phi phi^T``, ``b = sum phi x`` and
 ``sum x^2``, which can be accumulated one sample at a time
 (:meth:`WindowSums.add_esc`, what the companion does per MAVLink message) or
-all at once with matrix products (:func:`accumulate_batch`, what the campaign
-does); :func:`solve_window` then turns either into amplitudes and phases.
+all at once with matrix products, for many sessions on one time grid
+(:func:`accumulate_batch`, what the campaign does); :func:`solve_windows`
+then turns either into amplitudes, phases and validity, vectorised over
+sessions, windows and rotors.
 Tests check that both paths give the same numbers.
 
 Notes
@@ -54,6 +56,7 @@ References
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -64,12 +67,14 @@ from companion.diagnosis.config import DiagnosisConfig
 __all__ = [
     "CHANNELS",
     "LockinFit",
-    "WindowEstimate",
+    "WindowBatch",
+    "WindowEstimates",
     "WindowSums",
     "accumulate_batch",
     "lockin_fit",
     "reference_signal",
-    "solve_window",
+    "solve_windows",
+    "stack_windows",
     "window_indices",
 ]
 
@@ -207,14 +212,87 @@ class WindowSums:
         self.ref_last_s = max(self.ref_last_s, time_s)
 
 
-def _max_gaps(t_s: FloatArray, mask: npt.NDArray[np.bool_]) -> FloatArray:
-    """Largest hole between consecutive valid samples, per column of ``mask``."""
-    out = np.zeros(mask.shape[1])
-    for r in range(mask.shape[1]):
-        tr = t_s[mask[:, r]]
-        if tr.size >= 2:
-            out[r] = float(np.max(np.diff(tr)))
-    return out
+@dataclass(frozen=True)
+class WindowBatch:
+    """The sums of W windows for V sessions, stacked (what :func:`solve_windows` takes).
+
+    Shapes: ``index``/``start_s`` (W,); ``gram`` (V, W, R, P, P); ``xty``
+    (V, W, R, P, C); ``xtx`` (V, W, R, C); ``count``, ``first_s``, ``last_s``,
+    ``max_gap_s`` (V, W, R); ``ref_gram`` (V, W, P, P); ``ref_xty`` (V, W, P);
+    ``ref_xtx``, ``ref_count``, ``ref_first_s``, ``ref_last_s``,
+    ``ref_max_gap_s`` (V, W).
+    """
+
+    index: npt.NDArray[np.int64]
+    start_s: FloatArray
+    gram: FloatArray
+    xty: FloatArray
+    xtx: FloatArray
+    count: npt.NDArray[np.int64]
+    first_s: FloatArray
+    last_s: FloatArray
+    max_gap_s: FloatArray
+    ref_gram: FloatArray
+    ref_xty: FloatArray
+    ref_xtx: FloatArray
+    ref_count: npt.NDArray[np.int64]
+    ref_first_s: FloatArray
+    ref_last_s: FloatArray
+    ref_max_gap_s: FloatArray
+
+
+def stack_windows(windows: Sequence[WindowSums], config: DiagnosisConfig) -> WindowBatch:
+    """One session's streaming windows as a :class:`WindowBatch` (V = 1)."""
+    ws = sorted(windows, key=lambda w: w.index)
+    if not ws:
+        e = np.zeros(0)
+        return accumulate_batch(
+            e,
+            np.zeros((1, 0, config.n_rotors, len(CHANNELS))),
+            np.zeros((1, 0, config.n_rotors), dtype=bool),
+            e,
+            np.zeros((1, 0)),
+            np.zeros((1, 0), dtype=bool),
+            config,
+        )
+
+    def st(name: str) -> FloatArray:
+        return np.stack([np.asarray(getattr(w, name), dtype=float) for w in ws])[None]
+
+    return WindowBatch(
+        index=np.array([w.index for w in ws], dtype=np.int64),
+        start_s=np.array([w.start_s for w in ws], dtype=float),
+        gram=st("gram"),
+        xty=st("xty"),
+        xtx=st("xtx"),
+        count=st("count").astype(np.int64),
+        first_s=st("first_s"),
+        last_s=st("last_s"),
+        max_gap_s=st("max_gap_s"),
+        ref_gram=st("ref_gram"),
+        ref_xty=st("ref_xty"),
+        ref_xtx=st("ref_xtx"),
+        ref_count=st("ref_count").astype(np.int64),
+        ref_first_s=st("ref_first_s"),
+        ref_last_s=st("ref_last_s"),
+        ref_max_gap_s=st("ref_max_gap_s"),
+    )
+
+
+def _span_and_gaps(
+    t_s: FloatArray, mask: npt.NDArray[np.bool_]
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """First and last valid time and largest hole, along axis 1 of ``mask`` (V, n, ...)."""
+    shape = (1, t_s.size) + (1,) * (mask.ndim - 2)
+    tt = t_s.reshape(shape)
+    first = np.where(mask, tt, np.inf).min(axis=1)
+    prev = np.maximum.accumulate(np.where(mask, tt, -np.inf), axis=1)
+    last = prev[:, -1]
+    # Hole before each valid sample = its time minus the last valid time before it.
+    before = np.concatenate([np.full_like(prev[:, :1], -np.inf), prev[:, :-1]], axis=1)
+    with np.errstate(invalid="ignore"):
+        gap = np.where(mask & np.isfinite(before), tt - before, 0.0)
+    return first, last, gap.max(axis=1) if gap.shape[1] else np.zeros_like(first)
 
 
 def accumulate_batch(
@@ -223,118 +301,161 @@ def accumulate_batch(
     valid: npt.NDArray[np.bool_],
     act_t_s: FloatArray,
     reference: FloatArray,
+    ref_valid: npt.NDArray[np.bool_],
     config: DiagnosisConfig,
-) -> dict[int, WindowSums]:
-    """Normal-equation sums of every window touched by the data, in one pass.
+) -> WindowBatch:
+    """Normal-equation sums of every window touched by the data, for V sessions at once.
+
+    Sessions share one time grid per stream (the campaign's batch records
+    do; a single session trivially does) and differ in values and masks.
 
     Parameters
     ----------
     t_s
-        (K,) ESC sample times, vehicle time [s], ascending.
+        (K,) ESC sample times, vehicle time [s], ascending, finite.
     x
-        (K, R, C) channel values (see :data:`CHANNELS`); entries of invalid
-        rotors are ignored.
+        (V, K, R, C) channel values (see :data:`CHANNELS`); entries where
+        ``valid`` is false are ignored.
     valid
-        (K, R) rotor-sample mask (all channels finite).
-    act_t_s, reference
-        (L,) actuator sample times (ascending) and projected reference values,
-        finite.
+        (V, K, R) rotor-sample mask (all channels finite).
+    act_t_s
+        (L,) actuator sample times, ascending, finite.
+    reference, ref_valid
+        (V, L) projected reference values and their mask.
 
     Returns
     -------
-    dict
-        Window index -> :class:`WindowSums`, identical (to rounding) to what
-        feeding the same samples one by one through
-        :meth:`WindowSums.add_esc` / :meth:`WindowSums.add_reference` gives.
+    WindowBatch
+        Identical (to rounding) to what feeding each session's samples one by
+        one through :meth:`WindowSums.add_esc` / :meth:`WindowSums.add_reference`
+        and :func:`stack_windows` gives.
     """
-    starts = [t for t in (t_s[:1], act_t_s[:1]) if t.size]
-    ends = [t for t in (t_s[-1:], act_t_s[-1:]) if t.size]
-    if not starts:
-        return {}
-    t_lo = float(min(s[0] for s in starts))
-    t_hi = float(max(e[0] for e in ends))
-    out: dict[int, WindowSums] = {}
-    k_lo = window_indices(t_lo, config).start
-    k_hi = window_indices(t_hi, config).stop
-    xz = np.where(valid[:, :, None], x, 0.0)
+    v_n, _, r_n, c_n = x.shape
+    p_n = _n_regressors(config)
+    spans = [t for t in (t_s[:1], t_s[-1:], act_t_s[:1], act_t_s[-1:]) if t.size]
+    ks: list[int] = []
+    if spans:
+        t_lo = float(min(float(t[0]) for t in spans))
+        t_hi = float(max(float(t[0]) for t in spans))
+        k_lo = window_indices(t_lo, config).start
+        k_hi = window_indices(t_hi, config).stop
+        for k in range(k_lo, k_hi):
+            lo, hi = k * config.step_s, k * config.step_s + config.window_s
+            i0, i1 = np.searchsorted(t_s, [lo, hi])
+            j0, j1 = np.searchsorted(act_t_s, [lo, hi])
+            if i1 > i0 or j1 > j0:
+                ks.append(k)
+    w_n = len(ks)
+    xz = np.where(valid[..., None], x, 0.0)
     mf = valid.astype(float)
-    for k in range(k_lo, k_hi):
-        ws = WindowSums.empty(k, config)
-        i0, i1 = np.searchsorted(t_s, [ws.start_s, ws.end_s], side="left")
-        j0, j1 = np.searchsorted(act_t_s, [ws.start_s, ws.end_s], side="left")
-        if i1 <= i0 and j1 <= j0:
-            continue
+    rz = np.where(ref_valid, reference, 0.0)
+    rm = ref_valid.astype(float)
+    gram = np.zeros((v_n, w_n, r_n, p_n, p_n))
+    xty = np.zeros((v_n, w_n, r_n, p_n, c_n))
+    xtx = np.zeros((v_n, w_n, r_n, c_n))
+    count = np.zeros((v_n, w_n, r_n), dtype=np.int64)
+    first = np.full((v_n, w_n, r_n), np.inf)
+    last = np.full((v_n, w_n, r_n), -np.inf)
+    gaps = np.zeros((v_n, w_n, r_n))
+    r_gram = np.zeros((v_n, w_n, p_n, p_n))
+    r_xty = np.zeros((v_n, w_n, p_n))
+    r_xtx = np.zeros((v_n, w_n))
+    r_count = np.zeros((v_n, w_n), dtype=np.int64)
+    r_first = np.full((v_n, w_n), np.inf)
+    r_last = np.full((v_n, w_n), -np.inf)
+    r_gaps = np.zeros((v_n, w_n))
+    starts = np.array([k * config.step_s for k in ks], dtype=float)
+    for w in range(w_n):
+        lo = starts[w]
+        centre = lo + 0.5 * config.window_s
+        i0, i1 = np.searchsorted(t_s, [lo, lo + config.window_s])
         if i1 > i0:
             tw = t_s[i0:i1]
-            phi = _regressors(tw - ws.centre_s, config)
-            m = mf[i0:i1]
-            xw = xz[i0:i1]
-            n_w = tw.size
-            ws.gram = np.swapaxes(m.T[:, :, None] * phi[None], 1, 2) @ phi
-            r_n, c_n = xw.shape[1], xw.shape[2]
-            ws.xty = (phi.T @ xw.reshape(n_w, r_n * c_n)).reshape(-1, r_n, c_n).transpose(1, 0, 2)
-            ws.xtx = np.einsum("nrc,nrc->rc", xw, xw)
-            vw = valid[i0:i1]
-            ws.count = vw.sum(axis=0).astype(np.int64)
-            any_v = ws.count > 0
-            big = np.where(vw, tw[:, None], math.inf)
-            small = np.where(vw, tw[:, None], -math.inf)
-            ws.first_s = np.where(any_v, big.min(axis=0), math.inf)
-            ws.last_s = np.where(any_v, small.max(axis=0), -math.inf)
-            ws.max_gap_s = _max_gaps(tw, vw)
+            phi = _regressors(tw - centre, config)
+            m = mf[:, i0:i1]  # (V, n, R)
+            xw = xz[:, i0:i1]  # (V, n, R, C)
+            # sum_n m phi_i phi_j, for every session and rotor, as one matmul.
+            pp = (phi[:, :, None] * phi[:, None, :]).reshape(tw.size, p_n * p_n)
+            gram[:, w] = (np.swapaxes(m, 1, 2) @ pp).reshape(v_n, r_n, p_n, p_n)
+            xr = xw.reshape(v_n, tw.size, r_n * c_n)
+            xty[:, w] = (phi.T @ xr).reshape(v_n, p_n, r_n, c_n).transpose(0, 2, 1, 3)
+            xtx[:, w] = np.sum(xr * xr, axis=1).reshape(v_n, r_n, c_n)
+            vw = valid[:, i0:i1]
+            count[:, w] = vw.sum(axis=1)
+            first[:, w], last[:, w], gaps[:, w] = _span_and_gaps(tw, vw)
+        j0, j1 = np.searchsorted(act_t_s, [lo, lo + config.window_s])
         if j1 > j0:
             ta = act_t_s[j0:j1]
-            ra = reference[j0:j1]
-            phi_a = _regressors(ta - ws.centre_s, config)
-            ws.ref_gram = phi_a.T @ phi_a
-            ws.ref_xty = phi_a.T @ ra
-            ws.ref_xtx = float(ra @ ra)
-            ws.ref_count = int(ta.size)
-            ws.ref_first_s = float(ta[0])
-            ws.ref_last_s = float(ta[-1])
-            ws.ref_max_gap_s = float(np.max(np.diff(ta))) if ta.size >= 2 else 0.0
-        out[k] = ws
-    return out
+            phi_a = _regressors(ta - centre, config)
+            ma = rm[:, j0:j1]
+            ra = rz[:, j0:j1]
+            pp_a = (phi_a[:, :, None] * phi_a[:, None, :]).reshape(ta.size, p_n * p_n)
+            r_gram[:, w] = (ma @ pp_a).reshape(v_n, p_n, p_n)
+            r_xty[:, w] = ra @ phi_a
+            r_xtx[:, w] = np.sum(ra * ra, axis=1)
+            va = ref_valid[:, j0:j1]
+            r_count[:, w] = va.sum(axis=1)
+            r_first[:, w], r_last[:, w], r_gaps[:, w] = _span_and_gaps(ta, va)
+    return WindowBatch(
+        index=np.array(ks, dtype=np.int64),
+        start_s=starts,
+        gram=gram,
+        xty=xty,
+        xtx=xtx,
+        count=count,
+        first_s=first,
+        last_s=last,
+        max_gap_s=gaps,
+        ref_gram=r_gram,
+        ref_xty=r_xty,
+        ref_xtx=r_xtx,
+        ref_count=r_count,
+        ref_first_s=r_first,
+        ref_last_s=r_last,
+        ref_max_gap_s=r_gaps,
+    )
 
 
 @dataclass(frozen=True)
-class WindowEstimate:
-    """Lock-in output of one window.
+class WindowEstimates:
+    """Lock-in output of W windows of V sessions.
 
     Attributes
     ----------
+    index, start_s
+        (W,) window grid indices and start times (vehicle time).
     amplitude
-        (R, C) response amplitude at ``f_e`` per rotor and channel, in the
-        channel's unit (rpm, A, W, V).
+        (V, W, R, C) response amplitude at ``f_e`` per rotor and channel, in
+        the channel's unit (rpm, A, W, V).
     phase_rad
-        (R, C) response phase relative to the rotor's own excitation
+        (V, W, R, C) response phase relative to the rotor's own excitation
         (reference phase plus pi for rotors with a negative pattern entry),
         wrapped to (-pi, pi].
     mean
-        (R, C) fitted offset at the window centre (the steady-state level).
+        (V, W, R, C) fitted offset at the window centre (the steady level).
     trend
-        (R, C) fitted change across the window (zero if ``trend_order = 0``).
+        (V, W, R, C) fitted change across the window (0 if ``trend_order = 0``).
     snr
-        (R, C) amplitude over its standard error.
+        (V, W, R, C) amplitude over its standard error.
     ref_amplitude, ref_snr
-        The reference's amplitude (normalised command) and SNR.
+        (V, W) the reference's amplitude (normalised command) and SNR.
     valid
-        Whether the window may enter the session statistics.
-    reason
-        Why not, if not.
+        (V, W) whether the window may enter the session statistics.
+    reasons
+        ``reasons[v][w]``: why not, if not (``None`` when valid).
     """
 
-    index: int
-    start_s: float
+    index: npt.NDArray[np.int64]
+    start_s: FloatArray
     amplitude: FloatArray
     phase_rad: FloatArray
     mean: FloatArray
     trend: FloatArray
     snr: FloatArray
-    ref_amplitude: float
-    ref_snr: float
-    valid: bool
-    reason: str | None
+    ref_amplitude: FloatArray
+    ref_snr: FloatArray
+    valid: npt.NDArray[np.bool_]
+    reasons: tuple[tuple[str | None, ...], ...]
 
 
 def _fit(
@@ -355,7 +476,7 @@ def _fit(
         entries of unsolvable fits are NaN.
     """
     b, p, _ = gram.shape
-    finite = np.all(np.isfinite(gram.reshape(b, -1)), axis=1) & (n > p)
+    finite = np.all(np.isfinite(gram.reshape(b, p * p)), axis=1) & (n > p)
     safe = np.where(finite[:, None, None], gram, np.eye(p)[None])
     # The columns are O(1) by construction; a huge condition number means the
     # samples do not pin the sinusoid (too few, or all at one phase).
@@ -427,82 +548,111 @@ def _wrap(phase_rad: FloatArray) -> FloatArray:
     return np.asarray(np.angle(np.exp(1j * phase_rad)), dtype=float)
 
 
-def solve_window(ws: WindowSums, config: DiagnosisConfig) -> WindowEstimate:
-    """Amplitudes, phases and validity of one window from its sums."""
-    r_n, c_n = config.n_rotors, len(CHANNELS)
-    nan_rc = np.full((r_n, c_n), np.nan)
-    amp, phase, mean, trend, snr = (nan_rc.copy() for _ in range(5))
-    reason: str | None = None
+# Rotor checks in priority order: (message, failing-mask builder index).
+_ROTOR_CHECKS = (
+    "too few valid samples",
+    "telemetry gap",
+    "singular fit",
+    "rotor stopped or speed invalid",
+    "speed response below SNR limit",
+    "no current response",
+    "not steady (speed trend)",
+)
+
+
+def solve_windows(batch: WindowBatch, config: DiagnosisConfig) -> WindowEstimates:
+    """Amplitudes, phases and validity of every window of every session."""
+    v_n, w_n, r_n, p_n, c_n = batch.xty.shape
     gap_limit = config.max_gap_s
+    end_s = batch.start_s + config.window_s
+    start_b = batch.start_s[None, :]
+    end_b = end_s[None, :]
 
     # Reference first: without the applied excitation there is nothing to lock on.
-    ref_amp = math.nan
-    ref_snr = math.nan
-    ref_phase = math.nan
-    if ws.ref_count == 0:
-        reason = "no actuator reference"
-    elif (
-        ws.ref_first_s - ws.start_s > gap_limit
-        or ws.end_s - ws.ref_last_s > gap_limit
-        or ws.ref_max_gap_s > gap_limit
-    ):
-        reason = "actuator reference has gaps"
-    else:
-        beta_r, se_r, ok_r = _fit(
-            ws.ref_gram[None],
-            ws.ref_xty[None, :, None],
-            np.array([[ws.ref_xtx]]),
-            np.array([ws.ref_count], dtype=np.int64),
-        )
-        if not ok_r[0]:
-            reason = "actuator reference unusable"
-        else:
-            ref_amp = float(np.hypot(beta_r[0, 0, 0], beta_r[0, 1, 0]))
-            ref_phase = float(np.arctan2(beta_r[0, 1, 0], beta_r[0, 0, 0]))
-            se0 = float(se_r[0, 0])
-            ref_snr = ref_amp / se0 if se0 > 0 else math.inf
-            if ref_amp < config.min_reference_amplitude:
-                reason = "excitation not applied (reference amplitude too small)"
-            elif ref_snr < config.min_snr:
-                reason = "excitation not coherent at f_e (reference SNR too low)"
+    beta_r, se_r, ok_r = _fit(
+        batch.ref_gram.reshape(-1, p_n, p_n),
+        batch.ref_xty.reshape(-1, p_n, 1),
+        batch.ref_xtx.reshape(-1, 1),
+        batch.ref_count.reshape(-1),
+    )
+    beta_r = beta_r.reshape(v_n, w_n, p_n)
+    ref_amp = np.hypot(beta_r[..., 0], beta_r[..., 1])
+    ref_phase = np.arctan2(beta_r[..., 1], beta_r[..., 0])
+    se0 = se_r.reshape(v_n, w_n)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ref_snr = np.where(se0 > 0, ref_amp / se0, np.inf)
+    ref_checks = (
+        ("no actuator reference", batch.ref_count == 0),
+        (
+            "actuator reference has gaps",
+            (batch.ref_first_s - start_b > gap_limit)
+            | (end_b - batch.ref_last_s > gap_limit)
+            | (batch.ref_max_gap_s > gap_limit),
+        ),
+        ("actuator reference unusable", ~ok_r.reshape(v_n, w_n)),
+        (
+            "excitation not applied (reference amplitude too small)",
+            ~(ref_amp >= config.min_reference_amplitude),
+        ),
+        ("excitation not coherent at f_e (reference SNR too low)", ~(ref_snr >= config.min_snr)),
+    )
 
+    beta, se, ok = _fit(
+        batch.gram.reshape(-1, p_n, p_n),
+        batch.xty.reshape(-1, p_n, c_n),
+        batch.xtx.reshape(-1, c_n),
+        batch.count.reshape(-1),
+    )
+    beta = beta.reshape(v_n, w_n, r_n, p_n, c_n)
+    se = se.reshape(v_n, w_n, r_n, c_n)
+    ok = ok.reshape(v_n, w_n, r_n)
+    amp = np.hypot(beta[..., 0, :], beta[..., 1, :])
     pattern = np.asarray(config.excitation_pattern, dtype=float)
-    beta_all, se_all, ok_all = _fit(ws.gram, ws.xty, ws.xtx, ws.count)
-    for r in range(r_n):
-        label = f"rotor {r + 1}"
-        n = int(ws.count[r])
-        if n < config.min_samples_per_window:
-            reason = reason or f"{label}: too few valid samples ({n})"
-            continue
-        if (
-            ws.first_s[r] - ws.start_s > gap_limit
-            or ws.end_s - ws.last_s[r] > gap_limit
-            or ws.max_gap_s[r] > gap_limit
-        ):
-            reason = reason or f"{label}: telemetry gap"
-            continue
-        if not ok_all[r]:
-            reason = reason or f"{label}: singular fit"
-            continue
-        beta, se = beta_all[r], se_all[r]
-        amp[r] = np.hypot(beta[0], beta[1])
-        own = 0.0 if pattern[r] >= 0 else math.pi
-        phase[r] = _wrap(np.arctan2(beta[1], beta[0]) - ref_phase - own)
-        mean[r] = beta[2]
-        trend[r] = beta[3] if config.trend_order >= 1 else 0.0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            snr[r] = np.where(se > 0, amp[r] / se, np.inf)
-        if not mean[r, SPEED] >= config.min_speed_rpm:
-            reason = reason or f"{label}: rotor stopped or speed invalid"
-        elif not snr[r, SPEED] >= config.min_snr:
-            reason = reason or f"{label}: speed response below SNR limit"
-        elif not (amp[r, CURRENT] > 0 and amp[r, POWER] > 0):
-            reason = reason or f"{label}: no current response"
-        elif not abs(trend[r, SPEED]) <= config.max_trend_frac * mean[r, SPEED]:
-            reason = reason or f"{label}: not steady (speed trend)"
-    return WindowEstimate(
-        index=ws.index,
-        start_s=ws.start_s,
+    own = np.where(pattern >= 0, 0.0, math.pi)[None, None, :, None]
+    phase = _wrap(np.arctan2(beta[..., 1, :], beta[..., 0, :]) - ref_phase[..., None, None] - own)
+    mean = beta[..., 2, :]
+    trend = beta[..., 3, :] if config.trend_order >= 1 else np.zeros_like(mean)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        snr = np.where(se > 0, amp / se, np.inf)
+    sb = start_b[..., None]
+    eb = end_b[..., None]
+    rotor_fail = (
+        batch.count < config.min_samples_per_window,
+        (batch.first_s - sb > gap_limit)
+        | (eb - batch.last_s > gap_limit)
+        | (batch.max_gap_s > gap_limit),
+        ~ok,
+        ~(mean[..., SPEED] >= config.min_speed_rpm),
+        ~(snr[..., SPEED] >= config.min_snr),
+        ~((amp[..., CURRENT] > 0) & (amp[..., POWER] > 0)),
+        ~(np.abs(trend[..., SPEED]) <= config.max_trend_frac * mean[..., SPEED]),
+    )
+    bad_ref = np.zeros((v_n, w_n), dtype=bool)
+    for _, fail in ref_checks:
+        bad_ref |= fail
+    bad_rotor = np.zeros((v_n, w_n, r_n), dtype=bool)
+    for fail in rotor_fail:
+        bad_rotor |= fail
+    valid = ~bad_ref & ~np.any(bad_rotor, axis=-1)
+    reasons: list[tuple[str | None, ...]] = []
+    for v in range(v_n):
+        row: list[str | None] = []
+        for w in range(w_n):
+            if valid[v, w]:
+                row.append(None)
+                continue
+            msg = next((m for m, fail in ref_checks if fail[v, w]), None)
+            if msg is None:
+                for m, fail in zip(_ROTOR_CHECKS, rotor_fail, strict=True):
+                    hit = np.flatnonzero(fail[v, w])
+                    if hit.size:
+                        msg = f"rotor {int(hit[0]) + 1}: {m}"
+                        break
+            row.append(msg)
+        reasons.append(tuple(row))
+    return WindowEstimates(
+        index=batch.index,
+        start_s=batch.start_s,
         amplitude=amp,
         phase_rad=phase,
         mean=mean,
@@ -510,6 +660,6 @@ def solve_window(ws: WindowSums, config: DiagnosisConfig) -> WindowEstimate:
         snr=snr,
         ref_amplitude=ref_amp,
         ref_snr=ref_snr,
-        valid=reason is None,
-        reason=reason,
+        valid=valid,
+        reasons=tuple(reasons),
     )

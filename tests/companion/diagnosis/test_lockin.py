@@ -13,6 +13,8 @@ from companion.diagnosis.lockin import (
     accumulate_batch,
     lockin_fit,
     reference_signal,
+    solve_windows,
+    stack_windows,
     window_indices,
 )
 
@@ -126,7 +128,9 @@ def test_streaming_sums_equal_batch_sums() -> None:
     valid = rng.random((t.size, CFG.n_rotors)) > 0.1
     ta = np.arange(9.5, 16.5, 0.01)
     ref = np.sin(2 * np.pi * F_E * ta)
-    batch = accumulate_batch(t, x, valid, ta, ref, CFG)
+    batch = accumulate_batch(
+        t, x[None], valid[None], ta, ref[None], np.ones((1, ta.size), dtype=bool), CFG
+    )
     stream: dict[int, WindowSums] = {}
     for k in range(t.size):
         for w in window_indices(float(t[k]), CFG):
@@ -136,13 +140,12 @@ def test_streaming_sums_equal_batch_sums() -> None:
             stream.setdefault(w, WindowSums.empty(w, CFG)).add_reference(
                 float(ta[k]), float(ref[k]), CFG
             )
-    assert sorted(batch) == sorted(stream)
-    for w, b in batch.items():
-        s = stream[w]
-        np.testing.assert_allclose(b.gram, s.gram, rtol=1e-10, atol=1e-9)
-        np.testing.assert_allclose(b.xty, s.xty, rtol=1e-10, atol=1e-9)
-        np.testing.assert_allclose(b.xtx, s.xtx, rtol=1e-10)
-        np.testing.assert_array_equal(b.count, s.count)
-        np.testing.assert_allclose(b.max_gap_s, s.max_gap_s, rtol=1e-12)
-        np.testing.assert_allclose(b.ref_xty, s.ref_xty, rtol=1e-10, atol=1e-9)
-        assert b.ref_count == s.ref_count
+    s = stack_windows(list(stream.values()), CFG)
+    np.testing.assert_array_equal(batch.index, s.index)
+    for name in ("gram", "xty", "xtx", "ref_gram", "ref_xty", "ref_xtx"):
+        np.testing.assert_allclose(getattr(batch, name), getattr(s, name), rtol=1e-10, atol=1e-9)
+    for name in ("count", "ref_count", "first_s", "last_s", "max_gap_s", "ref_max_gap_s"):
+        np.testing.assert_allclose(getattr(batch, name), getattr(s, name), rtol=1e-12)
+    e_b, e_s = solve_windows(batch, CFG), solve_windows(s, CFG)
+    np.testing.assert_allclose(e_b.amplitude, e_s.amplitude, rtol=1e-9)
+    assert e_b.reasons == e_s.reasons
