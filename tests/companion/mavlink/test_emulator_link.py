@@ -12,6 +12,7 @@ import pytest
 
 from companion.mavlink.dialect import MODE_DIAG_HOVER, mavlink
 from companion.mavlink.link import UdpLink, open_link
+from companion.mavlink.signing import load_signing_key
 from companion.mavlink.vehicle import open_vehicle
 from companion.telemetry import ActuatorReport, EscReport, StatusTextReport
 
@@ -91,5 +92,33 @@ def test_proxy_against_emulator() -> None:
                 proc.terminate()
                 await proc.wait()
         gcs.close()
+
+    asyncio.run(asyncio.wait_for(main(), 60))
+
+
+@pytest.mark.integration
+def test_signed_link_with_emulator(tmp_path: Any) -> None:
+    key_file = tmp_path / "signing.key"
+    key_file.write_text("rotor-health shared secret\n")
+    key = load_signing_key(key_file)
+
+    async def main() -> None:
+        async with open_link("udpin:127.0.0.1:0", source_system=1, signing_key=key) as link:
+            assert isinstance(link, UdpLink)
+            proc = await asyncio.create_subprocess_exec(
+                sys.executable, "-m", "sitl_sim", "run",
+                "--out", f"udp:127.0.0.1:{link.local_address[1]}",
+                "--signing-key", str(key_file),
+            )  # fmt: skip
+            try:
+                async with open_vehicle(link) as vehicle:
+                    await vehicle.wait_detected(30)
+                    with vehicle.subscribe(kinds=(EscReport,)) as sub:
+                        await asyncio.wait_for(sub.get(), 20)  # streams were requested: signed
+                    assert await vehicle.set_mode(MODE_DIAG_HOVER) != mavlink.MAV_RESULT_ACCEPTED
+                    assert link.stats.rejected == 0
+            finally:
+                proc.terminate()
+                await proc.wait()
 
     asyncio.run(asyncio.wait_for(main(), 60))
