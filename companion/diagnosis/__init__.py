@@ -10,7 +10,12 @@ No sockets, clocks or files in this package. The service feeds
 from companion.diagnosis.baseline import Baseline, session_statistics
 from companion.diagnosis.config import DiagnosisConfig, null_space_pattern, quad_x_mixer
 from companion.diagnosis.decision import decide
-from companion.diagnosis.features import SessionAccumulator, SessionFeatures, analyse_session
+from companion.diagnosis.features import (
+    SessionAccumulator,
+    SessionFeatures,
+    analyse_session,
+    analyse_sessions,
+)
 from companion.diagnosis.result import DiagnosisResult, Verdict
 
 __all__ = [
@@ -21,6 +26,7 @@ __all__ = [
     "SessionFeatures",
     "Verdict",
     "analyse_session",
+    "analyse_sessions",
     "decide",
     "null_space_pattern",
     "quad_x_mixer",

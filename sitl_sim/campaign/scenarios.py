@@ -1,0 +1,256 @@
+"""Campaign scenarios: the paper's 17 (bundled ``paper.toml``) or a user's TOML file.
+
+File format (the acceptance checks use it; keep it)::
+
+    noise = "paper"          # or "realistic", "none"
+    duration_s = 20          # diagnostic excitation time per realisation
+    [[scenario]]
+    name = "kt7-M3"
+    faults = [{ rotor = 3, kt = 0.93 }]            # rotor = 1..4 or "all"
+    expect = { verdict = "localized", rotors = [3] }
+    [[scenario]]
+    name = "fric-M2"
+    faults = [{ rotor = 2, friction_frac = 0.04 }]  # or friction = <N m s/rad>
+    expect = { verdict = "localized", rotors = [2] }
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.diagnosis.result import DiagnosisResult, Verdict
+from sitl_sim.params import DEFAULT_PARAMS, VehicleParams, friction_for_fraction
+
+__all__ = [
+    "CampaignSpec",
+    "Expectation",
+    "Fault",
+    "Scenario",
+    "ScenarioError",
+    "load_scenarios",
+    "paper_scenarios",
+    "parse_scenarios",
+]
+
+_NOISES = ("none", "paper", "realistic")
+
+
+class ScenarioError(ValueError):
+    """A scenario file is malformed (the message names the scenario and field)."""
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One fault entry: rotors (1-based), thrust-coefficient scale, added friction.
+
+    ``friction_frac`` is resolved to N m s/rad against the healthy hover of the
+    default vehicle (:func:`sitl_sim.params.friction_for_fraction`).
+    """
+
+    rotors: tuple[int, ...]
+    kt: float = 1.0
+    friction_nms_rad: float = 0.0
+    friction_frac: float | None = None
+
+
+@dataclass(frozen=True)
+class Expectation:
+    """What the diagnosis should conclude; ``rotors`` None means "any"."""
+
+    verdict: Verdict
+    rotors: tuple[int, ...] | None = None
+
+    def matches(self, result: DiagnosisResult) -> bool:
+        """Whether ``result`` is right: same verdict and, if given, same rotors."""
+        if result.verdict is not self.verdict:
+            return False
+        if self.rotors is None or self.verdict is not Verdict.LOCALIZED:
+            return True
+        return tuple(sorted(result.rotors)) == tuple(sorted(self.rotors))
+
+    def to_dict(self) -> dict[str, Any]:
+        """``{"verdict": "localized", "rotors": [3]}`` (rotors only when given)."""
+        out: dict[str, Any] = {"verdict": self.verdict.label}
+        if self.rotors is not None:
+            out["rotors"] = list(self.rotors)
+        return out
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A named set of faults and the expected verdict."""
+
+    name: str
+    faults: tuple[Fault, ...]
+    expect: Expectation
+
+    def fault_arrays(
+        self, n_rotors: int, params: VehicleParams = DEFAULT_PARAMS
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Per-rotor ``(kt_scale, friction_nms_rad)`` of this scenario."""
+        kt = np.ones(n_rotors)
+        fr = np.zeros(n_rotors)
+        for f in self.faults:
+            b = f.friction_nms_rad
+            if f.friction_frac is not None:
+                b += friction_for_fraction(f.friction_frac, params)
+            for r in f.rotors:
+                kt[r - 1] *= f.kt
+                fr[r - 1] += b
+        return kt, fr
+
+    @property
+    def is_healthy(self) -> bool:
+        """No fault at all."""
+        return all(
+            f.kt == 1.0 and f.friction_nms_rad == 0.0 and not f.friction_frac for f in self.faults
+        )
+
+
+@dataclass(frozen=True)
+class CampaignSpec:
+    """A campaign: noise preset, session length, scenarios (baseline first)."""
+
+    noise: str
+    duration_s: float
+    scenarios: tuple[Scenario, ...]
+
+    @property
+    def baseline(self) -> Scenario:
+        """The scenario that calibrates the bands."""
+        return self.scenarios[0]
+
+
+def _rotors(value: Any, n_rotors: int, where: str) -> tuple[int, ...]:
+    if isinstance(value, str) and value.strip().lower() == "all":
+        return tuple(range(1, n_rotors + 1))
+    vals = value if isinstance(value, list) else [value]
+    out: list[int] = []
+    for v in vals:
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= n_rotors:
+            raise ScenarioError(f'{where}: rotor must be 1..{n_rotors} or "all", got {v!r}')
+        out.append(v)
+    return tuple(out)
+
+
+def _number(d: Mapping[str, Any], key: str, where: str, lo: float, hi: float) -> float | None:
+    if key not in d:
+        return None
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise ScenarioError(f"{where}: {key} must be a number, got {v!r}")
+    if not lo <= float(v) <= hi:
+        raise ScenarioError(f"{where}: {key} = {v} outside [{lo}, {hi}]")
+    return float(v)
+
+
+def _parse_fault(d: Any, n_rotors: int, where: str) -> Fault:
+    if not isinstance(d, Mapping):
+        raise ScenarioError(f"{where}: a fault is a table like {{ rotor = 3, kt = 0.93 }}")
+    unknown = set(d) - {"rotor", "kt", "friction", "friction_frac"}
+    if unknown:
+        raise ScenarioError(f"{where}: unknown fault key(s) {sorted(unknown)}")
+    if "rotor" not in d:
+        raise ScenarioError(f"{where}: fault without rotor")
+    kt = _number(d, "kt", where, 0.1, 2.0)
+    fr = _number(d, "friction", where, 0.0, 1.0)
+    frac = _number(d, "friction_frac", where, 0.0, 1.0)
+    return Fault(
+        rotors=_rotors(d["rotor"], n_rotors, where),
+        kt=1.0 if kt is None else kt,
+        friction_nms_rad=0.0 if fr is None else fr,
+        friction_frac=frac,
+    )
+
+
+def _parse_expect(d: Any, n_rotors: int, where: str) -> Expectation:
+    if d is None:
+        raise ScenarioError(f"{where}: missing expect = {{ verdict = ... }}")
+    if not isinstance(d, Mapping) or "verdict" not in d:
+        raise ScenarioError(f"{where}: expect must be a table with a verdict")
+    try:
+        verdict = Verdict.from_label(str(d["verdict"]))
+    except ValueError as exc:
+        raise ScenarioError(f"{where}: {exc}") from exc
+    if verdict is Verdict.ABORTED:
+        raise ScenarioError(f"{where}: 'aborted' is not a campaign verdict")
+    rotors = _rotors(d["rotors"], n_rotors, where) if "rotors" in d else None
+    return Expectation(verdict, tuple(sorted(rotors)) if rotors is not None else None)
+
+
+def parse_scenarios(data: Mapping[str, Any], n_rotors: int = 4) -> CampaignSpec:
+    """Build a :class:`CampaignSpec` from parsed TOML.
+
+    The first scenario named ``baseline`` moves to the front; without one, a
+    healthy ``baseline`` is added there.
+    """
+    noise = str(data.get("noise", "paper"))
+    if noise not in _NOISES:
+        raise ScenarioError(f"noise must be one of {', '.join(_NOISES)}, got {noise!r}")
+    duration = _number(data, "duration_s", "top level", 4.0, 3600.0)
+    raw = data.get("scenario", [])
+    if not isinstance(raw, list) or not raw:
+        raise ScenarioError("no [[scenario]] tables")
+    scenarios: list[Scenario] = []
+    seen: set[str] = set()
+    for k, s in enumerate(raw):
+        if not isinstance(s, Mapping) or "name" not in s:
+            raise ScenarioError(f"scenario #{k + 1}: missing name")
+        name = str(s["name"])
+        where = f"scenario {name!r}"
+        if name in seen:
+            raise ScenarioError(f"{where}: duplicate name")
+        seen.add(name)
+        faults_raw = s.get("faults", [])
+        if not isinstance(faults_raw, list):
+            raise ScenarioError(f"{where}: faults must be a list of tables")
+        faults = tuple(_parse_fault(f, n_rotors, where) for f in faults_raw)
+        scenarios.append(Scenario(name, faults, _parse_expect(s.get("expect"), n_rotors, where)))
+    idx = next((i for i, s in enumerate(scenarios) if s.name == "baseline"), None)
+    if idx is None:
+        scenarios.insert(0, Scenario("baseline", (), Expectation(Verdict.HEALTHY)))
+    else:
+        scenarios.insert(0, scenarios.pop(idx))
+    if not scenarios[0].is_healthy:
+        raise ScenarioError("scenario 'baseline' must have no faults")
+    return CampaignSpec(noise, 20.0 if duration is None else duration, tuple(scenarios))
+
+
+def load_scenarios(source: str | Path, n_rotors: int = 4) -> CampaignSpec:
+    """``"paper"`` (the bundled 17) or a TOML file path.
+
+    Raises
+    ------
+    ScenarioError
+        If the file cannot be read or is malformed.
+    """
+    if str(source) == "paper":
+        return paper_scenarios(n_rotors)
+    path = Path(source)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ScenarioError(f"cannot read {path}: {exc.strerror or exc}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: {exc}") from exc
+    return parse_scenarios(data, n_rotors)
+
+
+def paper_scenarios(n_rotors: int = 4) -> CampaignSpec:
+    """The 17 scenarios of METHOD.md section 7."""
+    text = resources.files("sitl_sim.campaign").joinpath("paper.toml").read_text("utf-8")
+    return parse_scenarios(tomllib.loads(text), n_rotors)
+
+
+def scenario_names(spec: CampaignSpec) -> Sequence[str]:
+    """Names in report order."""
+    return [s.name for s in spec.scenarios]
