@@ -966,3 +966,80 @@ def test_ungated_start_lets_the_vehicle_refuse_on_the_ground() -> None:
     )
     assert [m for _, m in sim.mode_requests] == [CUSTOM_MODE_DIAG_HOVER]
     assert sim.sent == []
+
+
+# ----------------------------------------------------------------------------- random events
+
+ALLOWED = {
+    (S.IDLE, S.WAITING_FOR_HOVER),
+    (S.FINISHED, S.WAITING_FOR_HOVER),
+    (S.ABORTED, S.WAITING_FOR_HOVER),
+    (S.WAITING_FOR_HOVER, S.REQUESTING_MODE),
+    (S.WAITING_FOR_HOVER, S.FINISHED),
+    (S.REQUESTING_MODE, S.RAMP_IN),
+    (S.REQUESTING_MODE, S.RESTORING),
+    (S.REQUESTING_MODE, S.FINISHED),
+    (S.RAMP_IN, S.MEASURING),
+    (S.MEASURING, S.RAMP_OUT),
+    (S.RAMP_OUT, S.RESTORING),
+    (S.RESTORING, S.FINISHED),
+    (S.ABORTING, S.ABORTED),
+} | {(s, S.ABORTING) for s in S if s.active and s not in (S.ABORTING, S.RESTORING)}
+
+RANDOM_EVENTS: list[Callable[[SimVehicle], None]] = [c[1] for c in ABORT_CASES] + [
+    lambda s: s.execute(s.session.shutdown(s.now_s)),
+    lambda s: s.start(),
+    lambda s: s.start(require_gate=False),
+    lambda s: setattr(s.v, "roll_rad", 0.0),
+    lambda s: setattr(s.v, "mode", CUSTOM_MODE_POSHOLD),
+    lambda s: setattr(s.v, "armed", True),
+    lambda s: setattr(s.v, "heartbeat", True),
+    lambda s: setattr(s.v, "esc_alive", [True] * 4),
+    lambda s: setattr(s.v, "landed_state", 2),
+    lambda s: setattr(s.v, "x_m", 0.0),
+]
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_invariants_hold_under_random_events(seed: int) -> None:
+    rng = random.Random(seed)
+    session, _ = make_session(measure_s=3.0)
+    rate = 10.0 if seed % 4 == 3 else 1.0
+    sim = SimVehicle(session, seed=seed, rate=rate, tick_hz=None, esc_hz=100.0)
+    sim.run_until(0.5)
+    sim.start()
+    t = 0.5
+    for _ in range(14):
+        t += rng.expovariate(1.0 / 1.2)
+        sim.hooks.append((t, rng.choice(RANDOM_EVENTS)))
+    sim.run_until(t + 8.0)
+    sim.execute(session.shutdown(sim.now_s))
+    assert not session.active
+
+    amp = session.config.excitation.amplitude
+    prev: Action | None = None
+    reports_due = 0
+    offsets_live = False
+    for _, state, a in sim.actions:
+        if isinstance(a, StateChanged):
+            assert (a.old, a.new) in ALLOWED, (a.old, a.new)
+            if a.new in (S.FINISHED, S.ABORTED):
+                reports_due += 1
+                # Offsets must have been stopped before a session ends.
+                assert not offsets_live
+        elif isinstance(a, SendOffsets):
+            assert max(abs(x) for x in a.offsets) <= amp + 1e-12
+            if any(a.offsets):
+                assert state in (S.RAMP_IN, S.MEASURING, S.RAMP_OUT), state
+                offsets_live = True
+        elif isinstance(a, StopOffsets):
+            assert isinstance(prev, SendOffsets) and not any(prev.offsets)
+            offsets_live = False
+        elif isinstance(a, RequestMode) and a.custom_mode == CUSTOM_MODE_DIAG_HOVER:
+            assert isinstance(prev, StateChanged) and prev.new is S.REQUESTING_MODE
+        elif isinstance(a, Report):
+            assert isinstance(prev, StateChanged) and prev.new in (S.FINISHED, S.ABORTED)
+            reports_due -= 1
+        prev = a
+    assert reports_due == 0
+    assert not offsets_live
