@@ -11,13 +11,21 @@ every method is short and thread-safe, meant for ``asyncio.to_thread``)::
     store.last_session(vehicle) -> SessionRecord | None
     store.healthy_features(vehicle, *, limit=None) -> list[Mapping]   # newest first:
         # SessionFeatures.to_dict() of HEALTHY sessions, for calibrate
-    store.trend_points(vehicle, *, limit=100) -> list[TrendPoint]  # oldest first
+    store.trend_points(vehicle, *, limit=100, since_baseline=True) -> list[TrendPoint]
+                                                    # oldest first
     store.trend(vehicle, config: TrendConfig | None = None) -> TrendAssessment
     store.save_baseline(vehicle, data: str | Mapping, *, n_sessions: int,
                         created_utc: datetime | None = None) -> int
     store.load_baseline(vehicle) -> StoredBaseline | None        # the newest one
     store.path -> Path ; store.close()
     SCHEMA_VERSION = 1 ; DB_FILENAME = "history.sqlite3"
+
+After a session the service typically does (each call via ``asyncio.to_thread``)::
+
+    sid = store.record_session(report)
+    trend = store.trend(report.vehicle)           # includes the new session
+    report = dataclasses.replace(report, session_id=sid, trend=trend)
+    # ... then STATUSTEXT / NAMED_VALUE_FLOAT / MQTT from ``report``
 
 Every failure (unwritable directory, corrupt file, a database written by a
 newer schema, a full disk) is a :class:`companion.errors.StateStoreError`
@@ -372,16 +380,28 @@ class HistoryStore:
 
     # ----------------------------------------------------------------- trend
 
-    def trend_points(self, vehicle: str, *, limit: int = 100) -> list[TrendPoint]:
-        """The newest ``limit`` trend-eligible sessions of ``vehicle``, oldest first."""
+    def trend_points(
+        self, vehicle: str, *, limit: int = 100, since_baseline: bool = True
+    ) -> list[TrendPoint]:
+        """The newest ``limit`` trend-eligible sessions of ``vehicle``, oldest first.
+
+        With ``since_baseline`` (the default) only sessions finished after the
+        newest baseline count: ``cm`` is relative to the baseline, so values
+        from before a recalibration are on another scale.
+        """
+        since_s = -math.inf
+        if since_baseline:
+            stored = self.load_baseline(vehicle)
+            if stored is not None:
+                since_s = stored.created_utc.timestamp()
         try:
             with self._lock:
                 rows = self._conn.execute(
                     "SELECT finished_s, cm, bus_voltage_v, temperature_c FROM sessions "
-                    f"WHERE vehicle = ? AND cm IS NOT NULL AND verdict IN "
+                    f"WHERE vehicle = ? AND cm IS NOT NULL AND finished_s > ? AND verdict IN "
                     f"({', '.join('?' * len(_TREND_VERDICTS))}) "
                     "ORDER BY finished_s DESC, id DESC LIMIT ?",
-                    (vehicle, *_TREND_VERDICTS, int(limit)),
+                    (vehicle, since_s, *_TREND_VERDICTS, int(limit)),
                 ).fetchall()
         except sqlite3.Error as exc:
             raise self._fail("read the trend", exc) from exc

@@ -257,6 +257,11 @@ class MqttReporter:
                         group.exceptions[0],
                     )
                     outage_logged = True
+            except* Exception:
+                # A bug here must not take the vehicle side down with it: log it
+                # with its traceback and keep reconnecting; fleet reporting is
+                # secondary to the session.
+                _log.exception("MQTT reporter failed unexpectedly; reconnecting")
             finally:
                 self._connected = False
             # Jitter in [0.5, 1] x delay: a fleet must not reconnect in lockstep.

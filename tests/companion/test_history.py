@@ -148,6 +148,17 @@ def test_trend_points_use_only_common_mode_sessions(tmp_path: Path) -> None:
         assert store.trend("sys1").kind is TrendKind.INSUFFICIENT
 
 
+def test_trend_points_restart_at_a_new_baseline(tmp_path: Path) -> None:
+    with HistoryStore(tmp_path) as store:
+        for k in range(3):
+            store.record_session(_report(k, cm=-0.05))
+        store.save_baseline("sys1", "{}", n_sessions=3, created_utc=T0 + timedelta(days=5))
+        for k in range(6, 9):
+            store.record_session(_report(k, cm=0.001 * k))
+        assert [p.cm for p in store.trend_points("sys1")] == pytest.approx([0.006, 0.007, 0.008])
+        assert len(store.trend_points("sys1", since_baseline=False)) == 6
+
+
 def test_trend_from_a_degrading_history(tmp_path: Path) -> None:
     with HistoryStore(tmp_path) as store:
         for k in range(12):
