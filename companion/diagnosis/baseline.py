@@ -13,6 +13,7 @@ Statistics (one value per session; names are the keys of ``centre``/``spread``):
 ``speed_iso_m``    rotor m's ``ln w`` vs the others (fault-type hint only)
 ``ln_cm``          ``ln CM`` (CM = median over rotors of ``A_w``, rpm)
 ``steady_cm``      median over rotors of ``ln(P/w^3)``
+``speed_cm``       median over rotors of ``ln w`` (hover speed level; reported only)
 ``ln_v``           ``ln`` of the mean bus voltage
 =================  ============================================================
 
@@ -60,6 +61,9 @@ def session_statistics(features: SessionFeatures) -> dict[str, float]:
     cm = features.cm_rpm
     stats["ln_cm"] = math.log(cm) if cm > 0 else math.nan
     stats["steady_cm"] = features.steady_cm
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ln_w = np.log(np.asarray(features.mean_speed_rpm, dtype=float))
+    stats["speed_cm"] = float(np.median(ln_w)) if ln_w.size else math.nan
     v = features.mean_bus_voltage_v
     stats["ln_v"] = math.log(v) if v > 0 else math.nan
     return stats

@@ -181,6 +181,10 @@ def _decide(
         details["steady_cm_band"] = _finite(math.expm1(band)) if math.isfinite(band) else None
         if use_ss and math.isfinite(band) and abs(d_ss) > band:
             global_flags.append("steady_cm")
+    if "speed_cm" in base.centre and math.isfinite(stats["speed_cm"]):
+        # Reported, not decided on: the hover speed level moves with mass and
+        # air density as much as with a uniform thrust loss (METHOD.md section 5).
+        details["speed_cm"] = math.expm1(stats["speed_cm"] - base.centre["speed_cm"])
     details["bus_voltage_v"] = _finite(features.mean_bus_voltage_v)
     if features.mean_temperature_c is not None:
         details["temperature_c"] = features.mean_temperature_c

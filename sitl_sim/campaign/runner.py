@@ -66,6 +66,7 @@ class Outcome:
     ds34: float
     cm: float | None
     steady_cm: float | None
+    speed_cm: float | None
     iso: tuple[float | None, ...]
     steady_iso: tuple[float | None, ...]
     fault_type: dict[str, str]
@@ -284,6 +285,7 @@ def run_campaign(
             st = session_statistics(feats)
             d = result.details
             steady = d.get("steady_cm")
+            speed = d.get("speed_cm")
             outcomes[sc.name].append(
                 Outcome(
                     scenario=sc.name,
@@ -298,6 +300,7 @@ def run_campaign(
                     ds34=float(st.get("s34", math.nan) - base.centre.get("s34", math.nan)),
                     cm=_opt(result.cm),
                     steady_cm=_opt(steady) if isinstance(steady, float) else None,
+                    speed_cm=_opt(speed) if isinstance(speed, float) else None,
                     iso=tuple(_opt(x) for x in d.get("isolation_deviation", [])),
                     steady_iso=tuple(_opt(x) for x in d.get("steady_isolation_deviation", [])),
                     fault_type=dict(d.get("fault_type", {})),

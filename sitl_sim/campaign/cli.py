@@ -1,0 +1,131 @@
+"""``quad-sitl campaign``: the batch Monte Carlo campaign (no MAVLink).
+
+Writes ``results.json``, ``report.md`` and the figures into ``--out DIR``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from companion.diagnosis import DiagnosisConfig
+from sitl_sim.campaign.scenarios import ScenarioError, load_scenarios
+
+__all__ = ["configure_parser", "run"]
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    """Add the campaign's options to ``parser``."""
+    parser.add_argument(
+        "--scenarios",
+        default="paper",
+        metavar="paper|FILE",
+        help="the 17 scenarios of METHOD.md section 7, or a TOML scenario file (default paper)",
+    )
+    parser.add_argument(
+        "--realizations",
+        type=int,
+        default=100,
+        metavar="N",
+        help="Monte Carlo realisations (vehicles) per scenario (default 100)",
+    )
+    parser.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory")
+    parser.add_argument(
+        "--noise",
+        choices=("none", "paper", "realistic"),
+        default=None,
+        help="override the noise preset of the scenario file",
+    )
+    parser.add_argument(
+        "--duration-s", type=float, default=None, help="override the session length [s]"
+    )
+    parser.add_argument("--seed", type=int, default=1, help="seed of spread, noise and drift")
+    parser.add_argument(
+        "--calibration-sessions",
+        type=int,
+        default=4,
+        metavar="N",
+        help="healthy noise draws per vehicle that make its baseline (default 4)",
+    )
+    parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the campaign; 0 on success, 2 on bad arguments or scenario files."""
+    from sitl_sim.campaign.figures import write_figures
+    from sitl_sim.campaign.report import render_report, results_dict
+    from sitl_sim.campaign.runner import run_campaign
+
+    try:
+        spec = load_scenarios(args.scenarios)
+    except ScenarioError as exc:
+        print(f"quad-sitl campaign: {exc}", file=sys.stderr)
+        return 2
+    if args.noise is not None:
+        spec = replace(spec, noise=args.noise)
+    if args.duration_s is not None:
+        if not 4.0 <= args.duration_s <= 3600.0:
+            print("quad-sitl campaign: --duration-s must be in [4, 3600]", file=sys.stderr)
+            return 2
+        spec = replace(spec, duration_s=args.duration_s)
+    if args.realizations < 1 or args.calibration_sessions < 2:
+        print(
+            "quad-sitl campaign: --realizations >= 1 and --calibration-sessions >= 2",
+            file=sys.stderr,
+        )
+        return 2
+    out: Path = args.out
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f"quad-sitl campaign: cannot create {out}: {exc.strerror}", file=sys.stderr)
+        return 2
+
+    from tqdm import tqdm
+
+    bar = tqdm(
+        total=1000,
+        desc="campaign",
+        unit="‰",
+        disable=None,  # None: shown on a terminal only
+        bar_format="{l_bar}{bar}| {elapsed}<{remaining} {postfix}",
+    )
+    shown = [0]
+
+    def progress(stage: str, fraction: float) -> None:
+        target = int(fraction * 1000)
+        if target > shown[0]:
+            bar.update(target - shown[0])
+            shown[0] = target
+        bar.set_postfix_str(stage, refresh=False)
+
+    try:
+        result = run_campaign(
+            spec,
+            args.realizations,
+            seed=args.seed,
+            config=DiagnosisConfig(),
+            calibration_sessions=args.calibration_sessions,
+            progress=progress,
+        )
+    finally:
+        bar.close()
+    results = results_dict(result)
+    (out / "results.json").write_text(json.dumps(results, indent=2, allow_nan=False) + "\n")
+    (out / "report.md").write_text(render_report(results))
+    figures = [] if args.no_figures else write_figures(result, out)
+    print(
+        f"{len(spec.scenarios)} scenarios x {result.realizations} realisations,"
+        f" noise {spec.noise}, {result.wall_s:.1f} s"
+    )
+    width = max(len(s["name"]) for s in results["scenarios"])
+    for s in results["scenarios"]:
+        print(
+            f"  {s['name']:<{width}}  correct {100 * s['correct_fraction']:5.1f} %"
+            f"  detected {100 * s['detection_rate']:5.1f} %"
+        )
+    print(f"wrote {out / 'results.json'}, {out / 'report.md'} and {len(figures)} figure(s)")
+    return 0
