@@ -646,7 +646,8 @@ class VehicleMonitor:
             self.landed_state = report.landed_state
             if report.landed_state != MAV_LANDED_STATE_IN_AIR:
                 self._state_ok_since = None
-        elif isinstance(report, StatusTextReport):
+        elif isinstance(report, StatusTextReport) and not report.text.startswith("RH: "):
+            # Our own reports may come back through the autopilot's routing.
             self.last_statustext = report
 
     def _observe_time(self, received_s: float, time_s: float) -> None:
