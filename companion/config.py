@@ -22,6 +22,7 @@ Public API (what :mod:`companion.cli` and :mod:`companion.service` call)::
         # [session] mapped onto the session core's GateConfig / AbortLimits /
         # ExcitationConfig (degrees -> radians)
     cfg.build_trigger_config() -> companion.trigger.AutoTriggerConfig
+    cfg.build_vehicle_config() -> companion.mavlink.vehicle.VehicleConfig
     parse_mqtt_url(url: str) -> MqttEndpoint         # host, port, username, password, tls
 
 Sections (see deploy/config.example.toml for a commented file):
@@ -56,6 +57,7 @@ from urllib.parse import unquote, urlsplit
 from companion.errors import ConfigError
 
 if TYPE_CHECKING:
+    from companion.mavlink.vehicle import VehicleConfig as VehicleCoreConfig
     from companion.session import SessionConfig as SessionCoreConfig
     from companion.trigger import AutoTriggerConfig as AutoTriggerCoreConfig
 
@@ -113,23 +115,14 @@ def _optional(check: Check) -> Check:
     return wrapped
 
 
-_CONNECT_SCHEMES = ("udpin", "udpout", "tcp", "serial")
-
-
 def _connect_url(v: Any) -> str | None:
-    scheme, sep, rest = str(v).partition(":")
-    if not sep or scheme not in _CONNECT_SCHEMES:
-        return f"must start with one of {', '.join(s + ':' for s in _CONNECT_SCHEMES)}, got {v!r}"
-    where, _, last = rest.rpartition(":")
-    if scheme == "serial":
-        device = where or rest
-        if not device:
-            return f"serial needs a device, e.g. serial:/dev/ttyAMA0:921600, got {v!r}"
-        if where and not last.isdigit():
-            return f"serial baud rate must be a number, got {v!r}"
-        return None
-    if not where or not last.isdigit() or not 0 < int(last) < 65536:
-        return f"must be {scheme}:HOST:PORT with a port in 1..65535, got {v!r}"
+    # The MAVLink layer's own parser is the one truth about --connect syntax.
+    from companion.mavlink.link import parse_connect_url
+
+    try:
+        parse_connect_url(str(v))
+    except ConfigError as exc:
+        return str(exc)
     return None
 
 
@@ -207,20 +200,22 @@ class MavlinkConfig:
     """``[mavlink]``: the link to the autopilot.
 
     Telemetry rates are what the companion requests with
-    MAV_CMD_SET_MESSAGE_INTERVAL. ESC_STATUS and ACTUATOR_OUTPUT_STATUS at
-    250 Hz give 50 samples per 5 Hz excitation period; 100 Hz is the floor
-    the issue sets (20 per period, still 4x the diagnosis' minimum).
+    MAV_CMD_SET_MESSAGE_INTERVAL: ``fast_rate_hz`` for ESC_STATUS and
+    ACTUATOR_OUTPUT_STATUS (>= 100 Hz, i.e. >= 20 samples per 5 Hz excitation
+    period, 4x the diagnosis' minimum), ``slow_rate_hz`` for ATTITUDE,
+    LOCAL_POSITION_NED and EXTENDED_SYS_STATE. Defaults are the MAVLink
+    layer's (``companion.mavlink.vehicle.VehicleConfig``).
     """
 
     connect: str = _opt("udpin:0.0.0.0:14540", _connect_url)
     sysid: int | None = _opt(None, _optional(_between(1, 255)))
     signing_key: Path | None = field(default=None)
-    esc_rate_hz: float = _opt(250.0, _between(100, 1000))
-    actuator_rate_hz: float = _opt(250.0, _between(100, 1000))
-    state_rate_hz: float = _opt(50.0, _between(1, 500))
-    esc_info_rate_hz: float = _opt(2.0, _between(0.1, 50))
-    command_timeout_s: float = _opt(0.5, _positive)
+    fast_rate_hz: float = _opt(200.0, _between(100, 1000))
+    slow_rate_hz: float = _opt(20.0, _between(1, 500))
+    esc_info_rate_hz: float = _opt(5.0, _between(0.1, 50))
+    command_timeout_s: float = _opt(1.0, _positive)
     command_retries: int = _opt(3, _between(0, 20))
+    vehicle_timeout_s: float = _opt(3.0, _positive)
 
 
 @dataclass(frozen=True)
@@ -347,6 +342,24 @@ class Config:
         kwargs = dict(self.diagnosis.options)
         kwargs["excitation_freq_hz"] = self.session.excitation_freq_hz
         return kwargs
+
+    def build_vehicle_config(self) -> VehicleCoreConfig:
+        """The MAVLink proxy's config (``companion.mavlink.vehicle.VehicleConfig``)."""
+        from companion.mavlink.vehicle import VehicleConfig
+
+        m = self.mavlink
+        try:
+            return VehicleConfig(
+                target_system=m.sysid,
+                fast_rate_hz=m.fast_rate_hz,
+                slow_rate_hz=m.slow_rate_hz,
+                esc_info_rate_hz=m.esc_info_rate_hz,
+                vehicle_timeout_s=m.vehicle_timeout_s,
+                command_timeout_s=m.command_timeout_s,
+                command_retries=m.command_retries,
+            )
+        except ConfigError as exc:
+            raise ConfigError(f"{self.source}: [mavlink] {exc}") from exc
 
     def build_session_config(self) -> SessionCoreConfig:
         """The session core's config (``companion.session.SessionConfig``) from ``[session]``."""

@@ -59,9 +59,9 @@ def test_shipped_example_parses_and_turns_auto_trigger_on() -> None:
         ("[trigger]\nauto = 1\n", r"\[trigger\] auto: must be true or false"),
         ("[mavlink]\nsysid = 300\n", r"\[mavlink\] sysid: must be between 1 and 255"),
         ("[mavlink]\nsysid = 1.5\n", r"\[mavlink\] sysid: must be an integer"),
-        ("[mavlink]\nconnect = 'udp:1.2.3.4'\n", r"\[mavlink\] connect: must start with"),
-        ("[mavlink]\nconnect = 'udpin:0.0.0.0:99999'\n", r"\[mavlink\] connect: .*1\.\.65535"),
-        ("[mavlink]\nesc_rate_hz = 50\n", r"\[mavlink\] esc_rate_hz: must be between 100"),
+        ("[mavlink]\nconnect = 'http:1.2.3.4:80'\n", r"\[mavlink\] connect: .*scheme must be"),
+        ("[mavlink]\nconnect = 'udpin:0.0.0.0:99999'\n", r"\[mavlink\] connect: .*HOST:PORT"),
+        ("[mavlink]\nfast_rate_hz = 50\n", r"\[mavlink\] fast_rate_hz: must be between 100"),
         ("[mavlink]\nbogus = 1\n", r"\[mavlink\] bogus: unknown key"),
         ("[mavlnk]\nconnect = 'x'\n", r"unknown section \[mavlnk\]"),
         ("[mqtt]\nurl = 'http://h:1'\n", r"\[mqtt\] url: must be mqtt://"),
@@ -160,6 +160,15 @@ def test_diagnosis_passthrough_builds_with_a_factory() -> None:
     bad = parse_config("[diagnosis]\nno_such_knob = 1\n", "f.toml")
     with pytest.raises(ConfigError, match=r"f\.toml: \[diagnosis\] .*no_such_knob"):
         bad.build_diagnosis_config(factory)
+
+
+def test_vehicle_config_builds_the_mavlink_type() -> None:
+    vehicle_mod = pytest.importorskip("companion.mavlink.vehicle")
+    cfg = parse_config("[mavlink]\nsysid = 7\nfast_rate_hz = 250\n")
+    vc = cfg.build_vehicle_config()
+    assert isinstance(vc, vehicle_mod.VehicleConfig)
+    assert vc.target_system == 7 and vc.fast_rate_hz == 250.0
+    assert load_config(EXAMPLE).build_vehicle_config().target_system is None
 
 
 def test_session_and_trigger_configs_build_the_core_types() -> None:
