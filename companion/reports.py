@@ -116,11 +116,15 @@ def _cm_text(report: SessionReport) -> str:
     return f"CM {cm * 100:+.1f} %"
 
 
-def _trend_text(report: SessionReport) -> str:
+def _trend_text(report: SessionReport, *, always: bool = False) -> str:
+    """The trend's word: always for a global change (it is what tells environment
+    from degradation), otherwise only when the history shows something."""
     t = report.trend
-    if t is None or t.kind is TrendKind.INSUFFICIENT:
-        return ""
-    return f"; trend: {t.kind.value}"
+    if t is None:
+        return "; trend: not assessed" if always else ""
+    if t.kind in (TrendKind.ENVIRONMENT, TrendKind.DEGRADATION) or always:
+        return f"; trend: {t.kind.value.replace('_', ' ')}"
+    return ""
 
 
 def _healthy(report: SessionReport) -> str:
@@ -142,7 +146,7 @@ def _global(report: SessionReport) -> str:
     r = report.result
     return (
         f"global change, all rotors alike ({_cm_text(report)} vs baseline; {_scores(r)}; "
-        f"{r.windows_used} windows){_trend_text(report)}"
+        f"{r.windows_used} windows){_trend_text(report, always=True)}"
     )
 
 

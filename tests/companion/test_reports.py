@@ -83,6 +83,19 @@ def test_texts_say_what_was_found() -> None:
     assert "aborted" in ab and "tilt 23 deg" in ab
 
 
+def test_trend_wording() -> None:
+    glob = RESULTS[Verdict.GLOBAL]
+    assert "trend: not assessed" in _report(glob).statustext()[1]
+    short = TrendAssessment(TrendKind.INSUFFICIENT, "2 sessions")
+    assert "trend: insufficient history" in _report(glob, trend=short).statustext()[1]
+    env = TrendAssessment(TrendKind.ENVIRONMENT, "follows voltage")
+    assert "trend: environment" in _report(glob, trend=env).statustext()[1]
+    healthy = RESULTS[Verdict.HEALTHY]
+    assert "trend" not in _report(healthy, trend=short).statustext()[1]
+    deg = TrendAssessment(TrendKind.DEGRADATION, "fell")
+    assert "trend: degradation" in _report(healthy, trend=deg).statustext()[1]
+
+
 def test_without_baseline_the_common_mode_part_says_so() -> None:
     r = DiagnosisResult(Verdict.HEALTHY, s12=0.01, s34=0.0, cm=None, windows_used=7)
     text = _report(r, baseline_present=False).statustext()[1]
