@@ -288,9 +288,10 @@ class MqttReporter:
         deadline: float | None = None
         loop = asyncio.get_running_loop()
         while True:
-            if self._stopping.is_set() and deadline is None:
-                deadline = loop.time() + self._flush_timeout_s
             while self._outbox:
+                # A stop may arrive mid-drain: from then on the flush deadline runs.
+                if self._stopping.is_set() and deadline is None:
+                    deadline = loop.time() + self._flush_timeout_s
                 if deadline is not None and loop.time() >= deadline:
                     _log.warning("MQTT exit: %d message(s) undelivered", len(self._outbox))
                     break
