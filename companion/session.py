@@ -81,9 +81,12 @@ from __future__ import annotations
 
 import enum
 import math
+from array import array
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
+
+import numpy as np
 
 from companion.diagnosis import (
     Baseline,
@@ -92,6 +95,7 @@ from companion.diagnosis import (
     SessionAccumulator,
     SessionFeatures,
     Verdict,
+    analyse_session,
     decide,
 )
 from companion.errors import ConfigError
@@ -116,6 +120,7 @@ __all__ = [
     "AbortLimits",
     "Accumulator",
     "Action",
+    "BufferedAccumulator",
     "CoreDiagnosis",
     "DiagnosisBackend",
     "DiagnosticSession",
@@ -322,6 +327,79 @@ class DiagnosisBackend(Protocol):
     def decide(self, features: object, baseline: object | None) -> DiagnosisResult: ...
 
 
+class BufferedAccumulator:
+    """Keeps the measuring interval's samples; features by the batch estimator.
+
+    Same estimator as :class:`companion.diagnosis.SessionAccumulator` (the
+    diagnosis core tests streaming == batch), at a fraction of the CPU: an
+    append per sample (about 1 us) instead of a per-sample numpy update of
+    the windows' normal equations (100-200 us), and one vectorised solve at
+    the end (about 40 ms for 20 s at 250 Hz). Memory is ``13 * 8`` bytes per
+    ESC+actuator sample pair, about 0.5 MB for a 20 s session at 250 Hz; the
+    session feeds only samples inside the measuring interval, and
+    ``max_samples`` bounds it regardless (later samples are dropped).
+    """
+
+    def __init__(self, config: DiagnosisConfig, max_samples: int = 500_000) -> None:
+        self._config = config
+        self._n = config.n_rotors
+        self._max = max_samples
+        self._t = array("d")
+        self._rpm = array("d")
+        self._v = array("d")
+        self._i = array("d")
+        self._ta = array("d")
+        self._cmd = array("d")
+        self._temp = array("d")
+
+    def _row(self, values: Sequence[float]) -> Sequence[float]:
+        n = self._n
+        if len(values) == n:
+            return values
+        return (tuple(values) + (math.nan,) * n)[:n]
+
+    def add_esc(
+        self,
+        time_s: float,
+        rpm: Sequence[float],
+        voltage_v: Sequence[float],
+        current_a: Sequence[float],
+    ) -> None:
+        """One ESC sample (vehicle time, per-rotor values; NaN allowed)."""
+        if len(self._t) >= self._max:
+            return
+        self._t.append(time_s)
+        self._rpm.extend(self._row(rpm))
+        self._v.extend(self._row(voltage_v))
+        self._i.extend(self._row(current_a))
+
+    def add_actuator(self, time_s: float, command: Sequence[float]) -> None:
+        """One applied-command sample."""
+        if len(self._ta) >= self._max:
+            return
+        self._ta.append(time_s)
+        self._cmd.extend(self._row(command))
+
+    def add_temperature(self, time_s: float, temperature_c: Sequence[float]) -> None:
+        """ESC temperatures (only their mean is reported)."""
+        self._temp.extend(self._row(temperature_c))
+
+    def features(self) -> SessionFeatures:
+        """Session features of everything buffered (one batch solve)."""
+        n = self._n
+        temps = np.array(self._temp, dtype=float) if len(self._temp) else None
+        return analyse_session(
+            np.array(self._t, dtype=float),
+            np.array(self._rpm, dtype=float).reshape(-1, n),
+            np.array(self._v, dtype=float).reshape(-1, n),
+            np.array(self._i, dtype=float).reshape(-1, n),
+            np.array(self._ta, dtype=float),
+            np.array(self._cmd, dtype=float).reshape(-1, n),
+            self._config,
+            temperature_c=temps,
+        )
+
+
 class CoreDiagnosis:
     """:class:`DiagnosisBackend` over :mod:`companion.diagnosis` (the product's).
 
@@ -331,16 +409,30 @@ class CoreDiagnosis:
         The diagnosis configuration; pass the session's configuration too so
         that a mismatch (excitation frequency, pattern, rotor count) is a
         :class:`ConfigError` at start-up instead of a session of invalid windows.
+    streaming
+        False (default): :class:`BufferedAccumulator`, cheap per sample, one
+        batch solve at the end. True: the core's streaming
+        :class:`~companion.diagnosis.SessionAccumulator` (bounded memory,
+        features available at any time, ~50x the CPU per sample).
     """
 
-    def __init__(self, config: DiagnosisConfig, session: SessionConfig | None = None) -> None:
+    def __init__(
+        self,
+        config: DiagnosisConfig,
+        session: SessionConfig | None = None,
+        *,
+        streaming: bool = False,
+    ) -> None:
         if session is not None:
             check_compatible(session, config)
         self.config = config
+        self.streaming = streaming
 
-    def new_accumulator(self) -> SessionAccumulator:
-        """A fresh streaming accumulator."""
-        return SessionAccumulator(self.config)
+    def new_accumulator(self) -> SessionAccumulator | BufferedAccumulator:
+        """A fresh accumulator (see ``streaming``)."""
+        if self.streaming:
+            return SessionAccumulator(self.config)
+        return BufferedAccumulator(self.config)
 
     def decide(self, features: object, baseline: object | None) -> DiagnosisResult:
         """:func:`companion.diagnosis.decide`; wrong types give an inconclusive result."""

@@ -899,12 +899,29 @@ def test_config_rejects_slow_offsets_and_wrong_pattern() -> None:
 # ----------------------------------------------------------------------------- with the real core
 
 
-def _real_session(measure_s: float = 10.0) -> DiagnosticSession:
+def _real_session(measure_s: float = 10.0, streaming: bool = False) -> DiagnosticSession:
     from companion.diagnosis import DiagnosisConfig
     from companion.session import CoreDiagnosis
 
     cfg = SessionConfig(measure_s=measure_s, gate=GateConfig(steady_time_s=2.0))
-    return DiagnosticSession(cfg, CoreDiagnosis(DiagnosisConfig(), cfg))
+    return DiagnosticSession(cfg, CoreDiagnosis(DiagnosisConfig(), cfg, streaming=streaming))
+
+
+def test_buffered_and_streaming_accumulators_agree() -> None:
+    # Same seed, same synthetic vehicle: identical sample streams into both.
+    results = []
+    for streaming in (False, True):
+        session = _real_session(measure_s=6.0, streaming=streaming)
+        sim = SimVehicle(session, current_gain=(1.0, 1.1, 1.0, 1.0), seed=7)
+        sim.run_until(0.5)
+        sim.start()
+        sim.run_to_state(S.FINISHED)
+        results.append(sim.reports()[0].result)
+    a, b = results
+    assert a.windows_used == b.windows_used >= 4
+    assert a.verdict is b.verdict
+    assert a.s12 == pytest.approx(b.s12, abs=1e-9)
+    assert a.s34 == pytest.approx(b.s34, abs=1e-9)
 
 
 @pytest.mark.parametrize("rate", [1.0, 10.0])
