@@ -18,6 +18,11 @@ Public API (what :mod:`companion.service` calls)::
 non-blocking, and a full or vanished socket is logged at DEBUG and ignored (a
 missed ping is systemd's business; a crash would be ours).
 
+Send READY once the service is up and listening (config loaded, state store
+open, MAVLink link open), not once a vehicle is seen: a vehicle may power up
+minutes later, and the unit's ``TimeoutStartSec=30s`` would kill the service
+while it waits. Report the wait in ``STATUS=`` instead.
+
 The watchdog ping must come from inside the event loop (:func:`run_watchdog`,
 a coroutine that awaits ``asyncio.sleep(interval)`` and then calls
 :meth:`SdNotifier.watchdog`), so a stalled loop stops the pings and systemd
