@@ -6,7 +6,7 @@ Public API (what :mod:`companion.cli` calls)::
     parse_level("debug") -> int        # ConfigError on an unknown name
     running_under_journal(stream, env) -> bool
     syslog_priority(logging.WARNING) -> 4
-    JournalFormatter, ConsoleFormatter
+    JournalFormatter, ConsoleFormatter, ClosedSocketRaceFilter (installed by setup_logging)
 
 Under systemd (``$JOURNAL_STREAM`` set and naming the stream's device:inode),
 each line starts with a syslog priority prefix ``<N>`` and carries no
@@ -21,6 +21,7 @@ calling it twice (tests, ``demo`` calling ``run``) does not duplicate lines.
 
 from __future__ import annotations
 
+import errno
 import logging
 import os
 import sys
@@ -30,6 +31,7 @@ from typing import TextIO
 from companion.errors import ConfigError
 
 __all__ = [
+    "ClosedSocketRaceFilter",
     "ConsoleFormatter",
     "JournalFormatter",
     "parse_level",
@@ -57,6 +59,34 @@ _LEVELS = {
 }
 
 _HANDLER_MARK = "_rotor_health_handler"
+
+
+class ClosedSocketRaceFilter(logging.Filter):
+    """Demote asyncio's report of aiomqtt's closed-socket race to DEBUG.
+
+    When a broker connection drops, aiomqtt (2.x) may schedule
+    ``loop.add_writer`` / ``add_reader`` for a socket that paho has already
+    closed; asyncio then logs "Exception in callback ..." with EBADF at ERROR
+    and a traceback. The reporter reconnects on a new socket regardless, so
+    this is noise that would put an ERROR in the journal on every broker
+    restart. Only that exact record is demoted; any other asyncio error stays.
+    """
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.name != "asyncio" or record.exc_info is None:
+            return True
+        exc = record.exc_info[1]
+        msg = str(record.msg)
+        if not (
+            isinstance(exc, OSError)
+            and exc.errno == errno.EBADF
+            and msg.startswith("Exception in callback")
+            and ("add_writer" in record.getMessage() or "add_reader" in record.getMessage())
+        ):
+            return True
+        record.levelno = logging.DEBUG
+        record.levelname = logging.getLevelName(logging.DEBUG)
+        return logging.getLogger().isEnabledFor(logging.DEBUG)
 
 
 def syslog_priority(levelno: int) -> int:
@@ -159,6 +189,7 @@ def setup_logging(
     use_journal = running_under_journal(out, env) if journal is None else journal
     handler = logging.StreamHandler(out)
     handler.setFormatter(JournalFormatter() if use_journal else ConsoleFormatter())
+    handler.addFilter(ClosedSocketRaceFilter())
     setattr(handler, _HANDLER_MARK, True)
     root = logging.getLogger()
     for old in list(root.handlers):

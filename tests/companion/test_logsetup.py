@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import io
 import logging
 import os
@@ -77,3 +78,29 @@ def test_parse_level() -> None:
     assert parse_level(15) == 15
     with pytest.raises(ConfigError, match="verbose"):
         parse_level("verbose")
+
+
+def _asyncio_error(exc: BaseException, callback: str) -> None:
+    try:
+        raise exc
+    except BaseException:
+        logging.getLogger("asyncio").error("Exception in callback %s", callback, exc_info=True)
+
+
+def test_aiomqtt_closed_socket_race_is_demoted_other_errors_stay() -> None:
+    buf = io.StringIO()
+    setup_logging("info", stream=buf, env={"JOURNAL_STREAM": "1:2"})
+    _asyncio_error(
+        OSError(errno.EBADF, "Bad file descriptor"), "BaseSelectorEventLoop.add_writer(15)"
+    )
+    assert buf.getvalue() == ""
+    _asyncio_error(OSError(errno.EPIPE, "Broken pipe"), "BaseSelectorEventLoop.add_writer(15)")
+    _asyncio_error(OSError(errno.EBADF, "Bad file descriptor"), "something_else()")
+    assert buf.getvalue().count("<3>asyncio: Exception in callback") == 2
+
+    debug = io.StringIO()
+    setup_logging("debug", stream=debug, env={"JOURNAL_STREAM": "1:2"})
+    _asyncio_error(
+        OSError(errno.EBADF, "Bad file descriptor"), "BaseSelectorEventLoop.add_reader(9)"
+    )
+    assert debug.getvalue().startswith("<7>asyncio: Exception in callback")
