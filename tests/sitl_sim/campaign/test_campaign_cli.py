@@ -1,0 +1,90 @@
+"""``quad-sitl campaign`` end to end on a tiny scenario file (real batch physics)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from sitl_sim.cli import main
+
+SCENARIOS = """
+noise = "paper"
+duration_s = 6
+[[scenario]]
+name = "kt10-M3"
+faults = [{ rotor = 3, kt = 0.90 }]
+expect = { verdict = "localized", rotors = [3] }
+[[scenario]]
+name = "fric-M1+M2"
+faults = [{ rotor = 1, friction_frac = 0.05 }, { rotor = 2, friction_frac = 0.05 }]
+expect = { verdict = "localized", rotors = [1, 2] }
+"""
+
+
+@pytest.fixture(scope="module")
+def campaign_out(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("campaign")
+    (d / "s.toml").write_text(SCENARIOS)
+    code = main(
+        ["campaign", "--scenarios", str(d / "s.toml"), "--realizations", "3", "--out", str(d)]
+    )
+    assert code == 0
+    return d
+
+
+@pytest.mark.slow
+def test_results_json_has_the_contract_shape(campaign_out: Path) -> None:
+    res = json.loads((campaign_out / "results.json").read_text())
+    assert res["noise"] == "paper" and res["realizations"] == 3
+    assert res["wall_s"] > 0 and "seed" in res
+    names = [s["name"] for s in res["scenarios"]]
+    assert names == ["baseline", "kt10-M3", "fric-M1+M2"]
+    for s in res["scenarios"]:
+        assert set(s) >= {
+            "name",
+            "expect",
+            "correct_fraction",
+            "verdict_counts",
+            "s12",
+            "s34",
+            "cm",
+        }
+        assert set(s["s12"]) >= {"median", "mean", "std"}
+        assert sum(s["verdict_counts"].values()) == 3
+
+
+@pytest.mark.slow
+def test_campaign_finds_the_faults(campaign_out: Path) -> None:
+    res = {
+        s["name"]: s for s in json.loads((campaign_out / "results.json").read_text())["scenarios"]
+    }
+    assert res["baseline"]["verdict_counts"]["healthy"] == 3
+    assert res["kt10-M3"]["correct_fraction"] == 1.0
+    assert res["kt10-M3"]["s34_dev"]["median"] > 0.03
+    # Same diagonal pair: both pair scores stay inside, isolation names the rotors.
+    assert res["fric-M1+M2"]["correct_fraction"] == 1.0
+    assert abs(res["fric-M1+M2"]["s12_dev"]["median"]) < 0.003
+
+
+@pytest.mark.slow
+def test_report_and_figures_written(campaign_out: Path) -> None:
+    report = (campaign_out / "report.md").read_text()
+    assert "| kt10-M3 |" in report and "shift/std" in report
+    pngs = sorted(p.name for p in campaign_out.glob("*.png"))
+    assert pngs == [
+        "classification_plane.png",
+        "common_mode.png",
+        "median_scores.png",
+        "pair_clouds.png",
+        "signal_chain.png",
+    ]
+    assert all((campaign_out / p).stat().st_size > 10_000 for p in pngs)
+
+
+def test_bad_scenario_file_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[[scenario]]\nname = "x"\nfaults = [{ rotor = 9 }]\n')
+    assert main(["campaign", "--scenarios", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert "rotor" in capsys.readouterr().err

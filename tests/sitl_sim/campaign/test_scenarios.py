@@ -1,0 +1,87 @@
+"""Scenario files: the paper's 17 and the TOML format of the issue."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from companion.diagnosis import DiagnosisResult, Verdict
+from sitl_sim.campaign.scenarios import ScenarioError, load_scenarios, parse_scenarios
+from sitl_sim.params import friction_for_fraction
+
+EXAMPLE = """
+noise = "paper"          # or "realistic", "none"
+duration_s = 20          # diagnostic excitation time per realisation
+[[scenario]]
+name = "kt7-M3"
+faults = [{ rotor = 3, kt = 0.93 }]            # rotor = 1..4 or "all"
+expect = { verdict = "localized", rotors = [3] }
+[[scenario]]
+name = "fric-M2"
+faults = [{ rotor = 2, friction_frac = 0.04 }]  # or friction = <N m s/rad>
+expect = { verdict = "localized", rotors = [2] }
+"""
+
+
+def test_paper_has_the_seventeen_scenarios() -> None:
+    spec = load_scenarios("paper")
+    names = [s.name for s in spec.scenarios]
+    assert len(names) == 17
+    assert names[0] == "baseline"
+    assert {"fric-M1+M2", "kt5-M1+M3", "fric-all", "kt5-all", "fric+kt10-M4"} <= set(names)
+    assert spec.noise == "paper" and spec.duration_s == 20
+    kt, fr = next(s for s in spec.scenarios if s.name == "fric+kt10-M3").fault_arrays(4)
+    assert list(kt) == [1.0, 1.0, 0.9, 1.0]
+    assert fr[2] == pytest.approx(friction_for_fraction(0.05)) and fr[0] == 0.0
+    kt_all, _ = next(s for s in spec.scenarios if s.name == "kt5-all").fault_arrays(4)
+    assert list(kt_all) == [0.95] * 4
+
+
+def test_issue_example_parses_and_gets_a_baseline(tmp_path: Path) -> None:
+    path = tmp_path / "s.toml"
+    path.write_text(EXAMPLE)
+    spec = load_scenarios(path)
+    assert [s.name for s in spec.scenarios] == ["baseline", "kt7-M3", "fric-M2"]
+    assert spec.scenarios[0].is_healthy
+    kt7 = spec.scenarios[1]
+    assert kt7.expect.verdict is Verdict.LOCALIZED and kt7.expect.rotors == (3,)
+    hit = DiagnosisResult(Verdict.LOCALIZED, rotors=(3,))
+    assert kt7.expect.matches(hit)
+    assert not kt7.expect.matches(DiagnosisResult(Verdict.LOCALIZED, rotors=(3, 4)))
+    assert not kt7.expect.matches(DiagnosisResult(Verdict.HEALTHY))
+
+
+def test_baseline_moves_first() -> None:
+    data = tomllib.loads(
+        EXAMPLE + '[[scenario]]\nname = "baseline"\nexpect = { verdict = "healthy" }\n'
+    )
+    assert parse_scenarios(data).scenarios[0].name == "baseline"
+
+
+@pytest.mark.parametrize(
+    ("bad", "needle"),
+    [
+        ('faults = [{ rotor = 5, kt = 0.9 }]\nexpect = { verdict = "localized" }', "rotor"),
+        ('faults = [{ rotor = 1, kt = 0.9 }]\nexpect = { verdict = "broken" }', "verdict"),
+        ("faults = [{ rotor = 1, kt = 0.9 }]", "expect"),
+        ('faults = [{ rotor = 1, kt = "x" }]\nexpect = { verdict = "healthy" }', "kt"),
+        ('faults = [{ rotor = 1, torque = 1 }]\nexpect = { verdict = "healthy" }', "unknown"),
+    ],
+)
+def test_malformed_scenarios_are_named(bad: str, needle: str) -> None:
+    text = f'[[scenario]]\nname = "x"\n{bad}\n'
+    with pytest.raises(ScenarioError, match=needle):
+        parse_scenarios(tomllib.loads(text))
+
+
+def test_unreadable_file_is_a_scenario_error(tmp_path: Path) -> None:
+    with pytest.raises(ScenarioError):
+        load_scenarios(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("noise = [")
+    with pytest.raises(ScenarioError):
+        load_scenarios(bad)
+    with pytest.raises(ScenarioError, match="noise"):
+        parse_scenarios({"noise": "loud", "scenario": [{"name": "a"}]})
