@@ -444,6 +444,9 @@ class SimVehicle:
         raw[: len(vals)] = vals
         self._raw_offsets = project_offsets(raw, self._d.alloc, self._params["DIAG_MAX_AMP"])
         self._last_offset_s = self.time_s
+        # Offsets come only from the companion: they prove it alive as well as
+        # its heartbeat does (see _supervise for why this matters).
+        self._last_companion_hb_s = self.time_s
         self._apply_offsets(1.0)
 
     def companion_heartbeat(self) -> None:
@@ -540,7 +543,10 @@ class SimVehicle:
                 self._disarm()
         elif self._mode is not FlightMode.LAND:
             self._ground_since_s = None
-        # DIAG_HOVER envelope.
+        # DIAG_HOVER envelope. The companion's liveness is its last message of
+        # either kind: its 1 Hz heartbeat alone cannot carry a 1 s timeout (one
+        # late packet would end every session, and at --speedup X heartbeats
+        # arrive X simulated seconds apart), while its >= 50 Hz offsets can.
         if self._mode is FlightMode.DIAG_HOVER:
             since_offset = t - max(self._last_offset_s, self._diag_entered_s)
             since_hb = t - max(self._last_companion_hb_s, self._diag_entered_s)

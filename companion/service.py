@@ -1,0 +1,454 @@
+"""The companion service: wires the MAVLink proxy, the session state machine,
+the diagnosis core and the reporters under one TaskGroup.
+
+::
+
+    service = RotorHealthService(config)
+    async with service.running() as svc:          # link, proxy, history, MQTT
+        report = await svc.diagnose_once(timeout_s=300)
+        ...
+    # or: await RotorHealthService(config).serve(stop_event)   (``rotor-health run``)
+
+Data flow (one way): vehicle reports -> :class:`DiagnosticSession` ->
+actions -> executed here (mode requests with ACK and retry, offsets, logs,
+events) -> the session's ``Report`` -> :class:`SessionReport` (the one table)
+-> STATUSTEXT, NAMED_VALUE_FLOAT (repeated every 5 s), MQTT, SQLite.
+
+Every exit path leaves the vehicle safe: on a stop request, an exception or
+cancellation, :meth:`DiagnosticSession.shutdown`'s actions (zero offsets,
+POSHOLD if the session may own the mode) are executed before the link closes.
+Blocking work (SQLite) runs in a worker thread; the MQTT reporter never
+blocks the caller.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from collections.abc import AsyncIterator, Callable
+from dataclasses import replace
+from datetime import UTC, datetime
+from pathlib import Path
+
+from companion.config import Config
+from companion.diagnosis import Baseline, DiagnosisConfig, SessionFeatures
+from companion.errors import BaselineError, LinkError, StateStoreError, VehicleError
+from companion.history import HistoryStore
+from companion.mavlink.link import open_link
+from companion.mavlink.signing import load_signing_key
+from companion.mavlink.vehicle import CommandRequest, Vehicle, open_vehicle
+from companion.mqtt import MqttReporter
+from companion.reports import (
+    SessionReport,
+    session_aborted_event,
+    session_finished_event,
+    session_report_from,
+    session_started_event,
+    session_state_event,
+)
+from companion.sdnotify import SdNotifier, run_watchdog
+from companion.session import (
+    Action,
+    CoreDiagnosis,
+    DiagnosticSession,
+    ModeOutcome,
+    ModeRequestStatus,
+    Report,
+    RequestMode,
+    SendOffsets,
+    SessionState,
+    StateChanged,
+    StopOffsets,
+    TriggerSource,
+)
+from companion.telemetry import StatusTextReport
+from companion.trigger import CommandAction, auto_trigger_due, command_decision, is_diagnose_command
+
+__all__ = ["RotorHealthService"]
+
+log = logging.getLogger("rotor_health.service")
+
+#: NAMED_VALUE_FLOAT of the latest session are repeated this often [s] (CONTRACT).
+NAMED_VALUE_PERIOD_S = 5.0
+#: A vehicle STATUSTEXT this recent explains a refused mode request [s].
+REFUSAL_TEXT_WINDOW_S = 1.5
+#: On shutdown, how long POSHOLD may take to be acknowledged [s].
+SHUTDOWN_MODE_TIMEOUT_S = 2.0
+
+
+class RotorHealthService:
+    """The rotor-health companion service.
+
+    Parameters
+    ----------
+    config
+        The validated configuration.
+    clock
+        Monotonic clock [s] (the session's local time).
+    """
+
+    def __init__(self, config: Config, *, clock: Callable[[], float] = time.monotonic) -> None:
+        self.config = config
+        self._clock = clock
+        self.diagnosis_config: DiagnosisConfig = config.build_diagnosis_config(DiagnosisConfig)
+        self.session_config = config.build_session_config()
+        self.session = DiagnosticSession(
+            self.session_config, CoreDiagnosis(self.diagnosis_config, self.session_config)
+        )
+        self.trigger_config = config.build_trigger_config()
+        self.vehicle: Vehicle | None = None
+        self.history: HistoryStore | None = None
+        self.mqtt: MqttReporter | None = None
+        self.vehicle_name = "sys?"
+        self.reports: list[SessionReport] = []
+        self.latest: SessionReport | None = None
+        self._report_event = asyncio.Event()
+        self._tg: asyncio.TaskGroup | None = None
+        self._mode_task: asyncio.Task[None] | None = None
+        self._last_text: tuple[float, str] | None = None
+        self._started_utc: datetime | None = None
+        self._baseline: Baseline | None = None
+        self._notifier = SdNotifier.from_env()
+        self._last_attempt_s: float | None = None
+        self._last_verdict_s: float | None = None
+
+    # ------------------------------------------------------------------ lifecycle
+    @contextlib.asynccontextmanager
+    async def running(self, *, detect_timeout_s: float | None = None) -> AsyncIterator[RotorHealthService]:
+        """Open link, proxy, history and MQTT; run the loops; leave the vehicle safe on exit."""
+        cfg = self.config
+        key = load_signing_key(cfg.mavlink.signing_key) if cfg.mavlink.signing_key else None
+        vcfg = cfg.build_vehicle_config()
+        async with contextlib.AsyncExitStack() as stack:
+            link = await stack.enter_async_context(
+                open_link(
+                    cfg.mavlink.connect, source_system=cfg.mavlink.sysid or 1, signing_key=key
+                )
+            )
+            vehicle = await stack.enter_async_context(open_vehicle(link, vcfg, clock=self._clock))
+            self.vehicle = vehicle
+            log.info("link %s open; waiting for the vehicle's heartbeat", cfg.mavlink.connect)
+            try:
+                sysid = await vehicle.wait_detected(timeout_s=detect_timeout_s)
+            except (TimeoutError, VehicleError) as exc:
+                raise LinkError(
+                    f"no vehicle heartbeat on {cfg.mavlink.connect} within {detect_timeout_s} s"
+                ) from exc
+            self.vehicle_name = cfg.vehicle_name(sysid)
+            log.info("vehicle detected: system %d (%s)", sysid, self.vehicle_name)
+            self.history = await asyncio.to_thread(HistoryStore, cfg.state.dir)
+            stack.callback(self.history.close)
+            await self._load_baseline()
+            if cfg.mqtt.enabled:
+                self.mqtt = await stack.enter_async_context(
+                    MqttReporter(cfg.mqtt, self.vehicle_name)
+                )
+            async with asyncio.TaskGroup() as tg:
+                self._tg = tg
+                tasks = [
+                    tg.create_task(self._report_loop(vehicle), name="reports"),
+                    tg.create_task(self._tick_loop(), name="ticks"),
+                    tg.create_task(self._repeat_named_values(vehicle), name="named values"),
+                    tg.create_task(run_watchdog(self._notifier), name="watchdog"),
+                ]
+                self._notifier.ready(f"vehicle {self.vehicle_name} connected")
+                try:
+                    yield self
+                finally:
+                    self._notifier.stopping("leaving the vehicle safe")
+                    await self._leave_safe("service stopping")
+                    for t in tasks:
+                        t.cancel()
+                    if self._mode_task is not None:
+                        self._mode_task.cancel()
+                    self._tg = None
+
+    async def serve(self, stop: asyncio.Event) -> None:
+        """``rotor-health run``: serve until ``stop`` is set (SIGTERM / SIGINT)."""
+        async with self.running():
+            await stop.wait()
+
+    async def diagnose_once(
+        self,
+        *,
+        timeout_s: float | None = None,
+        trigger: TriggerSource = TriggerSource.CLI,
+        require_gate: bool = True,
+    ) -> SessionReport:
+        """Run one session now (waiting for steady hover at most ``timeout_s``) and return its report."""
+        n_before = len(self.reports)
+        self._start(trigger, gate_timeout_s=timeout_s, require_gate=require_gate)
+        while len(self.reports) <= n_before:
+            self._report_event.clear()
+            await self._report_event.wait()
+        return self.reports[n_before]
+
+    async def calibrate(self, sessions: int, *, timeout_s: float | None = None) -> tuple[Baseline, list[SessionReport]]:
+        """Run ``sessions`` sessions on a healthy vehicle and store the baseline built from them.
+
+        Raises
+        ------
+        BaselineError
+            Fewer than two sessions produced usable features.
+        """
+        reports: list[SessionReport] = []
+        feats: list[SessionFeatures] = []
+        for k in range(sessions):
+            rep = await self.diagnose_once(timeout_s=timeout_s)
+            reports.append(rep)
+            log.info("calibration session %d/%d: %s", k + 1, sessions, rep.summary())
+            f = self.session.features
+            if isinstance(f, SessionFeatures) and rep.result.windows_used > 0:
+                feats.append(f)
+        if len(feats) < 2:
+            raise BaselineError(
+                f"calibration needs at least 2 completed sessions, got {len(feats)} of {sessions}"
+            )
+        baseline = Baseline.from_sessions(feats, self.diagnosis_config)
+        assert self.history is not None
+        await asyncio.to_thread(
+            self.history.save_baseline, self.vehicle_name, baseline.to_json(), n_sessions=len(feats)
+        )
+        self._baseline = baseline
+        log.info("baseline stored for %s from %d sessions", self.vehicle_name, len(feats))
+        return baseline, reports
+
+    # ------------------------------------------------------------------ loops
+    async def _report_loop(self, vehicle: Vehicle) -> None:
+        with vehicle.subscribe() as reports:
+            async for rep in reports:
+                if isinstance(rep, CommandRequest):
+                    self._on_command(vehicle, rep)
+                    continue
+                if isinstance(rep, StatusTextReport):
+                    self._last_text = (rep.received_s, rep.text)
+                self._execute(self.session.handle(rep))
+
+    async def _tick_loop(self) -> None:
+        next_auto = 0.0
+        while True:
+            now = self._clock()
+            deadline = self.session.next_deadline_s(now)
+            delay = 0.01 if deadline is None else min(max(deadline - now, 0.0005), 0.01)
+            await asyncio.sleep(delay)
+            now = self._clock()
+            self._execute(self.session.tick(now))
+            if now >= next_auto:
+                next_auto = now + 1.0
+                self._maybe_auto_start(now)
+
+    async def _repeat_named_values(self, vehicle: Vehicle) -> None:
+        while True:
+            await asyncio.sleep(NAMED_VALUE_PERIOD_S)
+            if self.latest is not None:
+                for name, value in self.latest.named_values():
+                    vehicle.send_named_float(name, value)
+
+    # ------------------------------------------------------------------ triggers
+    def _start(
+        self,
+        trigger: TriggerSource,
+        *,
+        gate_timeout_s: float | None = None,
+        require_gate: bool = True,
+    ) -> bool:
+        now = self._clock()
+        actions = self.session.start(
+            now,
+            trigger=trigger,
+            baseline=self._baseline,
+            gate_timeout_s=gate_timeout_s,
+            require_gate=require_gate,
+        )
+        if not actions:
+            return False
+        self._started_utc = datetime.now(UTC)
+        self._last_attempt_s = now
+        if self.mqtt is not None:
+            self.mqtt.publish_event(
+                session_started_event(self.vehicle_name, self._started_utc, trigger=trigger.value)
+            )
+        self._execute(actions)
+        return True
+
+    def _maybe_auto_start(self, now: float) -> None:
+        if not self.trigger_config.enabled:
+            return
+        due = auto_trigger_due(
+            self.trigger_config,
+            gate=self.session.gate(now),
+            session_active=self.session.active,
+            since_last_verdict_s=None if self._last_verdict_s is None else now - self._last_verdict_s,
+            since_last_attempt_s=None if self._last_attempt_s is None else now - self._last_attempt_s,
+        )
+        if due:
+            log.info("automatic trigger: steady hover and last session old enough")
+            self._start(TriggerSource.AUTO)
+
+    def _on_command(self, vehicle: Vehicle, req: CommandRequest) -> None:
+        if not is_diagnose_command(req.command, 191):
+            return
+        now = self._clock()
+        decision = command_decision(
+            req.params[0], session_active=self.session.active, gate=self.session.gate(now)
+        )
+        vehicle.send_command_ack(
+            req.command,
+            decision.result,
+            target_system=req.source_system,
+            target_component=req.source_component,
+        )
+        log.info("ground-station request (param1=%g): %s", req.params[0], decision.reason)
+        if decision.action is CommandAction.START:
+            self._start(TriggerSource.GROUND_STATION)
+        elif decision.action is CommandAction.CANCEL:
+            self._execute(self.session.cancel(now))
+
+    # ------------------------------------------------------------------ actions
+    def _execute(self, actions: list[Action]) -> None:
+        vehicle = self.vehicle
+        for a in actions:
+            if isinstance(a, SendOffsets):
+                if vehicle is not None:
+                    vehicle.send_offsets(a.offsets)
+            elif isinstance(a, StopOffsets):
+                log.debug("offsets stopped")
+            elif isinstance(a, RequestMode):
+                self._request_mode(a.custom_mode)
+            elif isinstance(a, StateChanged):
+                self._on_state(a)
+            elif isinstance(a, Report):
+                if self._tg is not None:
+                    self._tg.create_task(self._on_report(a), name="report")
+
+    def _request_mode(self, custom_mode: int) -> None:
+        if self._mode_task is not None and not self._mode_task.done():
+            self._mode_task.cancel()  # superseded (the session says so)
+        if self._tg is not None:
+            self._mode_task = self._tg.create_task(self._do_mode(custom_mode), name="set mode")
+
+    async def _do_mode(self, custom_mode: int) -> None:
+        assert self.vehicle is not None
+        asked_s = self._clock()
+        try:
+            result = await self.vehicle.set_mode(custom_mode)
+        except VehicleError as exc:
+            log.warning("mode %d: %s", custom_mode, exc)
+            outcome = ModeOutcome(custom_mode, ModeRequestStatus.NO_ANSWER, str(exc))
+        else:
+            if result == 0:
+                outcome = ModeOutcome(custom_mode, ModeRequestStatus.ACCEPTED)
+            else:
+                # The vehicle says why in a STATUSTEXT sent with its refusal.
+                await asyncio.sleep(0.05)
+                reason = None
+                if self._last_text is not None and self._last_text[0] >= asked_s - 0.1:
+                    reason = self._last_text[1]
+                outcome = ModeOutcome(custom_mode, ModeRequestStatus.DENIED, reason)
+        self._execute(self.session.mode_outcome(self._clock(), outcome))
+
+    def _on_state(self, a: StateChanged) -> None:
+        why = f" ({a.reason})" if a.reason else ""
+        log.info("session %s -> %s%s", a.old.value if hasattr(a.old, "value") else a.old, a.new.value if hasattr(a.new, "value") else a.new, why)
+        self._notifier.status(f"session {a.new.name.lower()}{why}")
+        if self.mqtt is not None:
+            self.mqtt.publish_event(
+                session_state_event(
+                    self.vehicle_name,
+                    datetime.now(UTC),
+                    from_state=a.old.name.lower(),
+                    to_state=a.new.name.lower(),
+                    reason=a.reason,
+                )
+            )
+
+    async def _on_report(self, rep: Report) -> None:
+        finished = datetime.now(UTC)
+        started = self._started_utc or finished
+        report = session_report_from(
+            rep,
+            vehicle=self.vehicle_name,
+            started_utc=started,
+            finished_utc=finished,
+            baseline_present=self._baseline is not None,
+        )
+        if self.history is not None:
+            try:
+                sid = await asyncio.to_thread(self.history.record_session, report)
+                trend = await asyncio.to_thread(self.history.trend, self.vehicle_name)
+                report = replace(report, session_id=sid, trend=trend)
+            except StateStoreError as exc:
+                log.error("history not written: %s", exc)
+        severity, text = report.statustext()
+        if self.vehicle is not None:
+            self.vehicle.send_statustext(severity, text)
+            for name, value in report.named_values():
+                self.vehicle.send_named_float(name, value)
+        log.log(logging.WARNING if severity <= 4 else logging.INFO, "%s", text)
+        if self.mqtt is not None:
+            self.mqtt.publish_report(report)
+            if rep.metadata.final_state is SessionState.ABORTED:
+                self.mqtt.publish_event(
+                    session_aborted_event(
+                        self.vehicle_name, finished, reason=report.result.reason or "aborted"
+                    )
+                )
+            self.mqtt.publish_event(session_finished_event(report))
+        now = self._clock()
+        if report.result.verdict.value in (0, 1, 2):
+            self._last_verdict_s = now
+        self.latest = report
+        self.reports.append(report)
+        self._report_event.set()
+
+    async def _leave_safe(self, reason: str) -> None:
+        """Execute the session's shutdown actions synchronously (SIGTERM, errors)."""
+        actions = self.session.shutdown(self._clock(), reason)
+        vehicle = self.vehicle
+        for a in actions:
+            if isinstance(a, SendOffsets) and vehicle is not None:
+                vehicle.send_offsets(a.offsets)
+            elif isinstance(a, RequestMode) and vehicle is not None:
+                if self._mode_task is not None and not self._mode_task.done():
+                    self._mode_task.cancel()
+                try:
+                    async with asyncio.timeout(SHUTDOWN_MODE_TIMEOUT_S):
+                        result = await vehicle.set_mode(a.custom_mode)
+                    log.info("mode %d requested on shutdown: result %d", a.custom_mode, result)
+                except (TimeoutError, VehicleError) as exc:
+                    log.warning("mode %d on shutdown not confirmed: %s", a.custom_mode, exc)
+            elif isinstance(a, Report):
+                with contextlib.suppress(Exception):
+                    async with asyncio.timeout(2.0):
+                        await self._on_report(a)
+            elif isinstance(a, StateChanged):
+                self._on_state(a)
+
+    async def _load_baseline(self) -> None:
+        assert self.history is not None
+        try:
+            stored = await asyncio.to_thread(self.history.load_baseline, self.vehicle_name)
+        except StateStoreError as exc:
+            log.error("baseline not loaded: %s", exc)
+            return
+        if stored is None:
+            log.info("no baseline for %s yet: default bands; run `rotor-health calibrate`", self.vehicle_name)
+            return
+        try:
+            data = stored.data if isinstance(stored.data, str) else __import__("json").dumps(stored.data)
+            self._baseline = Baseline.from_json(data)
+            log.info("baseline for %s loaded (%d sessions)", self.vehicle_name, stored.n_sessions)
+        except (BaselineError, ValueError, KeyError, TypeError) as exc:
+            log.error("stored baseline unusable (%s): default bands until recalibrated", exc)
+
+    @property
+    def state_dir(self) -> Path:
+        """Where history and baseline live."""
+        return Path(self.config.state.dir)
+
+
+def _finite(x: float) -> bool:
+    return isinstance(x, float) and math.isfinite(x)
