@@ -59,6 +59,10 @@ TICK_WALL_S: Final = 0.002
 #: the sockets (so a command is never held up behind seconds of physics).
 SLICE_SIM_S: Final = 0.02
 MAX_SPEEDUP: Final = 1000.0
+#: If the process was starved (CPU contention, a suspended laptop) for longer than
+#: this much wall time, the clock slips instead of catching up: catching up would
+#: burst seconds of telemetry at once and overflow every peer's socket buffer.
+MAX_LAG_WALL_S: Final = 0.25
 
 
 @dataclass(frozen=True)
@@ -231,7 +235,8 @@ class _Emulator:
         self.core = core
         self.speedup = speedup
         self.protocols: list[_LinkProtocol] = []
-        self.behind_warned = False
+        self.slips = 0
+        self.slipped_s = 0.0
 
     def on_datagram(self, index: int, data: bytes) -> None:
         self.core.receive(index, data)
@@ -245,22 +250,40 @@ class _Emulator:
                 proto.transport.sendto(frame, proto.peer)
 
     async def pace(self, stop: asyncio.Event) -> None:
-        """Run simulated time at ``speedup`` x wall time until ``stop`` is set."""
+        """Run simulated time at ``speedup`` x wall time until ``stop`` is set.
+
+        Notes
+        -----
+        The target is recomputed from one anchor, ``sim0 + speedup * (wall - wall0)``,
+        on every tick, so sleep overshoot and slice granularity never accumulate:
+        over a run the simulated/wall ratio is exact up to one physics step. The
+        anchor moves only when the process fell behind by more than
+        ``MAX_LAG_WALL_S`` (a slip, logged), never in normal running.
+        """
         loop = asyncio.get_running_loop()
         core = self.core
         wall0 = loop.time()
         sim0 = core.time_s
         dt = core.physics_dt_s
+        max_lag_sim_s = MAX_LAG_WALL_S * self.speedup
         while not stop.is_set():
             target = sim0 + (loop.time() - wall0) * self.speedup
+            lag_s = target - core.time_s
+            if lag_s > max_lag_sim_s:
+                self.slips += 1
+                self.slipped_s += lag_s
+                log.warning(
+                    "behind by %.3f s of simulated time (--speedup %g too high for this CPU?);"
+                    " slipping the clock",
+                    lag_s,
+                    self.speedup,
+                )
+                wall0, sim0 = loop.time(), core.time_s
+                target = sim0
             while target - core.time_s >= dt and not stop.is_set():
                 core.advance_to(min(target, core.time_s + SLICE_SIM_S))
                 self.flush()
                 await asyncio.sleep(0)  # let datagrams in between slices
-            lag_s = (sim0 + (loop.time() - wall0) * self.speedup) - core.time_s
-            if lag_s > 1.0 and not self.behind_warned:
-                self.behind_warned = True
-                log.warning("physics cannot keep up with --speedup %g", self.speedup)
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), TICK_WALL_S)
 
@@ -324,7 +347,12 @@ async def serve(
             len(links),
         )
         await emulator.pace(stop)
-        log.info("stopping at simulated t = %.3f s", core.time_s)
+        log.info(
+            "stopping at simulated t = %.3f s (%d clock slip(s), %.3f s)",
+            core.time_s,
+            emulator.slips,
+            emulator.slipped_s,
+        )
     finally:
         for sig in installed:
             loop.remove_signal_handler(sig)

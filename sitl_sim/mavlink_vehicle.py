@@ -448,28 +448,46 @@ class MavlinkVehicle:
 
     # ------------------------------------------------------------------ output
 
-    def _send(self, link: int, msg: Any) -> None:
+    def _send(self, link: int, msg: Any, packed: dict[int, bytes] | None = None) -> None:
+        """Queue ``msg`` for ``link`` with that link's sequence number (and signature).
+
+        ``packed`` caches the frame of each message id for this instant: when the
+        same message goes to several links, only the first pays for pymavlink's
+        pack; the others get a copy with their own sequence number and CRC.
+        """
         state = self._links[link]
         encoder = state.encoder
-        frame = msg.pack(encoder)
-        encoder.seq = (encoder.seq + 1) % 256
+        seq = encoder.seq
+        frame: bytes | None = None
+        if packed is not None and self._signing_key is None and _MCRF4XX is not None:
+            # (``msg.id`` would be wrong: BATTERY_STATUS and STATUSTEXT have an ``id`` field)
+            first = packed.get(msg.get_msgId())
+            if first is not None:
+                frame = _with_seq(first, seq, msg.crc_extra)
+        if frame is None:
+            frame = msg.pack(encoder)
+            if packed is not None:
+                packed[msg.get_msgId()] = frame
+        encoder.seq = (seq + 1) % 256
         state.counters.tx_messages += 1
         self._outbox.append((link, frame))
 
     def _broadcast(self, msg: Any) -> None:
+        packed: dict[int, bytes] = {}
         for link in range(len(self._links)):
-            self._send(link, msg)
+            self._send(link, msg, packed)
 
     def _emit_due(self, now: float) -> None:
         due = self._schedule.pop_due(now)
         if not due:
             return
         built: dict[int, Any] = {}
+        packed: dict[int, bytes] = {}
         for link, msg_id in due:
             msg = built.get(msg_id)
             if msg is None:
                 msg = built[msg_id] = self._builders[msg_id]()
-            self._send(link, msg)
+            self._send(link, msg, packed)
 
     def _emit_events(self) -> list[str]:
         said = []
@@ -919,6 +937,22 @@ class MavlinkVehicle:
         self._log_counts[key] = count
         if count <= 3 or count % 1000 == 0:
             log.log(level, "link %d: %s (occurrence %d)", link, text, count, exc_info=exc)
+
+
+_MCRF4XX: Callable[[bytes, int], int] | None = getattr(ML, "mcrf4xx", None)
+_SEQ_OFFSET: Final = 4  # MAVLink 2 header: magic, len, incompat, compat, seq, ...
+
+
+def _with_seq(frame: bytes, seq: int, crc_extra: int) -> bytes:
+    """An unsigned MAVLink 2 ``frame`` with another sequence number (CRC recomputed)."""
+    assert _MCRF4XX is not None
+    out = bytearray(frame)
+    out[_SEQ_OFFSET] = seq
+    crc = _MCRF4XX(bytes(out[1:-2]), 0xFFFF)
+    crc = _MCRF4XX(bytes((crc_extra,)), crc)
+    out[-2] = crc & 0xFF
+    out[-1] = crc >> 8
+    return bytes(out)
 
 
 def _allow_unsigned(mav: Any, msg_id: int) -> bool:

@@ -272,3 +272,20 @@ def test_stream_schedule_rate_is_exact_over_a_long_run() -> None:
     assert schedule.next_due_s() == pytest.approx(60.0 + 1 / 300, abs=1e-6)
     schedule.set_interval(0, 291, None, 60.0)
     assert schedule.next_due_s() == float("inf")
+
+
+def test_frames_shared_between_links_carry_each_links_own_sequence_and_crc() -> None:
+    core = MavlinkVehicle(FakeVehicle(), n_links=3)
+    peers = [Peer(core, link, GCS) for link in range(3)]
+    for peer in peers[:2]:
+        command(peer, 511, 291, 4000)
+    core.advance_to(0.5)
+    frames = core.drain()
+    for peer in peers:
+        peer.dec.robust_parsing = False  # a CRC error would raise here
+        peer.take(frames)
+        seqs = [m.get_seq() for m in peer.received]
+        assert seqs == [i % 256 for i in range(len(seqs))]
+    assert len(peers[0].of_type("ESC_STATUS")) == len(peers[1].of_type("ESC_STATUS")) > 100
+    a, b = peers[0].of_type("ESC_STATUS"), peers[1].of_type("ESC_STATUS")
+    assert [m.time_usec for m in a] == [m.time_usec for m in b]

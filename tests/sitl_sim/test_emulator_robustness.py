@@ -1,0 +1,194 @@
+"""The running emulator against hostile and demanding peers: signing, fuzzing, clock drift."""
+
+from __future__ import annotations
+
+import random
+import signal
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from companion.mavlink.dialect import mavlink, new_codec
+from sitl_sim.mavlink_signing import load_signing_key
+from tests.sitl_sim.conftest import Emulator, MavClient
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+
+
+def _vehicle_beat(client: MavClient, since: int) -> Any:
+    return client.wait_for("HEARTBEAT", 5, lambda m: m.get_srcComponent() == 1, since=since)
+
+
+def test_signing_keyed_client_works_unkeyed_client_is_rejected(
+    start_emulator: Callable[..., Emulator], tmp_path: Path
+) -> None:
+    key_file = tmp_path / "key.txt"
+    key_file.write_text("correct horse battery staple\n")
+    key = load_signing_key(key_file)
+    keyed = MavClient(key=key)
+    unkeyed = MavClient((250, 190))
+    wrong = MavClient((251, 190), key=bytes(32))
+    emu = start_emulator(
+        "--speedup",
+        "4",
+        "--signing-key",
+        str(key_file),
+        outs=[keyed.port, unkeyed.port, wrong.port],
+    )
+    emu.clients += [keyed, unkeyed, wrong]
+    first = keyed.wait_for("HEARTBEAT", 30, lambda m: m.get_srcComponent() == 1)
+    assert first._signed  # verified against the key by the client's parser
+    unkeyed.wait_for("HEARTBEAT", 10, lambda m: m.get_srcComponent() == 1)
+    # The wrongly keyed client cannot verify the vehicle's frames either; it only needs
+    # to have heard from the emulator to know where to send.
+    end = time.monotonic() + 10
+    while wrong.peer is None and time.monotonic() < end:
+        assert not wrong.pump(0.1)
+    assert wrong.peer is not None
+
+    # Unkeyed or wrongly keyed: commands, parameter writes and offsets have no effect.
+    for other in (unkeyed, wrong):
+        with pytest.raises(AssertionError, match="not acknowledged"):
+            other.command(400, 1, timeout_s=1.5)
+        other.send(mavlink.MAVLink_param_set_message(1, 1, b"SIM_M1_KT", 0.5, 9))
+    mark = len(keyed.log)
+    keyed.pump(1.0)
+    assert not _vehicle_beat(keyed, mark).base_mode & 128  # still disarmed
+    keyed.send(mavlink.MAVLink_param_request_read_message(1, 1, b"SIM_M1_KT", -1))
+    value = keyed.wait_for("PARAM_VALUE", 5, lambda m: m.param_id == "SIM_M1_KT")
+    assert value.param_value == pytest.approx(1.0)
+
+    # Keyed: accepted.
+    assert keyed.command(400, 1) == 0
+    mark = len(keyed.log)
+    keyed.pump(0.6)
+    assert _vehicle_beat(keyed, mark).base_mode & 128
+    assert "rejected unsigned or badly signed frame" in emu.stderr()
+    assert emu.stop(signal.SIGTERM) == 0
+
+
+def _fuzz_frames(rng: random.Random, n: int) -> list[bytes]:
+    """Random, mutated and mis-addressed frames; none is a valid command to this vehicle."""
+    enc = new_codec(66, 1)
+    templates = [
+        mavlink.MAVLink_command_long_message(1, 1, 31999, 0, 1, 2, 3, 4, 5, 6, 7),
+        mavlink.MAVLink_command_long_message(1, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0),  # disarm!
+        mavlink.MAVLink_command_long_message(1, 1, 21, 0, 0, 0, 0, 0, 0, 0, 0),  # land!
+        mavlink.MAVLink_param_set_message(1, 1, b"SIM_M2_KT", 0.3, 9),
+        mavlink.MAVLink_set_actuator_control_target_message(0, 3, 1, 1, [0.5] * 8),
+        mavlink.MAVLink_statustext_message(6, b"fuzz"),
+        mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3),
+        mavlink.MAVLink_param_request_list_message(1, 1),
+    ]
+    frames: list[bytes] = []
+    for i in range(n):
+        kind = i % 5
+        if kind == 0:  # pure garbage, sometimes with a plausible start byte
+            data = bytearray(rng.randbytes(rng.randrange(1, 300)))
+            if rng.random() < 0.5:
+                data[0] = 0xFD
+        else:
+            msg = rng.choice(templates)
+            frame = bytearray(msg.pack(enc))
+            enc.seq = (enc.seq + 1) % 256
+            if kind == 1:  # bit flips: always caught by the CRC
+                for _ in range(rng.randrange(1, 4)):
+                    frame[rng.randrange(len(frame))] ^= 1 << rng.randrange(8)
+                data = frame
+            elif kind == 2:  # truncated
+                data = frame[: rng.randrange(1, len(frame))]
+            elif kind == 3:  # valid frames addressed to another vehicle
+                other = new_codec(66, 1)
+                msg2 = mavlink.MAVLink_command_long_message(
+                    rng.randrange(2, 255), 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0
+                )
+                data = bytearray(msg2.pack(other))
+            else:  # a frame with an unknown message id and a random CRC, or glued frames
+                if rng.random() < 0.5:
+                    data = bytearray(frame)
+                    data[7:10] = rng.randbytes(3)  # message id
+                else:  # two halves glued around garbage: no complete frame survives
+                    half = len(frame) // 2
+                    data = frame[:half] + bytearray(rng.randbytes(5)) + frame[half:]
+            if rng.random() < 0.5 and data and data[0] == 0xFD and kind in (1, 4):
+                data[1] = rng.randrange(256)  # wrong length byte
+        frames.append(bytes(data))
+    # Sanity: the only well-formed frames addressed to this vehicle are harmless ones.
+    checker = new_codec(1, 1)
+    for data in frames:
+        for m in checker.parse_buffer(data) or []:
+            if m.get_type() in ("COMMAND_LONG", "PARAM_SET", "SET_ACTUATOR_CONTROL_TARGET"):
+                assert getattr(m, "target_system", 1) != 1 or (
+                    m.get_type() == "COMMAND_LONG" and m.command == 31999
+                ), "fuzz set produced a valid command for the vehicle; change the seed"
+        checker.buf, checker.buf_index = bytearray(), 0
+        checker.expected_length = mavlink.HEADER_LEN_V1 + 2
+    return frames
+
+
+def test_fuzz_10000_frames_keeps_flying_and_answering(
+    emulator_with_client: Callable[..., tuple[Emulator, MavClient]],
+) -> None:
+    speedup = 4.0
+    # Built first: while the client is busy it does not read, and its socket overflows.
+    frames = _fuzz_frames(random.Random(20261213), 10_000)
+    emu, client = emulator_with_client("--speedup", str(speedup), "--noise", "none")
+    client.set_rate(291, 100)
+    assert client.command(400, 1) == 0
+    assert client.command(22, 0, 0, 0, 0, 0, 0, 3.0) == 0
+    client.wait_for("STATUSTEXT", 30, lambda m: "Takeoff complete" in m.text)
+
+    client.pump(0.5)
+    mark = len(client.log)
+    wall0 = time.monotonic()
+    for start in range(0, len(frames), 50):
+        for data in frames[start : start + 50]:
+            client.send_raw(data)
+        client.pump(0.002)
+    client.pump(0.5)
+    wall = time.monotonic() - wall0
+
+    # It kept flying: physics ran at speed throughout, the vehicle is still up.
+    esc = [m for m in client.log[mark:] if m.get_type() == "ESC_STATUS"]
+    t = np.array([m.time_usec for m in esc]) * 1e-6
+    assert t[-1] - t[0] >= 0.8 * speedup * (wall - 0.1)
+    assert np.max(np.diff(t)) < 0.5  # no stall
+    pos = client.wait_for("LOCAL_POSITION_NED", 5, since=len(client.log))
+    assert pos.z == pytest.approx(-3.0, abs=0.3)
+    beat = _vehicle_beat(client, len(client.log))
+    assert beat.base_mode & 128 and beat.custom_mode == 16
+    # ... and answering.
+    assert client.command(31999) == 3  # UNSUPPORTED, but acknowledged
+    client.send(mavlink.MAVLink_param_request_read_message(1, 1, b"SIM_M2_KT", -1))
+    value = client.wait_for("PARAM_VALUE", 5, lambda m: m.param_id == "SIM_M2_KT")
+    assert value.param_value == pytest.approx(1.0)
+    assert emu.proc.poll() is None
+    assert emu.stop(signal.SIGTERM) == 0
+
+
+def test_clock_does_not_drift_at_speedup_20(
+    emulator_with_client: Callable[..., tuple[Emulator, MavClient]],
+) -> None:
+    speedup = 20.0
+    emu, client = emulator_with_client("--speedup", str(speedup), "--noise", "none")
+    mark = len(client.log)
+    client.pump(3.2)  # a simulated minute
+    pairs = [
+        (w, m.time_usec * 1e-6)
+        for w, m in zip(client.wall[mark:], client.log[mark:], strict=True)
+        if m.get_type() == "ESC_STATUS"
+    ]
+    wall = np.array([p[0] for p in pairs])
+    sim = np.array([p[1] for p in pairs])
+    assert emu.stop() == 0
+    # A slip means the process did not get the CPU for 20x (it says so in its log):
+    # that is a failure of this requirement on this machine, reported as such.
+    assert "slipping the clock" not in emu.stderr(), emu.stderr()
+    assert sim[-1] - sim[0] > 55.0
+    slope = np.polyfit(wall - wall[0], sim - sim[0], 1)[0]
+    assert slope == pytest.approx(speedup, rel=0.01)
+    assert (sim[-1] - sim[0]) / (wall[-1] - wall[0]) == pytest.approx(speedup, rel=0.01)
