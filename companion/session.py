@@ -924,6 +924,7 @@ class DiagnosticSession:
         self._restore_requested_s: float | None = None
         self._restore_confirmed: bool | None = None
         self._pending: DiagnosisResult | None = None
+        self._exit_ready = False
         self._exc_start_v: float | None = None
         self._meas_start_v: float | None = None
         self._meas_end_v: float | None = None
@@ -1055,7 +1056,7 @@ class DiagnosticSession:
         if st is SessionState.RESTORING:
             # Re-request: the adapter may have given up retrying the first one.
             self._leave_mode(now_s, actions, force=True)
-            self._finish(now_s, self._pending or self._fallback_pending(), actions)
+            self._finish(now_s, self._pending or self._decide(), actions)
         elif st is SessionState.ABORTING:
             self._leave_mode(now_s, actions, force=True)
             self._end_abort(now_s, actions)
@@ -1173,7 +1174,11 @@ class DiagnosticSession:
                 )
             return actions
         if st in (SessionState.RESTORING, SessionState.ABORTING):
-            if now_s - self._state_entered_s > cfg.restore_timeout_s:
+            if st is SessionState.RESTORING and self._pending is None:
+                self._pending = self._decide()
+            if self._exit_ready:
+                self._complete_exit(now_s, actions)
+            elif now_s - self._state_entered_s > cfg.restore_timeout_s:
                 self._restore_confirmed = False
                 self._complete_exit(now_s, actions)
             return actions
@@ -1416,19 +1421,21 @@ class DiagnosticSession:
     def _restore(
         self, now_s: float, pending: DiagnosisResult | None, actions: list[Action]
     ) -> None:
-        """Leave normally: stop offsets, POSHOLD, decide, wait for POSHOLD."""
-        was_exciting = self._state in _EXCITING
-        if was_exciting:
+        """Leave normally: stop offsets, POSHOLD; decide and finish on later calls.
+
+        ``pending`` None means "decide on the measurement". The decision (tens
+        of ms of numpy) is deferred to the next call so that the zero offsets
+        and the POSHOLD request returned now are executed without waiting for it.
+        """
+        if self._exciting:
             self._stop_offsets(actions)
         self._leave_mode(now_s, actions)
         self._go(
             SessionState.RESTORING, now_s, None if pending is None else pending.reason, actions
         )
-        if pending is None:
-            pending = self._decide()
         self._pending = pending
-        if self._restore_requested_s is None:
-            self._complete_exit(now_s, actions)
+        # Nothing to confirm: finish on the next tick.
+        self._exit_ready = self._restore_requested_s is None
 
     def _decide(self) -> DiagnosisResult:
         acc = self._acc
@@ -1443,9 +1450,6 @@ class DiagnosticSession:
                 f"diagnosis failed: {type(exc).__name__}: {exc}",
                 details={"error": repr(exc)},
             )
-
-    def _fallback_pending(self) -> DiagnosisResult:
-        return DiagnosisResult.inconclusive("session ended before a verdict")
 
     def _abort(self, now_s: float, reason: str, actions: list[Action]) -> None:
         aborted_in = self._state
@@ -1480,7 +1484,7 @@ class DiagnosticSession:
         if self._state is SessionState.ABORTING:
             self._end_abort(now_s, actions)
         elif self._state is SessionState.RESTORING:
-            self._finish(now_s, self._pending or self._fallback_pending(), actions)
+            self._finish(now_s, self._pending or self._decide(), actions)
 
     def _finish(self, now_s: float, result: DiagnosisResult, actions: list[Action]) -> None:
         self._go(SessionState.FINISHED, now_s, result.verdict.label, actions)

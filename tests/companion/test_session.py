@@ -1060,3 +1060,21 @@ def test_invariants_hold_under_random_events(seed: int) -> None:
         prev = a
     assert reports_due == 0
     assert not offsets_live
+
+
+def test_decision_runs_after_the_safety_actions_went_out() -> None:
+    # The (slow) decision must not delay zero offsets and the POSHOLD request:
+    # when decide() runs, both must already have been executed.
+    sim, backend = started()
+    executed_at_decide: list[list[Action]] = []
+    real_decide = backend.decide
+
+    def decide(features: object, baseline: object | None) -> DiagnosisResult:
+        executed_at_decide.append([a for _, _, a in sim.actions])
+        return real_decide(features, baseline)
+
+    backend.decide = decide  # type: ignore[method-assign]
+    sim.run_to_state(S.FINISHED)
+    (done,) = executed_at_decide
+    assert StopOffsets() in done
+    assert RequestMode(CUSTOM_MODE_POSHOLD) in done
