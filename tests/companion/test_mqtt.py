@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import functools
 import json
 import os
@@ -11,19 +10,19 @@ import signal
 import subprocess
 import sys
 import textwrap
-from collections.abc import AsyncIterator, Callable, Coroutine
-from dataclasses import dataclass, field
+from collections.abc import Callable, Coroutine
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
-import aiomqtt
 import pytest
 
 from companion.config import MqttConfig
 from companion.diagnosis.result import DiagnosisResult, Verdict
 from companion.mqtt import MqttReporter, topics_for
 from companion.reports import SessionReport, session_started_event
+from tests.conftest import MqttSubscriber
+from tests.conftest import mqtt_subscribed as subscribed
 
 T0 = datetime(2026, 12, 13, 13, 0, tzinfo=UTC)
 TIMEOUT_S = 15.0
@@ -55,58 +54,9 @@ def _cfg(url: str, **kw: object) -> MqttConfig:
     return MqttConfig(url=url, **kw)  # type: ignore[arg-type]
 
 
-@dataclass
-class Subscriber:
-    """A plain aiomqtt client recording everything under fleet/<vehicle>/#."""
-
-    messages: list[tuple[str, bytes, bool]] = field(default_factory=list)
-    changed: asyncio.Event = field(default_factory=asyncio.Event)
-
-    def of(self, topic: str) -> list[bytes]:
-        return [p for t, p, _ in self.messages if t == topic]
-
-    async def wait_for(self, pred: Callable[[], bool], what: str) -> None:
-        async with asyncio.timeout(TIMEOUT_S):
-            while not pred():
-                self.changed.clear()
-                await self.changed.wait()
-        assert pred(), what
-
-
-@contextlib.asynccontextmanager
-async def subscribed(host: str, port: int, topic: str) -> AsyncIterator[Subscriber]:
-    """A subscriber that reconnects by itself (the broker may be restarted under it)."""
-    sub = Subscriber()
-    ready = asyncio.Event()
-
-    async def loop() -> None:
-        while True:
-            try:
-                async with aiomqtt.Client(host, port, identifier=None, timeout=3) as c:
-                    await c.subscribe(topic, qos=1)
-                    ready.set()
-                    async for m in c.messages:
-                        payload = m.payload if isinstance(m.payload, bytes) else b""
-                        sub.messages.append((str(m.topic), payload, bool(m.retain)))
-                        sub.changed.set()
-            except aiomqtt.MqttError:
-                ready.clear()
-                await asyncio.sleep(0.05)
-
-    async with asyncio.TaskGroup() as tg:
-        task = tg.create_task(loop())
-        async with asyncio.timeout(TIMEOUT_S):
-            await ready.wait()
-        sub.ready = ready  # type: ignore[attr-defined]
-        try:
-            yield sub
-        finally:
-            task.cancel()
-
-
-async def _wait_ready(sub: Subscriber) -> None:
+async def _wait_ready(sub: MqttSubscriber) -> None:
     async with asyncio.timeout(TIMEOUT_S):
-        await sub.ready.wait()  # type: ignore[attr-defined]
+        await sub.ready.wait()
 
 
 def test_outbox_policy_without_a_broker() -> None:
