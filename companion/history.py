@@ -8,7 +8,8 @@ every method is short and thread-safe, meant for ``asyncio.to_thread``)::
     store.record_session(report: SessionReport) -> int           # row id
     store.sessions(vehicle=None, *, limit=None, verdicts=None) -> list[SessionRecord]
                                                     # newest first
-    store.last_session(vehicle) -> SessionRecord | None
+    store.last_session(vehicle, *, verdicts=None) -> SessionRecord | None
+        # verdicts=REACHED_VERDICTS: the last session that reached a verdict
     store.healthy_features(vehicle, *, limit=None) -> list[Mapping]   # newest first:
         # SessionFeatures.to_dict() of HEALTHY sessions, for calibrate
     store.trend_points(vehicle, *, limit=100, since_baseline=True) -> list[TrendPoint]
@@ -71,6 +72,7 @@ from companion.trend import TrendAssessment, TrendConfig, TrendPoint, assess_tre
 
 __all__ = [
     "DB_FILENAME",
+    "REACHED_VERDICTS",
     "SCHEMA_VERSION",
     "HistoryStore",
     "SessionRecord",
@@ -115,6 +117,9 @@ CREATE INDEX IF NOT EXISTS baselines_by_vehicle ON baselines (vehicle, id);
 """
 
 _TREND_VERDICTS = (int(Verdict.HEALTHY), int(Verdict.GLOBAL))
+
+#: Verdicts of a session that reached a decision (not inconclusive, not aborted).
+REACHED_VERDICTS = (Verdict.HEALTHY, Verdict.LOCALIZED, Verdict.GLOBAL)
 
 
 @dataclass(frozen=True)
@@ -340,9 +345,16 @@ class HistoryStore:
             raise self._fail("read sessions", exc) from exc
         return [self._record(row) for row in rows]
 
-    def last_session(self, vehicle: str) -> SessionRecord | None:
-        """The newest session of ``vehicle`` (any verdict), or None."""
-        found = self.sessions(vehicle, limit=1)
+    def last_session(
+        self, vehicle: str, *, verdicts: Iterable[Verdict] | None = None
+    ) -> SessionRecord | None:
+        """The newest session of ``vehicle`` (of the given verdicts; default any), or None.
+
+        For the automatic trigger across restarts: ``last_session(v)`` is the
+        last attempt, ``last_session(v, verdicts=REACHED_VERDICTS)`` the last
+        session that reached a verdict.
+        """
+        found = self.sessions(vehicle, limit=1, verdicts=verdicts)
         return found[0] if found else None
 
     def healthy_features(

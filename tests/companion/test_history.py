@@ -14,7 +14,7 @@ import pytest
 
 from companion.diagnosis.result import DiagnosisResult, Verdict
 from companion.errors import StateStoreError
-from companion.history import SCHEMA_VERSION, HistoryStore
+from companion.history import REACHED_VERDICTS, SCHEMA_VERSION, HistoryStore
 from companion.reports import SessionReport
 from companion.trend import TrendKind
 
@@ -93,6 +93,8 @@ def test_round_trip_and_queries(tmp_path: Path) -> None:
         assert last.cm is None and math.isnan(last.bus_voltage_v)
         assert math.isnan(last.temperature_c) and last.reason == "too few windows"
         assert store.last_session("nobody") is None
+        reached = store.last_session("sys1", verdicts=REACHED_VERDICTS)
+        assert reached is not None and reached.verdict is Verdict.LOCALIZED
 
 
 def test_healthy_features_for_calibration(tmp_path: Path) -> None:
