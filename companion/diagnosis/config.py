@@ -131,6 +131,11 @@ class DiagnosisConfig:
         near-zero from a quiet calibration must not make the band zero):
         pairwise and isolation scores in natural-log units, CM and the
         steady-state indicator as fractions.
+    speed_floor
+        Absolute floor of the mean-speed isolation band (fraction): 0.5 %
+        covers the session-to-session trim changes of a real hover (wind
+        direction, battery position) that a windless simulation cannot
+        show; a 5 % thrust loss moves its rotor by ~2.5 %.
     use_steady_state
         Let the steady-state feature (``ln P/w^3`` per rotor and its median)
         take part in the decision, not only be reported.
@@ -160,6 +165,7 @@ class DiagnosisConfig:
     isolation_floor: float = 0.003
     cm_floor: float = 0.005
     steady_floor: float = 0.003
+    speed_floor: float = 0.005
     use_steady_state: bool = True
     default_pair_spread: float = 0.02
     default_isolation_spread: float = 0.02

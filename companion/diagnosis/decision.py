@@ -9,12 +9,22 @@ Order of the rules (first that fires wins):
 2. **Localised** when a pairwise score's median leaves its band
    ``centre +- max(band_sigma * spread, pair_floor)``; its sign names the
    rotor (positive: the pair's first rotor). Both pairs out: two rotors.
-3. **Localised** when no pair is out but a rotor's isolation score (lock-in,
-   or with ``use_steady_state`` the steady-state ``ln P/w^3``) rises above
-   its band: this names faults that the two-pair plane cannot see, such as
-   friction on both rotors of one diagonal pair. Only a *rise* names a rotor:
-   with two faulty rotors out of four, the median of "the others" of a
-   healthy rotor contains a faulty one, which pushes its score *down*.
+3. **Localised** when no pair is out but a rotor's isolation score rises
+   above its band: the lock-in isolation, and with ``use_steady_state`` the
+   steady-state ``ln P/w^3`` isolation (friction: more power at the same
+   speed) and the mean-speed isolation (thrust loss: the rotor must spin
+   faster than its peers to carry its share). This names faults that the
+   two-pair plane cannot see, such as friction on both rotors of one
+   diagonal pair, and, being a mean over the whole session rather than a
+   5 Hz amplitude, it keeps working at ESC-telemetry noise levels where the
+   lock-in scores drown. Only a *rise* names a rotor: with two faulty rotors
+   out of four, the median of "the others" of a healthy rotor contains a
+   faulty one, which pushes its score *down*; and a weakened rotor's
+   diagonal partner slows down (negative speed isolation).
+
+   Both the lock-in sensitivity and the mean-speed isolation follow a
+   rotor's operating point, so a payload that moves the centre of gravity
+   shifts them alike: a baseline is valid for one payload configuration.
 4. **Global** when the common-mode indicator ``dCM = CM / CM_ref - 1``
    (bus-voltage compensated if the baseline found that this helps) or, with
    ``use_steady_state``, the steady-state common mode leaves its band while
@@ -135,7 +145,7 @@ def _decide(
         for key, floor, devs, over, active in (
             (f"iso_{m}", config.isolation_floor, iso_dev, iso_named, True),
             (f"ss_iso_{m}", config.steady_floor, ss_dev, ss_over, use_ss),
-            (f"speed_iso_{m}", config.steady_floor, sp_dev, sp_over, False),
+            (f"speed_iso_{m}", config.speed_floor, sp_dev, sp_over, use_ss),
         ):
             if key not in base.centre or not math.isfinite(stats.get(key, math.nan)):
                 devs.append(None)

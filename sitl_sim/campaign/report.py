@@ -62,6 +62,7 @@ def results_dict(result: CampaignResult) -> dict[str, Any]:
                 "name": sc.name,
                 "expect": sc.expect.to_dict(),
                 "correct_fraction": sum(o.correct for o in outs) / n,
+                "correct_fraction_lockin_only": sum(o.correct_lockin_only for o in outs) / n,
                 "detection_rate": detected / n,
                 "verdict_counts": _counts(outs),
                 "rotor_sets": _rotor_sets(outs),
@@ -132,9 +133,12 @@ def render_report(results: dict[str, Any]) -> str:
         "",
         "## Verdicts",
         "",
-        "| # | scenario | expected | correct | healthy | localised | global | inconclusive |"
-        " localised rotor sets | fault-type hints |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "'correct' = verdict and rotors right with the full decision; 'lock-in only' = the"
+        " paper's method alone (pairwise and isolation lock-in scores, CM), same data.",
+        "",
+        "| # | scenario | expected | correct | lock-in only | healthy | localised | global |"
+        " inconclusive | localised rotor sets | fault-type hints |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for k, s in enumerate(sc, 1):
         e = s["expect"]
@@ -144,7 +148,8 @@ def render_report(results: dict[str, Any]) -> str:
         hints = ", ".join(f"{h} x{n}" for h, n in s["fault_type_hints"].items()) or "-"
         lines.append(
             f"| {k} | {s['name']} | {exp} | {100 * s['correct_fraction']:.0f} % |"
-            f" {vc.get('healthy', 0)} | {vc.get('localized', 0)} | {vc.get('global', 0)} |"
+            f" {100 * s['correct_fraction_lockin_only']:.0f} % | {vc.get('healthy', 0)} |"
+            f" {vc.get('localized', 0)} | {vc.get('global', 0)} |"
             f" {vc.get('inconclusive', 0)} | {sets} | {hints} |"
         )
     lines += [

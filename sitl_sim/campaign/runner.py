@@ -59,6 +59,7 @@ class Outcome:
     verdict: str
     rotors: tuple[int, ...]
     correct: bool
+    correct_lockin_only: bool
     windows_used: int
     s12: float
     s34: float
@@ -196,6 +197,7 @@ def run_campaign(
     """
     t_start = time.perf_counter()
     cfg = config or DiagnosisConfig()
+    cfg_lockin = replace(cfg, use_steady_state=False)
     n_rot = params.n_rotors
     scenarios = list(spec.scenarios)
     n_s, n_r = len(scenarios), int(realizations)
@@ -280,6 +282,8 @@ def run_campaign(
                     features=feats,
                 )
             result = decide(feats, baselines[r], cfg)
+            # The paper's method alone (lock-in scores and CM), for comparison.
+            lockin_only = decide(feats, baselines[r], cfg_lockin)
             sc = scenarios[s]
             base = baselines[r]
             st = session_statistics(feats)
@@ -293,6 +297,7 @@ def run_campaign(
                     verdict=result.verdict.label,
                     rotors=tuple(result.rotors),
                     correct=sc.expect.matches(result),
+                    correct_lockin_only=sc.expect.matches(lockin_only),
                     windows_used=result.windows_used,
                     s12=float(st.get("s12", math.nan)),
                     s34=float(st.get("s34", math.nan)),
