@@ -33,12 +33,13 @@ import socket
 import termios
 import time
 import tty
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
 from typing import Any, Final
 
 from companion.errors import ConfigError, LinkError
 from companion.mavlink.dialect import COMPANION_COMPONENT_ID, mavlink, new_codec
+from companion.mavlink.fastpath import FrameDecoder
 from companion.mavlink.signing import enable_signing, signing_timestamp
 
 __all__ = [
@@ -189,7 +190,10 @@ class Link:
         if signing_key is not None:
             enable_signing(self._codec, signing_key)
         self._queue: asyncio.Queue[Any] = asyncio.Queue(queue_size)
+        self._receiver: Callable[[Any], None] | None = None
+        self._fast = FrameDecoder()
         self._closed = False
+        self._closed_event = asyncio.Event()
         self._error: LinkError | None = None
 
     # -- identity ------------------------------------------------------------------
@@ -255,10 +259,20 @@ class Link:
         return ok
 
     # -- receiving -----------------------------------------------------------------
-    def feed(self, data: bytes) -> int:
-        """Parse received bytes; queue the valid messages; return how many there were."""
+    def feed(self, data: bytes, *, datagram: bool = False) -> int:
+        """Parse received bytes; deliver the valid messages; return how many there were.
+
+        ``datagram``: ``data`` is one whole datagram (UDP, in-memory), so the fast
+        single-frame decoder may be tried first (see :mod:`companion.mavlink.fastpath`).
+        """
         stats = self.stats
         stats.bytes_received += len(data)
+        if datagram and not self._signed:
+            msg = self._fast.decode(data)
+            if msg is not None:
+                stats.received += 1
+                self._deliver(msg)
+                return 1
         try:
             msgs = self._codec.parse_buffer(data)
         except Exception as exc:  # a parser bug must not kill the link
@@ -270,18 +284,27 @@ class Link:
             return 0
         good = 0
         for msg in msgs:
-            msg_id = msg.get_msgId()
-            if msg_id < 0:
+            if msg.get_msgId() < 0:
                 self._count_rejected(msg)
                 continue
             good += 1
             stats.received += 1
-            queue = self._queue
-            if queue.full():
-                queue.get_nowait()
-                stats.dropped += 1
-            queue.put_nowait(msg)
+            self._deliver(msg)
         return good
+
+    def _deliver(self, msg: Any) -> None:
+        receiver = self._receiver
+        if receiver is not None:
+            try:
+                receiver(msg)
+            except Exception:  # the receiver's bug must not kill the transport
+                _log.exception("%s: receiver failed on %s", self.name, msg.get_type())
+            return
+        queue = self._queue
+        if queue.full():
+            queue.get_nowait()
+            self.stats.dropped += 1
+        queue.put_nowait(msg)
 
     def _count_rejected(self, msg: Any) -> None:
         if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_UNKNOWN:
@@ -328,6 +351,22 @@ class Link:
             return None
         return item
 
+    def set_receiver(self, receiver: Callable[[Any], None] | None) -> None:
+        """Deliver messages by calling ``receiver(msg)`` on the receive path instead of queueing.
+
+        Saves a task switch per message (what the vehicle proxy uses). Messages
+        already queued are handed over first. ``None`` goes back to queueing.
+        """
+        self._receiver = receiver
+        if receiver is None:
+            return
+        while (msg := self.recv_nowait()) is not None:
+            receiver(msg)
+
+    async def wait_closed(self) -> None:
+        """Return once the link is closed."""
+        await self._closed_event.wait()
+
     def __aiter__(self) -> Link:
         return self
 
@@ -346,6 +385,7 @@ class Link:
             return
         self._closed = True
         self._error = error
+        self._closed_event.set()
         with contextlib.suppress(Exception):
             self._close_transport()
         if self._queue.full():
@@ -436,7 +476,7 @@ class UdpLink(Link):
             # datagram must not swallow the start of this one.
             self.stats.bad += 1
             self._reset_parser()
-        if self.feed(data) and self._url.scheme == "udpin":
+        if self.feed(data, datagram=True) and self._url.scheme == "udpin":
             self._peer = addr
 
     def _write(self, frame: bytes) -> bool:

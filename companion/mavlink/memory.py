@@ -62,7 +62,7 @@ class MemoryLink(Link):
             # Like a radio: the sender cannot tell the frame went nowhere.
             self.frames_lost += 1
             return True
-        peer.feed(frame)
+        peer.feed(frame, datagram=True)
         return True
 
 

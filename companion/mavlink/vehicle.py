@@ -193,6 +193,7 @@ class Subscription:
         self._wakeup = asyncio.Event()
         self._closed = False
         self._on_close = on_close
+        self._last_drain_s = -math.inf
         self.dropped = 0
 
     def _push(self, report: VehicleReport) -> None:
@@ -234,12 +235,42 @@ class Subscription:
         LinkError
             The subscription (or the vehicle proxy) was closed and nothing is left.
         """
+        if not self._items:
+            await self.get_first()
+        return self._items.popleft()
+
+    async def drain(self, min_interval_s: float = 0.0) -> list[VehicleReport]:
+        """Wait for at least one report, then return everything queued.
+
+        With ``min_interval_s`` > 0 it also waits until that long has passed since
+        the previous drain, so a consumer that works in ticks (say 100 Hz) wakes once
+        per tick instead of once per datagram: at 500 msg/s that is most of the
+        CPU an asyncio consumer costs.
+
+        Raises
+        ------
+        LinkError
+            Closed and nothing left.
+        """
+        if min_interval_s > 0:
+            loop = asyncio.get_running_loop()
+            wait_s = self._last_drain_s + min_interval_s - loop.time()
+            if wait_s > 0:
+                await asyncio.sleep(wait_s)
+            self._last_drain_s = loop.time()
+        if not self._items:
+            await self.get_first()
+        out = list(self._items)
+        self._items.clear()
+        return out
+
+    async def get_first(self) -> None:
+        """Wait until a report is queued (without taking it)."""
         while not self._items:
             if self._closed:
                 raise LinkError("subscription closed")
             self._wakeup.clear()
             await self._wakeup.wait()
-        return self._items.popleft()
 
     def __len__(self) -> int:
         return len(self._items)
@@ -467,18 +498,21 @@ class Vehicle:
 
     async def _receive_loop(self) -> None:
         link = self._link
-        handle = self._handle
-        while True:
-            try:
-                msg = await link.recv()
-            except LinkError:
-                _log.info("vehicle link closed")
-                return
-            try:
-                handle(msg)
-            except Exception:
-                # One malformed-but-decodable message must not end the service.
-                _log.exception("failed to handle %s", msg.get_type())
+        # Handled synchronously on the transport's receive path: one task switch per
+        # datagram fewer than a queue + consumer task (it matters at 500 msg/s).
+        link.set_receiver(self._handle_safely)
+        try:
+            await link.wait_closed()
+            _log.info("vehicle link closed")
+        finally:
+            link.set_receiver(None)
+
+    def _handle_safely(self, msg: Any) -> None:
+        try:
+            self._handle(msg)
+        except Exception:
+            # One malformed-but-decodable message must not end the service.
+            _log.exception("failed to handle %s", msg.get_type())
 
     async def _heartbeat_loop(self) -> None:
         period_s = self.config.heartbeat_period_s

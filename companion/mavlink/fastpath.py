@@ -1,0 +1,109 @@
+"""A fast decoder for the common case: one whole, unsigned MAVLink 2 frame per datagram.
+
+pymavlink's ``parse_buffer`` is general (byte streams, MAVLink 1, signing, resync)
+and costs about 20-30 us per message in CPython; at the 500+ messages per second
+the diagnosis needs, that alone is several per cent of a small companion's core.
+A UDP datagram from an autopilot or a router normally holds exactly one complete
+frame, so :class:`FrameDecoder` decodes that case directly into the *same* pymavlink
+message objects (same classes, fields, header, ``_msgbuf``), and returns None for
+anything else so the caller falls back to pymavlink's parser: signed or MAVLink 1
+frames, several frames in one datagram, truncated frames, unknown ids, bad CRCs.
+
+Notes
+-----
+Equivalence with pymavlink's ``decode`` is tested for every message of the dialect.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Final
+
+from companion.mavlink.dialect import mavlink
+
+__all__ = ["FrameDecoder"]
+
+_MAGIC_V2: Final = 0xFD
+_HEADER_LEN: Final = 10
+_CRC_LEN: Final = 2
+
+
+class _Plan:
+    """How to turn one message type's unpacked tuple into constructor arguments."""
+
+    __slots__ = ("cls", "crc_extra", "simple_order", "size", "slices", "strings", "unpack")
+
+    def __init__(self, cls: Any) -> None:
+        self.cls = cls
+        self.crc_extra = bytes([cls.crc_extra])
+        self.unpack = cls.unpacker.unpack
+        self.size = cls.unpacker.size
+        orders: list[int] = list(cls.orders)
+        lengths: list[int] = list(cls.lengths)
+        # ``lengths`` is in wire order; ``orders[i]`` is the wire position of the
+        # i-th declared field (as pymavlink's decode uses them).
+        starts = [sum(lengths[:k]) for k in range(len(lengths))]
+        self.slices: list[tuple[int, int]] = [(starts[o], lengths[o]) for o in orders]
+        self.simple_order: list[int] | None = (
+            [starts[o] for o in orders] if all(n == 1 for n in lengths) else None
+        )
+        self.strings = any(t == "char" for t in cls.fieldtypes)
+
+
+class FrameDecoder:
+    """Decode single unsigned MAVLink 2 frames into pymavlink message objects."""
+
+    def __init__(self) -> None:
+        self._plans: dict[int, _Plan] = {}
+        self._crc = mavlink.x25crc
+        self._header = mavlink.MAVLink_header
+
+    def _plan(self, msg_id: int) -> _Plan | None:
+        plan = self._plans.get(msg_id)
+        if plan is None:
+            cls = mavlink.mavlink_map.get(msg_id)
+            if cls is None:
+                return None
+            plan = self._plans[msg_id] = _Plan(cls)
+        return plan
+
+    def decode(self, data: bytes) -> Any | None:
+        """The message in ``data``, or None when ``data`` is not exactly one plain frame."""
+        n = len(data)
+        if n < _HEADER_LEN + _CRC_LEN + 1 or data[0] != _MAGIC_V2 or data[2] != 0:
+            return None
+        mlen = data[1]
+        if n != _HEADER_LEN + mlen + _CRC_LEN:
+            return None
+        msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
+        plan = self._plan(msg_id)
+        if plan is None:
+            return None
+        crc = data[-2] | (data[-1] << 8)
+        if self._crc(data[1:-2] + plan.crc_extra).crc != crc:
+            return None
+        payload = data[_HEADER_LEN:-_CRC_LEN]
+        if len(payload) < plan.size:
+            # MAVLink 2 drops trailing zero bytes of the payload.
+            payload = payload + bytes(plan.size - len(payload))
+        elif len(payload) > plan.size:
+            payload = payload[: plan.size]
+        values = plan.unpack(payload)
+        if plan.simple_order is not None:
+            args: list[Any] = [values[i] for i in plan.simple_order]
+        else:
+            args = []
+            for start, length in plan.slices:
+                field = values[start]
+                if length == 1 or isinstance(field, bytes):
+                    args.append(field)
+                else:
+                    args.append(list(values[start : start + length]))
+        if plan.strings:
+            args = [a.rstrip(b"\x00") if isinstance(a, bytes) else a for a in args]
+        msg = plan.cls(*args)
+        msg._signed = False
+        msg._msgbuf = bytearray(data)
+        msg._payload = data[6:-_CRC_LEN]
+        msg._crc = crc
+        msg._header = self._header(msg_id, 0, data[3], mlen, data[4], data[5], data[6])
+        return msg
