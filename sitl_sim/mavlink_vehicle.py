@@ -39,6 +39,7 @@ from companion.mavlink.dialect import (
     mavlink,
     new_codec,
 )
+from sitl_sim.mavlink_fastframe import FAST_FRAMING, Prepacked, prepack
 from sitl_sim.mavlink_streams import StreamSchedule
 
 __all__ = [
@@ -459,7 +460,12 @@ class MavlinkVehicle:
         encoder = state.encoder
         seq = encoder.seq
         frame: bytes | None = None
-        if packed is not None and self._signing_key is None and _MCRF4XX is not None:
+        if isinstance(msg, Prepacked):
+            if self._signing_key is None and FAST_FRAMING:
+                frame = msg.frame(seq, self.system_id, self.component_id)
+            else:
+                msg = msg.message()
+        if frame is None and packed is not None and self._signing_key is None and FAST_FRAMING:
             # (``msg.id`` would be wrong: BATTERY_STATUS and STATUSTEXT have an ``id`` field)
             first = packed.get(msg.get_msgId())
             if first is not None:
@@ -625,7 +631,8 @@ class MavlinkVehicle:
 
     def _esc_status(self) -> Any:
         sample = self._esc_now(fresh=True)
-        return ML.MAVLink_esc_status_message(
+        return prepack(
+            ML.MAVLink_esc_status_message,
             0,
             round(sample.time_s * 1e6),
             [_clamp_int(v, -(2**31), 2**31 - 1) for v in sample.rpm],
@@ -650,8 +657,11 @@ class MavlinkVehicle:
 
     def _actuator_output_status(self) -> Any:
         outputs = [float(u) for u in self._vehicle.actuator_outputs()]
-        return ML.MAVLink_actuator_output_status_message(
-            self._boot_us(), 0b1111, outputs + [0.0] * (32 - len(outputs))
+        return prepack(
+            ML.MAVLink_actuator_output_status_message,
+            self._boot_us(),
+            0b1111,
+            outputs + [0.0] * (32 - len(outputs)),
         )
 
     def _home_position(self) -> Any:

@@ -289,3 +289,27 @@ def test_frames_shared_between_links_carry_each_links_own_sequence_and_crc() -> 
     assert len(peers[0].of_type("ESC_STATUS")) == len(peers[1].of_type("ESC_STATUS")) > 100
     a, b = peers[0].of_type("ESC_STATUS"), peers[1].of_type("ESC_STATUS")
     assert [m.time_usec for m in a] == [m.time_usec for m in b]
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_fast_framed_streams_equal_pymavlink_frames(signed: bool) -> None:
+    key = KEY if signed else None
+    core = MavlinkVehicle(FakeVehicle(), n_links=2, signing_key=key, signing_timestamp=10**12)
+    peers = [Peer(core, link, GCS, key=key) for link in range(2)]
+    for peer in peers:
+        command(peer, 511, 291, 4000)
+        command(peer, 511, 375, 4000)
+    core.advance_to(0.2)
+    frames = core.drain()
+    checked = 0
+    for link, frame in frames:
+        (msg,) = peers[link].dec.parse_buffer(frame)
+        if msg.get_type() not in ("ESC_STATUS", "ACTUATOR_OUTPUT_STATUS"):
+            continue
+        assert bool(frame[2] & 1) == signed
+        if not signed:  # byte-for-byte what pymavlink would send
+            ref = new_codec(1, 1)
+            ref.seq = msg.get_seq()
+            assert msg.pack(ref) == frame
+        checked += 1
+    assert checked > 150
