@@ -41,8 +41,15 @@ Import the submodules directly (this package imports nothing eagerly)::
     ``send_nowait(msg) -> bool``, ``await send(msg) -> bool``,
     ``await recv()`` (LinkError once closed), ``recv_nowait() -> msg | None``,
     ``async for msg in link``, ``stats: LinkStats`` (received, bad, unknown,
-    rejected, dropped, sent, send_failed, bytes_received, bytes_sent), ``close()``.
+    rejected, dropped, sent, send_failed, bytes_received, bytes_sent), ``close()``,
+    ``await wait_closed()``, ``set_receiver(callback | None)`` (synchronous delivery
+    instead of the queue; the vehicle proxy uses it), ``feed(data, *, datagram=False)``
+    (what transports call; tests may inject bytes with it).
     ``UdpLink.local_address`` / ``.peer``; ``TcpLink.connected`` / ``.reconnects``.
+``companion.mavlink.fastpath``
+    ``FrameDecoder().decode(datagram) -> msg | None``: one whole unsigned MAVLink 2
+    frame straight into the same pymavlink message object (the links use it first
+    for datagrams and fall back to pymavlink's parser).
 ``companion.mavlink.memory``
     ``memory_link_pair(*, a_system=1, a_component=1, b_system=1, b_component=191,
     signing_key=None, b_signing_key=None, queue_size=4096) -> (MemoryLink, MemoryLink)``:
@@ -64,17 +71,22 @@ Import the submodules directly (this package imports nothing eagerly)::
       ``latest(ReportType)``, ``stream_age_s(msg_id)``,
       ``vehicle_time_estimate(received_s=None)``, ``uptime_s()``;
     - reports: ``subscribe(*, kinds=None, maxsize=None) -> Subscription`` (``async for``,
-      ``await get()``, ``get_nowait()``, ``close()``, ``with``; bounded, drops the
-      oldest telemetry, keeps CommandAckReport / StatusTextReport / CommandRequest),
+      ``await get()``, ``get_nowait()``, ``await drain(min_interval_s=0.0) -> list``
+      (everything queued, at most one wake-up per interval: the cheap way to consume
+      500 msg/s), ``close()``, ``with``, ``dropped``; bounded, drops the oldest
+      telemetry, keeps CommandAckReport / StatusTextReport / CommandRequest),
       ``add_listener(callback) -> unsubscribe`` (synchronous, on the receive path);
       items are :mod:`companion.telemetry` reports plus ``CommandRequest(received_s,
       command, params[7], source_system, source_component, confirmation)`` for a
       COMMAND_LONG to component 191 (e.g. MAV_CMD_USER_1 from a ground station);
     - commands (async): ``command_long(command, *params, target_component=1,
-      retries=None, timeout_s=None) -> int`` (MAV_RESULT; VehicleError on no ACK),
+      retries=None, timeout_s=None) -> int`` (MAV_RESULT; VehicleError on no ACK or a
+      closed link; commands with the same id are serialised, so cancel a superseded
+      ``set_mode`` task rather than leaving it retrying),
       ``set_mode(custom_mode) -> int``, ``set_message_interval(msg_id, rate_hz) -> int``,
       ``request_message(msg_id) -> int``;
-    - senders (synchronous, never block, return whether the link took the frame):
+    - senders (synchronous, never block, never raise on a closed link; return whether
+      the link took the frame):
       ``send_offsets(offsets) -> bool`` (SET_ACTUATOR_CONTROL_TARGET group_mlx 3),
       ``send_statustext(severity, text) -> int`` (frames; chunked over 50 chars),
       ``send_named_float(name, value) -> bool``,

@@ -857,7 +857,7 @@ class Vehicle:
         Raises
         ------
         VehicleError
-            No vehicle detected yet, or no final ACK in time.
+            No vehicle detected yet, no final ACK in time, or the link closed.
         """
         if len(params) > 7:
             raise ValueError("COMMAND_LONG has 7 parameters")
@@ -903,7 +903,10 @@ class Vehicle:
             msg = codec.command_long_encode(
                 self.system_id, target_component, command, min(attempt, 255), *values
             )
-            self._link.send_nowait(msg)
+            try:
+                self._link.send_nowait(msg)
+            except LinkError as exc:
+                raise VehicleError(f"command {command}: link closed") from exc
             if not await self._wait_ack(pending, timeout_s):
                 continue
             if pending.result is not None:
@@ -939,6 +942,14 @@ class Vehicle:
         return await self.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, float(msg_id))
 
     # -- senders -----------------------------------------------------------------------
+    def _send(self, msg: Any) -> bool:
+        # Senders run on every exit path of a session (zero offsets, final reports):
+        # a closed link there is "not sent", not a second error.
+        try:
+            return self._link.send_nowait(msg)
+        except LinkError:
+            return False
+
     def send_heartbeat(self) -> bool:
         """Our HEARTBEAT (ONBOARD_CONTROLLER, autopilot INVALID, ACTIVE)."""
         msg = self._link.codec.heartbeat_encode(
@@ -948,7 +959,7 @@ class Vehicle:
             0,
             mavlink.MAV_STATE_ACTIVE,
         )
-        return self._link.send_nowait(msg)
+        return self._send(msg)
 
     def send_offsets(self, offsets: Sequence[float]) -> bool:
         """SET_ACTUATOR_CONTROL_TARGET (group_mlx 3) to the vehicle: controls[i] = offsets[i].
@@ -967,7 +978,7 @@ class Vehicle:
             AUTOPILOT_COMPONENT_ID,
             controls,
         )
-        return self._link.send_nowait(msg)
+        return self._send(msg)
 
     def send_statustext(self, severity: int, text: str) -> int:
         """STATUSTEXT; texts over 50 characters go as MAVLink 2 chunks (id, chunk_seq).
@@ -977,7 +988,7 @@ class Vehicle:
         data = text.encode("ascii", "replace")[: _STATUSTEXT_CHUNK * 256 - 1]
         codec = self._link.codec
         if len(data) <= _STATUSTEXT_CHUNK:
-            return int(self._link.send_nowait(codec.statustext_encode(severity, data, 0, 0)))
+            return int(self._send(codec.statustext_encode(severity, data, 0, 0)))
         self._statustext_id = self._statustext_id % 0xFFFF + 1
         chunks = [data[i : i + _STATUSTEXT_CHUNK] for i in range(0, len(data), _STATUSTEXT_CHUNK)]
         if len(chunks[-1]) == _STATUSTEXT_CHUNK:
@@ -985,7 +996,7 @@ class Vehicle:
         sent = 0
         for seq, chunk in enumerate(chunks):
             msg = codec.statustext_encode(severity, chunk, self._statustext_id, seq)
-            sent += int(self._link.send_nowait(msg))
+            sent += int(self._send(msg))
         return sent
 
     def send_named_float(self, name: str, value: float) -> bool:
@@ -996,7 +1007,7 @@ class Vehicle:
         msg = self._link.codec.named_value_float_encode(
             int(self.uptime_s() * 1e3) & 0xFFFFFFFF, raw, float(value)
         )
-        return self._link.send_nowait(msg)
+        return self._send(msg)
 
     def send_command_ack(
         self,
@@ -1012,7 +1023,7 @@ class Vehicle:
         msg = self._link.codec.command_ack_encode(
             command, result, progress, result_param2, target_system, target_component
         )
-        return self._link.send_nowait(msg)
+        return self._send(msg)
 
 
 @contextlib.asynccontextmanager

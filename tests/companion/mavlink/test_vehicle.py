@@ -416,3 +416,20 @@ def test_config_validation() -> None:
         VehicleConfig(fast_rate_hz=0)
     with pytest.raises(ConfigError):
         VehicleConfig(rotor_count=0)
+
+
+def test_senders_after_link_closed_do_not_raise() -> None:
+    async def main() -> None:
+        autopilot, us = memory_link_pair()
+        async with open_vehicle(us, FAST) as vehicle:
+            autopilot.send_nowait(autopilot.codec.heartbeat_encode(2, 0, 0, 16, 4))
+            await vehicle.wait_detected(2)
+            assert vehicle.send_offsets([0.0] * 4)
+            us.close()
+            assert not vehicle.send_offsets([0.0] * 4)
+            assert vehicle.send_statustext(6, "RH: bye") == 0
+            assert not vehicle.send_named_float("RH_VERDICT", 4.0)
+            with pytest.raises(VehicleError):
+                await vehicle.set_mode(16)
+
+    run(main())
