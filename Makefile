@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/python -m sitl_sim hover --duration 10
+	$(BIN)/rotor-health demo --fault $(FAULT)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

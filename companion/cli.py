@@ -1,10 +1,10 @@
 """``rotor-health``: the companion service's command line.
 
-    rotor-health run        the service (what systemd starts)
-    rotor-health diagnose   one session now, print the report (exit 0 verdict, 3 inconclusive
-                            or aborted, 2 usage or connection error)
-    rotor-health calibrate  healthy sessions -> the vehicle's baseline
-    rotor-health demo       emulator + MAVSDK + calibrate + fault + diagnose, then clean up
+rotor-health run        the service (what systemd starts)
+rotor-health diagnose   one session now, print the report (exit 0 verdict, 3 inconclusive
+                        or aborted, 2 usage or connection error)
+rotor-health calibrate  healthy sessions -> the vehicle's baseline
+rotor-health demo       emulator + MAVSDK + calibrate + fault + diagnose, then clean up
 """
 
 from __future__ import annotations
@@ -50,9 +50,7 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mqtt", metavar="mqtt://[user:pass@]host:port", help="fleet reporting")
     p.add_argument("--vehicle-name", metavar="NAME", help="MQTT <vehicle> (default sys<sysid>)")
     p.add_argument("--signing-key", metavar="FILE", type=Path, help="MAVLink 2 signing key")
-    p.add_argument(
-        "--log-level", choices=("debug", "info", "warning", "error"), help="log level"
-    )
+    p.add_argument("--log-level", choices=("debug", "info", "warning", "error"), help="log level")
 
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -63,12 +61,20 @@ def _build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="the companion service (what systemd starts)")
     _add_common(p)
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--auto", dest="auto", action="store_true", default=None, help="automatic sessions on")
+    g.add_argument(
+        "--auto", dest="auto", action="store_true", default=None, help="automatic sessions on"
+    )
     g.add_argument("--no-auto", dest="auto", action="store_false", help="automatic sessions off")
 
     p = sub.add_parser("diagnose", help="one session now; prints the report")
     _add_common(p)
-    p.add_argument("--timeout", type=float, default=300.0, metavar="S", help="wait for steady hover at most S seconds")
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=300.0,
+        metavar="S",
+        help="wait for steady hover at most S seconds",
+    )
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.add_argument(
         "--no-gate",
@@ -78,8 +84,12 @@ def _build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("calibrate", help="run healthy sessions and store the vehicle's baseline")
     _add_common(p)
-    p.add_argument("--sessions", type=int, default=3, metavar="N", help="healthy sessions (default 3)")
-    p.add_argument("--timeout", type=float, default=300.0, metavar="S", help="per-session hover wait")
+    p.add_argument(
+        "--sessions", type=int, default=3, metavar="N", help="healthy sessions (default 3)"
+    )
+    p.add_argument(
+        "--timeout", type=float, default=300.0, metavar="S", help="per-session hover wait"
+    )
     p.add_argument("--json", action="store_true", help="print the result as JSON")
 
     p = sub.add_parser("demo", help="the bundled emulator, calibrated, faulted, diagnosed")
@@ -175,7 +185,11 @@ async def _calibrate(cfg: Config, args: argparse.Namespace) -> int:
 
     _, reports = await _with_signals(body())
     if args.json:
-        print(json.dumps({"vehicle": svc.vehicle_name, "sessions": [r.mqtt_payload() for r in reports]}))
+        print(
+            json.dumps(
+                {"vehicle": svc.vehicle_name, "sessions": [r.mqtt_payload() for r in reports]}
+            )
+        )
     else:
         print(f"baseline stored for {svc.vehicle_name} from {len(reports)} sessions:")
         for r in reports:
@@ -212,7 +226,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return asyncio.run(_diagnose(cfg, args))
         if args.command == "calibrate":
             return asyncio.run(_calibrate(cfg, args))
-    except BaseException as exc:  # noqa: BLE001 - classified below, re-raised if a bug
+    except BaseException as exc:
         err = _unwrap(exc)
         if isinstance(err, RotorHealthError):
             print(f"rotor-health: {err}", file=sys.stderr)

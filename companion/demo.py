@@ -45,7 +45,9 @@ def _say(text: str) -> None:
 
 
 @contextlib.asynccontextmanager
-async def _emulator(args: argparse.Namespace, ports: list[int]) -> AsyncIterator[asyncio.subprocess.Process]:
+async def _emulator(
+    args: argparse.Namespace, ports: list[int]
+) -> AsyncIterator[asyncio.subprocess.Process]:
     cmd = [sys.executable, "-m", "sitl_sim", "run", "--speedup", str(args.speedup)]
     cmd += ["--seed", str(args.seed), "--noise", args.noise, "--log-level", "warning"]
     for p in ports:
@@ -100,7 +102,9 @@ async def run_demo(args: argparse.Namespace) -> int:
                 system = await sdk.first_autopilot(timeout_s=30.0)
                 if system is None:
                     err = await proc.stderr.read() if proc.stderr else b""
-                    raise LinkError(f"MAVSDK saw no autopilot: {err.decode(errors='replace')[-400:]}")
+                    raise LinkError(
+                        f"MAVSDK saw no autopilot: {err.decode(errors='replace')[-400:]}"
+                    )
                 action = ActionAsync(system)
                 telemetry = TelemetryAsync(system)
                 param = ParamAsync(system)

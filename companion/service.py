@@ -26,7 +26,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import math
 import time
 from collections.abc import AsyncIterator, Callable
 from dataclasses import replace
@@ -117,7 +116,9 @@ class RotorHealthService:
 
     # ------------------------------------------------------------------ lifecycle
     @contextlib.asynccontextmanager
-    async def running(self, *, detect_timeout_s: float | None = None) -> AsyncIterator[RotorHealthService]:
+    async def running(
+        self, *, detect_timeout_s: float | None = None
+    ) -> AsyncIterator[RotorHealthService]:
         """Open link, proxy, history and MQTT; run the loops; leave the vehicle safe on exit."""
         cfg = self.config
         key = load_signing_key(cfg.mavlink.signing_key) if cfg.mavlink.signing_key else None
@@ -178,7 +179,11 @@ class RotorHealthService:
         trigger: TriggerSource = TriggerSource.CLI,
         require_gate: bool = True,
     ) -> SessionReport:
-        """Run one session now (waiting for steady hover at most ``timeout_s``) and return its report."""
+        """Run one session now and return its report.
+
+        Waits for steady hover at most ``timeout_s`` (then the report is
+        inconclusive and says what was missing).
+        """
         n_before = len(self.reports)
         self._start(trigger, gate_timeout_s=timeout_s, require_gate=require_gate)
         while len(self.reports) <= n_before:
@@ -186,7 +191,9 @@ class RotorHealthService:
             await self._report_event.wait()
         return self.reports[n_before]
 
-    async def calibrate(self, sessions: int, *, timeout_s: float | None = None) -> tuple[Baseline, list[SessionReport]]:
+    async def calibrate(
+        self, sessions: int, *, timeout_s: float | None = None
+    ) -> tuple[Baseline, list[SessionReport]]:
         """Run ``sessions`` sessions on a healthy vehicle and store the baseline built from them.
 
         Raises
@@ -281,8 +288,12 @@ class RotorHealthService:
             self.trigger_config,
             gate=self.session.gate(now),
             session_active=self.session.active,
-            since_last_verdict_s=None if self._last_verdict_s is None else now - self._last_verdict_s,
-            since_last_attempt_s=None if self._last_attempt_s is None else now - self._last_attempt_s,
+            since_last_verdict_s=None
+            if self._last_verdict_s is None
+            else now - self._last_verdict_s,
+            since_last_attempt_s=None
+            if self._last_attempt_s is None
+            else now - self._last_attempt_s,
         )
         if due:
             log.info("automatic trigger: steady hover and last session old enough")
@@ -320,9 +331,8 @@ class RotorHealthService:
                 self._request_mode(a.custom_mode)
             elif isinstance(a, StateChanged):
                 self._on_state(a)
-            elif isinstance(a, Report):
-                if self._tg is not None:
-                    self._tg.create_task(self._on_report(a), name="report")
+            elif isinstance(a, Report) and self._tg is not None:
+                self._tg.create_task(self._on_report(a), name="report")
 
     def _request_mode(self, custom_mode: int) -> None:
         if self._mode_task is not None and not self._mode_task.done():
@@ -352,7 +362,12 @@ class RotorHealthService:
 
     def _on_state(self, a: StateChanged) -> None:
         why = f" ({a.reason})" if a.reason else ""
-        log.info("session %s -> %s%s", a.old.value if hasattr(a.old, "value") else a.old, a.new.value if hasattr(a.new, "value") else a.new, why)
+        log.info(
+            "session %s -> %s%s",
+            a.old.value if hasattr(a.old, "value") else a.old,
+            a.new.value if hasattr(a.new, "value") else a.new,
+            why,
+        )
         self._notifier.status(f"session {a.new.name.lower()}{why}")
         if self.mqtt is not None:
             self.mqtt.publish_event(
@@ -435,10 +450,17 @@ class RotorHealthService:
             log.error("baseline not loaded: %s", exc)
             return
         if stored is None:
-            log.info("no baseline for %s yet: default bands; run `rotor-health calibrate`", self.vehicle_name)
+            log.info(
+                "no baseline for %s yet: default bands; run `rotor-health calibrate`",
+                self.vehicle_name,
+            )
             return
         try:
-            data = stored.data if isinstance(stored.data, str) else __import__("json").dumps(stored.data)
+            data = (
+                stored.data
+                if isinstance(stored.data, str)
+                else __import__("json").dumps(stored.data)
+            )
             self._baseline = Baseline.from_json(data)
             log.info("baseline for %s loaded (%d sessions)", self.vehicle_name, stored.n_sessions)
         except (BaselineError, ValueError, KeyError, TypeError) as exc:
@@ -448,7 +470,3 @@ class RotorHealthService:
     def state_dir(self) -> Path:
         """Where history and baseline live."""
         return Path(self.config.state.dir)
-
-
-def _finite(x: float) -> bool:
-    return isinstance(x, float) and math.isfinite(x)

@@ -1,0 +1,273 @@
+"""End to end: the real emulator, the real ``rotor-health`` CLI, real UDP, a real broker.
+
+One emulator flies for the whole module (module-scoped fixture): a pymavlink
+ground station arms it, takes it off and injects faults through the parameter
+protocol; ``rotor-health calibrate`` and ``rotor-health diagnose`` run as
+subprocesses exactly as an operator would run them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from companion.mavlink.dialect import mavlink
+from sitl_sim.params import friction_for_fraction
+from tests.sitl_sim.conftest import REPO, MavClient, free_udp_port
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
+
+SPEEDUP = 2.0
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+
+@dataclass
+class Flight:
+    proc: subprocess.Popen[bytes]
+    gcs: MavClient
+    comp_port: int
+    state_dir: Path
+    log_path: Path
+
+    def set_param(self, name: str, value: float) -> None:
+        for _ in range(3):
+            self.gcs.send(
+                mavlink.MAVLink_param_set_message(
+                    1, 1, name.encode(), float(value), mavlink.MAV_PARAM_TYPE_REAL32
+                )
+            )
+            try:
+                self.gcs.wait_for(
+                    "PARAM_VALUE",
+                    2.0,
+                    lambda m: m.param_id == name and abs(m.param_value - value) < 1e-6,
+                )
+                return
+            except AssertionError:
+                continue
+        raise AssertionError(f"PARAM_SET {name} not confirmed")
+
+
+def _companion(*args: str) -> list[str]:
+    return [sys.executable, "-m", "companion", *args]
+
+
+def _run_companion(flight: Flight, *args: str, timeout_s: float = 150.0) -> tuple[int, str, str]:
+    """Run the CLI while the ground station keeps listening; return (rc, stdout, stderr)."""
+    proc = subprocess.Popen(
+        _companion(*args), cwd=REPO, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
+    out: list[bytes] = []
+    err: list[bytes] = []
+    t_out = threading.Thread(target=lambda: out.append(proc.stdout.read()))  # type: ignore[union-attr]
+    t_err = threading.Thread(target=lambda: err.append(proc.stderr.read()))  # type: ignore[union-attr]
+    t_out.start()
+    t_err.start()
+    end = time.monotonic() + timeout_s
+    while proc.poll() is None and time.monotonic() < end:
+        flight.gcs.pump(0.1)
+    if proc.poll() is None:
+        proc.kill()
+    proc.wait()
+    t_out.join()
+    t_err.join()
+    return proc.returncode, b"".join(out).decode(), b"".join(err).decode()
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
+    tmp = tmp_path_factory.mktemp("e2e")
+    gcs = MavClient()
+    comp_port = free_udp_port()
+    log_path = tmp / "emulator.log"
+    with log_path.open("wb") as log:
+        proc = subprocess.Popen(
+            [
+                sys.executable, "-m", "sitl_sim", "run",
+                "--out", f"udp:127.0.0.1:{gcs.port}",
+                "--out", f"udp:127.0.0.1:{comp_port}",
+                "--speedup", str(SPEEDUP), "--seed", "3", "--noise", "realistic",
+            ],
+            cwd=REPO, env=ENV, stdout=subprocess.DEVNULL, stderr=log,
+        )  # fmt: skip
+    try:
+        gcs.wait_for("HEARTBEAT", 20.0, lambda m: m.get_srcComponent() == 1)
+        assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+        assert gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0) == 0
+        gcs.wait_for("EXTENDED_SYS_STATE", 30.0, lambda m: m.landed_state == 2)
+        f = Flight(proc, gcs, comp_port, tmp / "state", log_path)
+        rc, _out, err = _run_companion(
+            f, "calibrate", "--connect", f"udpin:127.0.0.1:{comp_port}",
+            "--state-dir", str(f.state_dir), "--sessions", "2", "--json",
+        )  # fmt: skip
+        assert rc == 0, err[-2000:]
+        yield f
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        gcs.close()
+
+
+def _diagnose(flight: Flight, *extra: str) -> tuple[int, dict[str, Any], str]:
+    rc, out, err = _run_companion(
+        flight, "diagnose", "--connect", f"udpin:127.0.0.1:{flight.comp_port}",
+        "--state-dir", str(flight.state_dir), "--json", "--timeout", "60", *extra,
+    )  # fmt: skip
+    assert out.strip(), f"no report (rc {rc}):\n{err[-3000:]}"
+    return rc, json.loads(out.strip().splitlines()[-1]), err
+
+
+def test_healthy_vehicle_is_healthy_and_the_ground_station_sees_it(flight: Flight) -> None:
+    mark = len(flight.gcs.log)
+    rc, rep, err = _diagnose(flight)
+    assert rep["verdict"] == "healthy", (rep, err[-2000:])
+    assert rc == 0
+    assert rep["rotors"] == []
+    assert rep["windows_used"] >= 10
+    flight.gcs.pump(1.0)
+    texts = [
+        m for m in flight.gcs.log[mark:]
+        if m.get_type() == "STATUSTEXT" and m.get_srcComponent() == 191
+    ]  # fmt: skip
+    assert any(m.text.startswith("RH: ") and m.severity == 6 for m in texts)
+    verdicts = [
+        m.value for m in flight.gcs.log[mark:]
+        if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == "RH_VERDICT"
+    ]  # fmt: skip
+    assert verdicts and verdicts[-1] == 0.0
+
+
+def test_thrust_loss_on_rotor_3_is_localised(flight: Flight) -> None:
+    flight.set_param("SIM_M3_KT", 0.9)
+    try:
+        rc, rep, err = _diagnose(flight)
+    finally:
+        flight.set_param("SIM_M3_KT", 1.0)
+    assert rep["verdict"] == "localized", (rep, err[-2000:])
+    assert rep["rotors"] == [3]
+    assert rc == 0
+    assert rep["s34"] > 0.0
+
+
+def test_friction_on_rotor_2_is_localised(flight: Flight) -> None:
+    flight.set_param("SIM_M2_FRIC", friction_for_fraction(0.05))
+    try:
+        rc, rep, err = _diagnose(flight)
+    finally:
+        flight.set_param("SIM_M2_FRIC", 0.0)
+    assert rep["verdict"] == "localized", (rep, err[-2000:])
+    assert rep["rotors"] == [2]
+    assert rc == 0
+
+
+def test_sigterm_mid_session_restores_poshold(flight: Flight) -> None:
+    proc = subprocess.Popen(
+        _companion(
+            "diagnose", "--connect", f"udpin:127.0.0.1:{flight.comp_port}",
+            "--state-dir", str(flight.state_dir), "--timeout", "60",
+        ),
+        cwd=REPO, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    try:
+        flight.gcs.wait_for(
+            "HEARTBEAT", 60.0, lambda m: m.get_srcComponent() == 1 and m.custom_mode == 25
+        )
+        flight.gcs.pump(2.0)  # into the measurement
+        proc.send_signal(signal.SIGTERM)
+        mark = len(flight.gcs.log)
+        t0 = time.monotonic()
+        flight.gcs.wait_for(
+            "HEARTBEAT",
+            5.0,
+            lambda m: m.get_srcComponent() == 1 and m.custom_mode == 16,
+            since=mark,
+        )
+        back_s = time.monotonic() - t0
+        rc = proc.wait(15)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    # POSHOLD is requested by the companion before it exits, well before the
+    # vehicle's own 1 s fallback (1 s simulated = 0.25 s wall here) would matter.
+    assert back_s < 3.0
+    assert rc == 3
+    err = proc.stderr.read().decode() if proc.stderr else ""  # type: ignore[union-attr]
+    assert "Traceback" not in err
+
+
+def test_diag_refused_on_the_ground_is_inconclusive_with_the_reason(tmp_path: Path) -> None:
+    gcs = MavClient()
+    comp_port = free_udp_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sitl_sim", "run", "--out", f"udp:127.0.0.1:{gcs.port}",
+         "--out", f"udp:127.0.0.1:{comp_port}", "--speedup", "2", "--seed", "1"],
+        cwd=REPO, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        gcs.wait_for("HEARTBEAT", 20.0, lambda m: m.get_srcComponent() == 1)
+        f = Flight(proc, gcs, comp_port, tmp_path / "state", tmp_path / "x.log")
+        rc, rep, err = _diagnose(f, "--no-gate")
+        assert rc == 3, err[-2000:]
+        assert rep["verdict"] == "inconclusive"
+        assert "not armed" in (rep.get("reason") or ""), rep
+        # And with the gate (the default), it says why it never asked.
+        rc2, out2, _ = _run_companion(
+            f, "diagnose", "--connect", f"udpin:127.0.0.1:{comp_port}",
+            "--state-dir", str(tmp_path / "state"), "--json", "--timeout", "3",
+        )  # fmt: skip
+        rep2 = json.loads(out2.strip().splitlines()[-1])
+        assert rc2 == 3 and rep2["verdict"] == "inconclusive"
+        assert "not armed" in (rep2.get("reason") or ""), rep2
+    finally:
+        proc.kill()
+        proc.wait()
+        gcs.close()
+
+
+def test_bad_config_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[session]\nduration_s = -3\n")
+    r = subprocess.run(
+        _companion("diagnose", "--config", str(bad)),
+        cwd=REPO,
+        env=ENV,
+        capture_output=True,
+        timeout=60,
+    )
+    assert r.returncode == 2
+    lines = r.stderr.decode().strip().splitlines()
+    assert len(lines) == 1 and "duration_s" in lines[0], r.stderr
+
+
+def test_no_vehicle_is_a_connection_error(tmp_path: Path) -> None:
+    port = free_udp_port()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", port))  # the port is taken: the link cannot open
+    try:
+        r = subprocess.run(
+            _companion(
+                "diagnose", "--connect", f"udpin:127.0.0.1:{port}", "--state-dir", str(tmp_path)
+            ),
+            cwd=REPO, env=ENV, capture_output=True, timeout=60,
+        )  # fmt: skip
+    finally:
+        sock.close()
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr.decode()
