@@ -657,9 +657,9 @@ class Vehicle:
             EscReport(
                 received_s=now,
                 time_s=time_s,
-                rpm=tuple(float(v) for v in msg.rpm[:n]),
-                voltage_v=tuple(float(v) for v in msg.voltage[:n]),
-                current_a=tuple(float(v) for v in msg.current[:n]),
+                rpm=tuple(map(float, msg.rpm[:n])),
+                voltage_v=tuple(msg.voltage[:n]),
+                current_a=tuple(msg.current[:n]),
             )
         )
 
@@ -671,7 +671,7 @@ class Vehicle:
             ActuatorReport(
                 received_s=now,
                 time_s=time_s,
-                command=tuple(float(v) for v in msg.actuator[:n]),
+                command=tuple(msg.actuator[:n]),
             )
         )
 
