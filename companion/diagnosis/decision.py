@@ -9,15 +9,16 @@ Order of the rules (first that fires wins):
 2. **Localised** when a pairwise score's median leaves its band
    ``centre +- max(band_sigma * spread, pair_floor)``; its sign names the
    rotor (positive: the pair's first rotor). Both pairs out: two rotors.
-3. **Localised** when no pair is out but a rotor's isolation score rises
-   above its band: the lock-in isolation, and with ``use_steady_state`` the
-   steady-state ``ln P/w^3`` isolation (friction: more power at the same
-   speed) and the mean-speed isolation (thrust loss: the rotor must spin
-   faster than its peers to carry its share). This names faults that the
-   two-pair plane cannot see, such as friction on both rotors of one
-   diagonal pair, and, being a mean over the whole session rather than a
-   5 Hz amplitude, it keeps working at ESC-telemetry noise levels where the
-   lock-in scores drown. Only a *rise* names a rotor: with two faulty rotors
+3. **Localised** when a rotor of a pair whose score stayed inside its band
+   has an isolation score that rises above its band: the lock-in
+   isolation, and with ``use_steady_state`` the steady-state ``ln P/w^3``
+   isolation (friction: more power at the same speed) and the mean-speed
+   isolation (thrust loss: the rotor must spin faster than its peers to
+   carry its share). This names faults that the two-pair plane cannot see,
+   such as friction on both rotors of one diagonal pair, and, being a mean
+   over the whole session rather than a 5 Hz amplitude, it keeps working at
+   ESC-telemetry noise levels where the lock-in scores drown. Only a *rise*
+   names a rotor: with two faulty rotors
    out of four, the median of "the others" of a healthy rotor contains a
    faulty one, which pushes its score *down*; and a weakened rotor's
    diagonal partner slows down (negative speed isolation).
@@ -122,13 +123,11 @@ def _decide(
     named: set[int] = set()
     pair_dev: dict[str, float] = {}
     pair_band: dict[str, float] = {}
-    pair_out = False
     for (i, j), name in zip(config.pairs, pair_names, strict=True):
         dev = stats[name] - base.centre.get(name, 0.0)
         band = _band(base, name, config.pair_floor, config)
         pair_dev[name], pair_band[name] = dev, band
         if math.isfinite(band) and abs(dev) > band:
-            pair_out = True
             named.add(i if dev > 0 else j)
     details["pair_deviation"] = pair_dev
     details["pair_band"] = pair_band
@@ -200,8 +199,15 @@ def _decide(
         details["temperature_c"] = features.mean_temperature_c
     details["global_indicators"] = global_flags
 
-    if not pair_out:
-        named = iso_named
+    # Isolation names rotors of the pairs whose score stayed inside its band
+    # (a pair that is out has already named its rotor by the sign).
+    out_pairs = {
+        r
+        for (i, j), name in zip(config.pairs, pair_names, strict=True)
+        if math.isfinite(pair_band[name]) and abs(pair_dev[name]) > pair_band[name]
+        for r in (i, j)
+    }
+    named |= {m for m in iso_named if m not in out_pairs}
     if named:
         rotors = tuple(sorted(named))
         hints: dict[str, str] = {}
@@ -217,7 +223,10 @@ def _decide(
                 else "unknown"
             )
         details["fault_type"] = hints
-        details["localised_by"] = "pairwise" if pair_out else "isolation"
+        by_pair = {m for m in rotors if m in out_pairs}
+        details["localised_by"] = {
+            str(m): ("pairwise" if m in by_pair else "isolation") for m in rotors
+        }
         return DiagnosisResult(
             Verdict.LOCALIZED,
             rotors=rotors,

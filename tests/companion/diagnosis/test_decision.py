@@ -130,3 +130,16 @@ def test_layout_mismatch_is_inconclusive(baseline: Baseline) -> None:
     r = decide(_session(3), baseline, hexa)
     assert r.verdict is Verdict.INCONCLUSIVE
     assert r.reason is not None and "layout" in r.reason
+
+
+def test_isolation_adds_a_rotor_of_a_pair_that_stayed_in_band(baseline: Baseline) -> None:
+    # Rotor 1's pair score is out; in pair (3,4) only rotor 3's mean speed rose
+    # (a thrust loss whose lock-in signature is still inside the band).
+    ai = np.array([0.6 * 1.15, 0.6, 0.6, 0.6])
+    w0 = np.array([6000.0, 6000.0, 6000.0 * 1.025, 6000.0 * 0.975])
+    i0 = 8.0 * (w0 / 6000.0) ** 3  # aerodynamic power ~ w^3 at an unchanged P/w^3
+    r = decide(_session(13, amp_current_a=ai, speed_rpm=w0, mean_current_a=i0), baseline, CFG)
+    assert r.verdict is Verdict.LOCALIZED, r
+    assert r.rotors == (1, 3)
+    assert r.details["localised_by"] == {"1": "pairwise", "3": "isolation"}
+    assert r.details["fault_type"]["3"] == "aerodynamic"
