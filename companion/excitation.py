@@ -223,12 +223,26 @@ class VehicleClock:
     local second: 1 live, 10 at ``--speedup 10``) is a least-squares slope
     through those least-delayed points.
 
+    The envelope is capped at ``latest + rate * (now - its receipt + margin_s)``
+    (``latest`` the newest vehicle time seen): on a steady clock the cap only
+    bites when the newest report came unusually late (costing < ``margin_s``),
+    but it stops the envelope from running ahead of a clock that advances in
+    bursts, as an emulator's does when the machine cannot keep its speedup
+    (measured against the live emulator at ``--speedup 4`` on a loaded 2-core
+    machine: prediction spread 36 ms without the cap, 12 ms with it; on a
+    steady clock with 5 ms mean exponential jitter: 0.04 ms and 0.8 ms).
+
     Parameters
     ----------
     bin_s
         Local-time bin width; each bin keeps its least-delayed report.
     window_bins
-        Number of bins kept for the envelope and the rate fit.
+        Number of bins kept for the rate fit (1 s by default).
+    envelope_bins
+        Number of most recent closed bins the envelope uses (0.2 s by default:
+        short, so a rate error extrapolates over little time).
+    margin_s
+        Cap margin [local s] (see above).
     nominal_rate
         Rate assumed until enough history exists for a fit.
     reboot_jump_s, reboot_reports
@@ -247,15 +261,23 @@ class VehicleClock:
 
     def __init__(
         self,
-        bin_s: float = 0.1,
-        window_bins: int = 30,
+        bin_s: float = 0.05,
+        window_bins: int = 20,
+        envelope_bins: int = 4,
+        margin_s: float = 0.003,
         nominal_rate: float = 1.0,
         reboot_jump_s: float = 1.0,
         reboot_reports: int = 3,
     ) -> None:
-        if bin_s <= 0 or window_bins < 2 or nominal_rate <= 0:
-            raise ConfigError("VehicleClock needs bin_s > 0, window_bins >= 2, nominal_rate > 0")
+        if bin_s <= 0 or window_bins < 3 or nominal_rate <= 0 or envelope_bins < 1:
+            raise ConfigError(
+                "VehicleClock needs bin_s > 0, window_bins >= 3, envelope_bins >= 1,"
+                " nominal_rate > 0"
+            )
         self._bin_s = bin_s
+        self._envelope_bins = envelope_bins
+        self._margin_s = margin_s
+        self._latest_rcv_s = 0.0
         self._nominal_rate = nominal_rate
         self._reboot_jump_s = reboot_jump_s
         self._bins: deque[tuple[float, float]] = deque(maxlen=window_bins)
@@ -301,7 +323,9 @@ class VehicleClock:
             self.reset()
             rebooted = True
         self._behind = 0
-        self._latest_time_s = max(self._latest_time_s, time_s)
+        if time_s > self._latest_time_s:
+            self._latest_time_s = time_s
+            self._latest_rcv_s = received_s
         b = math.floor(received_s / self._bin_s)
         if b != self._current_bin:
             if self._current is not None:
@@ -320,7 +344,9 @@ class VehicleClock:
     def _refit(self) -> None:
         self._refit_rate()
         rate = self._rate
-        self._env_closed = max(t - rate * r for r, t in self._bins)
+        bins = self._bins
+        k = min(self._envelope_bins, len(bins))
+        self._env_closed = max(bins[-i][1] - rate * bins[-i][0] for i in range(1, k + 1))
 
     def _refit_rate(self) -> None:
         n = len(self._bins)
@@ -345,8 +371,12 @@ class VehicleClock:
             return None
         # Envelope max_k(t_k - rate r_k) of the closed bins is cached at each
         # bin close; only the open bin is compared here: O(1) per query.
-        env = max(self._env_closed, cur[1] - self._rate * cur[0])
-        est = env + self._rate * now_s
+        rate = self._rate
+        env = max(self._env_closed, cur[1] - rate * cur[0])
+        est = env + rate * now_s
+        cap = self._latest_time_s + rate * (now_s - self._latest_rcv_s + self._margin_s)
+        if cap < est:
+            est = cap
         if self._last_out is not None and est < self._last_out:
             est = self._last_out
         self._last_out = est

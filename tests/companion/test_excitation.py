@@ -172,10 +172,13 @@ def test_clock_tracks_vehicle_time_and_rate_under_jitter(rate: float) -> None:
         t += 0.01 * (0.5 + rng.random())
     assert c.rate == pytest.approx(rate, rel=0.01)
     e = np.array(errs)
-    # Lags by about the least delay (2 ms local), never leads, stays steady.
+    # Lags by about the least delay (2 ms local), never leads, stays steady:
+    # a phase jitter below 1.5 ms (0.05 rad at 5 Hz) although the delays
+    # themselves spread by 4 ms (exponential) plus 50 ms bursts.
     assert np.all(e <= 1e-9)
-    assert np.all(e >= -(0.002 + 0.002) * rate)
-    assert np.std(e) < 0.0005 * rate
+    assert -(0.002 + 0.002) * rate <= np.mean(e) <= 0.0
+    assert np.std(e) < 0.0015 * max(rate, 1.0)
+    assert np.all(e >= -0.015 * max(rate, 1.0))
 
 
 def test_clock_never_goes_backwards() -> None:

@@ -513,10 +513,13 @@ def test_offsets_phase_locked_to_vehicle_time_under_jitter(
     v_true = np.array([vt for _, vt, _ in meas])
     v_est = np.array([so.time_s for _, _, so in meas])
     err = v_est - v_true
-    # The estimate lags by about the least delivery delay (3 ms local), steadily.
+    # The estimate lags by about the least delivery delay (3 ms local), steadily;
+    # an unusually late newest report costs at most its excess over the clock's
+    # 3 ms margin (see VehicleClock).
     lag_v = 0.003 * rate
     assert np.all(err <= 1e-6 + 0.0005 * rate)
-    assert np.all(err >= -(lag_v + 0.002 * rate))
+    assert -(lag_v + 0.001 * rate) <= np.mean(err) <= -lag_v + 0.001 * rate
+    assert np.all(err >= -(lag_v + 0.006 * rate))
     assert np.std(err) < 0.0005 * rate
     # And what reaches the vehicle is a clean f_e sinusoid of vehicle time: fit it.
     y = np.array([so.offsets[0] for _, _, so in meas])
