@@ -705,19 +705,31 @@ class VehicleMonitor:
             self._observe_time(report.received_s, report.time_s)
         elif isinstance(report, AttitudeReport):
             self._observe_time(report.received_s, report.time_s)
+            tilt = tilt_rad(report)
+            if math.isnan(tilt):
+                # Unusable: not steady, and not fresh either (it cannot show an excursion).
+                self._att_ok_since = None
+                return
             self.attitude = report
-            if tilt_rad(report) > self._cfg.max_tilt_rad:
+            if tilt > self._cfg.max_tilt_rad:
                 self._att_ok_since = None
             elif self._att_ok_since is None:
                 self._att_ok_since = report.time_s
         elif isinstance(report, PositionReport):
             self._observe_time(report.received_s, report.time_s)
+            if not (
+                math.isfinite(report.x_m)
+                and math.isfinite(report.y_m)
+                and math.isfinite(report.z_m)
+            ):
+                self._pos_ok_since = None
+                self._alt_ref_m = None
+                return
             self.position = report
             cfg = self._cfg
             steady = (
                 math.hypot(report.vx_m_s, report.vy_m_s) <= cfg.max_horizontal_speed_m_s
                 and abs(report.vz_m_s) <= cfg.max_vertical_speed_m_s
-                and math.isfinite(report.z_m)
             )
             if steady and self._alt_ref_m is not None:
                 steady = abs(report.z_m - self._alt_ref_m) <= cfg.max_altitude_change_m
@@ -850,6 +862,8 @@ class VehicleMonitor:
 def tilt_rad(att: AttitudeReport) -> float:
     """Angle between the body z axis and the vertical [rad]."""
     c = math.cos(att.roll_rad) * math.cos(att.pitch_rad)
+    if not math.isfinite(c):
+        return math.nan  # the clamp below would turn NaN into a level vehicle
     return math.acos(max(-1.0, min(1.0, c)))
 
 
@@ -1386,7 +1400,7 @@ class DiagnosticSession:
     def _check_position(self, pos: PositionReport, actions: list[Action]) -> None:
         ref = self._pos_ref
         if ref is None:
-            if self._state in _EXCITING:
+            if self._exciting and self.monitor.position is pos:  # a finite fix
                 self._pos_ref = (pos.x_m, pos.y_m, pos.z_m)
             return
         lim = self.config.limits

@@ -714,6 +714,7 @@ ABORT_CASES: list[tuple[str, Callable[[SimVehicle], None], str, bool]] = [
     ("esc-all", lambda s: setattr(s.v, "esc_alive", [False] * 4), "ESC telemetry lost", True),
     ("esc-zero", lambda s: s.v.esc_zero.__setitem__(0, True), "ESC 1 reports 0 rpm", True),
     ("attitude", lambda s: setattr(s.v, "attitude_alive", False), "attitude telemetry lost", True),
+    ("attitude-nan", lambda s: setattr(s.v, "roll_rad", math.nan), "attitude telemetry lost", True),
     ("disarm", lambda s: setattr(s.v, "armed", False), "vehicle disarmed", True),
     ("landing", lambda s: setattr(s.v, "landed_state", 4), "vehicle landing", False),
     ("cancel", _cancel, "cancelled by operator", True),

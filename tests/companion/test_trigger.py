@@ -162,3 +162,16 @@ def test_cancel() -> None:
 def test_other_param1_denied(p1: float) -> None:
     d = command_decision(p1, session_active=False, gate=READY)
     assert (d.result, d.action) == (MAV_RESULT_DENIED, CommandAction.NONE)
+
+
+def test_nan_attitude_never_counts_as_steady() -> None:
+    mon = VehicleMonitor(4, GateConfig(steady_time_s=0.0))
+    t = 0.0
+    mon.update(HeartbeatReport(t, True, CUSTOM_MODE_POSHOLD, 4))
+    mon.update(ExtendedStateReport(t, 2))
+    mon.update(EscReport(t, 1.0, (5000.0,) * 4, (16.0,) * 4, (6.0,) * 4))
+    mon.update(PositionReport(t, 1.0, 0.0, 0.0, -10.0, 0.0, 0.0, 0.0))
+    mon.update(AttitudeReport(t, 1.0, float("nan"), 0.0, 0.0, 0.0, 0.0, 0.0))
+    assert not mon.gate(t).ok
+    mon.update(AttitudeReport(t, 1.01, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    assert mon.gate(t).ok
