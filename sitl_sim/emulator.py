@@ -33,17 +33,15 @@ from dataclasses import dataclass
 from typing import Any, Final, cast
 
 from companion.errors import SigningError
-from sitl_sim.mavlink_signing import load_signing_key, signing_timestamp
+from companion.mavlink.signing import load_signing_key, signing_timestamp
+from sitl_sim.faults import parse_fault
 from sitl_sim.mavlink_vehicle import HomePosition, MavlinkVehicle
 
 __all__ = [
     "DEFAULT_OUTS",
-    "FaultSpec",
     "LinkSpec",
     "configure_parser",
-    "fault_params",
     "main",
-    "parse_fault",
     "parse_link",
     "run",
     "serve",
@@ -77,15 +75,6 @@ class LinkSpec:
         return f"{self.kind}:{self.host}:{self.port}"
 
 
-@dataclass(frozen=True)
-class FaultSpec:
-    """One ``--fault``: rotors (1-based) and the parameter value to set on each."""
-
-    rotors: tuple[int, ...]
-    kind: str  # "kt" or "friction"
-    value: float
-
-
 def parse_link(text: str) -> LinkSpec:
     """Parse ``udp:HOST:PORT`` / ``udpin:HOST:PORT`` (argparse type).
 
@@ -107,37 +96,6 @@ def parse_link(text: str) -> LinkSpec:
     if not low <= port <= 65535:
         raise argparse.ArgumentTypeError(f"port out of range in {text!r}")
     return LinkSpec(kind, host, port)
-
-
-def parse_fault(text: str) -> FaultSpec:
-    """Parse ``M:kt=S`` or ``M:friction=B`` with M in 1..4 or ``all`` (argparse type)."""
-    rotor_text, sep, assignment = text.partition(":")
-    kind, sep2, value_text = assignment.partition("=")
-    if not (sep and sep2):
-        raise argparse.ArgumentTypeError(f"expected M:kt=S or M:friction=B, got {text!r}")
-    rotor_text = rotor_text.strip().lower()
-    if rotor_text == "all":
-        rotors: tuple[int, ...] = (1, 2, 3, 4)
-    elif rotor_text in ("1", "2", "3", "4"):
-        rotors = (int(rotor_text),)
-    else:
-        raise argparse.ArgumentTypeError(f"rotor must be 1..4 or 'all', got {rotor_text!r}")
-    kind = kind.strip().lower()
-    if kind not in ("kt", "friction"):
-        raise argparse.ArgumentTypeError(f"fault kind must be kt or friction, got {kind!r}")
-    try:
-        value = float(value_text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"bad value in {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"fault value must be finite, got {text!r}")
-    return FaultSpec(rotors, kind, value)
-
-
-def fault_params(faults: Sequence[FaultSpec]) -> list[tuple[str, float]]:
-    """The CONTRACT parameters (name, value) that ``faults`` set, in order."""
-    suffix = {"kt": "KT", "friction": "FRIC"}
-    return [(f"SIM_M{m}_{suffix[f.kind]}", f.value) for f in faults for m in f.rotors]
 
 
 def _speedup(text: str) -> float:
@@ -382,8 +340,9 @@ def run(args: argparse.Namespace) -> int:
             return 2
     try:
         vehicle = SimVehicle(noise=args.noise, seed=args.seed)
-        for name, value in fault_params(args.fault):
-            vehicle.set_param(name, value)
+        for fault in args.fault:
+            for name, value in fault.params():
+                vehicle.set_param(name, value)
     except (KeyError, ValueError) as exc:
         print(f"quad-sitl run: bad --fault or --noise: {exc}", file=sys.stderr)
         return 2

@@ -4,7 +4,6 @@ on free ports, and a small pymavlink client over a real UDP socket."""
 from __future__ import annotations
 
 import contextlib
-import importlib.util
 import os
 import signal
 import socket
@@ -144,17 +143,6 @@ class Emulator:
         return int(self.proc.returncode)
 
 
-def _command_prefix() -> list[str]:
-    # ``python -m sitl_sim run`` is the CONTRACT's command; while the CLI's other
-    # subcommands have not landed yet it cannot build its parser, so fall back to
-    # the emulator module's own entry point (the same configure_parser / run).
-    if importlib.util.find_spec("sitl_sim.campaign.cli") and importlib.util.find_spec(
-        "sitl_sim.hover"
-    ):
-        return [sys.executable, "-m", "sitl_sim", "run"]
-    return [sys.executable, "-m", "sitl_sim.emulator"]
-
-
 @pytest.fixture
 def start_emulator(tmp_path: Path) -> Iterator[Callable[..., Emulator]]:
     """Factory: ``start_emulator(*extra_args, outs=[port, ...])`` starts the emulator with one
@@ -162,7 +150,7 @@ def start_emulator(tmp_path: Path) -> Iterator[Callable[..., Emulator]]:
     started: list[Emulator] = []
 
     def start(*extra: str, outs: Sequence[int]) -> Emulator:
-        args = [*_command_prefix(), "--seed", "7"]
+        args = [sys.executable, "-m", "sitl_sim", "run", "--seed", "7"]
         for port in outs:
             args += ["--out", f"udp:127.0.0.1:{port}"]
         args += list(extra)

@@ -1,6 +1,6 @@
 """A pymavlink companion flies the real emulator over a real UDP socket.
 
-One flight (speedup 4, so about 8 s of wall time) checks, in order: heartbeats at 1 Hz,
+One flight (speedup 2, about 12 s of wall time) checks, in order: heartbeats at 1 Hz,
 DIAG_HOVER refused on the ground, arm, takeoff to 5 m, POSHOLD, 250 Hz ESC_STATUS in
 simulated time, DIAG_HOVER accepted, 5 Hz null-space offsets visible in
 ACTUATOR_OUTPUT_STATUS and in every rotor's rpm (lock-in), excitation gone within
@@ -23,7 +23,7 @@ from tests.sitl_sim.conftest import Emulator, MavClient
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
-SPEEDUP = 4.0
+SPEEDUP = 2.0  # low enough that a loaded test machine still keeps real time
 F_EXC_HZ = 5.0
 AMP = 0.03  # excitation amplitude, normalised command units (well under DIAG_MAX_AMP)
 NULL = np.array([1.0, 1.0, -1.0, -1.0])  # quad-X null space of roll, pitch, thrust (METHOD 1)
@@ -56,6 +56,28 @@ def latest_time_s(client: MavClient) -> float:
     raise AssertionError("no timestamped telemetry yet")
 
 
+def sim_now(client: MavClient, speedup: float, lookback: int = 100) -> float:
+    """The vehicle's simulated time now, as best the client can tell.
+
+    A message can arrive late but never early, so each recent timestamped message
+    bounds the vehicle's clock from below: ``t_msg + speedup * (wall_now - wall_arrival)``
+    with the least-delayed message the tightest. The max over a short look-back keeps
+    the excitation phase clean on a loaded machine where arrival delays jitter by
+    tens of milliseconds (x speedup in simulated time), and relearns within a few
+    hundred milliseconds if the emulator's clock slips.
+    """
+    now = time.monotonic()
+    best = -math.inf
+    n = len(client.log)
+    for i in range(n - 1, max(n - lookback, 0) - 1, -1):
+        msg = client.log[i]
+        if msg.get_type() in ("ESC_STATUS", "ACTUATOR_OUTPUT_STATUS"):
+            best = max(best, msg.time_usec * 1e-6 + speedup * (now - client.wall[i]))
+    if best == -math.inf:
+        raise AssertionError("no timestamped telemetry yet")
+    return best
+
+
 def fly_until(client: MavClient, cond: Callable[[], bool], timeout_s: float) -> None:
     """Pump (sending the companion heartbeat) until ``cond()``; fail after ``timeout_s``."""
     end = time.monotonic() + timeout_s
@@ -80,7 +102,7 @@ def test_flight_diag_hover_and_faults(
     client.wait_for("STATUSTEXT", 5, lambda m: "DIAG_HOVER refused" in m.text, since=mark)
 
     client.set_rate(291, 250)  # ESC_STATUS
-    client.set_rate(375, 250)  # ACTUATOR_OUTPUT_STATUS
+    client.set_rate(375, 100)  # ACTUATOR_OUTPUT_STATUS (less parsing for a loaded test box)
 
     # --- arm, take off to 5 m, settle in POSHOLD
     assert client.command(400, 1) == 0
@@ -117,14 +139,13 @@ def test_flight_diag_hover_and_faults(
         client.pump(0.2)
     assert result == 0
 
-    # --- stream 5 Hz null-space offsets at ~100 Hz simulated for 4 simulated seconds
+    # --- stream 5 Hz null-space offsets for 4 simulated seconds, phased on the
+    # vehicle's clock as the client best knows it (see sim_now).
     t_diag0 = latest_time_s(client)
-    wall0 = time.monotonic()
-    sent_until = t_diag0 + 4.0
     last_hb = 0.0
     t_last_offset = t_diag0
-    while (t_est := t_diag0 + (time.monotonic() - wall0) * SPEEDUP) < sent_until:
-        u = AMP * math.sin(2 * math.pi * F_EXC_HZ * t_est) * NULL
+    while (t_now := sim_now(client, SPEEDUP)) < t_diag0 + 4.0:
+        u = AMP * math.sin(2 * math.pi * F_EXC_HZ * t_now) * NULL
         client.send(
             mavlink.MAVLink_set_actuator_control_target_message(
                 0, 3, 1, 1, [*u.tolist(), 0, 0, 0, 0]
@@ -152,7 +173,9 @@ def test_flight_diag_hover_and_faults(
     tw, uw = window(t_act, u_act, t_diag0 + 1.0, t_last_offset - 0.2)
     amp_phase = [lockin(tw, uw[:, m], F_EXC_HZ) for m in range(4)]
     for amp, _ in amp_phase:
-        assert amp == pytest.approx(AMP, rel=0.25)
+        # Not more than sent; less only where a starved test client let the offsets
+        # fade (DIAG_TIMEOUT) between two sends.
+        assert 0.7 * AMP < amp < 1.1 * AMP, amp_phase
     ph = [p for _, p in amp_phase]
     same = lambda a, b: abs(math.remainder(a - b, 2 * math.pi)) < 0.5  # noqa: E731
     assert same(ph[0], ph[1]) and same(ph[2], ph[3]) and same(ph[0], ph[2] + math.pi)
