@@ -75,11 +75,10 @@ def isolation(values: FloatArray) -> FloatArray:
     """``v_m - median_{k != m} v_k`` along the last axis (rotors)."""
     v = np.asarray(values, dtype=float)
     n = v.shape[-1]
-    out = np.empty_like(v)
-    for m in range(n):
-        others = np.delete(v, m, axis=-1)
-        out[..., m] = v[..., m] - np.median(others, axis=-1)
-    return out
+    if n < 2:
+        return np.full_like(v, np.nan)
+    others = np.array([[k for k in range(n) if k != m] for m in range(n)])
+    return np.asarray(v - np.median(v[..., others], axis=-1), dtype=float)
 
 
 def _nan_to_none(value: Any) -> Any:

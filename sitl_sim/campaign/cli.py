@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -49,6 +50,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         default=4,
         metavar="N",
         help="healthy noise draws per vehicle that make its baseline (default 4)",
+    )
+    parser.add_argument(
+        "--jobs",
+        type=int,
+        default=min(2, os.cpu_count() or 1),
+        metavar="N",
+        help="worker processes (default: min(2, CPUs))",
     )
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
@@ -109,6 +117,7 @@ def run(args: argparse.Namespace) -> int:
             seed=args.seed,
             config=DiagnosisConfig(),
             calibration_sessions=args.calibration_sessions,
+            jobs=max(1, args.jobs),
             progress=progress,
         )
     finally:
@@ -119,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
     figures = [] if args.no_figures else write_figures(result, out)
     print(
         f"{len(spec.scenarios)} scenarios x {result.realizations} realisations,"
-        f" noise {spec.noise}, {result.wall_s:.1f} s"
+        f" noise {spec.noise}, {result.wall_s:.1f} s wall with {result.jobs} worker(s)"
     )
     width = max(len(s["name"]) for s in results["scenarios"])
     for s in results["scenarios"]:

@@ -94,6 +94,7 @@ def results_dict(result: CampaignResult) -> dict[str, Any]:
         "calibration_sessions": result.calibration_sessions,
         "band_sigma": result.config.band_sigma,
         "timings_s": dict(result.timings_s),
+        "jobs": result.jobs,
         "healthy_spread": {k: v for k, v in result.spread.items() if math.isfinite(v)},
         "scenarios": scenarios,
     }
@@ -128,8 +129,11 @@ def render_report(results: dict[str, Any]) -> str:
         f"- each realisation is one vehicle (manufacturing spread seeded by its index), judged"
         f" against its own baseline from {results['calibration_sessions']} healthy noise draws;"
         f" healthy spreads pooled over the fleet; bands = {results['band_sigma']:g} x spread",
-        f"- wall time {results['wall_s']:.1f} s"
-        + "".join(f", {k} {v:.1f} s" for k, v in results.get("timings_s", {}).items()),
+        f"- wall time {results['wall_s']:.1f} s with {results.get('jobs', 1)} worker(s)"
+        + "".join(
+            f", {k.removesuffix('_s')} {v:.1f} s (summed over workers)"
+            for k, v in results.get("timings_s", {}).items()
+        ),
         "",
         "## Verdicts",
         "",

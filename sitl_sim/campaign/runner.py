@@ -98,6 +98,7 @@ class CampaignResult:
     wall_s: float = 0.0
     chain: SignalChain | None = None
     timings_s: dict[str, float] = field(default_factory=dict)
+    jobs: int = 1
 
 
 def _subset(record: BatchRecord, idx: Sequence[int] | NDArray[np.int64]) -> BatchRecord:
@@ -161,6 +162,72 @@ def _opt(x: float | None) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
 
 
+@dataclass(frozen=True)
+class _ChunkTask:
+    """One batch of vehicles: what a worker flies and analyses."""
+
+    index: int
+    jobs: tuple[tuple[int, int], ...]
+    kt_scale: NDArray[np.float64]
+    friction_nms_rad: NDArray[np.float64]
+    seeds: NDArray[np.int64]
+    duration_s: float
+    settle_s: float
+    noise: str
+    seed: int
+    calibration_sessions: int  # > 0 only for the chunk holding the baseline scenario
+    n_realizations: int
+    config: DiagnosisConfig
+    params: VehicleParams
+
+
+@dataclass
+class _ChunkOut:
+    index: int
+    features: list[SessionFeatures]
+    calibration: list[list[SessionFeatures]] | None
+    chain: SignalChain | None
+    physics_s: float
+    analysis_s: float
+
+
+def _run_chunk(task: _ChunkTask, progress: Callable[[float], None] | None = None) -> _ChunkOut:
+    """Fly one batch, apply the noise, analyse every vehicle (and calibrate)."""
+    bspec = BatchSpec(
+        kt_scale=task.kt_scale,
+        friction_nms_rad=task.friction_nms_rad,
+        seeds=task.seeds,
+        duration_s=task.duration_s,
+        settle_s=task.settle_s,
+        excitation_freq_hz=task.config.excitation_freq_hz,
+    )
+    t0 = time.perf_counter()
+    clean = run_hover_batch(bspec, task.params, progress=progress)
+    physics_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    noisy = apply_noise(clean, task.noise, np.random.default_rng([task.seed, task.index, 1]))
+    calibration: list[list[SessionFeatures]] | None = None
+    if task.calibration_sessions:
+        base_idx = [k for k, (s, _) in enumerate(task.jobs) if s == 0]
+        healthy = _subset(clean, base_idx)
+        calibration = [[] for _ in base_idx]
+        for c in range(task.calibration_sessions):
+            rng = np.random.default_rng([task.seed, 999, c])
+            draw = apply_noise(healthy, task.noise, rng)
+            for r, f in enumerate(_features_all(draw, task.config)):
+                calibration[r].append(f)
+    features = _features_all(noisy, task.config)
+    chain = None
+    if task.jobs and task.jobs[0] == (0, 0):
+        chain = SignalChain(
+            t_s=noisy.t_s.copy(),
+            rpm=noisy.rpm[0].copy(),
+            current_a=noisy.current_a[0].copy(),
+            features=features[0],
+        )
+    return _ChunkOut(task.index, features, calibration, chain, physics_s, time.perf_counter() - t0)
+
+
 def run_campaign(
     spec: CampaignSpec,
     realizations: int,
@@ -169,6 +236,7 @@ def run_campaign(
     *,
     params: VehicleParams = DEFAULT_PARAMS,
     calibration_sessions: int = 4,
+    jobs: int = 1,
     max_batch_vehicles: int = 2000,
     settle_s: float = 3.0,
     progress: Progress | None = None,
@@ -187,6 +255,10 @@ def run_campaign(
         Diagnosis configuration (default :class:`DiagnosisConfig`).
     calibration_sessions
         Healthy noise draws per vehicle that make its baseline.
+    jobs
+        Worker processes; the vehicles are split into at least this many
+        batches. The noise draws are seeded per batch, so the same ``seed``
+        and ``jobs`` reproduce a campaign exactly.
     max_batch_vehicles
         Largest number of vehicles flown in one batch (memory bound:
         ~0.65 kB per vehicle and recorded second).
@@ -203,89 +275,85 @@ def run_campaign(
     n_s, n_r = len(scenarios), int(realizations)
     if n_r < 1:
         raise ValueError("realizations must be >= 1")
+    if calibration_sessions < 2:
+        raise ValueError("calibration_sessions must be >= 2")
     vehicle_seeds = np.array([seed * 100_003 + r for r in range(n_r)], dtype=np.int64)
-    # Work units for the progress bar: physics (per vehicle) and analyses.
-    n_analyses = n_s * n_r + n_r * calibration_sessions
-    physics_units = float(n_s * n_r)
-    total_units = physics_units + n_analyses
-    done = 0.0
-
-    def report(stage: str, units: float) -> None:
-        nonlocal done
-        done += units
-        if progress is not None:
-            progress(stage, min(done / total_units, 1.0))
-
-    # Flat list of (scenario index, realisation) in scenario-major order.
-    jobs = [(s, r) for s in range(n_s) for r in range(n_r)]
-    chunks = [jobs[i : i + max_batch_vehicles] for i in range(0, len(jobs), max_batch_vehicles)]
-    outcomes: dict[str, list[Outcome]] = {sc.name: [] for sc in scenarios}
-    features_by_job: dict[tuple[int, int], SessionFeatures] = {}
-    baselines: list[Baseline] = []
-    spread: dict[str, float] = {}
-    chain: SignalChain | None = None
-    timings = {"physics_s": 0.0, "analysis_s": 0.0}
-
+    # Flat list of (scenario index, realisation) in scenario-major order; the
+    # first batch must hold the whole baseline scenario (it calibrates).
+    all_jobs = [(s, r) for s in range(n_s) for r in range(n_r)]
+    size = max(n_r, min(max_batch_vehicles, math.ceil(len(all_jobs) / max(jobs, 1))))
+    chunks = [all_jobs[i : i + size] for i in range(0, len(all_jobs), size)]
+    tasks = []
     for c_idx, chunk in enumerate(chunks):
         kt = np.ones((len(chunk), n_rot))
         fr = np.zeros((len(chunk), n_rot))
         for k, (s, _) in enumerate(chunk):
             kt[k], fr[k] = scenarios[s].fault_arrays(n_rot, params)
-        bspec = BatchSpec(
-            kt_scale=kt,
-            friction_nms_rad=fr,
-            seeds=vehicle_seeds[[r for _, r in chunk]],
-            duration_s=spec.duration_s,
-            settle_s=settle_s,
-            excitation_freq_hz=cfg.excitation_freq_hz,
+        tasks.append(
+            _ChunkTask(
+                index=c_idx,
+                jobs=tuple(chunk),
+                kt_scale=kt,
+                friction_nms_rad=fr,
+                seeds=vehicle_seeds[[r for _, r in chunk]],
+                duration_s=spec.duration_s,
+                settle_s=settle_s,
+                noise=spec.noise,
+                seed=seed,
+                calibration_sessions=calibration_sessions if c_idx == 0 else 0,
+                n_realizations=n_r,
+                config=cfg,
+                params=params,
+            )
         )
-        last = [0.0]
+    total = float(len(all_jobs))
+    done = [0.0]
 
-        def physics_progress(frac: float, n: int = len(chunk), seen: list[float] = last) -> None:
-            report("physics", (frac - seen[0]) * n)
-            seen[0] = frac
+    def report(stage: str, units: float) -> None:
+        done[0] += units
+        if progress is not None:
+            progress(stage, min(done[0] / total, 1.0))
 
-        t0 = time.perf_counter()
-        clean = run_hover_batch(bspec, params, progress=physics_progress)
-        timings["physics_s"] += time.perf_counter() - t0
-        report("physics", (1.0 - last[0]) * len(chunk))
-        t0 = time.perf_counter()
-        noisy = apply_noise(clean, spec.noise, np.random.default_rng([seed, c_idx, 1]))
+    results: list[_ChunkOut] = []
+    if jobs <= 1 or len(tasks) == 1:
+        for task in tasks:
+            seen = [0.0]
+            n_task = 0.9 * len(task.jobs)
 
-        if c_idx == 0:
-            # Calibrate every vehicle on extra noise draws of its healthy flight.
-            base_idx = [k for k, (s, _) in enumerate(chunk) if s == 0]
-            if len(base_idx) != n_r:
-                raise ValueError("max_batch_vehicles must hold at least one scenario")
-            healthy = _subset(clean, base_idx)
-            cal: list[list[SessionFeatures]] = [[] for _ in range(n_r)]
-            for c in range(calibration_sessions):
-                draw = apply_noise(healthy, spec.noise, np.random.default_rng([seed, 999, c]))
-                for r, f in enumerate(_features_all(draw, cfg)):
-                    cal[r].append(f)
-                report("calibration", float(n_r))
-            stats = [[session_statistics(f) for f in sessions] for sessions in cal]
-            spread = pooled_spread(stats)
-            baselines = [
-                Baseline.from_sessions(sessions, cfg, pooled_spread=spread) for sessions in cal
-            ]
+            def physics_progress(frac: float, n: float = n_task, last: list[float] = seen) -> None:
+                report("physics", (frac - last[0]) * n)
+                last[0] = frac
 
-        chunk_features = _features_all(noisy, cfg)
-        for k, (s, r) in enumerate(chunk):
-            feats = chunk_features[k]
-            features_by_job[(s, r)] = feats
-            if s == 0 and r == 0:
-                chain = SignalChain(
-                    t_s=noisy.t_s.copy(),
-                    rpm=noisy.rpm[k, :, :].copy(),
-                    current_a=noisy.current_a[k, :, :].copy(),
-                    features=feats,
-                )
-            result = decide(feats, baselines[r], cfg)
-            # The paper's method alone (lock-in scores and CM), for comparison.
-            lockin_only = decide(feats, baselines[r], cfg_lockin)
+            out = _run_chunk(task, physics_progress)
+            report("diagnosis", 0.1 * len(task.jobs) + (1.0 - seen[0]) * n_task)
+            results.append(out)
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        report("physics (parallel)", 0.0)
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("fork")) as pool:
+            futures = {pool.submit(_run_chunk, task): task for task in tasks}
+            for fut in as_completed(futures):
+                results.append(fut.result())
+                report("physics + analysis", float(len(futures[fut].jobs)))
+    results.sort(key=lambda o: o.index)
+
+    cal = results[0].calibration
+    if cal is None:  # pragma: no cover - chunk 0 always calibrates
+        raise RuntimeError("no calibration sessions")
+    stats = [[session_statistics(f) for f in sessions] for sessions in cal]
+    spread = pooled_spread(stats)
+    baselines = [Baseline.from_sessions(sessions, cfg, pooled_spread=spread) for sessions in cal]
+
+    outcomes: dict[str, list[Outcome]] = {sc.name: [] for sc in scenarios}
+    for task, out in zip(tasks, results, strict=True):
+        for (s, r), feats in zip(task.jobs, out.features, strict=True):
             sc = scenarios[s]
             base = baselines[r]
+            result = decide(feats, base, cfg)
+            # The paper's method alone (lock-in scores and CM), for comparison.
+            lockin_only = decide(feats, base, cfg_lockin)
             st = session_statistics(feats)
             d = result.details
             steady = d.get("steady_cm")
@@ -312,10 +380,6 @@ def run_campaign(
                     reason=result.reason,
                 )
             )
-            report("diagnosis", 1.0)
-        timings["analysis_s"] += time.perf_counter() - t0
-        del clean, noisy
-
     return CampaignResult(
         spec=spec,
         realizations=n_r,
@@ -325,8 +389,12 @@ def run_campaign(
         spread=spread,
         calibration_sessions=calibration_sessions,
         wall_s=time.perf_counter() - t_start,
-        chain=chain,
-        timings_s=timings,
+        chain=results[0].chain,
+        jobs=max(jobs, 1),
+        timings_s={
+            "physics_s": sum(o.physics_s for o in results),
+            "analysis_s": sum(o.analysis_s for o in results),
+        },
     )
 
 
