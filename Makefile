@@ -12,6 +12,10 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[sim,test]'
+	# MAVProxy, the real ground station of the emulator's interoperability test, goes in
+	# light: its own dependency list pulls GUI stacks (its test skips without it).
+	$(BIN)/python -m pip install --quiet --no-deps mavproxy pyserial defusedxml pynmeagps \
+		|| echo "MAVProxy not installed: its test will be skipped"
 	touch $(STAMP)
 
 demo: $(STAMP)
