@@ -242,8 +242,9 @@ class _Emulator:
                 core.advance_to(min(target, core.time_s + SLICE_SIM_S))
                 self.flush()
                 await asyncio.sleep(0)  # let datagrams in between slices
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(stop.wait(), TICK_WALL_S)
+            # A plain sleep (stop is checked each tick): wait_for would build a task
+            # 500 times a second.
+            await asyncio.sleep(TICK_WALL_S)
 
 
 async def _open_link(emulator: _Emulator, index: int, spec: LinkSpec) -> asyncio.DatagramTransport:
@@ -328,8 +329,6 @@ def run(args: argparse.Namespace) -> int:
         format="%(asctime)s %(name)s %(levelname)s: %(message)s",
         stream=sys.stderr,
     )
-    from sitl_sim.vehicle import SimVehicle  # the physics import is the slow part
-
     links: list[LinkSpec] = list(args.out) if args.out else [parse_link(o) for o in DEFAULT_OUTS]
     key: bytes | None = None
     if args.signing_key is not None:
@@ -338,6 +337,8 @@ def run(args: argparse.Namespace) -> int:
         except SigningError as exc:
             print(f"quad-sitl run: {exc}", file=sys.stderr)
             return 2
+    from sitl_sim.vehicle import SimVehicle  # the slow import: after the cheap checks
+
     try:
         vehicle = SimVehicle(noise=args.noise, seed=args.seed)
         for fault in args.fault:

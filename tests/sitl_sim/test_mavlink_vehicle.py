@@ -92,6 +92,9 @@ def test_message_interval_sets_a_per_link_rate_with_exact_timestamps(setup: Any)
     assert steps == {4000}
     assert len(companion.of_type("ACTUATOR_OUTPUT_STATUS")) == len(esc)
     assert len(gcs.of_type("ESC_STATUS")) <= 21  # default 10 Hz left alone there
+    info = gcs.of_type("ESC_INFO")[-1]  # 1 Hz by default: temperatures in cdegC
+    assert (info.count, list(info.temperature)) == (4, [4000, 4100, 4200, 4300])
+    assert esc[-1].rpm == [5000, 5001, 5002, 5003] and esc[-1].current == [3.0] * 4
     # one noise draw per instant even with two streams due at once
     assert vehicle.esc_draws <= len(esc) + len(gcs.of_type("ESC_STATUS"))
 
