@@ -61,8 +61,8 @@ DEFAULT_CONNECT: Final = "udpin:0.0.0.0:14540"
 #: Received-message queue bound: ~8 s of the heaviest expected telemetry (500 msg/s).
 DEFAULT_QUEUE_SIZE: Final = 4096
 _DEFAULT_BAUD: Final = 57600
-#: Output buffered per stream transport before frames are dropped (bounded memory
-#: when the peer stops reading: the link must never stall the service).
+#: Output buffered per transport before frames are dropped (bounded memory when
+#: the peer or the kernel stops taking data: the link must never stall the service).
 _MAX_WRITE_BUFFER_BYTES: Final = 64 * 1024
 _TCP_BACKOFF_S: Final = (0.2, 5.0)
 
@@ -480,9 +480,12 @@ class UdpLink(Link):
             self._peer = addr
 
     def _write(self, frame: bytes) -> bool:
-        if self._transport is None or self._peer is None or self._transport.is_closing():
+        transport = self._transport
+        if transport is None or self._peer is None or transport.is_closing():
             return False
-        self._transport.sendto(frame, self._peer)
+        if transport.get_write_buffer_size() > _MAX_WRITE_BUFFER_BYTES:
+            return False  # the kernel stopped taking datagrams: drop, never grow
+        transport.sendto(frame, self._peer)
         return True
 
     def _close_transport(self) -> None:
