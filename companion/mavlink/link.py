@@ -483,7 +483,10 @@ class UdpLink(Link):
         transport = self._transport
         if transport is None or self._peer is None or transport.is_closing():
             return False
-        if transport.get_write_buffer_size() > _MAX_WRITE_BUFFER_BYTES:
+        # Selector datagram transports buffer what the kernel refuses; typeshed does
+        # not declare the size method on DatagramTransport.
+        buffered = getattr(transport, "get_write_buffer_size", None)
+        if buffered is not None and buffered() > _MAX_WRITE_BUFFER_BYTES:
             return False  # the kernel stopped taking datagrams: drop, never grow
         transport.sendto(frame, self._peer)
         return True
