@@ -14,7 +14,8 @@
 What it does
 ------------
 - Sends our HEARTBEAT (ONBOARD_CONTROLLER, autopilot INVALID, component 191) every
-  ``heartbeat_period_s``, with the vehicle's system id once it is known.
+  ``heartbeat_period_s`` with the vehicle's system id: from ``target_system``, or
+  once the vehicle is detected (nothing is sent under a guessed id).
 - Detects the vehicle: the first HEARTBEAT from component 1 whose autopilot is not
   INVALID (or from ``target_system`` when configured); adopts its system id.
 - Requests its streams with MAV_CMD_SET_MESSAGE_INTERVAL: ESC_STATUS and
@@ -516,6 +517,11 @@ class Vehicle:
 
     async def _heartbeat_loop(self) -> None:
         period_s = self.config.heartbeat_period_s
+        # Our heartbeat carries the vehicle's system id (CONTRACT): with none
+        # configured, stay quiet until the vehicle has said who it is.
+        while self.system_id is None:
+            if await self._sleep_unless_stopped(0.05):
+                return
         while True:
             self.send_heartbeat()
             if await self._sleep_unless_stopped(period_s):
