@@ -12,7 +12,7 @@ generated dialect module. Signed links keep using pymavlink's packer.
 from __future__ import annotations
 
 import struct
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Final
 
@@ -70,16 +70,31 @@ def prepack(cls: Any, *args: Any) -> Prepacked:
     ``args`` follow the class's ``fieldnames`` (constructor order); array fields are
     sequences of the declared length.
     """
-    by_name = dict(zip(cls.fieldnames, args, strict=True))
-    types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
     flat: list[Any] = []
-    for name, length in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True):
-        value = by_name[name]
-        if length and types[name] != "char":  # char[n] packs as one bytes value
-            items: Sequence[Any] = value
-            if len(items) != length:
-                raise ValueError(f"{cls.msgname}.{name} needs {length} values, got {len(items)}")
-            flat.extend(items)
+    for index, length in _plan(cls):
+        value = args[index]
+        if length:
+            if len(value) != length:
+                raise ValueError(f"{cls.msgname}: array field needs {length} values")
+            flat.extend(value)
         else:
             flat.append(value)
     return Prepacked(cls, cls.unpacker.pack(*flat), args)
+
+
+_PLANS: dict[Any, tuple[tuple[int, int], ...]] = {}
+
+
+def _plan(cls: Any) -> tuple[tuple[int, int], ...]:
+    """(constructor argument index, array length or 0) in wire order, once per class."""
+    plan = _PLANS.get(cls)
+    if plan is None:
+        position = {name: i for i, name in enumerate(cls.fieldnames)}
+        types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+        plan = tuple(
+            # char[n] packs as one bytes value, other arrays element by element
+            (position[name], 0 if types[name] == "char" else length)
+            for name, length in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True)
+        )
+        _PLANS[cls] = plan
+    return plan
