@@ -563,26 +563,50 @@ def _padded(values: Sequence[float], n: int) -> FloatArray:
     return a
 
 
+def _rows(rows: list[Sequence[float]], n: int) -> FloatArray:
+    """List of per-rotor sequences -> (len, n) float matrix, NaN-padded."""
+    try:
+        a = np.asarray(rows, dtype=float)
+        if a.ndim == 2 and a.shape[1] == n:
+            return a
+    except (TypeError, ValueError):
+        pass
+    return np.stack([_padded(r, n) for r in rows]) if rows else np.zeros((0, n))
+
+
 class SessionAccumulator:
     """Streaming form: feed samples as they arrive, ask for features at any time.
 
-    Memory is bounded by the number of windows (a few kB each), not samples:
-    each sample updates the normal-equation sums of the (at most
-    ``ceil(N / step)``) windows containing it.
+    A sample costs a list append; samples are folded into the windows'
+    normal-equation sums one grid step at a time (when a sample of the next
+    step arrives, or when :meth:`features` is called), with the batch path's
+    matrix products, so the sums are the batch form's to rounding. Memory is
+    one grid step of samples plus a few kB per window, not the session.
 
     Samples should arrive in vehicle-time order per stream; a reordered
     sample is still used, only the gap check may then differ slightly from
-    the batch form's (which sorts).
+    the batch form's (which sorts the whole session).
     """
 
     def __init__(self, config: DiagnosisConfig) -> None:
         self._config = config
+        self._clear()
+
+    def _clear(self) -> None:
         self._windows: dict[int, WindowSums] = {}
         self._temp_sum = 0.0
         self._temp_n = 0
         self._notes: set[str] = set()
         self.esc_samples = 0
         self.actuator_samples = 0
+        self._esc_block: int | None = None
+        self._esc_t: list[float] = []
+        self._esc_w: list[Sequence[float]] = []
+        self._esc_v: list[Sequence[float]] = []
+        self._esc_i: list[Sequence[float]] = []
+        self._act_block: int | None = None
+        self._act_t: list[float] = []
+        self._act_c: list[Sequence[float]] = []
 
     @property
     def config(self) -> DiagnosisConfig:
@@ -591,12 +615,7 @@ class SessionAccumulator:
 
     def reset(self) -> None:
         """Forget every sample (a new session)."""
-        self._windows.clear()
-        self._temp_sum = 0.0
-        self._temp_n = 0
-        self._notes.clear()
-        self.esc_samples = 0
-        self.actuator_samples = 0
+        self._clear()
 
     def _window(self, k: int) -> WindowSums:
         ws = self._windows.get(k)
@@ -604,6 +623,45 @@ class SessionAccumulator:
             ws = WindowSums.empty(k, self._config)
             self._windows[k] = ws
         return ws
+
+    def _windows_of(self, t: FloatArray) -> range:
+        lo = window_indices(float(t[0]), self._config)
+        hi = window_indices(float(t[-1]), self._config)
+        return range(lo.start, hi.stop)
+
+    def _flush_esc(self) -> None:
+        if not self._esc_t:
+            return
+        n = self._config.n_rotors
+        t = np.asarray(self._esc_t, dtype=float)
+        w, v, i = _rows(self._esc_w, n), _rows(self._esc_v, n), _rows(self._esc_i, n)
+        self._esc_t, self._esc_w, self._esc_v, self._esc_i = [], [], [], []
+        order = np.argsort(t, kind="stable")
+        t = t[order]
+        x = np.stack([w, i, v * i, v], axis=-1)[order]
+        valid = np.all(np.isfinite(x), axis=-1)
+        for k in self._windows_of(t):
+            ws = self._window(k)
+            a, b = np.searchsorted(t, [ws.start_s, ws.end_s])
+            ws.add_esc_block(t[a:b], x[a:b], valid[a:b], self._config)
+
+    def _flush_act(self) -> None:
+        if not self._act_t:
+            return
+        t = np.asarray(self._act_t, dtype=float)
+        c = _rows(self._act_c, self._config.n_rotors)
+        self._act_t, self._act_c = [], []
+        ok = np.all(np.isfinite(c), axis=1)
+        t, c = t[ok], c[ok]
+        if t.size == 0:
+            return
+        order = np.argsort(t, kind="stable")
+        t = t[order]
+        r = reference_signal(c[order], self._config)
+        for k in self._windows_of(t):
+            ws = self._window(k)
+            a, b = np.searchsorted(t, [ws.start_s, ws.end_s])
+            ws.add_reference_block(t[a:b], r[a:b], self._config)
 
     def add_esc(
         self,
@@ -616,24 +674,28 @@ class SessionAccumulator:
         t = float(time_s)
         if not math.isfinite(t):
             return
-        n = self._config.n_rotors
-        w, v, i = _padded(rpm, n), _padded(voltage_v, n), _padded(current_a, n)
-        x = np.stack([w, i, v * i, v], axis=-1)
-        valid = np.all(np.isfinite(x), axis=-1)
+        block = math.floor(t / self._config.step_s)
+        if block != self._esc_block:
+            self._flush_esc()
+            self._esc_block = block
+        self._esc_t.append(t)
+        self._esc_w.append(rpm)
+        self._esc_v.append(voltage_v)
+        self._esc_i.append(current_a)
         self.esc_samples += 1
-        for k in window_indices(t, self._config):
-            self._window(k).add_esc(t, x, valid, self._config)
 
     def add_actuator(self, time_s: float, command: Sequence[float]) -> None:
         """One ACTUATOR_OUTPUT_STATUS sample: applied normalised commands."""
         t = float(time_s)
-        c = _padded(command, self._config.n_rotors)
-        if not (math.isfinite(t) and np.all(np.isfinite(c))):
+        if not math.isfinite(t):
             return
-        r = float(reference_signal(c, self._config))
+        block = math.floor(t / self._config.step_s)
+        if block != self._act_block:
+            self._flush_act()
+            self._act_block = block
+        self._act_t.append(t)
+        self._act_c.append(command)
         self.actuator_samples += 1
-        for k in window_indices(t, self._config):
-            self._window(k).add_reference(t, r, self._config)
 
     def add_temperature(self, time_s: float, temperature_c: Sequence[float]) -> None:
         """One ESC_INFO sample (information only: reported, not used in scores)."""
@@ -645,6 +707,8 @@ class SessionAccumulator:
 
     def features(self) -> SessionFeatures:
         """Features of everything fed so far (incomplete windows are not valid)."""
+        self._flush_esc()
+        self._flush_act()
         estimates = solve_windows(
             stack_windows(list(self._windows.values()), self._config), self._config
         )

@@ -199,6 +199,54 @@ class WindowSums:
         self.first_s = np.where(valid, np.minimum(self.first_s, time_s), self.first_s)
         self.last_s = np.where(valid, np.maximum(self.last_s, time_s), self.last_s)
 
+    def add_esc_block(
+        self,
+        t_s: FloatArray,
+        x: FloatArray,
+        valid: npt.NDArray[np.bool_],
+        config: DiagnosisConfig,
+    ) -> None:
+        """Accumulate a time-ordered block of samples that all lie in this window.
+
+        Same sums as calling :meth:`add_esc` per sample, computed with the
+        batch path's matrix products (what the streaming accumulator uses).
+        """
+        if t_s.size == 0:
+            return
+        xz = np.where(valid[:, :, None], x, 0.0)[None]
+        g, b, q, n, first, last, gap = _esc_block(
+            t_s, xz, valid.astype(float)[None], valid[None], self._centre_s, config
+        )
+        self.gram += g[0]
+        self.xty += b[0]
+        self.xtx += q[0]
+        self.count += n[0].astype(np.int64)
+        with np.errstate(invalid="ignore"):
+            joint = np.where(
+                np.isfinite(self.last_s) & np.isfinite(first[0]), first[0] - self.last_s, 0.0
+            )
+        self.max_gap_s = np.maximum(self.max_gap_s, np.maximum(gap[0], joint))
+        self.first_s = np.minimum(self.first_s, first[0])
+        self.last_s = np.maximum(self.last_s, last[0])
+
+    def add_reference_block(self, t_s: FloatArray, r: FloatArray, config: DiagnosisConfig) -> None:
+        """Accumulate a time-ordered block of reference samples inside this window."""
+        if t_s.size == 0:
+            return
+        ones = np.ones((1, t_s.size), dtype=bool)
+        g, b, q, n, first, last, gap = _ref_block(
+            t_s, r[None], ones.astype(float), ones, self._centre_s, config
+        )
+        self.ref_gram += g[0]
+        self.ref_xty += b[0]
+        self.ref_xtx += float(q[0])
+        if math.isfinite(self.ref_last_s):
+            self.ref_max_gap_s = max(self.ref_max_gap_s, float(first[0]) - self.ref_last_s)
+        self.ref_max_gap_s = max(self.ref_max_gap_s, float(gap[0]))
+        self.ref_count += int(n[0])
+        self.ref_first_s = min(self.ref_first_s, float(first[0]))
+        self.ref_last_s = max(self.ref_last_s, float(last[0]))
+
     def add_reference(self, time_s: float, r: float, config: DiagnosisConfig) -> None:
         """Accumulate one projected actuator sample."""
         phi = _regressors(np.array([time_s - self._centre_s]), config)[0]
@@ -295,6 +343,57 @@ def _span_and_gaps(
     return first, last, gap.max(axis=1) if gap.shape[1] else np.zeros_like(first)
 
 
+def _esc_block(
+    tw: FloatArray,
+    xz: FloatArray,
+    mf: FloatArray,
+    vw: npt.NDArray[np.bool_],
+    centre_s: float,
+    config: DiagnosisConfig,
+) -> tuple[FloatArray, ...]:
+    """Sums of one block of ESC samples (all inside one window) for V sessions.
+
+    ``tw`` (n,), ``xz`` (V, n, R, C) values zeroed where invalid, ``mf`` /
+    ``vw`` (V, n, R) the mask as float / bool. Returns gram (V, R, P, P),
+    xty (V, R, P, C), xtx (V, R, C), count, first, last, max gap (V, R).
+    """
+    v_n, n, r_n, c_n = xz.shape
+    p_n = _n_regressors(config)
+    phi = _regressors(tw - centre_s, config)
+    # sum_n m phi_i phi_j, for every session and rotor, as one matmul.
+    pp = (phi[:, :, None] * phi[:, None, :]).reshape(n, p_n * p_n)
+    gram = (np.swapaxes(mf, 1, 2) @ pp).reshape(v_n, r_n, p_n, p_n)
+    xr = xz.reshape(v_n, n, r_n * c_n)
+    xty = (phi.T @ xr).reshape(v_n, p_n, r_n, c_n).transpose(0, 2, 1, 3)
+    xtx = np.sum(xr * xr, axis=1).reshape(v_n, r_n, c_n)
+    first, last, gaps = _span_and_gaps(tw, vw)
+    return gram, xty, xtx, vw.sum(axis=1), first, last, gaps
+
+
+def _ref_block(
+    ta: FloatArray,
+    rz: FloatArray,
+    rm: FloatArray,
+    va: npt.NDArray[np.bool_],
+    centre_s: float,
+    config: DiagnosisConfig,
+) -> tuple[FloatArray, ...]:
+    """Sums of one block of reference samples for V sessions (shapes as above, no R, C)."""
+    p_n = _n_regressors(config)
+    phi = _regressors(ta - centre_s, config)
+    pp = (phi[:, :, None] * phi[:, None, :]).reshape(ta.size, p_n * p_n)
+    first, last, gaps = _span_and_gaps(ta, va)
+    return (
+        (rm @ pp).reshape(-1, p_n, p_n),
+        rz @ phi,
+        np.sum(rz * rz, axis=1),
+        va.sum(axis=1),
+        first,
+        last,
+        gaps,
+    )
+
+
 def accumulate_batch(
     t_s: FloatArray,
     x: FloatArray,
@@ -370,32 +469,28 @@ def accumulate_batch(
         centre = lo + 0.5 * config.window_s
         i0, i1 = np.searchsorted(t_s, [lo, lo + config.window_s])
         if i1 > i0:
-            tw = t_s[i0:i1]
-            phi = _regressors(tw - centre, config)
-            m = mf[:, i0:i1]  # (V, n, R)
-            xw = xz[:, i0:i1]  # (V, n, R, C)
-            # sum_n m phi_i phi_j, for every session and rotor, as one matmul.
-            pp = (phi[:, :, None] * phi[:, None, :]).reshape(tw.size, p_n * p_n)
-            gram[:, w] = (np.swapaxes(m, 1, 2) @ pp).reshape(v_n, r_n, p_n, p_n)
-            xr = xw.reshape(v_n, tw.size, r_n * c_n)
-            xty[:, w] = (phi.T @ xr).reshape(v_n, p_n, r_n, c_n).transpose(0, 2, 1, 3)
-            xtx[:, w] = np.sum(xr * xr, axis=1).reshape(v_n, r_n, c_n)
-            vw = valid[:, i0:i1]
-            count[:, w] = vw.sum(axis=1)
-            first[:, w], last[:, w], gaps[:, w] = _span_and_gaps(tw, vw)
+            (
+                gram[:, w],
+                xty[:, w],
+                xtx[:, w],
+                count[:, w],
+                first[:, w],
+                last[:, w],
+                gaps[:, w],
+            ) = _esc_block(t_s[i0:i1], xz[:, i0:i1], mf[:, i0:i1], valid[:, i0:i1], centre, config)
         j0, j1 = np.searchsorted(act_t_s, [lo, lo + config.window_s])
         if j1 > j0:
-            ta = act_t_s[j0:j1]
-            phi_a = _regressors(ta - centre, config)
-            ma = rm[:, j0:j1]
-            ra = rz[:, j0:j1]
-            pp_a = (phi_a[:, :, None] * phi_a[:, None, :]).reshape(ta.size, p_n * p_n)
-            r_gram[:, w] = (ma @ pp_a).reshape(v_n, p_n, p_n)
-            r_xty[:, w] = ra @ phi_a
-            r_xtx[:, w] = np.sum(ra * ra, axis=1)
-            va = ref_valid[:, j0:j1]
-            r_count[:, w] = va.sum(axis=1)
-            r_first[:, w], r_last[:, w], r_gaps[:, w] = _span_and_gaps(ta, va)
+            (
+                r_gram[:, w],
+                r_xty[:, w],
+                r_xtx[:, w],
+                r_count[:, w],
+                r_first[:, w],
+                r_last[:, w],
+                r_gaps[:, w],
+            ) = _ref_block(
+                act_t_s[j0:j1], rz[:, j0:j1], rm[:, j0:j1], ref_valid[:, j0:j1], centre, config
+            )
     return WindowBatch(
         index=np.array(ks, dtype=np.int64),
         start_s=starts,

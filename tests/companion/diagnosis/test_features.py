@@ -114,3 +114,23 @@ def test_window_validity_rejects_gaps_and_missing_excitation() -> None:
     g = analyse_session(s.t_s, s.rpm, s.voltage_v, s.current_a, s.act_t_s, flat, CFG)
     assert g.windows_used == 0
     assert any("excitation" in reason for reason in g.invalid_reasons)
+
+
+def test_streaming_tolerates_short_rows_and_nan_like_batch() -> None:
+    s = make_session(np.random.default_rng(21), duration_s=8.0)
+    rpm = s.rpm.copy()
+    rpm[::7, 1] = np.nan
+    acc = SessionAccumulator(CFG)
+    for k, t in enumerate(s.act_t_s):
+        acc.add_actuator(t, tuple(s.command[k]))
+    for k, t in enumerate(s.t_s):
+        row = tuple(rpm[k]) if k % 11 else tuple(rpm[k, :3])  # rotor 4 missing now and then
+        acc.add_esc(t, row, tuple(s.voltage_v[k]), tuple(s.current_a[k]))
+    rpm_b = rpm.copy()
+    rpm_b[::11, 3] = np.nan
+    batch = analyse_session(s.t_s, rpm_b, s.voltage_v, s.current_a, s.act_t_s, s.command, CFG)
+    stream = acc.features()
+    assert stream.windows_used == batch.windows_used > 0
+    np.testing.assert_allclose(stream.amp_current_a, batch.amp_current_a, rtol=1e-9)
+    acc.reset()
+    assert acc.features().windows_used == 0 and acc.esc_samples == 0
