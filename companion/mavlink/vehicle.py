@@ -14,8 +14,9 @@
 What it does
 ------------
 - Sends our HEARTBEAT (ONBOARD_CONTROLLER, autopilot INVALID, component 191) every
-  ``heartbeat_period_s`` with the vehicle's system id: from ``target_system``, or
-  once the vehicle is detected (nothing is sent under a guessed id).
+  ``heartbeat_period_s``; from detection on with the vehicle's system id (before
+  it, with ``target_system`` or the link's ``source_system``, so that a router that
+  waits to hear from us starts forwarding).
 - Detects the vehicle: the first HEARTBEAT from component 1 whose autopilot is not
   INVALID (or from ``target_system`` when configured); adopts its system id.
 - Requests its streams with MAV_CMD_SET_MESSAGE_INTERVAL: ESC_STATUS and
@@ -517,11 +518,9 @@ class Vehicle:
 
     async def _heartbeat_loop(self) -> None:
         period_s = self.config.heartbeat_period_s
-        # Our heartbeat carries the vehicle's system id (CONTRACT): with none
-        # configured, stay quiet until the vehicle has said who it is.
-        while self.system_id is None:
-            if await self._sleep_unless_stopped(0.05):
-                return
+        # Before the vehicle is known we still announce ourselves (with the link's
+        # configured system id): a router's UDP server endpoint or a radio bridge
+        # only starts forwarding to us once it has heard from us.
         while True:
             self.send_heartbeat()
             if await self._sleep_unless_stopped(period_s):

@@ -435,17 +435,19 @@ def test_senders_after_link_closed_do_not_raise() -> None:
     run(main())
 
 
-def test_no_heartbeat_under_a_guessed_system_id() -> None:
+def test_heartbeat_takes_the_detected_system_id() -> None:
     async def main() -> None:
         autopilot, us = memory_link_pair(a_system=5, b_system=1)
         async with open_vehicle(us, FAST) as vehicle:
-            await asyncio.sleep(0.3)  # three heartbeat periods
-            assert autopilot.recv_nowait() is None
+            # Announced before detection (routers wait to hear from us) ...
+            first = await asyncio.wait_for(autopilot.recv(), 2)
+            assert first.get_type() == "HEARTBEAT" and first.get_srcComponent() == 191
             autopilot.send_nowait(autopilot.codec.heartbeat_encode(2, 0, 0, 16, 4))
             await vehicle.wait_detected(2)
+            # ... and with the vehicle's system id from detection on.
             async with asyncio.timeout(2):
-                while (msg := await autopilot.recv()).get_type() != "HEARTBEAT":
+                while (msg := await autopilot.recv()).get_srcSystem() != 5:
                     pass
-            assert (msg.get_srcSystem(), msg.get_srcComponent()) == (5, 191)
+            assert msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 191
 
     run(main())
