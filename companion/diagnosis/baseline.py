@@ -11,11 +11,19 @@ Statistics (one value per session; names are the keys of ``centre``/``spread``):
 ``iso_m``          session median of rotor m's lock-in isolation score
 ``ss_iso_m``       rotor m's steady-state isolation ``ln(P/w^3)`` vs the others
 ``speed_iso_m``    rotor m's ``ln w`` vs the others (fault-type hint only)
-``ln_cm``          ``ln CM`` (CM = median over rotors of ``A_w``, rpm)
+``ln_cm``          ``ln CM - ln A_u`` (CM = median over rotors of ``A_w`` [rpm],
+                   A_u = the applied excitation amplitude; see below)
 ``steady_cm``      median over rotors of ``ln(P/w^3)``
 ``speed_cm``       median over rotors of ``ln w`` (hover speed level; reported only)
 ``ln_v``           ``ln`` of the mean bus voltage
 =================  ============================================================
+
+CM is compared per unit of applied excitation: ``A_w / A_u`` is the ESC speed
+loop's gain at f_e, a property of the propulsion, whereas ``A_w`` alone also
+moves with whatever amplitude the vehicle actually applied (a session whose
+offsets arrived late, were clipped, or faded for a moment would otherwise read
+as a "global change"). With a constant amplitude, as in the campaign, the
+ratio CM / CM_baseline is the paper's.
 
 The centre of each statistic is its median over the healthy sessions (robust
 to one bad calibration flight); its spread is the between-session standard
@@ -59,7 +67,10 @@ def session_statistics(features: SessionFeatures) -> dict[str, float]:
         stats[f"ss_iso_{m + 1}"] = float(ss[m])
         stats[f"speed_iso_{m + 1}"] = float(sp[m])
     cm = features.cm_rpm
-    stats["ln_cm"] = math.log(cm) if cm > 0 else math.nan
+    a_u = features.ref_amplitude
+    stats["ln_cm"] = (
+        math.log(cm) - math.log(a_u) if cm > 0 and math.isfinite(a_u) and a_u > 0 else math.nan
+    )
     stats["steady_cm"] = features.steady_cm
     with np.errstate(divide="ignore", invalid="ignore"):
         ln_w = np.log(np.asarray(features.mean_speed_rpm, dtype=float))
