@@ -21,6 +21,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -228,6 +229,18 @@ def _run_chunk(task: _ChunkTask, progress: Callable[[float], None] | None = None
     return _ChunkOut(task.index, features, calibration, chain, physics_s, time.perf_counter() - t0)
 
 
+def _run_chunk_queued(task: _ChunkTask, queue: Any) -> _ChunkOut:
+    """:func:`_run_chunk` in a worker, reporting physics progress through ``queue``."""
+    last = [0.0]
+
+    def progress(frac: float) -> None:
+        if frac - last[0] >= 0.01 or frac >= 1.0:
+            queue.put((task.index, frac))
+            last[0] = frac
+
+    return _run_chunk(task, progress)
+
+
 def run_campaign(
     spec: CampaignSpec,
     realizations: int,
@@ -329,14 +342,27 @@ def run_campaign(
             results.append(out)
     else:
         import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-        report("physics (parallel)", 0.0)
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("fork")) as pool:
-            futures = {pool.submit(_run_chunk, task): task for task in tasks}
-            for fut in as_completed(futures):
-                results.append(fut.result())
-                report("physics + analysis", float(len(futures[fut].jobs)))
+        ctx = mp.get_context("fork")
+        with ctx.Manager() as manager, ProcessPoolExecutor(jobs, mp_context=ctx) as pool:
+            queue = manager.Queue()
+            futures = {pool.submit(_run_chunk_queued, task, queue): task for task in tasks}
+            seen_frac = {task.index: 0.0 for task in tasks}
+            pending = set(futures)
+            while pending:
+                finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+                while not queue.empty():
+                    idx, frac = queue.get()
+                    n_task = 0.9 * len(tasks[idx].jobs)
+                    report("physics", (frac - seen_frac[idx]) * n_task)
+                    seen_frac[idx] = frac
+                for fut in finished:
+                    task = futures[fut]
+                    results.append(fut.result())
+                    n_task = 0.9 * len(task.jobs)
+                    report("diagnosis", 0.1 * len(task.jobs) + (1 - seen_frac[task.index]) * n_task)
+                    seen_frac[task.index] = 1.0
     results.sort(key=lambda o: o.index)
 
     cal = results[0].calibration
