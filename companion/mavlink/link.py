@@ -10,6 +10,8 @@
 Every transport feeds the generated dialect's parser (``parse_buffer``) from an
 asyncio protocol or reader callback, so nothing blocks the event loop and no thread
 is started (serial ports use ``os.open`` + ``termios`` + ``loop.add_reader``).
+Datagrams holding one plain frame (the usual case) take the equivalent, faster
+:class:`~companion.mavlink.fastpath.FrameDecoder` first.
 Garbage, CRC failures, unknown message ids and signing rejections are counted in
 :class:`LinkStats` and logged at debug level; they never raise. Received messages
 go to a bounded queue that drops its oldest entry when full, so a flood cannot

@@ -804,7 +804,7 @@ class Vehicle:
         ):
             return  # an ack for someone else that the vehicle routed to us
         pending = self._pending.get(msg.command)
-        if pending is not None and msg.get_srcComponent() == pending.target_component:
+        if pending is not None and pending.target_component in (0, msg.get_srcComponent()):
             if msg.result == mavlink.MAV_RESULT_IN_PROGRESS:
                 pending.progress = int(getattr(msg, "progress", 0))
             else:
