@@ -242,9 +242,10 @@ class Baseline:
 
         Pairwise and isolation scores are centred on 0 (a perfectly matched
         vehicle) with ``config.default_pair_spread`` /
-        ``config.default_isolation_spread`` as healthy spread; these cover
-        the realistic ESC-telemetry noise of a 20 s session and a few
-        percent of rotor-to-rotor manufacturing spread (docs/DIAGNOSIS.md).
+        ``config.default_isolation_spread`` as healthy spread; these are the
+        scatter of raw scores over a fleet of healthy emulated vehicles at
+        realistic ESC-telemetry noise (docs/DIAGNOSIS.md), so the bands are
+        wide: only a gross fault is named without a calibration.
         The common-mode and steady-state statistics need the vehicle's own
         reference and are left out, so the result's ``cm`` is ``None``.
         """

@@ -141,8 +141,10 @@ class DiagnosisConfig:
         take part in the decision, not only be reported.
     default_pair_spread, default_isolation_spread
         Healthy spreads used by :meth:`Baseline.default` when no healthy
-        session of this vehicle exists (see docs/DIAGNOSIS.md for how they
-        were measured).
+        session of this vehicle exists: the std of the raw session-median
+        pair score over 100 healthy emulated vehicles (+-1 % thrust
+        manufacturing spread) at the ``realistic`` preset, 20 s sessions,
+        measured by the campaign (0.012; docs/DIAGNOSIS.md).
     """
 
     excitation_freq_hz: float = 5.0
@@ -167,8 +169,8 @@ class DiagnosisConfig:
     steady_floor: float = 0.003
     speed_floor: float = 0.005
     use_steady_state: bool = True
-    default_pair_spread: float = 0.02
-    default_isolation_spread: float = 0.02
+    default_pair_spread: float = 0.012
+    default_isolation_spread: float = 0.012
 
     def __post_init__(self) -> None:
         problems: list[str] = []
