@@ -52,6 +52,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         help="healthy noise draws per vehicle that make its baseline (default 4)",
     )
     parser.add_argument(
+        "--loss",
+        type=float,
+        default=0.0,
+        metavar="FRACTION",
+        help="fraction of ESC messages lost on the radio link (default 0)",
+    )
+    parser.add_argument(
         "--jobs",
         type=int,
         default=min(2, os.cpu_count() or 1),
@@ -79,6 +86,9 @@ def run(args: argparse.Namespace) -> int:
             print("quad-sitl campaign: --duration-s must be in [4, 3600]", file=sys.stderr)
             return 2
         spec = replace(spec, duration_s=args.duration_s)
+    if not 0.0 <= args.loss < 1.0:
+        print("quad-sitl campaign: --loss must be in [0, 1)", file=sys.stderr)
+        return 2
     if args.realizations < 1 or args.calibration_sessions < 2:
         print(
             "quad-sitl campaign: --realizations >= 1 and --calibration-sessions >= 2",
@@ -117,6 +127,7 @@ def run(args: argparse.Namespace) -> int:
             seed=args.seed,
             config=DiagnosisConfig(),
             calibration_sessions=args.calibration_sessions,
+            loss=args.loss,
             jobs=max(1, args.jobs),
             progress=progress,
         )

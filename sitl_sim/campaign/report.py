@@ -95,6 +95,7 @@ def results_dict(result: CampaignResult) -> dict[str, Any]:
         "band_sigma": result.config.band_sigma,
         "timings_s": dict(result.timings_s),
         "jobs": result.jobs,
+        "loss": result.loss,
         "healthy_spread": {k: v for k, v in result.spread.items() if math.isfinite(v)},
         "scenarios": scenarios,
     }
@@ -125,7 +126,8 @@ def render_report(results: dict[str, Any]) -> str:
         "# Monte Carlo campaign",
         "",
         f"- noise preset: **{results['noise']}**, session length {results['duration_s']:g} s,"
-        f" {results['realizations']} realisations per scenario, seed {results['seed']}",
+        f" {results['realizations']} realisations per scenario, seed {results['seed']},"
+        f" ESC message loss {100 * results.get('loss', 0.0):.0f} %",
         f"- each realisation is one vehicle (manufacturing spread seeded by its index), judged"
         f" against its own baseline from {results['calibration_sessions']} healthy noise draws;"
         f" healthy spreads pooled over the fleet; bands = {results['band_sigma']:g} x spread",

@@ -100,6 +100,7 @@ class CampaignResult:
     chain: SignalChain | None = None
     timings_s: dict[str, float] = field(default_factory=dict)
     jobs: int = 1
+    loss: float = 0.0
 
 
 def _subset(record: BatchRecord, idx: Sequence[int] | NDArray[np.int64]) -> BatchRecord:
@@ -177,6 +178,7 @@ class _ChunkTask:
     noise: str
     seed: int
     calibration_sessions: int  # > 0 only for the chunk holding the baseline scenario
+    loss: float
     n_realizations: int
     config: DiagnosisConfig
     params: VehicleParams
@@ -190,6 +192,25 @@ class _ChunkOut:
     chain: SignalChain | None
     physics_s: float
     analysis_s: float
+
+
+def _drop_samples(record: BatchRecord, loss: float, rng: np.random.Generator) -> BatchRecord:
+    """Radio-link loss: each vehicle loses a random ``loss`` fraction of its ESC messages.
+
+    A lost ESC_STATUS message loses all rotors' values at once (NaN); the
+    actuator stream is kept (its loss only thins the reference, which is
+    fitted on hundreds of samples per window).
+    """
+    if loss <= 0.0:
+        return record
+    lost = rng.random(record.omega_rad_s.shape[:2]) < loss
+    nan = np.where(lost[..., None], np.nan, 1.0)
+    return replace(
+        record,
+        omega_rad_s=record.omega_rad_s * nan,
+        current_a=record.current_a * nan,
+        voltage_v=record.voltage_v * nan,
+    )
 
 
 def _run_chunk(task: _ChunkTask, progress: Callable[[float], None] | None = None) -> _ChunkOut:
@@ -207,6 +228,7 @@ def _run_chunk(task: _ChunkTask, progress: Callable[[float], None] | None = None
     physics_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     noisy = apply_noise(clean, task.noise, np.random.default_rng([task.seed, task.index, 1]))
+    noisy = _drop_samples(noisy, task.loss, np.random.default_rng([task.seed, task.index, 2]))
     calibration: list[list[SessionFeatures]] | None = None
     if task.calibration_sessions:
         base_idx = [k for k, (s, _) in enumerate(task.jobs) if s == 0]
@@ -214,7 +236,7 @@ def _run_chunk(task: _ChunkTask, progress: Callable[[float], None] | None = None
         calibration = [[] for _ in base_idx]
         for c in range(task.calibration_sessions):
             rng = np.random.default_rng([task.seed, 999, c])
-            draw = apply_noise(healthy, task.noise, rng)
+            draw = _drop_samples(apply_noise(healthy, task.noise, rng), task.loss, rng)
             for r, f in enumerate(_features_all(draw, task.config)):
                 calibration[r].append(f)
     features = _features_all(noisy, task.config)
@@ -249,6 +271,7 @@ def run_campaign(
     *,
     params: VehicleParams = DEFAULT_PARAMS,
     calibration_sessions: int = 4,
+    loss: float = 0.0,
     jobs: int = 1,
     max_batch_vehicles: int = 2000,
     settle_s: float = 3.0,
@@ -268,6 +291,9 @@ def run_campaign(
         Diagnosis configuration (default :class:`DiagnosisConfig`).
     calibration_sessions
         Healthy noise draws per vehicle that make its baseline.
+    loss
+        Fraction of ESC messages lost on the radio link, per vehicle at
+        random (0: every sample arrives).
     jobs
         Worker processes; the vehicles are split into at least this many
         batches. The noise draws are seeded per batch, so the same ``seed``
@@ -288,6 +314,8 @@ def run_campaign(
     n_s, n_r = len(scenarios), int(realizations)
     if n_r < 1:
         raise ValueError("realizations must be >= 1")
+    if not 0.0 <= loss < 1.0:
+        raise ValueError("loss must be in [0, 1)")
     if calibration_sessions < 2:
         raise ValueError("calibration_sessions must be >= 2")
     vehicle_seeds = np.array([seed * 100_003 + r for r in range(n_r)], dtype=np.int64)
@@ -314,6 +342,7 @@ def run_campaign(
                 noise=spec.noise,
                 seed=seed,
                 calibration_sessions=calibration_sessions if c_idx == 0 else 0,
+                loss=loss,
                 n_realizations=n_r,
                 config=cfg,
                 params=params,
@@ -417,6 +446,7 @@ def run_campaign(
         wall_s=time.perf_counter() - t_start,
         chain=results[0].chain,
         jobs=max(jobs, 1),
+        loss=loss,
         timings_s={
             "physics_s": sum(o.physics_s for o in results),
             "analysis_s": sum(o.analysis_s for o in results),

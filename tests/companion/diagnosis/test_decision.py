@@ -143,3 +143,12 @@ def test_isolation_adds_a_rotor_of_a_pair_that_stayed_in_band(baseline: Baseline
     assert r.rotors == (1, 3)
     assert r.details["localised_by"] == {"1": "pairwise", "3": "isolation"}
     assert r.details["fault_type"]["3"] == "aerodynamic"
+
+
+def test_result_details_are_strict_json(baseline: Baseline) -> None:
+    import json
+
+    ai = np.array([0.69, 0.6, 0.6, 0.6])
+    for f in (_session(14, amp_current_a=ai), _session(15)):
+        r = decide(f, baseline, CFG)
+        json.dumps(dict(r.details), allow_nan=False)
