@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
 
 from sitl_sim.campaign.runner import CampaignResult
 
@@ -71,11 +72,13 @@ def _plane(result: CampaignResult, path: Path) -> Path:
         x = [o.ds12 for o in outs]
         y = [o.ds34 for o in outs]
         ax.scatter(x, y, s=8, alpha=0.6, color=_COLOURS[k % len(_COLOURS)], label=name)
-    b12 = result.config.band_sigma * result.spread.get("s12", np.nan)
-    b34 = result.config.band_sigma * result.spread.get("s34", np.nan)
+    # The decision's band: pooled spread widened for a centre from n sessions.
+    k = result.config.band_sigma * np.sqrt(1.0 + 1.2533**2 / result.calibration_sessions)
+    b12 = k * result.spread.get("s12", np.nan)
+    b34 = k * result.spread.get("s34", np.nan)
     b12 = max(b12, result.config.pair_floor) if np.isfinite(b12) else result.config.pair_floor
     b34 = max(b34, result.config.pair_floor) if np.isfinite(b34) else result.config.pair_floor
-    ax.add_patch(_rect(-b12, -b34, 2 * b12, 2 * b34))
+    ax.add_patch(Rectangle((-b12, -b34), 2 * b12, 2 * b34, fill=False, ls="--", color="k"))
     ax.axhline(0, color="k", lw=0.5)
     ax.axvline(0, color="k", lw=0.5)
     ax.set_xlabel("s12 - vehicle baseline  (+: rotor 1, -: rotor 2)")
@@ -83,12 +86,6 @@ def _plane(result: CampaignResult, path: Path) -> Path:
     ax.set_title("classification plane: Monte Carlo clouds (box: healthy band)")
     ax.legend(fontsize=7, ncol=2, loc="upper left")
     return _save(fig, path)
-
-
-def _rect(x: float, y: float, w: float, h: float):  # type: ignore[no-untyped-def]
-    from matplotlib.patches import Rectangle
-
-    return Rectangle((x, y), w, h, fill=False, ls="--", color="k")
 
 
 def _pair_clouds(result: CampaignResult, path: Path) -> Path:
