@@ -49,7 +49,7 @@ def _session(rng: np.random.Generator) -> tuple[np.ndarray, ...]:
 
 def bench_streaming(sessions: list[tuple[np.ndarray, ...]]) -> tuple[float, float]:
     cfg = DiagnosisConfig()
-    errs = []
+    errs: list[float] = []
     n_samples = 0
     t0 = time.perf_counter()
     for t, rpm, vol, cur, cmd in sessions:
@@ -71,7 +71,7 @@ def _windows(t: np.ndarray, seg_s: float) -> list[slice]:
 
 
 def bench_welch(sessions: list[tuple[np.ndarray, ...]], seg_s: float) -> tuple[float, float]:
-    errs = []
+    errs: list[float] = []
     n_samples = 0
     t0 = time.perf_counter()
     for t, rpm, vol, cur, _ in sessions:
@@ -93,7 +93,7 @@ def _sine(t: np.ndarray, a: float, f: float, phi: float, c: float) -> np.ndarray
 
 
 def bench_curve_fit(sessions: list[tuple[np.ndarray, ...]]) -> tuple[float, float]:
-    errs = []
+    errs: list[float] = []
     n_samples = 0
     t0 = time.perf_counter()
     for t, rpm, vol, cur, _ in sessions:
