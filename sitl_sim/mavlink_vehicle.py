@@ -765,9 +765,13 @@ class MavlinkVehicle:
 
     def _on_heartbeat(self, link: int, msg: Any) -> None:
         if (
-            msg.get_srcSystem() == self.system_id
-            and msg.get_srcComponent() == COMPANION_COMPONENT_ID
+            msg.get_srcSystem() != self.system_id
+            or msg.get_srcComponent() != COMPANION_COMPONENT_ID
         ):
+            return
+        # Unsigned heartbeats pass a signed link (to be seen), but only a signed one
+        # may keep DIAG_HOVER alive: liveness of the companion is a safety input.
+        if self._signing_key is None or getattr(msg, "_signed", False):
             self._vehicle.companion_heartbeat()
 
     def _on_set_mode(self, link: int, msg: Any) -> None:

@@ -255,6 +255,11 @@ def test_signing_rejects_unsigned_commands_and_signs_everything_out() -> None:
     assert core.counters(0).rx_rejected_signature == 4
     unkeyed.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))  # heartbeats may pass
     assert core.counters(0).rx_rejected_signature == 4
+    fake_companion = Peer(core, 0, COMPANION)  # ... but do not count as companion liveness
+    fake_companion.send(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+    assert vehicle.companion_beats == 0
+    Peer(core, 0, COMPANION, key=KEY).send(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+    assert vehicle.companion_beats == 1
     command(keyed, 400, 1)
     assert vehicle.calls == ["arm:True"]
     core.advance_to(1.0)
