@@ -745,7 +745,6 @@ class MavlinkVehicle:
         """Forward ``msg`` per MAVLink routing; return whether it is also for this vehicle."""
         target_system = int(getattr(msg, "target_system", 0) or 0)
         target_component = int(getattr(msg, "target_component", 0) or 0)
-        frame = bytes(msg.get_msgbuf())
         out: list[int]
         if target_system == 0:
             out = [i for i in range(len(self._links)) if i != link]
@@ -758,6 +757,8 @@ class MavlinkVehicle:
                 links = set() if known is None else {known}
             out = sorted(links - {link})
             for_us = target_system == self.system_id and target_component in (0, self.component_id)
+        if out:
+            frame = bytes(msg.get_msgbuf())
         for i in out:
             self._outbox.append((i, frame))
             self._links[i].counters.forwarded_out += 1
