@@ -20,6 +20,9 @@ import pytest
 from companion.mavlink.dialect import mavlink, new_codec
 
 REPO = Path(__file__).resolve().parents[2]
+#: How long an emulator may take to speak after launch. Mostly imports (numpy, scipy,
+#: the generated dialect): a few seconds on an idle machine, far more on a loaded one.
+STARTUP_S = 60.0
 
 
 def free_udp_port() -> int:
@@ -182,7 +185,7 @@ def emulator_with_client(
         emu = start_emulator(*extra, outs=[client.port])
         emu.clients.append(client)
         try:
-            client.wait_for("HEARTBEAT", 20.0, lambda m: m.get_srcComponent() == 1)
+            client.wait_for("HEARTBEAT", STARTUP_S, lambda m: m.get_srcComponent() == 1)
         except AssertionError:
             raise AssertionError("emulator never spoke:\n" + emu.stderr()) from None
         return emu, client

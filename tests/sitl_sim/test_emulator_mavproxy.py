@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from companion.mavlink.dialect import mavlink
-from tests.sitl_sim.conftest import Emulator, MavClient, free_udp_port
+from tests.sitl_sim.conftest import STARTUP_S, Emulator, MavClient, free_udp_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
@@ -53,7 +53,7 @@ def test_mavproxy_receives_vehicle_and_companion_statustext(
     try:
         emu = start_emulator("--speedup", "2", outs=[gcs_port, companion.port])
         emu.clients.append(companion)
-        companion.wait_for("HEARTBEAT", 30, lambda m: m.get_srcComponent() == 1)
+        companion.wait_for("HEARTBEAT", STARTUP_S, lambda m: m.get_srcComponent() == 1)
         # Give MAVProxy a moment to detect the vehicle, then speak as the companion.
         end = time.monotonic() + 3
         while time.monotonic() < end:

@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 
-from tests.sitl_sim.conftest import Emulator, free_udp_port
+from tests.sitl_sim.conftest import STARTUP_S, Emulator, free_udp_port
 
 mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio", reason="mavsdk >= 4 not installed")
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
@@ -39,7 +39,7 @@ async def _fly(port: int) -> dict[str, Any]:
     seen: dict[str, Any] = {}
     async with Mavsdk(config) as sdk:
         await sdk.add_any_connection(f"udpin://0.0.0.0:{port}")
-        system = await sdk.first_autopilot(timeout_s=30.0)
+        system = await sdk.first_autopilot(timeout_s=STARTUP_S)
         assert system is not None, "MAVSDK saw no autopilot"
         assert await system.has_autopilot()
         seen["sysid"] = await system.get_system_id()

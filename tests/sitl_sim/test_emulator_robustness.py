@@ -15,7 +15,7 @@ import pytest
 
 from companion.mavlink.dialect import mavlink, new_codec
 from companion.mavlink.signing import load_signing_key
-from tests.sitl_sim.conftest import Emulator, MavClient
+from tests.sitl_sim.conftest import STARTUP_S, Emulator, MavClient
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
@@ -41,7 +41,7 @@ def test_signing_keyed_client_works_unkeyed_client_is_rejected(
         outs=[keyed.port, unkeyed.port, wrong.port],
     )
     emu.clients += [keyed, unkeyed, wrong]
-    first = keyed.wait_for("HEARTBEAT", 30, lambda m: m.get_srcComponent() == 1)
+    first = keyed.wait_for("HEARTBEAT", STARTUP_S, lambda m: m.get_srcComponent() == 1)
     assert first._signed  # verified against the key by the client's parser
     unkeyed.wait_for("HEARTBEAT", 10, lambda m: m.get_srcComponent() == 1)
     # The wrongly keyed client cannot verify the vehicle's frames either; it only needs

@@ -8,7 +8,7 @@ from collections.abc import Callable
 import pytest
 
 from companion.mavlink.dialect import MAV_CMD_USER_1, mavlink
-from tests.sitl_sim.conftest import Emulator, MavClient
+from tests.sitl_sim.conftest import STARTUP_S, Emulator, MavClient
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
@@ -21,7 +21,7 @@ def test_ground_station_and_companion_reach_each_other(
     emu = start_emulator("--speedup", "2", outs=[gcs.port, companion.port])
     emu.clients += [gcs, companion]
     for client in (gcs, companion):
-        client.wait_for("HEARTBEAT", 30, lambda m: m.get_srcComponent() == 1)
+        client.wait_for("HEARTBEAT", STARTUP_S, lambda m: m.get_srcComponent() == 1)
     # Both announce themselves, so the emulator learns where each one lives.
     companion.send(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
     gcs.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
