@@ -109,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
         desc="campaign",
         unit="‰",
         disable=None,  # None: shown on a terminal only
-        bar_format="{l_bar}{bar}| {elapsed}<{remaining} {postfix}",
+        bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}<{remaining}",
     )
     shown = [0]
 
@@ -118,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
         if target > shown[0]:
             bar.update(target - shown[0])
             shown[0] = target
-        bar.set_postfix_str(stage, refresh=False)
+        bar.set_description_str(f"campaign [{stage:<9}]", refresh=False)
 
     try:
         result = run_campaign(
