@@ -54,6 +54,8 @@ _VERSION = 1
 
 # Median of n samples has ~1.25x the standard error of their mean (Gaussian).
 _MEDIAN_EFFICIENCY = 1.2533
+#: Fewest healthy sessions from which a between-session spread is estimated.
+_MIN_BETWEEN = 3
 
 
 def session_statistics(features: SessionFeatures) -> dict[str, float]:
@@ -95,9 +97,14 @@ def _within_session_se(features: SessionFeatures, config: DiagnosisConfig) -> di
     iso = features.isolation_scores()
     for m in range(features.n_rotors):
         out[f"iso_{m + 1}"] = float(np.std(iso[:, m], ddof=1)) * k
-    cm = features.cm_windows_rpm()
-    if cm.size >= 2 and np.all(cm > 0):
-        out["ln_cm"] = float(np.std(np.log(cm), ddof=1)) * k
+    ss, sp = features.window_steady_isolation()
+    if ss.shape[0] >= 2:
+        for m in range(features.n_rotors):
+            out[f"ss_iso_{m + 1}"] = float(np.std(ss[:, m], ddof=1)) * k
+            out[f"speed_iso_{m + 1}"] = float(np.std(sp[:, m], ddof=1)) * k
+    # No within-session figure for the common-mode statistics: their healthy
+    # scatter is set by drift and environment between sessions, which a single
+    # session cannot show; they need >= 3 healthy sessions (else unused).
     return out
 
 
@@ -213,7 +220,7 @@ class Baseline:
             if finite.size == 0:
                 continue
             centre[k] = float(np.median(finite))
-            between = float(np.std(finite, ddof=1)) if finite.size >= 3 else math.nan
+            between = float(np.std(finite, ddof=1)) if finite.size >= _MIN_BETWEEN else math.nan
             w = float(np.median(within[k])) if within.get(k) else math.nan
             candidates = [x for x in (between, w) if math.isfinite(x)]
             spread[k] = max(candidates) if candidates else math.nan

@@ -136,6 +136,9 @@ class SessionFeatures:
         Count of invalid windows by reason.
     notes
         Validity notes in plain words.
+    window_mean_speed_rpm, window_mean_power_w
+        ``[window][rotor]`` fitted offsets of the valid windows (for the
+        within-session scatter of the steady-state features).
     """
 
     n_rotors: int
@@ -156,6 +159,8 @@ class SessionFeatures:
     mean_temperature_c: float | None = None
     invalid_reasons: Mapping[str, int] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
+    window_mean_speed_rpm: tuple[tuple[float, ...], ...] = ()
+    window_mean_power_w: tuple[tuple[float, ...], ...] = ()
 
     # ----- derived: lock-in scores -------------------------------------------------
     @property
@@ -257,6 +262,14 @@ class SessionFeatures:
         with np.errstate(divide="ignore", invalid="ignore"):
             return isolation(np.log(np.asarray(self.mean_speed_rpm, dtype=float)))
 
+    def window_steady_isolation(self) -> tuple[FloatArray, FloatArray]:
+        """Per window ``(ln P/w^3 isolation, ln w isolation)``, each (windows, rotors)."""
+        w = np.asarray(self.window_mean_speed_rpm, dtype=float).reshape(-1, self.n_rotors)
+        p = np.asarray(self.window_mean_power_w, dtype=float).reshape(-1, self.n_rotors)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ln_w = np.log(w * _RPM_TO_RAD_S)
+            return isolation(np.log(p) - 3.0 * ln_w), isolation(ln_w)
+
     @property
     def steady_cm(self) -> float:
         """Median over rotors of ``ln(P/w^3)`` (second common-mode indicator)."""
@@ -309,6 +322,8 @@ class SessionFeatures:
             "mean_temperature_c": _nan_to_none(self.mean_temperature_c),
             "invalid_reasons": dict(self.invalid_reasons),
             "notes": list(self.notes),
+            "window_mean_speed_rpm": _nan_to_none(self.window_mean_speed_rpm),
+            "window_mean_power_w": _nan_to_none(self.window_mean_power_w),
             "summary": self.summary(),
         }
 
@@ -344,6 +359,8 @@ class SessionFeatures:
                     str(k): int(v) for k, v in data.get("invalid_reasons", {}).items()
                 },
                 notes=tuple(str(n) for n in data.get("notes", ())),
+                window_mean_speed_rpm=_none_to_nan(data.get("window_mean_speed_rpm", [])),
+                window_mean_power_w=_none_to_nan(data.get("window_mean_power_w", [])),
             )
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             raise DiagnosisError(f"malformed session features: {exc}") from exc
@@ -420,6 +437,8 @@ def features_from_windows(
         mean_temperature_c=temperature_c,
         invalid_reasons=reasons,
         notes=tuple(all_notes),
+        window_mean_speed_rpm=_tuple2(mean[:, :, SPEED]) if keep.size else (),
+        window_mean_power_w=_tuple2(mean[:, :, POWER]) if keep.size else (),
     )
 
 

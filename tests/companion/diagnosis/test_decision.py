@@ -152,3 +152,17 @@ def test_result_details_are_strict_json(baseline: Baseline) -> None:
     for f in (_session(14, amp_current_a=ai), _session(15)):
         r = decide(f, baseline, CFG)
         json.dumps(dict(r.details), allow_nan=False)
+
+
+def test_two_session_baseline_does_not_judge_common_mode() -> None:
+    # Two healthy sessions cannot show the between-session drift of the
+    # common-mode statistics: they are reported, not decided on.
+    base = Baseline.from_sessions([_session(40), _session(41)], CFG)
+    assert not math.isfinite(base.spread["ln_cm"])
+    drifted = _session(42, gain=np.full(4000, 1.02))
+    r = decide(drifted, base, CFG)
+    assert r.verdict is Verdict.HEALTHY, r
+    assert r.cm == pytest.approx(0.02, abs=0.005)
+    # ... while the ratio statistics have a within-session spread and work.
+    ai = np.array([0.6 * 1.15, 0.6, 0.6, 0.6])
+    assert decide(_session(43, amp_current_a=ai), base, CFG).rotors == (1,)
