@@ -8,6 +8,7 @@ subprocesses exactly as an operator would run them.
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 import signal
@@ -30,6 +31,11 @@ from tests.sitl_sim.conftest import REPO, MavClient, free_udp_port
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
 SPEEDUP = 2.0
+#: These tests prove the plumbing end to end (real UDP, real CLI, real routing) with
+#: verdicts that come out of the model. Detection rates at the ``realistic`` preset
+#: are measured by the Monte Carlo campaign (sitl_sim.campaign), not asserted here:
+#: at 20 s sessions a single run there is a draw, and a test must not be a draw.
+NOISE = "paper"
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
 
@@ -98,7 +104,7 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
                 sys.executable, "-m", "sitl_sim", "run",
                 "--out", f"udp:127.0.0.1:{gcs.port}",
                 "--out", f"udp:127.0.0.1:{comp_port}",
-                "--speedup", str(SPEEDUP), "--seed", "3", "--noise", "realistic",
+                "--speedup", str(SPEEDUP), "--seed", "3", "--noise", NOISE,
             ],
             cwd=REPO, env=ENV, stdout=subprocess.DEVNULL, stderr=log,
         )  # fmt: skip
@@ -271,3 +277,52 @@ def test_no_vehicle_is_a_connection_error(tmp_path: Path) -> None:
         sock.close()
     assert r.returncode == 2
     assert "Traceback" not in r.stderr.decode()
+
+
+def test_mqtt_report_arrives_although_the_broker_dies_mid_flight(
+    flight: Flight, mqtt_broker: Any
+) -> None:
+    from tests.conftest import mqtt_subscribed
+
+    EVENTS = "fleet/sys1/event"
+
+    async def scenario() -> tuple[int, list[bytes], list[bytes], list[bytes]]:
+        async with mqtt_subscribed(
+            mqtt_broker.host, mqtt_broker.port, "fleet/#", timeout_s=90.0
+        ) as sub:
+            proc = await asyncio.create_subprocess_exec(
+                *_companion(
+                    "diagnose", "--connect", f"udpin:127.0.0.1:{flight.comp_port}",
+                    "--state-dir", str(flight.state_dir), "--timeout", "60",
+                    "--mqtt", mqtt_broker.url, "--json",
+                ),
+                cwd=REPO, env=ENV, stdout=asyncio.subprocess.PIPE,
+                stderr=asyncio.subprocess.PIPE,
+            )  # fmt: skip
+            comm = asyncio.ensure_future(proc.communicate())
+            await sub.wait_for(lambda: b"online" in sub.of("fleet/sys1/status"), "online")
+            await sub.wait_for(
+                lambda: any(json.loads(p)["event"] == "session_start" for p in sub.of(EVENTS)),
+                "the session_start event",
+            )
+            mqtt_broker.stop()  # SIGKILL, mid-session
+            await asyncio.sleep(3.0)
+            mqtt_broker.start()
+            await comm
+            await sub.wait_for(lambda: bool(sub.of("fleet/sys1/rotor_health")), "the report")
+            await sub.wait_for(lambda: sub.of("fleet/sys1/status")[-1:] == [b"offline"], "offline")
+            return (
+                proc.returncode or 0,
+                sub.of("fleet/sys1/rotor_health"),
+                sub.of(EVENTS),
+                sub.of("fleet/sys1/status"),
+            )
+
+    rc, reports, events, status = asyncio.run(scenario())
+    assert rc in (0, 3)
+    rep = json.loads(reports[-1])
+    assert rep["verdict"] in ("healthy", "localized", "global", "inconclusive")
+    assert rep["vehicle"] == "sys1" and rep["started"] and rep["finished"]
+    kinds = [json.loads(e)["event"] for e in events]
+    assert kinds[0] == "session_start" and "state" in kinds and kinds[-1] == "session_finish"
+    assert status[0] == b"online" and status[-1] == b"offline"
