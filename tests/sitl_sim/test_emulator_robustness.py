@@ -203,6 +203,19 @@ def test_clock_does_not_drift_at_speedup_20(
         )
     assert "slipping the clock" not in emu.stderr(), emu.stderr()
     assert sim[-1] - sim[0] > 55.0
-    slope = np.polyfit(wall - wall[0], sim - sim[0], 1)[0]
-    assert slope == pytest.approx(speedup, rel=0.01)
-    assert (sim[-1] - sim[0]) / (wall[-1] - wall[0]) == pytest.approx(speedup, rel=0.01)
+
+    # Arrival times carry the test client's own scheduling delays (tens of ms on a
+    # busy machine, which alone would be 1 % over 3 s). A message arrives late, never
+    # early, so in each stretch the one with the largest sim - speedup * wall is the
+    # least delayed: the clock is compared through those.
+    def least_delayed(lo_s: float, hi_s: float) -> tuple[float, float]:
+        rel = wall - wall[0]
+        idx = np.flatnonzero((rel >= lo_s) & (rel < hi_s))
+        best = idx[np.argmax(sim[idx] - speedup * wall[idx])]
+        return float(wall[best]), float(sim[best])
+
+    span = wall[-1] - wall[0]
+    w0, s0 = least_delayed(0.0, 0.4)
+    for lo in (span / 2 - 0.2, span - 0.4):
+        w1, s1 = least_delayed(lo, lo + 0.4)
+        assert (s1 - s0) / (w1 - w0) == pytest.approx(speedup, rel=0.01)
