@@ -224,6 +224,7 @@ class _Emulator:
         sim0 = core.time_s
         dt = core.physics_dt_s
         max_lag_sim_s = MAX_LAG_WALL_S * self.speedup
+        last_signing_s = 0.0
         while not stop.is_set():
             target = sim0 + (loop.time() - wall0) * self.speedup
             lag_s = target - core.time_s
@@ -238,6 +239,9 @@ class _Emulator:
                 )
                 wall0, sim0 = loop.time(), core.time_s
                 target = sim0
+            if (now_unix := time.time()) - last_signing_s >= 1.0:
+                core.set_signing_time(signing_timestamp(now_unix))
+                last_signing_s = now_unix
             while target - core.time_s >= dt and not stop.is_set():
                 core.advance_to(min(target, core.time_s + SLICE_SIM_S))
                 self.flush()

@@ -382,6 +382,19 @@ class MavlinkVehicle:
         """The current stream interval of ``msg_id`` on ``link`` (None when off)."""
         return self._schedule.interval_s(link, msg_id)
 
+    def set_signing_time(self, timestamp: int) -> None:
+        """Bring the signing clock up to ``timestamp`` (10 us since 2015, from the wall clock).
+
+        Signing timestamps must track real time: outgoing ones so that peers accept
+        them, the reference for incoming ones so that a frame recorded long ago is
+        not accepted as the start of a new stream. They never go backwards.
+        """
+        if self._signing_key is None:
+            return
+        for state in self._links:
+            for mav in (state.parser, state.encoder):
+                mav.signing.timestamp = max(mav.signing.timestamp, timestamp)
+
     def drain(self) -> list[tuple[int, bytes]]:
         """Frames to send, as ``(link, frame)``, in order; empties the outbox."""
         out, self._outbox = self._outbox, []

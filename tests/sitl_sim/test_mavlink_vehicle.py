@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import random
+import struct
 from typing import Any
 
 import pytest
@@ -321,3 +322,18 @@ def test_fast_framed_streams_equal_pymavlink_frames(signed: bool) -> None:
             assert msg.pack(ref) == frame
         checked += 1
     assert checked > 150
+
+
+def test_signing_clock_follows_the_wall_clock_and_rejects_old_new_streams() -> None:
+    vehicle = FakeVehicle()
+    core = MavlinkVehicle(vehicle, n_links=1, signing_key=KEY, signing_timestamp=10**12)
+    hour = 360_000_000  # 10 us units
+    core.set_signing_time(10**12 + hour)
+    core.set_signing_time(10**12)  # never backwards
+    stale = Peer(core, 0, (240, 190), key=KEY)  # a frame signed an hour before "now"
+    command(stale, 400, 1)
+    assert vehicle.calls == [] and core.counters(0).rx_rejected_signature == 1
+    core.advance_to(0.01)
+    (_, frame), *_ = core.drain()
+    (stamp,) = struct.unpack("<Q", frame[-12:-6] + b"\x00\x00")
+    assert stamp >= 10**12 + hour
