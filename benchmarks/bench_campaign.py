@@ -1,6 +1,7 @@
 """Wall time of the paper campaign (17 scenarios x N realisations), and its reference.
 
-Usage: ``python benchmarks/bench_campaign.py [N] [noise]`` (default 100, paper).
+Usage: ``python benchmarks/bench_campaign.py [N] [noise] [jobs]`` (default 100,
+paper, 1 worker process).
 
 Reference, measured in the same process: one vehicle flown alone through the
 batch engine for the same session (the cost a naive per-realisation loop would
@@ -28,6 +29,7 @@ BAR_S = 120.0
 def main() -> None:
     n_real = int(sys.argv[1]) if len(sys.argv) > 1 else 100
     noise = sys.argv[2] if len(sys.argv) > 2 else "paper"
+    jobs = int(sys.argv[3]) if len(sys.argv) > 3 else 1
     spec = replace(paper_scenarios(), noise=noise)
     t0 = time.perf_counter()
     run_hover_batch(
@@ -40,11 +42,14 @@ def main() -> None:
     )
     ref_s = time.perf_counter() - t0
     c0, w0 = time.process_time(), time.perf_counter()
-    res = run_campaign(spec, n_real, seed=1)
+    res = run_campaign(spec, n_real, seed=1, jobs=jobs)
     wall = time.perf_counter() - w0
-    cpu = time.process_time() - c0
+    cpu = time.process_time() - c0  # this process only (workers not included)
     n_veh = len(spec.scenarios) * n_real
-    print(f"campaign: {len(spec.scenarios)} scenarios x {n_real} realisations ({noise} noise)")
+    print(
+        f"campaign: {len(spec.scenarios)} scenarios x {n_real} realisations ({noise} noise),"
+        f" {jobs} worker(s)"
+    )
     print(
         f"  wall {wall:.1f} s, CPU {cpu:.1f} s; "
         + ", ".join(f"{k} {v:.1f} s" for k, v in res.timings_s.items())
