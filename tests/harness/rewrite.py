@@ -1,0 +1,56 @@
+"""Datagram rewrites for :class:`tests.harness.relay.LossyRelay` transforms.
+
+:class:`EscDropout` makes one ESC fall silent inside ESC_STATUS: its rpm, voltage
+and current read 0, which is what an autopilot reports for an ESC whose
+telemetry timed out (PX4 zeroes the entry; ArduPilot stops updating it).
+Switch it with :attr:`EscDropout.active`; frames are re-packed with their
+original sequence number, system and component, so only the content changes.
+"""
+
+from __future__ import annotations
+
+from companion.mavlink.dialect import MAVLINK_MSG_ID_ESC_STATUS, mavlink, new_codec
+
+__all__ = ["EscDropout"]
+
+
+class EscDropout:
+    """A relay transform: ESC ``rotor`` (1-based) reports nothing while :attr:`active`."""
+
+    def __init__(self, rotor: int) -> None:
+        if not 1 <= rotor <= 4:
+            raise ValueError(f"rotor must be 1..4, got {rotor}")
+        self.rotor = rotor
+        self.active = False
+        self.rewritten = 0
+        self._rx = new_codec(255, 0)
+        self._tx = new_codec(1, 1)
+
+    def __call__(self, data: bytes) -> bytes | None:
+        # ESC_STATUS id 291 = 0x000123 at bytes 7..9 of a MAVLink 2 frame: skip the
+        # parse for everything else (the relay thread carries 500 datagrams/s).
+        if not self.active or len(data) < 10 or data[0] != 0xFD:
+            return data
+        if int.from_bytes(data[7:10], "little") != MAVLINK_MSG_ID_ESC_STATUS:
+            return data
+        self._rx.buf, self._rx.buf_index = bytearray(), 0
+        self._rx.expected_length = mavlink.HEADER_LEN_V1 + 2
+        try:
+            msgs = self._rx.parse_buffer(data) or []
+        except mavlink.MAVError:
+            return data
+        out = bytearray()
+        for msg in msgs:
+            if msg.get_msgId() != MAVLINK_MSG_ID_ESC_STATUS or msg.index != 0:
+                return data
+            k = self.rotor - 1
+            rpm, volt, cur = list(msg.rpm), list(msg.voltage), list(msg.current)
+            rpm[k], volt[k], cur[k] = 0, 0.0, 0.0
+            new = mavlink.MAVLink_esc_status_message(msg.index, msg.time_usec, rpm, volt, cur)
+            self._tx.seq = msg.get_seq()
+            self._tx.srcSystem, self._tx.srcComponent = msg.get_srcSystem(), msg.get_srcComponent()
+            out += new.pack(self._tx)
+        if not out:
+            return data
+        self.rewritten += 1
+        return bytes(out)
