@@ -24,9 +24,10 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any, cast
 
 from companion.mavlink.dialect import mavlink, new_codec
-from sitl_sim.mavlink_vehicle import MavlinkVehicle
+from sitl_sim.mavlink_vehicle import MavlinkVehicle, VehicleLike
 from sitl_sim.vehicle import SimVehicle
 
 REPO = Path(__file__).resolve().parents[1]
@@ -42,6 +43,68 @@ def hovering_vehicle() -> SimVehicle:
     vehicle.advance(8.0)
     vehicle.pop_events()
     return vehicle
+
+
+class _StillVehicle:
+    """A vehicle that costs nothing: constant state, free time steps. With it the core's
+    figure is the MAVLink face alone (streams, framing, scheduling)."""
+
+    physics_dt_s = 0.001
+    armed = True
+    mode = 16
+    landed_state = 2
+    position_ned_m = (0.0, 0.0, -5.0)
+    velocity_ned_m_s = (0.0, 0.0, 0.0)
+    attitude_rad = (0.0, 0.0, 0.3)
+    body_rates_rad_s = (0.0, 0.0, 0.0)
+    battery_voltage_v = 15.2
+    battery_current_a = 14.0
+    battery_remaining = 0.8
+
+    def __init__(self) -> None:
+        self._ticks = 0
+        self._esc = SimVehicle(noise="none").esc_sample()
+
+    @property
+    def time_s(self) -> float:
+        return self._ticks * 0.001
+
+    def advance(self, duration_s: float) -> None:
+        self._ticks += round(duration_s / 0.001)
+
+    def esc_sample(self) -> Any:
+        return self._esc
+
+    def actuator_outputs(self) -> tuple[float, ...]:
+        return (0.55, 0.55, 0.55, 0.55)
+
+    def pop_events(self) -> list[Any]:
+        return []
+
+    def param_names(self) -> list[str]:
+        return []
+
+
+def bench_face_alone() -> float:
+    """CPU s per simulated s of the MAVLink face with a vehicle that costs nothing."""
+    core = MavlinkVehicle(cast(VehicleLike, _StillVehicle()), n_links=2)
+    _set_streams(core)
+    c0 = time.process_time()
+    while core.time_s < SIM_S:
+        core.advance_to(core.time_s + 0.02)
+        core.drain()
+    return (time.process_time() - c0) / SIM_S
+
+
+def _set_streams(core: MavlinkVehicle) -> None:
+    enc = new_codec(1, 191)
+    for link in range(2):
+        for msg_id in STREAM_IDS:
+            frame = mavlink.MAVLink_command_long_message(
+                1, 1, 511, 0, msg_id, 4000, 0, 0, 0, 0, 0
+            ).pack(enc)
+            core.receive(link, frame)
+    core.drain()
 
 
 def bench_physics() -> tuple[float, float]:
@@ -65,14 +128,7 @@ def bench_esc_sample() -> float:
 def bench_core() -> tuple[float, float, int]:
     vehicle = hovering_vehicle()
     core = MavlinkVehicle(vehicle, n_links=2)
-    enc = new_codec(1, 191)
-    for link in range(2):
-        for msg_id in STREAM_IDS:
-            frame = mavlink.MAVLink_command_long_message(
-                1, 1, 511, 0, msg_id, 4000, 0, 0, 0, 0, 0
-            ).pack(enc)
-            core.receive(link, frame)
-    core.drain()
+    _set_streams(core)
     start_s = core.time_s
     c0, t0 = time.process_time(), time.perf_counter()
     frames = 0
@@ -173,9 +229,14 @@ def main() -> int:
     print(f"  CPU ratio core / physics reference    {core_cpu / ref_cpu:7.2f}")
     esc_cpu = bench_esc_sample() * 250.0
     mav_cpu = core_cpu - ref_cpu - esc_cpu
+    face_cpu = bench_face_alone()
     print(
         f"  breakdown per simulated s: physics {ref_cpu * 1e3:.1f} ms, ESC noise model"
-        f" (esc_sample x 250) {esc_cpu * 1e3:.1f} ms, MAVLink face {mav_cpu * 1e3:.1f} ms"
+        f" (esc_sample x 250) {esc_cpu * 1e3:.1f} ms, the rest {mav_cpu * 1e3:.1f} ms"
+    )
+    print(
+        f"  MAVLink face alone (vehicle that costs nothing): {face_cpu * 1e3:.1f} ms CPU per"
+        f" simulated s, i.e. {1.0 / face_cpu:.0f} x real time on one core"
     )
     rtf, cpu_per_s, esc_hz, _ = bench_emulator()
     print(
