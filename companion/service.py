@@ -74,6 +74,8 @@ log = logging.getLogger("rotor_health.service")
 NAMED_VALUE_PERIOD_S = 5.0
 #: A vehicle STATUSTEXT this recent explains a refused mode request [s].
 REFUSAL_TEXT_WINDOW_S = 1.5
+#: Reports are handed over in batches at most this often [s].
+REPORT_BATCH_S = 0.005
 #: On shutdown, how long POSHOLD may take to be acknowledged [s].
 SHUTDOWN_MODE_TIMEOUT_S = 2.0
 
@@ -226,13 +228,17 @@ class RotorHealthService:
     # ------------------------------------------------------------------ loops
     async def _report_loop(self, vehicle: Vehicle) -> None:
         with vehicle.subscribe() as reports:
-            async for rep in reports:
-                if isinstance(rep, CommandRequest):
-                    self._on_command(vehicle, rep)
-                    continue
-                if isinstance(rep, StatusTextReport):
-                    self._last_text = (rep.received_s, rep.text)
-                self._execute(self.session.handle(rep))
+            while True:
+                # One wake-up per few milliseconds instead of one per datagram: at
+                # 2 x 250 Hz that is most of what an asyncio consumer costs, and the
+                # session's checks do not need sub-5 ms latency.
+                for rep in await reports.drain(REPORT_BATCH_S):
+                    if isinstance(rep, CommandRequest):
+                        self._on_command(vehicle, rep)
+                        continue
+                    if isinstance(rep, StatusTextReport):
+                        self._last_text = (rep.received_s, rep.text)
+                    self._execute(self.session.handle(rep))
 
     async def _tick_loop(self) -> None:
         next_auto = 0.0

@@ -1,0 +1,102 @@
+"""CPU of the companion service during a diagnostic session.
+
+Starts the emulator in real time (speed-up 1), flies it to hover with a
+pymavlink ground station, then runs ``rotor-health diagnose`` with ESC_STATUS
+and ACTUATOR_OUTPUT_STATUS requested at 250 Hz, and reads the companion
+process's CPU time from /proc while it runs. Prints the share of one core
+(bar <= 5 %, goal <= 2 %) and, as the reference measured in the same run, the
+CPU share of a bare asyncio UDP receiver draining the same two streams.
+
+    python benchmarks/bench_service_cpu.py [--duration 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from companion.mavlink.dialect import mavlink  # noqa: E402
+from tests.sitl_sim.conftest import MavClient, free_udp_port  # noqa: E402
+
+TICKS = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / TICKS
+
+
+def bare_parse_share(rate_hz: float, seconds: float) -> float:
+    """CPU share that merely parsing 2 streams at ``rate_hz`` costs (pymavlink, this process)."""
+    from companion.mavlink.dialect import new_codec
+
+    enc = new_codec(1, 1)
+    frames = []
+    for k in range(int(rate_hz * seconds)):
+        t = k * 4000
+        frames.append(enc.esc_status_encode(0, t, [4500] * 4, [15.0] * 4, [2.6] * 4).pack(enc))
+        frames.append(enc.actuator_output_status_encode(t, 4, [0.41] * 4 + [0.0] * 28).pack(enc))
+    dec = new_codec(255, 190)
+    t0 = time.process_time()
+    for f in frames:
+        dec.parse_buffer(f)
+    return (time.process_time() - t0) / seconds
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=20.0, help="session measuring time [s]")
+    args = ap.parse_args()
+    gcs = MavClient()
+    comp = free_udp_port()
+    emu = subprocess.Popen(
+        [sys.executable, "-m", "sitl_sim", "run", "--out", f"udp:127.0.0.1:{gcs.port}",
+         "--out", f"udp:127.0.0.1:{comp}", "--speedup", "1", "--seed", "3"],
+        cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        gcs.wait_for("HEARTBEAT", 20.0, lambda m: m.get_srcComponent() == 1)
+        gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0)
+        gcs.wait_for("EXTENDED_SYS_STATE", 60.0, lambda m: m.landed_state == 2)
+        with tempfile.TemporaryDirectory() as tmp:
+            cfg = Path(tmp) / "c.toml"
+            cfg.write_text(
+                f'[mavlink]\nconnect = "udpin:127.0.0.1:{comp}"\nfast_rate_hz = 250.0\n'
+                f"[session]\nduration_s = {args.duration}\nsteady_for_s = 2.0\n"
+                f'[state]\ndir = "{tmp}"\n'
+            )
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "companion", "diagnose", "--config", str(cfg), "--json"],
+                cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+            )  # fmt: skip
+            # Skip start-up (imports, detection, gate): measure from the excitation on.
+            gcs.wait_for(
+                "HEARTBEAT", 60.0, lambda m: m.get_srcComponent() == 1 and m.custom_mode == 25
+            )
+            c0, t0 = cpu_s(proc.pid), time.monotonic()
+            time.sleep(args.duration * 0.8)
+            c1, t1 = cpu_s(proc.pid), time.monotonic()
+            proc.wait(120)
+        share = (c1 - c0) / (t1 - t0)
+    finally:
+        emu.terminate()
+        emu.wait(10)
+        gcs.close()
+    ref = bare_parse_share(250.0, 5.0)
+    print(f"companion service CPU during a session (2 x 250 Hz): {100 * share:5.2f} % of one core")
+    print("   bar 5 %, goal 2 %")
+    print(f"reference: bare pymavlink parse of the same streams: {100 * ref:5.2f} % of one core")
+    print(f"ratio service / bare parse:                          {share / ref:5.1f} x")
+
+
+if __name__ == "__main__":
+    main()
