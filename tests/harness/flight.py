@@ -29,7 +29,15 @@ from companion.mavlink.dialect import mavlink
 from tests.harness.relay import CLEAN, LinkProfile, LossyRelay
 from tests.sitl_sim.conftest import REPO, MavClient, free_udp_port
 
-__all__ = ["ENV", "CompanionRun", "RelayFlight", "companion_cmd", "run_companion"]
+__all__ = [
+    "ENV",
+    "CompanionRun",
+    "RelayFlight",
+    "ServiceProc",
+    "Verdicts",
+    "companion_cmd",
+    "run_companion",
+]
 
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
@@ -189,6 +197,15 @@ class RelayFlight:
             timeout_s=timeout_s + 120.0,
         )  # fmt: skip
 
+    def diagnose_with(self, during: Any, *extra: str, timeout_s: float = 60.0) -> CompanionRun:
+        """:meth:`diagnose`, calling ``during(proc)`` every ~0.1 s (see :func:`run_companion`)."""
+        return run_companion(
+            self.gcs,
+            "diagnose", "--connect", self.connect_url(), "--state-dir", str(self.state_dir),
+            "--json", "--timeout", str(timeout_s), *extra,
+            timeout_s=timeout_s + 120.0, during=during,
+        )  # fmt: skip
+
     def calibrate(self, sessions: int = 2) -> CompanionRun:
         """``rotor-health calibrate --sessions N --json`` through the relay."""
         return run_companion(
@@ -233,3 +250,81 @@ def run_companion(
     t_out.join()
     t_err.join()
     return CompanionRun(int(proc.returncode), b"".join(out).decode(), b"".join(err).decode())
+
+
+@dataclass
+class Verdicts:
+    """What the ground station saw of one service session."""
+
+    text: str
+    severity: int
+    verdict: int
+
+
+class ServiceProc:
+    """``rotor-health run`` as a subprocess, sessions triggered from the ground station.
+
+    The trigger is the CONTRACT's MAV_CMD_USER_1 (31010) to component 191 through
+    the vehicle's routing; a session's end is its ``RH: `` STATUSTEXT, followed
+    by the RH_VERDICT NAMED_VALUE_FLOAT.
+    """
+
+    def __init__(self, flight: RelayFlight, *extra: str, name: str = "service") -> None:
+        self.flight = flight
+        self.log_path = flight.tmp / f"{name}.log"
+        with self.log_path.open("wb") as log:
+            self.proc = subprocess.Popen(
+                companion_cmd(
+                    "run", "--connect", flight.connect_url(),
+                    "--state-dir", str(flight.state_dir), "--no-auto", *extra,
+                ),
+                cwd=REPO, env=ENV, stdout=subprocess.DEVNULL, stderr=log,
+            )  # fmt: skip
+
+    @property
+    def pid(self) -> int:
+        """The service's process id."""
+        return int(self.proc.pid)
+
+    def log(self) -> str:
+        """The service's stderr so far."""
+        return self.log_path.read_text(errors="replace")
+
+    def trigger(self, timeout_s: float = 30.0) -> int:
+        """Ask for a session until the service ACKs; the ACK result (0 = accepted)."""
+        end = time.monotonic() + timeout_s
+        result = -1
+        while time.monotonic() < end:
+            try:
+                result = self.flight.gcs.command(31010, 1, target=191)
+            except AssertionError:
+                continue  # the service is not up yet, or the link lost the ACK
+            if result == 0:
+                return 0
+            self.flight.gcs.pump(0.5)
+        return result
+
+    def wait_verdict(self, timeout_s: float, since: int | None = None) -> Verdicts:
+        """The next finished session seen by the ground station (AssertionError on timeout)."""
+        gcs = self.flight.gcs
+        mark = len(gcs.log) if since is None else since
+        st = gcs.wait_for(
+            "STATUSTEXT",
+            timeout_s,
+            lambda m: m.get_srcComponent() == 191 and m.text.startswith("RH: "),
+            since=mark,
+        )
+        idx = gcs.log.index(st)
+        nvf = gcs.wait_for("NAMED_VALUE_FLOAT", 10.0, lambda m: m.name == "RH_VERDICT", since=idx)
+        return Verdicts(str(st.text), int(st.severity), int(nvf.value))
+
+    def stop(self, timeout_s: float = 15.0) -> int:
+        """SIGTERM and wait; the exit code."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        return int(self.proc.returncode)

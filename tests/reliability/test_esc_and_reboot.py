@@ -1,0 +1,95 @@
+"""ESC telemetry dropout and vehicle reboots, against the real service (issue 6).
+
+- One ESC's telemetry stops mid-session: the session ends inconclusive (or
+  aborted) naming that ESC, the vehicle is back in POSHOLD; it returns: the
+  next session completes.
+- The vehicle reboots (emulator killed and restarted on the same ports) during
+  a session and between sessions while ``rotor-health run`` keeps running: the
+  session is not left exciting the new vehicle, the service reconnects,
+  re-requests its streams (the next session needs 200 Hz ESC telemetry) and
+  completes a session.
+"""
+
+from __future__ import annotations
+
+import subprocess
+
+import pytest
+
+from companion.mavlink.dialect import MODE_DIAG_HOVER, MODE_POSHOLD
+from tests.harness.flight import RelayFlight, ServiceProc
+from tests.harness.rewrite import EscDropout
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
+
+
+def _diag_hover_since(flight: RelayFlight, since: int) -> int | None:
+    for i, m in enumerate(flight.gcs.log[since:], start=since):
+        if (
+            m.get_type() == "HEARTBEAT"
+            and m.get_srcComponent() == 1
+            and m.custom_mode == MODE_DIAG_HOVER
+        ):
+            return i
+    return None
+
+
+def test_esc_dropout_mid_session_is_inconclusive_naming_it_then_recovers(
+    flight: RelayFlight,
+) -> None:
+    drop = EscDropout(2)
+    flight.relay.up_transform = drop
+    mark = len(flight.gcs.log)
+
+    def during(_proc: subprocess.Popen[bytes]) -> bool:
+        start = _diag_hover_since(flight, mark)
+        if start is None or flight.gcs.wall[-1] - flight.gcs.wall[start] < 2.0:
+            return False
+        drop.active = True  # 2 s wall into the excitation: mid-session
+        return True
+
+    run = flight.diagnose_with(during)
+    rep = run.report
+    assert drop.rewritten > 0
+    assert run.rc == 3
+    assert rep["verdict"] in ("inconclusive", "aborted"), rep
+    assert "ESC 2" in (rep.get("reason") or ""), rep
+    assert flight.vehicle_mode() == MODE_POSHOLD  # no offsets left running
+
+    drop.active = False
+    again = flight.diagnose()
+    assert again.rc == 0, again.report
+    assert again.report["verdict"] == "healthy", again.report
+
+
+def test_reboot_during_and_between_sessions_service_recovers(flight: RelayFlight) -> None:
+    svc = ServiceProc(flight, name="service-reboot")
+    try:
+        assert svc.trigger() == 0
+        mark = len(flight.gcs.log)
+        flight.gcs.wait_for(
+            "HEARTBEAT", 60.0, lambda m: m.get_srcComponent() == 1 and m.custom_mode == 25
+        )
+        flight.gcs.pump(2.0)
+        # Reboot mid-session: power cut, new process, back in the air.
+        flight.restart_emulator()
+        after = len(flight.gcs.log)
+        v = svc.wait_verdict(30.0, since=mark)
+        assert v.verdict in (3, 4), v  # inconclusive / aborted, never a verdict on half a vehicle
+        flight.gcs.pump(3.0)
+        # The new vehicle was never put into DIAG_HOVER by the old session.
+        assert _diag_hover_since(flight, after) is None
+        assert flight.vehicle_mode() == MODE_POSHOLD
+
+        # Between sessions: reboot again, then a full session must work.
+        flight.restart_emulator()
+        flight.gcs.pump(5.0)  # steady hover before the gate
+        assert svc.trigger() == 0
+        v2 = svc.wait_verdict(90.0)
+        assert v2.verdict == 0, v2
+        assert svc.proc.poll() is None
+    finally:
+        rc = svc.stop()
+    assert rc == 0
+    log = svc.log()
+    assert "Traceback" not in log, log[-3000:]
