@@ -1,5 +1,21 @@
 """Fixtures for the emulator's integration tests: the real ``quad-sitl run`` as a subprocess
-on free ports, and a small pymavlink client over a real UDP socket."""
+on free ports, and a small pymavlink client over a real UDP socket.
+
+Also imported by other test packages (keep these names stable):
+
+``MavClient(source=(255, 190), key=None)``
+    binds 127.0.0.1:0 (``.port``), learns the emulator's address from the first
+    datagram, keeps every decoded message in ``.log`` (arrival times in ``.wall``);
+    ``pump(s)``, ``wait_for(type, timeout_s, cond, since=index)``, ``send(msg)``,
+    ``send_raw(bytes)``, ``command(cmd, *params) -> MAV_RESULT`` (retries like MAVSDK),
+    ``set_rate(msg_id, hz)``.
+``free_udp_port()``, ``REPO``, ``STARTUP_S``
+``start_emulator(*args, outs=[port, ...]) -> Emulator`` (fixture factory)
+    one ``--out udp:127.0.0.1:PORT`` per port; ``Emulator.stop(sig) -> returncode``,
+    ``.stderr()``; everything still running is killed at teardown.
+``emulator_with_client(*args, key=None) -> (Emulator, MavClient)`` (fixture factory)
+    one link, first vehicle heartbeat already seen.
+"""
 
 from __future__ import annotations
 
