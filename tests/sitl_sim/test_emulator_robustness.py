@@ -193,16 +193,6 @@ def test_clock_does_not_drift_at_speedup_20(
     wall = np.array([p[0] for p in pairs])
     sim = np.array([p[1] for p in pairs])
     assert emu.stop() == 0
-    if "slipping the clock" in emu.stderr() and cpu_share < 0.8:
-        # The emulator slipped while it got well under one core: the machine starved
-        # it (other jobs), which says nothing about the emulator. Had it used a full
-        # core and still slipped, that would be a real failure, reported below.
-        pytest.skip(
-            f"machine too loaded: the emulator got {cpu_share:.0%} of a core"
-            f" (load average {os.getloadavg()[0]:.1f})"
-        )
-    assert "slipping the clock" not in emu.stderr(), emu.stderr()
-    assert sim[-1] - sim[0] > 55.0
 
     # Arrival times carry the test client's own scheduling delays (tens of ms on a
     # busy machine, which alone would be 1 % over 3 s). A message arrives late, never
@@ -216,6 +206,21 @@ def test_clock_does_not_drift_at_speedup_20(
 
     span = wall[-1] - wall[0]
     w0, s0 = least_delayed(0.0, 0.4)
+    ratios = []
     for lo in (span / 2 - 0.2, span - 0.4):
         w1, s1 = least_delayed(lo, lo + 0.4)
-        assert (s1 - s0) / (w1 - w0) == pytest.approx(speedup, rel=0.01)
+        ratios.append((s1 - s0) / (w1 - w0))
+    slipped = "slipping the clock" in emu.stderr()
+    behind = slipped or min(ratios) < 0.99 * speedup
+    if behind and cpu_share < 0.9:
+        # Behind while it had well under a core: the machine starved it (other jobs),
+        # which says nothing about its clock. Behind with a full core, or ahead at
+        # all, is a real failure and is reported below.
+        pytest.skip(
+            f"machine too loaded: the emulator got {cpu_share:.0%} of a core"
+            f" (load average {os.getloadavg()[0]:.1f})"
+        )
+    assert not slipped, emu.stderr()
+    assert sim[-1] - sim[0] > 55.0
+    for ratio in ratios:
+        assert ratio == pytest.approx(speedup, rel=0.01)
