@@ -149,3 +149,19 @@ def test_streaming_sums_equal_batch_sums() -> None:
     e_b, e_s = solve_windows(batch, CFG), solve_windows(s, CFG)
     np.testing.assert_allclose(e_b.amplitude, e_s.amplitude, rtol=1e-9)
     assert e_b.reasons == e_s.reasons
+
+
+def test_span_and_gaps_fast_path_matches_general() -> None:
+    from companion.diagnosis.lockin import _span_and_gaps
+
+    rng = np.random.default_rng(8)
+    t = np.sort(rng.uniform(0.0, 2.0, 300))
+    full = np.ones((2, t.size, 4), dtype=bool)
+    almost = full.copy()
+    almost[1, 0, 3] = False  # forces the general path
+    f_fast, l_fast, g_fast = _span_and_gaps(t, full)
+    f_gen, l_gen, g_gen = _span_and_gaps(t, almost)
+    np.testing.assert_array_equal(f_fast[0], f_gen[0])
+    np.testing.assert_array_equal(l_fast, l_gen)
+    np.testing.assert_allclose(g_fast[0], g_gen[0])
+    assert f_gen[1, 3] == t[1] and g_fast[0, 0] == pytest.approx(np.max(np.diff(t)))
