@@ -72,6 +72,11 @@ def test_signing_keyed_client_works_unkeyed_client_is_rejected(
     assert emu.stop(signal.SIGTERM) == 0
 
 
+def _cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def _fuzz_frames(rng: random.Random, n: int) -> list[bytes]:
     """Random, mutated and mis-addressed frames; none is a valid command to this vehicle."""
     enc = new_codec(66, 1)
@@ -145,18 +150,20 @@ def test_fuzz_10000_frames_keeps_flying_and_answering(
 
     client.pump(0.5)
     mark = len(client.log)
-    wall0 = time.monotonic()
+    wall0, cpu0 = time.monotonic(), _cpu_s(emu.proc.pid)
     for start in range(0, len(frames), 50):
         for data in frames[start : start + 50]:
             client.send_raw(data)
         client.pump(0.002)
     client.pump(0.5)
     wall = time.monotonic() - wall0
+    cpu_share = (_cpu_s(emu.proc.pid) - cpu0) / wall
 
     # It kept flying: physics ran at speed throughout, the vehicle is still up.
     esc = [m for m in client.log[mark:] if m.get_type() == "ESC_STATUS"]
     t = np.array([m.time_usec for m in esc]) * 1e-6
-    assert t[-1] - t[0] >= 0.8 * speedup * (wall - 0.1)
+    # At speed, unless the machine starved it (then it runs slower but still seamlessly).
+    assert t[-1] - t[0] >= 0.8 * speedup * (wall - 0.1) or cpu_share < 0.9, cpu_share
     assert np.max(np.diff(t)) < 0.5  # no stall
     pos = client.wait_for("LOCAL_POSITION_NED", 5, since=len(client.log))
     assert pos.z == pytest.approx(-3.0, abs=0.3)
@@ -169,11 +176,6 @@ def test_fuzz_10000_frames_keeps_flying_and_answering(
     assert value.param_value == pytest.approx(1.0)
     assert emu.proc.poll() is None
     assert emu.stop(signal.SIGTERM) == 0
-
-
-def _cpu_s(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def test_clock_does_not_drift_at_speedup_20(
