@@ -335,8 +335,8 @@ def _span_and_gaps(
         # Nothing lost (the campaign's common case): the span and the holes
         # are those of the time grid itself.
         rest = mask.shape[:1] + mask.shape[2:]
-        gap = float(np.max(np.diff(t_s))) if t_s.size > 1 else 0.0
-        return np.full(rest, t_s[0]), np.full(rest, t_s[-1]), np.full(rest, gap)
+        grid_gap = float(np.max(np.diff(t_s))) if t_s.size > 1 else 0.0
+        return np.full(rest, t_s[0]), np.full(rest, t_s[-1]), np.full(rest, grid_gap)
     shape = (1, t_s.size) + (1,) * (mask.ndim - 2)
     tt = t_s.reshape(shape)
     first = np.where(mask, tt, np.inf).min(axis=1)
