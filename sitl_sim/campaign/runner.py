@@ -263,6 +263,33 @@ def _run_chunk_queued(task: _ChunkTask, queue: Any) -> _ChunkOut:
     return _run_chunk(task, progress)
 
 
+def _split(
+    jobs: list[tuple[int, int]], first_min: int, first_extra: int, workers: int, cap: int
+) -> list[list[tuple[int, int]]]:
+    """Batches of vehicles for ``workers`` processes with equal analysis work.
+
+    The first batch also analyses ``first_extra`` calibration sessions, so it
+    gets that many fewer vehicles (but at least ``first_min``: the whole
+    baseline scenario). A batch's physics costs nearly the same whatever its
+    size (the step loop's overhead dominates), its analysis is per session.
+    """
+    if workers <= 1:
+        sizes = [max(first_min, min(cap, len(jobs)))]
+    else:
+        per = math.ceil((len(jobs) + first_extra) / workers)
+        sizes = [max(first_min, min(cap, per - first_extra))]
+        rest = len(jobs) - sizes[0]
+        if rest > 0:
+            sizes.append(min(cap, math.ceil(rest / (workers - 1))))
+    chunks: list[list[tuple[int, int]]] = []
+    i = 0
+    while i < len(jobs):
+        size = sizes[min(len(chunks), len(sizes) - 1)]
+        chunks.append(jobs[i : i + size])
+        i += size
+    return chunks
+
+
 def run_campaign(
     spec: CampaignSpec,
     realizations: int,
@@ -322,8 +349,7 @@ def run_campaign(
     # Flat list of (scenario index, realisation) in scenario-major order; the
     # first batch must hold the whole baseline scenario (it calibrates).
     all_jobs = [(s, r) for s in range(n_s) for r in range(n_r)]
-    size = max(n_r, min(max_batch_vehicles, math.ceil(len(all_jobs) / max(jobs, 1))))
-    chunks = [all_jobs[i : i + size] for i in range(0, len(all_jobs), size)]
+    chunks = _split(all_jobs, n_r, n_r * calibration_sessions, max(jobs, 1), max_batch_vehicles)
     tasks = []
     for c_idx, chunk in enumerate(chunks):
         kt = np.ones((len(chunk), n_rot))

@@ -1,0 +1,37 @@
+"""Campaign runner pieces that need no physics."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from sitl_sim.campaign.runner import _split, pooled_spread
+
+
+@pytest.mark.parametrize("workers", [1, 2, 3, 5])
+def test_batches_cover_every_vehicle_once_and_start_with_the_baseline(workers: int) -> None:
+    jobs = [(s, r) for s in range(17) for r in range(100)]
+    chunks = _split(jobs, 100, 400, workers, 2000)
+    assert [j for c in chunks for j in c] == jobs
+    assert all(s == 0 for s, _ in chunks[0][:100])
+    assert len(chunks) <= max(workers, 1) + 1
+    if workers == 2:
+        # Equal analysis work: the calibrating batch flies fewer vehicles.
+        assert len(chunks[0]) + 400 == pytest.approx(len(chunks[1]), abs=1)
+
+
+def test_memory_cap_splits_further() -> None:
+    jobs = [(s, r) for s in range(17) for r in range(100)]
+    chunks = _split(jobs, 100, 400, 1, 500)
+    assert max(len(c) for c in chunks) == 500
+    assert [j for c in chunks for j in c] == jobs
+
+
+def test_pooled_spread_is_the_within_vehicle_std() -> None:
+    per_vehicle = [
+        [{"a": 1.0}, {"a": 3.0}],  # deviations -1, +1
+        [{"a": 10.0}, {"a": 12.0}, {"a": 14.0}],  # -2, 0, +2
+    ]
+    # sum of squares 2 + 8 = 10 over 1 + 2 degrees of freedom
+    assert pooled_spread(per_vehicle)["a"] == pytest.approx(math.sqrt(10 / 3))
