@@ -861,9 +861,9 @@ class VehicleMonitor:
 
 def tilt_rad(att: AttitudeReport) -> float:
     """Angle between the body z axis and the vertical [rad]."""
+    if not (math.isfinite(att.roll_rad) and math.isfinite(att.pitch_rad)):
+        return math.nan  # math.cos(inf) raises; NaN through the clamp would read as level
     c = math.cos(att.roll_rad) * math.cos(att.pitch_rad)
-    if not math.isfinite(c):
-        return math.nan  # the clamp below would turn NaN into a level vehicle
     return math.acos(max(-1.0, min(1.0, c)))
 
 
