@@ -105,7 +105,12 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--calibration-sessions", type=int, default=3)
     p.add_argument("--duration", type=float, default=20.0, help="excitation time per session [s]")
     p.add_argument("--noise", choices=("none", "paper", "realistic"), default="realistic")
-    p.add_argument("--log-level", choices=("debug", "info", "warning", "error"), default="warning")
+    p.add_argument(
+        "--log-level",
+        choices=("debug", "info", "warning", "error"),
+        default="error",
+        help="service log level on stderr (default error: the demo narrates on stdout)",
+    )
     p.add_argument("--json", action="store_true", help="print the final report as JSON")
     return parser
 

@@ -16,6 +16,7 @@ import argparse
 import asyncio
 import contextlib
 import json
+import logging
 import socket
 import sys
 import tempfile
@@ -80,6 +81,20 @@ async def _first(gen: Any, cond: Callable[[Any], bool], timeout_s: float) -> Any
         await gen.aclose()
 
 
+def _quiet_mavsdk() -> None:
+    """Route MAVSDK's own console chatter into Python logging (warnings and errors only)."""
+    import mavsdk
+
+    mlog = logging.getLogger("mavsdk")
+
+    def handler(level: Any, message: str, file: str | None, line: int) -> bool:
+        if int(level) >= int(mavsdk.LogLevel.WARN):
+            mlog.warning("%s", message)
+        return True  # handled: suppress MAVSDK's default printing
+
+    mavsdk.log_subscribe(handler)
+
+
 async def run_demo(args: argparse.Namespace) -> int:
     """The whole demo; returns the exit code (0 when the session reached a verdict)."""
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
@@ -90,6 +105,7 @@ async def run_demo(args: argparse.Namespace) -> int:
     from companion.service import RotorHealthService
     from sitl_sim.faults import parse_fault
 
+    _quiet_mavsdk()
     faults = [parse_fault(f) for f in (args.fault or ["3:kt=0.9"])]
     t0 = time.monotonic()
     p_gcs, p_comp = free_udp_port(), free_udp_port()
