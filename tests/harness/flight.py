@@ -75,6 +75,7 @@ class RelayFlight:
     profile: LinkProfile = CLEAN
     relay_seed: int = 0
     extra_args: tuple[str, ...] = ()
+    gcs_key: bytes | None = None
     gcs: MavClient = field(init=False)
     relay: LossyRelay = field(init=False)
     comp_port: int = field(init=False)
@@ -82,7 +83,7 @@ class RelayFlight:
     boots: int = field(init=False, default=0)
 
     def __post_init__(self) -> None:
-        self.gcs = MavClient()
+        self.gcs = MavClient(key=self.gcs_key)
         self.comp_port = free_udp_port()
         self.relay = LossyRelay(self.comp_port, self.profile, seed=self.relay_seed)
         self.state_dir = self.tmp / "state"

@@ -37,7 +37,7 @@ from __future__ import annotations
 import math
 import random
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any, Literal
 
 from companion.mavlink.dialect import mavlink, new_codec
@@ -63,6 +63,14 @@ class MavFuzzer:
         The vehicle's system id (both impersonations use it).
     weights
         Relative weight per kind (default: all equal).
+    time_jumps
+        Let ``absurd`` frames carry ``time_usec`` jumping back or far forward. A
+        companion must read those as a vehicle reboot and abort its session; turn them
+        off to check that a session *completes* through the rest of the fuzz.
+    now_us
+        The vehicle's current boot time [us] (e.g. from the ground station's latest
+        ATTITUDE); without it the fuzzer keeps its own clock, which a companion sees
+        as another vehicle's time.
     """
 
     def __init__(
@@ -72,8 +80,12 @@ class MavFuzzer:
         *,
         sysid: int = 1,
         weights: dict[str, float] | None = None,
+        time_jumps: bool = True,
+        now_us: Callable[[], int] | None = None,
     ) -> None:
         self._rng = random.Random(seed)
+        self.time_jumps = time_jumps
+        self._now_us = now_us
         self.target = target
         self.sysid = sysid
         self._codec = new_codec(sysid, 1 if target == "companion" else 191)
@@ -96,7 +108,7 @@ class MavFuzzer:
         """A plausible message for this target (the base for the mutations)."""
         rng = self._rng
         if self.target == "companion":
-            self._boot_us += rng.randrange(1_000, 10_000)
+            self._tick()
             pick = rng.randrange(4)
             if pick == 0:
                 return mavlink.MAVLink_esc_status_message(
@@ -126,15 +138,24 @@ class MavFuzzer:
             return mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3)
         return mavlink.MAVLink_named_value_float_message(0, b"RH_FUZZ", rng.random())
 
+    def _tick(self) -> None:
+        if self._now_us is not None:
+            self._boot_us = int(self._now_us())
+        else:
+            self._boot_us += self._rng.randrange(1_000, 10_000)
+
     def _absurd_msg(self) -> Any:
         """A valid frame whose values are physically absurd."""
         rng = self._rng
         bad = self._bad
         if self.target == "companion":
+            self._tick()
             pick = rng.randrange(6)
             # time_usec jumping back (to near boot) or far forward, or plausible.
             t = rng.choice(
                 (self._boot_us, rng.randrange(0, 1_000_000), self._boot_us + 10**12, 2**63)
+                if self.time_jumps
+                else (self._boot_us,)
             )
             if pick == 0:
                 rpm = [rng.choice((-(2**31), -5000, 0, 2**31 - 1)) for _ in range(4)]

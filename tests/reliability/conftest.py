@@ -15,11 +15,32 @@ import pytest
 from tests.harness.flight import RelayFlight
 from tests.harness.relay import CLEAN
 
+#: Simulated seconds per wall second: 2 is reliable on a loaded 2-core machine; 3 is
+#: not (measured: the emulator slipped its clock by ~1 s several times per session,
+#: the excitation lost coherence and sessions went inconclusive or mislocalised).
+SPEEDUP = 2.0
+
+#: Session length for the tests that exercise the session's life cycle (dropout,
+#: reboot, fuzz, signing) rather than its detection power: 10 s of excitation instead
+#: of 20. Tests that judge a verdict's correctness use the default length.
+SHORT_SESSION_TOML = "[session]\nduration_s = 10.0\n"
+
+
+@pytest.fixture(scope="session")
+def short_session(tmp_path_factory: pytest.TempPathFactory) -> tuple[str, ...]:
+    """CLI arguments for a short session: :data:`SHORT_SESSION_TOML`, and a state
+    directory of its own without a baseline (the calibrated one holds 20 s sessions'
+    spreads, which a 10 s session would not honour: the default bands apply)."""
+    tmp = tmp_path_factory.mktemp("short")
+    path = tmp / "short.toml"
+    path.write_text(SHORT_SESSION_TOML)
+    return ("--config", str(path), "--state-dir", str(tmp / "state"))
+
 
 @pytest.fixture(scope="session")
 def relay_flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RelayFlight]:
-    """An airborne, calibrated emulator at --speedup 2 (see module docstring)."""
-    flight = RelayFlight(tmp_path_factory.mktemp("reliability"), speedup=2.0, seed=3)
+    """An airborne, calibrated emulator at :data:`SPEEDUP` (see module docstring)."""
+    flight = RelayFlight(tmp_path_factory.mktemp("reliability"), speedup=SPEEDUP, seed=3)
     try:
         flight.start_emulator()
         flight.take_off()

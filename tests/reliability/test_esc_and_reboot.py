@@ -19,6 +19,7 @@ import pytest
 from companion.mavlink.dialect import MODE_DIAG_HOVER, MODE_POSHOLD
 from tests.harness.flight import RelayFlight, ServiceProc
 from tests.harness.rewrite import EscDropout
+from tests.reliability.test_link_quality import diagnose_through_bad_radio
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
 
@@ -35,7 +36,7 @@ def _diag_hover_since(flight: RelayFlight, since: int) -> int | None:
 
 
 def test_esc_dropout_mid_session_is_inconclusive_naming_it_then_recovers(
-    flight: RelayFlight,
+    flight: RelayFlight, short_session: tuple[str, ...]
 ) -> None:
     drop = EscDropout(2)
     flight.relay.up_transform = drop
@@ -48,7 +49,7 @@ def test_esc_dropout_mid_session_is_inconclusive_naming_it_then_recovers(
         drop.active = True  # 2 s wall into the excitation: mid-session
         return True
 
-    run = flight.diagnose_with(during)
+    run = flight.diagnose_with(during, *short_session)
     rep = run.report
     assert drop.rewritten > 0
     assert run.rc == 3
@@ -56,14 +57,18 @@ def test_esc_dropout_mid_session_is_inconclusive_naming_it_then_recovers(
     assert "ESC 2" in (rep.get("reason") or ""), rep
     assert flight.vehicle_mode() == MODE_POSHOLD  # no offsets left running
 
+    # It returns: the next session works, and (doubling as the link-quality test's
+    # healthy case) through the bad radio, with the full session length.
     drop.active = False
-    again = flight.diagnose()
-    assert again.rc == 0, again.report
-    assert again.report["verdict"] == "healthy", again.report
+    again = diagnose_through_bad_radio(flight)
+    assert again["verdict"] == "healthy", again
+    assert again["rotors"] == []
 
 
-def test_reboot_during_and_between_sessions_service_recovers(flight: RelayFlight) -> None:
-    svc = ServiceProc(flight, name="service-reboot")
+def test_reboot_during_and_between_sessions_service_recovers(
+    flight: RelayFlight, short_session: tuple[str, ...]
+) -> None:
+    svc = ServiceProc(flight, *short_session, name="service-reboot")
     try:
         assert svc.trigger() == 0
         mark = len(flight.gcs.log)
@@ -81,9 +86,9 @@ def test_reboot_during_and_between_sessions_service_recovers(flight: RelayFlight
         assert _diag_hover_since(flight, after) is None
         assert flight.vehicle_mode() == MODE_POSHOLD
 
-        # Between sessions: reboot again, then a full session must work.
+        # Between sessions (the aborted one is over): reboot again; a full session on
+        # the rebooted vehicle needs the reconnect and the 200 Hz streams re-requested.
         flight.restart_emulator()
-        flight.gcs.pump(5.0)  # steady hover before the gate
         assert svc.trigger() == 0
         v2 = svc.wait_verdict(90.0)
         assert v2.verdict == 0, v2

@@ -31,7 +31,9 @@ def _in_diag_hover(flight: RelayFlight, since: int) -> bool:
     )
 
 
-def test_fuzz_into_the_companion_mid_session_never_makes_a_fault(flight: RelayFlight) -> None:
+def test_fuzz_into_the_companion_mid_session_never_makes_a_fault(
+    flight: RelayFlight, short_session: tuple[str, ...]
+) -> None:
     fuzz = MavFuzzer(20261213, "companion")
     frames = list(fuzz.frames(N_FRAMES))
     assert set(fuzz.counts) == set(KINDS)
@@ -47,7 +49,7 @@ def test_fuzz_into_the_companion_mid_session_never_makes_a_fault(flight: RelayFl
         sent = min(sent + BATCH, len(frames))
         return sent >= len(frames)
 
-    run = flight.diagnose_with(during)
+    run = flight.diagnose_with(during, *short_session)
     rep: dict[str, Any] = run.report
     assert sent > 0, "the session never reached DIAG_HOVER"
     # Never a false fault: healthy, or honestly inconclusive / aborted.

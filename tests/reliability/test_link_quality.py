@@ -4,10 +4,13 @@
 both directions: the verdicts for the healthy vehicle, kT x 0.9 on rotor 3 and
 friction (5 % of hover torque) on rotor 2 must be the clean link's (see
 tests/companion/test_service_e2e.py for the clean-link ones). One seeded run
-each here; ``benchmarks/bench_soak.py --link`` runs ten per verdict.
+each here (the healthy one in test_esc_and_reboot.py);
+``benchmarks/bench_soak.py --link`` runs ten per verdict.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import pytest
 
@@ -17,8 +20,9 @@ from tests.harness.relay import RADIO_BAD
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
 
+# The healthy vehicle through the same bad radio is the second session of
+# test_esc_and_reboot.py's dropout test (one session less in the CI budget).
 CASES = [
-    ("healthy", None, "healthy", []),
     ("kt3", ("SIM_M3_KT", 0.9), "localized", [3]),
     ("fric2", ("SIM_M2_FRIC", friction_for_fraction(0.05)), "localized", [2]),
 ]
@@ -32,22 +36,27 @@ def test_verdict_survives_a_bad_radio(
     verdict: str,
     rotors: list[int],
 ) -> None:
-    flight.relay.profile = RADIO_BAD
-    before = flight.relay.stats("up")
     if fault is not None:
         flight.set_param(*fault)
     try:
-        run = flight.diagnose()
+        rep = diagnose_through_bad_radio(flight)
     finally:
         if fault is not None:
             flight.set_param(fault[0], 1.0 if fault[0].endswith("_KT") else 0.0)
-    rep = run.report
+    assert rep["verdict"] == verdict, rep
+    assert rep["rotors"] == rotors
+
+
+def diagnose_through_bad_radio(flight: RelayFlight) -> dict[str, Any]:
+    """One full-length session through :data:`RADIO_BAD`; checks the link was that bad."""
+    flight.relay.profile = RADIO_BAD
+    before = flight.relay.stats("up")
+    run = flight.diagnose()
     up = flight.relay.stats("up")
-    # The link really was bad while the session ran.
     judged = up.received - before.received
     assert judged > 1000
     assert 0.15 < (up.lost - before.lost) / judged < 0.25
+    assert 0.03 < (up.duplicated - before.duplicated) / judged < 0.07
     assert up.late > before.late
-    assert rep["verdict"] == verdict, (rep, run.stderr[-2000:])
-    assert rep["rotors"] == rotors
     assert "Traceback" not in run.stderr
+    return run.report
