@@ -47,13 +47,15 @@ from companion.diagnosis.config import DiagnosisConfig
 from companion.diagnosis.features import SessionFeatures
 from companion.errors import BaselineError
 
-__all__ = ["Baseline", "session_statistics"]
+__all__ = ["Baseline", "session_statistics", "within_session_se"]
 
 _FORMAT = "rotor-health-baseline"
 _VERSION = 1
 
 # Median of n samples has ~1.25x the standard error of their mean (Gaussian).
 _MEDIAN_EFFICIENCY = 1.2533
+#: Within-session standard error factor of a session median (see within_session_se).
+_SE_FACTOR = 1.5
 #: Fewest healthy sessions from which a between-session spread is estimated.
 _MIN_BETWEEN = 3
 
@@ -82,14 +84,18 @@ def session_statistics(features: SessionFeatures) -> dict[str, float]:
     return stats
 
 
-def _within_session_se(features: SessionFeatures, config: DiagnosisConfig) -> dict[str, float]:
+def within_session_se(features: SessionFeatures, config: DiagnosisConfig) -> dict[str, float]:
     """Standard error of a session median from its own window-to-window scatter."""
     n = features.windows_used
     if n < 2:
         return {}
-    # Overlapping windows are not independent: count non-overlapping ones.
-    n_eff = max(n * config.window_step_periods / config.window_periods, 1.0)
-    k = _MEDIAN_EFFICIENCY / math.sqrt(n_eff)
+    # Session median of n correlated (overlapping) windows: its scatter across
+    # healthy sessions is 1.5 std_w / sqrt(n) for half-overlapping windows
+    # (measured on 200 noise draws of one emulated vehicle, paper and
+    # realistic presets, every ratio statistic: 1.37-1.66); scaled as the
+    # square root of the overlap for other steps.
+    overlap = config.window_periods / config.window_step_periods
+    k = _SE_FACTOR * math.sqrt(overlap / 2.0) / math.sqrt(n)
     out: dict[str, float] = {}
     scores = features.pair_scores()
     for p, name in enumerate(features.pair_names):
@@ -211,7 +217,7 @@ class Baseline:
             table["steady_cm"] = table["steady_cm"] - ss_exp * (ln_v - np.nanmedian(ln_v))
         within: dict[str, list[float]] = {}
         for s in usable:
-            for k, v in _within_session_se(s, config).items():
+            for k, v in within_session_se(s, config).items():
                 within.setdefault(k, []).append(v)
         centre: dict[str, float] = {}
         spread: dict[str, float] = {}

@@ -44,7 +44,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from companion.diagnosis.baseline import Baseline, session_statistics
+from companion.diagnosis.baseline import Baseline, session_statistics, within_session_se
 from companion.diagnosis.config import DiagnosisConfig
 from companion.diagnosis.features import SessionFeatures
 from companion.diagnosis.result import DiagnosisResult, Verdict
@@ -52,9 +52,27 @@ from companion.diagnosis.result import DiagnosisResult, Verdict
 __all__ = ["decide"]
 
 
-def _band(baseline: Baseline, key: str, floor: float, config: DiagnosisConfig) -> float:
+def _band(
+    baseline: Baseline,
+    key: str,
+    floor: float,
+    config: DiagnosisConfig,
+    own_se: dict[str, float] | None = None,
+) -> float:
+    """``max(band_sigma * sigma, floor)``; NaN when the baseline has no spread.
+
+    ``sigma`` is the healthy between-session spread, or this session's own
+    standard error if that is larger: a short or lossy session (few valid
+    windows) scatters more than the full sessions the baseline was made of,
+    and must not be judged by their narrower band.
+    """
     s = baseline.spread.get(key, math.nan)
-    return max(config.band_sigma * s, floor) if math.isfinite(s) else math.nan
+    if not math.isfinite(s):
+        return math.nan
+    se = (own_se or {}).get(key, math.nan)
+    if math.isfinite(se):
+        s = max(s, se)
+    return max(config.band_sigma * s, floor)
 
 
 def _finite(x: float) -> float | None:
@@ -110,6 +128,7 @@ def _decide(
         )
 
     stats = session_statistics(features)
+    own_se = within_session_se(features, config)
     pair_names = config.pair_names
     s_vals = [stats[name] for name in pair_names]
     if not all(math.isfinite(v) for v in s_vals):
@@ -125,7 +144,7 @@ def _decide(
     pair_band: dict[str, float] = {}
     for (i, j), name in zip(config.pairs, pair_names, strict=True):
         dev = stats[name] - base.centre.get(name, 0.0)
-        band = _band(base, name, config.pair_floor, config)
+        band = _band(base, name, config.pair_floor, config, own_se)
         pair_dev[name], pair_band[name] = dev, band
         if math.isfinite(band) and abs(dev) > band:
             named.add(i if dev > 0 else j)
@@ -151,7 +170,7 @@ def _decide(
                 continue
             dev = stats[key] - base.centre[key]
             devs.append(dev)
-            band = _band(base, key, floor, config)
+            band = _band(base, key, floor, config, own_se)
             if math.isfinite(band) and dev > band:
                 over.add(m)
                 if active:

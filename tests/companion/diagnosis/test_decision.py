@@ -166,3 +166,17 @@ def test_two_session_baseline_does_not_judge_common_mode() -> None:
     # ... while the ratio statistics have a within-session spread and work.
     ai = np.array([0.6 * 1.15, 0.6, 0.6, 0.6])
     assert decide(_session(43, amp_current_a=ai), base, CFG).rotors == (1,)
+
+
+def test_short_session_is_judged_by_its_own_wider_scatter(baseline: Baseline) -> None:
+    def mean_band(duration_s: float) -> float:
+        bands = []
+        for seed in range(50, 56):
+            r = decide(_session(seed, duration_s=duration_s), baseline, CFG)
+            assert r.verdict is Verdict.HEALTHY, r
+            bands += list(r.details["pair_band"].values())
+        return float(np.mean(bands))
+
+    # 3 valid windows scatter ~2.5x more than 18; their own (noisy, low) scatter
+    # estimate widens the band on average (without it the ratio would be 1).
+    assert mean_band(5.0) > 1.1 * mean_band(20.0)
