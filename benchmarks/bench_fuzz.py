@@ -55,7 +55,7 @@ def _sim_rate(flight: RelayFlight, wall_s: float) -> float:
     att = [m for m in flight.gcs.log[mark:] if m.get_type() == "ATTITUDE"]
     if len(att) < 2:
         return 0.0
-    return (att[-1].time_boot_ms - att[0].time_boot_ms) * 1e-3 / (time.monotonic() - w0)
+    return float(att[-1].time_boot_ms - att[0].time_boot_ms) * 1e-3 / (time.monotonic() - w0)
 
 
 def fuzz_companion(

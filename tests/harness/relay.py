@@ -188,6 +188,14 @@ class LossyRelay:
         with self._lock:
             self._cut = False
 
+    def reseed(self, seed: int) -> None:
+        """Restart both directions' random streams from ``seed`` (burst state cleared)."""
+        with self._lock:
+            for k, direction in enumerate(("up", "down")):
+                chain = self._chains[direction]  # type: ignore[index]
+                chain.rng.seed(seed + k)
+                chain.in_burst = False
+
     @property
     def is_cut(self) -> bool:
         """True between :meth:`cut` and :meth:`restore`."""
