@@ -2,9 +2,9 @@
 
 - Broker down while ``rotor-health run`` completes two sessions, then up: both
   reports and both sessions' events arrive, each once, in order.
-- Broker restarted every 2 s for 20 s under the running service: memory, file
-  descriptors and threads do not grow (the reporter keeps one connection task
-  whatever the broker does; its outbox is bounded).
+- Broker restarted every 2 s under the running service (3 warm-up cycles, then
+  8 measured): memory, file descriptors and threads do not grow (the reporter
+  keeps one connection task whatever the broker does; its outbox is bounded).
 """
 
 from __future__ import annotations
@@ -90,22 +90,34 @@ def test_a_flapping_broker_does_not_grow_the_service(
         flight, *_config(short_session, tmp_path), "--mqtt", mqtt_broker.url, name="svc-flap"
     )
     try:
-        flight.gcs.pump(3.0)  # warmed up: connected, streams running
-        before = _figures(svc.pid)
-        for _ in range(10):
-            mqtt_broker.stop()
-            flight.gcs.pump(1.0)
-            mqtt_broker.start()
-            flight.gcs.pump(1.0)
         flight.gcs.pump(2.0)
+
+        def flap(times: int) -> list[dict[str, int]]:
+            out = []
+            for _ in range(times):
+                mqtt_broker.stop()
+                flight.gcs.pump(1.0)
+                mqtt_broker.start()
+                flight.gcs.pump(1.0)
+                out.append(_figures(svc.pid))
+            return out
+
+        # Warm-up: the first reconnects load code and start the executor's threads.
+        flap(3)
+        before = _figures(svc.pid)
+        during = flap(8)
+        flight.gcs.pump(1.0)
         after = _figures(svc.pid)
         assert svc.proc.poll() is None
     finally:
         assert svc.stop() == 0
     # One reconnect leaves at most a socket in flight: fds and threads back to where
-    # they were; memory within 2 MB (ten reconnects leaking would show).
-    assert after["fds"] <= before["fds"] + 1, (before, after)
+    # they were after warm-up; memory within 2 MB over eight more reconnects (a
+    # leaked client, task or outbox per reconnect would show as steady growth).
+    assert after["fds"] <= before["fds"] + 1, (before, during, after)
+    assert max(d["threads"] for d in during) <= before["threads"] + 1, (before, during)
     assert after["threads"] <= before["threads"], (before, after)
-    assert after["rss_kb"] - before["rss_kb"] < 2048, (before, after)
+    assert after["rss_kb"] - before["rss_kb"] < 2048, (before, during, after)
+    print("flapping:", before, during, after)
     log = svc.log()
     assert "Traceback" not in log
