@@ -34,7 +34,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.signal import lfilter
 
 if TYPE_CHECKING:
     from sitl_sim.batch import BatchRecord
@@ -93,6 +92,8 @@ def drift_series(
     shape: tuple[int, ...], fs_hz: float, rng: np.random.Generator, cutoff_hz: float
 ) -> NDArray[np.float64]:
     """Unit-std drift processes along the last axis of ``shape`` (stationary from the start)."""
+    from scipy.signal import lfilter  # only the batch path needs it (emulator start-up)
+
     alpha = math.exp(-2.0 * math.pi * cutoff_hz / fs_hz)
     e = rng.standard_normal(shape)
     gain = math.sqrt(1.0 - alpha * alpha)
@@ -182,21 +183,12 @@ class LiveEscNoise:
         self._rng = rng
         self._drift = drift or DriftSpec()
         self._real = realistic or RealisticNoise()
-        self._d = rng.standard_normal(3)  # stationary start
+        self._d = rng.standard_normal(3).tolist()  # stationary start
         self._t_last: float | None = None
         # Exponentially weighted mean and variance per channel x rotor (paper preset).
         self._mean = np.zeros((3, n_rotors))
         self._var = np.zeros((3, n_rotors))
         self._primed = False
-
-    def _advance_drift(self, t_s: float) -> None:
-        if self._t_last is not None:
-            dt = max(0.0, t_s - self._t_last)
-            alpha = math.exp(-2.0 * math.pi * self._drift.cutoff_hz * dt)
-            self._d = alpha * self._d + math.sqrt(1.0 - alpha * alpha) * self._rng.standard_normal(
-                3
-            )
-        self._t_last = t_s
 
     def apply(
         self,
@@ -206,23 +198,42 @@ class LiveEscNoise:
         current_a: NDArray[np.float64],
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """Noisy (rpm, voltage, current) for a report at vehicle time ``t_s``."""
+        r, v, c = self.apply_floats(t_s, list(rpm), list(voltage_v), list(current_a))
+        return np.array(r), np.array(v), np.array(c)
+
+    def apply_floats(
+        self, t_s: float, rpm: list[float], voltage_v: list[float], current_a: list[float]
+    ) -> tuple[list[float], list[float], list[float]]:
+        """:meth:`apply` on plain lists (the live emulator's path: four values per call
+        cost more in numpy overhead than in arithmetic)."""
         if self.preset == "none":
             return rpm, voltage_v, current_a
-        dt = 0.0 if self._t_last is None else max(0.0, t_s - self._t_last)
-        self._advance_drift(t_s)
-        dr = self._drift
-        fw = 1.0 + dr.speed_frac * self._d[0]
-        fi = 1.0 + dr.current_frac * self._d[1]
-        fv = 1.0 + dr.voltage_frac * self._d[2]
         n = self._n
+        # One draw per report: 3 drift innovations + 3 white values per rotor.
+        z = self._rng.standard_normal(3 + 3 * n).tolist()
+        dt = 0.0 if self._t_last is None else max(0.0, t_s - self._t_last)
+        if self._t_last is not None:
+            alpha = math.exp(-2.0 * math.pi * self._drift.cutoff_hz * dt)
+            g = math.sqrt(1.0 - alpha * alpha)
+            d = self._d
+            self._d = [alpha * d[0] + g * z[0], alpha * d[1] + g * z[1], alpha * d[2] + g * z[2]]
+        self._t_last = t_s
+        d0, d1, d2 = self._d
+        dr = self._drift
+        fw = 1.0 + dr.speed_frac * d0
+        fi = 1.0 + dr.current_frac * d1
+        fv = 1.0 + dr.voltage_frac * d2
+        w = z[3:]
         if self.preset == "realistic":
-            r = self._real
-            rpm_n = rpm * fw + r.rpm_std * self._rng.standard_normal(n)
-            rpm_n = np.round(rpm_n / r.rpm_quantum) * r.rpm_quantum
-            cur_n = current_a * fi + r.current_std_a * self._rng.standard_normal(n)
-            volt_n = voltage_v * fv + r.voltage_std_v * self._rng.standard_normal(n)
+            q = self._real
+            rpm_n = [
+                round((rpm[i] * fw + q.rpm_std * w[i]) / q.rpm_quantum) * q.rpm_quantum
+                for i in range(n)
+            ]
+            cur_n = [current_a[i] * fi + q.current_std_a * w[n + i] for i in range(n)]
+            volt_n = [voltage_v[i] * fv + q.voltage_std_v * w[2 * n + i] for i in range(n)]
             return rpm_n, volt_n, cur_n
-        x = np.stack([rpm, current_a, voltage_v])
+        x = np.array([rpm, current_a, voltage_v], dtype=float)
         if not self._primed:
             self._mean = x.copy()
             self._primed = True
@@ -231,6 +242,8 @@ class LiveEscNoise:
             delta = x - self._mean
             self._mean = self._mean + k * delta
             self._var = (1.0 - k) * (self._var + k * delta * delta)
-        sd = np.sqrt(self._var) * PAPER_NOISE_FRAC
-        noise = sd * self._rng.standard_normal((3, n))
-        return rpm * fw + noise[0], voltage_v * fv + noise[2], current_a * fi + noise[1]
+        sd = (np.sqrt(self._var) * PAPER_NOISE_FRAC).tolist()
+        rpm_n = [rpm[i] * fw + sd[0][i] * w[i] for i in range(n)]
+        cur_n = [current_a[i] * fi + sd[1][i] * w[n + i] for i in range(n)]
+        volt_n = [voltage_v[i] * fv + sd[2][i] * w[2 * n + i] for i in range(n)]
+        return rpm_n, volt_n, cur_n

@@ -269,16 +269,17 @@ class SimVehicle:
     def esc_sample(self) -> EscSample:
         """ESC telemetry now, with the noise preset applied (draws noise)."""
         s = self._state
-        rpm = np.array(s.w) * (60.0 / (2.0 * math.pi))
-        volt = np.full(len(s.w), float(s.v_bus))
-        cur = np.array(electrical(s, self._d, SCALAR_OPS), dtype=float)
-        rpm_n, volt_n, cur_n = self._noise.apply(s.t_s, rpm, volt, cur)
+        k = 60.0 / (2.0 * math.pi)
+        rpm = [w * k for w in s.w]
+        volt = [float(s.v_bus)] * len(s.w)
+        cur = electrical(s, self._d, SCALAR_OPS)
+        rpm_n, volt_n, cur_n = self._noise.apply_floats(s.t_s, rpm, volt, cur)
         return EscSample(
             time_s=s.t_s,
-            rpm=tuple(float(x) for x in rpm_n),
-            voltage_v=tuple(float(x) for x in volt_n),
-            current_a=tuple(float(x) for x in cur_n),
-            temperature_c=tuple(float(x) for x in s.temp_c),
+            rpm=tuple(rpm_n),
+            voltage_v=tuple(volt_n),
+            current_a=tuple(cur_n),
+            temperature_c=tuple(s.temp_c),
         )
 
     def applied_offsets(self) -> tuple[float, ...]:

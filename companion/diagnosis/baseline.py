@@ -50,7 +50,7 @@ from companion.errors import BaselineError
 __all__ = ["Baseline", "session_statistics", "within_session_se"]
 
 _FORMAT = "rotor-health-baseline"
-_VERSION = 1
+_VERSION = 2  # 2: ln_cm is per unit of applied excitation
 
 # Median of n samples has ~1.25x the standard error of their mean (Gaussian).
 _MEDIAN_EFFICIENCY = 1.2533
