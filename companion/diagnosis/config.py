@@ -130,7 +130,11 @@ class DiagnosisConfig:
         Absolute floors of the bands (a healthy spread estimated as
         near-zero from a quiet calibration must not make the band zero):
         pairwise and isolation scores in natural-log units, CM and the
-        steady-state indicator as fractions.
+        steady-state indicator as fractions. The lock-in isolation floor
+        (0.006) sits above the cross-talk of a single-rotor thrust loss into
+        the other diagonal pair's isolation scores, measured noise-free over
+        20 emulated vehicles at up to 0.004 (the thrust redistribution moves
+        their operating points); with noise the healthy spread sets the band.
     speed_floor
         Absolute floor of the mean-speed isolation band (fraction): 0.5 %
         covers the session-to-session trim changes of a real hover (wind
@@ -164,7 +168,7 @@ class DiagnosisConfig:
     min_windows: int = 3
     band_sigma: float = 4.5
     pair_floor: float = 0.003
-    isolation_floor: float = 0.003
+    isolation_floor: float = 0.006
     cm_floor: float = 0.005
     steady_floor: float = 0.003
     speed_floor: float = 0.005
