@@ -142,6 +142,7 @@ def test_flight_diag_hover_and_faults(
     # --- stream 5 Hz null-space offsets for 4 simulated seconds, phased on the
     # vehicle's clock as the client best knows it (see sim_now).
     t_diag0 = latest_time_s(client)
+    mark_diag = len(client.log)
     last_hb = 0.0
     t_last_offset = t_diag0
     while (t_now := sim_now(client, SPEEDUP)) < t_diag0 + 4.0:
@@ -166,7 +167,9 @@ def test_flight_diag_hover_and_faults(
         ),
         5,
     )
-    client.wait_for("STATUSTEXT", 2, lambda m: "back to POSHOLD" in m.text, since=mark)
+    # Since the offsets began: a starved client may have let the vehicle give up early,
+    # which the excitation checks below would then catch.
+    client.wait_for("STATUSTEXT", 2, lambda m: "back to POSHOLD" in m.text, since=mark_diag)
 
     # offsets show up in ACTUATOR_OUTPUT_STATUS: 5 Hz, amplitude AMP, null-space pattern
     t_act, u_act = series(client.log, "ACTUATOR_OUTPUT_STATUS", "actuator")
