@@ -13,6 +13,7 @@ Prints simulated seconds per wall second for
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -73,6 +74,31 @@ def batch_factor(n_veh: int, sim_s: float) -> float:
     return n_veh * sim_s / (time.perf_counter() - t0)
 
 
+def _batch_part(args: tuple[int, int, float]) -> float:
+    start, n_veh, sim_s = args
+    spec = BatchSpec(
+        kt_scale=np.ones((n_veh, 4)),
+        friction_nms_rad=np.zeros((n_veh, 4)),
+        seeds=np.arange(start, start + n_veh),
+        duration_s=sim_s - 1.0,
+        settle_s=1.0,
+    )
+    run_hover_batch(spec)
+    return float(n_veh)
+
+
+def batch_factor_parallel(n_veh: int, sim_s: float, jobs: int) -> float:
+    """The same batch split over ``jobs`` worker processes (one per core), as the campaign runs it."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    per = -(-n_veh // jobs)
+    parts = [(k * per, min(per, n_veh - k * per), sim_s) for k in range(jobs) if k * per < n_veh]
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=jobs) as ex:
+        done = sum(ex.map(_batch_part, parts))
+    return done * sim_s / (time.perf_counter() - t0)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--vehicles", type=int, default=1000)
@@ -88,6 +114,10 @@ def main() -> None:
         f"   (bar 2000, goal 50000)"
     )
     print(f"batch / looped scalar ratio:         {agg / ref:8.1f} x")
+    jobs = os.cpu_count() or 1
+    if jobs > 1:
+        par = batch_factor_parallel(args.vehicles, args.seconds, jobs)
+        print(f"batch over {jobs} processes:             {par:8.1f} vehicle-s per wall s")
 
 
 if __name__ == "__main__":
