@@ -88,7 +88,7 @@ def _batch_part(args: tuple[int, int, float]) -> float:
 
 
 def batch_factor_parallel(n_veh: int, sim_s: float, jobs: int) -> float:
-    """The same batch split over ``jobs`` worker processes (one per core), as the campaign runs it."""
+    """The same batch split over ``jobs`` worker processes (one per core), as the campaign does."""
     from concurrent.futures import ProcessPoolExecutor
 
     per = -(-n_veh // jobs)
@@ -110,7 +110,7 @@ def main() -> None:
     print(f"scalar path looped over vehicles:    {ref:8.1f} vehicle-s per wall s (reference)")
     agg = batch_factor(args.vehicles, args.seconds)
     print(
-        f"batch {args.vehicles} vehicles x {args.seconds:g} s:        {agg:8.1f} vehicle-s per wall s"
+        f"batch {args.vehicles} vehicles x {args.seconds:g} s:        {agg:8.1f} vehicle-s/wall-s"
         f"   (bar 2000, goal 50000)"
     )
     print(f"batch / looped scalar ratio:         {agg / ref:8.1f} x")
