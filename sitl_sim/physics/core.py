@@ -122,6 +122,12 @@ class Derived:
     alloc: Allocation
     alloc_rows: tuple[tuple[float, ...], ...]
     alloc_cols: tuple[Any, ...]
+    #: (Kp, Ki dt, Ke, kQ, w_max, dt / J) of the ESC + rotor step.
+    rotor_consts: tuple[float, float, float, float, float, float]
+    #: Per rotor: -y, x, spin, -spin J (lists, scalar path) ...
+    rotor_geom: tuple[tuple[float, ...], ...]
+    #: ... and the same as (n, 1) columns (array path).
+    rotor_cols: tuple[Any, ...]
     # control gains
     rate_kp: tuple[float, float, float]
     rate_ki: tuple[float, float, float]
@@ -165,6 +171,12 @@ def derive(params: VehicleParams) -> Derived:
     )
     esc_kp = 1.0 / (b * pp.speed_loop_time_constant_s)
     alloc = allocation(params)
+    geom = (
+        tuple(-xy[1] for xy in params.rotor_xy_m),
+        tuple(xy[0] for xy in params.rotor_xy_m),
+        tuple(float(sp) for sp in params.rotor_spin),
+        tuple(-float(sp) * pp.rotor_inertia_kg_m2 for sp in params.rotor_spin),
+    )
     rows = tuple(tuple(f) + tuple(r) for f, r in zip(alloc.full, alloc.reduced, strict=True))
     return Derived(
         n=params.n_rotors,
@@ -213,6 +225,16 @@ def derive(params: VehicleParams) -> Derived:
         alloc=alloc,
         alloc_rows=rows,
         alloc_cols=tuple(np.array([r[j] for r in rows]).reshape(-1, 1) for j in range(7)),
+        rotor_consts=(
+            esc_kp,
+            a * esc_kp * dt,
+            ke,
+            pp.k_torque_nm_per_rad2_s2,
+            pp.max_speed_rad_s,
+            dt / pp.rotor_inertia_kg_m2,
+        ),
+        rotor_geom=geom,
+        rotor_cols=tuple(np.array(g, dtype=float).reshape(-1, 1) for g in geom),
         rate_kp=cp.rate_kp,
         rate_ki=cp.rate_ki,
         rate_kd=cp.rate_kd,
@@ -704,16 +726,10 @@ def step(s: CoreState, inp: CoreInputs, d: Derived, ops: Ops, n_steps: int = 1) 
     dt = d.dt_s
     g = GRAVITY_M_S2
     rng_n = range(n)
-    rc = (d.esc_kp, d.esc_ki * dt, d.ke, d.kq, d.w_max, dt / d.j_rotor)
-    neg_y = [-y for y in d.rotor_y]
-    rx = d.rotor_x
-    spin = d.spin
-    neg_sj = [-sp * d.j_rotor for sp in d.spin]
+    rc = d.rotor_consts
+    neg_y, rx, spin, neg_sj = d.rotor_geom
+    c_neg_y, c_rx, c_spin, c_neg_sj = d.rotor_cols
     inv_m_dt = dt / d.mass_kg
-    c_neg_y = np.array(neg_y).reshape(-1, 1)
-    c_rx = np.array(rx).reshape(-1, 1)
-    c_spin = np.array(spin).reshape(-1, 1)
-    c_neg_sj = np.array(neg_sj).reshape(-1, 1)
     for _ in range(n_steps):
         k = s.step_count
         if k % d.slow_every == 0:
