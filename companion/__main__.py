@@ -2,4 +2,5 @@
 
 from companion.cli import main_entry
 
-main_entry()
+if __name__ == "__main__":
+    main_entry()

@@ -2,4 +2,5 @@
 
 from sitl_sim.cli import main_entry
 
-main_entry()
+if __name__ == "__main__":  # worker processes (spawn) re-import this module
+    main_entry()
