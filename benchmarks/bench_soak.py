@@ -53,17 +53,28 @@ def proc_figures(pid: int) -> dict[str, int]:
     }
 
 
+def slipped_ok(reasons: collections.Counter[str]) -> bool:
+    """Every non-verdict names a reason (an empty or generic text would hide a bug)."""
+    return all(":" in text for text in reasons)
+
+
 def soak(sessions: int, speedup: float) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         flight = RelayFlight(Path(tmp), speedup=speedup, seed=3)
         verdicts: collections.Counter[str] = collections.Counter()
         samples: list[dict[str, int]] = []
         walls: list[float] = []
+        reasons: collections.Counter[str] = collections.Counter()
         missing = 0
         try:
             flight.start_emulator()
             flight.take_off()
-            svc = ServiceProc(flight, name="soak")
+            # The companion paces its offsets on its own (wall) clock: at --speedup 10 the
+            # default 50 Hz would be 5 Hz of vehicle time, one sample per 5 Hz excitation
+            # period. 500 Hz wall = 50 Hz vehicle, what a real vehicle gets at 50 Hz.
+            cfg = Path(tmp) / "soak.toml"
+            cfg.write_text(f"[session]\noffset_rate_hz = {min(50.0 * speedup, 500.0)}\n")
+            svc = ServiceProc(flight, "--config", str(cfg), name="soak")
             try:
                 for k in range(sessions):
                     t0 = time.monotonic()
@@ -78,6 +89,10 @@ def soak(sessions: int, speedup: float) -> int:
                         continue
                     walls.append(time.monotonic() - t0)
                     verdicts[VERDICT_NAMES.get(v.verdict, str(v.verdict))] += 1
+                    if v.verdict in (3, 4):
+                        reasons[v.text[:120]] += 1
+                        if reasons[v.text[:120]] == 1:
+                            print(f"  session {k + 1}: {v.text}", flush=True)
                     samples.append(proc_figures(svc.pid))
                     # The gcs log grows with every message; keep the bench's own memory flat.
                     if len(flight.gcs.log) > 50_000:
@@ -86,6 +101,14 @@ def soak(sessions: int, speedup: float) -> int:
                     if (k + 1) % 10 == 0:
                         print(f"  {k + 1} sessions: {dict(verdicts)}, {samples[-1]}", flush=True)
                 alive = svc.proc.poll() is None
+                beat = flight.gcs.wait_for(
+                    "HEARTBEAT", 5.0, lambda m: m.get_srcComponent() == 1, since=len(flight.gcs.log)
+                )
+                pos = flight.gcs.wait_for("LOCAL_POSITION_NED", 5.0, since=len(flight.gcs.log))
+                vehicle = (
+                    f"mode {beat.custom_mode}, armed {bool(beat.base_mode & 128)}, "
+                    f"altitude {-pos.z:.2f} m"
+                )
             finally:
                 rc = svc.stop()
             tracebacks = svc.log().count("Traceback")
@@ -101,6 +124,8 @@ def soak(sessions: int, speedup: float) -> int:
     peak_growth_mb = (peak_rss - first["rss_kb"]) / 1024
     print(f"soak: {sessions} sessions at --speedup {speedup:g}")
     print(f"  verdicts {dict(verdicts)}, no answer {missing}")
+    for text, n in reasons.most_common(5):
+        print(f"    {n} x {text}")
     print(
         f"  RSS after warm-up ({warm} sessions) {first['rss_kb'] / 1024:.1f} MB, "
         f"at end {last['rss_kb'] / 1024:.1f} MB: growth {growth_mb:+.2f} MB "
@@ -111,7 +136,9 @@ def soak(sessions: int, speedup: float) -> int:
         f"  session wall: first {walls[0]:.2f} s, last {walls[-1]:.2f} s, median "
         f"{sorted(walls)[len(walls) // 2]:.2f} s (last / first {walls[-1] / walls[0]:.2f})"
     )
-    print(f"  service alive {alive}, exit {rc}, tracebacks {tracebacks}")
+    print(f"  service alive {alive}, exit {rc}, tracebacks {tracebacks}; vehicle at end: {vehicle}")
+    verdict_share = (verdicts.get("healthy", 0)) / max(sum(verdicts.values()), 1)
+    print(f"  sessions that reached a verdict: {verdict_share:.0%}")
     bad = verdicts.get("localized", 0) + verdicts.get("global", 0)
     ok = (
         alive
@@ -120,6 +147,8 @@ def soak(sessions: int, speedup: float) -> int:
         and missing == 0
         and bad == 0
         and peak_growth_mb <= 10
+        and slipped_ok(reasons)
+        and verdict_share >= 0.8
         and last["fds"] <= first["fds"]
     )
     print("PASS" if ok else "FAIL")

@@ -81,6 +81,8 @@ class RelayFlight:
     comp_port: int = field(init=False)
     proc: subprocess.Popen[bytes] | None = field(init=False, default=None)
     boots: int = field(init=False, default=0)
+    #: time.monotonic() when the current emulator's first HEARTBEAT arrived.
+    booted_at: float = field(init=False, default=0.0)
 
     def __post_init__(self) -> None:
         self.gcs = MavClient(key=self.gcs_key)
@@ -116,6 +118,7 @@ class RelayFlight:
             )
         mark = len(self.gcs.log)
         self.gcs.wait_for("HEARTBEAT", 30.0, lambda m: m.get_srcComponent() == 1, since=mark)
+        self.booted_at = time.monotonic()
 
     def take_off(self, altitude_m: float = 5.0) -> None:
         """Arm, take off, wait until airborne."""

@@ -144,6 +144,12 @@ class MavFuzzer:
         else:
             self._boot_us += self._rng.randrange(1_000, 10_000)
 
+    def _ms(self, t_us: int) -> int:
+        """A uint32 time_boot_ms: ``t_us`` in ms, or any value at all with time jumps on."""
+        if self.time_jumps:
+            return self._rng.randrange(0, 2**32)
+        return (t_us // 1000) % 2**32
+
     def _absurd_msg(self) -> Any:
         """A valid frame whose values are physically absurd."""
         rng = self._rng
@@ -175,12 +181,10 @@ class MavFuzzer:
                     t, rng.choice((0, 4, 32, 255)), [bad() for _ in range(32)]
                 )
             if pick == 3:
-                return mavlink.MAVLink_attitude_message(
-                    rng.randrange(0, 2**32), *[bad() for _ in range(6)]
-                )
+                return mavlink.MAVLink_attitude_message(self._ms(t), *[bad() for _ in range(6)])
             if pick == 4:
                 return mavlink.MAVLink_local_position_ned_message(
-                    rng.randrange(0, 2**32), *[bad() for _ in range(6)]
+                    self._ms(t), *[bad() for _ in range(6)]
                 )
             return mavlink.MAVLink_esc_info_message(
                 0,

@@ -5,13 +5,17 @@ and current read 0, which is what an autopilot reports for an ESC whose
 telemetry timed out (PX4 zeroes the entry; ArduPilot stops updating it).
 Switch it with :attr:`EscDropout.active`; frames are re-packed with their
 original sequence number, system and component, so only the content changes.
+
+:class:`MsgTap` only watches: which message ids crossed the relay, and when.
 """
 
 from __future__ import annotations
 
+import time
+
 from companion.mavlink.dialect import MAVLINK_MSG_ID_ESC_STATUS, mavlink, new_codec
 
-__all__ = ["EscDropout"]
+__all__ = ["EscDropout", "MsgTap"]
 
 
 class EscDropout:
@@ -54,3 +58,20 @@ class EscDropout:
             return data
         self.rewritten += 1
         return bytes(out)
+
+
+class MsgTap:
+    """A pass-through relay transform that records ``(monotonic time, message id)`` of
+    every MAVLink 2 frame at the start of a datagram (the endpoints send one per datagram)."""
+
+    def __init__(self) -> None:
+        self.seen: list[tuple[float, int]] = []
+
+    def __call__(self, data: bytes) -> bytes | None:
+        if len(data) >= 10 and data[0] == 0xFD:
+            self.seen.append((time.monotonic(), int.from_bytes(data[7:10], "little")))
+        return data
+
+    def count(self, msg_id: int, after_s: float, before_s: float = float("inf")) -> int:
+        """Frames of ``msg_id`` seen in ``(after_s, before_s)`` (monotonic seconds)."""
+        return sum(1 for t, m in list(self.seen) if m == msg_id and after_s < t < before_s)

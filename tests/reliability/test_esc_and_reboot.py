@@ -18,8 +18,10 @@ import pytest
 
 from companion.mavlink.dialect import MODE_DIAG_HOVER, MODE_POSHOLD
 from tests.harness.flight import RelayFlight, ServiceProc
-from tests.harness.rewrite import EscDropout
+from tests.harness.rewrite import EscDropout, MsgTap
 from tests.reliability.test_link_quality import diagnose_through_bad_radio
+
+SET_ACTUATOR_CONTROL_TARGET = 139
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
 
@@ -69,6 +71,8 @@ def test_reboot_during_and_between_sessions_service_recovers(
     flight: RelayFlight, short_session: tuple[str, ...]
 ) -> None:
     svc = ServiceProc(flight, *short_session, name="service-reboot")
+    tap = MsgTap()
+    flight.relay.down_transform = tap
     try:
         assert svc.trigger() == 0
         mark = len(flight.gcs.log)
@@ -82,9 +86,12 @@ def test_reboot_during_and_between_sessions_service_recovers(
         v = svc.wait_verdict(30.0, since=mark)
         assert v.verdict in (3, 4), v  # inconclusive / aborted, never a verdict on half a vehicle
         flight.gcs.pump(3.0)
-        # The new vehicle was never put into DIAG_HOVER by the old session.
+        # The new vehicle was never put into DIAG_HOVER by the old session, and no offsets
+        # reached it (grace: one 50 Hz period in flight when it first spoke).
         assert _diag_hover_since(flight, after) is None
         assert flight.vehicle_mode() == MODE_POSHOLD
+        assert tap.count(SET_ACTUATOR_CONTROL_TARGET, 0.0, flight.booted_at) > 0  # it was exciting
+        assert tap.count(SET_ACTUATOR_CONTROL_TARGET, flight.booted_at + 0.1) == 0
 
         # Between sessions (the aborted one is over): reboot again; a full session on
         # the rebooted vehicle needs the reconnect and the 200 Hz streams re-requested.
