@@ -27,6 +27,7 @@ from sitl_sim.physics.core import (
     Derived,
     derive,
     electrical,
+    for_arrays,
     initial_state,
     step,
 )
@@ -133,7 +134,7 @@ def run_hover_batch(
     progress: Callable[[float], None] | None = None,
 ) -> BatchRecord:
     """Fly N vehicles in excited, yaw-released hover and record their telemetry."""
-    d = derive(params)
+    d = for_arrays(derive(params))
     n_veh = spec.n_vehicles
     n_rot = d.n
     kt = np.asarray(spec.kt_scale, dtype=float).reshape(n_veh, n_rot)
