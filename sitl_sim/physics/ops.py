@@ -104,8 +104,25 @@ class _ArrayOps(Ops):
 
     @staticmethod
     def clip(x: Any, lo: Any, hi: Any) -> Any:
-        # np.clip is slow on small arrays; two ufuncs are not.
+        # np.clip is slow on small arrays; two ufuncs are not. Float bounds become
+        # cached 0-d arrays: numpy converts a Python float on every call otherwise.
+        if type(lo) is float:
+            lo = _zero_d(lo)
+        if type(hi) is float:
+            hi = _zero_d(hi)
         return np.minimum(np.maximum(x, lo), hi)
+
+
+_ZERO_D: dict[float, Any] = {}
+
+
+def _zero_d(v: float) -> Any:
+    a = _ZERO_D.get(v)
+    if a is None:
+        if len(_ZERO_D) > 256:  # bounds are a handful of constants; never grow unbounded
+            _ZERO_D.clear()
+        a = _ZERO_D[v] = np.asarray(v)
+    return a
 
 
 SCALAR_OPS: Ops = _ScalarOps()
