@@ -22,6 +22,9 @@ demo: $(STAMP)
 	$(BIN)/rotor-health demo --fault $(FAULT)
 
 test: $(STAMP)
+	$(BIN)/ruff check companion sitl_sim tests benchmarks
+	$(BIN)/ruff format --check companion sitl_sim tests benchmarks
+	$(BIN)/mypy companion sitl_sim
 	$(BIN)/python -m pytest
 
 lint: $(STAMP)
