@@ -74,8 +74,12 @@ log = logging.getLogger("rotor_health.service")
 NAMED_VALUE_PERIOD_S = 5.0
 #: A vehicle STATUSTEXT this recent explains a refused mode request [s].
 REFUSAL_TEXT_WINDOW_S = 1.5
+#: Tick period while no session runs [s].
+IDLE_TICK_S = 0.1
 #: Reports are handed over in batches at most this often [s].
 REPORT_BATCH_S = 0.005
+#: ... and while no session runs (the gate only needs coarse updates) [s].
+IDLE_BATCH_S = 0.05
 #: On shutdown, how long POSHOLD may take to be acknowledged [s].
 SHUTDOWN_MODE_TIMEOUT_S = 2.0
 
@@ -107,6 +111,7 @@ class RotorHealthService:
         self.reports: list[SessionReport] = []
         self.latest: SessionReport | None = None
         self._report_event = asyncio.Event()
+        self._wake_ticks = asyncio.Event()
         self._tg: asyncio.TaskGroup | None = None
         self._mode_task: asyncio.Task[None] | None = None
         self._last_text: tuple[float, str] | None = None
@@ -232,7 +237,8 @@ class RotorHealthService:
                 # One wake-up per few milliseconds instead of one per datagram: at
                 # 2 x 250 Hz that is most of what an asyncio consumer costs, and the
                 # session's checks do not need sub-5 ms latency.
-                for rep in await reports.drain(REPORT_BATCH_S):
+                batch_s = REPORT_BATCH_S if self.session.active else IDLE_BATCH_S
+                for rep in await reports.drain(batch_s):
                     if isinstance(rep, CommandRequest):
                         self._on_command(vehicle, rep)
                         continue
@@ -245,8 +251,13 @@ class RotorHealthService:
         while True:
             now = self._clock()
             deadline = self.session.next_deadline_s(now)
-            delay = 0.01 if deadline is None else min(max(deadline - now, 0.0005), 0.01)
-            await asyncio.sleep(delay)
+            # Idle: only the automatic trigger needs the clock (1 s resolution), so
+            # wake rarely; a start from a command or the CLI ticks at once anyway.
+            delay = IDLE_TICK_S if deadline is None else min(max(deadline - now, 0.0005), 0.01)
+            self._wake_ticks.clear()
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(delay):
+                    await self._wake_ticks.wait()
             now = self._clock()
             self._execute(self.session.tick(now))
             if now >= next_auto:
@@ -285,6 +296,7 @@ class RotorHealthService:
                 session_started_event(self.vehicle_name, self._started_utc, trigger=trigger.value)
             )
         self._execute(actions)
+        self._wake_ticks.set()
         return True
 
     def _maybe_auto_start(self, now: float) -> None:

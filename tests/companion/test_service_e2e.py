@@ -182,6 +182,24 @@ def test_friction_on_rotor_2_is_localised(flight: Flight) -> None:
     assert rc == 0
 
 
+def test_thrust_loss_on_all_rotors_is_never_a_localised_fault(flight: Flight) -> None:
+    # The campaign (docs/DIAGNOSIS.md) measured kT x 0.95 on all rotors as not
+    # observable in one session in this model (the speed loop holds the speed
+    # response; only the hover-speed level moves, as a payload would move it).
+    # What must hold end to end: no rotor is blamed, and the report says so.
+    for m in range(1, 5):
+        flight.set_param(f"SIM_M{m}_KT", 0.95)
+    try:
+        rc, rep, err = _diagnose(flight)
+    finally:
+        for m in range(1, 5):
+            flight.set_param(f"SIM_M{m}_KT", 1.0)
+    assert rep["verdict"] in ("healthy", "global"), (rep, err[-2000:])
+    assert rep["rotors"] == [] or rep["verdict"] == "global"
+    assert rc == 0
+    assert rep["details"]["speed_cm"] is not None
+
+
 def test_sigterm_mid_session_restores_poshold(flight: Flight) -> None:
     proc = subprocess.Popen(
         _companion(
