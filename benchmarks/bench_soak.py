@@ -184,7 +184,8 @@ def link(runs: int) -> int:
                         flight.relay.reseed(seed)
                         rep = flight.diagnose().report
                         got.append((rep["verdict"], rep["rotors"]))
-                        print(f"  {name} seed {seed}: {got[-1]} (clean {want})", flush=True)
+                        why = f" [{rep.get('reason')}]" if rep.get("reason") else ""
+                        print(f"  {name} seed {seed}: {got[-1]}{why} (clean {want})", flush=True)
                 finally:
                     flight.relay.profile = CLEAN
                     if fault is not None:
