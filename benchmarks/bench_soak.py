@@ -8,7 +8,10 @@ Usage::
     python benchmarks/bench_soak.py --link --quick  # 3 per verdict
 
 Soak: ``rotor-health run`` stays up while the ground station triggers session
-after session (MAV_CMD_USER_1) on an emulator at ``--speedup 10``. After each
+after session (MAV_CMD_USER_1) on an emulator at ``--speedup 10``. The emulated
+battery lasts minutes of hover, so every ``--swap-every`` sessions (10) the
+emulator is restarted and flown again: a battery swap, i.e. a reboot under the
+running service. After each
 session the service's resident memory (VmRSS), open file descriptors and
 threads are read from /proc. Figures: verdict counts, sessions without an
 answer, RSS / fd / thread growth after warm-up (the first 10 % of sessions,
@@ -58,7 +61,7 @@ def slipped_ok(reasons: collections.Counter[str]) -> bool:
     return all(":" in text for text in reasons)
 
 
-def soak(sessions: int, speedup: float) -> int:
+def soak(sessions: int, speedup: float, swap_every: int) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         flight = RelayFlight(Path(tmp), speedup=speedup, seed=3)
         verdicts: collections.Counter[str] = collections.Counter()
@@ -66,17 +69,19 @@ def soak(sessions: int, speedup: float) -> int:
         walls: list[float] = []
         reasons: collections.Counter[str] = collections.Counter()
         missing = 0
+        swaps = 0
         try:
             flight.start_emulator()
             flight.take_off()
-            # The companion paces its offsets on its own (wall) clock: at --speedup 10 the
-            # default 50 Hz would be 5 Hz of vehicle time, one sample per 5 Hz excitation
-            # period. 500 Hz wall = 50 Hz vehicle, what a real vehicle gets at 50 Hz.
-            cfg = Path(tmp) / "soak.toml"
-            cfg.write_text(f"[session]\noffset_rate_hz = {min(50.0 * speedup, 500.0)}\n")
-            svc = ServiceProc(flight, "--config", str(cfg), name="soak")
+            svc = ServiceProc(flight, name="soak")
             try:
                 for k in range(sessions):
+                    if k and swap_every and k % swap_every == 0:
+                        # Battery swap: the emulated pack (5 Ah at 55 %) lasts minutes of
+                        # hover, 200 sessions are ~100 simulated minutes. A swap is a
+                        # reboot, which the service must ride through.
+                        flight.restart_emulator()
+                        swaps += 1
                     t0 = time.monotonic()
                     if svc.trigger(timeout_s=60.0) != 0:
                         missing += 1
@@ -122,7 +127,7 @@ def soak(sessions: int, speedup: float) -> int:
     peak_rss = max(s["rss_kb"] for s in samples[warm - 1 :])
     growth_mb = (last["rss_kb"] - first["rss_kb"]) / 1024
     peak_growth_mb = (peak_rss - first["rss_kb"]) / 1024
-    print(f"soak: {sessions} sessions at --speedup {speedup:g}")
+    print(f"soak: {sessions} sessions at --speedup {speedup:g}, {swaps} battery swaps (reboots)")
     print(f"  verdicts {dict(verdicts)}, no answer {missing}")
     for text, n in reasons.most_common(5):
         print(f"    {n} x {text}")
@@ -211,10 +216,13 @@ def main() -> int:
     ap.add_argument("--sessions", type=int, default=None, help="soak sessions (default 200)")
     ap.add_argument("--runs", type=int, default=None, help="link runs per case (default 10)")
     ap.add_argument("--speedup", type=float, default=10.0, help="soak emulator speed-up")
+    ap.add_argument(
+        "--swap-every", type=int, default=10, help="battery swap (emulator restart) every N"
+    )
     args = ap.parse_args()
     if args.link:
         return link(args.runs or (3 if args.quick else 10))
-    return soak(args.sessions or (20 if args.quick else 200), args.speedup)
+    return soak(args.sessions or (20 if args.quick else 200), args.speedup, args.swap_every)
 
 
 if __name__ == "__main__":
