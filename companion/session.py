@@ -62,7 +62,8 @@ Safety choices (why, not what)
 ------------------------------
 - Offsets are only ever non-zero in RAMP_IN, MEASURING and RAMP_OUT, never
   exceed ``ExcitationConfig.amplitude``, and every exit from those states
-  sends zeros and StopOffsets first.
+  sends zeros and StopOffsets first. REQUESTING_MODE sends zeros on each
+  tick (liveness for the vehicle until the switch is confirmed).
 - POSHOLD is requested on every exit path *on which the session may own the
   flight mode*: after it asked for DIAG_HOVER, as long as the vehicle is
   known (or may be) in DIAG_HOVER or POSHOLD. When another component put the
@@ -933,6 +934,7 @@ class DiagnosticSession:
         self._acc: Accumulator | None = None
         self._may_own_mode = False
         self._mode_requested_s = now_s
+        self._mode_requested_v: float | None = None
         self._accepted_s: float | None = None
         self._diag_confirmed = False
         self._restore_requested_s: float | None = None
@@ -1208,6 +1210,17 @@ class DiagnosticSession:
                     DiagnosisResult.inconclusive("vehicle did not answer the DIAG_HOVER request"),
                     actions,
                 )
+                return actions
+            # Zero offsets keep the vehicle's 1 s companion-liveness timer fed while the
+            # switch stays unconfirmed: with the ACK and the next heartbeat both lost on
+            # a bad radio, the vehicle would otherwise time out of DIAG_HOVER before the
+            # first excitation offset (seen: 4 of 30 sessions at 20 % loss). Not before
+            # 0.2 s of vehicle time: an answered request never sees one.
+            v_now = mon.clock.now(now_s)
+            v_req = self._mode_requested_v
+            if v_now is not None and v_req is not None and v_now - v_req >= 0.2:
+                zeros = tuple(0.0 for _ in range(cfg.n_rotors))
+                actions.append(SendOffsets(zeros, v_now))
             return actions
         assert self._accepted_s is not None
         if not self._diag_confirmed and now_s - self._accepted_s > cfg.mode_confirm_timeout_s:
@@ -1259,6 +1272,7 @@ class DiagnosticSession:
         self._go(SessionState.REQUESTING_MODE, now_s, reason, actions)
         self._may_own_mode = True
         self._mode_requested_s = now_s
+        self._mode_requested_v = self.monitor.clock.now(now_s)
         actions.append(RequestMode(CUSTOM_MODE_DIAG_HOVER))
 
     def _refusal(self, outcome: ModeOutcome) -> str:
