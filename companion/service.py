@@ -27,6 +27,7 @@ import asyncio
 import contextlib
 import logging
 import time
+from collections import deque
 from collections.abc import AsyncIterator, Callable
 from dataclasses import replace
 from datetime import UTC, datetime
@@ -70,6 +71,9 @@ __all__ = ["RotorHealthService"]
 
 log = logging.getLogger("rotor_health.service")
 
+#: Session reports kept in memory by the service (the history store keeps all).
+REPORTS_KEPT = 16
+
 #: NAMED_VALUE_FLOAT of the latest session are repeated this often [s] (CONTRACT).
 NAMED_VALUE_PERIOD_S = 5.0
 #: A vehicle STATUSTEXT this recent explains a refused mode request [s].
@@ -108,7 +112,11 @@ class RotorHealthService:
         self.history: HistoryStore | None = None
         self.mqtt: MqttReporter | None = None
         self.vehicle_name = "sys?"
-        self.reports: list[SessionReport] = []
+        # Only the latest few: the history store keeps them all, and a service that
+        # runs for weeks must not hold every report with its features (~45 kB each;
+        # measured by benchmarks/bench_soak.py as linear RSS growth).
+        self.reports: deque[SessionReport] = deque(maxlen=REPORTS_KEPT)
+        self.report_count = 0
         self.latest: SessionReport | None = None
         self._report_event = asyncio.Event()
         self._wake_ticks = asyncio.Event()
@@ -191,12 +199,12 @@ class RotorHealthService:
         Waits for steady hover at most ``timeout_s`` (then the report is
         inconclusive and says what was missing).
         """
-        n_before = len(self.reports)
+        n_before = self.report_count
         self._start(trigger, gate_timeout_s=timeout_s, require_gate=require_gate)
-        while len(self.reports) <= n_before:
+        while self.report_count <= n_before:
             self._report_event.clear()
             await self._report_event.wait()
-        return self.reports[n_before]
+        return self.reports[n_before - (self.report_count - len(self.reports))]
 
     async def calibrate(
         self, sessions: int, *, timeout_s: float | None = None
@@ -435,6 +443,7 @@ class RotorHealthService:
             self._last_verdict_s = now
         self.latest = report
         self.reports.append(report)
+        self.report_count += 1
         self._report_event.set()
 
     async def _leave_safe(self, reason: str) -> None:
