@@ -85,7 +85,11 @@ def _build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("calibrate", help="run healthy sessions and store the vehicle's baseline")
     _add_common(p)
     p.add_argument(
-        "--sessions", type=int, default=3, metavar="N", help="healthy sessions (default 3)"
+        "--sessions",
+        type=int,
+        default=5,
+        metavar="N",
+        help="healthy sessions (default 5; fewer calibrate the rotor scores, not the common mode)",
     )
     p.add_argument(
         "--timeout", type=float, default=300.0, metavar="S", help="per-session hover wait"

@@ -58,6 +58,13 @@ _MEDIAN_EFFICIENCY = 1.2533
 _SE_FACTOR = 1.5
 #: Fewest healthy sessions from which a between-session spread is estimated.
 _MIN_BETWEEN = 3
+#: ... for the common-mode statistics, whose between-session scatter is the slow
+#: drift (temperature, voltage, the emulated common-mode drift) rather than noise:
+#: a std of three values is too often a fraction of the true one, and a band made
+#: from it would call ordinary drift a "global change". Below this the common
+#: mode is reported, not decided on (unless a fleet-pooled spread is given).
+_MIN_BETWEEN_COMMON = 5
+_COMMON_KEYS = frozenset({"ln_cm", "steady_cm", "speed_cm"})
 
 
 def session_statistics(features: SessionFeatures) -> dict[str, float]:
@@ -110,7 +117,7 @@ def within_session_se(features: SessionFeatures, config: DiagnosisConfig) -> dic
             out[f"speed_iso_{m + 1}"] = float(np.std(sp[:, m], ddof=1)) * k
     # No within-session figure for the common-mode statistics: their healthy
     # scatter is set by drift and environment between sessions, which a single
-    # session cannot show; they need >= 3 healthy sessions (else unused).
+    # session cannot show; they need _MIN_BETWEEN_COMMON healthy sessions (else unused).
     return out
 
 
@@ -226,7 +233,8 @@ class Baseline:
             if finite.size == 0:
                 continue
             centre[k] = float(np.median(finite))
-            between = float(np.std(finite, ddof=1)) if finite.size >= _MIN_BETWEEN else math.nan
+            need = _MIN_BETWEEN_COMMON if k in _COMMON_KEYS else _MIN_BETWEEN
+            between = float(np.std(finite, ddof=1)) if finite.size >= need else math.nan
             w = float(np.median(within[k])) if within.get(k) else math.nan
             candidates = [x for x in (between, w) if math.isfinite(x)]
             spread[k] = max(candidates) if candidates else math.nan
