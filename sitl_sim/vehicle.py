@@ -118,6 +118,14 @@ class SimVehicle:
         Seeds the manufacturing spread, noise and drift (reproducible runs).
     manufacturing_spread
         Draw each rotor's thrust coefficient within +- the params' spread.
+
+    Notes
+    -----
+    Parameters (CONTRACT.md), all floats: ``SIM_M1_KT`` .. ``SIM_M4_KT``
+    (thrust-coefficient scale, default 1.0), ``SIM_M1_FRIC`` .. ``SIM_M4_FRIC``
+    (added viscous friction [N m s/rad], default 0), ``DIAG_MAX_AMP`` (largest
+    accepted offset, default 0.08) and ``DIAG_TIMEOUT`` (offset fade-out timeout
+    [s], default 0.3). Fault parameters act at once, in flight.
     """
 
     def __init__(
