@@ -13,6 +13,7 @@ CPU share of a bare asyncio UDP receiver draining the same two streams.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import subprocess
 import sys
@@ -30,8 +31,34 @@ TICKS = os.sysconf("SC_CLK_TCK")
 
 
 def cpu_s(pid: int) -> float:
+    user_s, sys_s = cpu_split_s(pid)
+    return user_s + sys_s
+
+
+def cpu_split_s(pid: int) -> tuple[float, float]:
+    """(user, system) CPU seconds of ``pid`` so far."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / TICKS
+    return int(fields[11]) / TICKS, int(fields[12]) / TICKS
+
+
+def cpu_exact_s(pid: int) -> float:
+    """CPU seconds of all of ``pid``'s threads so far, from the scheduler's nanosecond
+    account (``/proc/PID/task/*/schedstat``; /proc/PID/stat is sampled at the clock tick)."""
+    total_ns = 0
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        with contextlib.suppress(FileNotFoundError):  # a thread that just ended
+            total_ns += int((task / "schedstat").read_text().split()[0])
+    return total_ns * 1e-9
+
+
+def wakeups(pid: int) -> int:
+    """Voluntary context switches of ``pid``'s threads: how often it slept and woke."""
+    total = 0
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        for line in (task / "status").read_text().splitlines():
+            if line.startswith("voluntary_ctxt_switches"):
+                total += int(line.split()[1])
+    return total
 
 
 def bare_parse_share(rate_hz: float, seconds: float) -> float:
@@ -82,11 +109,23 @@ def main() -> None:
             gcs.wait_for(
                 "HEARTBEAT", 60.0, lambda m: m.get_srcComponent() == 1 and m.custom_mode == 25
             )
-            c0, t0 = cpu_s(proc.pid), time.monotonic()
+            pid = proc.pid
+            (u0, s0), c0, w0, t0 = (
+                cpu_split_s(pid),
+                cpu_exact_s(pid),
+                wakeups(pid),
+                time.monotonic(),
+            )
             time.sleep(args.duration * 0.8)
-            c1, t1 = cpu_s(proc.pid), time.monotonic()
+            (u1, s1), c1, w1, t1 = (
+                cpu_split_s(pid),
+                cpu_exact_s(pid),
+                wakeups(pid),
+                time.monotonic(),
+            )
             proc.wait(120)
-        share = (c1 - c0) / (t1 - t0)
+        span = t1 - t0
+        share = (c1 - c0) / span
     finally:
         emu.terminate()
         emu.wait(10)
@@ -94,6 +133,11 @@ def main() -> None:
     ref = bare_parse_share(250.0, 5.0)
     print(f"companion service CPU during a session (2 x 250 Hz): {100 * share:5.2f} % of one core")
     print("   bar 5 %, goal 2 %")
+    print(
+        f"   of which user {100 * (u1 - u0) / span:5.2f} %, system {100 * (s1 - s0) / span:5.2f} %"
+        " (tick-sampled),"
+        f" {(w1 - w0) / span:6.0f} wake-ups/s"
+    )
     print(f"reference: bare pymavlink parse of the same streams: {100 * ref:5.2f} % of one core")
     print(f"ratio service / bare parse:                          {share / ref:5.1f} x")
 

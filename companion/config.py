@@ -204,7 +204,9 @@ class MavlinkConfig:
     ACTUATOR_OUTPUT_STATUS (>= 100 Hz, i.e. >= 20 samples per 5 Hz excitation
     period, 4x the diagnosis' minimum), ``slow_rate_hz`` for ATTITUDE,
     LOCAL_POSITION_NED and EXTENDED_SYS_STATE. Defaults are the MAVLink
-    layer's (``companion.mavlink.vehicle.VehicleConfig``).
+    layer's (``companion.mavlink.vehicle.VehicleConfig``). ``rx_batch_s``: on UDP
+    links, read the socket at most this often while telemetry flows [s] (one
+    wake-up per batch instead of per datagram; 0 reads every datagram at once).
     """
 
     connect: str = _opt("udpin:0.0.0.0:14540", _connect_url)
@@ -213,6 +215,7 @@ class MavlinkConfig:
     fast_rate_hz: float = _opt(200.0, _between(100, 1000))
     slow_rate_hz: float = _opt(20.0, _between(1, 500))
     esc_info_rate_hz: float = _opt(5.0, _between(0.1, 50))
+    rx_batch_s: float = _opt(0.01, _between(0, 0.05))
     command_timeout_s: float = _opt(1.0, _positive)
     command_retries: int = _opt(3, _between(0, 20))
     vehicle_timeout_s: float = _opt(3.0, _positive)

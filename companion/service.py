@@ -26,6 +26,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import time
 from collections import deque
 from collections.abc import AsyncIterator, Callable
@@ -80,12 +81,51 @@ NAMED_VALUE_PERIOD_S = 5.0
 REFUSAL_TEXT_WINDOW_S = 1.5
 #: Tick period while no session runs [s].
 IDLE_TICK_S = 0.1
+#: Longest tick period while a session runs (loss and excursion checks) [s].
+ACTIVE_TICK_S = 0.02
 #: Reports are handed over in batches at most this often [s].
 REPORT_BATCH_S = 0.005
 #: ... and while no session runs (the gate only needs coarse updates) [s].
 IDLE_BATCH_S = 0.05
 #: On shutdown, how long POSHOLD may take to be acknowledged [s].
 SHUTDOWN_MODE_TIMEOUT_S = 2.0
+
+
+class _Waker:
+    """Sleep until a deadline or an explicit :meth:`wake`, whichever comes first.
+
+    What ``asyncio.timeout`` + ``Event.wait`` do, without their cancellation: a
+    timeout there cancels the task and turns the CancelledError into a TimeoutError,
+    which at 50 wake-ups per second was a measurable part of the service's CPU.
+    A wake before the sleep is not lost: the next sleep returns at once.
+    """
+
+    def __init__(self) -> None:
+        self._pending = False
+        self._fut: asyncio.Future[None] | None = None
+
+    def wake(self) -> None:
+        self._pending = True
+        fut = self._fut
+        if fut is not None and not fut.done():
+            fut.set_result(None)
+
+    async def sleep(self, delay_s: float) -> None:
+        if not self._pending and delay_s > 0:
+            loop = asyncio.get_running_loop()
+            fut = self._fut = loop.create_future()
+            timer = loop.call_later(delay_s, _resolve, fut)
+            try:
+                await fut
+            finally:
+                timer.cancel()
+                self._fut = None
+        self._pending = False
+
+
+def _resolve(fut: asyncio.Future[None]) -> None:
+    if not fut.done():
+        fut.set_result(None)
 
 
 class RotorHealthService:
@@ -119,7 +159,7 @@ class RotorHealthService:
         self.report_count = 0
         self.latest: SessionReport | None = None
         self._report_event = asyncio.Event()
-        self._wake_ticks = asyncio.Event()
+        self._waker = _Waker()
         self._tg: asyncio.TaskGroup | None = None
         self._mode_task: asyncio.Task[None] | None = None
         self._last_text: tuple[float, str] | None = None
@@ -141,7 +181,10 @@ class RotorHealthService:
         async with contextlib.AsyncExitStack() as stack:
             link = await stack.enter_async_context(
                 open_link(
-                    cfg.mavlink.connect, source_system=cfg.mavlink.sysid or 1, signing_key=key
+                    cfg.mavlink.connect,
+                    source_system=cfg.mavlink.sysid or 1,
+                    signing_key=key,
+                    rx_batch_s=cfg.mavlink.rx_batch_s,
                 )
             )
             vehicle = await stack.enter_async_context(open_vehicle(link, vcfg, clock=self._clock))
@@ -165,8 +208,7 @@ class RotorHealthService:
             async with asyncio.TaskGroup() as tg:
                 self._tg = tg
                 tasks = [
-                    tg.create_task(self._report_loop(vehicle), name="reports"),
-                    tg.create_task(self._tick_loop(), name="ticks"),
+                    tg.create_task(self._pump_loop(vehicle), name="pump"),
                     tg.create_task(self._repeat_named_values(vehicle), name="named values"),
                     tg.create_task(run_watchdog(self._notifier), name="watchdog"),
                 ]
@@ -239,38 +281,51 @@ class RotorHealthService:
         return baseline, reports
 
     # ------------------------------------------------------------------ loops
-    async def _report_loop(self, vehicle: Vehicle) -> None:
-        with vehicle.subscribe() as reports:
+    async def _pump_loop(self, vehicle: Vehicle) -> None:
+        """The service's one clock: read the link, feed the session its reports, tick it.
+
+        One wake-up does all three. At 2 x 250 Hz telemetry the cost of the service
+        is mostly per wake-up (the event loop, cold caches), not per message, so the
+        loop wakes at the session's own pace (the offset rate while exciting, 20 Hz
+        while otherwise active, ``IDLE_TICK_S`` when idle) and reads the UDP socket
+        then; the kernel holds the datagrams in between. Links that deliver from
+        callbacks (TCP, serial, in-memory) wake the loop on reports instead, at
+        most every ``REPORT_BATCH_S`` (``IDLE_BATCH_S`` when idle).
+        """
+        pollable = vehicle.pollable
+        waker = self._waker
+        next_auto = 0.0
+        last_pass = -math.inf
+        with vehicle.subscribe(on_push=None if pollable else waker.wake) as reports:
             while True:
-                # One wake-up per few milliseconds instead of one per datagram: at
-                # 2 x 250 Hz that is most of what an asyncio consumer costs, and the
-                # session's checks do not need sub-5 ms latency.
-                batch_s = REPORT_BATCH_S if self.session.active else IDLE_BATCH_S
-                for rep in await reports.drain(batch_s):
+                now = self._clock()
+                active = self.session.active
+                deadline = self.session.next_deadline_s(now)
+                delay = IDLE_TICK_S if deadline is None else min(deadline - now, ACTIVE_TICK_S)
+                if pollable or not len(reports):
+                    await waker.sleep(delay)
+                if not pollable and len(reports):
+                    # Reports wake the loop; let a batch gather before handling it.
+                    batch_s = REPORT_BATCH_S if active else IDLE_BATCH_S
+                    hold_s = min(last_pass + batch_s, now + delay) - self._clock()
+                    if hold_s > 0:
+                        await asyncio.sleep(hold_s)
+                last_pass = self._clock()
+                if pollable:
+                    busy = self.session.active
+                    vehicle.poll(next_poll_s=ACTIVE_TICK_S if busy else IDLE_TICK_S)
+                for rep in reports.take_all():
                     if isinstance(rep, CommandRequest):
                         self._on_command(vehicle, rep)
                         continue
                     if isinstance(rep, StatusTextReport):
                         self._last_text = (rep.received_s, rep.text)
                     self._execute(self.session.handle(rep))
-
-    async def _tick_loop(self) -> None:
-        next_auto = 0.0
-        while True:
-            now = self._clock()
-            deadline = self.session.next_deadline_s(now)
-            # Idle: only the automatic trigger needs the clock (1 s resolution), so
-            # wake rarely; a start from a command or the CLI ticks at once anyway.
-            delay = IDLE_TICK_S if deadline is None else min(max(deadline - now, 0.0005), 0.01)
-            self._wake_ticks.clear()
-            with contextlib.suppress(TimeoutError):
-                async with asyncio.timeout(delay):
-                    await self._wake_ticks.wait()
-            now = self._clock()
-            self._execute(self.session.tick(now))
-            if now >= next_auto:
-                next_auto = now + 1.0
-                self._maybe_auto_start(now)
+                now = self._clock()
+                self._execute(self.session.tick(now))
+                if now >= next_auto:
+                    next_auto = now + 1.0
+                    self._maybe_auto_start(now)
 
     async def _repeat_named_values(self, vehicle: Vehicle) -> None:
         while True:
@@ -304,7 +359,7 @@ class RotorHealthService:
                 session_started_event(self.vehicle_name, self._started_utc, trigger=trigger.value)
             )
         self._execute(actions)
-        self._wake_ticks.set()
+        self._waker.wake()
         return True
 
     def _maybe_auto_start(self, now: float) -> None:

@@ -947,7 +947,7 @@ class DiagnosticSession:
         self._exc_stop_v: float | None = None
         self._pos_ref: tuple[float, float, float] | None = None
         self._last_send_v: float | None = None
-        self._last_send_local: float | None = None
+        self._send_due_local: float | None = None
         self._offsets_sent = 0
         self._esc_samples = 0
         self._act_samples = 0
@@ -994,10 +994,7 @@ class DiagnosticSession:
         None when idle.
         """
         if self._state in _EXCITING:
-            if self._last_send_local is None:
-                return now_s
-            period_local = 1.0 / (self.config.offset_rate_hz * self.monitor.clock.rate)
-            return self._last_send_local + period_local
+            return now_s if self._send_due_local is None else self._send_due_local
         if self._state.active:
             return now_s + 0.05
         return None
@@ -1336,7 +1333,12 @@ class DiagnosticSession:
         )
         actions.append(SendOffsets(offsets, v_now))
         self._last_send_v = v_now
-        self._last_send_local = now_s
+        # The next send is due one period after this one was *due*, not after it went
+        # out: a tick's wake-up latency must not lower the rate below offset_rate_hz.
+        period_local = 1.0 / (self.config.offset_rate_hz * self.monitor.clock.rate)
+        due = self._send_due_local
+        on_grid = due is not None and 0.0 <= now_s - due < period_local
+        self._send_due_local = (due if on_grid and due is not None else now_s) + period_local
         self._offsets_sent += 1
 
     def _stop_offsets(self, actions: list[Action]) -> None:

@@ -16,11 +16,26 @@ Equivalence with pymavlink's ``decode`` is tested for every message of the diale
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, Final
 
 from companion.mavlink.dialect import mavlink
 
 __all__ = ["FrameDecoder"]
+
+_new: Final = object.__new__
+
+
+def _crc16_python(data: bytes, crc: int) -> int:
+    acc = mavlink.x25crc()
+    acc.crc = crc
+    acc.accumulate(data)
+    return int(acc.crc)
+
+
+#: CRC-16/MCRF4XX (MAVLink's X.25 checksum): the C implementation pymavlink itself
+#: uses when it is installed, else pymavlink's Python one.
+_crc16: Final[Callable[[bytes, int], int]] = mavlink.mcrf4xx or _crc16_python
 
 _MAGIC_V2: Final = 0xFD
 _HEADER_LEN: Final = 10
@@ -28,12 +43,34 @@ _CRC_LEN: Final = 2
 
 
 class _Plan:
-    """How to turn one message type's unpacked tuple into constructor arguments."""
+    """How to turn one message type's unpacked tuple into a message object."""
 
-    __slots__ = ("cls", "crc_extra", "simple_order", "size", "slices", "strings", "unpack")
+    __slots__ = (
+        "cls",
+        "crc_extra",
+        "names",
+        "simple_order",
+        "size",
+        "slices",
+        "strings",
+        "template",
+        "unpack",
+    )
 
     def __init__(self, cls: Any) -> None:
         self.cls = cls
+        self.names: tuple[str, ...] = tuple(cls.fieldnames)
+        self.strings = any(t == "char" for t in cls.fieldtypes)
+        # What the generated constructor sets besides the fields (type name, field
+        # list, instance field, flags) is the same for every message of the class:
+        # taken once from a throw-away instance and copied per message, which skips
+        # the constructor chain (about a third of the decode). Messages with text
+        # fields keep the constructor: it also decodes the text.
+        self.template: dict[str, Any] | None = None
+        if not self.strings:
+            sample = cls(*([None] * len(self.names)))
+            skip = {*self.names, "_header", "_msgbuf", "_payload", "_crc"}
+            self.template = {k: v for k, v in vars(sample).items() if k not in skip}
         self.crc_extra = bytes([cls.crc_extra])
         self.unpack = cls.unpacker.unpack
         self.size = cls.unpacker.size
@@ -46,7 +83,6 @@ class _Plan:
         self.simple_order: list[int] | None = (
             [starts[o] for o in orders] if all(n == 1 for n in lengths) else None
         )
-        self.strings = any(t == "char" for t in cls.fieldtypes)
 
 
 class FrameDecoder:
@@ -54,7 +90,7 @@ class FrameDecoder:
 
     def __init__(self) -> None:
         self._plans: dict[int, _Plan] = {}
-        self._crc = mavlink.x25crc
+        self._crc16: Callable[[bytes, int], int] = _crc16
         self._header = mavlink.MAVLink_header
 
     def _plan(self, msg_id: int) -> _Plan | None:
@@ -79,7 +115,7 @@ class FrameDecoder:
         if plan is None:
             return None
         crc = data[-2] | (data[-1] << 8)
-        if self._crc(data[1:-2] + plan.crc_extra).crc != crc:
+        if self._crc16(data[1:-2] + plan.crc_extra, 0xFFFF) != crc:
             return None
         payload = data[_HEADER_LEN:-_CRC_LEN]
         if len(payload) < plan.size:
@@ -98,12 +134,19 @@ class FrameDecoder:
                     args.append(field)
                 else:
                     args.append(list(values[start : start + length]))
-        if plan.strings:
+        template = plan.template
+        if template is None:
             args = [a.rstrip(b"\x00") if isinstance(a, bytes) else a for a in args]
-        msg = plan.cls(*args)
-        msg._signed = False
-        msg._msgbuf = bytearray(data)
-        msg._payload = data[6:-_CRC_LEN]
-        msg._crc = crc
-        msg._header = self._header(msg_id, 0, data[3], mlen, data[4], data[5], data[6])
+            msg = plan.cls(*args)
+            fields = msg.__dict__
+            fields["_signed"] = False
+        else:
+            msg = _new(plan.cls)
+            fields = msg.__dict__
+            fields.update(template)
+            fields.update(zip(plan.names, args, strict=True))
+        fields["_msgbuf"] = bytearray(data)
+        fields["_payload"] = data[6:-_CRC_LEN]
+        fields["_crc"] = crc
+        fields["_header"] = self._header(msg_id, 0, data[3], mlen, data[4], data[5], data[6])
         return msg

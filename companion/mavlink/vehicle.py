@@ -187,12 +187,14 @@ class Subscription:
         maxsize: int,
         kinds: tuple[type, ...] | None,
         on_close: Callable[[Subscription], None],
+        on_push: Callable[[], None] | None = None,
     ) -> None:
         self._items: deque[VehicleReport] = deque()
         self._maxsize = maxsize
         self._hard_cap = maxsize + 1024
         self._kinds = kinds
         self._wakeup = asyncio.Event()
+        self._on_push = on_push
         self._closed = False
         self._on_close = on_close
         self._last_drain_s = -math.inf
@@ -211,6 +213,8 @@ class Subscription:
                 self.dropped += 1
         items.append(report)
         self._wakeup.set()
+        if self._on_push is not None:
+            self._on_push()
 
     def _drop_oldest_telemetry(self) -> bool:
         items = self._items
@@ -228,6 +232,12 @@ class Subscription:
     def get_nowait(self) -> VehicleReport | None:
         """The next report, or None if none is queued."""
         return self._items.popleft() if self._items else None
+
+    def take_all(self) -> list[VehicleReport]:
+        """Everything queued now, oldest first (possibly nothing); never waits."""
+        out = list(self._items)
+        self._items.clear()
+        return out
 
     async def get(self) -> VehicleReport:
         """The next report.
@@ -441,16 +451,35 @@ class Vehicle:
 
     # -- subscriptions -----------------------------------------------------------------
     def subscribe(
-        self, *, kinds: tuple[type, ...] | None = None, maxsize: int | None = None
+        self,
+        *,
+        kinds: tuple[type, ...] | None = None,
+        maxsize: int | None = None,
+        on_push: Callable[[], None] | None = None,
     ) -> Subscription:
-        """A new bounded report stream (all kinds, or only ``kinds``)."""
+        """A new bounded report stream (all kinds, or only ``kinds``).
+
+        ``on_push``: called (synchronously, on the receive path) after each report is
+        queued, for a consumer that waits on several wake-up sources at once.
+        """
         sub = Subscription(
             maxsize if maxsize is not None else self.config.subscriber_queue,
             kinds,
             self._subs.remove,
+            on_push,
         )
         self._subs.append(sub)
         return sub
+
+    @property
+    def pollable(self) -> bool:
+        """True when the link can be read on demand (:meth:`poll`)."""
+        return self._link.pollable
+
+    def poll(self, next_poll_s: float | None = None) -> int:
+        """Read the link now (see :meth:`companion.mavlink.link.Link.poll`): its reports
+        reach subscriptions before this returns. Returns the message count."""
+        return self._link.poll(next_poll_s)
 
     def add_listener(self, callback: Callable[[VehicleReport], None]) -> Callable[[], None]:
         """Call ``callback(report)`` synchronously for every report; returns an unsubscriber.

@@ -131,7 +131,9 @@ class SimVehicle:
         (with 2 % of the reports delayed by a further 40 ms burst).
     tick_hz
         Service tick rate [local Hz]; None = follow ``next_deadline_s``
-        (bounded to 1 ms .. 10 ms).
+        (bounded to 1 ms .. ``tick_cap_s``), each tick ``tick_late_s`` after it.
+    tick_cap_s, tick_late_s
+        Longest tick period, and the wake-up latency of a deadline-driven tick.
     deny_reason
         Refuse DIAG_HOVER with this STATUSTEXT.
     answer_modes
@@ -149,6 +151,8 @@ class SimVehicle:
         latency_s: float = 0.003,
         jitter_s: float = 0.002,
         tick_hz: float | None = 100.0,
+        tick_cap_s: float = 0.01,
+        tick_late_s: float = 0.0,
         seed: int = 1,
         deny_reason: str | None = None,
         answer_modes: bool = True,
@@ -162,6 +166,8 @@ class SimVehicle:
         self.latency_s = latency_s
         self.jitter_s = jitter_s
         self.tick_hz = tick_hz
+        self.tick_cap_s = tick_cap_s
+        self.tick_late_s = tick_late_s
         self.rng = random.Random(seed)
         self.deny_reason = deny_reason
         self.answer_modes = answer_modes
@@ -339,8 +345,9 @@ class SimVehicle:
                     nxt = self.now_s + 1.0 / self.tick_hz
                 else:
                     dl = self.session.next_deadline_s(self.now_s)
-                    step = 0.01 if dl is None else min(max(dl - self.now_s, 0.001), 0.01)
-                    nxt = self.now_s + step
+                    cap = self.tick_cap_s
+                    step = cap if dl is None else min(max(dl - self.now_s, 0.001), cap)
+                    nxt = self.now_s + step + self.tick_late_s
                 self._push(nxt, "tick", None)
             elif kind == "mode":
                 assert isinstance(payload, int)
@@ -542,6 +549,21 @@ def test_offsets_from_a_local_clock_would_fail_the_phase_check() -> None:
     X = np.column_stack([np.sin(w * v), np.cos(w * v), np.ones_like(v)])
     coef, *_ = np.linalg.lstsq(X, y, rcond=None)
     assert math.hypot(coef[0], coef[1]) < 0.2 * 0.03
+
+
+@pytest.mark.parametrize("late_s", [0.0, 0.002, 0.008])
+def test_offset_rate_holds_when_every_tick_wakes_late(late_s: float) -> None:
+    # The service ticks at the session's deadlines (at most 20 ms apart) and every
+    # wake-up comes a little late: the offsets must still go at offset_rate_hz (the
+    # CONTRACT's minimum is 50 Hz), not at 1 / (period + latency), and not twice.
+    sim, _ = started(tick_hz=None, tick_cap_s=0.02, tick_late_s=late_s)
+    sim.run_to_state(S.FINISHED)
+    local = np.array([loc for loc, _, so, st in sim.sent if st is S.MEASURING])
+    assert len(local) > 100
+    rate_hz = (len(local) - 1) / (local[-1] - local[0])
+    want = sim.session.config.offset_rate_hz
+    assert want * 0.999 <= rate_hz <= want * 1.02  # 0.1 %: the vehicle-clock fit
+    assert np.max(np.diff(local)) <= 1.001 / want + late_s
 
 
 def test_next_deadline_scales_with_vehicle_rate() -> None:

@@ -43,6 +43,10 @@ def test_fast_decode_equals_pymavlink(msg_id: int, zero: bool) -> None:
     assert fast.to_dict() == slow.to_dict()
     assert fast._msgbuf == slow._msgbuf and fast._crc == slow._crc
     assert fast._payload == slow._payload and fast._signed is False
+    # Everything else the constructor or parser sets, too (type name, field list,
+    # instance field, link id, flags).
+    plain = {k: v for k, v in vars(slow).items() if k != "_header"}
+    assert {k: v for k, v in vars(fast).items() if k != "_header"} == plain
     for attr in (
         "msgId",
         "incompat_flags",

@@ -164,6 +164,82 @@ def test_udp_flood_is_bounded() -> None:
     run(main())
 
 
+@pytest.mark.integration
+def test_batched_udp_reads_lose_nothing_and_wake_once_per_batch() -> None:
+    # A 1 kHz stream for 0.6 s with 20 ms batches: every message, in order, within
+    # a batch period (plus scheduling slack) of being sent, in about 30 reads.
+    async def main() -> None:
+        loop = asyncio.get_running_loop()
+        async with open_link("udpin:127.0.0.1:0", source_system=1, rx_batch_s=0.02) as link:
+            assert isinstance(link, UdpLink)
+            got: list[tuple[int, float]] = []
+            link.set_receiver(lambda m: got.append((m.time_boot_ms, loop.time())))
+            peer = await UdpPeer.open()
+            peer.target = ("127.0.0.1", link.local_address[1])
+            sent_at: list[float] = []
+            t0 = loop.time()
+            for i in range(600):
+                await asyncio.sleep(max(t0 + i * 0.001 - loop.time(), 0.0))
+                sent_at.append(loop.time())
+                peer.send(peer.codec.system_time_encode(i, i))
+            await until(lambda: len(got) >= 600, 5)
+            assert [i for i, _ in got] == list(range(600))
+            late = max(t - sent_at[i] for i, t in got)
+            assert late < 0.02 + 0.03
+            assert link.stats.reads <= 0.6 / 0.02 * 1.5 + 5
+            assert link.stats.received == 600 and link.stats.bad == 0
+            peer.close()
+
+    run(main())
+
+
+@pytest.mark.integration
+def test_batched_udp_reads_a_datagram_after_a_quiet_spell_at_once() -> None:
+    async def main() -> None:
+        loop = asyncio.get_running_loop()
+        async with open_link("udpin:127.0.0.1:0", source_system=1, rx_batch_s=0.1) as link:
+            assert isinstance(link, UdpLink)
+            peer = await UdpPeer.open()
+            peer.target = ("127.0.0.1", link.local_address[1])
+            peer.send(heartbeat(peer.codec))
+            await asyncio.wait_for(link.recv(), 5)
+            await asyncio.sleep(0.3)  # quiet: the link goes back to waiting on the socket
+            t_sent = loop.time()
+            peer.send(heartbeat(peer.codec))
+            await asyncio.wait_for(link.recv(), 5)
+            assert loop.time() - t_sent < 0.05  # not a 100 ms batch later
+            peer.close()
+
+    run(main())
+
+
+@pytest.mark.integration
+def test_poll_reads_on_demand_and_the_link_steps_in_when_polls_stop() -> None:
+    async def main() -> None:
+        loop = asyncio.get_running_loop()
+        async with open_link("udpin:127.0.0.1:0", source_system=1, rx_batch_s=0.01) as link:
+            assert isinstance(link, UdpLink) and link.pollable
+            peer = await UdpPeer.open()
+            peer.target = ("127.0.0.1", link.local_address[1])
+            assert link.poll(next_poll_s=0.5) == 0
+            peer.send(heartbeat(peer.codec))
+            await asyncio.sleep(0.15)
+            # The poller promised to come back: the datagram waits in the kernel.
+            assert link.stats.received == 0
+            assert link.poll(next_poll_s=0.2) == 1
+            assert link.recv_nowait() is not None
+            # Then the poller goes quiet: the link reads by itself once the promise
+            # (plus its margin) has lapsed, not before.
+            t_sent = loop.time()
+            peer.send(heartbeat(peer.codec))
+            await asyncio.wait_for(link.recv(), 5)
+            waited = loop.time() - t_sent
+            assert 0.15 <= waited < 1.0
+            peer.close()
+
+    run(main())
+
+
 def test_full_queue_drops_oldest() -> None:
     a, b = memory_link_pair(queue_size=10)
     for i in range(100):
