@@ -4,10 +4,11 @@ Starts the emulator in real time (speed-up 1), flies it to hover with a
 pymavlink ground station, then runs ``rotor-health diagnose`` with ESC_STATUS
 and ACTUATOR_OUTPUT_STATUS requested at 250 Hz, and reads the companion
 process's CPU time from /proc while it runs. Prints the share of one core
-(bar <= 5 %, goal <= 2 %) and, as the reference measured in the same run, the
-CPU share of a bare asyncio UDP receiver draining the same two streams.
+(bar <= 5 %, goal <= 2 %), the same for ``rotor-health run`` idle beside the
+hovering vehicle, and, as the reference measured in the same run, the CPU share
+of bare pymavlink parsing of the same two streams.
 
-    python benchmarks/bench_service_cpu.py [--duration 20]
+    python benchmarks/bench_service_cpu.py [--duration 20] [--idle 10]
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -78,9 +80,36 @@ def bare_parse_share(rate_hz: float, seconds: float) -> float:
     return (time.process_time() - t0) / seconds
 
 
+@dataclass
+class Share:
+    """CPU of one process over a span of wall time."""
+
+    cpu: float
+    user: float
+    system: float
+    wakeups_hz: float
+
+    def lines(self, what: str) -> str:
+        return (
+            f"{what}: {100 * self.cpu:5.2f} % of one core\n"
+            f"   of which user {100 * self.user:5.2f} %, system {100 * self.system:5.2f} %"
+            f" (tick-sampled), {self.wakeups_hz:6.0f} wake-ups/s"
+        )
+
+
+def measure(pid: int, seconds: float) -> Share:
+    """CPU share of ``pid`` over the next ``seconds``."""
+    (u0, s0), c0, w0, t0 = cpu_split_s(pid), cpu_exact_s(pid), wakeups(pid), time.monotonic()
+    time.sleep(seconds)
+    (u1, s1), c1, w1, t1 = cpu_split_s(pid), cpu_exact_s(pid), wakeups(pid), time.monotonic()
+    span = t1 - t0
+    return Share((c1 - c0) / span, (u1 - u0) / span, (s1 - s0) / span, (w1 - w0) / span)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=20.0, help="session measuring time [s]")
+    ap.add_argument("--idle", type=float, default=10.0, help="idle measuring time [s]")
     args = ap.parse_args()
     gcs = MavClient()
     comp = free_udp_port()
@@ -101,6 +130,18 @@ def main() -> None:
                 f"[session]\nduration_s = {args.duration}\nsteady_for_s = 2.0\n"
                 f'[state]\ndir = "{tmp}"\n'
             )
+            # Idle: the service running (no trigger) while the vehicle hovers and both
+            # fast streams flow at 250 Hz.
+            svc = subprocess.Popen(
+                [sys.executable, "-m", "companion", "run", "--config", str(cfg)],
+                cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            )  # fmt: skip
+            try:
+                time.sleep(6.0)  # start-up, detection, stream requests
+                idle = measure(svc.pid, args.idle)
+            finally:
+                svc.terminate()
+                svc.wait(30)
             proc = subprocess.Popen(
                 [sys.executable, "-m", "companion", "diagnose", "--config", str(cfg), "--json"],
                 cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
@@ -109,37 +150,18 @@ def main() -> None:
             gcs.wait_for(
                 "HEARTBEAT", 60.0, lambda m: m.get_srcComponent() == 1 and m.custom_mode == 25
             )
-            pid = proc.pid
-            (u0, s0), c0, w0, t0 = (
-                cpu_split_s(pid),
-                cpu_exact_s(pid),
-                wakeups(pid),
-                time.monotonic(),
-            )
-            time.sleep(args.duration * 0.8)
-            (u1, s1), c1, w1, t1 = (
-                cpu_split_s(pid),
-                cpu_exact_s(pid),
-                wakeups(pid),
-                time.monotonic(),
-            )
+            session = measure(proc.pid, args.duration * 0.8)
             proc.wait(120)
-        span = t1 - t0
-        share = (c1 - c0) / span
     finally:
         emu.terminate()
         emu.wait(10)
         gcs.close()
     ref = bare_parse_share(250.0, 5.0)
-    print(f"companion service CPU during a session (2 x 250 Hz): {100 * share:5.2f} % of one core")
+    print(session.lines("companion service CPU during a session (2 x 250 Hz)"))
     print("   bar 5 %, goal 2 %")
-    print(
-        f"   of which user {100 * (u1 - u0) / span:5.2f} %, system {100 * (s1 - s0) / span:5.2f} %"
-        " (tick-sampled),"
-        f" {(w1 - w0) / span:6.0f} wake-ups/s"
-    )
+    print(idle.lines("companion service CPU idle, no session (2 x 250 Hz)"))
     print(f"reference: bare pymavlink parse of the same streams: {100 * ref:5.2f} % of one core")
-    print(f"ratio service / bare parse:                          {share / ref:5.1f} x")
+    print(f"ratio service in session / bare parse:               {session.cpu / ref:5.1f} x")
 
 
 if __name__ == "__main__":
