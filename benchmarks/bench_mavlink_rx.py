@@ -8,7 +8,9 @@ Prints
   2. live (unless --no-live): this process's CPU share of one core while the real
      emulator streams ESC_STATUS and ACTUATOR_OUTPUT_STATUS at 250 Hz each over UDP to a
      proxy with a consumer draining its reports (bar <= 5 %, goal <= 2 %, issue 5; the
-     service adds the session and diagnosis on top).
+     service adds the session and diagnosis on top): a consumer awaiting every report,
+     one draining every 10 ms, and one polling the socket every 20 ms as the service
+     does (``Vehicle.poll``).
 
     python benchmarks/bench_mavlink_rx.py [--messages 20000] [--live-seconds 10] [--no-live]
 """
@@ -71,9 +73,9 @@ def micro(n: int) -> tuple[float, float]:
     return ours_us, bare_us
 
 
-async def _live(seconds: float, tick_s: float) -> tuple[float, int, Any]:
+async def _live(seconds: float, tick_s: float, *, polled: bool = False) -> tuple[float, int, Any]:
     config = VehicleConfig(fast_rate_hz=RATE_HZ)
-    async with open_link("udpin:127.0.0.1:0", source_system=1) as link:
+    async with open_link("udpin:127.0.0.1:0", source_system=1, rx_batch_s=0.0) as link:
         assert isinstance(link, UdpLink)
         proc = await asyncio.create_subprocess_exec(
             sys.executable, "-m", "sitl_sim", "run",
@@ -92,7 +94,12 @@ async def _live(seconds: float, tick_s: float) -> tuple[float, int, Any]:
                     # tick_s 0: one await per report; else a consumer working in ticks
                     # (telemetry keeps coming, so the deadline needs no timer of its own).
                     while time.perf_counter() < deadline:
-                        if tick_s > 0:
+                        if polled:
+                            # The service's pump: sleep a tick, read the socket, take all.
+                            await asyncio.sleep(tick_s)
+                            vehicle.poll(next_poll_s=tick_s)
+                            sub.take_all()
+                        elif tick_s > 0:
                             await sub.drain(tick_s)
                         else:
                             await sub.get()
@@ -156,8 +163,12 @@ def main() -> None:
     implied = ours_us * 2 * RATE_HZ / 1e4
     print(f"micro: implied CPU at 2 x {RATE_HZ:.0f} Hz: {implied:.2f} % of one core")
     if not args.no_live:
-        for tick_s, how in ((0.0, "await per report"), (0.01, "100 Hz drain")):
-            share, n, stats = asyncio.run(_live(args.live_seconds, tick_s))
+        for tick_s, polled, how in (
+            (0.0, False, "await per report"),
+            (0.01, False, "100 Hz drain"),
+            (0.02, True, "50 Hz poll, as the service"),
+        ):
+            share, n, stats = asyncio.run(_live(args.live_seconds, tick_s, polled=polled))
             rate = n / args.live_seconds
             print(
                 f"live ({how}): {share * 100:.2f} % of one core at {rate:.0f} msg/s "
