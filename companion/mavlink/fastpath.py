@@ -46,6 +46,7 @@ class _Plan:
     """How to turn one message type's unpacked tuple into a message object."""
 
     __slots__ = (
+        "build",
         "cls",
         "crc_extra",
         "names",
@@ -83,6 +84,30 @@ class _Plan:
         self.simple_order: list[int] | None = (
             [starts[o] for o in orders] if all(n == 1 for n in lengths) else None
         )
+        self.build: Callable[[tuple[Any, ...]], dict[str, Any]] | None = None
+        if self.template is not None:
+            self.build = _compile_builder(self.names, self.slices)
+
+
+def _compile_builder(
+    names: tuple[str, ...], slices: list[tuple[int, int]]
+) -> Callable[[tuple[Any, ...]], dict[str, Any]]:
+    """A function from the unpacked tuple to the message's field dict, written out.
+
+    One dict display with constant indices instead of a loop over the fields with a
+    type test and a slice per field: generated once per message type, as
+    :func:`collections.namedtuple` does, because per message it halves this step.
+    """
+    items = []
+    for name, (start, length) in zip(names, slices, strict=True):
+        if not name.isidentifier():
+            raise ValueError(f"unexpected field name {name!r}")
+        value = f"v[{start}]" if length == 1 else f"[*v[{start}:{start + length}]]"
+        items.append(f"{name!r}: {value}")
+    namespace: dict[str, Any] = {}
+    exec(f"def build(v):\n    return {{{', '.join(items)}}}\n", namespace)
+    builder: Callable[[tuple[Any, ...]], dict[str, Any]] = namespace["build"]
+    return builder
 
 
 class FrameDecoder:
@@ -93,13 +118,11 @@ class FrameDecoder:
         self._crc16: Callable[[bytes, int], int] = _crc16
         self._header = mavlink.MAVLink_header
 
-    def _plan(self, msg_id: int) -> _Plan | None:
-        plan = self._plans.get(msg_id)
-        if plan is None:
-            cls = mavlink.mavlink_map.get(msg_id)
-            if cls is None:
-                return None
-            plan = self._plans[msg_id] = _Plan(cls)
+    def _new_plan(self, msg_id: int) -> _Plan | None:
+        cls = mavlink.mavlink_map.get(msg_id)
+        if cls is None:
+            return None
+        plan = self._plans[msg_id] = _Plan(cls)
         return plan
 
     def decode(self, data: bytes) -> Any | None:
@@ -111,7 +134,7 @@ class FrameDecoder:
         if n != _HEADER_LEN + mlen + _CRC_LEN:
             return None
         msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
-        plan = self._plan(msg_id)
+        plan = self._plans.get(msg_id) or self._new_plan(msg_id)
         if plan is None:
             return None
         crc = data[-2] | (data[-1] << 8)
@@ -124,6 +147,17 @@ class FrameDecoder:
         elif len(payload) > plan.size:
             payload = payload[: plan.size]
         values = plan.unpack(payload)
+        build, template = plan.build, plan.template
+        if build is not None and template is not None:
+            msg = _new(plan.cls)
+            fields = msg.__dict__
+            fields.update(template)
+            fields.update(build(values))
+            fields["_msgbuf"] = bytearray(data)
+            fields["_payload"] = data[6:-_CRC_LEN]
+            fields["_crc"] = crc
+            fields["_header"] = self._header(msg_id, 0, data[3], mlen, data[4], data[5], data[6])
+            return msg
         if plan.simple_order is not None:
             args: list[Any] = [values[i] for i in plan.simple_order]
         else:
@@ -134,17 +168,11 @@ class FrameDecoder:
                     args.append(field)
                 else:
                     args.append(list(values[start : start + length]))
-        template = plan.template
-        if template is None:
-            args = [a.rstrip(b"\x00") if isinstance(a, bytes) else a for a in args]
-            msg = plan.cls(*args)
-            fields = msg.__dict__
-            fields["_signed"] = False
-        else:
-            msg = _new(plan.cls)
-            fields = msg.__dict__
-            fields.update(template)
-            fields.update(zip(plan.names, args, strict=True))
+        # Text fields: the constructor also decodes them.
+        args = [a.rstrip(b"\x00") if isinstance(a, bytes) else a for a in args]
+        msg = plan.cls(*args)
+        fields = msg.__dict__
+        fields["_signed"] = False
         fields["_msgbuf"] = bytearray(data)
         fields["_payload"] = data[6:-_CRC_LEN]
         fields["_crc"] = crc
