@@ -266,7 +266,7 @@ class SessionConfig:
     excitation_freq_hz: float = _opt(5.0, _between(0.5, 50))
     duration_s: float = _opt(20.0, _positive)
     ramp_s: float = _opt(1.0, _non_negative)
-    offset_rate_hz: float = _opt(50.0, _between(50, 500))
+    offset_rate_hz: float = _opt(60.0, _between(50, 500))
     gate_timeout_s: float = _opt(300.0, _positive)
     gate_max_velocity_m_s: float = _opt(0.5, _positive)
     gate_max_vertical_velocity_m_s: float = _opt(0.3, _positive)
