@@ -26,7 +26,13 @@ from typing import Any
 from companion.mavlink.dialect import new_codec
 from companion.mavlink.link import UdpLink, open_link
 from companion.mavlink.memory import memory_link_pair
-from companion.mavlink.vehicle import Vehicle, VehicleConfig, open_vehicle
+from companion.mavlink.vehicle import (
+    ID_ACTUATOR_OUTPUT_STATUS,
+    ID_ESC_STATUS,
+    Vehicle,
+    VehicleConfig,
+    open_vehicle,
+)
 
 RATE_HZ = 250.0
 
@@ -63,11 +69,14 @@ def micro(n: int) -> tuple[float, float]:
     us.feed(autopilot.encode(autopilot.codec.heartbeat_encode(2, 0, 0, 16, 4)))
     vehicle._handle(us.recv_nowait())
     sub = vehicle.subscribe(maxsize=n + 10)
+    # Wired as the proxy's receive loop wires it: message objects to the vehicle, and
+    # the two 250 Hz streams as bare payloads (Link.set_values_receiver).
+    us.set_receiver(vehicle._handle_safely)
+    us.set_values_receiver(ID_ESC_STATUS, vehicle._esc_status_values)
+    us.set_values_receiver(ID_ACTUATOR_OUTPUT_STATUS, vehicle._actuator_output_values)
     t0 = time.process_time()
     for f in frames:
         us.feed(f, datagram=True)
-        msg = us.recv_nowait()
-        vehicle._handle(msg)
         sub.get_nowait()
     ours_us = (time.process_time() - t0) / n * 1e6
     return ours_us, bare_us

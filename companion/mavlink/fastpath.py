@@ -21,7 +21,7 @@ from typing import Any, Final
 
 from companion.mavlink.dialect import mavlink
 
-__all__ = ["FrameDecoder"]
+__all__ = ["FrameDecoder", "wire_layout"]
 
 _new: Final = object.__new__
 
@@ -110,6 +110,22 @@ def _compile_builder(
     return builder
 
 
+def wire_layout(msg_id: int) -> dict[str, slice | int]:
+    """Where each field of message ``msg_id`` sits in :meth:`FrameDecoder.decode_values`'
+    ``values``: an index for a scalar, a slice for an array.
+
+    Raises
+    ------
+    KeyError
+        The dialect has no message ``msg_id``.
+    """
+    plan = _Plan(mavlink.mavlink_map[msg_id])
+    return {
+        name: start if length == 1 else slice(start, start + length)
+        for name, (start, length) in zip(plan.names, plan.slices, strict=True)
+    }
+
+
 class FrameDecoder:
     """Decode single unsigned MAVLink 2 frames into pymavlink message objects."""
 
@@ -125,13 +141,12 @@ class FrameDecoder:
         plan = self._plans[msg_id] = _Plan(cls)
         return plan
 
-    def decode(self, data: bytes) -> Any | None:
-        """The message in ``data``, or None when ``data`` is not exactly one plain frame."""
+    def _checked(self, data: bytes) -> tuple[_Plan, int, tuple[Any, ...]] | None:
+        """(plan, crc, unpacked payload in wire order) of one plain frame, else None."""
         n = len(data)
         if n < _HEADER_LEN + _CRC_LEN + 1 or data[0] != _MAGIC_V2 or data[2] != 0:
             return None
-        mlen = data[1]
-        if n != _HEADER_LEN + mlen + _CRC_LEN:
+        if n != _HEADER_LEN + data[1] + _CRC_LEN:
             return None
         msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
         plan = self._plans.get(msg_id) or self._new_plan(msg_id)
@@ -146,7 +161,29 @@ class FrameDecoder:
             payload = payload + bytes(plan.size - len(payload))
         elif len(payload) > plan.size:
             payload = payload[: plan.size]
-        values = plan.unpack(payload)
+        return plan, crc, plan.unpack(payload)
+
+    def decode_values(self, data: bytes) -> tuple[int, int, int, tuple[Any, ...]] | None:
+        """``(msg_id, src_system, src_component, values)`` of one plain frame, else None.
+
+        ``values`` is the payload unpacked in wire order (see :func:`wire_layout`),
+        with no message object built: for a receiver that turns its few hot message
+        types into its own records directly. Declines exactly what :meth:`decode`
+        declines.
+        """
+        checked = self._checked(data)
+        if checked is None:
+            return None
+        return data[7] | (data[8] << 8) | (data[9] << 16), data[5], data[6], checked[2]
+
+    def decode(self, data: bytes) -> Any | None:
+        """The message in ``data``, or None when ``data`` is not exactly one plain frame."""
+        checked = self._checked(data)
+        if checked is None:
+            return None
+        plan, crc, values = checked
+        msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
+        mlen = data[1]
         build, template = plan.build, plan.template
         if build is not None and template is not None:
             msg = _new(plan.cls)

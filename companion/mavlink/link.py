@@ -54,6 +54,7 @@ __all__ = [
     "SerialLink",
     "TcpLink",
     "UdpLink",
+    "ValuesReceiver",
     "open_link",
     "parse_connect_url",
 ]
@@ -159,6 +160,10 @@ class LinkStats:
     bytes_sent: int = 0
 
 
+#: ``receiver(src_system, src_component, values)``: see :meth:`Link.set_values_receiver`.
+ValuesReceiver = Callable[[int, int, tuple[Any, ...]], None]
+
+
 class _Closed:
     """Queue sentinel: the link was closed."""
 
@@ -204,6 +209,7 @@ class Link:
             enable_signing(self._codec, signing_key)
         self._queue: asyncio.Queue[Any] = asyncio.Queue(queue_size)
         self._receiver: Callable[[Any], None] | None = None
+        self._values_receivers: dict[int, ValuesReceiver] = {}
         self._fast = FrameDecoder()
         self._closed = False
         self._closed_event = asyncio.Event()
@@ -281,6 +287,19 @@ class Link:
         stats = self.stats
         stats.bytes_received += len(data)
         if datagram and not self._signed:
+            if self._values_receivers and len(data) > 10:
+                values_receiver = self._values_receivers.get(
+                    data[7] | (data[8] << 8) | (data[9] << 16)
+                )
+                if values_receiver is not None:
+                    got = self._fast.decode_values(data)
+                    if got is not None:
+                        stats.received += 1
+                        try:
+                            values_receiver(got[1], got[2], got[3])
+                        except Exception:  # the receiver's bug must not kill the transport
+                            _log.exception("%s: values receiver failed on id %d", self.name, got[0])
+                        return 1
             msg = self._fast.decode(data)
             if msg is not None:
                 stats.received += 1
@@ -379,6 +398,22 @@ class Link:
         deliver from protocol callbacks (TCP, serial) have nothing to poll: 0.
         """
         return 0
+
+    def set_values_receiver(self, msg_id: int, receiver: ValuesReceiver | None) -> None:
+        """Hand plain frames of ``msg_id`` to ``receiver(src_system, src_component, values)``.
+
+        ``values`` is the payload unpacked in wire order
+        (:meth:`~companion.mavlink.fastpath.FrameDecoder.decode_values`); no pymavlink
+        object is built, which is most of a message's receive cost. Only whole
+        unsigned MAVLink 2 frames, one per datagram, take this path; everything else
+        (stream transports, signed links, MAVLink 1, several frames per datagram)
+        still reaches :meth:`set_receiver`'s receiver or the queue as a message
+        object, so the receiver must handle ``msg_id`` both ways. ``None`` removes it.
+        """
+        if receiver is None:
+            self._values_receivers.pop(msg_id, None)
+        else:
+            self._values_receivers[msg_id] = receiver
 
     def set_receiver(self, receiver: Callable[[Any], None] | None) -> None:
         """Deliver messages by calling ``receiver(msg)`` on the receive path instead of queueing.

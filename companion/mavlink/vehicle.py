@@ -66,6 +66,7 @@ from companion.mavlink.dialect import (
     AUTOPILOT_COMPONENT_ID,
     mavlink,
 )
+from companion.mavlink.fastpath import wire_layout
 from companion.mavlink.link import Link
 from companion.telemetry import (
     ActuatorReport,
@@ -172,6 +173,19 @@ class VehicleConfig:
                 raise ConfigError(f"{name} must be > 0")
         if self.command_retries < 0 or self.subscriber_queue < 1:
             raise ConfigError("command_retries must be >= 0 and subscriber_queue >= 1")
+
+
+def _index(where: slice | int) -> int:
+    if not isinstance(where, int):
+        raise TypeError(f"expected a scalar field, got {where}")
+    return where
+
+
+def _first(where: slice | int, n: int) -> slice:
+    """The first ``n`` elements of an array field (all of them if it is shorter)."""
+    if not isinstance(where, slice):
+        raise TypeError(f"expected an array field, got {where}")
+    return slice(where.start, min(where.stop, where.start + n))
 
 
 class Subscription:
@@ -392,6 +406,19 @@ class Vehicle:
             mavlink.MAVLINK_MSG_ID_STATUSTEXT: self._on_statustext,
             mavlink.MAVLINK_MSG_ID_COMMAND_ACK: self._on_command_ack,
         }
+        # The two 250 Hz streams also arrive as bare unpacked payloads (UDP, unsigned):
+        # where their fields sit, cut to the rotor count once.
+        n = self.config.rotor_count
+        esc = wire_layout(ID_ESC_STATUS)
+        act = wire_layout(ID_ACTUATOR_OUTPUT_STATUS)
+        self._esc_at = (
+            _index(esc["index"]),
+            _index(esc["time_usec"]),
+            _first(esc["rpm"], n),
+            _first(esc["voltage"], n),
+            _first(esc["current"], n),
+        )
+        self._act_at = (_index(act["time_usec"]), _first(act["actuator"], n))
 
     # -- state -------------------------------------------------------------------------
     @property
@@ -532,10 +559,15 @@ class Vehicle:
         # Handled synchronously on the transport's receive path: one task switch per
         # datagram fewer than a queue + consumer task (it matters at 500 msg/s).
         link.set_receiver(self._handle_safely)
+        # ... and the two 250 Hz streams without building pymavlink objects at all.
+        link.set_values_receiver(ID_ESC_STATUS, self._esc_status_values)
+        link.set_values_receiver(ID_ACTUATOR_OUTPUT_STATUS, self._actuator_output_values)
         try:
             await link.wait_closed()
             _log.info("vehicle link closed")
         finally:
+            link.set_values_receiver(ID_ESC_STATUS, None)
+            link.set_values_receiver(ID_ACTUATOR_OUTPUT_STATUS, None)
             link.set_receiver(None)
 
     def _handle_safely(self, msg: Any) -> None:
@@ -682,32 +714,64 @@ class Vehicle:
         self._time_ref = (time_s, now)
 
     def _on_esc_status(self, msg: Any, now: float) -> None:
-        if msg.index != 0:
-            return  # ESCs 5..8: not a quadrotor's
         n = self.config.rotor_count
-        time_s = msg.time_usec * 1e-6
+        self._esc_status(
+            now, msg.index, msg.time_usec, msg.rpm[:n], msg.voltage[:n], msg.current[:n]
+        )
+
+    def _esc_status_values(self, src_system: int, src_component: int, v: tuple[Any, ...]) -> None:
+        # The same filters as _handle, in the same order, for the bare payload.
+        now = self._clock()
+        if src_system != self.system_id:
+            return
+        self._last_seen_s[ID_ESC_STATUS] = now
+        if src_component != AUTOPILOT_COMPONENT_ID:
+            return
+        index, time_usec, rpm, voltage, current = self._esc_at
+        self._esc_status(now, v[index], v[time_usec], v[rpm], v[voltage], v[current])
+
+    def _esc_status(
+        self,
+        now: float,
+        index: int,
+        time_usec: int,
+        rpm: Sequence[int],
+        voltage: Sequence[float],
+        current: Sequence[float],
+    ) -> None:
+        if index != 0:
+            return  # ESCs 5..8: not a quadrotor's
+        time_s = time_usec * 1e-6
         self._note_boot_time(time_s, now)
         self._publish(
             EscReport(
                 received_s=now,
                 time_s=time_s,
-                rpm=tuple(map(float, msg.rpm[:n])),
-                voltage_v=tuple(msg.voltage[:n]),
-                current_a=tuple(msg.current[:n]),
+                rpm=tuple(map(float, rpm)),
+                voltage_v=tuple(voltage),
+                current_a=tuple(current),
             )
         )
 
     def _on_actuator_output_status(self, msg: Any, now: float) -> None:
-        time_s = msg.time_usec * 1e-6
+        self._actuator_output(now, msg.time_usec, msg.actuator[: self.config.rotor_count])
+
+    def _actuator_output_values(
+        self, src_system: int, src_component: int, v: tuple[Any, ...]
+    ) -> None:
+        now = self._clock()
+        if src_system != self.system_id:
+            return
+        self._last_seen_s[ID_ACTUATOR_OUTPUT_STATUS] = now
+        if src_component != AUTOPILOT_COMPONENT_ID:
+            return
+        time_usec, actuator = self._act_at
+        self._actuator_output(now, v[time_usec], v[actuator])
+
+    def _actuator_output(self, now: float, time_usec: int, command: Sequence[float]) -> None:
+        time_s = time_usec * 1e-6
         self._note_boot_time(time_s, now)
-        n = self.config.rotor_count
-        self._publish(
-            ActuatorReport(
-                received_s=now,
-                time_s=time_s,
-                command=tuple(msg.actuator[:n]),
-            )
-        )
+        self._publish(ActuatorReport(received_s=now, time_s=time_s, command=tuple(command)))
 
     def _on_esc_info(self, msg: Any, now: float) -> None:
         if msg.index != 0:

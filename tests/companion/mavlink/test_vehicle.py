@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import itertools
 import math
+import random
 from collections.abc import AsyncIterator, Callable, Coroutine
 from contextlib import asynccontextmanager
 from typing import Any, TypeVar
@@ -12,7 +14,7 @@ from typing import Any, TypeVar
 import pytest
 
 from companion.errors import ConfigError, VehicleError
-from companion.mavlink.dialect import MAV_CMD_USER_1, MODE_DIAG_HOVER, mavlink
+from companion.mavlink.dialect import MAV_CMD_USER_1, MODE_DIAG_HOVER, mavlink, new_codec
 from companion.mavlink.link import UdpLink, open_link
 from companion.mavlink.memory import memory_link_pair
 from companion.mavlink.vehicle import (
@@ -451,3 +453,55 @@ def test_heartbeat_takes_the_detected_system_id() -> None:
             assert msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 191
 
     run(main())
+
+
+def test_bare_payload_path_gives_the_same_reports_as_message_objects() -> None:
+    # ESC_STATUS and ACTUATOR_OUTPUT_STATUS in whole-frame datagrams skip pymavlink's
+    # objects (Link.set_values_receiver); the same frames as a byte stream take the
+    # object path. Both must produce identical reports, filter the same senders and
+    # mark the same streams as seen.
+    rng = random.Random(7)
+    senders = [(1, 1)] * 6 + [(1, 154), (9, 1)]
+    frames: list[bytes] = []
+    codecs = {s: new_codec(*s) for s in set(senders)}
+    for k in range(400):
+        codec = codecs[rng.choice(senders)]
+        if k % 2:
+            msg = codec.esc_status_encode(
+                rng.choice([0, 0, 0, 1]),
+                1_000_000 + 4000 * k,
+                [rng.randrange(-10, 12000) for _ in range(4)],
+                [rng.choice([15.1, math.nan, 0.0, 14.9]) for _ in range(4)],
+                [rng.uniform(0, 30) for _ in range(4)],
+            )
+        else:
+            actuators = [rng.uniform(-1, 1) for _ in range(4)] + [0.0] * 28
+            msg = codec.actuator_output_status_encode(1_000_000 + 4000 * k, 0xF, actuators)
+        frames.append(msg.pack(codec))
+        codec.seq = (codec.seq + 1) % 256
+
+    async def reports(datagrams: bool) -> tuple[list[Any], dict[int, float]]:
+        autopilot, us = memory_link_pair()
+        tick = itertools.count()
+        async with open_vehicle(us, FAST, clock=lambda: float(next(tick))) as vehicle:
+            autopilot.send_nowait(autopilot.codec.heartbeat_encode(2, 0, 0, 16, 4))
+            await vehicle.wait_detected(2)
+            with vehicle.subscribe(kinds=(EscReport, ActuatorReport)) as sub:
+                for f in frames:
+                    if datagrams:
+                        us.feed(f, datagram=True)
+                    else:
+                        us.feed(f)  # a byte stream: pymavlink's parser and objects
+                got = sub.take_all()
+            seen = {k: v for k, v in vehicle._last_seen_s.items() if k in (291, 375)}
+        assert us.stats.received >= len(frames)
+        return got, seen
+
+    bare, bare_seen = run(reports(datagrams=True))
+    objects, objects_seen = run(reports(datagrams=False))
+    assert len(bare) > 200
+    assert repr(bare) == repr(objects)  # repr: NaN == NaN, and field types shown
+    assert [type(x) for r in bare if isinstance(r, EscReport) for x in r.rpm] == [
+        float for r in objects if isinstance(r, EscReport) for _ in r.rpm
+    ]
+    assert bare_seen == objects_seen and len(bare_seen) == 2
