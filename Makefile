@@ -24,7 +24,7 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check companion sitl_sim tests benchmarks
 	$(BIN)/ruff format --check companion sitl_sim tests benchmarks
-	$(BIN)/mypy companion sitl_sim
+	$(BIN)/mypy companion sitl_sim tests benchmarks
 	$(BIN)/python -m pytest
 
 lint: $(STAMP)
@@ -32,7 +32,7 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check companion sitl_sim tests benchmarks
 
 typecheck: $(STAMP)
-	$(BIN)/mypy companion sitl_sim
+	$(BIN)/mypy companion sitl_sim tests benchmarks
 
 bench: $(STAMP)
 	for b in benchmarks/bench_*.py; do $(BIN)/python $$b || exit 1; done

@@ -170,11 +170,14 @@ def bench_emulator(duration_s: float = 5.0) -> tuple[float, float, float, int]:
                     _, addrs[i] = sock.recvfrom(65536)
             time.sleep(0.01)
         for i, sock in enumerate(peers):
+            addr = addrs[i]
+            if addr is None:
+                raise RuntimeError(f"no datagram from the emulator on peer {i} within 60 s")
             for msg_id in STREAM_IDS:
                 msg = mavlink.MAVLink_command_long_message(
                     1, 1, 511, 0, msg_id, 4000, 0, 0, 0, 0, 0
                 )
-                sock.sendto(msg.pack(encs[i]), addrs[i])
+                sock.sendto(msg.pack(encs[i]), addr)
         time.sleep(0.5)
         esc_t: list[tuple[float, float]] = []  # (wall, simulated) of ESC_STATUS on peer 0
         frames = 0

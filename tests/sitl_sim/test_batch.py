@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sitl_sim.batch import BatchSpec, excitation_pattern, manufacturing_spread, run_hover_batch
+from sitl_sim.batch import (
+    BatchRecord,
+    BatchSpec,
+    excitation_pattern,
+    manufacturing_spread,
+    run_hover_batch,
+)
 from sitl_sim.params import DEFAULT_PARAMS, friction_for_fraction
 from sitl_sim.physics.core import derive
 
@@ -17,7 +23,7 @@ def _amp(t: np.ndarray, x: np.ndarray) -> float:
 
 
 @pytest.fixture(scope="module")
-def record():
+def record() -> BatchRecord:
     kt = np.ones((4, 4))
     fr = np.zeros((4, 4))
     kt[1, 2] = 0.9
@@ -34,7 +40,7 @@ def record():
     return run_hover_batch(spec)
 
 
-def test_shapes_and_rates(record) -> None:
+def test_shapes_and_rates(record: BatchRecord) -> None:
     assert record.omega_rad_s.shape == (4, 800, 4)
     assert np.allclose(np.diff(record.t_s), 1 / 200.0)
     assert record.t_s[0] == pytest.approx(2.005)
@@ -46,7 +52,7 @@ def test_excitation_is_the_null_space_pattern() -> None:
     )
 
 
-def test_fault_signatures_in_the_record(record) -> None:
+def test_fault_signatures_in_the_record(record: BatchRecord) -> None:
     t = record.t_s
 
     def s_i(v: int, i: int) -> float:
@@ -65,7 +71,7 @@ def test_fault_signatures_in_the_record(record) -> None:
     assert mean_i[1] / mean_i[0] - 1 == pytest.approx(0.05, abs=0.015)
 
 
-def test_same_thrust_loss_on_one_diagonal_pair_is_invisible(record) -> None:
+def test_same_thrust_loss_on_one_diagonal_pair_is_invisible(record: BatchRecord) -> None:
     # METHOD.md section 7: kT loss on both rotors of a pair leaves them at the
     # same speed and current as the other pair. Verify it in this model.
     kt = np.ones((1, 4))

@@ -180,7 +180,10 @@ def test_flight_diag_hover_and_faults(
         # fade (DIAG_TIMEOUT) between two sends.
         assert 0.7 * AMP < amp < 1.1 * AMP, amp_phase
     ph = [p for _, p in amp_phase]
-    same = lambda a, b: abs(math.remainder(a - b, 2 * math.pi)) < 0.5  # noqa: E731
+
+    def same(a: float, b: float) -> bool:
+        return abs(math.remainder(a - b, 2 * math.pi)) < 0.5
+
     assert same(ph[0], ph[1]) and same(ph[2], ph[3]) and same(ph[0], ph[2] + math.pi)
 
     # ... and as a 5 Hz component in every rotor's rpm, well above the noise at 5 Hz before

@@ -119,14 +119,14 @@ def _fuzz_frames(rng: random.Random, n: int) -> list[bytes]:
                     data[7:10] = rng.randbytes(3)  # message id
                 else:  # two halves glued around garbage: no complete frame survives
                     half = len(frame) // 2
-                    data = frame[:half] + bytearray(rng.randbytes(5)) + frame[half:]
+                    data = bytearray(frame[:half] + rng.randbytes(5) + frame[half:])
             if rng.random() < 0.5 and data and data[0] == 0xFD and kind in (1, 4):
                 data[1] = rng.randrange(256)  # wrong length byte
         frames.append(bytes(data))
     # Sanity: the only well-formed frames addressed to this vehicle are harmless ones.
     checker = new_codec(1, 1)
-    for data in frames:
-        for m in checker.parse_buffer(data) or []:
+    for raw in frames:
+        for m in checker.parse_buffer(raw) or []:
             if m.get_type() in ("COMMAND_LONG", "PARAM_SET", "SET_ACTUATOR_CONTROL_TARGET"):
                 assert getattr(m, "target_system", 1) != 1 or (
                     m.get_type() == "COMMAND_LONG" and m.command == 31999
