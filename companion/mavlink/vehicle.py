@@ -719,13 +719,17 @@ class Vehicle:
             now, msg.index, msg.time_usec, msg.rpm[:n], msg.voltage[:n], msg.current[:n]
         )
 
-    def _esc_status_values(self, src_system: int, src_component: int, v: tuple[Any, ...]) -> None:
-        # The same filters as _handle, in the same order, for the bare payload.
+    def _accept_values(self, msg_id: int, src_system: int, src_component: int) -> float | None:
+        """Local time now if a bare payload passes _handle's filters (in its order)."""
         now = self._clock()
         if src_system != self.system_id:
-            return
-        self._last_seen_s[ID_ESC_STATUS] = now
-        if src_component != AUTOPILOT_COMPONENT_ID:
+            return None
+        self._last_seen_s[msg_id] = now
+        return now if src_component == AUTOPILOT_COMPONENT_ID else None
+
+    def _esc_status_values(self, src_system: int, src_component: int, v: tuple[Any, ...]) -> None:
+        now = self._accept_values(ID_ESC_STATUS, src_system, src_component)
+        if now is None:
             return
         index, time_usec, rpm, voltage, current = self._esc_at
         self._esc_status(now, v[index], v[time_usec], v[rpm], v[voltage], v[current])
@@ -759,11 +763,8 @@ class Vehicle:
     def _actuator_output_values(
         self, src_system: int, src_component: int, v: tuple[Any, ...]
     ) -> None:
-        now = self._clock()
-        if src_system != self.system_id:
-            return
-        self._last_seen_s[ID_ACTUATOR_OUTPUT_STATUS] = now
-        if src_component != AUTOPILOT_COMPONENT_ID:
+        now = self._accept_values(ID_ACTUATOR_OUTPUT_STATUS, src_system, src_component)
+        if now is None:
             return
         time_usec, actuator = self._act_at
         self._actuator_output(now, v[time_usec], v[actuator])

@@ -15,7 +15,6 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -26,6 +25,7 @@ import pytest
 
 from companion.mavlink.dialect import mavlink
 from sitl_sim.params import friction_for_fraction
+from tests.harness.flight import companion_cmd, run_companion, set_param
 from tests.sitl_sim.conftest import REPO, MavClient, free_udp_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
@@ -48,48 +48,13 @@ class Flight:
     log_path: Path
 
     def set_param(self, name: str, value: float) -> None:
-        for _ in range(3):
-            self.gcs.send(
-                mavlink.MAVLink_param_set_message(
-                    1, 1, name.encode(), float(value), mavlink.MAV_PARAM_TYPE_REAL32
-                )
-            )
-            try:
-                self.gcs.wait_for(
-                    "PARAM_VALUE",
-                    2.0,
-                    lambda m: m.param_id == name and abs(m.param_value - value) < 1e-6,
-                )
-                return
-            except AssertionError:
-                continue
-        raise AssertionError(f"PARAM_SET {name} not confirmed")
-
-
-def _companion(*args: str) -> list[str]:
-    return [sys.executable, "-m", "companion", *args]
+        set_param(self.gcs, name, value)
 
 
 def _run_companion(flight: Flight, *args: str, timeout_s: float = 150.0) -> tuple[int, str, str]:
     """Run the CLI while the ground station keeps listening; return (rc, stdout, stderr)."""
-    proc = subprocess.Popen(
-        _companion(*args), cwd=REPO, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE
-    )
-    out: list[bytes] = []
-    err: list[bytes] = []
-    t_out = threading.Thread(target=lambda: out.append(proc.stdout.read()))  # type: ignore[union-attr]
-    t_err = threading.Thread(target=lambda: err.append(proc.stderr.read()))  # type: ignore[union-attr]
-    t_out.start()
-    t_err.start()
-    end = time.monotonic() + timeout_s
-    while proc.poll() is None and time.monotonic() < end:
-        flight.gcs.pump(0.1)
-    if proc.poll() is None:
-        proc.kill()
-    proc.wait()
-    t_out.join()
-    t_err.join()
-    return proc.returncode, b"".join(out).decode(), b"".join(err).decode()
+    run = run_companion(flight.gcs, *args, timeout_s=timeout_s)
+    return run.rc, run.stdout, run.stderr
 
 
 @pytest.fixture(scope="module")
@@ -202,7 +167,7 @@ def test_thrust_loss_on_all_rotors_is_never_a_localised_fault(flight: Flight) ->
 
 def test_sigterm_mid_session_restores_poshold(flight: Flight) -> None:
     proc = subprocess.Popen(
-        _companion(
+        companion_cmd(
             "diagnose", "--connect", f"udpin:127.0.0.1:{flight.comp_port}",
             "--state-dir", str(flight.state_dir), "--timeout", "60",
         ),
@@ -269,7 +234,7 @@ def test_bad_config_is_one_line_and_exit_2(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text("[session]\nduration_s = -3\n")
     r = subprocess.run(
-        _companion("diagnose", "--config", str(bad)),
+        companion_cmd("diagnose", "--config", str(bad)),
         cwd=REPO,
         env=ENV,
         capture_output=True,
@@ -286,7 +251,7 @@ def test_no_vehicle_is_a_connection_error(tmp_path: Path) -> None:
     sock.bind(("127.0.0.1", port))  # the port is taken: the link cannot open
     try:
         r = subprocess.run(
-            _companion(
+            companion_cmd(
                 "diagnose", "--connect", f"udpin:127.0.0.1:{port}", "--state-dir", str(tmp_path)
             ),
             cwd=REPO, env=ENV, capture_output=True, timeout=60,
@@ -309,7 +274,7 @@ def test_mqtt_report_arrives_although_the_broker_dies_mid_flight(
             mqtt_broker.host, mqtt_broker.port, "fleet/#", timeout_s=90.0
         ) as sub:
             proc = await asyncio.create_subprocess_exec(
-                *_companion(
+                *companion_cmd(
                     "diagnose", "--connect", f"udpin:127.0.0.1:{flight.comp_port}",
                     "--state-dir", str(flight.state_dir), "--timeout", "60",
                     "--mqtt", mqtt_broker.url, "--json",

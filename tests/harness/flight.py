@@ -47,6 +47,26 @@ def companion_cmd(*args: str) -> list[str]:
     return [sys.executable, "-m", "companion", *args]
 
 
+def set_param(gcs: MavClient, name: str, value: float, attempts: int = 5) -> None:
+    """PARAM_SET to the vehicle from ``gcs`` until a PARAM_VALUE confirms it."""
+    for _ in range(attempts):
+        gcs.send(
+            mavlink.MAVLink_param_set_message(
+                1, 1, name.encode(), float(value), mavlink.MAV_PARAM_TYPE_REAL32
+            )
+        )
+        try:
+            gcs.wait_for(
+                "PARAM_VALUE",
+                2.0,
+                lambda m: m.param_id == name and abs(m.param_value - value) < 1e-6,
+            )
+            return
+        except AssertionError:
+            continue
+    raise AssertionError(f"PARAM_SET {name} not confirmed")
+
+
 @dataclass
 class CompanionRun:
     """What one CLI run produced."""
@@ -148,22 +168,7 @@ class RelayFlight:
 
     def set_param(self, name: str, value: float) -> None:
         """PARAM_SET from the ground station until PARAM_VALUE confirms it."""
-        for _ in range(5):
-            self.gcs.send(
-                mavlink.MAVLink_param_set_message(
-                    1, 1, name.encode(), float(value), mavlink.MAV_PARAM_TYPE_REAL32
-                )
-            )
-            try:
-                self.gcs.wait_for(
-                    "PARAM_VALUE",
-                    2.0,
-                    lambda m: m.param_id == name and abs(m.param_value - value) < 1e-6,
-                )
-                return
-            except AssertionError:
-                continue
-        raise AssertionError(f"PARAM_SET {name} not confirmed")
+        set_param(self.gcs, name, value)
 
     def vehicle_mode(self, within_s: float = 3.0) -> int:
         """custom_mode of the next vehicle HEARTBEAT."""
