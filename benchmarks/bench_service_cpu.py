@@ -32,11 +32,6 @@ from tests.sitl_sim.conftest import MavClient, free_udp_port  # noqa: E402
 TICKS = os.sysconf("SC_CLK_TCK")
 
 
-def cpu_s(pid: int) -> float:
-    user_s, sys_s = cpu_split_s(pid)
-    return user_s + sys_s
-
-
 def cpu_split_s(pid: int) -> tuple[float, float]:
     """(user, system) CPU seconds of ``pid`` so far."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()

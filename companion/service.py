@@ -286,9 +286,9 @@ class RotorHealthService:
 
         One wake-up does all three. At 2 x 250 Hz telemetry the cost of the service
         is mostly per wake-up (the event loop, cold caches), not per message, so the
-        loop wakes at the session's own pace (the offset rate while exciting, 20 Hz
-        while otherwise active, ``IDLE_TICK_S`` when idle) and reads the UDP socket
-        then; the kernel holds the datagrams in between. Links that deliver from
+        loop wakes at the session's own pace (the offset rate while exciting, every
+        ``ACTIVE_TICK_S`` while otherwise active, ``IDLE_TICK_S`` when idle) and reads
+        the UDP socket then; the kernel holds the datagrams in between. Links that deliver from
         callbacks (TCP, serial, in-memory) wake the loop on reports instead, at
         most every ``REPORT_BATCH_S`` (``IDLE_BATCH_S`` when idle).
         """

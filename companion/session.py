@@ -1337,8 +1337,9 @@ class DiagnosticSession:
         # out: a tick's wake-up latency must not lower the rate below offset_rate_hz.
         period_local = 1.0 / (self.config.offset_rate_hz * self.monitor.clock.rate)
         due = self._send_due_local
-        on_grid = due is not None and 0.0 <= now_s - due < period_local
-        self._send_due_local = (due if on_grid and due is not None else now_s) + period_local
+        if due is None or not 0.0 <= now_s - due < period_local:
+            due = now_s  # first send, an early one, or fell a period behind: new grid
+        self._send_due_local = due + period_local
         self._offsets_sent += 1
 
     def _stop_offsets(self, actions: list[Action]) -> None:

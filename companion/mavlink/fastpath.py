@@ -126,6 +126,21 @@ def wire_layout(msg_id: int) -> dict[str, slice | int]:
     }
 
 
+def _constructor_args(plan: _Plan, values: tuple[Any, ...]) -> list[Any]:
+    """The generated constructor's arguments (declared order, arrays as lists)."""
+    if plan.simple_order is not None:
+        args: list[Any] = [values[i] for i in plan.simple_order]
+    else:
+        args = []
+        for start, length in plan.slices:
+            field = values[start]
+            if length == 1 or isinstance(field, bytes):
+                args.append(field)
+            else:
+                args.append(list(values[start : start + length]))
+    return [a.rstrip(b"\x00") if isinstance(a, bytes) else a for a in args]
+
+
 class FrameDecoder:
     """Decode single unsigned MAVLink 2 frames into pymavlink message objects."""
 
@@ -141,8 +156,8 @@ class FrameDecoder:
         plan = self._plans[msg_id] = _Plan(cls)
         return plan
 
-    def _checked(self, data: bytes) -> tuple[_Plan, int, tuple[Any, ...]] | None:
-        """(plan, crc, unpacked payload in wire order) of one plain frame, else None."""
+    def _checked(self, data: bytes) -> tuple[_Plan, int, int, tuple[Any, ...]] | None:
+        """(plan, msg_id, crc, unpacked payload in wire order) of one plain frame, else None."""
         n = len(data)
         if n < _HEADER_LEN + _CRC_LEN + 1 or data[0] != _MAGIC_V2 or data[2] != 0:
             return None
@@ -161,7 +176,7 @@ class FrameDecoder:
             payload = payload + bytes(plan.size - len(payload))
         elif len(payload) > plan.size:
             payload = payload[: plan.size]
-        return plan, crc, plan.unpack(payload)
+        return plan, msg_id, crc, plan.unpack(payload)
 
     def decode_values(self, data: bytes) -> tuple[int, int, int, tuple[Any, ...]] | None:
         """``(msg_id, src_system, src_component, values)`` of one plain frame, else None.
@@ -174,44 +189,26 @@ class FrameDecoder:
         checked = self._checked(data)
         if checked is None:
             return None
-        return data[7] | (data[8] << 8) | (data[9] << 16), data[5], data[6], checked[2]
+        return checked[1], data[5], data[6], checked[3]
 
     def decode(self, data: bytes) -> Any | None:
         """The message in ``data``, or None when ``data`` is not exactly one plain frame."""
         checked = self._checked(data)
         if checked is None:
             return None
-        plan, crc, values = checked
-        msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
-        mlen = data[1]
+        plan, msg_id, crc, values = checked
         build, template = plan.build, plan.template
         if build is not None and template is not None:
             msg = _new(plan.cls)
             fields = msg.__dict__
             fields.update(template)
             fields.update(build(values))
-            fields["_msgbuf"] = bytearray(data)
-            fields["_payload"] = data[6:-_CRC_LEN]
-            fields["_crc"] = crc
-            fields["_header"] = self._header(msg_id, 0, data[3], mlen, data[4], data[5], data[6])
-            return msg
-        if plan.simple_order is not None:
-            args: list[Any] = [values[i] for i in plan.simple_order]
-        else:
-            args = []
-            for start, length in plan.slices:
-                field = values[start]
-                if length == 1 or isinstance(field, bytes):
-                    args.append(field)
-                else:
-                    args.append(list(values[start : start + length]))
-        # Text fields: the constructor also decodes them.
-        args = [a.rstrip(b"\x00") if isinstance(a, bytes) else a for a in args]
-        msg = plan.cls(*args)
-        fields = msg.__dict__
-        fields["_signed"] = False
+        else:  # text fields: the constructor also decodes them
+            msg = plan.cls(*_constructor_args(plan, values))
+            fields = msg.__dict__
+            fields["_signed"] = False
         fields["_msgbuf"] = bytearray(data)
         fields["_payload"] = data[6:-_CRC_LEN]
         fields["_crc"] = crc
-        fields["_header"] = self._header(msg_id, 0, data[3], mlen, data[4], data[5], data[6])
+        fields["_header"] = self._header(msg_id, 0, data[3], data[1], data[4], data[5], data[6])
         return msg

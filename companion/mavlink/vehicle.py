@@ -286,9 +286,7 @@ class Subscription:
             self._last_drain_s = loop.time()
         if not self._items:
             await self.get_first()
-        out = list(self._items)
-        self._items.clear()
-        return out
+        return self.take_all()
 
     async def get_first(self) -> None:
         """Wait until a report is queued (without taking it)."""
