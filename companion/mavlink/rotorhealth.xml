@@ -3,8 +3,8 @@
   <!--
     rotor-health dialect: MAVLink common (as bundled with the installed pymavlink)
     plus the two ESC messages that upstream common.xml defines but pymavlink's
-    bundled copy lacks, plus ArduPilot's ESC_TELEMETRY_1_TO_4 (ardupilotmega.xml,
-    id 11030, CRC_EXTRA 144), so that a real ArduPilot's ESC telemetry decodes. Field names, types, order and units follow upstream, so
+    bundled copy lacks, plus ArduPilot's ESC_TELEMETRY_1_TO_4 and ESC_TELEMETRY_5_TO_8 (ardupilotmega.xml,
+    ids 11030 and 11031, CRC_EXTRA 144 and 133), so that a real ArduPilot's ESC telemetry decodes. Field names, types, order and units follow upstream, so
     the CRC_EXTRA values (ESC_INFO 251, ESC_STATUS 10) interoperate with PX4,
     QGroundControl and MAVSDK.
 
@@ -88,6 +88,15 @@
     </message>
     <message id="11030" name="ESC_TELEMETRY_1_TO_4">
       <description>ArduPilot's ESC telemetry for ESCs 1 to 4 (BLHeli-style data, no timestamp).</description>
+      <field type="uint8_t[4]" name="temperature" units="degC">Temperature per ESC.</field>
+      <field type="uint16_t[4]" name="voltage" units="cV">Voltage per ESC.</field>
+      <field type="uint16_t[4]" name="current" units="cA">Current per ESC.</field>
+      <field type="uint16_t[4]" name="totalcurrent" units="mAh">Charge drawn per ESC.</field>
+      <field type="uint16_t[4]" name="rpm" units="rpm">Motor speed per ESC.</field>
+      <field type="uint16_t[4]" name="count">Telemetry packets received per ESC (wraps at 65535).</field>
+    </message>
+    <message id="11031" name="ESC_TELEMETRY_5_TO_8">
+      <description>ArduPilot's ESC telemetry for ESCs 5 to 8 (BLHeli-style data, no timestamp).</description>
       <field type="uint8_t[4]" name="temperature" units="degC">Temperature per ESC.</field>
       <field type="uint16_t[4]" name="voltage" units="cV">Voltage per ESC.</field>
       <field type="uint16_t[4]" name="current" units="cA">Current per ESC.</field>

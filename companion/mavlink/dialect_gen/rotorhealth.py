@@ -6360,6 +6360,7 @@ MAVLINK_MSG_ID_UNKNOWN = -2
 MAVLINK_MSG_ID_ESC_INFO = 290
 MAVLINK_MSG_ID_ESC_STATUS = 291
 MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4 = 11030
+MAVLINK_MSG_ID_ESC_TELEMETRY_5_TO_8 = 11031
 MAVLINK_MSG_ID_SYS_STATUS = 1
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
 MAVLINK_MSG_ID_PING = 4
@@ -6703,6 +6704,50 @@ class MAVLink_esc_telemetry_1_to_4_message(MAVLink_message):
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_esc_telemetry_1_to_4_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_esc_telemetry_5_to_8_message(MAVLink_message):
+    """
+    ArduPilot's ESC telemetry for ESCs 5 to 8 (BLHeli-style data, no
+    timestamp).
+    """
+
+    id = MAVLINK_MSG_ID_ESC_TELEMETRY_5_TO_8
+    msgname = "ESC_TELEMETRY_5_TO_8"
+    fieldnames = ["temperature", "voltage", "current", "totalcurrent", "rpm", "count"]
+    ordered_fieldnames = ["voltage", "current", "totalcurrent", "rpm", "count", "temperature"]
+    fieldtypes = ["uint8_t", "uint16_t", "uint16_t", "uint16_t", "uint16_t", "uint16_t"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {}
+    fieldunits_by_name: Dict[str, str] = {"temperature": "degC", "voltage": "cV", "current": "cA", "totalcurrent": "mAh", "rpm": "rpm"}
+    native_format = bytearray(b"<HHHHHB")
+    orders = [5, 0, 1, 2, 3, 4]
+    lengths = [4, 4, 4, 4, 4, 4]
+    array_lengths = [4, 4, 4, 4, 4, 4]
+    crc_extra = 133
+    unpacker = struct.Struct("<4H4H4H4H4H4B")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, temperature: Sequence[int], voltage: Sequence[int], current: Sequence[int], totalcurrent: Sequence[int], rpm: Sequence[int], count: Sequence[int]):
+        MAVLink_message.__init__(self, MAVLink_esc_telemetry_5_to_8_message.id, MAVLink_esc_telemetry_5_to_8_message.msgname)
+        self._fieldnames = MAVLink_esc_telemetry_5_to_8_message.fieldnames
+        self._instance_field = MAVLink_esc_telemetry_5_to_8_message.instance_field
+        self._instance_offset = MAVLink_esc_telemetry_5_to_8_message.instance_offset
+        self.temperature = temperature
+        self.voltage = voltage
+        self.current = current
+        self.totalcurrent = totalcurrent
+        self.rpm = rpm
+        self.count = count
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.voltage[0], self.voltage[1], self.voltage[2], self.voltage[3], self.current[0], self.current[1], self.current[2], self.current[3], self.totalcurrent[0], self.totalcurrent[1], self.totalcurrent[2], self.totalcurrent[3], self.rpm[0], self.rpm[1], self.rpm[2], self.rpm[3], self.count[0], self.count[1], self.count[2], self.count[3], self.temperature[0], self.temperature[1], self.temperature[2], self.temperature[3]), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_esc_telemetry_5_to_8_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_sys_status_message(MAVLink_message):
@@ -16781,6 +16826,7 @@ mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_ESC_INFO: MAVLink_esc_info_message,
     MAVLINK_MSG_ID_ESC_STATUS: MAVLink_esc_status_message,
     MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4: MAVLink_esc_telemetry_1_to_4_message,
+    MAVLINK_MSG_ID_ESC_TELEMETRY_5_TO_8: MAVLink_esc_telemetry_5_to_8_message,
     MAVLINK_MSG_ID_SYS_STATUS: MAVLink_sys_status_message,
     MAVLINK_MSG_ID_SYSTEM_TIME: MAVLink_system_time_message,
     MAVLINK_MSG_ID_PING: MAVLink_ping_message,
@@ -17478,6 +17524,36 @@ class MAVLink(object):
 
         """
         self.send(self.esc_telemetry_1_to_4_encode(temperature, voltage, current, totalcurrent, rpm, count), force_mavlink1=force_mavlink1)
+
+    def esc_telemetry_5_to_8_encode(self, temperature: Sequence[int], voltage: Sequence[int], current: Sequence[int], totalcurrent: Sequence[int], rpm: Sequence[int], count: Sequence[int]) -> MAVLink_esc_telemetry_5_to_8_message:
+        """
+        ArduPilot's ESC telemetry for ESCs 5 to 8 (BLHeli-style data, no
+        timestamp).
+
+        temperature               : Temperature per ESC. [degC] (type:uint8_t)
+        voltage                   : Voltage per ESC. [cV] (type:uint16_t)
+        current                   : Current per ESC. [cA] (type:uint16_t)
+        totalcurrent              : Charge drawn per ESC. [mAh] (type:uint16_t)
+        rpm                       : Motor speed per ESC. [rpm] (type:uint16_t)
+        count                     : Telemetry packets received per ESC (wraps at 65535). (type:uint16_t)
+
+        """
+        return MAVLink_esc_telemetry_5_to_8_message(temperature, voltage, current, totalcurrent, rpm, count)
+
+    def esc_telemetry_5_to_8_send(self, temperature: Sequence[int], voltage: Sequence[int], current: Sequence[int], totalcurrent: Sequence[int], rpm: Sequence[int], count: Sequence[int], force_mavlink1: bool = False) -> None:
+        """
+        ArduPilot's ESC telemetry for ESCs 5 to 8 (BLHeli-style data, no
+        timestamp).
+
+        temperature               : Temperature per ESC. [degC] (type:uint8_t)
+        voltage                   : Voltage per ESC. [cV] (type:uint16_t)
+        current                   : Current per ESC. [cA] (type:uint16_t)
+        totalcurrent              : Charge drawn per ESC. [mAh] (type:uint16_t)
+        rpm                       : Motor speed per ESC. [rpm] (type:uint16_t)
+        count                     : Telemetry packets received per ESC (wraps at 65535). (type:uint16_t)
+
+        """
+        self.send(self.esc_telemetry_5_to_8_encode(temperature, voltage, current, totalcurrent, rpm, count), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """
