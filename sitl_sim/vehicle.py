@@ -30,6 +30,7 @@ from sitl_sim.physics.ops import SCALAR_OPS
 from sitl_sim.telemetry import LiveEscNoise
 
 __all__ = [
+    "GENERIC_ESC_RATE_HZ",
     "CommandOutcome",
     "EscSample",
     "FlightMode",
@@ -102,7 +103,11 @@ _PARAM_LIMITS = {
     "FRIC": (0.0, 1e-3),
     "DIAG_MAX_AMP": (0.0, 0.2),
     "DIAG_TIMEOUT": (0.05, 5.0),
+    "SIM_ESC_RATE": (0.0, 1000.0),
 }
+
+#: SIM_ESC_RATE of the generic vehicle: 0 = every ESC refreshed at every sample.
+GENERIC_ESC_RATE_HZ = 0.0
 
 
 class SimVehicle:
@@ -124,8 +129,10 @@ class SimVehicle:
     Parameters (CONTRACT.md), all floats: ``SIM_M1_KT`` .. ``SIM_M4_KT``
     (thrust-coefficient scale, default 1.0), ``SIM_M1_FRIC`` .. ``SIM_M4_FRIC``
     (added viscous friction [N m s/rad], default 0), ``DIAG_MAX_AMP`` (largest
-    accepted offset, default 0.08) and ``DIAG_TIMEOUT`` (offset fade-out timeout
-    [s], default 0.3). Fault parameters act at once, in flight.
+    accepted offset, default 0.08), ``DIAG_TIMEOUT`` (offset fade-out timeout
+    [s], default 0.3) and ``SIM_ESC_RATE`` (per-ESC telemetry refresh rate [Hz],
+    ESCs polled round-robin; 0 = refresh at every sample, the default; read by
+    the MAVLink face). Fault parameters act at once, in flight.
     """
 
     def __init__(
@@ -164,6 +171,7 @@ class SimVehicle:
             self._params[f"SIM_M{i + 1}_FRIC"] = 0.0
         self._params["DIAG_MAX_AMP"] = 0.08
         self._params["DIAG_TIMEOUT"] = 0.3
+        self._params["SIM_ESC_RATE"] = GENERIC_ESC_RATE_HZ
         self._mode = FlightMode.POSHOLD
         self._armed = False
         self._landed_state = LANDED_ON_GROUND
@@ -461,6 +469,41 @@ class SimVehicle:
     def companion_heartbeat(self) -> None:
         """Note a HEARTBEAT from the companion (component 191)."""
         self._last_companion_hb_s = self.time_s
+
+    # -------------------------------------------------------------- guidance
+    # What an autopilot personality (:mod:`sitl_sim.personality`) steers with:
+    # the controller's setpoints, set directly, with no mode logic of their own.
+
+    @property
+    def position_target_ned_m(self) -> tuple[float, float, float]:
+        """The position controller's setpoint, NED from home [m]."""
+        inp = self._inp
+        return (float(inp.x_sp_m), float(inp.y_sp_m), float(inp.z_sp_m))
+
+    @property
+    def heading_target_rad(self) -> float:
+        """The attitude controller's heading setpoint [rad]."""
+        return float(self._inp.yaw_sp_rad)
+
+    def set_position_target(self, north_m: float, east_m: float, down_m: float) -> None:
+        """Steer the position controller to (north, east, down) from home [m]."""
+        self._inp.x_sp_m = float(north_m)
+        self._inp.y_sp_m = float(east_m)
+        self._inp.z_sp_m = float(down_m)
+
+    def set_heading_target(self, yaw_rad: float, yaw_rate_ff_rad_s: float = 0.0) -> None:
+        """Heading setpoint [rad] and the yaw-rate feed-forward of the rate loop [rad/s]."""
+        self._inp.yaw_sp_rad = math.atan2(math.sin(yaw_rad), math.cos(yaw_rad))
+        self._inp.yaw_rate_ff_rad_s = float(yaw_rate_ff_rad_s)
+
+    def hold_position(self) -> None:
+        """Hold the present position (ends a landing in the air; POSHOLD underneath)."""
+        if self._mode is FlightMode.LAND and self._armed and not self.landed:
+            self._landed_state = LANDED_IN_AIR
+        if self._mode is not FlightMode.POSHOLD:
+            self._leave_diag()
+            self._mode = FlightMode.POSHOLD
+        self._hold_here()
 
     # ------------------------------------------------------------ parameters
     def param_names(self) -> list[str]:

@@ -415,6 +415,11 @@ class CoreInputs:
         Position (NED) and heading setpoints.
     yaw_release
         1.0 in DIAG_HOVER: yaw is not controlled and not allocated.
+    yaw_rate_ff_rad_s
+        Yaw-rate feed-forward added to the attitude loop's body-z rate setpoint
+        [rad/s] (default 0): how an autopilot personality makes the rate loop
+        track a commanded yaw rate while the caller advances ``yaw_sp_rad`` with
+        it, roll, pitch, thrust and position still held.
     offsets
         Per-rotor excitation offsets in normalised command units, already
         clipped and projected by the vehicle.
@@ -432,6 +437,7 @@ class CoreInputs:
         "offsets",
         "x_sp_m",
         "y_sp_m",
+        "yaw_rate_ff_rad_s",
         "yaw_release",
         "yaw_sp_rad",
         "z_sp_m",
@@ -450,6 +456,7 @@ class CoreInputs:
         offsets: list[Num],
         kt_scale: list[Num],
         friction_nms_rad: list[Num],
+        yaw_rate_ff_rad_s: Num = 0.0,
     ) -> None:
         self.armed = armed
         self.flying = flying
@@ -461,6 +468,7 @@ class CoreInputs:
         self.offsets = offsets
         self.kt_scale = kt_scale
         self.friction_nms_rad = friction_nms_rad
+        self.yaw_rate_ff_rad_s = yaw_rate_ff_rad_s
 
 
 def initial_state(
@@ -610,7 +618,9 @@ def _attitude_loop(s: CoreState, inp: CoreInputs, d: Derived, ops: Ops) -> None:
     ey = ops.atan2(ops.sin(ey), ops.cos(ey))
     s.rate_sp_p = ops.clip(d.att_kp[0] * (s.roll_sp - roll), -3.0, 3.0)
     s.rate_sp_q = ops.clip(d.att_kp[1] * (s.pitch_sp - pitch), -3.0, 3.0)
-    s.rate_sp_r = ops.clip(d.att_kp[2] * ey, -1.5, 1.5)
+    # The feed-forward is 0 unless a personality commands a yaw rate (x + 0.0 == x:
+    # the generic vehicle and the batch are unchanged to the bit).
+    s.rate_sp_r = ops.clip(d.att_kp[2] * ey + inp.yaw_rate_ff_rad_s, -1.5, 1.5)
 
 
 def _rate_loop_and_mixer(s: CoreState, inp: CoreInputs, d: Derived, ops: Ops) -> None:
