@@ -83,6 +83,7 @@ from __future__ import annotations
 import enum
 import math
 from array import array
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -100,7 +101,15 @@ from companion.diagnosis import (
     decide,
 )
 from companion.errors import ConfigError
-from companion.excitation import ExcitationConfig, VehicleClock, excitation_offsets
+from companion.excitation import ExcitationConfig, VehicleClock, excitation_offsets, ramp_gain
+from companion.mavlink.stacks import GENERIC, Stack
+from companion.offboard import (
+    NullSpaceAmplitude,
+    YawRatePlan,
+    next_yaw_rate_amplitude,
+    plan_yaw_rate,
+    yaw_error_rad,
+)
 from companion.telemetry import (
     ActuatorReport,
     AttitudeReport,
@@ -129,9 +138,11 @@ __all__ = [
     "GateStatus",
     "ModeOutcome",
     "ModeRequestStatus",
+    "OffboardConfig",
     "Report",
     "RequestMode",
     "SendOffsets",
+    "SendSetpoint",
     "SessionConfig",
     "SessionMetadata",
     "SessionState",
@@ -242,6 +253,21 @@ class SendOffsets:
 
 
 @dataclass(frozen=True, slots=True)
+class SendSetpoint:
+    """Send one SET_POSITION_TARGET_LOCAL_NED: hold point [m, NED] and yaw rate [rad/s].
+
+    Offboard stacks (ArduCopter GUIDED, PX4 OFFBOARD) only: position used,
+    velocity, acceleration and yaw angle ignored, yaw rate used (type_mask 1528).
+    """
+
+    x_m: float
+    y_m: float
+    z_m: float
+    yaw_rate_rad_s: float
+    time_s: float
+
+
+@dataclass(frozen=True, slots=True)
 class StopOffsets:
     """Stop streaming offsets (always preceded by zero offsets)."""
 
@@ -279,6 +305,22 @@ class SessionMetadata:
     offsets_sent: int
     restore_confirmed: bool | None
     final_state: SessionState
+    autopilot: str = "generic"
+    excitation_amplitude: float = math.nan
+    """Per-motor null-space amplitude measured in the applied outputs while
+    measuring (offboard stacks; NaN on generic, where the offsets are exact)."""
+    yaw_rate_amplitude_rad_s: float = math.nan
+    """The yaw-rate amplitude commanded (offboard stacks)."""
+    excitation_bound_by: str = ""
+    """What capped the excitation below its target, if anything."""
+    esc_rate_hz: tuple[float, ...] = ()
+    """Per-ESC rate of fresh samples measured before the session [Hz]."""
+    max_excursion_m: float = math.nan
+    """Largest horizontal distance from the hold point while exciting [m]."""
+    max_altitude_excursion_m: float = math.nan
+    """Largest altitude change from the hold point while exciting [m]."""
+    max_yaw_excursion_rad: float = math.nan
+    """Largest heading change from the hold heading while exciting [rad]."""
 
     @property
     def temperature_overall_mean_c(self) -> float:
@@ -296,7 +338,7 @@ class Report:
     features: object | None = None
 
 
-Action = RequestMode | SendOffsets | StopOffsets | StateChanged | Report
+Action = RequestMode | SendOffsets | SendSetpoint | StopOffsets | StateChanged | Report
 
 
 # ----------------------------------------------------------------------------- diagnosis seam
@@ -556,6 +598,62 @@ class AbortLimits:
 
 
 @dataclass(frozen=True)
+class OffboardConfig:
+    """The excitation through a stack's offboard mode (ardupilot, px4).
+
+    Attributes
+    ----------
+    max_yaw_rate_rad_s
+        The companion's own cap on the yaw-rate amplitude [rad/s]; the
+        stack's limits may lower it (:func:`companion.offboard.plan_yaw_rate`).
+    initial_yaw_rate_rad_s
+        First yaw-rate amplitude of the amplitude loop [rad/s]: small, so the
+        loop approaches the target from below.
+    prestream_s
+        Hold-point setpoints stream this long [vehicle s] before the mode
+        request: PX4 accepts OFFBOARD only while setpoints already arrive
+        (its offboard-signal check), and ArduCopter ignores them outside GUIDED.
+    settle_s
+        Time at full ramp for the amplitude loop before measuring [vehicle s].
+    max_yaw_excursion_rad
+        Abort when the heading leaves the hold heading by more [rad].
+    samples_per_period
+        Fresh ESC samples per excitation period an ESC must deliver; the
+        lock-in's window validity wants about five.
+    rate_probe_s
+        After this long [local s] with the vehicle otherwise ready, ESC
+        telemetry that is missing or too slow ends the session as
+        inconclusive at once instead of waiting for the gate timeout.
+    """
+
+    max_yaw_rate_rad_s: float = math.radians(30.0)
+    initial_yaw_rate_rad_s: float = math.radians(3.0)
+    prestream_s: float = 1.5
+    settle_s: float = 4.0
+    max_yaw_excursion_rad: float = math.radians(20.0)
+    samples_per_period: float = 5.0
+    rate_probe_s: float = 5.0
+
+    def __post_init__(self) -> None:
+        problems: list[str] = []
+        _check_positive(
+            problems,
+            max_yaw_rate_rad_s=self.max_yaw_rate_rad_s,
+            initial_yaw_rate_rad_s=self.initial_yaw_rate_rad_s,
+            prestream_s=self.prestream_s,
+            max_yaw_excursion_rad=self.max_yaw_excursion_rad,
+            samples_per_period=self.samples_per_period,
+            rate_probe_s=self.rate_probe_s,
+        )
+        if not (math.isfinite(self.settle_s) and self.settle_s >= 0):
+            problems.append(f"settle_s must be >= 0 (got {self.settle_s})")
+        if self.prestream_s < 1.0:
+            problems.append("prestream_s must be >= 1 s (PX4 needs setpoints before OFFBOARD)")
+        if problems:
+            raise ConfigError("invalid offboard config: " + "; ".join(problems))
+
+
+@dataclass(frozen=True)
 class SessionConfig:
     """Session timing and limits.
 
@@ -590,7 +688,10 @@ class SessionConfig:
     restore_timeout_s
         Longest wait for POSHOLD to be confirmed when leaving [local s].
     offset_rate_hz
-        Target rate of SendOffsets [per vehicle s]; CONTRACT needs >= 50.
+        Target rate of SendOffsets (generic) or SendSetpoint (offboard stacks)
+        [per vehicle s]; both protocols need >= 50.
+    offboard
+        The excitation through an offboard mode (ardupilot, px4 stacks).
     """
 
     n_rotors: int = 4
@@ -605,6 +706,7 @@ class SessionConfig:
     mode_confirm_grace_s: float = 0.5
     restore_timeout_s: float = 5.0
     offset_rate_hz: float = 100.0
+    offboard: OffboardConfig = field(default_factory=OffboardConfig)
 
     def __post_init__(self) -> None:
         problems: list[str] = []
@@ -683,6 +785,14 @@ class VehicleMonitor:
         self.last_statustext: StatusTextReport | None = None
         self.temperature_c: tuple[float, ...] | None = None
         self.rebooted = False
+        #: The stack the vehicle runs (names modes; which modes hold position).
+        self.stack: Stack = GENERIC
+        #: Count fresh ESC samples (values changed) per ESC: ESCs refreshed
+        #: round-robin repeat old values between their own refreshes.
+        self.track_fresh = False
+        self.last_fresh: tuple[bool, ...] = ()
+        self._esc_last: list[tuple[float, float, float] | None] = [None] * n_rotors
+        self._esc_fresh_v: list[deque[float]] = [deque(maxlen=512) for _ in range(n_rotors)]
         self._esc_seen_s = [-math.inf] * n_rotors
         self._esc_valid_s = [-math.inf] * n_rotors
         self._att_ok_since: float | None = None
@@ -696,6 +806,8 @@ class VehicleMonitor:
         """Take one report."""
         if isinstance(report, EscReport):
             self._observe_time(report.received_s, report.time_s)
+            if self.track_fresh:
+                self.last_fresh = self.fresh_mask(report, record=True)
             for i in range(min(self._n, len(report.rpm))):
                 rpm = report.rpm[i]
                 if math.isfinite(rpm):
@@ -745,7 +857,7 @@ class VehicleMonitor:
             self.temperature_c = report.temperature_c
         elif isinstance(report, HeartbeatReport):
             self.heartbeat = report
-            if not report.armed or report.custom_mode != CUSTOM_MODE_POSHOLD:
+            if not report.armed or report.custom_mode not in self.stack.hold_modes:
                 self._state_ok_since = None
         elif isinstance(report, ExtendedStateReport):
             self.landed_state = report.landed_state
@@ -754,6 +866,42 @@ class VehicleMonitor:
         elif isinstance(report, StatusTextReport) and not report.text.startswith("RH: "):
             # Our own reports may come back through the autopilot's routing.
             self.last_statustext = report
+
+    def fresh_mask(self, report: EscReport, *, record: bool = False) -> tuple[bool, ...]:
+        """Which ESCs in ``report`` carry a new sample (any value changed).
+
+        With ``record`` the new values become the reference and the fresh
+        sample times feed :meth:`esc_rate_hz`.
+        """
+        out: list[bool] = []
+        n = min(self._n, len(report.rpm), len(report.current_a), len(report.voltage_v))
+        for i in range(n):
+            key = (report.rpm[i], report.current_a[i], report.voltage_v[i])
+            fresh = key != self._esc_last[i] and math.isfinite(key[0])
+            if record and fresh:
+                self._esc_last[i] = key
+                self._esc_fresh_v[i].append(report.time_s)
+            out.append(fresh)
+        return tuple(out)
+
+    def esc_rate_hz(self, span_s: float = 3.0) -> tuple[float, ...]:
+        """Per-ESC rate of fresh samples over the latest ``span_s`` [vehicle s].
+
+        NaN for an ESC with fewer than three fresh samples, or whose samples
+        cover less than a third of ``span_s`` (not measured yet).
+        """
+        rates: list[float] = []
+        latest = self.clock.latest_time_s
+        for times in self._esc_fresh_v:
+            if latest is None or len(times) < 3:
+                rates.append(math.nan)
+                continue
+            recent = [t for t in times if t >= latest - span_s]
+            if len(recent) < 3 or recent[-1] - recent[0] < span_s / 3.0:
+                rates.append(math.nan if len(recent) >= 1 else 0.0)
+                continue
+            rates.append((len(recent) - 1) / (recent[-1] - recent[0]))
+        return tuple(rates)
 
     def _observe_time(self, received_s: float, time_s: float) -> None:
         if self.clock.observe(received_s, time_s):
@@ -801,7 +949,7 @@ class VehicleMonitor:
             out.append("position telemetry lost")
         return out
 
-    def gate(self, now_s: float, required_mode: int = CUSTOM_MODE_POSHOLD) -> GateStatus:
+    def gate(self, now_s: float) -> GateStatus:
         """Evaluate the steady-hover gate at local time ``now_s``."""
         cfg = self._cfg
         blocking: list[str] = []
@@ -815,9 +963,10 @@ class VehicleMonitor:
                 blocking.append("not armed")
             if self.landed_state != MAV_LANDED_STATE_IN_AIR:
                 blocking.append(_LANDED_NAMES.get(self.landed_state or 0, "not airborne"))
-            if hb.custom_mode != required_mode:
+            stack = self.stack
+            if hb.custom_mode not in stack.hold_modes:
                 blocking.append(
-                    f"not in {mode_name(required_mode)} (in {mode_name(hb.custom_mode)})"
+                    f"not in {stack.hold_names()} (in {stack.mode_name(hb.custom_mode)})"
                 )
         blocking += self.esc_problems(now_s, in_session=False)
         blocking += self.telemetry_problems(now_s)
@@ -915,6 +1064,8 @@ class DiagnosticSession:
         self.config = config
         self._backend = backend
         self.monitor = VehicleMonitor(config.n_rotors, config.gate)
+        self._stack: Stack = GENERIC
+        self._stack_params: dict[str, float] = {}
         self._set_state(SessionState.IDLE)
         self._result: DiagnosisResult | None = None
         self._metadata: SessionMetadata | None = None
@@ -953,6 +1104,21 @@ class DiagnosticSession:
         self._act_samples = 0
         self._voltage = _Means(1)
         self._temperature = _Means(self.config.n_rotors)
+        # Offboard stacks (ardupilot, px4): hold point, heading and mode to restore.
+        self._hold: tuple[float, float, float] | None = None
+        self._heading_ref: float | None = None
+        self._restore_to = CUSTOM_MODE_POSHOLD
+        self._prestream_until_v: float | None = None
+        self._mode_request_sent = not self._stack.offboard
+        self._yaw_plan: YawRatePlan | None = None
+        self._yaw_amp = 0.0
+        self._amp_est: NullSpaceAmplitude | None = None
+        self._next_amp_update_v = math.inf
+        self._amp_measured: list[float] = []
+        self._esc_rates: tuple[float, ...] = ()
+        self._max_h = math.nan
+        self._max_v = math.nan
+        self._max_yaw = math.nan
 
     # --- read-only view ---------------------------------------------------------------------
 
@@ -985,6 +1151,36 @@ class DiagnosticSession:
         """The steady-hover gate now (also for triggers and progress display)."""
         return self.monitor.gate(now_s)
 
+    @property
+    def stack(self) -> Stack:
+        """The autopilot stack sessions are run for."""
+        return self._stack
+
+    def set_stack(self, stack: Stack, params: dict[str, float] | None = None) -> None:
+        """Run sessions for ``stack`` (set once the vehicle is known; idle only).
+
+        Parameters
+        ----------
+        stack
+            The vehicle's stack: its hold modes gate a session, its excite mode
+            runs it (DIAG_HOVER offsets on generic, a yaw-rate setpoint in
+            GUIDED / OFFBOARD on ardupilot / px4).
+        params
+            The vehicle's parameters that bound the excitation
+            (:data:`companion.offboard.ARDUPILOT_PARAMS`, ``PX4_PARAMS``).
+
+        Raises
+        ------
+        RuntimeError
+            While a session runs: a session never changes stack midway.
+        """
+        if self._state.active:
+            raise RuntimeError("cannot change the autopilot stack while a session runs")
+        self._stack = stack
+        self._stack_params = dict(params or {})
+        self.monitor.stack = stack
+        self.monitor.track_fresh = stack.offboard
+
     def next_deadline_s(self, now_s: float) -> float | None:
         """Local time by which the session wants its next :meth:`tick`.
 
@@ -993,7 +1189,7 @@ class DiagnosticSession:
         ten times more often in local time); otherwise 50 ms while active,
         None when idle.
         """
-        if self._state in _EXCITING:
+        if self._state in _EXCITING or self._streams_setpoints():
             return now_s if self._send_due_local is None else self._send_due_local
         if self._state.active:
             return now_s + 0.05
@@ -1100,6 +1296,8 @@ class DiagnosticSession:
             if exciting:
                 self._feed_esc(report)
         elif isinstance(report, ActuatorReport):
+            if exciting and self._amp_est is not None:
+                self._amp_est.add(report.time_s, report.command)
             if exciting and self._in_measure(report.time_s):
                 assert self._acc is not None
                 self._acc.add_actuator(report.time_s, report.command)
@@ -1132,6 +1330,8 @@ class DiagnosticSession:
                         f"{math.degrees(lim):.1f} deg",
                         actions,
                     )
+                elif self._heading_ref is not None and math.isfinite(report.yaw_rad):
+                    self._check_heading(report, actions)
         elif isinstance(report, PositionReport) and in_diag:
             self._check_position(report, actions)
         return actions
@@ -1140,7 +1340,8 @@ class DiagnosticSession:
         """The adapter's outcome of a :class:`RequestMode` it executed."""
         actions: list[Action] = []
         st = self._state
-        if st is SessionState.REQUESTING_MODE and outcome.custom_mode == CUSTOM_MODE_DIAG_HOVER:
+        excite = self._stack.excite_mode
+        if st is SessionState.REQUESTING_MODE and outcome.custom_mode == excite:
             if outcome.status is ModeRequestStatus.ACCEPTED:
                 self._begin_excitation(now_s, actions)
             elif outcome.status is ModeRequestStatus.DENIED:
@@ -1150,12 +1351,14 @@ class DiagnosticSession:
             else:
                 self._restore(
                     now_s,
-                    DiagnosisResult.inconclusive("vehicle did not answer the DIAG_HOVER request"),
+                    DiagnosisResult.inconclusive(
+                        f"vehicle did not answer the {self._mode_name(excite)} request"
+                    ),
                     actions,
                 )
         elif (
             st in (SessionState.RESTORING, SessionState.ABORTING)
-            and outcome.custom_mode == CUSTOM_MODE_POSHOLD
+            and outcome.custom_mode == self._restore_to
         ):
             self._restore_confirmed = outcome.status is ModeRequestStatus.ACCEPTED
             self._complete_exit(now_s, actions)
@@ -1187,6 +1390,8 @@ class DiagnosticSession:
                 )
             return actions
         if st in (SessionState.RESTORING, SessionState.ABORTING):
+            if self._streams_setpoints():
+                self._hold_setpoint(now_s, actions)
             if st is SessionState.RESTORING and self._pending is None:
                 self._pending = self._decide()
             if self._exit_ready:
@@ -1199,6 +1404,9 @@ class DiagnosticSession:
         problem = self._loss(now_s)
         if problem is not None:
             self._abort(now_s, problem, actions)
+            return actions
+        if st is SessionState.REQUESTING_MODE and self._stack.offboard:
+            self._offboard_request_tick(now_s, actions)
             return actions
         if st is SessionState.REQUESTING_MODE:
             if now_s - self._mode_requested_s > cfg.mode_request_timeout_s:
@@ -1221,7 +1429,9 @@ class DiagnosticSession:
             return actions
         assert self._accepted_s is not None
         if not self._diag_confirmed and now_s - self._accepted_s > cfg.mode_confirm_timeout_s:
-            self._abort(now_s, "vehicle did not enter DIAG_HOVER", actions)
+            self._abort(
+                now_s, f"vehicle did not enter {self._mode_name(self._stack.excite_mode)}", actions
+            )
             return actions
         v_now = mon.clock.now(now_s)
         if v_now is None:  # cannot happen after the gate; stay safe anyway
@@ -1236,6 +1446,8 @@ class DiagnosticSession:
         if self._state is SessionState.RAMP_OUT and v_now >= self._exc_stop_v:
             self._restore(now_s, None, actions)
             return actions
+        if self._amp_est is not None and v_now >= self._next_amp_update_v:
+            self._amplitude_step(v_now)
         self._maybe_send(now_s, v_now, actions)
         return actions
 
@@ -1258,19 +1470,174 @@ class DiagnosticSession:
     def _check_gate(self, now_s: float, actions: list[Action]) -> None:
         if self._state is not SessionState.WAITING_FOR_HOVER:
             return
+        mon = self.monitor
         if not self._gated:
-            if not self.monitor.heartbeat_fresh(now_s):
+            if not mon.heartbeat_fresh(now_s):
                 return
             reason = "gate skipped: the vehicle decides"
-        elif self.monitor.gate(now_s).ok:
-            reason = "steady hover"
         else:
+            gate = mon.gate(now_s)
+            if self._stack.offboard:
+                refusal = self._telemetry_refusal(now_s, gate)
+                if refusal is not None:
+                    self._finish(now_s, DiagnosisResult.inconclusive(refusal), actions)
+                    return
+            if not gate.ok:
+                return
+            if self._stack.offboard:
+                self._esc_rates = mon.esc_rate_hz()
+                if any(math.isnan(r) for r in self._esc_rates):
+                    return  # rates not measured yet: a moment more of telemetry
+                slow = self._rate_refusal(self._esc_rates)
+                if slow is not None:
+                    self._finish(now_s, DiagnosisResult.inconclusive(slow), actions)
+                    return
+            reason = "steady hover"
+        if self._stack.offboard:
+            self._begin_offboard_request(now_s, reason, actions)
             return
         self._go(SessionState.REQUESTING_MODE, now_s, reason, actions)
         self._may_own_mode = True
         self._mode_requested_s = now_s
-        self._mode_requested_v = self.monitor.clock.now(now_s)
+        self._mode_requested_v = mon.clock.now(now_s)
         actions.append(RequestMode(CUSTOM_MODE_DIAG_HOVER))
+
+    # --- offboard stacks (ardupilot, px4) ------------------------------------------------------
+
+    def _mode_name(self, custom_mode: int | None) -> str:
+        return self._stack.mode_name(custom_mode)
+
+    def _rate_hint(self) -> str:
+        if self._stack.name == "ardupilot":
+            return "raise SERVO_BLH_TRATE (BLHeli telemetry rate per ESC, default 10 Hz)"
+        if self._stack.name == "px4":
+            return "raise the ESC telemetry rate (ESC_STATUS stream and the ESC driver's rate)"
+        return "raise SIM_ESC_RATE"
+
+    def _rate_refusal(self, rates_hz: Sequence[float]) -> str | None:
+        """Why the measured per-ESC rates cannot carry the excitation, or None."""
+        f = self.config.excitation.frequency_hz
+        need = self.config.offboard.samples_per_period * f
+        slow = [(i + 1, r) for i, r in enumerate(rates_hz) if r < need]
+        if not slow:
+            return None
+        worst = min(r for _, r in slow)
+        escs = ", ".join(str(i) for i, _ in slow)
+        return (
+            f"ESC {escs} telemetry at {worst:.0f} Hz per ESC: too slow for the {f:g} Hz"
+            f" excitation (needs >= {need:g} Hz); {self._rate_hint()}"
+        )
+
+    def _telemetry_refusal(self, now_s: float, gate: GateStatus) -> str | None:
+        """A prompt, reasoned refusal when only ESC telemetry stands in the way.
+
+        On a real vehicle missing or zero-rpm ESC telemetry is a setup matter
+        (no ESC telemetry wired, rpm not reported), not a passing state:
+        waiting out the gate timeout would only delay the same answer.
+        """
+        if now_s - self._started_local_s < self.config.offboard.rate_probe_s:
+            return None
+        blocking = gate.blocking
+        esc = [b for b in blocking if b.startswith(("ESC", "no ESC"))]
+        if not esc or len(esc) != len(blocking):
+            return None
+        what = "; ".join(esc)
+        if self._stack.name == "px4" and any(b.startswith("no ESC") for b in esc):
+            what += " (PX4 publishes ESC_STATUS only from ESCs that report telemetry)"
+        return f"cannot diagnose: {what}; {self._rate_hint()}"
+
+    def _begin_offboard_request(self, now_s: float, reason: str, actions: list[Action]) -> None:
+        mon = self.monitor
+        pos, att, hb = mon.position, mon.attitude, mon.heartbeat
+        v_now = mon.clock.now(now_s)
+        if pos is None or att is None or hb is None or v_now is None:
+            self._finish(
+                now_s,
+                DiagnosisResult.inconclusive("no position, attitude or heartbeat to hold"),
+                actions,
+            )
+            return
+        self._hold = (pos.x_m, pos.y_m, pos.z_m)
+        self._heading_ref = att.yaw_rad if math.isfinite(att.yaw_rad) else None
+        if hb.custom_mode in self._stack.hold_modes:
+            self._restore_to = hb.custom_mode
+        else:
+            # Ungated from a non-hold mode: come back to the stack's position hold.
+            self._restore_to = min(self._stack.hold_modes)
+        self._prestream_until_v = v_now + self.config.offboard.prestream_s
+        self._mode_request_sent = False
+        self._go(SessionState.REQUESTING_MODE, now_s, reason, actions)
+        self._may_own_mode = True
+        self._hold_setpoint(now_s, actions)
+
+    def _streams_setpoints(self) -> bool:
+        """Hold-point setpoints go out now (offboard stacks, outside the excitation)."""
+        if self._hold is None or not self._stack.offboard:
+            return False
+        st = self._state
+        if st is SessionState.REQUESTING_MODE:
+            return True
+        return st in (SessionState.RESTORING, SessionState.ABORTING) and self._may_own_mode
+
+    def _hold_setpoint(self, now_s: float, actions: list[Action]) -> None:
+        """The hold point with zero yaw rate, on the setpoint grid."""
+        due = self._send_due_local
+        if due is not None and now_s < due:
+            return
+        hold = self._hold
+        assert hold is not None
+        v_now = self.monitor.clock.now(now_s) or 0.0
+        actions.append(SendSetpoint(hold[0], hold[1], hold[2], 0.0, v_now))
+        self._advance_send_grid(now_s)
+
+    def _offboard_request_tick(self, now_s: float, actions: list[Action]) -> None:
+        cfg = self.config
+        self._hold_setpoint(now_s, actions)
+        v_now = self.monitor.clock.now(now_s)
+        if not self._mode_request_sent:
+            assert self._prestream_until_v is not None
+            if v_now is not None and v_now >= self._prestream_until_v:
+                self._mode_request_sent = True
+                self._mode_requested_s = now_s
+                self._mode_requested_v = v_now
+                actions.append(RequestMode(self._stack.excite_mode))
+            return
+        if now_s - self._mode_requested_s > cfg.mode_request_timeout_s:
+            self._restore(
+                now_s,
+                DiagnosisResult.inconclusive(
+                    f"vehicle did not answer the {self._mode_name(self._stack.excite_mode)}"
+                    " request"
+                ),
+                actions,
+            )
+
+    def _amplitude_step(self, v_now: float) -> None:
+        """Once a second: measure the null-space amplitude; adjust the yaw rate while settling."""
+        est, plan = self._amp_est, self._yaw_plan
+        assert est is not None and plan is not None
+        self._next_amp_update_v = v_now + 1.0
+        measured = est.amplitude()
+        if self._state is SessionState.RAMP_IN:
+            self._yaw_amp = next_yaw_rate_amplitude(
+                self._yaw_amp, measured, self.config.excitation.amplitude, plan.cap_rad_s
+            )
+        elif self._state is SessionState.MEASURING and math.isfinite(measured):
+            self._amp_measured.append(measured)
+
+    def _check_heading(self, att: AttitudeReport, actions: list[Action]) -> None:
+        ref = self._heading_ref
+        assert ref is not None
+        err = abs(yaw_error_rad(att.yaw_rad, ref))
+        if self._exciting:
+            self._max_yaw = err if math.isnan(self._max_yaw) else max(self._max_yaw, err)
+        lim = self.config.offboard.max_yaw_excursion_rad
+        if err > lim:
+            self._abort(
+                att.received_s,
+                f"yaw excursion: {math.degrees(err):.1f} deg > {math.degrees(lim):.1f} deg",
+                actions,
+            )
 
     def _refusal(self, outcome: ModeOutcome) -> str:
         reason = outcome.reason
@@ -1279,7 +1646,8 @@ class DiagnosticSession:
             # The vehicle explains refusals in a STATUSTEXT next to the ACK.
             if st is not None and st.received_s >= self._mode_requested_s - 0.5:
                 reason = st.text
-        return f"DIAG_HOVER refused by the vehicle: {reason or 'no reason given'}"
+        name = self._mode_name(self._stack.excite_mode)
+        return f"{name} refused by the vehicle: {reason or 'no reason given'}"
 
     def _begin_excitation(self, now_s: float, actions: list[Action]) -> None:
         mon = self.monitor
@@ -1288,24 +1656,39 @@ class DiagnosticSession:
             self._abort(now_s, "no vehicle time", actions)
             return
         cfg = self.config
+        stack = self._stack
         self._accepted_s = now_s
         hb = mon.heartbeat
         self._diag_confirmed = (
             hb is not None
-            and hb.custom_mode == CUSTOM_MODE_DIAG_HOVER
+            and hb.custom_mode == stack.excite_mode
             and hb.received_s >= self._mode_requested_s
         )
         self._exc_start_v = v_now
         meas_start = v_now + cfg.excitation.ramp_s
+        if stack.offboard:
+            exc = cfg.excitation
+            self._yaw_plan = plan_yaw_rate(
+                stack, self._stack_params, exc.frequency_hz, cfg.offboard.max_yaw_rate_rad_s
+            )
+            self._yaw_amp = min(cfg.offboard.initial_yaw_rate_rad_s, self._yaw_plan.cap_rad_s)
+            self._amp_est = NullSpaceAmplitude(exc.pattern, exc.frequency_hz)
+            self._next_amp_update_v = v_now + exc.ramp_s + 1.0
+            meas_start += cfg.offboard.settle_s
         if cfg.measure_align_s > 0:
             meas_start = math.ceil(meas_start / cfg.measure_align_s) * cfg.measure_align_s
         self._meas_start_v = meas_start
         self._meas_end_v = meas_start + cfg.measure_s
         self._exc_stop_v = self._meas_end_v + cfg.excitation.ramp_s
         pos = mon.position
-        self._pos_ref = None if pos is None else (pos.x_m, pos.y_m, pos.z_m)
+        if self._hold is not None:
+            self._pos_ref = self._hold
+        else:
+            self._pos_ref = None if pos is None else (pos.x_m, pos.y_m, pos.z_m)
         self._acc = self._backend.new_accumulator()
-        self._go(SessionState.RAMP_IN, now_s, "DIAG_HOVER accepted", actions)
+        self._go(
+            SessionState.RAMP_IN, now_s, f"{self._mode_name(stack.excite_mode)} accepted", actions
+        )
         self._maybe_send(now_s, v_now, actions)
 
     def _in_measure(self, time_s: float) -> bool:
@@ -1316,7 +1699,18 @@ class DiagnosticSession:
         if not self._in_measure(report.time_s):
             return
         assert self._acc is not None
-        self._acc.add_esc(report.time_s, report.rpm, report.voltage_v, report.current_a)
+        rpm, volt, cur = report.rpm, report.voltage_v, report.current_a
+        if self.monitor.track_fresh:
+            # Round-robin ESCs repeat a value until their next refresh: feed each ESC's
+            # fresh samples only (a repeat at a new time would smear the lock-in's phase).
+            fresh = self.monitor.last_fresh
+            if not any(fresh):
+                return
+            nan = math.nan
+            rpm = tuple(v if f else nan for v, f in zip(rpm, fresh, strict=False))
+            volt = tuple(v if f else nan for v, f in zip(volt, fresh, strict=False))
+            cur = tuple(v if f else nan for v, f in zip(cur, fresh, strict=False))
+        self._acc.add_esc(report.time_s, rpm, volt, cur)
         self._esc_samples += 1
         vals = [v for v in report.voltage_v if math.isfinite(v) and v > 0]
         if vals:
@@ -1328,11 +1722,22 @@ class DiagnosticSession:
         if last is not None and v_now - last < 0.5 / self.config.offset_rate_hz:
             return
         assert self._exc_start_v is not None and self._exc_stop_v is not None
-        offsets = excitation_offsets(
-            self.config.excitation, v_now, self._exc_start_v, self._exc_stop_v
-        )
-        actions.append(SendOffsets(offsets, v_now))
+        exc = self.config.excitation
+        if self._hold is not None:
+            start, stop = self._exc_start_v, self._exc_stop_v
+            gain = min(ramp_gain(v_now - start, exc.ramp_s), ramp_gain(stop - v_now, exc.ramp_s))
+            phase = 2.0 * math.pi * exc.frequency_hz * (v_now - start)
+            rate = self._yaw_amp * max(0.0, gain) * math.sin(phase)
+            x, y, z = self._hold
+            actions.append(SendSetpoint(x, y, z, rate, v_now))
+        else:
+            offsets = excitation_offsets(exc, v_now, self._exc_start_v, self._exc_stop_v)
+            actions.append(SendOffsets(offsets, v_now))
         self._last_send_v = v_now
+        self._advance_send_grid(now_s)
+        self._offsets_sent += 1
+
+    def _advance_send_grid(self, now_s: float) -> None:
         # The next send is due one period after this one was *due*, not after it went
         # out: a tick's wake-up latency must not lower the rate below offset_rate_hz.
         period_local = 1.0 / (self.config.offset_rate_hz * self.monitor.clock.rate)
@@ -1340,11 +1745,16 @@ class DiagnosticSession:
         if due is None or not 0.0 <= now_s - due < period_local:
             due = now_s  # first send, an early one, or fell a period behind: new grid
         self._send_due_local = due + period_local
-        self._offsets_sent += 1
 
     def _stop_offsets(self, actions: list[Action]) -> None:
-        zeros = tuple(0.0 for _ in range(self.config.n_rotors))
-        actions.append(SendOffsets(zeros, self._last_send_v or 0.0))
+        if self._hold is not None:
+            # Zero yaw rate at once: the stack's own input shaping smooths the step,
+            # and the vehicle never keeps an excitation we no longer send.
+            x, y, z = self._hold
+            actions.append(SendSetpoint(x, y, z, 0.0, self._last_send_v or 0.0))
+        else:
+            zeros = tuple(0.0 for _ in range(self.config.n_rotors))
+            actions.append(SendOffsets(zeros, self._last_send_v or 0.0))
         actions.append(StopOffsets())
 
     def _loss(self, now_s: float) -> str | None:
@@ -1353,8 +1763,10 @@ class DiagnosticSession:
             return "vehicle heartbeat lost"
         if not self._gated and not self._exciting:
             return None
-        esc = mon.esc_problems(now_s, in_session=True)
-        if esc:
+        esc = mon.esc_problems(now_s, in_session=self._gated)
+        if esc and not (not self._gated and esc[0] == "no ESC telemetry"):
+            # Ungated on a vehicle that never sent ESC telemetry: the excitation
+            # still runs (an interface check); the decision says it had no data.
             return esc[0]
         tel = mon.telemetry_problems(now_s)
         if tel:
@@ -1367,13 +1779,14 @@ class DiagnosticSession:
         if st is SessionState.WAITING_FOR_HOVER:
             self._check_gate(now_s, actions)
             return
+        excite = self._stack.excite_mode
         if st in (SessionState.RESTORING, SessionState.ABORTING):
-            if hb.custom_mode == CUSTOM_MODE_POSHOLD and (
+            if hb.custom_mode == self._restore_to and (
                 self._restore_requested_s is None or now_s >= self._restore_requested_s
             ):
                 self._restore_confirmed = True
                 self._complete_exit(now_s, actions)
-            elif hb.custom_mode != CUSTOM_MODE_DIAG_HOVER:
+            elif hb.custom_mode != excite:
                 # Someone else took the vehicle into another mode: not ours to fight.
                 self._may_own_mode = False
                 self._restore_confirmed = False
@@ -1383,36 +1796,41 @@ class DiagnosticSession:
             return
         mode = hb.custom_mode
         if st is SessionState.REQUESTING_MODE:
-            if mode == CUSTOM_MODE_DIAG_HOVER:
+            if mode == excite and self._mode_request_sent:
                 # The heartbeat is the truth: the switch happened even if its ACK is late.
                 self._begin_excitation(now_s, actions)
                 self._diag_confirmed = True
-            elif not self._gated:
+            elif not self._gated and not self._stack.offboard:
                 pass  # the vehicle answers for its own state
             elif not hb.armed:
                 self._abort(now_s, "vehicle disarmed", actions)
-            elif mode != CUSTOM_MODE_POSHOLD:
+            elif mode != self._restore_to:
                 self._foreign_mode(now_s, mode, actions)
             return
         if not hb.armed:
             self._abort(now_s, "vehicle disarmed", actions)
             return
-        if mode == CUSTOM_MODE_DIAG_HOVER:
+        if mode == excite:
             self._diag_confirmed = True
             return
         assert self._accepted_s is not None
         if (
             not self._diag_confirmed
-            and mode == CUSTOM_MODE_POSHOLD
+            and mode == self._restore_to
             and now_s - self._accepted_s <= self.config.mode_confirm_grace_s
         ):
             return  # sent before the switch, delivered after the ACK
         self._foreign_mode(now_s, mode, actions)
 
     def _foreign_mode(self, now_s: float, mode: int, actions: list[Action]) -> None:
-        if mode != CUSTOM_MODE_POSHOLD:
+        # Generic: POSHOLD is our own way back, still ours to confirm. Offboard stacks:
+        # any switch (even to the hold mode we would restore) is the pilot's or a
+        # failsafe's, and the companion requests nothing after it.
+        if self._stack.offboard or mode != CUSTOM_MODE_POSHOLD:
             self._may_own_mode = False
-        self._abort(now_s, f"mode changed by another component (to {mode_name(mode)})", actions)
+        self._abort(
+            now_s, f"mode changed by another component (to {self._mode_name(mode)})", actions
+        )
 
     def _check_position(self, pos: PositionReport, actions: list[Action]) -> None:
         ref = self._pos_ref
@@ -1423,6 +1841,9 @@ class DiagnosticSession:
         lim = self.config.limits
         h = math.hypot(pos.x_m - ref[0], pos.y_m - ref[1])
         v = abs(pos.z_m - ref[2])
+        if self._exciting:
+            self._max_h = h if math.isnan(self._max_h) else max(self._max_h, h)
+            self._max_v = v if math.isnan(self._max_v) else max(self._max_v, v)
         if h > lim.max_horizontal_excursion_m:
             self._abort(
                 pos.received_s,
@@ -1438,15 +1859,21 @@ class DiagnosticSession:
             )
 
     def _leave_mode(self, now_s: float, actions: list[Action], *, force: bool = False) -> None:
-        """Request POSHOLD if the session may own the mode (see module Notes)."""
+        """Request the mode to restore if the session may own the mode (see module Notes)."""
         if not self._may_own_mode:
             return
         hb = self.monitor.heartbeat
-        if hb is not None and hb.custom_mode not in (CUSTOM_MODE_POSHOLD, CUSTOM_MODE_DIAG_HOVER):
+        back = self._restore_to
+        if hb is not None and hb.custom_mode not in (back, self._stack.excite_mode):
             self._may_own_mode = False
             return
+        if self._stack.offboard and not self._mode_request_sent:
+            # Still streaming ahead of the request: the vehicle never left its mode.
+            self._may_own_mode = False
+            self._restore_confirmed = True
+            return
         if self._restore_requested_s is None or force:
-            actions.append(RequestMode(CUSTOM_MODE_POSHOLD))
+            actions.append(RequestMode(back))
             self._restore_requested_s = now_s
 
     def _restore(
@@ -1499,7 +1926,7 @@ class DiagnosticSession:
             hb = self.monitor.heartbeat
             if (
                 hb is not None
-                and hb.custom_mode == CUSTOM_MODE_POSHOLD
+                and hb.custom_mode == self._restore_to
                 and hb.received_s >= self._restore_requested_s
             ):
                 self._restore_confirmed = True
@@ -1520,6 +1947,21 @@ class DiagnosticSession:
     def _finish(self, now_s: float, result: DiagnosisResult, actions: list[Action]) -> None:
         self._go(SessionState.FINISHED, now_s, result.verdict.label, actions)
         self._emit_report(now_s, result, actions)
+
+    def _achieved_amplitude(self) -> float:
+        vals = sorted(self._amp_measured)
+        return vals[len(vals) // 2] if vals else math.nan
+
+    def _bound_by(self) -> str:
+        """What kept the excitation below its target (empty when it reached it)."""
+        plan = self._yaw_plan
+        achieved = self._achieved_amplitude()
+        target = self.config.excitation.amplitude
+        if plan is None or not math.isfinite(achieved) or achieved >= 0.9 * target:
+            return ""
+        if self._yaw_amp >= 0.999 * plan.cap_rad_s:
+            return plan.bound_by
+        return "the amplitude loop had not converged"
 
     def _emit_report(self, now_s: float, result: DiagnosisResult, actions: list[Action]) -> None:
         if result.verdict is Verdict.ABORTED or self._acc is None:
@@ -1543,6 +1985,14 @@ class DiagnosticSession:
             offsets_sent=self._offsets_sent,
             restore_confirmed=self._restore_confirmed,
             final_state=self._state,
+            autopilot=self._stack.name,
+            excitation_amplitude=self._achieved_amplitude(),
+            yaw_rate_amplitude_rad_s=self._yaw_amp if self._amp_est is not None else math.nan,
+            excitation_bound_by=self._bound_by(),
+            esc_rate_hz=self._esc_rates,
+            max_excursion_m=self._max_h,
+            max_altitude_excursion_m=self._max_v,
+            max_yaw_excursion_rad=self._max_yaw,
         )
         self._result = result
         self._metadata = meta
