@@ -51,6 +51,11 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vehicle-name", metavar="NAME", help="MQTT <vehicle> (default sys<sysid>)")
     p.add_argument("--signing-key", metavar="FILE", type=Path, help="MAVLink 2 signing key")
     p.add_argument("--log-level", choices=("debug", "info", "warning", "error"), help="log level")
+    p.add_argument(
+        "--autopilot",
+        choices=("auto", "generic", "ardupilot", "px4"),
+        help="the vehicle's stack (default auto: from its HEARTBEAT.autopilot)",
+    )
 
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -128,6 +133,7 @@ def _config_from(args: argparse.Namespace) -> Config:
         "mqtt.vehicle": args.vehicle_name,
         "mavlink.signing_key": args.signing_key,
         "log.level": args.log_level,
+        "vehicle.autopilot": args.autopilot,
     }
     if getattr(args, "auto", None) is not None:
         overrides["trigger.auto"] = args.auto

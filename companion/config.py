@@ -72,6 +72,7 @@ __all__ = [
     "SessionConfig",
     "StateConfig",
     "TriggerConfig",
+    "VehicleSection",
     "apply_overrides",
     "load_config",
     "parse_config",
@@ -150,6 +151,11 @@ def _topic_prefix(v: Any) -> str | None:
     if not s or any(c in s for c in "+#\0") or s.startswith("/") or s.endswith("/"):
         return f"must be a topic prefix without wildcards or outer '/', got {v!r}"
     return None
+
+
+def _autopilot(v: Any) -> str | None:
+    ok = ("auto", "generic", "ardupilot", "px4")
+    return None if v in ok else f"must be one of {', '.join(ok)}, got {v!r}"
 
 
 def _log_level(v: Any) -> str | None:
@@ -282,6 +288,28 @@ class SessionConfig:
 
 
 @dataclass(frozen=True)
+class VehicleSection:
+    """``[vehicle]``: which autopilot stack, and the excitation on real stacks.
+
+    ``autopilot`` ``auto`` takes the stack from HEARTBEAT.autopilot (3 ArduPilot,
+    12 PX4, anything else the bundled emulator's generic protocol). On ArduPilot
+    and PX4 the excitation is a sinusoidal yaw-rate setpoint in GUIDED / OFFBOARD:
+    ``max_yaw_rate_deg_s`` caps its amplitude (the stack's own limits may lower
+    it further; the report says which one bound it), ``abort_max_yaw_deg``
+    aborts a session whose heading strays that far, ``prestream_s`` is how long
+    hold-point setpoints stream before the mode request (PX4 accepts OFFBOARD
+    only while setpoints arrive), ``settle_s`` the time the amplitude loop gets
+    before measuring. The defaults are :class:`companion.session.OffboardConfig`'s.
+    """
+
+    autopilot: str = _opt("auto", _autopilot)
+    max_yaw_rate_deg_s: float = _opt(30.0, _between(0.5, 360))
+    abort_max_yaw_deg: float = _opt(20.0, _between(1, 180))
+    prestream_s: float = _opt(1.5, _between(1, 30))
+    settle_s: float = _opt(4.0, _between(0, 60))
+
+
+@dataclass(frozen=True)
 class TriggerConfig:
     """``[trigger]``: when a session starts by itself.
 
@@ -330,6 +358,7 @@ class Config:
     mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
     mqtt: MqttConfig = field(default_factory=MqttConfig)
     session: SessionConfig = field(default_factory=SessionConfig)
+    vehicle: VehicleSection = field(default_factory=VehicleSection)
     trigger: TriggerConfig = field(default_factory=TriggerConfig)
     state: StateConfig = field(default_factory=StateConfig)
     log: LogConfig = field(default_factory=LogConfig)
@@ -360,6 +389,7 @@ class Config:
                 vehicle_timeout_s=m.vehicle_timeout_s,
                 command_timeout_s=m.command_timeout_s,
                 command_retries=m.command_retries,
+                autopilot=self.vehicle.autopilot,
             )
         except ConfigError as exc:
             raise ConfigError(f"{self.source}: [mavlink] {exc}") from exc
@@ -368,10 +398,20 @@ class Config:
         """The session core's config (``companion.session.SessionConfig``) from ``[session]``."""
         # Imported here: loading and checking a config must not pull numpy in.
         from companion.excitation import ExcitationConfig
-        from companion.session import AbortLimits, GateConfig
+        from companion.session import AbortLimits, GateConfig, OffboardConfig
         from companion.session import SessionConfig as CoreSessionConfig
 
         s = self.session
+        v = self.vehicle
+        try:
+            offboard = OffboardConfig(
+                max_yaw_rate_rad_s=math.radians(v.max_yaw_rate_deg_s),
+                max_yaw_excursion_rad=math.radians(v.abort_max_yaw_deg),
+                prestream_s=v.prestream_s,
+                settle_s=v.settle_s,
+            )
+        except ConfigError as exc:
+            raise ConfigError(f"{self.source}: [vehicle] {exc}") from exc
         try:
             return CoreSessionConfig(
                 excitation=ExcitationConfig(
@@ -395,6 +435,7 @@ class Config:
                 ),
                 gate_timeout_s=s.gate_timeout_s,
                 offset_rate_hz=s.offset_rate_hz,
+                offboard=offboard,
             )
         except ConfigError as exc:
             raise ConfigError(f"{self.source}: [session] {exc}") from exc
@@ -428,6 +469,7 @@ _SECTIONS: dict[str, type] = {
     "mavlink": MavlinkConfig,
     "mqtt": MqttConfig,
     "session": SessionConfig,
+    "vehicle": VehicleSection,
     "trigger": TriggerConfig,
     "state": StateConfig,
     "log": LogConfig,

@@ -195,9 +195,7 @@ class NullSpaceAmplitude:
         t = np.fromiter(self._t, dtype=float)
         c = np.fromiter(self._c, dtype=float)
         t0 = t - t[-1]
-        x = np.column_stack(
-            (np.sin(self._w * t0), np.cos(self._w * t0), np.ones_like(t0), t0)
-        )
+        x = np.column_stack((np.sin(self._w * t0), np.cos(self._w * t0), np.ones_like(t0), t0))
         coef, *_ = np.linalg.lstsq(x, c, rcond=None)
         return float(math.hypot(coef[0], coef[1]))
 

@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import Any, Protocol
 
@@ -259,6 +259,12 @@ class SessionReport:
         The diagnosis core's session features as a JSON-ready mapping
         (``SessionFeatures.to_dict()``), kept in the history for
         ``rotor-health calibrate``; not sent over MQTT (kilobytes per session).
+    excitation
+        How the excitation went: ``autopilot`` (the stack), and on ArduPilot /
+        PX4 ``yaw_rate_amplitude_deg_s`` (commanded), ``amplitude`` (per-motor
+        null-space amplitude measured in the applied outputs), ``bound_by``
+        (what capped it below target), ``esc_rate_hz`` (fresh samples per ESC),
+        ``max_excursion_m``, ``max_altitude_excursion_m``, ``max_yaw_excursion_deg``.
     """
 
     result: DiagnosisResult
@@ -272,6 +278,7 @@ class SessionReport:
     bus_voltage_v: float = math.nan
     esc_temperature_c: tuple[float, ...] = ()
     features: Mapping[str, Any] | None = None
+    excitation: Mapping[str, Any] = field(default_factory=dict)
 
     @property
     def row(self) -> VerdictRow:
@@ -330,6 +337,7 @@ class SessionReport:
             "bus_voltage_v": self.bus_voltage_v,
             "esc_temperature_c": list(self.esc_temperature_c),
             "trend": self.trend.to_dict() if self.trend is not None else None,
+            "excitation": dict(self.excitation),
             "details": dict(r.details),
         }
         return dict(json_safe(payload))
@@ -348,9 +356,32 @@ class SessionReport:
         ]
         if r.reason:
             lines.append(f"  reason    : {r.reason}")
+        exc = _excitation_text(self.excitation)
+        if exc:
+            lines.append(f"  excitation: {exc}")
         if self.trend is not None:
             lines.append(f"  trend     : {self.trend.kind.value}: {self.trend.explanation}")
         return "\n".join(lines)
+
+
+def _excitation_text(exc: Mapping[str, Any]) -> str:
+    """One line on the excitation of an offboard session ('' on generic)."""
+    amp = exc.get("amplitude")
+    rate = exc.get("yaw_rate_amplitude_deg_s")
+    if not isinstance(rate, float) or not math.isfinite(rate):
+        return ""
+    parts = [f"{exc.get('autopilot', '?')}: yaw rate +-{rate:.1f} deg/s"]
+    if isinstance(amp, float) and math.isfinite(amp):
+        parts.append(f"{amp:.4f} per motor in the outputs")
+    if exc.get("bound_by"):
+        parts.append(f"bounded by {exc['bound_by']}")
+    h = exc.get("max_excursion_m")
+    if isinstance(h, float) and math.isfinite(h):
+        parts.append(
+            f"held within {h:.2f} m, {exc.get('max_altitude_excursion_m', math.nan):.2f} m"
+            f" vertically, {exc.get('max_yaw_excursion_deg', math.nan):.1f} deg"
+        )
+    return "; ".join(parts)
 
 
 def event_payload(kind: str, vehicle: str, at_utc: datetime, **fields: Any) -> dict[str, Any]:
@@ -478,4 +509,24 @@ def session_report_from(
         bus_voltage_v=float(md.bus_voltage_mean_v),
         esc_temperature_c=tuple(float(t) for t in md.temperature_mean_c),
         features=features,
+        excitation=_excitation_of(md),
     )
+
+
+def _excitation_of(md: object) -> dict[str, Any]:
+    """The excitation figures of a session's metadata (absent fields are left out)."""
+    autopilot = getattr(md, "autopilot", None)
+    if autopilot is None:
+        return {}
+    yaw_max = float(getattr(md, "max_yaw_excursion_rad", math.nan))
+    yaw_rate = float(getattr(md, "yaw_rate_amplitude_rad_s", math.nan))
+    return {
+        "autopilot": str(autopilot),
+        "amplitude": float(getattr(md, "excitation_amplitude", math.nan)),
+        "yaw_rate_amplitude_deg_s": math.degrees(yaw_rate),
+        "bound_by": str(getattr(md, "excitation_bound_by", "")),
+        "esc_rate_hz": [float(x) for x in getattr(md, "esc_rate_hz", ())],
+        "max_excursion_m": float(getattr(md, "max_excursion_m", math.nan)),
+        "max_altitude_excursion_m": float(getattr(md, "max_altitude_excursion_m", math.nan)),
+        "max_yaw_excursion_deg": math.degrees(yaw_max),
+    }

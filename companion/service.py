@@ -42,6 +42,7 @@ from companion.mavlink.link import open_link
 from companion.mavlink.signing import load_signing_key
 from companion.mavlink.vehicle import CommandRequest, Vehicle, open_vehicle
 from companion.mqtt import MqttReporter
+from companion.offboard import ARDUPILOT_PARAMS, PX4_PARAMS
 from companion.reports import (
     SessionReport,
     session_aborted_event,
@@ -60,6 +61,7 @@ from companion.session import (
     Report,
     RequestMode,
     SendOffsets,
+    SendSetpoint,
     SessionState,
     StateChanged,
     StopOffsets,
@@ -198,6 +200,7 @@ class RotorHealthService:
                 ) from exc
             self.vehicle_name = cfg.vehicle_name(sysid)
             log.info("vehicle detected: system %d (%s)", sysid, self.vehicle_name)
+            await self._configure_stack(vehicle)
             self.history = await asyncio.to_thread(HistoryStore, cfg.state.dir)
             stack.callback(self.history.close)
             await self._load_baseline()
@@ -223,6 +226,33 @@ class RotorHealthService:
                     if self._mode_task is not None:
                         self._mode_task.cancel()
                     self._tg = None
+
+    async def _configure_stack(self, vehicle: Vehicle) -> None:
+        """Tell the session which stack it runs on, with the parameters that bound it.
+
+        Reads the vehicle's own PWM range (SERVO_OUTPUT_RAW and PX4's
+        ACTUATOR_OUTPUT_STATUS carry PWM) and its yaw limits; it never writes
+        a parameter: the vehicle's tuning is the operator's.
+        """
+        stack = vehicle.stack
+        params: dict[str, float] = {}
+        if stack.name == "ardupilot":
+            params = await vehicle.read_params(ARDUPILOT_PARAMS)
+            lo, hi = params.get("MOT_PWM_MIN", 0.0), params.get("MOT_PWM_MAX", 0.0)
+            # ArduCopter's MOT_PWM_MIN/MAX of 0 mean "use the RC3 range" (1000..2000 here).
+            if 0 < lo < hi:
+                vehicle.set_pwm_range(lo, hi)
+        elif stack.name == "px4":
+            params = await vehicle.read_params(PX4_PARAMS)
+            lo, hi = params.get("PWM_MAIN_MIN1", 0.0), params.get("PWM_MAIN_MAX1", 0.0)
+            if 0 < lo < hi:
+                vehicle.set_pwm_range(lo, hi)
+        self.session.set_stack(stack, params)
+        log.info(
+            "autopilot stack %s%s",
+            stack.name,
+            f" ({', '.join(f'{k}={v:g}' for k, v in params.items())})" if params else "",
+        )
 
     async def serve(self, stop: asyncio.Event) -> None:
         """``rotor-health run``: serve until ``stop`` is set (SIGTERM / SIGINT)."""
@@ -406,6 +436,9 @@ class RotorHealthService:
             if isinstance(a, SendOffsets):
                 if vehicle is not None:
                     vehicle.send_offsets(a.offsets)
+            elif isinstance(a, SendSetpoint):
+                if vehicle is not None:
+                    vehicle.send_position_target(a.x_m, a.y_m, a.z_m, a.yaw_rate_rad_s)
             elif isinstance(a, StopOffsets):
                 log.debug("offsets stopped")
             elif isinstance(a, RequestMode):
@@ -508,6 +541,8 @@ class RotorHealthService:
         for a in actions:
             if isinstance(a, SendOffsets) and vehicle is not None:
                 vehicle.send_offsets(a.offsets)
+            elif isinstance(a, SendSetpoint) and vehicle is not None:
+                vehicle.send_position_target(a.x_m, a.y_m, a.z_m, a.yaw_rate_rad_s)
             elif isinstance(a, RequestMode) and vehicle is not None:
                 if self._mode_task is not None and not self._mode_task.done():
                     self._mode_task.cancel()

@@ -1606,8 +1606,7 @@ class DiagnosticSession:
             self._restore(
                 now_s,
                 DiagnosisResult.inconclusive(
-                    f"vehicle did not answer the {self._mode_name(self._stack.excite_mode)}"
-                    " request"
+                    f"vehicle did not answer the {self._mode_name(self._stack.excite_mode)} request"
                 ),
                 actions,
             )

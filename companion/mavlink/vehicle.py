@@ -68,6 +68,7 @@ from companion.mavlink.dialect import (
 )
 from companion.mavlink.fastpath import wire_layout
 from companion.mavlink.link import Link
+from companion.mavlink.stacks import GENERIC, STACKS, Stack, stack_for_autopilot
 from companion.telemetry import (
     ActuatorReport,
     AttitudeReport,
@@ -109,6 +110,8 @@ ID_LOCAL_POSITION_NED: Final = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 ID_EXTENDED_SYS_STATE: Final = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
 ID_ESC_TELEMETRY_1_TO_4: Final = mavlink.MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4
 ID_SERVO_OUTPUT_RAW: Final = mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW
+#: SET_POSITION_TARGET_LOCAL_NED.type_mask: position and yaw rate used, the rest ignored.
+POSITION_YAW_RATE_TYPE_MASK: Final = 1528
 
 
 @dataclass(frozen=True, slots=True)
@@ -155,8 +158,23 @@ class VehicleConfig:
     command_retries: int = 3
     subscriber_queue: int = 4096
     request_streams: bool = True
+    autopilot: str = "auto"
+    """``auto`` (from HEARTBEAT.autopilot), ``generic``, ``ardupilot`` or ``px4``."""
+    pwm_min_us: float = 1000.0
+    pwm_max_us: float = 2000.0
+    """Motor PWM range that maps SERVO_OUTPUT_RAW (and PX4's ACTUATOR_OUTPUT_STATUS,
+    which carries PWM on real PX4) to 0..1; the service reads the vehicle's own
+    (ArduPilot MOT_PWM_MIN / MOT_PWM_MAX, PX4 PWM_MAIN_MINn / PWM_MAIN_MAXn)."""
 
     def __post_init__(self) -> None:
+        if self.autopilot != "auto" and self.autopilot not in STACKS:
+            raise ConfigError(
+                f"autopilot must be auto or one of {', '.join(STACKS)}, got {self.autopilot!r}"
+            )
+        if not 0 <= self.pwm_min_us < self.pwm_max_us:
+            raise ConfigError(
+                f"pwm range must satisfy 0 <= min < max, got {self.pwm_min_us}..{self.pwm_max_us}"
+            )
         if not 1 <= self.rotor_count <= 8:
             raise ConfigError(f"rotor_count must be 1..8, got {self.rotor_count}")
         for name in ("fast_rate_hz", "slow_rate_hz", "esc_info_rate_hz"):
@@ -389,6 +407,9 @@ class Vehicle:
         self._time_ref: tuple[float, float] | None = None
         self._servo_time_last_us = -1
         self._servo_time_wraps = 0
+        self._pwm_range = (self.config.pwm_min_us, self.config.pwm_max_us)
+        self._params: dict[str, float] = {}
+        self._param_waiters: dict[str, list[asyncio.Future[float]]] = {}
         self._texts: dict[tuple[int, int, int], dict[int, str]] = {}
         self._statustext_id = 0
         self._handlers: dict[int, Callable[[Any, float], None]] = {
@@ -399,6 +420,7 @@ class Vehicle:
             ID_LOCAL_POSITION_NED: self._on_local_position,
             ID_EXTENDED_SYS_STATE: self._on_extended_sys_state,
             ID_ESC_TELEMETRY_1_TO_4: self._on_esc_telemetry,
+            mavlink.MAVLINK_MSG_ID_PARAM_VALUE: self._on_param_value,
             ID_SERVO_OUTPUT_RAW: self._on_servo_output_raw,
             mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: self._on_system_time,
             mavlink.MAVLINK_MSG_ID_STATUSTEXT: self._on_statustext,
@@ -452,6 +474,25 @@ class Vehicle:
             raise VehicleError(f"no vehicle heartbeat within {timeout_s} s") from exc
         assert self.system_id is not None
         return self.system_id
+
+    @property
+    def stack(self) -> Stack:
+        """The vehicle's stack: the configured one, else from HEARTBEAT.autopilot."""
+        if self.config.autopilot != "auto":
+            return STACKS[self.config.autopilot]
+        if self.autopilot is None:
+            return GENERIC
+        return stack_for_autopilot(self.autopilot)
+
+    def set_pwm_range(self, min_us: float, max_us: float) -> None:
+        """Map motor PWM [us] ``min_us..max_us`` to 0..1 from now on (the vehicle's own range)."""
+        if not (math.isfinite(min_us) and math.isfinite(max_us) and 0 <= min_us < max_us):
+            raise ValueError(f"invalid PWM range {min_us}..{max_us}")
+        self._pwm_range = (float(min_us), float(max_us))
+
+    def _normalise_pwm(self, pwm_us: float) -> float:
+        lo, hi = self._pwm_range
+        return min(1.0, max(0.0, (pwm_us - lo) / (hi - lo)))
 
     def latest(self, kind: type[_R]) -> _R | None:
         """The newest report of a type (e.g. ``latest(EscReport)``), or None."""
@@ -619,16 +660,21 @@ class Vehicle:
     def _plan_streams(self) -> None:
         cfg = self.config
         plan = {
-            ID_ESC_STATUS: cfg.fast_rate_hz,
-            ID_ACTUATOR_OUTPUT_STATUS: cfg.fast_rate_hz,
-            ID_ESC_INFO: cfg.esc_info_rate_hz,
             ID_ATTITUDE: cfg.slow_rate_hz,
             ID_LOCAL_POSITION_NED: cfg.slow_rate_hz,
             ID_EXTENDED_SYS_STATE: cfg.slow_rate_hz,
         }
-        if self.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
-            plan[ID_ESC_TELEMETRY_1_TO_4] = cfg.fast_rate_hz
-            plan[ID_SERVO_OUTPUT_RAW] = cfg.fast_rate_hz
+        if self.stack.name == "ardupilot":
+            # ArduPilot sends neither ESC_STATUS nor ACTUATOR_OUTPUT_STATUS: its ESC data
+            # is ESC_TELEMETRY_1_TO_4 (AP_ESC_Telem), its outputs SERVO_OUTPUT_RAW.
+            # Rates above the main loop's (SCHED_LOOP_RATE, 400 Hz on copters) are refused.
+            plan[ID_ESC_TELEMETRY_1_TO_4] = min(cfg.fast_rate_hz, 200.0)
+            plan[ID_SERVO_OUTPUT_RAW] = min(cfg.fast_rate_hz, 200.0)
+            plan[mavlink.MAVLINK_MSG_ID_SYSTEM_TIME] = 2.0
+        else:
+            plan[ID_ESC_STATUS] = cfg.fast_rate_hz
+            plan[ID_ACTUATOR_OUTPUT_STATUS] = cfg.fast_rate_hz
+            plan[ID_ESC_INFO] = cfg.esc_info_rate_hz
         for msg_id, rate_hz in plan.items():
             if msg_id not in self._streams:
                 silence_s = max(cfg.stream_silence_s, 3.0 / rate_hz)
@@ -770,6 +816,10 @@ class Vehicle:
     def _actuator_output(self, now: float, time_usec: int, command: Sequence[float]) -> None:
         time_s = time_usec * 1e-6
         self._note_boot_time(time_s, now)
+        if self.stack.name == "px4":
+            # Real PX4 fills ACTUATOR_OUTPUT_STATUS with the output driver's values:
+            # PWM in microseconds (1000-2000, 900 disarmed), not 0..1 commands.
+            command = [self._normalise_pwm(v) if math.isfinite(v) else math.nan for v in command]
         self._publish(ActuatorReport(received_s=now, time_s=time_s, command=tuple(command)))
 
     def _on_esc_info(self, msg: Any, now: float) -> None:
@@ -863,7 +913,7 @@ class Vehicle:
         command = []
         for i in range(1, n + 1):
             pwm = getattr(msg, f"servo{i}_raw", 0)
-            command.append(min(1.0, max(0.0, (pwm - 1000) * 1e-3)) if pwm else math.nan)
+            command.append(self._normalise_pwm(pwm) if pwm else math.nan)
         self._publish(
             ActuatorReport(
                 received_s=now, time_s=time_s, command=tuple(command), source="SERVO_OUTPUT_RAW"
@@ -1019,12 +1069,62 @@ class Vehicle:
         raise VehicleError(f"command {command}: no COMMAND_ACK after {retries + 1} attempts")
 
     async def set_mode(self, custom_mode: int) -> int:
-        """MAV_CMD_DO_SET_MODE (param1 = custom mode enabled, param2 = ``custom_mode``)."""
+        """MAV_CMD_DO_SET_MODE for HEARTBEAT.custom_mode ``custom_mode``, as the stack takes it.
+
+        generic and ArduPilot: param1 = custom mode enabled, param2 = the mode;
+        PX4: param2 = main mode, param3 = sub mode (Commander splits them).
+        """
         return await self.command_long(
-            mavlink.MAV_CMD_DO_SET_MODE,
-            float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
-            float(custom_mode),
+            mavlink.MAV_CMD_DO_SET_MODE, *self.stack.set_mode_params(custom_mode)
         )
+
+    async def read_param(self, name: str, timeout_s: float = 1.0, retries: int = 2) -> float | None:
+        """PARAM_REQUEST_READ ``name``; its value, or None when the vehicle has no such parameter.
+
+        A vehicle that does not know a parameter does not answer at all
+        (ArduPilot and PX4 both stay silent), so "no answer after the retries"
+        means "absent"; a lossy link only costs the retries.
+        """
+        if self.system_id is None:
+            return None
+        key = name[:16]
+        for _ in range(retries + 1):
+            fut: asyncio.Future[float] = asyncio.get_running_loop().create_future()
+            self._param_waiters.setdefault(key, []).append(fut)
+            msg = self._link.codec.param_request_read_encode(
+                self.system_id, AUTOPILOT_COMPONENT_ID, key.encode("ascii"), -1
+            )
+            self._send(msg)
+            try:
+                async with asyncio.timeout(timeout_s):
+                    return await fut
+            except TimeoutError:
+                continue
+            finally:
+                waiters = self._param_waiters.get(key, [])
+                if fut in waiters:
+                    waiters.remove(fut)
+        return None
+
+    async def read_params(self, names: Sequence[str], timeout_s: float = 1.0) -> dict[str, float]:
+        """The values of those of ``names`` the vehicle has (one request at a time)."""
+        out: dict[str, float] = {}
+        for name in names:
+            value = await self.read_param(name, timeout_s=timeout_s)
+            if value is not None:
+                out[name] = value
+        return out
+
+    def _on_param_value(self, msg: Any, now: float) -> None:
+        raw = msg.param_id
+        name = (raw.decode("ascii", "replace") if isinstance(raw, bytes) else str(raw)).rstrip(
+            "\x00"
+        )
+        value = float(msg.param_value)
+        self._params[name] = value
+        for fut in self._param_waiters.pop(name, []):
+            if not fut.done():
+                fut.set_result(value)
 
     async def set_message_interval(self, msg_id: int, rate_hz: float) -> int:
         """MAV_CMD_SET_MESSAGE_INTERVAL for one message (rate <= 0 stops it)."""
@@ -1074,6 +1174,38 @@ class Vehicle:
             self.system_id,
             AUTOPILOT_COMPONENT_ID,
             controls,
+        )
+        return self._send(msg)
+
+    def send_position_target(
+        self, x_m: float, y_m: float, z_m: float, yaw_rate_rad_s: float
+    ) -> bool:
+        """SET_POSITION_TARGET_LOCAL_NED: hold (x, y, z) [m, NED] with a yaw rate [rad/s].
+
+        type_mask 1528 = ignore velocity (8 | 16 | 32), acceleration (64 | 128 | 256)
+        and yaw angle (1024): position and yaw rate used. ArduCopter GUIDED and
+        PX4 OFFBOARD both take this combination. Returns False when nothing could
+        be sent (no vehicle yet, link down).
+        """
+        if self.system_id is None:
+            return False
+        msg = self._link.codec.set_position_target_local_ned_encode(
+            int(self.uptime_s() * 1e3) & 0xFFFFFFFF,
+            self.system_id,
+            AUTOPILOT_COMPONENT_ID,
+            mavlink.MAV_FRAME_LOCAL_NED,
+            POSITION_YAW_RATE_TYPE_MASK,
+            float(x_m),
+            float(y_m),
+            float(z_m),
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            float(yaw_rate_rad_s),
         )
         return self._send(msg)
 
