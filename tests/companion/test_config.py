@@ -204,3 +204,35 @@ def test_diagnosis_passthrough_against_the_real_core() -> None:
         parse_config("[diagnosis]\nwindow_periods = 0\n").build_diagnosis_config(
             diag.DiagnosisConfig
         )
+
+
+def test_vehicle_section_picks_the_stack_and_the_offboard_limits() -> None:
+    cfg = parse_config(
+        '[vehicle]\nautopilot = "ardupilot"\nmax_yaw_rate_deg_s = 12.0\n'
+        "abort_max_yaw_deg = 10.0\nprestream_s = 2.0\nsettle_s = 3.0\n"
+    )
+    assert cfg.build_vehicle_config().autopilot == "ardupilot"
+    off = cfg.build_session_config().offboard
+    assert off.max_yaw_rate_rad_s == pytest.approx(math.radians(12.0))
+    assert off.max_yaw_excursion_rad == pytest.approx(math.radians(10.0))
+    assert (off.prestream_s, off.settle_s) == (2.0, 3.0)
+    assert parse_config("").build_vehicle_config().autopilot == "auto"
+
+
+@pytest.mark.parametrize(
+    ("text", "pattern"),
+    [
+        ('[vehicle]\nautopilot = "betaflight"\n', r"\[vehicle\] autopilot: must be one of auto"),
+        ("[vehicle]\nprestream_s = 0.5\n", r"\[vehicle\] prestream_s: must be between 1"),
+    ],
+)
+def test_vehicle_section_errors_name_the_key(text: str, pattern: str) -> None:
+    with pytest.raises(ConfigError, match=pattern):
+        parse_config(text)
+
+
+def test_autopilot_flag_overrides_the_file() -> None:
+    cfg = apply_overrides(
+        parse_config('[vehicle]\nautopilot = "px4"\n'), {"vehicle.autopilot": "generic"}
+    )
+    assert cfg.vehicle.autopilot == "generic"
