@@ -112,6 +112,17 @@ class DiagnosisConfig:
         Smallest amplitude-to-standard-error ratio of the speed response and
         of the reference in a window. 10 gives a ~10 % amplitude error at worst
         and keeps the log-ratios well away from their noise-driven bias.
+    min_response_snr
+        Detection threshold of the current and power responses (amplitude
+        over its standard error, quantisation included; see
+        :func:`companion.diagnosis.lockin.channel_status`). Without a
+        response ``A / se`` is Rayleigh distributed and exceeds 3 with
+        probability ``exp(-4.5) = 1.1 %`` per window; a channel is refused
+        for the session when it fails in at least half of the valid windows,
+        which a dead channel passes with a probability below ``1e-3`` from
+        three windows on. It is a detection test (does the channel respond
+        at all?), not an accuracy gate: a responding channel's window-to-window
+        scatter enters the bands through the within-session standard error.
     min_speed_rpm
         A rotor slower than this is considered stopped (zero rpm is a stopped
         motor or a dead telemetry channel, not a hover).
@@ -162,6 +173,7 @@ class DiagnosisConfig:
     max_gap_s: float = 0.05
     min_reference_amplitude: float = 0.002
     min_snr: float = 10.0
+    min_response_snr: float = 3.0
     min_speed_rpm: float = 300.0
     max_trend_frac: float = 0.05
     max_speed_spread_frac: float = 0.10

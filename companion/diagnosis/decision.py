@@ -4,8 +4,15 @@ Order of the rules (first that fires wins):
 
 1. **Inconclusive** when the session cannot support a verdict: fewer than
    ``min_windows`` valid windows (the reason names the commonest rejection:
-   excitation not seen, gaps, stopped rotor, not steady), non-finite scores,
-   or a baseline made for another layout.
+   excitation not seen, gaps, stopped rotor, not steady, and the measured
+   per-ESC sample rate when it is below what the excitation needs),
+   non-finite scores, a baseline made for another layout, or no statistic
+   left to judge once the refused channels (constant, stuck or quantised
+   current / power, :func:`~companion.diagnosis.features.channel_validity`)
+   are taken out. A refused channel never names a rotor: its amplitudes
+   are NaN, so every score made from it is missing, and the decision runs
+   on the others (e.g. speed-only: mean-speed isolation and the lock-in
+   CM); ``details["channels"]`` says which were used.
 2. **Localised** when a pairwise score's median leaves its band
    ``centre +- max(band_sigma * spread, pair_floor)``; its sign names the
    rotor (positive: the pair's first rotor). Both pairs out: two rotors.
@@ -79,6 +86,25 @@ def _finite(x: float) -> float | None:
     return x if math.isfinite(x) else None
 
 
+def _rate_reason(features: SessionFeatures, config: DiagnosisConfig) -> str | None:
+    """The slowest ESC's rate, when it is below what the excitation needs (else None)."""
+    rates = [(r, m + 1) for m, r in enumerate(features.esc_rate_hz) if math.isfinite(r)]
+    f_e = config.excitation_freq_hz
+    need = config.min_samples_per_period * f_e
+    silent = [m + 1 for m, r in enumerate(features.esc_rate_hz) if not math.isfinite(r)]
+    if silent and features.windows_total:
+        return f"ESC {silent[0]} sent no telemetry"
+    if not rates:
+        return None
+    rate, esc = min(rates)
+    if rate < need:
+        return (
+            f"ESC {esc} telemetry at {rate:.3g} Hz: too slow for a {f_e:g} Hz excitation"
+            f" (needs >= {need:g} Hz)"
+        )
+    return None
+
+
 def decide(
     features: SessionFeatures, baseline: Baseline | None, config: DiagnosisConfig
 ) -> DiagnosisResult:
@@ -116,10 +142,22 @@ def _decide(
             detail = f"most rejected windows: {why[0]}"
         else:
             detail = "session too short"
+        rate = _rate_reason(features, config)
+        head = f"{rate}; " if rate else ""
+        if rate is None and why is not None and "gap" in why[0] and features.esc_rate_hz:
+            slow = min((r for r in features.esc_rate_hz if math.isfinite(r)), default=math.nan)
+            if math.isfinite(slow):
+                detail += (
+                    f"; slowest ESC at {slow:.3g} Hz, holes over {config.max_gap_s:g} s"
+                    f" in a {config.excitation_freq_hz:g} Hz excitation"
+                )
         return DiagnosisResult.inconclusive(
-            f"only {n_used} valid lock-in window(s), need {config.min_windows} ({detail})",
+            f"{head}only {n_used} valid lock-in window(s), need {config.min_windows} ({detail})",
             windows_used=n_used,
-            details={"notes": list(features.notes)},
+            details={
+                "notes": list(features.notes),
+                "esc_rate_hz": [_finite(r) for r in features.esc_rate_hz],
+            },
         )
     base = baseline if baseline is not None else Baseline.default(config)
     if base.n_rotors != config.n_rotors or tuple(base.pairs) != tuple(config.pairs):
@@ -130,13 +168,31 @@ def _decide(
     stats = session_statistics(features)
     own_se = within_session_se(features, config)
     pair_names = config.pair_names
+    used = features.channels_used()
+    refused_rotors = {
+        r
+        for r in range(1, config.n_rotors + 1)
+        if r not in used["current"] or r not in used["power"]
+    }
     s_vals = [stats[name] for name in pair_names]
-    if not all(math.isfinite(v) for v in s_vals):
-        return DiagnosisResult.inconclusive("pairwise scores are not finite", windows_used=n_used)
+    for (i, j), v in zip(config.pairs, s_vals, strict=True):
+        # A pair whose channels were refused is not judged (its score is NaN
+        # by construction); any other non-finite score is bad data.
+        if not math.isfinite(v) and not ({i, j} & refused_rotors and i in used["speed"]):
+            return DiagnosisResult.inconclusive(
+                "pairwise scores are not finite", windows_used=n_used
+            )
     s12 = s_vals[0] if s_vals else math.nan
     s34 = s_vals[1] if len(s_vals) > 1 else math.nan
 
-    details: dict[str, Any] = {"baseline": base.source, "notes": list(features.notes)}
+    details: dict[str, Any] = {
+        "baseline": base.source,
+        "notes": list(features.notes),
+        "channels": {k: list(v) for k, v in used.items()},
+        "refused_channels": list(features.channel_reasons),
+        "esc_rate_hz": [_finite(r) for r in features.esc_rate_hz],
+    }
+    judged: list[str] = []
 
     # --- pairwise scores --------------------------------------------------------
     named: set[int] = set()
@@ -146,10 +202,12 @@ def _decide(
         dev = stats[name] - base.centre.get(name, 0.0)
         band = _band(base, name, config.pair_floor, config, own_se)
         pair_dev[name], pair_band[name] = dev, band
+        if math.isfinite(band) and math.isfinite(dev):
+            judged.append(name)
         if math.isfinite(band) and abs(dev) > band:
             named.add(i if dev > 0 else j)
-    details["pair_deviation"] = pair_dev
-    details["pair_band"] = pair_band
+    details["pair_deviation"] = {k: _finite(v) for k, v in pair_dev.items()}
+    details["pair_band"] = {k: _finite(v) for k, v in pair_band.items()}
 
     # --- per-rotor isolation (lock-in and steady state) --------------------------
     iso_dev: list[float | None] = []
@@ -171,6 +229,8 @@ def _decide(
             dev = stats[key] - base.centre[key]
             devs.append(dev)
             band = _band(base, key, floor, config, own_se)
+            if active and math.isfinite(band):
+                judged.append(key)
             if math.isfinite(band) and dev > band:
                 over.add(m)
                 if active:
@@ -192,6 +252,8 @@ def _decide(
         details["cm_raw"] = math.expm1(stats["ln_cm"] - base.centre["ln_cm"])
         band = _band(base, "ln_cm", config.cm_floor, config)
         details["cm_band"] = _finite(math.expm1(band)) if math.isfinite(band) else None
+        if math.isfinite(band):
+            judged.append("ln_cm")
         if math.isfinite(band) and abs(d_ln) > band:
             global_flags.append("cm")
     if "steady_cm" in base.centre and math.isfinite(stats["steady_cm"]):
@@ -207,6 +269,8 @@ def _decide(
         details["steady_cm"] = math.expm1(d_ss)
         band = _band(base, "steady_cm", config.steady_floor, config)
         details["steady_cm_band"] = _finite(math.expm1(band)) if math.isfinite(band) else None
+        if use_ss and math.isfinite(band):
+            judged.append("steady_cm")
         if use_ss and math.isfinite(band) and abs(d_ss) > band:
             global_flags.append("steady_cm")
     if "speed_cm" in base.centre and math.isfinite(stats["speed_cm"]):
@@ -217,6 +281,23 @@ def _decide(
     if features.mean_temperature_c is not None:
         details["temperature_c"] = features.mean_temperature_c
     details["global_indicators"] = global_flags
+    details["statistics_used"] = judged
+    if not judged:
+        # The power lines that only follow from a refused current add nothing.
+        primary = [r for r in features.channel_reasons if "of the refused current" not in r]
+        refused = "; ".join(primary[:4]) or "no statistic has a reference"
+        if len(primary) > 4:
+            refused += f"; and {len(primary) - 4} more"
+        hint = (
+            " (the speed channel alone has no reference in an uncalibrated baseline)"
+            if base.source == "default"
+            else ""
+        )
+        return DiagnosisResult.inconclusive(
+            f"no usable channel left to judge: {refused}{hint}",
+            windows_used=n_used,
+            details=details,
+        )
 
     # Isolation names rotors of the pairs whose score stayed inside its band
     # (a pair that is out has already named its rotor by the sign).

@@ -36,6 +36,9 @@ import numpy.typing as npt
 
 from companion.diagnosis.config import DiagnosisConfig
 from companion.diagnosis.lockin import (
+    CHANNEL_BELOW_STEP,
+    CHANNEL_CONSTANT,
+    CHANNEL_OK,
     CHANNELS,
     CURRENT,
     POWER,
@@ -57,6 +60,8 @@ __all__ = [
     "adaptive_select",
     "analyse_session",
     "analyse_sessions",
+    "channel_validity",
+    "esc_rates_hz",
     "features_from_windows",
     "isolation",
 ]
@@ -67,8 +72,13 @@ _RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 
 
 def adaptive_select(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Element-wise the one of ``a``, ``b`` with the larger magnitude, sign kept."""
-    return np.where(np.abs(a) >= np.abs(b), a, b)
+    """Element-wise the one of ``a``, ``b`` with the larger magnitude, sign kept.
+
+    A NaN (a refused channel) never wins over a finite value.
+    """
+    with np.errstate(invalid="ignore"):
+        pick_a = (np.abs(a) >= np.abs(b)) | np.isnan(b)
+    return np.where(pick_a, a, b)
 
 
 def isolation(values: FloatArray) -> FloatArray:
@@ -139,6 +149,19 @@ class SessionFeatures:
     window_mean_speed_rpm, window_mean_power_w
         ``[window][rotor]`` fitted offsets of the valid windows (for the
         within-session scatter of the steady-state features).
+    current_valid, power_valid
+        Per rotor, whether the current / power channel carried a response in
+        this session (empty: all did, as in features stored before these
+        fields existed). A refused channel's amplitudes and steady-state
+        levels are NaN, so no score is made from it; the reasons are in
+        :attr:`channel_reasons`.
+    channel_reasons
+        Why each refused channel was refused, in plain words (e.g. ``"ESC 2
+        current constant at 0.80 A: carries no response"``).
+    esc_rate_hz
+        Per rotor, the measured ESC sample rate (median over the windows
+        that received its samples of ``(n - 1) / span``) [Hz]; NaN for a
+        rotor that never reported.
     """
 
     n_rotors: int
@@ -161,6 +184,23 @@ class SessionFeatures:
     notes: tuple[str, ...] = ()
     window_mean_speed_rpm: tuple[tuple[float, ...], ...] = ()
     window_mean_power_w: tuple[tuple[float, ...], ...] = ()
+    current_valid: tuple[bool, ...] = ()
+    power_valid: tuple[bool, ...] = ()
+    channel_reasons: tuple[str, ...] = ()
+    esc_rate_hz: tuple[float, ...] = ()
+
+    # ----- channel validity ---------------------------------------------------------
+    def channels_used(self) -> dict[str, tuple[int, ...]]:
+        """1-based rotors whose ``speed`` / ``current`` / ``power`` channel entered the scores."""
+        rotors = range(1, self.n_rotors + 1)
+        speed = tuple(rotors) if self.windows_used else ()
+
+        def ok(flags: tuple[bool, ...]) -> tuple[int, ...]:
+            if not self.windows_used:
+                return ()
+            return tuple(r for r in rotors if not flags or flags[r - 1])
+
+        return {"speed": speed, "current": ok(self.current_valid), "power": ok(self.power_valid)}
 
     # ----- derived: lock-in scores -------------------------------------------------
     @property
@@ -324,6 +364,10 @@ class SessionFeatures:
             "notes": list(self.notes),
             "window_mean_speed_rpm": _nan_to_none(self.window_mean_speed_rpm),
             "window_mean_power_w": _nan_to_none(self.window_mean_power_w),
+            "current_valid": list(self.current_valid),
+            "power_valid": list(self.power_valid),
+            "channel_reasons": list(self.channel_reasons),
+            "esc_rate_hz": _nan_to_none(self.esc_rate_hz),
             "summary": self.summary(),
         }
 
@@ -361,6 +405,10 @@ class SessionFeatures:
                 notes=tuple(str(n) for n in data.get("notes", ())),
                 window_mean_speed_rpm=_none_to_nan(data.get("window_mean_speed_rpm", [])),
                 window_mean_power_w=_none_to_nan(data.get("window_mean_power_w", [])),
+                current_valid=tuple(bool(b) for b in data.get("current_valid", ())),
+                power_valid=tuple(bool(b) for b in data.get("power_valid", ())),
+                channel_reasons=tuple(str(r) for r in data.get("channel_reasons", ())),
+                esc_rate_hz=_none_to_nan(data.get("esc_rate_hz", [])),
             )
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             raise DiagnosisError(f"malformed session features: {exc}") from exc
@@ -370,6 +418,106 @@ def _circular_mean(phase_rad: FloatArray) -> FloatArray:
     if phase_rad.shape[0] == 0:
         return np.full(phase_rad.shape[1:], math.nan)
     return np.asarray(np.angle(np.mean(np.exp(1j * phase_rad), axis=0)), dtype=float)
+
+
+_UNITS = {CURRENT: ("current", "A"), POWER: ("power", "W")}
+
+
+def _refusal(
+    code: int,
+    rotor: int,
+    ch: int,
+    level: float,
+    step: float,
+    amp: float,
+    snr: float,
+    config: DiagnosisConfig,
+) -> str:
+    name, unit = _UNITS[ch]
+    if code == CHANNEL_CONSTANT:
+        return f"ESC {rotor} {name} constant at {level:.2f} {unit}: carries no response"
+    if code == CHANNEL_BELOW_STEP:
+        return (
+            f"ESC {rotor} {name} quantised to {step:.3g} {unit}: the {amp:.2g} {unit}"
+            " response is below one step"
+        )
+    return (
+        f"ESC {rotor} {name} response not above its noise (median SNR {snr:.1f},"
+        f" needs {config.min_response_snr:g})"
+    )
+
+
+def channel_validity(
+    estimates: WindowEstimates, config: DiagnosisConfig, session: int, keep: npt.NDArray[np.int64]
+) -> tuple[tuple[bool, ...], tuple[bool, ...], tuple[str, ...]]:
+    """Per rotor, whether current and power carry a response over the kept windows.
+
+    A channel is refused for the session when it fails
+    :func:`~companion.diagnosis.lockin.channel_status` in at least half of the
+    valid windows (a vote, so that a responding channel is not lost to one
+    unlucky window and a dead one cannot pass on a few flukes; see
+    ``DiagnosisConfig.min_response_snr``). Power is ``V * I``: its per-rotor
+    content is the current's, so it is refused with the current. The reason
+    is the commonest failure, with its numbers.
+
+    Returns
+    -------
+    current_valid, power_valid, reasons
+    """
+    r_n = config.n_rotors
+    if not keep.size or estimates.channel_code.size == 0:
+        return (True,) * r_n, (True,) * r_n, ()
+    code = estimates.channel_code[session, keep]  # (W, R, C)
+    snr = estimates.response_snr[session, keep]
+    amp = estimates.amplitude[session, keep]
+    level = estimates.level_min[session, keep]
+    step = estimates.step[session, keep]
+    valid: dict[int, list[bool]] = {CURRENT: [], POWER: []}
+    reasons: list[str] = []
+    for m in range(r_n):
+        for ch in (CURRENT, POWER):
+            c = code[:, m, ch]
+            ok = int(np.sum(c == CHANNEL_OK)) * 2 > c.size
+            if ch == POWER and not valid[CURRENT][m]:
+                valid[ch].append(False)
+                reasons.append(f"ESC {m + 1} power refused: it is V x I of the refused current")
+                continue
+            valid[ch].append(ok)
+            if ok:
+                continue
+            bad = c[c != CHANNEL_OK]
+            worst = int(np.bincount(bad).argmax())
+            sel = c == worst
+            reasons.append(
+                _refusal(
+                    worst,
+                    m + 1,
+                    ch,
+                    float(np.median(level[sel, m, ch])),
+                    float(np.median(step[sel, m, ch])),
+                    float(np.median(amp[sel, m, ch])),
+                    float(np.median(snr[sel, m, ch])),
+                    config,
+                )
+            )
+    return tuple(valid[CURRENT]), tuple(valid[POWER]), tuple(reasons)
+
+
+def esc_rates_hz(estimates: WindowEstimates, session: int = 0) -> FloatArray:
+    """Per rotor, the median over windows of ``(n - 1) / (last - first)`` [Hz] (NaN: no data)."""
+    if estimates.count.size == 0:
+        return np.zeros(0)
+    n = estimates.count[session].astype(float)  # (W, R)
+    span = estimates.last_s[session] - estimates.first_s[session]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rate = np.where((n >= 2) & (span > 0), (n - 1) / span, np.nan)
+    out = np.full(rate.shape[1], np.nan)
+    for m in range(rate.shape[1]):
+        col = rate[:, m]
+        col = col[np.isfinite(col)]
+        if col.size:
+            out[m] = float(np.median(col))
+    return out
 
 
 def features_from_windows(
@@ -412,12 +560,20 @@ def features_from_windows(
         mean = np.full((1, r_n, len(CHANNELS)), np.nan)
         phase = np.zeros((0, r_n, len(CHANNELS)))
         ref_amp = math.nan
+    cur_ok, pow_ok, refused = channel_validity(estimates, config, v, keep)
+    if keep.size:
+        amp = amp.copy()
+        mean = mean.copy()
+        amp[:, ~np.asarray(cur_ok), CURRENT] = np.nan
+        amp[:, ~np.asarray(pow_ok), POWER] = np.nan
+        mean[:, ~np.asarray(pow_ok), POWER] = np.nan
     session_mean = np.mean(mean, axis=0)
     all_notes = list(notes)
     if not keep.size:
         all_notes.append("no valid lock-in window")
     for reason, count in sorted(reasons.items(), key=lambda kv: -kv[1]):
         all_notes.append(f"{count} window(s) rejected: {reason}")
+    all_notes.extend(refused)
     return SessionFeatures(
         n_rotors=r_n,
         pairs=tuple(config.pairs),
@@ -439,6 +595,10 @@ def features_from_windows(
         notes=tuple(all_notes),
         window_mean_speed_rpm=_tuple2(mean[:, :, SPEED]) if keep.size else (),
         window_mean_power_w=_tuple2(mean[:, :, POWER]) if keep.size else (),
+        current_valid=cur_ok,
+        power_valid=pow_ok,
+        channel_reasons=refused,
+        esc_rate_hz=_tuple1(esc_rates_hz(estimates, v)),
     )
 
 

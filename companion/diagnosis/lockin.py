@@ -66,11 +66,16 @@ from companion.diagnosis.config import DiagnosisConfig
 
 __all__ = [
     "CHANNELS",
+    "CHANNEL_BELOW_STEP",
+    "CHANNEL_CONSTANT",
+    "CHANNEL_NO_RESPONSE",
+    "CHANNEL_OK",
     "LockinFit",
     "WindowBatch",
     "WindowEstimates",
     "WindowSums",
     "accumulate_batch",
+    "channel_status",
     "lockin_fit",
     "reference_signal",
     "solve_windows",
@@ -79,6 +84,10 @@ __all__ = [
 ]
 
 FloatArray = npt.NDArray[np.float64]
+
+#: Differences between consecutive samples smaller than this fraction of the
+#: values are floating-point rounding (e.g. of a unit conversion), not a step.
+_STEP_RTOL = 1e-9
 
 #: Channels fitted per rotor, in this order (index into the last axis).
 CHANNELS: tuple[str, ...] = ("speed_rpm", "current_a", "power_w", "voltage_v")
@@ -135,6 +144,13 @@ class WindowSums:
         consecutive samples seen so far.
     ref_*
         The same for the reference signal (projected actuator commands).
+    x_min, x_max, x_step
+        Per rotor and channel (R, C): smallest and largest value, and the
+        smallest non-zero difference between consecutive valid samples (an
+        upper bound of the quantisation step; ``inf`` while none was seen).
+        See :func:`channel_status`.
+    last_x
+        (R, C) value of each rotor's last sample (to join blocks).
     """
 
     index: int
@@ -155,6 +171,10 @@ class WindowSums:
     ref_last_s: float = -math.inf
     ref_max_gap_s: float = 0.0
     _centre_s: float = field(default=0.0, repr=False)
+    x_min: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
+    x_max: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
+    x_step: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
+    last_x: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
 
     @classmethod
     def empty(cls, index: int, config: DiagnosisConfig) -> WindowSums:
@@ -175,6 +195,10 @@ class WindowSums:
             ref_gram=np.zeros((p, p)),
             ref_xty=np.zeros(p),
             _centre_s=start + 0.5 * config.window_s,
+            x_min=np.full((r, c), np.inf),
+            x_max=np.full((r, c), -np.inf),
+            x_step=np.full((r, c), np.inf),
+            last_x=np.full((r, c), np.nan),
         )
 
     @property
@@ -198,6 +222,15 @@ class WindowSums:
         self.max_gap_s = np.maximum(self.max_gap_s, gap)
         self.first_s = np.where(valid, np.minimum(self.first_s, time_s), self.first_s)
         self.last_s = np.where(valid, np.maximum(self.last_s, time_s), self.last_s)
+        vv = valid[:, None]
+        self.x_min = np.where(vv, np.minimum(self.x_min, xz), self.x_min)
+        self.x_max = np.where(vv, np.maximum(self.x_max, xz), self.x_max)
+        with np.errstate(invalid="ignore"):
+            d = np.abs(xz - self.last_x)
+            tol = _STEP_RTOL * np.maximum(np.abs(xz), np.abs(self.last_x))
+            step = np.where(vv & (d > tol), d, np.inf)
+        self.x_step = np.minimum(self.x_step, step)
+        self.last_x = np.where(vv, xz, self.last_x)
 
     def add_esc_block(
         self,
@@ -214,7 +247,7 @@ class WindowSums:
         if t_s.size == 0:
             return
         xz = np.where(valid[:, :, None], x, 0.0)[None]
-        g, b, q, n, first, last, gap = _esc_block(
+        g, b, q, n, first, last, gap, lo, hi, step, x_first, x_last = _esc_block(
             t_s, xz, valid.astype(float)[None], valid[None], self._centre_s, config
         )
         self.gram += g[0]
@@ -228,6 +261,14 @@ class WindowSums:
         self.max_gap_s = np.maximum(self.max_gap_s, np.maximum(gap[0], joint))
         self.first_s = np.minimum(self.first_s, first[0])
         self.last_s = np.maximum(self.last_s, last[0])
+        self.x_min = np.minimum(self.x_min, lo[0])
+        self.x_max = np.maximum(self.x_max, hi[0])
+        with np.errstate(invalid="ignore"):
+            d = np.abs(x_first[0] - self.last_x)
+            tol = _STEP_RTOL * np.maximum(np.abs(x_first[0]), np.abs(self.last_x))
+            joint = np.where(d > tol, d, np.inf)
+        self.x_step = np.minimum(self.x_step, np.minimum(step[0], joint))
+        self.last_x = np.where(np.isfinite(x_last[0]), x_last[0], self.last_x)
 
     def add_reference_block(self, t_s: FloatArray, r: FloatArray, config: DiagnosisConfig) -> None:
         """Accumulate a time-ordered block of reference samples inside this window."""
@@ -268,7 +309,8 @@ class WindowBatch:
     (V, W, R, P, C); ``xtx`` (V, W, R, C); ``count``, ``first_s``, ``last_s``,
     ``max_gap_s`` (V, W, R); ``ref_gram`` (V, W, P, P); ``ref_xty`` (V, W, P);
     ``ref_xtx``, ``ref_count``, ``ref_first_s``, ``ref_last_s``,
-    ``ref_max_gap_s`` (V, W).
+    ``ref_max_gap_s`` (V, W); ``x_min``, ``x_max``, ``x_step`` (V, W, R, C)
+    (see :class:`WindowSums`).
     """
 
     index: npt.NDArray[np.int64]
@@ -287,6 +329,9 @@ class WindowBatch:
     ref_first_s: FloatArray
     ref_last_s: FloatArray
     ref_max_gap_s: FloatArray
+    x_min: FloatArray
+    x_max: FloatArray
+    x_step: FloatArray
 
 
 def stack_windows(windows: Sequence[WindowSums], config: DiagnosisConfig) -> WindowBatch:
@@ -324,7 +369,44 @@ def stack_windows(windows: Sequence[WindowSums], config: DiagnosisConfig) -> Win
         ref_first_s=st("ref_first_s"),
         ref_last_s=st("ref_last_s"),
         ref_max_gap_s=st("ref_max_gap_s"),
+        x_min=st("x_min"),
+        x_max=st("x_max"),
+        x_step=st("x_step"),
     )
+
+
+def _levels_and_steps(
+    xz: FloatArray, vw: npt.NDArray[np.bool_]
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Per (V, R, C): min, max, smallest non-zero consecutive difference, first and last value.
+
+    ``xz`` (V, n, R, C) values (anything where invalid), ``vw`` (V, n, R) mask.
+    Consecutive means consecutive *valid* samples of that rotor.
+    """
+    v_n, n, r_n, c_n = xz.shape
+    m = vw[..., None]
+    lo = np.where(m, xz, np.inf).min(axis=1) if n else np.full((v_n, r_n, c_n), np.inf)
+    hi = np.where(m, xz, -np.inf).max(axis=1) if n else np.full((v_n, r_n, c_n), -np.inf)
+    if n == 0:
+        nan = np.full((v_n, r_n, c_n), np.nan)
+        return lo, hi, np.full((v_n, r_n, c_n), np.inf), nan, nan
+    idx = np.arange(n).reshape(1, n, 1)
+    prev = np.maximum.accumulate(np.where(vw, idx, -1), axis=1)
+    before = np.concatenate([np.full((v_n, 1, r_n), -1), prev[:, :-1]], axis=1)
+    x_prev = np.take_along_axis(xz, np.maximum(before, 0)[..., None], axis=1)
+    with np.errstate(invalid="ignore"):
+        d = np.abs(xz - x_prev)
+        tol = _STEP_RTOL * np.maximum(np.abs(xz), np.abs(x_prev))
+        use = m & (before >= 0)[..., None] & (d > tol)
+    step = np.where(use, d, np.inf).min(axis=1)
+    any_valid = np.asarray(vw.any(axis=1), dtype=bool)
+    first_i = np.argmax(vw, axis=1)
+    last_i = np.maximum(prev[:, -1], 0)
+    x_first = np.take_along_axis(xz, first_i[:, None, :, None], axis=1)[:, 0]
+    x_last = np.take_along_axis(xz, last_i[:, None, :, None], axis=1)[:, 0]
+    x_first = np.where(any_valid[..., None], x_first, np.nan)
+    x_last = np.where(any_valid[..., None], x_last, np.nan)
+    return lo, hi, step, x_first, x_last
 
 
 def _span_and_gaps(
@@ -361,7 +443,8 @@ def _esc_block(
 
     ``tw`` (n,), ``xz`` (V, n, R, C) values zeroed where invalid, ``mf`` /
     ``vw`` (V, n, R) the mask as float / bool. Returns gram (V, R, P, P),
-    xty (V, R, P, C), xtx (V, R, C), count, first, last, max gap (V, R).
+    xty (V, R, P, C), xtx (V, R, C), count, first, last, max gap (V, R),
+    then min, max, step, first and last value (V, R, C) (:func:`_levels_and_steps`).
     """
     v_n, n, r_n, c_n = xz.shape
     p_n = _n_regressors(config)
@@ -373,7 +456,8 @@ def _esc_block(
     xty = (phi.T @ xr).reshape(v_n, p_n, r_n, c_n).transpose(0, 2, 1, 3)
     xtx = np.sum(xr * xr, axis=1).reshape(v_n, r_n, c_n)
     first, last, gaps = _span_and_gaps(tw, vw)
-    return gram, xty, xtx, vw.sum(axis=1), first, last, gaps
+    levels = _levels_and_steps(xz, vw)
+    return (gram, xty, xtx, vw.sum(axis=1), first, last, gaps, *levels)
 
 
 def _ref_block(
@@ -462,6 +546,9 @@ def accumulate_batch(
     first = np.full((v_n, w_n, r_n), np.inf)
     last = np.full((v_n, w_n, r_n), -np.inf)
     gaps = np.zeros((v_n, w_n, r_n))
+    x_lo = np.full((v_n, w_n, r_n, c_n), np.inf)
+    x_hi = np.full((v_n, w_n, r_n, c_n), -np.inf)
+    x_step = np.full((v_n, w_n, r_n, c_n), np.inf)
     r_gram = np.zeros((v_n, w_n, p_n, p_n))
     r_xty = np.zeros((v_n, w_n, p_n))
     r_xtx = np.zeros((v_n, w_n))
@@ -483,6 +570,11 @@ def accumulate_batch(
                 first[:, w],
                 last[:, w],
                 gaps[:, w],
+                x_lo[:, w],
+                x_hi[:, w],
+                x_step[:, w],
+                _,
+                _,
             ) = _esc_block(t_s[i0:i1], xz[:, i0:i1], mf[:, i0:i1], valid[:, i0:i1], centre, config)
         j0, j1 = np.searchsorted(act_t_s, [lo, lo + config.window_s])
         if j1 > j0:
@@ -514,6 +606,9 @@ def accumulate_batch(
         ref_first_s=r_first,
         ref_last_s=r_last,
         ref_max_gap_s=r_gaps,
+        x_min=x_lo,
+        x_max=x_hi,
+        x_step=x_step,
     )
 
 
@@ -544,6 +639,14 @@ class WindowEstimates:
         (V, W) whether the window may enter the session statistics.
     reasons
         ``reasons[v][w]``: why not, if not (``None`` when valid).
+    channel_code, response_snr
+        (V, W, R, C) :func:`channel_status` of every channel (speed at
+        ``min_snr``, the others at ``min_response_snr``) and its effective SNR.
+    level_min, step
+        (V, W, R, C) the raw samples' smallest value and quantisation step
+        bound (for the refusal messages).
+    count, first_s, last_s
+        (V, W, R) samples per rotor and their time span (measured rates).
     """
 
     index: npt.NDArray[np.int64]
@@ -557,11 +660,18 @@ class WindowEstimates:
     ref_snr: FloatArray
     valid: npt.NDArray[np.bool_]
     reasons: tuple[tuple[str | None, ...], ...]
+    channel_code: npt.NDArray[np.int8] = field(default_factory=lambda: np.zeros(0, np.int8))
+    response_snr: FloatArray = field(default_factory=lambda: np.zeros(0))
+    level_min: FloatArray = field(default_factory=lambda: np.zeros(0))
+    step: FloatArray = field(default_factory=lambda: np.zeros(0))
+    count: npt.NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    first_s: FloatArray = field(default_factory=lambda: np.zeros(0))
+    last_s: FloatArray = field(default_factory=lambda: np.zeros(0))
 
 
 def _fit(
     gram: FloatArray, xty: FloatArray, xtx: FloatArray, n: npt.NDArray[np.int64]
-) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:
+) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_], FloatArray]:
     """Solve a batch of least-squares fits from their sums.
 
     Parameters
@@ -571,10 +681,11 @@ def _fit(
 
     Returns
     -------
-    beta, se, ok
-        Coefficients (B, P, C), the amplitude standard error (B, C), and
-        whether each fit was solvable (enough samples, well conditioned);
-        entries of unsolvable fits are NaN.
+    beta, se, ok, sigma
+        Coefficients (B, P, C), the amplitude standard error (B, C),
+        whether each fit was solvable (enough samples, well conditioned),
+        and the residual standard deviation (B, C); entries of unsolvable
+        fits are NaN.
     """
     b, p, _ = gram.shape
     finite = np.all(np.isfinite(gram.reshape(b, p * p)), axis=1) & (n > p)
@@ -599,7 +710,8 @@ def _fit(
     se = np.sqrt(var * radial)
     beta = np.where(ok[:, None, None], beta, np.nan)
     se = np.where(ok[:, None], se, np.nan)
-    return beta, se, ok
+    sigma = np.where(ok[:, None], np.sqrt(var), np.nan)
+    return beta, se, ok, sigma
 
 
 @dataclass(frozen=True)
@@ -626,7 +738,7 @@ def lockin_fit(
     t = np.asarray(t_s, dtype=float)
     xv = np.asarray(x, dtype=float)
     phi = _regressors(t - centre_s, config)
-    beta3, se2, ok = _fit(
+    beta3, se2, ok, _ = _fit(
         (phi.T @ phi)[None],
         (phi.T @ xv)[None, :, None],
         np.array([[xv @ xv]]),
@@ -649,16 +761,113 @@ def _wrap(phase_rad: FloatArray) -> FloatArray:
     return np.asarray(np.angle(np.exp(1j * phase_rad)), dtype=float)
 
 
-# Rotor checks in priority order: (message, failing-mask builder index).
-_ROTOR_CHECKS = (
-    "too few valid samples",
-    "telemetry gap",
-    "singular fit",
-    "rotor stopped or speed invalid",
-    "speed response below SNR limit",
-    "no current response",
-    "not steady (speed trend)",
-)
+#: :func:`channel_status` codes.
+CHANNEL_OK, CHANNEL_CONSTANT, CHANNEL_BELOW_STEP, CHANNEL_NO_RESPONSE = range(4)
+
+#: Worst-case amplitude error of an undithered quantiser, in steps: the
+#: error ``e`` of each sample is within ``+-q/2``, and its projection on a
+#: unit sinusoid, ``(2/n) sum e sin``, is at most ``(2/n)(q/2) sum |sin| = (2/pi) q``.
+_UNDITHERED_ERROR_STEPS = 2.0 / math.pi
+
+
+def channel_status(
+    amplitude: FloatArray,
+    amplitude_se: FloatArray,
+    residual_std: FloatArray,
+    x_min: FloatArray,
+    x_max: FloatArray,
+    x_step: FloatArray,
+    min_snr: float,
+) -> tuple[npt.NDArray[np.int8], FloatArray]:
+    """Whether a channel's window carries a response, decided from its own samples.
+
+    Parameters
+    ----------
+    amplitude, amplitude_se, residual_std
+        The lock-in fit's amplitude ``A``, its standard error and the residual
+        standard deviation ``s`` (any common shape).
+    x_min, x_max, x_step
+        The raw samples' smallest and largest value and the smallest non-zero
+        difference between consecutive samples (an upper bound of the
+        quantisation step ``q``; ``inf`` when the values never changed).
+    min_snr
+        Detection threshold on ``A / se_eff``.
+
+    Returns
+    -------
+    code, snr
+        :data:`CHANNEL_OK`, :data:`CHANNEL_CONSTANT` (every sample equal:
+        a stuck or faked sensor), :data:`CHANNEL_BELOW_STEP` (the quantiser
+        is not dithered by noise and the response is within the worst-case
+        quantisation error) or :data:`CHANNEL_NO_RESPONSE` (the response does
+        not rise above its noise); and the effective SNR ``A / se_eff``.
+
+    Notes
+    -----
+    Three tests, none with a tuned constant:
+
+    1. *Constant.* ``max == min`` exactly. A channel that never changes in a
+       window has no response, whatever the fit says: on exactly constant
+       data the fit's amplitude and its residual are floating-point rounding
+       (about ``1e-16`` of the level), so their ratio is meaningless. This
+       is ArduPilot SITL's ESC current (0.8 A on every motor) and a stuck
+       sensor.
+    2. *Quantisation.* A quantiser is transparent, i.e. its error is additive,
+       uniform (variance ``q^2 / 12``) and independent of the signal, when the
+       input is dithered: for Gaussian noise of std ``sigma`` the deviations
+       from that model fall as ``exp(-2 pi^2 sigma^2 / q^2)`` [2]_, 0.7 % at
+       ``sigma = q / 2`` and negligible above. The fit's residual ``s``
+       contains the noise and the quantisation error, so ``s >= q / 2`` is
+       taken as dithered: the quantisation error is then part of the noise
+       and already inside ``se``. Below it the error is deterministic and
+       bounded by ``(2/pi) q`` in amplitude (:data:`_UNDITHERED_ERROR_STEPS`),
+       which is added in quadrature to ``se``: a 0.02 A response on a 1 A
+       quantiser cannot pass, while a 280 rpm response on 19 rpm steps
+       (ArduPilot SITL's rpm) does.
+    3. *Detection.* ``A / se_eff >= min_snr``. With no response ``X, Y`` are
+       zero-mean Gaussian with standard error ``se`` each, so ``A / se`` is
+       Rayleigh distributed and exceeds ``k`` with probability
+       ``exp(-k^2 / 2)`` [1]_ (1.1 % for ``k = 3``).
+
+    References
+    ----------
+    .. [1] S. M. Kay, *Fundamentals of Statistical Signal Processing:
+       Detection Theory*, Prentice Hall, 1998, section 7.6 (sinusoid of
+       unknown amplitude and phase: the Rayleigh/Rician statistic).
+    .. [2] B. Widrow and I. Kollar, *Quantization Noise*, Cambridge University
+       Press, 2008, chapters 4-5 and 11 (quantising theorems; Gaussian input).
+    """
+    amp = np.asarray(amplitude, dtype=float)
+    with np.errstate(invalid="ignore"):
+        constant = ~(np.asarray(x_max) > np.asarray(x_min))
+        step = np.asarray(x_step, dtype=float)
+        dithered = ~np.isfinite(step) | (np.asarray(residual_std) >= 0.5 * step)
+        se_q = np.where(dithered, 0.0, _UNDITHERED_ERROR_STEPS * step)
+        se_eff = np.hypot(np.asarray(amplitude_se, dtype=float), se_q)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        snr = np.where(se_eff > 0, amp / se_eff, np.where(amp > 0, np.inf, 0.0))
+    detected = snr >= min_snr
+    code = np.full(amp.shape, CHANNEL_OK, dtype=np.int8)
+    code[~detected & dithered] = CHANNEL_NO_RESPONSE
+    code[~detected & ~dithered] = CHANNEL_BELOW_STEP
+    code[constant] = CHANNEL_CONSTANT
+    return code, np.where(constant, 0.0, snr)
+
+
+def _rotor_messages(config: DiagnosisConfig) -> tuple[str, ...]:
+    """Rotor checks of a window, in priority order (fixed text: reasons are counted)."""
+    spp = config.min_samples_per_period
+    return (
+        f"too few samples per excitation period (needs {spp:g} per period,"
+        f" {spp * config.excitation_freq_hz:g} Hz at {config.excitation_freq_hz:g} Hz)",
+        "telemetry gap",
+        "singular fit",
+        "rotor stopped or speed invalid",
+        "rpm stuck (constant in the window)",
+        "rpm quantised coarser than its response (below one step)",
+        "speed response below SNR limit",
+        "not steady (speed trend)",
+    )
 
 
 def solve_windows(batch: WindowBatch, config: DiagnosisConfig) -> WindowEstimates:
@@ -670,7 +879,7 @@ def solve_windows(batch: WindowBatch, config: DiagnosisConfig) -> WindowEstimate
     end_b = end_s[None, :]
 
     # Reference first: without the applied excitation there is nothing to lock on.
-    beta_r, se_r, ok_r = _fit(
+    beta_r, se_r, ok_r, _ = _fit(
         batch.ref_gram.reshape(-1, p_n, p_n),
         batch.ref_xty.reshape(-1, p_n, 1),
         batch.ref_xtx.reshape(-1, 1),
@@ -698,7 +907,7 @@ def solve_windows(batch: WindowBatch, config: DiagnosisConfig) -> WindowEstimate
         ("excitation not coherent at f_e (reference SNR too low)", ~(ref_snr >= config.min_snr)),
     )
 
-    beta, se, ok = _fit(
+    beta, se, ok, sigma = _fit(
         batch.gram.reshape(-1, p_n, p_n),
         batch.xty.reshape(-1, p_n, c_n),
         batch.xtx.reshape(-1, c_n),
@@ -713,8 +922,26 @@ def solve_windows(batch: WindowBatch, config: DiagnosisConfig) -> WindowEstimate
     phase = _wrap(np.arctan2(beta[..., 1, :], beta[..., 0, :]) - ref_phase[..., None, None] - own)
     mean = beta[..., 2, :]
     trend = beta[..., 3, :] if config.trend_order >= 1 else np.zeros_like(mean)
+    sigma = sigma.reshape(v_n, w_n, r_n, c_n)
     with np.errstate(divide="ignore", invalid="ignore"):
         snr = np.where(se > 0, amp / se, np.inf)
+    # Speed: the denominator of every score, held to the accuracy gate
+    # (min_snr); current and power: refused per channel, not per window, at
+    # the detection threshold (features_from_windows decides per session).
+    code_w, snr_w = channel_status(
+        amp[..., SPEED],
+        se[..., SPEED],
+        sigma[..., SPEED],
+        batch.x_min[..., SPEED],
+        batch.x_max[..., SPEED],
+        batch.x_step[..., SPEED],
+        config.min_snr,
+    )
+    code, response_snr = channel_status(
+        amp, se, sigma, batch.x_min, batch.x_max, batch.x_step, config.min_response_snr
+    )
+    code[..., SPEED] = code_w
+    response_snr[..., SPEED] = snr_w
     sb = start_b[..., None]
     eb = end_b[..., None]
     rotor_fail = (
@@ -724,8 +951,9 @@ def solve_windows(batch: WindowBatch, config: DiagnosisConfig) -> WindowEstimate
         | (batch.max_gap_s > gap_limit),
         ~ok,
         ~(mean[..., SPEED] >= config.min_speed_rpm),
-        ~(snr[..., SPEED] >= config.min_snr),
-        ~((amp[..., CURRENT] > 0) & (amp[..., POWER] > 0)),
+        code_w == CHANNEL_CONSTANT,
+        code_w == CHANNEL_BELOW_STEP,
+        ~(snr_w >= config.min_snr),
         ~(np.abs(trend[..., SPEED]) <= config.max_trend_frac * mean[..., SPEED]),
     )
     bad_ref = np.zeros((v_n, w_n), dtype=bool)
@@ -735,6 +963,7 @@ def solve_windows(batch: WindowBatch, config: DiagnosisConfig) -> WindowEstimate
     for fail in rotor_fail:
         bad_rotor |= fail
     valid = ~bad_ref & ~np.any(bad_rotor, axis=-1)
+    messages = _rotor_messages(config)
     reasons: list[tuple[str | None, ...]] = []
     for v in range(v_n):
         row: list[str | None] = []
@@ -744,7 +973,7 @@ def solve_windows(batch: WindowBatch, config: DiagnosisConfig) -> WindowEstimate
                 continue
             msg = next((m for m, fail in ref_checks if fail[v, w]), None)
             if msg is None:
-                for m, fail in zip(_ROTOR_CHECKS, rotor_fail, strict=True):
+                for m, fail in zip(messages, rotor_fail, strict=True):
                     hit = np.flatnonzero(fail[v, w])
                     if hit.size:
                         msg = f"rotor {int(hit[0]) + 1}: {m}"
@@ -763,4 +992,11 @@ def solve_windows(batch: WindowBatch, config: DiagnosisConfig) -> WindowEstimate
         ref_snr=ref_snr,
         valid=valid,
         reasons=tuple(reasons),
+        channel_code=code,
+        response_snr=response_snr,
+        level_min=batch.x_min,
+        step=batch.x_step,
+        count=batch.count,
+        first_s=batch.first_s,
+        last_s=batch.last_s,
     )
