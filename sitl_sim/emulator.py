@@ -118,6 +118,16 @@ def _sysid(text: str) -> int:
     return value
 
 
+def _esc_rate(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"ESC rate must be a number, got {text!r}") from None
+    if not (math.isfinite(value) and 0.0 <= value <= 500.0):
+        raise argparse.ArgumentTypeError(f"ESC rate must be in [0, 500] Hz, got {text}")
+    return value
+
+
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     """Add ``quad-sitl run``'s options (CONTRACT "Commands") to ``parser``."""
     parser.add_argument(
@@ -153,6 +163,20 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         metavar="FILE",
         default=None,
         help="require MAVLink 2 signing (32-byte key or passphrase file)",
+    )
+    parser.add_argument(
+        "--autopilot",
+        choices=("generic", "ardupilot", "px4"),
+        default="generic",
+        help="MAVLink personality: the emulator's own protocol (default), ArduCopter or PX4",
+    )
+    parser.add_argument(
+        "--esc-rate",
+        type=_esc_rate,
+        default=None,
+        metavar="HZ",
+        help="per-ESC telemetry refresh rate, ESCs polled round-robin (parameter SIM_ESC_RATE;"
+        " default: generic 0 = every sample, ardupilot 10, px4 20)",
     )
     parser.add_argument(
         "--log-level",
@@ -304,7 +328,8 @@ async def serve(
                 loop.add_signal_handler(sig, stop.set)
                 installed.append(sig)
         log.info(
-            "quad-sitl running: sysid %d, speedup %g, %d link(s)",
+            "quad-sitl running: %s, sysid %d, speedup %g, %d link(s)",
+            core.stack.name,
             core.system_id,
             speedup,
             len(links),
@@ -341,7 +366,8 @@ def run(args: argparse.Namespace) -> int:
         except SigningError as exc:
             print(f"quad-sitl run: {exc}", file=sys.stderr)
             return 2
-    from sitl_sim.vehicle import SimVehicle  # the slow import: after the cheap checks
+    from sitl_sim.personality.select import build_face  # the slow imports: after the cheap checks
+    from sitl_sim.vehicle import SimVehicle
 
     try:
         vehicle = SimVehicle(noise=args.noise, seed=args.seed)
@@ -352,13 +378,16 @@ def run(args: argparse.Namespace) -> int:
         print(f"quad-sitl run: bad --fault or --noise: {exc}", file=sys.stderr)
         return 2
     lat_deg, lon_deg, alt_m = vehicle.home_lat_lon_alt
-    core = MavlinkVehicle(
+    autopilot = getattr(args, "autopilot", "generic")
+    core = build_face(
+        autopilot,
         vehicle,
         n_links=len(links),
         system_id=args.sysid,
         signing_key=key,
         signing_timestamp=signing_timestamp(time.time()),
         home=HomePosition(lat_deg, lon_deg, alt_m),
+        esc_rate_hz=getattr(args, "esc_rate", None),
     )
     try:
         asyncio.run(serve(core, links, args.speedup))

@@ -39,8 +39,10 @@ from companion.mavlink.dialect import (
     mavlink,
     new_codec,
 )
+from companion.mavlink.stacks import GENERIC, Stack
 from sitl_sim.mavlink_fastframe import FAST_FRAMING, Prepacked, prepack
 from sitl_sim.mavlink_streams import StreamSchedule
+from sitl_sim.personality.esc import EscRoundRobin
 
 __all__ = [
     "DEFAULT_HOME",
@@ -130,6 +132,14 @@ _SENSORS: Final = (
 
 # MAV_PROTOCOL_CAPABILITY: PARAM_FLOAT, COMMAND_INT, SET_ACTUATOR_TARGET, MAVLINK2.
 _CAPABILITIES: Final = 2 | 8 | 32 | 8192
+
+#: Scheduler entries on this "link" are the face's own timed work (ESC polls), not sends.
+INTERNAL_LINK: Final = -1
+#: Internal schedule id of the round-robin ESC poll.
+_ESC_POLL: Final = 0x10000
+#: ESCs whose telemetry the face reports (ESC_STATUS carries four).
+N_ESCS: Final = 4
+ESC_RATE_PARAM: Final = "SIM_ESC_RATE"
 
 _EARTH_RADIUS_M: Final = 6_378_137.0
 _UINT16_MAX: Final = 65535
@@ -281,7 +291,18 @@ class MavlinkVehicle:
         Geodetic origin for GLOBAL_POSITION_INT, GPS_RAW_INT and HOME_POSITION.
     rates_hz
         Default stream rates per message id (simulated Hz), for every link.
+
+    Notes
+    -----
+    The autopilot personalities (:mod:`sitl_sim.personality`) subclass this
+    face: :attr:`stack` says how MAV_CMD_DO_SET_MODE encodes a mode, and they
+    replace builders, handlers and default rates after ``__init__``. With the
+    vehicle's ``SIM_ESC_RATE`` > 0, ESC values are refreshed round-robin
+    (:class:`sitl_sim.personality.esc.EscRoundRobin`), one ESC per poll.
     """
+
+    #: The stack whose DO_SET_MODE encoding this face decodes.
+    stack: Stack = GENERIC
 
     def __init__(
         self,
@@ -356,6 +377,11 @@ class MavlinkVehicle:
             139: self._on_set_actuator_control_target,
         }
         self._param_names = list(vehicle.param_names())
+        self._internal: dict[int, Callable[[], None]] = {_ESC_POLL: self._esc_poll}
+        #: Commands beyond the CONTRACT (personalities): MAV_CMD -> handler(p) -> (result, text).
+        self._commands: dict[int, Callable[[Sequence[float]], tuple[int, str]]] = {}
+        self._esc_rr: EscRoundRobin | None = None
+        self._configure_esc_rate()
 
     # ------------------------------------------------------------------ public
 
@@ -503,6 +529,9 @@ class MavlinkVehicle:
         built: dict[int, Any] = {}
         packed: dict[int, bytes] = {}
         for link, msg_id in due:
+            if link == INTERNAL_LINK:
+                self._internal[msg_id]()
+                continue
             msg = built.get(msg_id)
             if msg is None:
                 msg = built[msg_id] = self._builders[msg_id]()
@@ -642,7 +671,43 @@ class MavlinkVehicle:
             self._esc_cache_time_s = now
         return cached
 
+    def _configure_esc_rate(self) -> None:
+        """(Re)start the round-robin ESC poll at the vehicle's SIM_ESC_RATE (0: every sample)."""
+        rate = (
+            float(self._vehicle.get_param(ESC_RATE_PARAM))
+            if ESC_RATE_PARAM in self._param_names
+            else 0.0
+        )
+        now = self._vehicle.time_s
+        if rate > 0.0:
+            self._esc_rr = EscRoundRobin(N_ESCS, rate, self._vehicle.esc_sample())
+            self._schedule.set_interval(INTERNAL_LINK, _ESC_POLL, None, now)
+            self._schedule.set_interval(INTERNAL_LINK, _ESC_POLL, self._esc_rr.poll_interval_s, now)
+        else:
+            self._esc_rr = None
+            self._schedule.set_interval(INTERNAL_LINK, _ESC_POLL, None, now)
+
+    def _esc_poll(self) -> None:
+        if self._esc_rr is not None:
+            self._esc_rr.poll(self._vehicle.esc_sample())
+
+    def _on_param_changed(self, name: str) -> None:
+        """A parameter was set (hook; personalities extend it)."""
+        if name == ESC_RATE_PARAM:
+            self._configure_esc_rate()
+
     def _esc_status(self) -> Any:
+        rr = self._esc_rr
+        if rr is not None:
+            held = rr.readings
+            return prepack(
+                ML.MAVLink_esc_status_message,
+                0,
+                round(rr.newest_time_s * 1e6),
+                [_clamp_int(r.rpm, -(2**31), 2**31 - 1) for r in held],
+                [r.voltage_v for r in held],
+                [r.current_a for r in held],
+            )
         sample = self._esc_now(fresh=True)
         return prepack(
             ML.MAVLink_esc_status_message,
@@ -655,6 +720,11 @@ class MavlinkVehicle:
 
     def _esc_info(self) -> Any:
         sample = self._esc_now(fresh=False)
+        temps = (
+            sample.temperature_c
+            if self._esc_rr is None
+            else tuple(r.temperature_c for r in self._esc_rr.readings)
+        )
         self._esc_info_counter = (self._esc_info_counter + 1) % (_UINT16_MAX + 1)
         return ML.MAVLink_esc_info_message(
             0,
@@ -665,7 +735,7 @@ class MavlinkVehicle:
             0b1111,  # all four ESCs online
             [0, 0, 0, 0],
             [0, 0, 0, 0],
-            [_clamp_int(t * 100.0, -_INT16_MAX, _INT16_MAX) for t in sample.temperature_c],
+            [_clamp_int(t * 100.0, -_INT16_MAX, _INT16_MAX) for t in temps],
         )
 
     def _actuator_output_status(self) -> Any:
@@ -834,7 +904,9 @@ class MavlinkVehicle:
             if not _finite(p[0], p[1]) or not int(p[0]) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 result, reason = RESULT_DENIED, "set mode: only custom modes (param1=1)"
             else:
-                result, reason = self._outcome(vehicle.set_mode(int(p[1])))
+                sub = p[2] if _finite(p[2]) else 0.0
+                mode = self.stack.mode_from_set_mode(p[1], sub)
+                result, reason = self._outcome(vehicle.set_mode(mode))
         elif command == CMD_SET_MESSAGE_INTERVAL:
             result, reason = self._set_interval(link, p[0], p[1])
         elif command == CMD_GET_MESSAGE_INTERVAL:
@@ -860,6 +932,8 @@ class MavlinkVehicle:
 
                 def follow_up() -> None:
                     self._send(link, builder())
+        elif command in self._commands:
+            result, reason = self._commands[command](p)
         else:
             result = RESULT_UNSUPPORTED
         self._send(
@@ -879,6 +953,9 @@ class MavlinkVehicle:
         if outcome.accepted:
             return RESULT_ACCEPTED, ""
         result = RESULT_TEMPORARILY_REJECTED if outcome.temporary else RESULT_DENIED
+        forced = getattr(outcome, "mav_result", None)  # a stack's own refusal code
+        if forced is not None:
+            result = int(forced)
         return result, outcome.reason or "command refused"
 
     def _set_interval(self, link: int, p1: float, p2: float) -> tuple[int, str]:
@@ -886,7 +963,7 @@ class MavlinkVehicle:
             return RESULT_DENIED, ""
         msg_id = int(p1)
         if msg_id not in self._builders:
-            return RESULT_DENIED, ""
+            return self._refuse_stream(msg_id)
         now = self._vehicle.time_s
         if p2 == -1.0:
             self._schedule.set_interval(link, msg_id, None, now)
@@ -898,6 +975,10 @@ class MavlinkVehicle:
         else:
             return RESULT_DENIED, ""
         return RESULT_ACCEPTED, ""
+
+    def _refuse_stream(self, msg_id: int) -> tuple[int, str]:
+        """MAV_RESULT (and text) for SET_MESSAGE_INTERVAL of a message this face cannot stream."""
+        return RESULT_DENIED, ""
 
     def _on_set_actuator_control_target(self, link: int, msg: Any) -> None:
         if msg.group_mlx != ACTUATOR_GROUP_DIAG:
@@ -943,6 +1024,8 @@ class MavlinkVehicle:
             self._vehicle.set_param(name, float(msg.param_value))
         except (ValueError, KeyError) as exc:
             self.send_statustext(SEVERITY_WARNING, f"{name}: {exc}"[: STATUSTEXT_CHUNK_LEN * 2])
+        else:
+            self._on_param_changed(name)
         # Success or not, everyone learns the value now in force (the protocol's
         # way of saying "refused" is to echo the unchanged value).
         value_msg = self._param_value(name, self._param_names.index(name))

@@ -1,0 +1,390 @@
+"""The ``ardupilot`` personality: the emulator as ArduCopter 4.x looks over MAVLink.
+
+Modes are ArduCopter's numbers (:class:`companion.mavlink.stacks.ArduCopterMode`,
+ArduCopter/mode.h); the vehicle boots disarmed in STABILIZE. It is flown as
+ArduCopter is: DO_SET_MODE GUIDED, arm, MAV_CMD_NAV_TAKEOFF (param7 = altitude
+above home [m]), then LOITER / POSHOLD hold position and heading; LAND and RTL
+take it down and disarm it on the ground.
+
+GUIDED takes SET_POSITION_TARGET_LOCAL_NED as GCS_MAVLINK_Copter::
+handle_message_set_position_target_local_ned does (ArduCopter/GCS_Mavlink.cpp):
+only in GUIDED; frames LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED, BODY_OFFSET_NED
+(anything else stops the vehicle: ``mode_guided.init(true)``); force set with
+acceleration used is refused; with velocity and acceleration ignored it is
+ModeGuided::set_destination (position target; yaw if given, else the yaw rate if
+given, else the default heading: ModeGuided::set_yaw_state). Masks that use
+velocity or acceleration would need a velocity controller the emulator's cascade
+does not expose: they stop the vehicle (hold), as an unsupported input does.
+
+The yaw rate goes through ArduCopter's own input path
+(:mod:`sitl_sim.personality.yaw_shaping`) and times out: ModeGuided::
+pos_control_run switches auto_yaw from RATE to HOLD when no setpoint came for
+GUID_TIMEOUT (``get_timeout_ms()`` = MAX(GUID_TIMEOUT, 0.1) s), after which the
+yaw-rate target decays to zero under the acceleration limit and the heading is
+held.
+
+Its telemetry: ESC_TELEMETRY_1_TO_4 (AP_ESC_Telem::send_esc_telemetry_mavlink:
+integer rpm, cV, cA, degC, mAh and a count, no timestamp), each ESC refreshed
+round-robin at SERVO_BLH_TRATE Hz; SERVO_OUTPUT_RAW in PWM between MOT_PWM_MIN
+and MOT_PWM_MAX. ESC_STATUS, ESC_INFO and ACTUATOR_OUTPUT_STATUS are refused as
+GCS_MAVLINK::set_message_interval refuses any message without an ap_message
+(libraries/GCS_MAVLink/GCS_Common.cpp): MAV_RESULT_DENIED and the STATUSTEXT
+"No ap_message for mavlink id (N)".
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Final
+
+from companion.mavlink.stacks import ARDUPILOT, MAV_AUTOPILOT_ARDUPILOTMEGA, ArduCopterMode
+from sitl_sim.mavlink_vehicle import (
+    ESC_RATE_PARAM,
+    ML,
+    MSG_ACTUATOR_OUTPUT_STATUS,
+    MSG_ESC_INFO,
+    MSG_ESC_STATUS,
+    RESULT_DENIED,
+    SEVERITY_INFO,
+    HomePosition,
+)
+from sitl_sim.personality.autopilot import (
+    MASK_ACC,
+    MASK_FORCE,
+    MASK_POS,
+    MASK_VEL,
+    SEV_INFO,
+    AutopilotVehicle,
+    Outcome,
+    ParamSpec,
+)
+from sitl_sim.personality.face import (
+    BASE_RATES_HZ,
+    MAV_STATE_ACTIVE,
+    MAV_STATE_STANDBY,
+    MSG_ESC_TELEMETRY_1_TO_4,
+    MSG_SERVO_OUTPUT_RAW,
+    PersonalityFace,
+    pwm_us,
+)
+from sitl_sim.personality.yaw_shaping import (
+    YawShapingParams,
+    input_shaping_ang_vel,
+    slew_yaw_max_rad_s,
+)
+from sitl_sim.vehicle import LANDED_ON_GROUND, SimVehicle
+
+__all__ = ["ARDUCOPTER_PARAMS", "ESC_RATE_ALIAS", "ArduCopterFace", "ArduCopterVehicle"]
+
+#: ArduPilot's name for the per-ESC telemetry rate; kept equal to SIM_ESC_RATE.
+ESC_RATE_ALIAS: Final = "SERVO_BLH_TRATE"
+
+_AC = "ArduCopter"
+ARDUCOPTER_PARAMS: Final = (
+    ParamSpec(ESC_RATE_ALIAS, 10.0, 0.0, 500.0, "Hz", "libraries/AP_BLHeli/AP_BLHeli.cpp"),
+    ParamSpec("MOT_PWM_MIN", 1000.0, 0.0, 2000.0, "PWM us", "AP_MotorsMulticopter.cpp"),
+    ParamSpec("MOT_PWM_MAX", 2000.0, 0.0, 2200.0, "PWM us", "AP_MotorsMulticopter.cpp"),
+    ParamSpec("GUID_TIMEOUT", 3.0, 0.1, 5.0, "s", f"{_AC}/Parameters.cpp (ParametersG2)"),
+    ParamSpec("ATC_ACCEL_Y_MAX", 27000.0, 0.0, 72000.0, "cdeg/s/s", "AC_AttitudeControl.cpp"),
+    ParamSpec("ATC_RATE_Y_MAX", 0.0, 0.0, 1080.0, "deg/s", "AC_AttitudeControl.cpp"),
+    ParamSpec("ATC_SLEW_YAW", 6000.0, 500.0, 18000.0, "cdeg/s", "AC_AttitudeControl.cpp"),
+    ParamSpec("PILOT_Y_RATE_TC", 0.0, 0.0, 1.0, "s", f"{_AC}/Parameters.cpp (command_model)"),
+    ParamSpec("RTL_ALT", 1500.0, 30.0, 300000.0, "cm", f"{_AC}/Parameters.cpp"),
+    ParamSpec("RTL_CLIMB_MIN", 0.0, 0.0, 3000.0, "cm", f"{_AC}/Parameters.cpp"),
+    ParamSpec("RTL_CONE_SLOPE", 3.0, 0.0, 10.0, "", f"{_AC}/Parameters.cpp"),
+    ParamSpec("RTL_LOIT_TIME", 5000.0, 0.0, 60000.0, "ms", f"{_AC}/Parameters.cpp"),
+    ParamSpec("DISARM_DELAY", 10.0, 0.0, 127.0, "s", f"{_AC}/Parameters.cpp"),
+)
+
+#: ModeRTL::compute_return_target: RTL_ABS_MIN_CLIMB, the least climb with the cone [m].
+RTL_ABS_MIN_CLIMB_M: Final = 2.5
+#: RTL_MIN_CONE_SLOPE: smaller RTL_CONE_SLOPE values disable the cone.
+RTL_MIN_CONE_SLOPE: Final = 0.5
+
+M = ArduCopterMode
+#: Modes the emulator plays, and whether each may arm (Mode::allows_arming for a GCS).
+_ARMABLE: Final = {
+    M.STABILIZE: True,
+    M.ALT_HOLD: True,
+    M.GUIDED: True,
+    M.LOITER: True,
+    M.POSHOLD: True,
+    M.RTL: False,
+    M.LAND: False,
+}
+#: Modes whose run() drives the horizontal position controller (GUIDED flag).
+_POSITION_MODES: Final = frozenset({M.GUIDED, M.LOITER, M.POSHOLD, M.RTL, M.LAND})
+#: Modes with a user takeoff (Mode::has_user_takeoff; ALT_HOLD only when param3 != 0).
+_TAKEOFF_MODES: Final = frozenset({M.GUIDED, M.LOITER, M.POSHOLD, M.ALT_HOLD})
+
+MAV_RESULT_FAILED: Final = 4
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED: Final = 1
+MAV_MODE_FLAG_GUIDED_ENABLED: Final = 8
+MAV_MODE_FLAG_STABILIZE_ENABLED: Final = 16
+MAV_MODE_FLAG_MANUAL_INPUT_ENABLED: Final = 64
+MAV_MODE_FLAG_SAFETY_ARMED: Final = 128
+
+
+class ArduCopterVehicle(AutopilotVehicle):
+    """ArduCopter's mode logic around one simulated vehicle.
+
+    Parameters
+    ----------
+    sim
+        The simulated vehicle.
+    """
+
+    def __init__(self, sim: SimVehicle) -> None:
+        super().__init__(
+            sim,
+            ARDUCOPTER_PARAMS,
+            esc_rate_hz=ARDUCOPTER_PARAMS[0].default,
+            initial_mode=int(M.STABILIZE),
+        )
+        self._yaw_rate_mode = False  # auto_yaw in RATE mode
+        self._last_setpoint_s = -math.inf
+
+    # ------------------------------------------------------------ params
+    def set_param(self, name: str, value: float) -> float:
+        """Set a parameter; SERVO_BLH_TRATE and SIM_ESC_RATE are the same setting."""
+        v = super().set_param(name, value)
+        if name == ESC_RATE_ALIAS:
+            self.sim.set_param(ESC_RATE_PARAM, v)
+        elif name == ESC_RATE_PARAM:
+            super().set_param(ESC_RATE_ALIAS, v)
+        return v
+
+    def _shaping(self) -> YawShapingParams:
+        g = self.get_param
+        return YawShapingParams(
+            accel_y_max_cdeg_s2=g("ATC_ACCEL_Y_MAX"),
+            rate_y_max_deg_s=g("ATC_RATE_Y_MAX"),
+            slew_yaw_cdeg_s=g("ATC_SLEW_YAW"),
+            rate_y_tc_s=g("PILOT_Y_RATE_TC"),
+        )
+
+    # ---------------------------------------------------------- commands
+    def arm(self, arm: bool, force: bool = False) -> Outcome:
+        """Arm (in an armable mode, on the ground) or disarm (on the ground unless forced)."""
+        if arm and not self.armed and not _ARMABLE.get(M(self._mode), False) and not force:
+            self._say(SEV_INFO, "Arm: Mode not armable")
+            return Outcome(False, "Arm: Mode not armable", mav_result=MAV_RESULT_FAILED)
+        out = self._arm(arm, force)
+        if not out.accepted:
+            return Outcome(False, out.reason, mav_result=MAV_RESULT_FAILED)
+        return out
+
+    def takeoff(self, altitude_m: float) -> Outcome:
+        """MAV_CMD_NAV_TAKEOFF: Mode::do_user_takeoff (armed, landed, a takeoff mode)."""
+        refused = Outcome(False, "Takeoff refused", mav_result=MAV_RESULT_FAILED)
+        if not (self.armed and self.landed_state == LANDED_ON_GROUND):
+            return refused
+        if M(self._mode) not in _TAKEOFF_MODES:
+            return refused
+        if not (math.isfinite(altitude_m) and altitude_m > 0.0):
+            return refused
+        self._yaw_rate_mode = False
+        return self._takeoff(altitude_m)
+
+    def land(self) -> Outcome:
+        """MAV_CMD_NAV_LAND: switch to LAND."""
+        return self.set_mode(int(M.LAND))
+
+    def return_to_launch(self) -> Outcome:
+        """MAV_CMD_NAV_RETURN_TO_LAUNCH: switch to RTL."""
+        return self.set_mode(int(M.RTL))
+
+    def set_mode(self, custom_mode: int) -> Outcome:
+        """Copter::set_mode for the modes the emulator plays."""
+        try:
+            mode = M(int(custom_mode))
+        except ValueError:
+            mode = None
+        if mode is None or mode not in _ARMABLE:
+            # Copter::set_mode -> notify_no_such_mode for modes not built in.
+            self._say(SEV_INFO, f"No such mode {int(custom_mode)}")
+            return Outcome(False, "No such mode", mav_result=MAV_RESULT_FAILED)
+        if mode == self._mode:
+            return Outcome(True)
+        if mode in (M.STABILIZE, M.ALT_HOLD) and self.flying:
+            # Manual modes fly on the pilot's sticks; the emulator has no RC.
+            text = f"Mode change to {mode.name} failed: no pilot input"
+            self._say(SEV_INFO, text)
+            return Outcome(False, text, mav_result=MAV_RESULT_FAILED)
+        self._yaw_rate_mode = False
+        self._mode = int(mode)
+        if mode is M.LAND:
+            self._start_land()
+        elif mode is M.RTL:
+            self._start_rtl(self._rtl_return_alt_m(), self.get_param("RTL_LOIT_TIME") * 1e-3)
+        else:
+            self._hold()  # GUIDED (pva_control_start), LOITER, POSHOLD: hold here
+        return Outcome(True)
+
+    def submit_position_target(
+        self,
+        type_mask: int,
+        frame: int,
+        xyz: tuple[float, float, float],
+        yaw_rad: float,
+        yaw_rate_rad_s: float,
+    ) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED (see the module docstring for what is honoured)."""
+        if self._mode != M.GUIDED:
+            return
+        target = self._decode_local_ned(type_mask, frame, xyz, yaw_rad, yaw_rate_rad_s)
+        pos_used = not type_mask & MASK_POS
+        vel_ignored = (type_mask & MASK_VEL) == MASK_VEL
+        acc_ignored = (type_mask & MASK_ACC) == MASK_ACC
+        force_bad = bool(type_mask & MASK_FORCE) and not acc_ignored
+        if target is None or force_bad or not (pos_used and vel_ignored and acc_ignored):
+            self._yaw_rate_mode = False
+            self._hold()  # mode_guided.init(true): stop
+            return
+        if not all(math.isfinite(v) for v in (target.north_m, target.east_m, target.down_m)):
+            return
+        self._last_setpoint_s = self.time_s
+        self._fly_to(target.north_m, target.east_m, target.down_m)
+        if math.isfinite(target.yaw_rad):
+            self._yaw_rate_mode = False
+            self._set_heading(target.yaw_rad)
+        elif math.isfinite(target.yaw_rate_rad_s):
+            self._yaw_rate_mode = True
+            self._yaw_rate_cmd_rad_s = target.yaw_rate_rad_s
+        else:
+            self._yaw_rate_mode = False
+
+    # -------------------------------------------------------- supervision
+    def _supervise(self, dt_s: float) -> None:
+        # ModeGuided::pos_control_run: "stop rotating if no updates received within timeout".
+        timeout_s = max(self.get_param("GUID_TIMEOUT"), 0.1)
+        if self._yaw_rate_mode and self.time_s - self._last_setpoint_s > timeout_s:
+            self._yaw_rate_mode = False
+            self._yaw_rate_cmd_rad_s = 0.0
+
+    def _yaw_rate_active(self) -> bool:
+        return self._yaw_rate_mode and self._mode == M.GUIDED
+
+    def _shape_yaw_rate(self, shaped_rad_s: float, desired_rad_s: float, dt_s: float) -> float:
+        p = self._shaping()
+        lim = slew_yaw_max_rad_s(p)
+        desired = max(-lim, min(lim, desired_rad_s))
+        accel = math.radians(p.accel_y_max_cdeg_s2 * 0.01)
+        out = input_shaping_ang_vel(shaped_rad_s, desired, accel, dt_s, p.rate_y_tc_s)
+        return max(-lim, min(lim, out))  # ang_vel_limit
+
+    def _preflight_disarm_s(self) -> float:
+        return self.get_param("DISARM_DELAY")
+
+    def _rtl_return_alt_m(self) -> float:
+        """ModeRTL::compute_return_target's altitude above home [m]."""
+        north, east, down = self.position_ned_m
+        current = -down
+        dist = math.hypot(north, east)
+        climb_min_m = self.get_param("RTL_CLIMB_MIN") * 0.01
+        target = max(self.get_param("RTL_ALT") * 0.01, current + climb_min_m)
+        slope = self.get_param("RTL_CONE_SLOPE")
+        if slope >= RTL_MIN_CONE_SLOPE:
+            target = min(target, max(dist * slope, current + RTL_ABS_MIN_CLIMB_M))
+        return max(target, current)
+
+    @property
+    def guided_yaw_rate_mode(self) -> bool:
+        """auto_yaw is in RATE mode (a yaw-rate setpoint in force, not timed out)."""
+        return self._yaw_rate_mode
+
+
+class ArduCopterFace(PersonalityFace):
+    """The MAVLink face of the ``ardupilot`` personality."""
+
+    stack = ARDUPILOT
+
+    def __init__(
+        self,
+        vehicle: ArduCopterVehicle,
+        *,
+        n_links: int,
+        system_id: int = 1,
+        signing_key: bytes | None = None,
+        signing_timestamp: int = 0,
+        home: HomePosition,
+    ) -> None:
+        rates = {**BASE_RATES_HZ, MSG_ESC_TELEMETRY_1_TO_4: 10.0, MSG_SERVO_OUTPUT_RAW: 10.0}
+        super().__init__(
+            vehicle,
+            n_links=n_links,
+            system_id=system_id,
+            signing_key=signing_key,
+            signing_timestamp=signing_timestamp,
+            home=home,
+            rates_hz=rates,
+            refused=(MSG_ESC_STATUS, MSG_ESC_INFO, MSG_ACTUATOR_OUTPUT_STATUS),
+        )
+        self.copter = vehicle
+        self._builders[MSG_ESC_TELEMETRY_1_TO_4] = self._esc_telemetry_1_to_4
+
+    def _on_param_changed(self, name: str) -> None:
+        if name == ESC_RATE_ALIAS:
+            name = ESC_RATE_PARAM
+        super()._on_param_changed(name)
+
+    def _refuse_stream(self, msg_id: int) -> tuple[int, str]:
+        self.send_statustext(SEVERITY_INFO, f"No ap_message for mavlink id ({msg_id})")
+        return RESULT_DENIED, ""
+
+    def _heartbeat_fields(self) -> tuple[int, int, int]:
+        # GCS_MAVLINK_Copter::base_mode (ArduCopter/GCS_Mavlink.cpp): STABILIZE and
+        # MANUAL_INPUT always, GUIDED while the horizontal position controller runs,
+        # SAFETY_ARMED when armed, CUSTOM_MODE always. vehicle_system_status: ACTIVE
+        # when armed, STANDBY otherwise.
+        v = self.copter
+        base = (
+            MAV_MODE_FLAG_STABILIZE_ENABLED
+            | MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+            | MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        )
+        if v.mode in _POSITION_MODES and v.landed_state != LANDED_ON_GROUND:
+            base |= MAV_MODE_FLAG_GUIDED_ENABLED
+        if v.armed:
+            base |= MAV_MODE_FLAG_SAFETY_ARMED
+        status = MAV_STATE_ACTIVE if v.armed else MAV_STATE_STANDBY
+        return MAV_AUTOPILOT_ARDUPILOTMEGA, base, status
+
+    def motor_pwm_us(self) -> list[int]:
+        """Motor PWM [us]: MOT_PWM_MIN + u (MOT_PWM_MAX - MOT_PWM_MIN); MOT_PWM_MIN disarmed."""
+        lo = self.copter.get_param("MOT_PWM_MIN")
+        hi = self.copter.get_param("MOT_PWM_MAX")
+        return [pwm_us(u, lo, hi) for u in self.copter.actuator_outputs()]
+
+    def _esc_telemetry_1_to_4(self) -> Any:
+        rr = self._esc_rr
+        if rr is None:  # SERVO_BLH_TRATE 0: every message a fresh sample
+            sample = self.copter.esc_sample()
+            temps = [sample.temperature_c[i] for i in range(4)]
+            volts = [sample.voltage_v[i] for i in range(4)]
+            amps = [sample.current_a[i] for i in range(4)]
+            rpms = [sample.rpm[i] for i in range(4)]
+            mah = [0.0] * 4
+            counts = [0] * 4
+        else:
+            held = rr.readings
+            temps = [r.temperature_c for r in held]
+            volts = [r.voltage_v for r in held]
+            amps = [r.current_a for r in held]
+            rpms = [r.rpm for r in held]
+            mah = [r.consumed_mah for r in held]
+            counts = [r.count for r in held]
+        return ML.MAVLink_esc_telemetry_1_to_4_message(
+            [_u(t, 255) for t in temps],
+            [_u(v * 100.0, 65535) for v in volts],
+            [_u(a * 100.0, 65535) for a in amps],
+            [_u(m, 65535) for m in mah],
+            [_u(r, 65535) for r in rpms],
+            [int(c) & 0xFFFF for c in counts],
+        )
+
+
+def _u(value: float, hi: int) -> int:
+    if not math.isfinite(value):
+        return 0
+    return max(0, min(hi, round(value)))
