@@ -147,5 +147,11 @@ def run(args: argparse.Namespace) -> int:
             f"  {s['name']:<{width}}  correct {100 * s['correct_fraction']:5.1f} %"
             f"  detected {100 * s['detection_rate']:5.1f} %"
         )
+    if result.baseline_failures:
+        first = next(iter(result.baseline_failures.values()))
+        print(
+            f"  {len(result.baseline_failures)} of {result.realizations} vehicle(s) got no"
+            f" baseline (their sessions are inconclusive), e.g.: {first}"
+        )
     print(f"wrote {out / 'results.json'}, {out / 'report.md'} and {len(figures)} figure(s)")
     return 0

@@ -50,6 +50,16 @@ def _fault_types(outs: Sequence[Outcome]) -> dict[str, int]:
     return out
 
 
+def _reasons(result: CampaignResult) -> dict[str, int]:
+    """Inconclusive reasons over the whole campaign, commonest first."""
+    out: dict[str, int] = {}
+    for outs in result.outcomes.values():
+        for o in outs:
+            if o.verdict == "inconclusive" and o.reason:
+                out[o.reason] = out.get(o.reason, 0) + 1
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
+
 def results_dict(result: CampaignResult) -> dict[str, Any]:
     """The campaign as the results.json object (strict JSON values)."""
     scenarios = []
@@ -97,6 +107,8 @@ def results_dict(result: CampaignResult) -> dict[str, Any]:
         "jobs": result.jobs,
         "loss": result.loss,
         "healthy_spread": {k: v for k, v in result.spread.items() if math.isfinite(v)},
+        "baseline_failures": {str(r): why for r, why in sorted(result.baseline_failures.items())},
+        "reasons": _reasons(result),
         "scenarios": scenarios,
     }
 
@@ -199,6 +211,16 @@ def render_report(results: dict[str, Any]) -> str:
             for st in s["steady_isolation_dev"]
         ]
         lines.append(f"| {s['name']} | " + " | ".join(cells) + " |")
+    failures = results.get("baseline_failures", {})
+    reasons = results.get("reasons", {})
+    if failures or reasons:
+        lines += ["", "## Inconclusive sessions", ""]
+        if failures:
+            lines.append(
+                f"- {len(failures)} of {results['realizations']} vehicle(s) got no baseline;"
+                f" e.g. vehicle {next(iter(failures))}: {next(iter(failures.values()))}"
+            )
+        lines += [f"- {n} x {why}" for why, n in list(reasons.items())[:5]]
     spread = results.get("healthy_spread", {})
     if spread:
         lines += [

@@ -29,11 +29,13 @@ from numpy.typing import NDArray
 from companion.diagnosis import (
     Baseline,
     DiagnosisConfig,
+    DiagnosisResult,
     SessionFeatures,
     analyse_sessions,
     decide,
     session_statistics,
 )
+from companion.errors import BaselineError
 from sitl_sim.batch import BatchRecord, BatchSpec, run_hover_batch
 from sitl_sim.campaign.scenarios import CampaignSpec, Scenario
 from sitl_sim.params import DEFAULT_PARAMS, VehicleParams
@@ -101,6 +103,31 @@ class CampaignResult:
     timings_s: dict[str, float] = field(default_factory=dict)
     jobs: int = 1
     loss: float = 0.0
+    #: realisation -> why its vehicle got no baseline (its sessions are inconclusive)
+    baseline_failures: dict[int, str] = field(default_factory=dict)
+
+
+def _make_baseline(
+    sessions: Sequence[SessionFeatures], config: DiagnosisConfig, spread: dict[str, float]
+) -> Baseline | str:
+    """The vehicle's baseline, or the reason it could not be made (never raises)."""
+    try:
+        return Baseline.from_sessions(sessions, config, pooled_spread=spread)
+    except BaselineError as exc:
+        # Name what made the healthy sessions unusable (the commonest reason).
+        why = next(
+            (r.reason for r in (decide(f, None, config) for f in sessions) if r.reason), None
+        )
+        return f"baseline could not be made: {exc}" + (f" ({why})" if why else "")
+
+
+def _no_baseline(features: SessionFeatures, why: str, config: DiagnosisConfig) -> DiagnosisResult:
+    """Inconclusive for want of a baseline, with the session's own problem if it has one."""
+    own = decide(features, None, config)
+    reason = why
+    if own.reason and own.reason not in why:
+        reason += f"; this session: {own.reason}"
+    return DiagnosisResult.inconclusive(reason, windows_used=own.windows_used)
 
 
 def _subset(record: BatchRecord, idx: Sequence[int] | NDArray[np.int64]) -> BatchRecord:
@@ -425,16 +452,23 @@ def run_campaign(
         raise RuntimeError("no calibration sessions")
     stats = [[session_statistics(f) for f in sessions] for sessions in cal]
     spread = pooled_spread(stats)
-    baselines = [Baseline.from_sessions(sessions, cfg, pooled_spread=spread) for sessions in cal]
+    made = [_make_baseline(sessions, cfg, spread) for sessions in cal]
+    failures = {r: b for r, b in enumerate(made) if isinstance(b, str)}
 
     outcomes: dict[str, list[Outcome]] = {sc.name: [] for sc in scenarios}
     for task, out in zip(tasks, results, strict=True):
         for (s, r), feats in zip(task.jobs, out.features, strict=True):
             sc = scenarios[s]
-            base = baselines[r]
-            result = decide(feats, base, cfg)
-            # The paper's method alone (lock-in scores and CM), for comparison.
-            lockin_only = decide(feats, base, cfg_lockin)
+            base_or_why = made[r]
+            if isinstance(base_or_why, str):
+                result = _no_baseline(feats, base_or_why, cfg)
+                lockin_only = result
+                centre: dict[str, float] = {}
+            else:
+                result = decide(feats, base_or_why, cfg)
+                # The paper's method alone (lock-in scores and CM), for comparison.
+                lockin_only = decide(feats, base_or_why, cfg_lockin)
+                centre = dict(base_or_why.centre)
             st = session_statistics(feats)
             d = result.details
             steady = d.get("steady_cm")
@@ -450,8 +484,8 @@ def run_campaign(
                     windows_used=result.windows_used,
                     s12=float(st.get("s12", math.nan)),
                     s34=float(st.get("s34", math.nan)),
-                    ds12=float(st.get("s12", math.nan) - base.centre.get("s12", math.nan)),
-                    ds34=float(st.get("s34", math.nan) - base.centre.get("s34", math.nan)),
+                    ds12=float(st.get("s12", math.nan) - centre.get("s12", math.nan)),
+                    ds34=float(st.get("s34", math.nan) - centre.get("s34", math.nan)),
                     cm=_opt(result.cm),
                     steady_cm=_opt(steady) if isinstance(steady, float) else None,
                     speed_cm=_opt(speed) if isinstance(speed, float) else None,
@@ -473,6 +507,7 @@ def run_campaign(
         chain=results[0].chain,
         jobs=max(jobs, 1),
         loss=loss,
+        baseline_failures=failures,
         timings_s={
             "physics_s": sum(o.physics_s for o in results),
             "analysis_s": sum(o.analysis_s for o in results),
