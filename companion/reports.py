@@ -529,4 +529,5 @@ def _excitation_of(md: object) -> dict[str, Any]:
         "max_excursion_m": float(getattr(md, "max_excursion_m", math.nan)),
         "max_altitude_excursion_m": float(getattr(md, "max_altitude_excursion_m", math.nan)),
         "max_yaw_excursion_deg": math.degrees(yaw_max),
+        "esc_time_jitter_ms": 1e3 * float(getattr(md, "esc_time_jitter_s", math.nan)),
     }

@@ -150,6 +150,7 @@ __all__ = [
     "StopOffsets",
     "TriggerSource",
     "VehicleMonitor",
+    "arrival_jitter_s",
     "check_compatible",
     "mode_name",
     "tilt_rad",
@@ -321,6 +322,10 @@ class SessionMetadata:
     """Largest altitude change from the hold point while exciting [m]."""
     max_yaw_excursion_rad: float = math.nan
     """Largest heading change from the hold heading while exciting [rad]."""
+    esc_time_jitter_s: float = math.nan
+    """Timing noise of ESC samples stamped on arrival (ArduPilot's ESC_TELEMETRY
+    has no timestamp) [s]: robust spread of their intervals about the median
+    interval, divided by sqrt(2) (each interval carries two stamps' errors)."""
 
     @property
     def temperature_overall_mean_c(self) -> float:
@@ -1009,6 +1014,25 @@ class VehicleMonitor:
         )
 
 
+def arrival_jitter_s(stamps: Sequence[float]) -> float:
+    """Timing noise of arrival-stamped samples [s]; NaN with fewer than 10 samples.
+
+    ``1.4826 * MAD(d - median(d)) / sqrt(2)`` over the intervals ``d``: the MAD
+    ignores the occasional batch gap, and each interval carries the error of
+    two stamps.
+
+    Examples
+    --------
+    >>> round(arrival_jitter_s([0.01 * k for k in range(50)]), 6)
+    0.0
+    """
+    if len(stamps) < 10:
+        return math.nan
+    d = np.diff(np.asarray(stamps, dtype=float))
+    dev = np.abs(d - np.median(d))
+    return float(1.4826 * np.median(dev) / math.sqrt(2.0))
+
+
 def tilt_rad(att: AttitudeReport) -> float:
     """Angle between the body z axis and the vertical [rad]."""
     if not (math.isfinite(att.roll_rad) and math.isfinite(att.pitch_rad)):
@@ -1119,6 +1143,7 @@ class DiagnosticSession:
         self._max_h = math.nan
         self._max_v = math.nan
         self._max_yaw = math.nan
+        self._arrival_stamps: array[float] = array("d")
 
     # --- read-only view ---------------------------------------------------------------------
 
@@ -1698,6 +1723,8 @@ class DiagnosticSession:
         if not self._in_measure(report.time_s):
             return
         assert self._acc is not None
+        if report.source.startswith("ESC_TELEMETRY") and len(self._arrival_stamps) < 100_000:
+            self._arrival_stamps.append(report.time_s)
         rpm, volt, cur = report.rpm, report.voltage_v, report.current_a
         if self.monitor.track_fresh:
             # Round-robin ESCs repeat a value until their next refresh: feed each ESC's
@@ -1992,6 +2019,7 @@ class DiagnosticSession:
             max_excursion_m=self._max_h,
             max_altitude_excursion_m=self._max_v,
             max_yaw_excursion_rad=self._max_yaw,
+            esc_time_jitter_s=arrival_jitter_s(self._arrival_stamps),
         )
         self._result = result
         self._metadata = meta

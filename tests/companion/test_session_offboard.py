@@ -15,6 +15,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+import numpy as np
 import pytest
 
 from companion.diagnosis.result import DiagnosisResult, Verdict
@@ -41,6 +42,7 @@ from companion.session import (
     SendSetpoint,
     SessionConfig,
     SessionState,
+    arrival_jitter_s,
 )
 from companion.telemetry import (
     ActuatorReport,
@@ -372,3 +374,18 @@ def test_set_stack_refused_while_a_session_runs() -> None:
     v.start()
     with pytest.raises(RuntimeError):
         v.session.set_stack(PX4)
+
+
+def test_arrival_jitter_estimate_recovers_a_known_stamp_noise() -> None:
+    rng = np.random.default_rng(3)
+    for sigma_s in (0.001, 0.003, 0.01):
+        stamps = 0.02 * np.arange(2000) + rng.normal(0.0, sigma_s, 2000)
+        assert arrival_jitter_s(list(stamps)) == pytest.approx(sigma_s, rel=0.1)
+    assert math.isnan(arrival_jitter_s([0.0, 0.1]))
+
+
+def test_session_reports_arrival_stamp_jitter() -> None:
+    v = OffboardVehicle(ARDUPILOT, params={"ATC_ACCEL_Y_MAX": 0.0})
+    rep = _run_session(v)
+    # The synthetic link delivers on a 10 ms grid (2 ms steps): no jitter to speak of.
+    assert rep.metadata.esc_time_jitter_s == pytest.approx(0.0, abs=0.002)
