@@ -94,6 +94,7 @@ ARDUCOPTER_PARAMS: Final = (
     ParamSpec("RTL_CONE_SLOPE", 3.0, 0.0, 10.0, "", f"{_AC}/Parameters.cpp"),
     ParamSpec("RTL_LOIT_TIME", 5000.0, 0.0, 60000.0, "ms", f"{_AC}/Parameters.cpp"),
     ParamSpec("DISARM_DELAY", 10.0, 0.0, 127.0, "s", f"{_AC}/Parameters.cpp"),
+    ParamSpec("SCHED_LOOP_RATE", 400.0, 50.0, 400.0, "Hz", f"{_AC}/Parameters.cpp"),
 )
 
 #: ModeRTL::compute_return_target: RTL_ABS_MIN_CLIMB, the least climb with the cone [m].
@@ -327,6 +328,17 @@ class ArduCopterFace(PersonalityFace):
         if name == ESC_RATE_ALIAS:
             name = ESC_RATE_PARAM
         super()._on_param_changed(name)
+
+    def _set_interval(self, link: int, p1: float, p2: float) -> tuple[int, str]:
+        # ArduPilot schedules streams in whole milliseconds and no faster than its
+        # main loop: the real SITL at SCHED_LOOP_RATE 400 accepted 333 Hz (3 ms) and
+        # refused 400 Hz (2.5 ms -> 2 ms) with MAV_RESULT_DENIED.
+        if math.isfinite(p2) and p2 > 0.0:
+            interval_ms = int(p2 // 1000.0)
+            if interval_ms * self.copter.get_param("SCHED_LOOP_RATE") < 1000.0:
+                return RESULT_DENIED, ""
+            p2 = interval_ms * 1000.0
+        return super()._set_interval(link, p1, p2)
 
     def _refuse_stream(self, msg_id: int) -> tuple[int, str]:
         self.send_statustext(SEVERITY_INFO, f"No ap_message for mavlink id ({msg_id})")
