@@ -220,9 +220,9 @@ class Px4Vehicle(AutopilotVehicle):
             self._say(SEV_WARNING, text)
             return Outcome(False, text, mav_result=MAV_RESULT_TEMPORARILY_REJECTED)
         if mode == OFFBOARD and not self.offboard_signal():
-            text = "Switching to Offboard is currently not possible: No offboard signal"
-            self._say(SEV_WARNING, text)
-            return Outcome(False, text, mav_result=MAV_RESULT_TEMPORARILY_REJECTED)
+            self._say(SEV_WARNING, "Switching to Offboard is currently not possible")
+            self._say(SEV_WARNING, "No offboard signal")  # modeCheck.cpp's reason
+            return Outcome(False, "No offboard signal", mav_result=MAV_RESULT_TEMPORARILY_REJECTED)
         if mode == AUTO_TAKEOFF:
             return self.takeoff(math.nan)
         self._enter(mode)
@@ -280,7 +280,8 @@ class Px4Vehicle(AutopilotVehicle):
     def _supervise(self, dt_s: float) -> None:
         t = self.time_s
         if self._mode == AUTO_TAKEOFF and self.landed_state == LANDED_IN_AIR:
-            self._enter(AUTO_LOITER)  # navigator: takeoff done -> loiter
+            # Navigator: takeoff done -> loiter at the takeoff point (its target kept).
+            self._mode = AUTO_LOITER
         if self._mode == OFFBOARD:
             if self.offboard_signal():
                 self._signal_lost_s = None

@@ -1,0 +1,232 @@
+"""The ``px4`` personality, driven through its sans-I/O MAVLink face."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.mavlink.stacks import px4_split
+from sitl_sim.personality.px4 import (
+    AUTO_LAND,
+    AUTO_LOITER,
+    AUTO_RTL,
+    AUTO_TAKEOFF,
+    FAILSAFE_ACTION_DELAY_S,
+    OFFBOARD,
+    POSCTL,
+)
+from tests.sitl_sim.personality.helpers import NULL, Rig, lockin, pattern_of
+
+HOME_AMSL_M = 488.0
+
+
+def set_mode(rig: Rig, custom_mode: int) -> int:
+    main, sub = px4_split(custom_mode)
+    return rig.command(176, 1, main, sub)
+
+
+def hover(alt_m: float | None = None, **kw: object) -> Rig:
+    rig = Rig("px4", **kw)  # type: ignore[arg-type]
+    if alt_m is not None:
+        rig.set_param("MIS_TAKEOFF_ALT", alt_m)
+    assert rig.command(400, 1) == 0
+    assert rig.command(22, 0, 0, 0, 0, math.nan, math.nan, math.nan) == 0
+    rig.run_until(lambda: rig.face.autopilot_vehicle.mode == AUTO_LOITER, 30)  # type: ignore[attr-defined]
+    rig.run(2.0)
+    return rig
+
+
+def stream_hold(rig: Rig, duration_s: float, rate_hz: float = 50.0) -> None:
+    hold = rig.sim.position_ned_m
+    end = rig.t + duration_s
+    while rig.t < end - 1e-9:
+        rig.setpoint(hold)
+        rig.run(1.0 / rate_hz)
+
+
+def test_heartbeat_boots_disarmed_in_auto_loiter() -> None:
+    hb = Rig("px4").heartbeat()
+    assert (hb.type, hb.autopilot, hb.custom_mode, hb.system_status) == (2, 12, AUTO_LOITER, 3)
+    assert hb.custom_mode == 3 << 24 | 4 << 16
+    assert hb.base_mode == 1 | 4 | 8 | 16  # CUSTOM_MODE + AUTO + GUIDED + STABILIZE
+
+
+def test_takeoff_nan_climbs_to_mis_takeoff_alt_then_loiter() -> None:
+    rig = Rig("px4")
+    assert rig.command(400, 1) == 0
+    assert rig.command(22, 0, 0, 0, 0, math.nan, math.nan, math.nan) == 0
+    assert rig.heartbeat().custom_mode == AUTO_TAKEOFF
+    rig.run_until(lambda: rig.face.autopilot_vehicle.mode == AUTO_LOITER, 30)  # type: ignore[attr-defined]
+    rig.run(3.0)
+    assert rig.sim.position_ned_m[2] == pytest.approx(-2.5, abs=0.1)  # PX4's default 2.5 m
+    hb = rig.heartbeat()
+    assert (hb.custom_mode, hb.base_mode, hb.system_status) == (AUTO_LOITER, 157, 4)
+    texts = [m.text for m in rig.gcs.of_type("STATUSTEXT")]
+    assert "Using minimum takeoff altitude: 2.50 m" in texts
+
+
+def test_takeoff_param7_is_amsl_with_mis_takeoff_alt_as_the_floor() -> None:
+    rig = Rig("px4")
+    rig.set_param("MIS_TAKEOFF_ALT", 3.0)
+    assert rig.command(400, 1) == 0
+    assert rig.command(22, 0, 0, 0, 0, math.nan, math.nan, HOME_AMSL_M + 6.0) == 0
+    rig.run_until(lambda: rig.face.autopilot_vehicle.mode == AUTO_LOITER, 30)  # type: ignore[attr-defined]
+    rig.run(3.0)
+    assert rig.sim.position_ned_m[2] == pytest.approx(-6.0, abs=0.1)
+    rig = Rig("px4")
+    rig.set_param("MIS_TAKEOFF_ALT", 3.0)
+    assert rig.command(400, 1) == 0
+    assert rig.command(22, 0, 0, 0, 0, math.nan, math.nan, 1.0) == 0  # below home: the floor
+    rig.run_until(lambda: rig.face.autopilot_vehicle.mode == AUTO_LOITER, 30)  # type: ignore[attr-defined]
+    rig.run(3.0)
+    assert rig.sim.position_ned_m[2] == pytest.approx(-3.0, abs=0.1)
+
+
+def test_takeoff_while_disarmed_waits_for_arming() -> None:
+    rig = Rig("px4")
+    assert rig.command(22, 0, 0, 0, 0, math.nan, math.nan, math.nan) == 0
+    rig.run(2.0)
+    assert rig.heartbeat().custom_mode == AUTO_TAKEOFF and rig.sim.landed_state == 1
+    assert rig.command(400, 1) == 0
+    rig.run_until(lambda: rig.face.autopilot_vehicle.mode == AUTO_LOITER, 30)  # type: ignore[attr-defined]
+
+
+def test_loiter_holds_position() -> None:
+    rig = hover()
+    start = rig.sim.position_ned_m
+    rig.run(5.0)
+    assert max(abs(a - b) for a, b in zip(start, rig.sim.position_ned_m, strict=True)) < 0.1
+
+
+def test_offboard_refused_without_setpoints_and_posctl_without_rc() -> None:
+    rig = hover()
+    assert set_mode(rig, OFFBOARD) == 1  # TEMPORARILY_REJECTED
+    assert "No offboard signal" in rig.gcs.of_type("STATUSTEXT")[-1].text
+    assert set_mode(rig, POSCTL) == 1
+    stream_hold(rig, 0.2)
+    rig.run(1.1)  # the stream stopped COM_OF_LOSS_T ago
+    assert set_mode(rig, OFFBOARD) == 1
+    assert rig.heartbeat().custom_mode == AUTO_LOITER
+
+
+def test_offboard_accepted_while_setpoints_stream_and_takes_position() -> None:
+    rig = hover()
+    stream_hold(rig, 1.5)  # the real SITL accepted after 1.5 s of 50 Hz setpoints
+    assert set_mode(rig, OFFBOARD) == 0
+    end = rig.t + 6.0
+    while rig.t < end:
+        rig.setpoint((1.5, -1.0, -3.5))
+        rig.run(0.02)
+    assert rig.sim.position_ned_m == pytest.approx((1.5, -1.0, -3.5), abs=0.15)
+    hb = rig.gcs.of_type("HEARTBEAT")[-1]
+    assert (hb.custom_mode, hb.base_mode) == (OFFBOARD, 157)
+
+
+@pytest.mark.parametrize("amp_deg_s", [8.0, 30.0])
+def test_yaw_rate_excitation_is_the_null_space_pattern_with_position_held(
+    amp_deg_s: float,
+) -> None:
+    rig = hover()
+    rig.set_rate(375, 250.0)
+    stream_hold(rig, 1.0)
+    assert set_mode(rig, OFFBOARD) == 0
+    hold = rig.sim.position_ned_m
+    mark, t0, _ = rig.excite(amp_deg_s, 4.0)
+    msgs = [m for m in rig.since(mark, "ACTUATOR_OUTPUT_STATUS") if m.time_usec * 1e-6 > t0 + 1]
+    t = np.array([m.time_usec * 1e-6 for m in msgs])
+    pwm = np.array([m.actuator[:4] for m in msgs])
+    assert pwm.min() > 1000 and pwm.max() < 2000  # microseconds, not 0..1
+    amp, phase = lockin(t, pwm / 1000.0)
+    print(f"px4 {amp_deg_s} deg/s: per-motor amplitude {amp}")
+    np.testing.assert_allclose(pattern_of(amp, phase), NULL, atol=0.1)
+    locals_ = rig.since(mark, "LOCAL_POSITION_NED")
+    assert max(math.hypot(m.x - hold[0], m.y - hold[1]) for m in locals_) < 0.5
+    assert max(abs(m.z - hold[2]) for m in locals_) < 0.3
+    assert amp[0] > 0.002
+
+
+@pytest.mark.parametrize(
+    ("action", "expected"),
+    [(0.0, AUTO_RTL), (3.0, AUTO_RTL), (4.0, AUTO_LAND), (5.0, AUTO_LOITER)],
+)
+def test_offboard_loss_failsafe_after_com_of_loss_t(action: float, expected: int) -> None:
+    rig = hover()
+    rig.set_param("COM_OBL_RC_ACT", action)
+    stream_hold(rig, 1.0)
+    assert set_mode(rig, OFFBOARD) == 0
+    stream_hold(rig, 1.0)
+    last = rig.t - 0.02  # the last setpoint went in one step before the stream ended
+    texts_before = len(rig.gcs.of_type("STATUSTEXT"))
+    vehicle = rig.face.autopilot_vehicle  # type: ignore[attr-defined]
+    t_switch = rig.run_until(lambda: vehicle.mode != OFFBOARD, 5.0, step_s=0.01)
+    assert vehicle.mode == expected
+    delay = t_switch - last
+    print(f"px4 COM_OBL_RC_ACT {action}: failsafe {delay:.3f} s after the last setpoint")
+    assert delay == pytest.approx(1.0 + FAILSAFE_ACTION_DELAY_S, abs=0.04)  # real: 1.5-1.6 s
+    assert len(rig.gcs.of_type("STATUSTEXT")) == texts_before  # the real one said nothing
+
+
+def test_rtl_after_offboard_loss_returns_lands_and_disarms() -> None:
+    rig = hover()
+    stream_hold(rig, 1.0)
+    assert set_mode(rig, OFFBOARD) == 0
+    end = rig.t + 5.0
+    while rig.t < end:
+        rig.setpoint((4.0, 2.0, -2.5))
+        rig.run(0.02)
+    rig.run_until(lambda: rig.face.autopilot_vehicle.mode == AUTO_RTL, 3.0)  # type: ignore[attr-defined]
+    rig.run_until(lambda: not rig.sim.armed, 40)
+    n, e, d = rig.sim.position_ned_m
+    assert math.hypot(n, e) < 0.3 and d > -0.01
+
+
+def test_land_disarms_on_the_ground() -> None:
+    rig = hover()
+    assert rig.command(21) == 0
+    assert rig.heartbeat().custom_mode == AUTO_LAND
+    rig.run_until(lambda: not rig.sim.armed, 20)
+
+
+def test_esc_status_refreshes_each_esc_round_robin_at_sim_esc_rate() -> None:
+    rig = hover(noise="realistic")
+    rig.set_rate(291, 250.0)
+    rig.set_rate(290, 250.0)
+    for rate in (20.0, 50.0):
+        assert rig.set_param("SIM_ESC_RATE", rate) == rate
+        mark = len(rig.gcs.received)
+        rig.run(2.0)
+        msgs = rig.since(mark, "ESC_STATUS")
+        assert len(msgs) == pytest.approx(500, abs=2)
+        phases = []
+        for i in range(4):
+            times = [
+                msgs[k].time_usec * 1e-6
+                for k in range(1, len(msgs))
+                if msgs[k].current[i] != msgs[k - 1].current[i]
+            ]
+            gaps = np.diff(times)
+            assert np.allclose(gaps, 1.0 / rate, atol=1.5e-3), (i, gaps)
+            phases.append((times[0] * rate * 4) % 4)
+        # ESC i at anchor + (k * 4 + i) / (4 rate): successive ESCs 1 / (4 rate) apart.
+        for i in range(1, 4):
+            assert (phases[i] - phases[0]) % 4 == pytest.approx(i, abs=0.1)
+        info = rig.since(mark, "ESC_INFO")[-1]
+        assert info.count == 4
+
+
+def test_actuator_outputs_in_pwm_microseconds() -> None:
+    rig = Rig("px4")
+    rig.run(0.5)
+    aos = rig.gcs.of_type("ACTUATOR_OUTPUT_STATUS")[-1]
+    srv = rig.gcs.of_type("SERVO_OUTPUT_RAW")[-1]
+    assert list(aos.actuator[:4]) == [900.0] * 4 and aos.active == 0b1111  # PWM_MAIN_DISn
+    assert (srv.servo1_raw, srv.servo4_raw) == (900, 900)
+    rig = hover()
+    rig.set_param("PWM_MAIN_MIN2", 1100)
+    rig.run(0.3)
+    aos = rig.gcs.of_type("ACTUATOR_OUTPUT_STATUS")[-1]
+    u = rig.sim.actuator_outputs()
+    assert aos.actuator[0] == pytest.approx(1000 + 1000 * u[0], abs=8)
+    assert aos.actuator[1] == pytest.approx(1100 + 900 * u[1], abs=8)
