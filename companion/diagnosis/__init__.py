@@ -16,12 +16,15 @@ from companion.diagnosis.features import (
     analyse_session,
     analyse_sessions,
 )
+from companion.diagnosis.plan import ExcitationPlan, PlanRefusal, plan_excitation
 from companion.diagnosis.result import DiagnosisResult, Verdict
 
 __all__ = [
     "Baseline",
     "DiagnosisConfig",
     "DiagnosisResult",
+    "ExcitationPlan",
+    "PlanRefusal",
     "SessionAccumulator",
     "SessionFeatures",
     "Verdict",
@@ -29,6 +32,7 @@ __all__ = [
     "analyse_sessions",
     "decide",
     "null_space_pattern",
+    "plan_excitation",
     "quad_x_mixer",
     "session_statistics",
 ]

@@ -77,3 +77,72 @@ def make_session(
     ta = t0_s - 0.5 + np.arange(int((duration_s + 1.0) * 100)) / 100.0
     cmd = 0.5 + exc_amp * np.sin(we * ta[:, None]) * PATTERN
     return SynthSession(t[kept], rpm[kept], vol[kept], cur[kept], ta, cmd, kept)
+
+
+#: ArduPilot SITL's ESC telemetry model: rpm from the PWM command, no noise.
+SITL_RPM_PER_US = 18.75
+SITL_PWM_OFFSET_US = 1150.0
+
+
+def sitl_speed_factors(weak_rotor: int | None, kt: float = 0.9) -> FloatArray:
+    """Hover speeds (over the nominal) of a yaw-controlled quad-X with one weak rotor.
+
+    Roll, pitch, yaw and thrust balance with rotor ``weak_rotor``'s thrust
+    coefficient scaled by ``kt`` (torque coefficient unchanged): roll and
+    pitch force ``T1 = T2`` and ``T3 = T4``; yaw forces
+    ``w1^2 + w2^2 = w3^2 + w4^2``. For rotor 3 at ``kt = 0.9``: speeds
+    ``1.013, 1.013, 1.040, 0.986``; only the weak rotor's speed isolation rises.
+    """
+    f = np.ones(4)
+    if weak_rotor is None:
+        return f
+    m = weak_rotor - 1
+    partner = {0: 1, 1: 0, 2: 3, 3: 2}[m]
+    others = [k for k in range(4) if k not in (m, partner)]
+    # w_m^2 = x; partner: kt x; the other pair: (1 + kt) x / 2 each; thrust sum = 4.
+    x = 4.0 / (kt + kt + (1.0 + kt))
+    f[m] = np.sqrt(x)
+    f[partner] = np.sqrt(kt * x)
+    f[others] = np.sqrt((1.0 + kt) * x / 2.0)
+    return f
+
+
+def make_sitl_session(
+    rng: np.random.Generator,
+    *,
+    weak_rotor: int | None = None,
+    duration_s: float = 20.0,
+    rate_hz: float = 50.0,
+    freq_hz: float = 5.0,
+    exc_us: float = 15.0,
+    hover_rpm: float = 6000.0,
+    current_a: float = 0.8,
+) -> SynthSession:
+    """A session as ArduCopter SITL reports it: rpm = 18.75 (pwm - 1150), current 0.8 A.
+
+    The PWM command (integer microseconds) is the hover level of each rotor
+    (:func:`sitl_speed_factors`), the null-space excitation of ``exc_us``
+    and a slow attitude-controller wobble per rotor; rpm is the exact,
+    noise-free function of it, the current is constant, the voltage sags
+    slowly. ESC samples at ``rate_hz`` with +-2 ms jitter; the actuator
+    stream is the same PWM (normalised ``(pwm - 1000) / 1000``) at 50 Hz.
+    """
+    t0 = 12.1
+    we = 2 * np.pi * freq_hz
+    base_us = SITL_PWM_OFFSET_US + hover_rpm * sitl_speed_factors(weak_rotor) / SITL_RPM_PER_US
+    wob_f = rng.uniform(0.2, 0.5, 4)
+    wob_p = rng.uniform(0, 2 * np.pi, 4)
+
+    def pwm(t: FloatArray) -> FloatArray:
+        wobble = 2.0 * np.sin(2 * np.pi * wob_f * t[:, None] + wob_p)
+        exc = exc_us * np.sin(we * t[:, None]) * PATTERN
+        return np.asarray(np.round(base_us + exc + wobble), dtype=float)
+
+    n = int(duration_s * rate_hz)
+    t = t0 + np.arange(n) / rate_hz + rng.uniform(-0.002, 0.002, n)
+    rpm = SITL_RPM_PER_US * (pwm(t) - SITL_PWM_OFFSET_US)
+    cur = np.full((n, 4), current_a)
+    vol = np.repeat((12.6 - 0.01 * (t - t0))[:, None], 4, axis=1)
+    ta = t0 - 0.5 + np.arange(int((duration_s + 1.0) * 50)) / 50.0
+    cmd = (pwm(ta) - 1000.0) / 1000.0
+    return SynthSession(t, rpm, vol, cur, ta, cmd, np.ones(n, dtype=bool))

@@ -165,3 +165,83 @@ def test_span_and_gaps_fast_path_matches_general() -> None:
     np.testing.assert_array_equal(l_fast, l_gen)
     np.testing.assert_allclose(g_fast[0], g_gen[0])
     assert f_gen[1, 3] == t[1] and g_fast[0, 0] == pytest.approx(np.max(np.diff(t)))
+
+
+def _arrival_stamped(
+    rng: np.random.Generator, jitter_std_s: float, window_s: float = 2.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Irregular 10-50 Hz sampling; (true sample times, receiver-side stamps)."""
+    t = np.cumsum(1.0 / rng.uniform(10.0, 50.0, int(60 * window_s)))
+    t = t[t < window_s]
+    return t, t + rng.normal(0.0, jitter_std_s, t.size)
+
+
+def test_arrival_stamp_jitter_attenuates_amplitude_as_predicted_and_ratios_cancel_it() -> None:
+    # Samples taken at t, stamped on arrival at t + e, e ~ N(0, 3 ms): the fit
+    # sees x(t_stamp - e), whose expectation is exp(-(w sigma)^2 / 2) times the
+    # sinusoid (the characteristic function of e). That is the only bias: the
+    # least-squares fit itself is unbiased on the irregular times. Speed and
+    # current of one ESC travel in one message and share its stamp, so their
+    # ratio (every score) is unbiased.
+    rng = np.random.default_rng(21)
+    jitter, sigma, amp, phase, ratio = 0.003, 0.05, 1.0, 0.6, 0.3
+    w = 2 * np.pi * F_E
+    a_hat, r_hat, p_hat = [], [], []
+    for _ in range(2000):
+        t, stamp = _arrival_stamped(rng, jitter)
+        x = amp * np.sin(w * (t - 1.0) + phase) + 7.0 + rng.normal(0, sigma, t.size)
+        y = ratio * amp * np.sin(w * (t - 1.0) + phase - 0.2) + 2.0
+        y = y + rng.normal(0, ratio * sigma, t.size)
+        fx = lockin_fit(stamp, x, CFG, centre_s=1.0)
+        fy = lockin_fit(stamp, y, CFG, centre_s=1.0)
+        a_hat.append(fx.amplitude)
+        r_hat.append(fy.amplitude / fx.amplitude)
+        p_hat.append(fx.phase_rad)
+    a, r, p = np.array(a_hat), np.array(r_hat), np.array(p_hat)
+    se_a = float(np.std(a)) / math.sqrt(a.size)
+    attenuation = math.exp(-((w * jitter) ** 2) / 2)  # 0.99557 at 5 Hz, 3 ms
+    bias = float(np.mean(a)) / amp - 1.0
+    # Stated bound: |bias| <= (w sigma_t)^2 / 2 + 4 se = 0.44 % + 0.13 %.
+    assert abs(bias) < (1.0 - attenuation) + 4 * se_a, bias
+    # ... and it is that attenuation, not something else (4 se).
+    assert abs(float(np.mean(a)) - attenuation * amp) < 4 * se_a, (bias, attenuation)
+    # Phase unbiased (zero-mean jitter; a constant latency cancels against
+    # the reference, which is fitted the same way).
+    assert abs(float(np.mean(p)) - phase) < 4 * float(np.std(p)) / math.sqrt(p.size)
+    # Ratio of two channels sharing the stamps: no attenuation left; the
+    # residual second-order bias of a ratio of noisy amplitudes is ~(se/A)^2
+    # ~ 3e-4 here.
+    se_r = float(np.std(r)) / math.sqrt(r.size)
+    assert abs(float(np.mean(r)) / ratio - 1.0) < 4 * se_r / ratio + 1e-3
+
+
+def test_jittered_irregular_slow_telemetry_through_the_windows() -> None:
+    # The same receiver-stamped 10-50 Hz telemetry through the window logic,
+    # with the excitation its measured rate supports (plan_excitation): the
+    # windows are valid and the pair score (a ratio) is unbiased.
+    from companion.diagnosis import analyse_session, plan_excitation
+    from companion.diagnosis.plan import ExcitationPlan
+
+    rng = np.random.default_rng(22)
+    duration = 120.0
+    t_true = np.cumsum(1.0 / rng.uniform(10.0, 50.0, int(60 * duration)))
+    t_true = t_true[t_true < duration]
+    stamp = t_true + rng.normal(0.0, 0.003, t_true.size)
+    rate = (t_true.size - 1) / (t_true[-1] - t_true[0])
+    plan = plan_excitation([rate] * 4, 0.5, 5.0)
+    assert isinstance(plan, ExcitationPlan)
+    cfg = plan.apply(CFG)
+    w = 2 * np.pi * cfg.excitation_freq_hz
+    pattern = np.array([1.0, 1.0, -1.0, -1.0])
+    s_true = np.sin(w * t_true)[:, None] * pattern
+    gain = np.array([1.1, 1.0, 1.0, 1.0])  # rotor 1's current response 10 % larger
+    rpm = 6000 + 150 * s_true + rng.normal(0, 20, (t_true.size, 4))
+    cur = 8 + 0.6 * gain * np.sin(w * t_true - 0.2)[:, None] * pattern
+    cur = cur + rng.normal(0, 0.05, (t_true.size, 4))
+    volt = np.full((t_true.size, 4), 15.2)
+    ta = np.arange(-0.5, duration + 0.5, 0.02)
+    cmd = 0.5 + 0.015 * np.sin(w * ta)[:, None] * pattern
+    f = analyse_session(stamp, rpm, volt, cur, ta, cmd, cfg)
+    assert f.windows_used >= (f.windows_total - 4) / 2 >= 5, f.invalid_reasons
+    assert f.s12 == pytest.approx(math.log(1.1), abs=0.02)
+    assert f.s34 == pytest.approx(0.0, abs=0.02)
