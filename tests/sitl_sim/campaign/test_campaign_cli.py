@@ -88,3 +88,22 @@ def test_bad_scenario_file_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture
     bad.write_text('[[scenario]]\nname = "x"\nfaults = [{ rotor = 9 }]\n')
     assert main(["campaign", "--scenarios", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert "rotor" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_heavy_loss_reports_instead_of_crashing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # 87.5 % of the ESC messages lost (~25 Hz per ESC): no window is valid, so
+    # no baseline can be made; the campaign says so and writes its results.
+    (tmp_path / "s.toml").write_text(SCENARIOS.replace("duration_s = 6", "duration_s = 5"))
+    argv = ["campaign", "--scenarios", str(tmp_path / "s.toml"), "--realizations", "1"]
+    argv += ["--loss", "0.875", "--jobs", "1", "--no-figures", "--out", str(tmp_path)]
+    assert main(argv) == 0
+    assert "got no baseline" in capsys.readouterr().out
+    res = json.loads((tmp_path / "results.json").read_text())
+    assert res["baseline_failures"]["0"].startswith("baseline could not be made: ")
+    for s in res["scenarios"]:
+        assert s["verdict_counts"]["inconclusive"] == 1
+    assert all(why.startswith("baseline could not be made: ") for why in res["reasons"])
+    assert "## Inconclusive sessions" in (tmp_path / "report.md").read_text()

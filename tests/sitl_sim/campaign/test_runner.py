@@ -35,3 +35,27 @@ def test_pooled_spread_is_the_within_vehicle_std() -> None:
     ]
     # sum of squares 2 + 8 = 10 over 1 + 2 degrees of freedom
     assert pooled_spread(per_vehicle)["a"] == pytest.approx(math.sqrt(10 / 3))
+
+
+def test_unusable_calibration_is_a_reason_not_a_traceback() -> None:
+    import numpy as np
+
+    from companion.diagnosis import DiagnosisConfig, Verdict, analyse_session
+    from sitl_sim.campaign.runner import _make_baseline, _no_baseline
+    from tests.companion.diagnosis._synth import make_session
+
+    cfg = DiagnosisConfig()
+    # 6 Hz ESC telemetry: no window can be valid at a 5 Hz excitation.
+    slow = [
+        analyse_session(*make_session(np.random.default_rng(k), rate_hz=6.0).arrays(), cfg)
+        for k in range(3)
+    ]
+    made = _make_baseline(slow, cfg, {})
+    assert isinstance(made, str)
+    assert made.startswith("baseline could not be made: no healthy session with enough valid")
+    assert "telemetry at" in made and "too slow for a 5 Hz excitation" in made
+    r = _no_baseline(slow[0], made, cfg)
+    assert r.verdict is Verdict.INCONCLUSIVE and r.reason == made
+    good = analyse_session(*make_session(np.random.default_rng(9)).arrays(), cfg)
+    r = _no_baseline(good, made, cfg)
+    assert r.verdict is Verdict.INCONCLUSIVE and r.reason == made and r.windows_used > 0
