@@ -118,4 +118,4 @@ def lockin(t: np.ndarray, x: np.ndarray, f_hz: float = F_EXC_HZ) -> tuple[np.nda
 def pattern_of(amp: np.ndarray, phase: np.ndarray) -> np.ndarray:
     """Signed per-motor amplitude relative to motor 1 (+ in phase, - in antiphase)."""
     sign = np.where(np.cos(phase - phase[0]) > 0, 1.0, -1.0)
-    return sign * amp / amp[0]
+    return np.asarray(sign * amp / amp[0], dtype=float)

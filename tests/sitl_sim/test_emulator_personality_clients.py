@@ -1,0 +1,168 @@
+"""Real clients over real UDP: MAVSDK flies the ``px4`` personality, MAVProxy names the
+``ardupilot`` personality's modes. Assertions use what the clients report, never wall time."""
+
+from __future__ import annotations
+
+import asyncio
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from companion.mavlink.stacks import ArduCopterMode
+from tests.sitl_sim.conftest import STARTUP_S, Emulator, MavClient, free_udp_port
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
+
+SPEEDUP = 2.0
+
+
+async def _first(gen: Any, cond: Callable[[Any], bool], timeout_s: float) -> Any:
+    async def scan() -> Any:
+        async for item in gen:
+            if cond(item):
+                return item
+        raise AssertionError("subscription ended")
+
+    try:
+        return await asyncio.wait_for(scan(), timeout_s)
+    finally:
+        await gen.aclose()
+
+
+async def _fly_px4(port: int) -> dict[str, Any]:
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw
+    from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
+
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    seen: dict[str, Any] = {}
+    async with Mavsdk(config) as sdk:
+        await sdk.add_any_connection(f"udpin://0.0.0.0:{port}")
+        system = await sdk.first_autopilot(timeout_s=STARTUP_S)
+        assert system is not None, "MAVSDK saw no autopilot"
+        action = ActionAsync(system)
+        telemetry = TelemetryAsync(system)
+        offboard = OffboardAsync(system)
+        modes = telemetry.subscribe_flight_mode()
+        seen["boot_mode"] = await _first(modes, lambda m: True, 20)
+        await action.set_takeoff_altitude(3.0)  # PX4: the MIS_TAKEOFF_ALT parameter
+        await action.arm()
+        await _first(telemetry.subscribe_armed(), bool, 20)
+        await action.takeoff()
+        seen["takeoff_mode"] = await _first(
+            telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.TAKEOFF, 20
+        )
+        seen["hold"] = await _first(
+            telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 60
+        )
+        seen["position"] = await _first(
+            telemetry.subscribe_position(), lambda p: p.relative_altitude_m > 2.8, 30
+        )
+        await offboard.set_position_ned(PositionNedYaw(1.0, 0.0, -3.0, 0.0))
+        await offboard.start()
+        seen["offboard"] = await _first(
+            telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.OFFBOARD, 20
+        )
+        seen["offboard_pos"] = await _first(
+            telemetry.subscribe_position_velocity_ned(),
+            lambda p: abs(p.position.north_m - 1.0) < 0.15,
+            40,
+        )
+        await offboard.stop()
+        seen["hold_again"] = await _first(
+            telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 20
+        )
+        await action.land()
+        seen["land"] = await _first(
+            telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.LAND, 20
+        )
+        seen["disarmed"] = await _first(telemetry.subscribe_armed(), lambda a: not a, 90)
+    return seen
+
+
+def test_mavsdk_flies_the_px4_personality(start_emulator: Callable[..., Emulator]) -> None:
+    pytest.importorskip("mavsdk.asyncio", reason="mavsdk >= 4 not installed")
+    from mavsdk.asyncio.plugins.telemetry import FlightMode
+
+    port = free_udp_port()
+    emu = start_emulator("--autopilot", "px4", "--speedup", str(SPEEDUP), outs=[port])
+    try:
+        seen = asyncio.run(_fly_px4(port))
+    except BaseException:
+        print(emu.stderr())
+        raise
+    assert seen["boot_mode"] == FlightMode.HOLD  # PX4 boots in AUTO.LOITER
+    assert seen["position"].relative_altitude_m == pytest.approx(3.0, abs=0.3)
+    assert seen["offboard"] == FlightMode.OFFBOARD
+    assert seen["hold_again"] == FlightMode.HOLD
+    assert seen["disarmed"] is False
+    assert emu.stop() == 0
+
+
+def _mavproxy() -> str:
+    here = Path(sys.executable).with_name("mavproxy.py")
+    found = str(here) if here.exists() else shutil.which("mavproxy.py")
+    if found is None:
+        pytest.skip("MAVProxy not installed")
+    return found
+
+
+def test_mavproxy_names_the_ardupilot_personalitys_modes(
+    start_emulator: Callable[..., Emulator], tmp_path: Path
+) -> None:
+    exe = _mavproxy()
+    gcs_port = free_udp_port()
+    mavproxy = subprocess.Popen(
+        [
+            sys.executable,
+            exe,
+            "--daemon",
+            "--non-interactive",
+            f"--master=udpin:127.0.0.1:{gcs_port}",
+            "--target-system=1",
+            "--target-component=0",
+            "--nowait",
+            "--streamrate=-1",
+        ],
+        cwd=tmp_path,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
+    companion = MavClient((1, 191))
+    try:
+        emu = start_emulator(
+            "--autopilot", "ardupilot", "--speedup", "1", outs=[gcs_port, companion.port]
+        )
+        emu.clients.append(companion)
+        companion.wait_for("HEARTBEAT", STARTUP_S, lambda m: m.get_srcComponent() == 1)
+        for mode in (ArduCopterMode.GUIDED, ArduCopterMode.LOITER):
+            assert companion.command(176, 1, mode) == 0
+            companion.wait_for(
+                "HEARTBEAT",
+                10,
+                lambda m, mode=mode: m.get_srcComponent() == 1 and m.custom_mode == mode,
+            )
+            # Heartbeats at 1 Hz: MAVProxy sees the new mode within a few of them.
+            end = time.monotonic() + 3
+            while time.monotonic() < end:
+                companion.pump(0.3)
+        assert emu.stop() == 0
+    finally:
+        mavproxy.terminate()
+        try:
+            out = mavproxy.communicate(timeout=15)[0].decode(errors="replace")
+        except subprocess.TimeoutExpired:
+            mavproxy.kill()
+            out = mavproxy.communicate()[0].decode(errors="replace")
+    assert "Detected vehicle 1:1 on link 0" in out or "Detected vehicle 1:1" in out, out
+
+    assert "Mode GUIDED" in out, out
+    assert "Mode LOITER" in out, out
