@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import itertools
 
 import numpy as np
 import pytest
@@ -52,7 +53,7 @@ def test_generic_default_refreshes_esc_status_at_every_sample() -> None:
     msgs = rig.since(mark, "ESC_STATUS")
     # Noise is drawn per sample: every message differs from the one before, and
     # carries its own instant.
-    assert all(a.current != b.current for a, b in zip(msgs, msgs[1:], strict=False))
+    assert all(a.current != b.current for a, b in itertools.pairwise(msgs))
     assert np.allclose(np.diff([m.time_usec for m in msgs]), 10_000)
 
 
