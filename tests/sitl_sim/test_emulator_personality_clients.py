@@ -106,6 +106,13 @@ def test_mavsdk_flies_the_px4_personality(start_emulator: Callable[..., Emulator
     assert emu.stop() == 0
 
 
+def _beat_in(mode: int) -> Callable[[Any], bool]:
+    def cond(msg: Any) -> bool:
+        return bool(msg.get_srcComponent() == 1 and msg.custom_mode == mode)
+
+    return cond
+
+
 def _mavproxy() -> str:
     here = Path(sys.executable).with_name("mavproxy.py")
     found = str(here) if here.exists() else shutil.which("mavproxy.py")
@@ -145,11 +152,7 @@ def test_mavproxy_names_the_ardupilot_personalitys_modes(
         companion.wait_for("HEARTBEAT", STARTUP_S, lambda m: m.get_srcComponent() == 1)
         for mode in (ArduCopterMode.GUIDED, ArduCopterMode.LOITER):
             assert companion.command(176, 1, mode) == 0
-            companion.wait_for(
-                "HEARTBEAT",
-                10,
-                lambda m, mode=mode: m.get_srcComponent() == 1 and m.custom_mode == mode,
-            )
+            companion.wait_for("HEARTBEAT", 10, _beat_in(int(mode)))
             # Heartbeats at 1 Hz: MAVProxy sees the new mode within a few of them.
             end = time.monotonic() + 3
             while time.monotonic() < end:
