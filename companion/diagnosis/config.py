@@ -99,7 +99,11 @@ class DiagnosisConfig:
         Fewer valid samples than this per excitation period (per rotor, per
         window) make the window invalid. 5 per period is far above Nyquist
         for a known frequency, and 40 % of a 250 Hz stream's nominal
-        density at 5 Hz, so heavy but survivable loss still passes.
+        density at 5 Hz, so heavy but survivable loss still passes. Slower
+        telemetry (ArduPilot's ESC_TELEMETRY at ~10 Hz) makes every window
+        invalid and the session inconclusive with the measured rate in the
+        reason; :func:`companion.diagnosis.plan.plan_excitation` gives the
+        frequency such telemetry supports.
     max_gap_s
         Largest allowed hole between consecutive samples of one rotor
         (including the window edges) [s]. Default: a quarter period; a longer

@@ -46,6 +46,31 @@ for ``u = u0 + a sin(w_e t) n / max|n|`` is ``a sin(w_e t)`` plus a constant.
 phase is reported relative to it (and to the rotor's own excitation sign), so
 the companion's clock never enters and a constant telemetry latency cancels.
 
+*Arrival-time stamps.* Telemetry without sender timestamps (ArduPilot's
+ESC_TELEMETRY_1_TO_4) is stamped on arrival: a sample taken at ``t`` carries
+the time ``t + d + e``, ``d`` the mean latency, ``e`` a zero-mean jitter. The
+fit itself stays unbiased on the irregular times; what the stamps do to the
+data is ``E[sin(w (t - e))] = exp(-w^2 var(e) / 2) sin(w t)`` for Gaussian
+``e``, an attenuation of the amplitude by the jitter's characteristic
+function (``E[cos(w e)]``), plus noise of
+variance ``A^2 w^2 var(e) / 2``. Measured against ground truth (irregular
+10-50 Hz sampling, 3 ms std jitter, 5 Hz, 2000 windows): mean amplitude
+0.9961 +- 0.0003 of the truth against the predicted 0.9956 (-0.44 %); ratio
+of two channels sharing the stamps 1.0007 +- 0.0003 of the truth. No
+estimator can undo it without knowing ``var(e)``, and none needs to here:
+speed and current of one ESC travel in one message and share its stamp, so
+every sensitivity ratio and score is free of it; the CM is compared per unit
+of the applied excitation, whose stream is stamped the same way, and against
+a baseline recorded over the same link. ``d`` shifts every phase equally and
+cancels against the reference. The attenuation grows as ``f_e^2``: at 20 ms
+jitter it is 18 % at 5 Hz but 1.3 % at the 1.3 Hz that 10 Hz telemetry
+supports (:func:`companion.diagnosis.plan.plan_excitation`).
+
+*Channels that carry no response* (a faked constant current, a stuck rpm,
+a response smaller than the quantisation step) are refused by
+:func:`channel_status` from the raw samples' range and step and the fit's own
+residual and standard error, not by an amplitude threshold.
+
 References
 ----------
 .. [1] S. M. Kay, *Fundamentals of Statistical Signal Processing: Estimation
