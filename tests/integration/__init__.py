@@ -1,0 +1,1 @@
+"""Integration tests against real autopilot SITLs (skipped when the SITL builds are absent)."""
