@@ -143,7 +143,8 @@ def _decide(
         else:
             detail = "session too short"
         rate = _rate_reason(features, config)
-        head = f"{rate}; " if rate else ""
+        stuck = [r for r in features.channel_reasons if " rpm " in r]
+        head = "".join(f"{r}; " for r in ([rate] if rate else []) + stuck[:2])
         if rate is None and why is not None and "gap" in why[0] and features.esc_rate_hz:
             slow = min((r for r in features.esc_rate_hz if math.isfinite(r)), default=math.nan)
             if math.isfinite(slow):
@@ -178,7 +179,7 @@ def _decide(
     for (i, j), v in zip(config.pairs, s_vals, strict=True):
         # A pair whose channels were refused is not judged (its score is NaN
         # by construction); any other non-finite score is bad data.
-        if not math.isfinite(v) and not ({i, j} & refused_rotors and i in used["speed"]):
+        if not math.isfinite(v) and not {i, j} & refused_rotors:
             return DiagnosisResult.inconclusive(
                 "pairwise scores are not finite", windows_used=n_used
             )

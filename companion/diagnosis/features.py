@@ -503,6 +503,25 @@ def channel_validity(
     return tuple(valid[CURRENT]), tuple(valid[POWER]), tuple(reasons)
 
 
+def _speed_refusals(estimates: WindowEstimates, session: int) -> tuple[str, ...]:
+    """ESCs whose rpm never changed within most of the windows that hold their samples.
+
+    A stuck rpm invalidates its windows (speed is every score's denominator);
+    this names it at the session level, with its value.
+    """
+    if estimates.channel_code.size == 0:
+        return ()
+    code = estimates.channel_code[session, :, :, SPEED]  # (W, R)
+    seen = estimates.count[session] > 0
+    out: list[str] = []
+    for m in range(code.shape[1]):
+        c = code[seen[:, m], m]
+        if c.size and int(np.sum(c == CHANNEL_CONSTANT)) * 2 > c.size:
+            level = float(np.median(estimates.level_min[session, seen[:, m], m, SPEED]))
+            out.append(f"ESC {m + 1} rpm stuck at {level:.0f} rpm: carries no response")
+    return tuple(out)
+
+
 def esc_rates_hz(estimates: WindowEstimates, session: int = 0) -> FloatArray:
     """Per rotor, the median over windows of ``(n - 1) / (last - first)`` [Hz] (NaN: no data)."""
     if estimates.count.size == 0:
@@ -561,6 +580,7 @@ def features_from_windows(
         phase = np.zeros((0, r_n, len(CHANNELS)))
         ref_amp = math.nan
     cur_ok, pow_ok, refused = channel_validity(estimates, config, v, keep)
+    refused = _speed_refusals(estimates, v) + refused
     if keep.size:
         amp = amp.copy()
         mean = mean.copy()

@@ -189,8 +189,10 @@ def test_stuck_rpm_invalidates_its_windows_with_the_reason() -> None:
     f = analyse_session(s.t_s, rpm, s.voltage_v, s.current_a, s.act_t_s, s.command, CFG)
     assert f.windows_used == 0
     assert "rotor 3: rpm stuck (constant in the window)" in f.invalid_reasons
+    assert f.channel_reasons == ("ESC 3 rpm stuck at 4500 rpm: carries no response",)
     r = decide(f, None, CFG)
-    assert r.verdict is Verdict.INCONCLUSIVE and r.reason is not None and "rpm stuck" in r.reason
+    assert r.verdict is Verdict.INCONCLUSIVE and r.reason is not None
+    assert r.reason.startswith("ESC 3 rpm stuck at 4500 rpm: carries no response; only 0 valid")
 
 
 def test_streaming_refuses_like_batch() -> None:
