@@ -378,8 +378,8 @@ class MavlinkVehicle:
         }
         self._param_names = list(vehicle.param_names())
         self._internal: dict[int, Callable[[], None]] = {_ESC_POLL: self._esc_poll}
-        #: Commands beyond the CONTRACT (personalities): MAV_CMD -> handler(p) -> (result, text).
-        self._commands: dict[int, Callable[[Sequence[float]], tuple[int, str]]] = {}
+        #: Personalities' commands: MAV_CMD -> handler(link, params) -> (result, text).
+        self._commands: dict[int, Callable[[int, Sequence[float]], tuple[int, str]]] = {}
         self._esc_rr: EscRoundRobin | None = None
         self._configure_esc_rate()
 
@@ -689,7 +689,8 @@ class MavlinkVehicle:
 
     def _esc_poll(self) -> None:
         if self._esc_rr is not None:
-            self._esc_rr.poll(self._vehicle.esc_sample())
+            average = getattr(self._vehicle, "esc_current_average", None)
+            self._esc_rr.poll(self._vehicle.esc_sample(), average() if average else None)
 
     def _on_param_changed(self, name: str) -> None:
         """A parameter was set (hook; personalities extend it)."""
@@ -887,7 +888,9 @@ class MavlinkVehicle:
         result = RESULT_ACCEPTED
         reason = ""
         vehicle = self._vehicle
-        if command == CMD_COMPONENT_ARM_DISARM:
+        if command in self._commands:  # a personality's own (or its variant of ours)
+            result, reason = self._commands[command](link, p)
+        elif command == CMD_COMPONENT_ARM_DISARM:
             if not _finite(p[0]) or p[0] not in (0.0, 1.0):
                 result, reason = RESULT_DENIED, "arm: param1 must be 0 or 1"
             else:
@@ -932,8 +935,6 @@ class MavlinkVehicle:
 
                 def follow_up() -> None:
                     self._send(link, builder())
-        elif command in self._commands:
-            result, reason = self._commands[command](p)
         else:
             result = RESULT_UNSUPPORTED
         self._send(

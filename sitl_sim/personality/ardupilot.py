@@ -35,15 +35,20 @@ GCS_MAVLINK::set_message_interval refuses any message without an ap_message
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any, Final
 
 from companion.mavlink.stacks import ARDUPILOT, MAV_AUTOPILOT_ARDUPILOTMEGA, ArduCopterMode
+from sitl_sim.mavlink_fastframe import prepack
 from sitl_sim.mavlink_vehicle import (
+    CMD_GET_MESSAGE_INTERVAL,
     ESC_RATE_PARAM,
     ML,
     MSG_ACTUATOR_OUTPUT_STATUS,
     MSG_ESC_INFO,
     MSG_ESC_STATUS,
+    MSG_EXTENDED_SYS_STATE,
+    RESULT_ACCEPTED,
     RESULT_DENIED,
     SEVERITY_INFO,
     HomePosition,
@@ -323,6 +328,8 @@ class ArduCopterFace(PersonalityFace):
         )
         self.copter = vehicle
         self._builders[MSG_ESC_TELEMETRY_1_TO_4] = self._esc_telemetry_1_to_4
+        self._builders[MSG_EXTENDED_SYS_STATE] = self._extended_sys_state_mc
+        self._commands[CMD_GET_MESSAGE_INTERVAL] = self._cmd_get_message_interval
 
     def _on_param_changed(self, name: str) -> None:
         if name == ESC_RATE_ALIAS:
@@ -339,6 +346,23 @@ class ArduCopterFace(PersonalityFace):
                 return RESULT_DENIED, ""
             p2 = interval_ms * 1000.0
         return super()._set_interval(link, p1, p2)
+
+    def _extended_sys_state_mc(self) -> Any:
+        # ArduCopter reports vtol_state MAV_VTOL_STATE_MC (3) (the real SITL did).
+        return ML.MAVLink_extended_sys_state_message(3, int(self.copter.landed_state))
+
+    def _cmd_get_message_interval(self, link: int, params: Sequence[float]) -> tuple[int, str]:
+        # GCS_MAVLINK::handle_command_get_message_interval: MESSAGE_INTERVAL first, then
+        # the ACK; a message without an ap_message gets interval 0 and MAV_RESULT_FAILED
+        # (the real SITL: ESC_STATUS -> FAILED + MESSAGE_INTERVAL(interval_us 0)).
+        msg_id = int(params[0]) if math.isfinite(params[0]) else -1
+        if msg_id not in self._builders:
+            self._send(link, ML.MAVLink_message_interval_message(msg_id, 0))
+            return MAV_RESULT_FAILED, ""
+        interval = self._schedule.interval_s(link, msg_id)
+        interval_us = -1 if interval is None else round(interval * 1e6)
+        self._send(link, ML.MAVLink_message_interval_message(msg_id, interval_us))
+        return RESULT_ACCEPTED, ""
 
     def _refuse_stream(self, msg_id: int) -> tuple[int, str]:
         self.send_statustext(SEVERITY_INFO, f"No ap_message for mavlink id ({msg_id})")
@@ -386,7 +410,8 @@ class ArduCopterFace(PersonalityFace):
             rpms = [r.rpm for r in held]
             mah = [r.consumed_mah for r in held]
             counts = [r.count for r in held]
-        return ML.MAVLink_esc_telemetry_1_to_4_message(
+        return prepack(
+            ML.MAVLink_esc_telemetry_1_to_4_message,
             [_u(t, 255) for t in temps],
             [_u(v * 100.0, 65535) for v in volts],
             [_u(a * 100.0, 65535) for a in amps],

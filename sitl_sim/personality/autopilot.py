@@ -260,6 +260,10 @@ class AutopilotVehicle:
         """ESC telemetry now (noise applied)."""
         return self.sim.esc_sample()
 
+    def esc_current_average(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """(charge [A s], current now [A]) per ESC, noise-free (see SimVehicle)."""
+        return self.sim.esc_current_average()
+
     def actuator_outputs(self) -> tuple[float, ...]:
         """Normalised motor commands (0..1) applied now."""
         return self.sim.actuator_outputs()

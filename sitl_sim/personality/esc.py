@@ -6,6 +6,15 @@ at SERVO_BLH_TRATE Hz per ESC, libraries/AP_BLHeli/AP_BLHeli.cpp; PX4's DShot
 driver requests telemetry from one motor per cycle, src/drivers/dshot/DShot.cpp),
 and what is streamed in between repeats the last values of each ESC.
 
+The current an ESC reports is its mean since its previous report, not a point
+sample: ESC current sensing is filtered (BLHeli_32 and AM32 average the shunt
+reading between telemetry frames). A point sample every 1/rate s would alias the
+motor command's high-frequency content (the steps of a 50-60 Hz setpoint stream,
+the rate loop's output) onto the excitation frequency, differently for each ESC
+since each is polled at its own phase; measured on the ardupilot personality
+with point samples: the 5 Hz current response of four identical rotors spread
+over 0.57-0.94 A while their speed responses agreed within 1 %.
+
 :class:`EscRoundRobin` holds those values. The MAVLink face calls
 :meth:`EscRoundRobin.poll` at every poll instant (``n * rate`` per second, so each
 ESC is refreshed at ``rate`` Hz, ESC ``i`` at ``anchor + (k n + i) / (n rate)``);
@@ -14,6 +23,7 @@ the telemetry builders only read. Pure: no clock.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -80,6 +90,7 @@ class EscRoundRobin:
         self.rate_hz = float(rate_hz)
         self._next = 0
         self._readings = [self._reading(first, i, None) for i in range(n_escs)]
+        self._charge_as: list[float | None] = [None] * n_escs
 
     @property
     def poll_interval_s(self) -> float:
@@ -101,16 +112,36 @@ class EscRoundRobin:
         """Time of the most recent refresh of any ESC [s]."""
         return max(r.time_s for r in self._readings)
 
-    def poll(self, sample: EscSampleLike) -> int:
-        """Refresh the next ESC in turn from ``sample`` (taken now); return its index."""
+    def poll(
+        self,
+        sample: EscSampleLike,
+        average: tuple[Sequence[float], Sequence[float]] | None = None,
+    ) -> int:
+        """Refresh the next ESC in turn from ``sample`` (taken now); return its index.
+
+        ``average`` is ``(charge since boot [A s], current now [A])`` per ESC,
+        noise-free: the reported current becomes the mean since this ESC's
+        previous refresh, with the sample's noise on top. None: a point sample.
+        """
         i = self._next
-        self._readings[i] = self._reading(sample, i, self._readings[i])
+        previous = self._readings[i]
+        mean_a: float | None = None
+        if average is not None:
+            charge_as, now_a = float(average[0][i]), float(average[1][i])
+            last = self._charge_as[i]
+            dt_s = float(sample.time_s) - previous.time_s
+            if last is not None and dt_s > 0.0:
+                mean_a = float(sample.current_a[i]) - now_a + (charge_as - last) / dt_s
+            self._charge_as[i] = charge_as
+        self._readings[i] = self._reading(sample, i, previous, mean_a)
         self._next = (i + 1) % self.n_escs
         return i
 
     @staticmethod
-    def _reading(sample: EscSampleLike, i: int, previous: EscReading | None) -> EscReading:
-        current = float(sample.current_a[i])
+    def _reading(
+        sample: EscSampleLike, i: int, previous: EscReading | None, mean_a: float | None = None
+    ) -> EscReading:
+        current = float(sample.current_a[i]) if mean_a is None else mean_a
         consumed, count = 0.0, 1
         if previous is not None:
             dt_h = max(0.0, sample.time_s - previous.time_s) / 3600.0

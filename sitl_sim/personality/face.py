@@ -13,6 +13,7 @@ import math
 from collections.abc import Sequence
 from typing import Any, Final
 
+from sitl_sim.mavlink_fastframe import prepack
 from sitl_sim.mavlink_vehicle import (
     DEFAULT_RATES_HZ,
     ML,
@@ -115,7 +116,7 @@ class PersonalityFace(MavlinkVehicle):
         pwm = self.motor_pwm_us()
         raw = [*pwm[:8], *([0] * (16 - min(len(pwm), 8)))]
         # time_usec is uint32 in SERVO_OUTPUT_RAW: boot microseconds, wrapping.
-        return ML.MAVLink_servo_output_raw_message(self._boot_us() & 0xFFFFFFFF, 0, *raw)
+        return prepack(ML.MAVLink_servo_output_raw_message, self._boot_us() & 0xFFFFFFFF, 0, *raw)
 
     def _on_set_position_target_local_ned(self, link: int, msg: Any) -> None:
         self.autopilot_vehicle.submit_position_target(
@@ -126,7 +127,7 @@ class PersonalityFace(MavlinkVehicle):
             float(msg.yaw_rate),
         )
 
-    def _cmd_rtl(self, params: Sequence[float]) -> tuple[int, str]:
+    def _cmd_rtl(self, link: int, params: Sequence[float]) -> tuple[int, str]:
         result, reason = self._outcome(self.autopilot_vehicle.return_to_launch())
         return result, reason
 

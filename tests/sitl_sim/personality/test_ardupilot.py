@@ -233,3 +233,16 @@ def test_land_and_rtl_bring_it_down_and_disarm() -> None:
     rig.run_until(lambda: not rig.sim.armed, 40)
     assert math.hypot(*rig.sim.position_ned_m[:2]) < 0.3
     assert rig.t > top
+
+
+def test_get_message_interval_and_extended_sys_state_as_arducopter() -> None:
+    rig = Rig("ardupilot")
+    rig.set_rate(36, 200.0)
+    assert rig.command(510, 36) == 0
+    assert rig.gcs.of_type("MESSAGE_INTERVAL")[-1].interval_us == 5000
+    assert rig.command(510, 291) == 4  # no ap_message: FAILED, interval 0 (real SITL)
+    last = rig.gcs.of_type("MESSAGE_INTERVAL")[-1]
+    assert (last.message_id, last.interval_us) == (291, 0)
+    rig.run(1.0)
+    ess = rig.gcs.of_type("EXTENDED_SYS_STATE")[-1]
+    assert (ess.vtol_state, ess.landed_state) == (3, 1)  # MAV_VTOL_STATE_MC, on ground
