@@ -123,10 +123,14 @@ class DiagnosisConfig:
         response ``A / se`` is Rayleigh distributed and exceeds 3 with
         probability ``exp(-4.5) = 1.1 %`` per window; a channel is refused
         for the session when it fails in at least half of the valid windows,
-        which a dead channel passes with a probability below ``1e-3`` from
-        three windows on. It is a detection test (does the channel respond
-        at all?), not an accuracy gate: a responding channel's window-to-window
-        scatter enters the bands through the within-session standard error.
+        which a dead channel (noise only) passes rarely: measured 4 of 6000
+        channels with 3 valid windows (7e-4; half-overlapping windows are
+        correlated, so more than the independent ``3 p^2 = 4e-4``), 0 of
+        1200 with 18. Healthy channels sit far above it: per-window current
+        SNR >= 48 at the ``realistic`` preset (20 emulated vehicles). It is
+        a detection test (does the channel respond at all?), not an accuracy
+        gate: a responding channel's window-to-window scatter enters the
+        bands through the within-session standard error.
     min_speed_rpm
         A rotor slower than this is considered stopped (zero rpm is a stopped
         motor or a dead telemetry channel, not a hover).
