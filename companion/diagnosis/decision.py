@@ -12,7 +12,12 @@ Order of the rules (first that fires wins):
    are taken out. A refused channel never names a rotor: its amplitudes
    are NaN, so every score made from it is missing, and the decision runs
    on the others (e.g. speed-only: mean-speed isolation and the lock-in
-   CM); ``details["channels"]`` says which were used.
+   CM); ``details["channels"]`` says which were used and
+   ``details["statistics_used"]`` which statistics were judged. A pair
+   needs both its rotors' channels; an isolation score needs every
+   rotor's (against a subset of "the others" it would not be the statistic
+   the baseline calibrated), so one dead current sensor leaves the other
+   pair's score and the speed-only statistics.
 2. **Localised** when a pairwise score's median leaves its band
    ``centre +- max(band_sigma * spread, pair_floor)``; its sign names the
    rotor (positive: the pair's first rotor). Both pairs out: two rotors.
