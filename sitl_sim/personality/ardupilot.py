@@ -77,7 +77,7 @@ from sitl_sim.personality.yaw_shaping import (
     input_shaping_ang_vel,
     slew_yaw_max_rad_s,
 )
-from sitl_sim.vehicle import LANDED_ON_GROUND, SimVehicle
+from sitl_sim.vehicle import LANDED_IN_AIR, LANDED_ON_GROUND, LANDED_TAKEOFF, SimVehicle
 
 __all__ = ["ARDUCOPTER_PARAMS", "ESC_RATE_ALIAS", "ArduCopterFace", "ArduCopterVehicle"]
 
@@ -175,10 +175,24 @@ class ArduCopterVehicle(AutopilotVehicle):
         if arm and not self.armed and not _ARMABLE.get(M(self._mode), False) and not force:
             self._say(SEV_INFO, "Arm: Mode not armable")
             return Outcome(False, "Arm: Mode not armable", mav_result=MAV_RESULT_FAILED)
+        was_armed = self.armed
         out = self._arm(arm, force)
         if not out.accepted:
             return Outcome(False, out.reason, mav_result=MAV_RESULT_FAILED)
+        if arm and not was_armed:
+            self._say(SEV_INFO, "Arming motors")  # AP_Arming::arm
+        elif was_armed and not arm:
+            self._say(SEV_INFO, "Disarming motors")
         return out
+
+    @property
+    def landed_state(self) -> int:
+        """MAV_LANDED_STATE as the real SITL reported it: ON_GROUND, then IN_AIR (no TAKEOFF)."""
+        state = self.sim.landed_state
+        return LANDED_IN_AIR if state == LANDED_TAKEOFF else state
+
+    def _on_landed(self) -> None:
+        self._say(SEV_INFO, "Disarming motors")
 
     def takeoff(self, altitude_m: float) -> Outcome:
         """MAV_CMD_NAV_TAKEOFF: Mode::do_user_takeoff (armed, landed, a takeoff mode)."""
@@ -370,20 +384,24 @@ class ArduCopterFace(PersonalityFace):
 
     def _heartbeat_fields(self) -> tuple[int, int, int]:
         # GCS_MAVLINK_Copter::base_mode (ArduCopter/GCS_Mavlink.cpp): STABILIZE and
-        # MANUAL_INPUT always, GUIDED while the horizontal position controller runs,
-        # SAFETY_ARMED when armed, CUSTOM_MODE always. vehicle_system_status: ACTIVE
-        # when armed, STANDBY otherwise.
+        # MANUAL_INPUT always, GUIDED in the position-controlled modes (the real SITL
+        # set it in GUIDED even disarmed: 89), SAFETY_ARMED when armed, CUSTOM_MODE always.
         v = self.copter
         base = (
             MAV_MODE_FLAG_STABILIZE_ENABLED
             | MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
             | MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         )
-        if v.mode in _POSITION_MODES and v.landed_state != LANDED_ON_GROUND:
+        if v.mode in _POSITION_MODES:
             base |= MAV_MODE_FLAG_GUIDED_ENABLED
         if v.armed:
             base |= MAV_MODE_FLAG_SAFETY_ARMED
-        status = MAV_STATE_ACTIVE if v.armed else MAV_STATE_STANDBY
+        # The real SITL: STANDBY disarmed and armed on the ground, ACTIVE in the air.
+        status = (
+            MAV_STATE_ACTIVE
+            if v.armed and v.landed_state != LANDED_ON_GROUND
+            else (MAV_STATE_STANDBY)
+        )
         return MAV_AUTOPILOT_ARDUPILOTMEGA, base, status
 
     def motor_pwm_us(self) -> list[int]:

@@ -179,6 +179,7 @@ class AutopilotVehicle:
         self._rtl_alt_m = 0.0
         self._rtl_loiter_until_s = 0.0
         self._armed_on_ground_s: float | None = None
+        self._was_armed = False
 
     # ------------------------------------------------------------ VehicleLike
     @property
@@ -407,6 +408,7 @@ class AutopilotVehicle:
     def _arm(self, arm: bool, force: bool) -> Outcome:
         out = self.sim.arm(arm, force)
         self.sim.pop_events()
+        self._was_armed = self.sim.armed
         if out.accepted and arm:
             self._armed_on_ground_s = self.time_s
             self._heading_rad = self.sim.attitude_rad[2]
@@ -471,10 +473,11 @@ class AutopilotVehicle:
             self.sim.pop_events()
 
     def _supervise_common(self) -> None:
-        # Landed and disarmed by the simulated vehicle: the stack's own epilogue.
-        if self._rtl is RtlPhase.LAND and not self.sim.armed:
+        # Landed and disarmed by the simulated vehicle (LAND, RTL): the stack's epilogue.
+        if self._was_armed and not self.sim.armed:
             self._rtl = None
             self._on_landed()
+        self._was_armed = self.sim.armed
         # Armed on the ground and never took off: disarm after the stack's delay.
         delay = self._preflight_disarm_s()
         if self.sim.armed and self.sim.landed_state == LANDED_ON_GROUND:
@@ -482,6 +485,7 @@ class AutopilotVehicle:
             if since is not None and delay > 0.0 and self.time_s - since >= delay:
                 self.sim.arm(False)
                 self.sim.pop_events()
+                self._was_armed = False
                 self._armed_on_ground_s = None
                 self._say(SEV_INFO, "Disarming: not flying")
         elif self.sim.landed_state == LANDED_IN_AIR:

@@ -36,6 +36,7 @@ __all__ = [
     "pwm_us",
 ]
 
+MSG_SYSTEM_TIME: Final = 2
 MSG_SERVO_OUTPUT_RAW: Final = 36
 MSG_SET_POSITION_TARGET_LOCAL_NED: Final = 84
 MSG_ESC_TELEMETRY_1_TO_4: Final = 11030
@@ -95,6 +96,7 @@ class PersonalityFace(MavlinkVehicle):
         self._builders[MSG_SERVO_OUTPUT_RAW] = self._servo_output_raw
         self._handlers[MSG_SET_POSITION_TARGET_LOCAL_NED] = self._on_set_position_target_local_ned
         self._commands[CMD_NAV_RETURN_TO_LAUNCH] = self._cmd_rtl
+        self._builders[MSG_SYSTEM_TIME] = self._system_time
 
     # -------------------------------------------------------------- per stack
     def motor_pwm_us(self) -> list[int]:
@@ -114,9 +116,14 @@ class PersonalityFace(MavlinkVehicle):
 
     def _servo_output_raw(self) -> Any:
         pwm = self.motor_pwm_us()
-        raw = [*pwm[:8], *([0] * (16 - min(len(pwm), 8)))]
+        raw = [*pwm, *([0] * 16)][:16]
         # time_usec is uint32 in SERVO_OUTPUT_RAW: boot microseconds, wrapping.
         return prepack(ML.MAVLink_servo_output_raw_message, self._boot_us() & 0xFFFFFFFF, 0, *raw)
+
+    def _system_time(self) -> Any:
+        # Both stacks stream SYSTEM_TIME on request. This core has no wall clock:
+        # time_unix_usec 0 is the message's "unknown".
+        return ML.MAVLink_system_time_message(0, self._boot_ms())
 
     def _on_set_position_target_local_ned(self, link: int, msg: Any) -> None:
         self.autopilot_vehicle.submit_position_target(

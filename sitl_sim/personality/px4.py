@@ -36,13 +36,24 @@ AUTO.RTL 1.5-1.6 s after the last setpoint (COM_OF_LOSS_T 1 s) and said nothing
 
 Telemetry: ESC_STATUS and ESC_INFO, each ESC refreshed round-robin at
 SIM_ESC_RATE Hz; ACTUATOR_OUTPUT_STATUS and SERVO_OUTPUT_RAW in PWM
-microseconds from PWM_MAIN_MINn / PWM_MAIN_MAXn, PWM_MAIN_DISn disarmed
-(pwm_out_sim's outputs, src/modules/simulation/pwm_out_sim/module.yaml).
+microseconds, 16 outputs, as pwm_out_sim (src/modules/simulation/pwm_out_sim)
+gives them in the SITL: a fixed 1000..2000 us range, 900 us disarmed and unused,
+no PWM_MAIN_MINn / MAXn / DISn parameters (those exist on hardware outputs),
+only PWM_MAIN_FUNCn (101..104 = Motor 1..4). They are published at 125 Hz of
+vehicle time (measured on the real SIH): a faster request is accepted and
+reported by GET_MESSAGE_INTERVAL as asked, and arrives at 125 Hz.
+
+Behaviour measured on the real PX4 SITL that this follows: disarmed, every known
+mode is accepted (OFFBOARD too, with no setpoint; arming then needs the signal),
+an unknown mode is ACCEPTED and ignored; SET_MESSAGE_INTERVAL of a message PX4
+does not stream is MAV_RESULT_FAILED; after the offboard-loss failsafe
+HEARTBEAT.system_status is CRITICAL.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any, Final
 
 from companion.mavlink.stacks import (
@@ -54,6 +65,7 @@ from companion.mavlink.stacks import (
 )
 from sitl_sim.mavlink_fastframe import prepack
 from sitl_sim.mavlink_vehicle import (
+    CMD_GET_MESSAGE_INTERVAL,
     ML,
     MSG_ACTUATOR_OUTPUT_STATUS,
     MSG_ESC_INFO,
@@ -110,21 +122,31 @@ PX4_PARAMS: Final = (
     ParamSpec("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s", _CMD),
     ParamSpec("COM_OBL_RC_ACT", 0.0, 0.0, 5.0, "enum", _CMD),
     ParamSpec("COM_DISARM_PRFLT", 10.0, -1.0, 20.0, "s", _CMD),
-    ParamSpec("MPC_YAWRAUTO_MAX", 45.0, 0.0, 360.0, "deg/s", "mc_pos_control_params.c"),
+    ParamSpec("MPC_YAWRAUTO_MAX", 60.0, 0.0, 360.0, "deg/s", "mc_pos_control_params.c"),
     ParamSpec("MC_YAWRATE_MAX", 200.0, 0.0, 1800.0, "deg/s", "mc_att_control_params.c"),
     ParamSpec("RTL_RETURN_ALT", 60.0, 0.0, 150.0, "m", f"{_NAV}/rtl_params.c"),
     ParamSpec("RTL_CONE_ANG", 45.0, 0.0, 90.0, "deg", f"{_NAV}/rtl_params.c"),
     ParamSpec("RTL_MIN_DIST", 10.0, 0.5, 100.0, "m", f"{_NAV}/rtl_params.c"),
     ParamSpec("RTL_LAND_DELAY", 0.0, -1.0, 300.0, "s", f"{_NAV}/rtl_params.c"),
     ParamSpec("NAV_ACC_RAD", 10.0, 0.05, 200.0, "m", f"{_NAV}/navigator_params.c"),
-    *(ParamSpec(f"PWM_MAIN_MIN{i}", 1000.0, 800.0, 1400.0, "us", _PWM) for i in range(1, 5)),
-    *(ParamSpec(f"PWM_MAIN_MAX{i}", 2000.0, 1600.0, 2200.0, "us", _PWM) for i in range(1, 5)),
-    *(ParamSpec(f"PWM_MAIN_DIS{i}", 900.0, 0.0, 2200.0, "us", _PWM) for i in range(1, 5)),
+    # pwm_out_sim has output functions only (Motor 1..4 = 101..104); its range is fixed.
+    *(ParamSpec(f"PWM_MAIN_FUNC{i}", 100.0 + i, 0.0, 2000.0, "enum", _PWM) for i in range(1, 5)),
 )
+#: pwm_out_sim's fixed output range and disarmed value [us] (the real SIH: 1000..2000, 900).
+PWM_MIN_US: Final = 1000.0
+PWM_MAX_US: Final = 2000.0
+PWM_DISARMED_US: Final = 900
+#: Outputs pwm_out_sim reports (ACTUATOR_OUTPUT_STATUS.active = 16, unused ones disarmed).
+N_OUTPUTS: Final = 16
+#: The real SIH published actuator outputs at 125 Hz of vehicle time: faster
+#: ACTUATOR_OUTPUT_STATUS / SERVO_OUTPUT_RAW requests are accepted but arrive at this rate.
+OUTPUT_PUBLISH_HZ: Final = 125.0
 #: SIM_ESC_RATE default of this personality [Hz].
 PX4_ESC_RATE_HZ: Final = 20.0
 
 MAV_RESULT_TEMPORARILY_REJECTED: Final = 1
+MAV_RESULT_FAILED: Final = 4
+MAV_STATE_CRITICAL: Final = 5
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED: Final = 1
 MAV_MODE_FLAG_AUTO_ENABLED: Final = 4
 MAV_MODE_FLAG_GUIDED_ENABLED: Final = 8
@@ -160,6 +182,7 @@ class Px4Vehicle(AutopilotVehicle):
         self._signal_lost_s: float | None = None
         self._takeoff_pending = False
         self._takeoff_alt_m = 0.0
+        self._failsafe = False
 
     # --------------------------------------------------------- signal
     def offboard_signal(self) -> bool:
@@ -168,8 +191,19 @@ class Px4Vehicle(AutopilotVehicle):
 
     # ------------------------------------------------------- commands
     def arm(self, arm: bool, force: bool = False) -> Outcome:
-        """Arm on the ground / disarm (on the ground unless forced)."""
+        """Arm on the ground (in a mode that can run) / disarm (on the ground unless forced)."""
+        if arm and not self.armed and not force:
+            reason = ""
+            if self._mode == POSCTL:
+                reason = "No manual control input"
+            elif self._mode == OFFBOARD and not self.offboard_signal():
+                reason = "No offboard signal"
+            if reason:
+                self._say(SEV_WARNING, f"Arming denied: {reason}")
+                return Outcome(False, reason, mav_result=MAV_RESULT_TEMPORARILY_REJECTED)
         out = self._arm(arm, force)
+        if out.accepted and not arm:
+            self._failsafe = False
         if out.accepted and arm and self._takeoff_pending:
             self._begin_takeoff()
         if not out.accepted:
@@ -214,9 +248,18 @@ class Px4Vehicle(AutopilotVehicle):
         if mode == self._mode:
             return Outcome(True)
         name = _NAMES.get(mode)
-        if name is None or mode == POSCTL:
-            # Unknown modes, and POSCTL: it needs manual control input (no RC here).
-            text = f"Switching to {name or 'this mode'} is currently not possible"
+        if name is None:
+            # The real SITL answered ACCEPTED to an unknown mode and stayed where it was.
+            return Outcome(True)
+        if not self.armed:
+            # Disarmed, Commander takes any mode as the user's intention (the real SITL
+            # accepted POSCTL, and OFFBOARD with no setpoint ever sent); arming checks
+            # whether it can run.
+            self._enter(mode)
+            return Outcome(True)
+        if mode == POSCTL:
+            # POSCTL needs manual control input (no RC here).
+            text = "Switching to Position is currently not possible"
             self._say(SEV_WARNING, text)
             return Outcome(False, text, mav_result=MAV_RESULT_TEMPORARILY_REJECTED)
         if mode == OFFBOARD and not self.offboard_signal():
@@ -230,6 +273,7 @@ class Px4Vehicle(AutopilotVehicle):
 
     def _enter(self, mode: int) -> None:
         self._mode = mode
+        self._failsafe = False
         self._takeoff_pending = False
         self._signal_lost_s = None
         if mode == AUTO_LAND:
@@ -287,8 +331,9 @@ class Px4Vehicle(AutopilotVehicle):
                 self._signal_lost_s = None
             elif self._signal_lost_s is None:
                 self._signal_lost_s = t
-            elif t - self._signal_lost_s >= FAILSAFE_ACTION_DELAY_S - 1e-9:
+            elif self.armed and t - self._signal_lost_s >= FAILSAFE_ACTION_DELAY_S - 1e-9:
                 self._enter(self._offboard_loss_mode())
+                self._failsafe = True  # system_status CRITICAL, as the real SITL showed
 
     def _offboard_loss_mode(self) -> int:
         """COM_OBL_RC_ACT as the failsafe resolves it without RC."""
@@ -330,6 +375,14 @@ class Px4Vehicle(AutopilotVehicle):
         return max(ret, current)  # never descend to return
 
     @property
+    def failsafe(self) -> bool:
+        """A failsafe action is in force (HEARTBEAT.system_status CRITICAL)."""
+        return self._failsafe
+
+    def _on_landed(self) -> None:
+        self._failsafe = False
+
+    @property
     def takeoff_pending(self) -> bool:
         """AUTO.TAKEOFF asked for while disarmed: climbs once armed."""
         return self._takeoff_pending
@@ -367,7 +420,9 @@ class Px4Face(PersonalityFace):
             rates_hz=rates,
         )
         self.px4 = vehicle
+        self._requested: dict[tuple[int, int], float | None] = {}
         self._builders[MSG_ACTUATOR_OUTPUT_STATUS] = self._actuator_output_status_pwm
+        self._commands[CMD_GET_MESSAGE_INTERVAL] = self._cmd_get_message_interval
 
     def _heartbeat_fields(self) -> tuple[int, int, int]:
         v = self.px4
@@ -382,26 +437,51 @@ class Px4Face(PersonalityFace):
             base |= MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED
         if v.armed:
             base |= MAV_MODE_FLAG_SAFETY_ARMED
-        return MAV_AUTOPILOT_PX4, base, MAV_STATE_ACTIVE if v.armed else MAV_STATE_STANDBY
+        status = MAV_STATE_ACTIVE if v.armed else MAV_STATE_STANDBY
+        if v.failsafe:
+            status = MAV_STATE_CRITICAL
+        return MAV_AUTOPILOT_PX4, base, status
 
     def motor_pwm_us(self) -> list[int]:
-        """Motor PWM [us]: PWM_MAIN_MINn..PWM_MAIN_MAXn armed, PWM_MAIN_DISn disarmed."""
+        """All 16 outputs [us]: motors 1000..2000 armed, 900 disarmed; unused outputs 900."""
         v = self.px4
-        out = []
-        for i, u in enumerate(v.actuator_outputs()):
-            n = i + 1
-            if not v.armed:
-                out.append(round(v.get_param(f"PWM_MAIN_DIS{n}")))
-            else:
-                lo = v.get_param(f"PWM_MAIN_MIN{n}")
-                out.append(pwm_us(u, lo, v.get_param(f"PWM_MAIN_MAX{n}")))
-        return out
+        if v.armed:
+            motors = [pwm_us(u, PWM_MIN_US, PWM_MAX_US) for u in v.actuator_outputs()]
+        else:
+            motors = [PWM_DISARMED_US] * len(v.actuator_outputs())
+        return motors + [PWM_DISARMED_US] * (N_OUTPUTS - len(motors))
 
     def _actuator_output_status_pwm(self) -> Any:
         pwm = [float(x) for x in self.motor_pwm_us()]
         return prepack(
             ML.MAVLink_actuator_output_status_message,
             self._boot_us(),
-            (1 << len(pwm)) - 1,
+            N_OUTPUTS,  # the real SITL's ``active``: the number of outputs
             pwm + [0.0] * (32 - len(pwm)),
         )
+
+    def _refuse_stream(self, msg_id: int) -> tuple[int, str]:
+        # The real SITL: ESC_TELEMETRY_1_TO_4 and unknown ids -> MAV_RESULT_FAILED.
+        return MAV_RESULT_FAILED, ""
+
+    def _set_interval(self, link: int, p1: float, p2: float) -> tuple[int, str]:
+        result, reason = super()._set_interval(link, p1, p2)
+        msg_id = int(p1) if math.isfinite(p1) else -1
+        if result == 0 and msg_id in (MSG_ACTUATOR_OUTPUT_STATUS, MSG_SERVO_OUTPUT_RAW):
+            # Accepted as asked, sent no faster than the outputs are published.
+            self._requested[(link, msg_id)] = self._schedule.interval_s(link, msg_id)
+            interval = self._requested[(link, msg_id)]
+            if interval is not None and interval < 1.0 / OUTPUT_PUBLISH_HZ:
+                self._schedule.set_interval(link, msg_id, 1.0 / OUTPUT_PUBLISH_HZ, self.time_s)
+        return result, reason
+
+    def _cmd_get_message_interval(self, link: int, params: Sequence[float]) -> tuple[int, str]:
+        # The real SITL answered ACCEPTED with the interval asked for (5000 us even for
+        # ESC_STATUS), and ACCEPTED with -1 for a message it does not stream.
+        msg_id = int(params[0]) if math.isfinite(params[0]) else -1
+        interval = self._requested.get((link, msg_id), self._schedule.interval_s(link, msg_id))
+        if msg_id not in self._builders:
+            interval = None
+        interval_us = -1 if interval is None else round(interval * 1e6)
+        self._send(link, ML.MAVLink_message_interval_message(msg_id, interval_us))
+        return 0, ""

@@ -34,6 +34,14 @@ def test_mode_table_and_refusals() -> None:
     for mode in (M.LOITER, M.POSHOLD, M.ALT_HOLD, M.GUIDED, M.STABILIZE):
         assert rig.command(176, 1, mode) == 0
         assert rig.heartbeat().custom_mode == mode
+    assert rig.command(176, 1, M.GUIDED) == 0
+    assert rig.heartbeat().base_mode == 89  # + GUIDED_ENABLED, disarmed (real SITL: 89)
+    assert rig.command(400, 1) == 0
+    hb = rig.heartbeat()
+    assert (hb.base_mode, hb.system_status) == (217, 3)  # armed on the ground: STANDBY
+    assert any(m.text == "Arming motors" for m in rig.gcs.of_type("STATUSTEXT"))
+    assert rig.command(400, 0) == 0
+    assert rig.command(176, 1, M.STABILIZE) == 0
     assert rig.command(176, 1, 99) == 4  # MAV_RESULT_FAILED
     assert any(m.text == "No such mode 99" for m in rig.gcs.of_type("STATUSTEXT"))
     assert rig.command(176, 0, M.LOITER) == 2  # not a custom mode: DENIED

@@ -100,7 +100,7 @@ def test_loiter_holds_position() -> None:
     assert max(abs(a - b) for a, b in zip(start, rig.sim.position_ned_m, strict=True)) < 0.1
 
 
-def test_offboard_refused_without_setpoints_and_posctl_without_rc() -> None:
+def test_offboard_refused_in_flight_without_setpoints_and_posctl_without_rc() -> None:
     rig = hover()
     assert set_mode(rig, OFFBOARD) == 1  # TEMPORARILY_REJECTED
     assert "No offboard signal" in rig.gcs.of_type("STATUSTEXT")[-1].text
@@ -166,6 +166,7 @@ def test_offboard_loss_failsafe_after_com_of_loss_t(action: float, expected: int
     print(f"px4 COM_OBL_RC_ACT {action}: failsafe {delay:.3f} s after the last setpoint")
     assert delay == pytest.approx(1.0 + FAILSAFE_ACTION_DELAY_S, abs=0.04)  # real: 1.5-1.6 s
     assert len(rig.gcs.of_type("STATUSTEXT")) == texts_before  # the real one said nothing
+    assert rig.heartbeat().system_status == 5  # CRITICAL: failsafe active
 
 
 def test_rtl_after_offboard_loss_returns_lands_and_disarms() -> None:
@@ -216,17 +217,44 @@ def test_esc_status_refreshes_each_esc_round_robin_at_sim_esc_rate() -> None:
         assert info.count == 4
 
 
-def test_actuator_outputs_in_pwm_microseconds() -> None:
+def test_actuator_outputs_in_pwm_microseconds_as_pwm_out_sim() -> None:
     rig = Rig("px4")
     rig.run(0.5)
     aos = rig.gcs.of_type("ACTUATOR_OUTPUT_STATUS")[-1]
     srv = rig.gcs.of_type("SERVO_OUTPUT_RAW")[-1]
-    assert list(aos.actuator[:4]) == [900.0] * 4 and aos.active == 0b1111  # PWM_MAIN_DISn
-    assert (srv.servo1_raw, srv.servo4_raw) == (900, 900)
+    assert aos.active == 16 and list(aos.actuator[:16]) == [900.0] * 16  # disarmed, unused
+    assert (srv.servo1_raw, srv.servo4_raw, srv.servo16_raw) == (900, 900, 900)
     rig = hover()
-    rig.set_param("PWM_MAIN_MIN2", 1100)
     rig.run(0.3)
     aos = rig.gcs.of_type("ACTUATOR_OUTPUT_STATUS")[-1]
     u = rig.sim.actuator_outputs()
-    assert aos.actuator[0] == pytest.approx(1000 + 1000 * u[0], abs=8)
-    assert aos.actuator[1] == pytest.approx(1100 + 900 * u[1], abs=8)
+    for i in range(4):
+        assert aos.actuator[i] == pytest.approx(1000 + 1000 * u[i], abs=8)
+    assert list(aos.actuator[4:16]) == [900.0] * 12
+    assert "PWM_MAIN_FUNC1" in rig.face._param_names  # no PWM_MAIN_MINn in the SITL
+    assert "PWM_MAIN_MIN1" not in rig.face._param_names
+
+
+def test_output_streams_capped_at_the_publication_rate_and_intervals_as_px4() -> None:
+    rig = Rig("px4")
+    assert rig.command(511, 375, 1e6 / 250) == 0
+    assert rig.command(510, 375) == 0
+    assert rig.gcs.of_type("MESSAGE_INTERVAL")[-1].interval_us == 4000  # as asked
+    mark = len(rig.gcs.received)
+    rig.run(2.0)
+    assert len(rig.since(mark, "ACTUATOR_OUTPUT_STATUS")) == pytest.approx(250, abs=2)  # 125 Hz
+    assert rig.command(511, 11030, 5000) == 4  # ESC_TELEMETRY_1_TO_4: FAILED
+    assert rig.command(510, 11030) == 0
+    assert rig.gcs.of_type("MESSAGE_INTERVAL")[-1].interval_us == -1
+
+
+def test_mode_changes_while_disarmed_are_accepted_as_px4_does() -> None:
+    rig = Rig("px4")
+    assert set_mode(rig, OFFBOARD) == 0  # no setpoint ever sent (real SITL: accepted)
+    assert rig.heartbeat().custom_mode == OFFBOARD
+    assert rig.command(400, 1) == 1  # but arming needs the signal
+    assert not rig.sim.armed
+    assert set_mode(rig, POSCTL) == 0
+    assert rig.command(176, 1, 99, 0) == 0  # unknown: ACCEPTED, ignored
+    assert rig.heartbeat().custom_mode == POSCTL
+    assert set_mode(rig, AUTO_LOITER) == 0
