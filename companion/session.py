@@ -873,16 +873,24 @@ class VehicleMonitor:
             self.last_statustext = report
 
     def fresh_mask(self, report: EscReport, *, record: bool = False) -> tuple[bool, ...]:
-        """Which ESCs in ``report`` carry a new sample (any value changed).
+        """Which ESCs in ``report`` carry a new sample.
+
+        A sample is new when the ESC's packet counter moved (ESC_TELEMETRY's
+        ``count``), or, for messages without one, when any of its values changed.
 
         With ``record`` the new values become the reference and the fresh
         sample times feed :meth:`esc_rate_hz`.
         """
         out: list[bool] = []
         n = min(self._n, len(report.rpm), len(report.current_a), len(report.voltage_v))
+        counts = report.sample_count
         for i in range(n):
-            key = (report.rpm[i], report.current_a[i], report.voltage_v[i])
-            fresh = key != self._esc_last[i] and math.isfinite(key[0])
+            if len(counts) > i:
+                # The ESC's own packet counter: a repeat of every value is still a sample.
+                key: tuple[float, float, float] = (float(counts[i]), 0.0, 0.0)
+            else:
+                key = (report.rpm[i], report.current_a[i], report.voltage_v[i])
+            fresh = key != self._esc_last[i] and math.isfinite(report.rpm[i])
             if record and fresh:
                 self._esc_last[i] = key
                 self._esc_fresh_v[i].append(report.time_s)

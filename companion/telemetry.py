@@ -37,6 +37,9 @@ class EscReport:
     voltage_v: tuple[float, ...]
     current_a: tuple[float, ...]
     source: str = "ESC_STATUS"
+    sample_count: tuple[int, ...] = ()
+    """Per-ESC packet counters where the message has them (ESC_TELEMETRY ``count``):
+    a counter that moved marks a fresh sample even when every value repeats."""
 
 
 @dataclass(frozen=True, slots=True)

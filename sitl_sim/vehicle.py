@@ -298,6 +298,16 @@ class SimVehicle:
             temperature_c=tuple(s.temp_c),
         )
 
+    def esc_current_average(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """(charge since boot [A s], DC current now [A]) per ESC, noise-free.
+
+        An ESC that reports its mean current since its previous report reads
+        the charge difference; the noise of :meth:`esc_sample` rides on top.
+        """
+        s = self._state
+        now = electrical(s, self._d, SCALAR_OPS)
+        return tuple(float(q) for q in s.q_dc_as), tuple(float(i) for i in now)
+
     def applied_offsets(self) -> tuple[float, ...]:
         """Excitation offsets in force now (clipped, projected, faded), normalised."""
         return tuple(float(x) for x in self._inp.offsets)

@@ -36,11 +36,11 @@ Time
 Reports carry ``received_s`` (our clock) and, where the vehicle timestamps the
 message, ``time_s`` = vehicle boot time. ArduPilot's ESC_TELEMETRY_1_TO_4 has no
 timestamp: its ``time_s`` is the vehicle time of the latest timestamped message
-(ATTITUDE, SERVO_OUTPUT_RAW, ESC_STATUS, ACTUATOR_OUTPUT_STATUS, SYSTEM_TIME,
-LOCAL_POSITION_NED) plus our clock's time since that message arrived, i.e. a
-receipt-derived estimate whose error is the link jitter (and, on an emulator
-running faster than real time, the speedup times the gap since that message).
-Before any timestamped message it falls back to our own clock.
+before it in the stream (ATTITUDE, SERVO_OUTPUT_RAW, ESC_STATUS,
+ACTUATOR_OUTPUT_STATUS, SYSTEM_TIME, LOCAL_POSITION_NED) when that one came within
+0.1 s; with SERVO_OUTPUT_RAW at the same rate the error is at most one stream
+period. After a longer silence it is that message's time plus our clock's time
+since, and before any timestamped message our own clock.
 
 SERVO_OUTPUT_RAW (ArduPilot) is mapped servo N -> rotor N with PWM 1000..2000 us
 -> 0..1 (ArduPilot's default SERVOn_FUNCTION = MotorN and MOT_PWM_MIN/MAX), and
@@ -100,6 +100,9 @@ _MAX_PENDING_TEXTS: Final = 16
 #: A boot-time step backwards larger than this is a reboot, not reordering.
 _REBOOT_BACKSTEP_S: Final = 1.0
 _SUPERVISOR_PERIOD_S: Final = 0.2
+#: An untimestamped sample takes the previous timestamped message's time if that
+#: came within this [local s]; otherwise it is extrapolated with our clock.
+_ARRIVAL_REF_MAX_AGE_S: Final = 0.1
 
 ID_HEARTBEAT: Final = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 ID_ESC_STATUS: Final = mavlink.MAVLINK_MSG_ID_ESC_STATUS
@@ -878,9 +881,24 @@ class Vehicle:
     def _on_system_time(self, msg: Any, now: float) -> None:
         self._time_ref = (msg.time_boot_ms * 1e-3, now)
 
+    def _esc_arrival_time(self, now: float) -> float:
+        """Vehicle time of an ESC sample that carries no timestamp (see module notes).
+
+        The vehicle time of the timestamped message that came just before it in
+        the stream, when that one is recent: ArduPilot sends ESC_TELEMETRY and
+        SERVO_OUTPUT_RAW from the same scheduler at the same rate, so the error
+        is at most one stream period. Extrapolating with our own clock instead
+        would add the receive batching's delay to the first sample of each batch
+        (measured: stamps 70 ms ahead, then going backwards).
+        """
+        ref = self._time_ref
+        if ref is not None and 0.0 <= now - ref[1] <= _ARRIVAL_REF_MAX_AGE_S:
+            return ref[0]
+        return self.vehicle_time_estimate(now)
+
     def _on_esc_telemetry(self, msg: Any, now: float) -> None:
         n = self.config.rotor_count
-        time_s = self.vehicle_time_estimate(now)
+        time_s = self._esc_arrival_time(now)
         self._publish(
             EscReport(
                 received_s=now,
@@ -889,6 +907,7 @@ class Vehicle:
                 voltage_v=tuple(v * 0.01 for v in msg.voltage[:n]),
                 current_a=tuple(v * 0.01 for v in msg.current[:n]),
                 source="ESC_TELEMETRY_1_TO_4",
+                sample_count=tuple(int(c) for c in msg.count[:n]),
             )
         )
         self._publish(

@@ -315,6 +315,7 @@ class CoreState:
         "py",
         "pz",
         "q",
+        "q_dc_as",
         "qw",
         "qx",
         "qy",
@@ -356,6 +357,11 @@ class CoreState:
     esc_on: Num
     i_ph: list[Num]
     i_dc: list[Num]
+    q_dc_as: list[Num]
+    """Each ESC's DC input charge since boot [A s], integrated with the slow states:
+    an ESC that reports the mean current since its last report (current sensing
+    averages; a point sample would alias the command's high-frequency content)
+    reads it as a charge difference."""
     temp_c: list[Num]
     inv_rw: list[Num]
     kt: list[Num]
@@ -398,7 +404,19 @@ class CoreState:
         return out
 
 
-_ROTOR_FIELDS = ("w", "esc_int", "i_ph", "i_dc", "temp_c", "inv_rw", "kt", "b", "u", "u_cmd")
+_ROTOR_FIELDS = (
+    "w",
+    "esc_int",
+    "i_ph",
+    "i_dc",
+    "q_dc_as",
+    "temp_c",
+    "inv_rw",
+    "kt",
+    "b",
+    "u",
+    "u_cmd",
+)
 
 
 class CoreInputs:
@@ -554,6 +572,7 @@ def initial_state(
         s.v_bus = z + voc
         s.thrust_sp = z + 0.0
     s.temp_c = [z + d.t_amb for _ in range(d.n)]
+    s.q_dc_as = [z + 0.0 for _ in range(d.n)]
     s.inv_rw = [z + 1.0 / (d.r20 * (1.0 + d.tempco * (d.t_amb - 20.0))) for _ in range(d.n)]
     s.kt = [z + d.kt_nom for _ in range(d.n)]
     s.b = [z + d.b0 for _ in range(d.n)]
@@ -717,6 +736,7 @@ def _slow_update(s: CoreState, inp: CoreInputs, d: Derived, ops: Ops, dt: float)
         s.kt[i] = d.kt_nom * inp.kt_scale[i]
         s.b[i] = d.b0 + inp.friction_nms_rad[i]
         i_total = i_total + i_dc[i]
+        s.q_dc_as[i] = s.q_dc_as[i] + i_dc[i] * dt
     s.i_dc = i_dc
     c0, c1, c2, c3 = d.ocv
     soc = s.soc - i_total * (dt / d.capacity_as)
