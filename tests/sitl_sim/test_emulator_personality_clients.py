@@ -14,6 +14,7 @@ from typing import Any
 
 import pytest
 
+from companion.mavlink.dialect import mavlink
 from companion.mavlink.stacks import ArduCopterMode
 from tests.sitl_sim.conftest import STARTUP_S, Emulator, MavClient, free_udp_port
 
@@ -169,3 +170,35 @@ def test_mavproxy_names_the_ardupilot_personalitys_modes(
 
     assert "Mode GUIDED" in out, out
     assert "Mode LOITER" in out, out
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_pymavlink_sees_the_personality_over_udp(
+    emulator_with_client: Callable[..., tuple[Emulator, MavClient]], autopilot: str
+) -> None:
+    emu, client = emulator_with_client("--autopilot", autopilot, "--esc-rate", "20")
+    hb = client.wait_for("HEARTBEAT", 10, lambda m: m.get_srcComponent() == 1)
+    assert hb.autopilot == (3 if autopilot == "ardupilot" else 12)
+    client.send(mavlink.MAVLink_param_request_read_message(1, 1, b"SIM_ESC_RATE", -1))
+    value = client.wait_for("PARAM_VALUE", 10, lambda m: m.param_id == "SIM_ESC_RATE")
+    assert value.param_value == 20.0
+    if autopilot == "ardupilot":
+        assert client.command(511, 291, 10_000) == 2  # ESC_STATUS: DENIED
+        client.set_rate(11030, 100.0)
+        msg = client.wait_for("ESC_TELEMETRY_1_TO_4", 10)
+        assert all(isinstance(v, int) for v in msg.voltage)
+    else:
+        client.set_rate(291, 100.0)
+        mark = len(client.log)
+        client.wait_for("ESC_STATUS", 10)
+
+        def stamps() -> list[int]:
+            return [m.time_usec for m in client.log[mark:] if m.get_type() == "ESC_STATUS"]
+
+        while stamps()[-1] - stamps()[0] < 500_000:
+            client.pump(0.1)
+        # Vehicle time, not wall time: each message is stamped with the newest ESC
+        # refresh, and in 0.5 s 4 ESCs x 20 Hz are refreshed.
+        refreshes = {t for t in stamps() if t - stamps()[0] < 500_000}
+        assert 35 <= len(refreshes) <= 45  # 4 ESCs x 20 Hz x 0.5 s
+    assert emu.stop() == 0
