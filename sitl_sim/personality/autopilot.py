@@ -22,7 +22,6 @@ from dataclasses import dataclass
 from sitl_sim.vehicle import (
     LANDED_IN_AIR,
     LANDED_ON_GROUND,
-    LANDED_TAKEOFF,
     EscSample,
     SimVehicle,
     VehicleEvent,
@@ -429,10 +428,8 @@ class AutopilotVehicle:
             self.sim.pop_events()
 
     def _fly_to(self, north_m: float, east_m: float, down_m: float) -> None:
+        """Steer to a position (NED from home [m]) when flying; never below the ground."""
         if self.flying:
-            if self.sim.landed_state == LANDED_TAKEOFF:
-                # Let the takeoff finish on its own terms; the target moves anyway.
-                pass
             self.sim.set_position_target(north_m, east_m, min(down_m, 0.0))
 
     def _start_rtl(self, return_alt_m: float, loiter_s: float) -> None:
