@@ -160,6 +160,8 @@ CUSTOM_MODE_POSHOLD = 16
 CUSTOM_MODE_LAND = 9
 CUSTOM_MODE_DIAG_HOVER = 25
 MAV_LANDED_STATE_IN_AIR = 2
+#: Gain of the companion's slow heading hold in an offboard session [1/s].
+HEADING_GAIN_1_S = 0.5
 
 _MODE_NAMES = {
     CUSTOM_MODE_POSHOLD: "POSHOLD",
@@ -1657,6 +1659,23 @@ class DiagnosticSession:
         elif self._state is SessionState.MEASURING and math.isfinite(measured):
             self._amp_measured.append(measured)
 
+    def _heading_hold(self) -> float:
+        """A slow yaw-rate correction back to the hold heading [rad/s].
+
+        With the yaw angle ignored, the stack integrates our yaw rate into its
+        heading target: late or lost setpoints (a loaded companion, a lossy
+        link) leave a non-zero mean that walks the heading away. A proportional
+        term with a 2 s time constant (``HEADING_GAIN_1_S``) pulls it back; at the
+        5 Hz excitation it is a few per cent of the sinusoid, and the lock-in's
+        reference is the applied outputs anyway. Bounded to half the yaw-rate cap.
+        """
+        att, ref, plan = self.monitor.attitude, self._heading_ref, self._yaw_plan
+        if att is None or ref is None or plan is None or not math.isfinite(att.yaw_rad):
+            return 0.0
+        corr = -HEADING_GAIN_1_S * yaw_error_rad(att.yaw_rad, ref)
+        lim = 0.5 * plan.cap_rad_s
+        return max(-lim, min(lim, corr))
+
     def _check_heading(self, att: AttitudeReport, actions: list[Action]) -> None:
         ref = self._heading_ref
         assert ref is not None
@@ -1761,7 +1780,7 @@ class DiagnosticSession:
             start, stop = self._exc_start_v, self._exc_stop_v
             gain = min(ramp_gain(v_now - start, exc.ramp_s), ramp_gain(stop - v_now, exc.ramp_s))
             phase = 2.0 * math.pi * exc.frequency_hz * (v_now - start)
-            rate = self._yaw_amp * max(0.0, gain) * math.sin(phase)
+            rate = self._yaw_amp * max(0.0, gain) * math.sin(phase) + self._heading_hold()
             x, y, z = self._hold
             actions.append(SendSetpoint(x, y, z, rate, v_now))
         else:
