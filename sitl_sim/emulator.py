@@ -24,6 +24,7 @@ import asyncio
 import contextlib
 import logging
 import math
+import os
 import signal
 import socket
 import sys
@@ -61,6 +62,8 @@ MAX_SPEEDUP: Final = 1000.0
 #: this much wall time, the clock slips instead of catching up: catching up would
 #: burst seconds of telemetry at once and overflow every peer's socket buffer.
 MAX_LAG_WALL_S: Final = 0.25
+#: Most datagrams one link takes per event-loop turn (asyncio alone gives one).
+DRAIN_MAX_DATAGRAMS: Final = 64
 
 
 @dataclass(frozen=True)
@@ -194,11 +197,44 @@ class _LinkProtocol(asyncio.DatagramProtocol):
         self._index = index
         self.peer = peer
         self.transport: asyncio.DatagramTransport | None = None
+        self._sock: socket.socket | None = None
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = cast(asyncio.DatagramTransport, transport)
+        # A second handle on the same (non-blocking) socket, to drain it: see
+        # datagram_received.
+        sock = transport.get_extra_info("socket")
+        if sock is not None:
+            self._sock = socket.socket(fileno=os.dup(sock.fileno()))
+            self._sock.setblocking(False)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
 
     def datagram_received(self, data: bytes, addr: tuple[Any, ...]) -> None:
+        self._take(data, addr)
+        # asyncio hands over one datagram per event-loop turn, and while the clock
+        # catches up the loop turns once per physics slice (SLICE_SIM_S): a starved
+        # emulator then read 50 datagrams per simulated second, fewer than a
+        # companion's offsets, and its inbound queue (and every command's latency)
+        # grew without bound. So take what is already queued now, up to a bound.
+        sock = self._sock
+        for _ in range(DRAIN_MAX_DATAGRAMS):
+            if sock is None:
+                return
+            try:
+                data, addr = sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:
+                self.error_received(exc)
+                return
+            self._take(data, addr)
+            sock = self._sock
+
+    def _take(self, data: bytes, addr: tuple[Any, ...]) -> None:
         if self.peer != addr:
             if self.peer is not None:
                 log.info("link %d: peer is now %s:%s", self._index, addr[0], addr[1])

@@ -10,6 +10,7 @@ by PARAM_SET in flight raising rotor 3's rpm.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -23,10 +24,16 @@ from tests.sitl_sim.conftest import Emulator, MavClient
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
-SPEEDUP = 2.0  # low enough that a loaded test machine still keeps real time
+#: On a loaded machine the emulator may not keep this pace (it slips its clock, logged);
+#: the test does not need it to (see vehicle_now).
+SPEEDUP = 2.0
 F_EXC_HZ = 5.0
 AMP = 0.03  # excitation amplitude, normalised command units (well under DIAG_MAX_AMP)
-NULL = np.array([1.0, 1.0, -1.0, -1.0])  # quad-X null space of roll, pitch, thrust (METHOD 1)
+#: Offset rate in vehicle time [Hz]: twice the 50 Hz that docs/INTERFACES.md asks for,
+#: a bounded stream like the companion's 60 Hz (the test used to send ~400 datagrams
+#: per wall second, as fast as it could, which a starved emulator could not read).
+OFFSET_RATE_HZ = 100.0
+NULL = np.array([1.0, 1.0, -1.0, -1.0])  # quad-X null space of roll, pitch, thrust
 
 
 def lockin(t_s: np.ndarray, x: np.ndarray, f_hz: float) -> tuple[float, float]:
@@ -56,26 +63,70 @@ def latest_time_s(client: MavClient) -> float:
     raise AssertionError("no timestamped telemetry yet")
 
 
-def sim_now(client: MavClient, speedup: float, lookback: int = 100) -> float:
-    """The vehicle's simulated time now, as best the client can tell.
+def drain(client: MavClient) -> None:
+    """Take every datagram already queued on the client's socket, without waiting."""
+    client.sock.setblocking(False)
+    try:
+        while True:
+            try:
+                data, addr = client.sock.recvfrom(65536)
+            except BlockingIOError:
+                return
+            client.peer = addr
+            now = time.monotonic()
+            for msg in client.mav.parse_buffer(data) or []:
+                if msg.get_msgId() >= 0:
+                    client.log.append(msg)
+                    client.wall.append(now)
+    finally:
+        client.sock.setblocking(True)
 
-    A message can arrive late but never early, so each recent timestamped message
-    bounds the vehicle's clock from below: ``t_msg + speedup * (wall_now - wall_arrival)``
-    with the least-delayed message the tightest. The max over a short look-back keeps
-    the excitation phase clean on a loaded machine where arrival delays jitter by
-    tens of milliseconds (x speedup in simulated time), and relearns within a few
-    hundred milliseconds if the emulator's clock slips.
+
+def vehicle_now(client: MavClient) -> float:
+    """The vehicle's simulated time now, as best the client can tell: the newest telemetry.
+
+    The client first reads all that is queued, so a client that was held up catches
+    up at once. It does not extrapolate with its own clock: on a loaded machine the
+    emulator itself falls behind its pacing and slips (logged), and an extrapolation
+    ``t_msg + speedup * (wall_now - wall_arrival)`` then runs ahead of the vehicle by
+    up to a whole excitation period. The newest message stops advancing when the
+    vehicle stops, and resumes with it.
     """
-    now = time.monotonic()
-    best = -math.inf
-    n = len(client.log)
-    for i in range(n - 1, max(n - lookback, 0) - 1, -1):
-        msg = client.log[i]
-        if msg.get_type() in ("ESC_STATUS", "ACTUATOR_OUTPUT_STATUS"):
-            best = max(best, msg.time_usec * 1e-6 + speedup * (now - client.wall[i]))
-    if best == -math.inf:
-        raise AssertionError("no timestamped telemetry yet")
-    return best
+    drain(client)
+    return latest_time_s(client)
+
+
+def offset_message(t_s: float) -> Any:
+    """SET_ACTUATOR_CONTROL_TARGET with the excitation offsets for vehicle time ``t_s``."""
+    u = AMP * math.sin(2 * math.pi * F_EXC_HZ * t_s) * NULL
+    return mavlink.MAVLink_set_actuator_control_target_message(
+        0, 3, 1, 1, [*u.tolist(), 0, 0, 0, 0]
+    )
+
+
+def pack(client: MavClient, msg: Any) -> bytes:
+    """One frame from the client's codec (sequence number advanced), not sent."""
+    frame: bytes = msg.pack(client.mav)
+    client.mav.seq = (client.mav.seq + 1) % 256
+    return frame
+
+
+def bracket(client: MavClient, reply: Any) -> tuple[float, float]:
+    """Vehicle times of the timestamped telemetry just before and just after ``reply``.
+
+    The vehicle sends its messages in the order it makes them, and one UDP socket on
+    loopback keeps that order, so whatever the vehicle did when it made ``reply`` lies
+    between the two.
+    """
+    i = next(k for k, m in enumerate(client.log) if m is reply)
+    stamped = ("ESC_STATUS", "ACTUATOR_OUTPUT_STATUS")
+    before = next(m for m in reversed(client.log[:i]) if m.get_type() in stamped)
+    end = time.monotonic() + 5
+    while not any(m.get_type() in stamped for m in client.log[i:]):
+        assert time.monotonic() < end, "no telemetry after the reply"
+        client.pump(0.01)
+    after = next(m for m in client.log[i:] if m.get_type() in stamped)
+    return before.time_usec * 1e-6, after.time_usec * 1e-6
 
 
 def fly_until(client: MavClient, cond: Callable[[], bool], timeout_s: float) -> None:
@@ -139,25 +190,42 @@ def test_flight_diag_hover_and_faults(
         client.pump(0.2)
     assert result == 0
 
-    # --- stream 5 Hz null-space offsets for 4 simulated seconds, phased on the
-    # vehicle's clock as the client best knows it (see sim_now).
+    # --- stream 5 Hz null-space offsets for 4 simulated seconds at OFFSET_RATE_HZ,
+    # phased on the vehicle's clock as the client best knows it (see vehicle_now); sent
+    # only as vehicle time advances, so a stalled emulator gets no stale backlog.
     t_diag0 = latest_time_s(client)
     mark_diag = len(client.log)
     last_hb = 0.0
-    t_last_offset = t_diag0
-    while (t_now := sim_now(client, SPEEDUP)) < t_diag0 + 4.0:
-        u = AMP * math.sin(2 * math.pi * F_EXC_HZ * t_now) * NULL
-        client.send(
-            mavlink.MAVLink_set_actuator_control_target_message(
-                0, 3, 1, 1, [*u.tolist(), 0, 0, 0, 0]
-            )
-        )
+    next_offset_s = t_diag0
+    while (t_now := vehicle_now(client)) < t_diag0 + 4.0:
+        if t_now >= next_offset_s:
+            client.send(offset_message(t_now))
+            next_offset_s = max(next_offset_s + 1.0 / OFFSET_RATE_HZ, t_now)
         if time.monotonic() - last_hb > 0.2:
             client.send(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
             last_hb = time.monotonic()
         client.pump(0.0025)
-        t_last_offset = latest_time_s(client)
+    # The last offset goes in one datagram with a PARAM_REQUEST_READ: the vehicle takes
+    # both at the same simulated instant, so the telemetry just before the PARAM_VALUE
+    # reply in the (ordered) stream dates the last offset on the vehicle's own clock.
+    # The client's latest telemetry is no such date: under load it lags the vehicle, or
+    # already shows time after the vehicle took the offset.
+    # A datagram can be lost on a loaded machine (a full socket buffer): then the next
+    # attempt, with another parameter, is the last offset and its reply dates it.
     mark = len(client.log)
+    for name in ("DIAG_TIMEOUT", "DIAG_MAX_AMP", "SIM_M1_KT", "SIM_M2_KT"):
+        since = len(client.log)
+        client.send_raw(
+            pack(client, offset_message(vehicle_now(client)))
+            + pack(client, mavlink.MAVLink_param_request_read_message(1, 1, name.encode(), -1))
+        )
+        with contextlib.suppress(AssertionError):
+            # the lambda runs within this iteration only
+            reply = client.wait_for("PARAM_VALUE", 0.1, lambda m: m.param_id == name, since)  # noqa: B023
+            break
+    else:
+        raise AssertionError("the vehicle never answered the last offset's PARAM_REQUEST_READ")
+    t_last_offset, t_after_offset = bracket(client, reply)
     assert client.command(511, 0, 1e6 / 50) == 0  # heartbeats at 50 Hz to time the mode change
     fly_until(
         client,
@@ -195,9 +263,11 @@ def test_flight_diag_hover_and_faults(
         quiet, _ = lockin(tq, rq[:, m], F_EXC_HZ)
         assert excited > 10 * quiet, (m + 1, excited, quiet)
 
-    # offsets stopped: excitation gone within DIAG_TIMEOUT + 0.1 s (null-space component)
+    # offsets stopped: excitation gone within DIAG_TIMEOUT + 0.1 s (null-space component),
+    # looked at until the vehicle leaves DIAG_HOVER (1 s after the last offset; then the
+    # yaw loop takes the null space back and moves it by itself)
     diag_timeout_s = 0.3
-    tg, ug = window(t_act, u_act, t_last_offset + diag_timeout_s + 0.1, t_last_offset + 1.0)
+    tg, ug = window(t_act, u_act, t_after_offset + diag_timeout_s + 0.1, t_last_offset + 1.0)
     assert len(tg) > 50
     null_part = ug @ NULL / 4.0
     assert np.max(np.abs(null_part - np.median(null_part))) < 0.2 * AMP
@@ -214,11 +284,23 @@ def test_flight_diag_hover_and_faults(
             break
     assert t_mode is not None and t_mode - t_last_offset <= 1.1
 
-    # --- PARAM_SET SIM_M3_KT=0.9 in flight raises rotor 3's rpm
-    t_before = latest_time_s(client)
-    client.send(mavlink.MAVLink_param_set_message(1, 1, b"SIM_M3_KT", 0.9, 9))
-    value = client.wait_for("PARAM_VALUE", 5, lambda m: m.param_id == "SIM_M3_KT")
+    # --- PARAM_SET SIM_M3_KT=0.9 in flight raises rotor 3's rpm. The client first reads
+    # what queued up while it computed (a reply that meets a full socket buffer is
+    # lost), retries as a ground station does (PARAM_SET is idempotent), and dates the
+    # change by the telemetry around the PARAM_VALUE reply, on the vehicle's clock.
+    for _ in range(3):
+        drain(client)
+        since = len(client.log)
+        client.send(mavlink.MAVLink_param_set_message(1, 1, b"SIM_M3_KT", 0.9, 9))
+        with contextlib.suppress(AssertionError):
+            value = client.wait_for(
+                "PARAM_VALUE", 5 / 3, lambda m: m.param_id == "SIM_M3_KT", since
+            )
+            break
+    else:
+        raise AssertionError("PARAM_SET SIM_M3_KT never answered")
     assert value.param_value == pytest.approx(0.9)
+    t_before, _ = bracket(client, value)
     fly_until(client, lambda: latest_time_s(client) > t_before + 3.0, 10)
     t_rpm, rpm = series(client.log, "ESC_STATUS", "rpm")
     _, before = window(t_rpm, rpm, t_before - 1.5, t_before)
