@@ -47,6 +47,7 @@ endpoint that keeps every message it received (``log``, arrival times in
 from __future__ import annotations
 
 import contextlib
+import importlib
 import math
 import os
 import random
@@ -96,7 +97,9 @@ REPO = Path(__file__).resolve().parents[2]
 #: The folder beside the repository that holds the SITL builds by default.
 SHARED = REPO.parent / "shared"
 
-mavlink = mavutil.mavlink
+#: pymavlink's ardupilotmega dialect (what MavConn parses with). It lacks ESC_INFO /
+#: ESC_STATUS (290 / 291): take those ids from ``companion.mavlink.dialect``.
+mavlink: Any = importlib.import_module("pymavlink.dialects.v20.ardupilotmega")
 
 #: How long a SITL may take to send its first heartbeat (a loaded 2-core machine).
 START_TIMEOUT_S = 90.0
@@ -591,18 +594,32 @@ class ArduCopterSitl(_Sitl):
 
     def take_off(self, altitude_m: float = 10.0, timeout_s: float = 120.0) -> float:
         """GUIDED, arm (retried until the EKF is ready), MAV_CMD_NAV_TAKEOFF, wait at altitude."""
+        # A mode set before the autopilot finished booting is overwritten by its
+        # initial mode, and arming succeeds in STABILIZE long before GUIDED may arm
+        # (EKF on GPS), where takeoff is then refused: so check the mode from the
+        # heartbeat each round and arm only in GUIDED.
         deadline = time.monotonic() + ARM_TIMEOUT_S
         mark = len(self.gcs.log)
+        result: int | None = None
         while True:
-            assert self.set_mode(ArduCopterMode.GUIDED) == MAV_RESULT_ACCEPTED
-            self.arm(max(deadline - time.monotonic(), 1.0))
+            if time.monotonic() > deadline:
+                texts = [m.text for m in self.gcs.of("STATUSTEXT", mark)][-8:]
+                raise AssertionError(f"takeoff refused (last result {result}): {texts}")
+            hb = self.gcs.vehicle_heartbeat()
+            if hb.custom_mode != ArduCopterMode.GUIDED:
+                if hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
+                    self.gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+                with contextlib.suppress(AssertionError):  # overwritten at boot: again
+                    self.set_mode(ArduCopterMode.GUIDED, timeout_s=5.0)
+                continue
+            if not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
+                result = self.gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+                if result != MAV_RESULT_ACCEPTED:
+                    self.gcs.pump(1.0)
+                    continue
             result = self.gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, altitude_m)
             if result == MAV_RESULT_ACCEPTED:
                 break
-            # disarmed again meanwhile (auto-disarm) or not ready: try again
-            if time.monotonic() > deadline:
-                texts = [m.text for m in self.gcs.of("STATUSTEXT", mark)][-8:]
-                raise AssertionError(f"takeoff refused: {result}; {texts}")
             self.gcs.pump(1.0)
         return self.wait_altitude(altitude_m, timeout_s, tol_m=max(0.5, 0.1 * altitude_m))
 

@@ -11,6 +11,7 @@ import math
 
 import pytest
 
+from companion.mavlink.dialect import MAVLINK_MSG_ID_ESC_STATUS
 from companion.mavlink.stacks import (
     MAV_AUTOPILOT_ARDUPILOTMEGA,
     MAV_AUTOPILOT_PX4,
@@ -55,7 +56,7 @@ def test_arducopter_takeoff_hold_and_companion_telemetry(arducopter: ArduCopterS
     ):
         assert comp.set_message_interval(msg_id, 20) == 0, msg_id
     # ...and a stream ArduPilot does not have is refused, not silently accepted.
-    assert comp.set_message_interval(mavlink.MAVLINK_MSG_ID_ESC_STATUS, 20) != 0
+    assert comp.set_message_interval(MAVLINK_MSG_ID_ESC_STATUS, 20) != 0
 
     mark = len(comp.log)
     comp.pump(10.0)  # 40 s of vehicle time at speedup 4: the hold must last
