@@ -4,13 +4,15 @@
 from __future__ import annotations
 
 import asyncio
+import os
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import pytest
 
@@ -114,6 +116,11 @@ def _beat_in(mode: int) -> Callable[[Any], bool]:
     return cond
 
 
+def _collect(stream: IO[bytes], lines: list[str]) -> None:
+    for raw in iter(stream.readline, b""):
+        lines.append(raw.decode(errors="replace"))
+
+
 def _mavproxy() -> str:
     here = Path(sys.executable).with_name("mavproxy.py")
     found = str(here) if here.exists() else shutil.which("mavproxy.py")
@@ -143,7 +150,23 @@ def test_mavproxy_names_the_ardupilot_personalitys_modes(
         stdin=subprocess.DEVNULL,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},  # its lines as they are printed
     )
+    lines: list[str] = []
+    stdout = mavproxy.stdout
+    assert stdout is not None
+    reader = threading.Thread(target=_collect, args=(stdout, lines), daemon=True)
+    reader.start()
+
+    def printed(text: str, timeout_s: float) -> bool:
+        # MAVProxy's own output, however slowly a loaded machine lets it come.
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if any(text in line for line in list(lines)):
+                return True
+            companion.pump(0.2)
+        return False
+
     companion = MavClient((1, 191))
     try:
         emu = start_emulator(
@@ -151,25 +174,21 @@ def test_mavproxy_names_the_ardupilot_personalitys_modes(
         )
         emu.clients.append(companion)
         companion.wait_for("HEARTBEAT", STARTUP_S, lambda m: m.get_srcComponent() == 1)
+        assert printed("Detected vehicle 1:1", STARTUP_S), "".join(lines)
+        assert printed("Mode STABILIZE", 30), "".join(lines)  # ArduCopter boots in STABILIZE
         for mode in (ArduCopterMode.GUIDED, ArduCopterMode.LOITER):
             assert companion.command(176, 1, mode) == 0
             companion.wait_for("HEARTBEAT", 10, _beat_in(int(mode)))
-            # Heartbeats at 1 Hz: MAVProxy sees the new mode within a few of them.
-            end = time.monotonic() + 3
-            while time.monotonic() < end:
-                companion.pump(0.3)
+            assert printed(f"Mode {mode.name}", 30), "".join(lines)
         assert emu.stop() == 0
     finally:
         mavproxy.terminate()
         try:
-            out = mavproxy.communicate(timeout=15)[0].decode(errors="replace")
+            mavproxy.wait(15)
         except subprocess.TimeoutExpired:
             mavproxy.kill()
-            out = mavproxy.communicate()[0].decode(errors="replace")
-    assert "Detected vehicle 1:1 on link 0" in out or "Detected vehicle 1:1" in out, out
-
-    assert "Mode GUIDED" in out, out
-    assert "Mode LOITER" in out, out
+            mavproxy.wait()
+        reader.join(5)
 
 
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
