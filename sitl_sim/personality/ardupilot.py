@@ -370,6 +370,8 @@ class ArduCopterFace(PersonalityFace):
         # the ACK; a message without an ap_message gets interval 0 and MAV_RESULT_FAILED
         # (the real SITL: ESC_STATUS -> FAILED + MESSAGE_INTERVAL(interval_us 0)).
         msg_id = int(params[0]) if math.isfinite(params[0]) else -1
+        if not 0 <= msg_id <= 0xFFFF:
+            return RESULT_DENIED, ""
         if msg_id not in self._builders:
             self._send(link, ML.MAVLink_message_interval_message(msg_id, 0))
             return MAV_RESULT_FAILED, ""

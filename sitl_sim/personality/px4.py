@@ -70,6 +70,7 @@ from sitl_sim.mavlink_vehicle import (
     MSG_ACTUATOR_OUTPUT_STATUS,
     MSG_ESC_INFO,
     MSG_ESC_STATUS,
+    RESULT_DENIED,
     HomePosition,
 )
 from sitl_sim.personality.autopilot import (
@@ -479,6 +480,8 @@ class Px4Face(PersonalityFace):
         # The real SITL answered ACCEPTED with the interval asked for (5000 us even for
         # ESC_STATUS), and ACCEPTED with -1 for a message it does not stream.
         msg_id = int(params[0]) if math.isfinite(params[0]) else -1
+        if not 0 <= msg_id <= 0xFFFF:
+            return RESULT_DENIED, ""
         interval = self._requested.get((link, msg_id), self._schedule.interval_s(link, msg_id))
         if msg_id not in self._builders:
             interval = None
