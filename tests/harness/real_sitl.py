@@ -347,10 +347,13 @@ class MavConn:
         target_component: int = 1,
         timeout_s: float = 6.0,
         attempts: int = 3,
+        settle_s: float = 0.0,
     ) -> int:
         """COMMAND_LONG (retried, confirmation counted) until its COMMAND_ACK; the MAV_RESULT.
 
-        IN_PROGRESS acks are skipped. AssertionError when nothing answers.
+        IN_PROGRESS acks are skipped. With ``settle_s`` it keeps listening that long after
+        the first ack and returns the last one: PX4 answers DO_SET_MODE twice, first
+        always ACCEPTED, then with its verdict. AssertionError when nothing answers.
         """
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
         for attempt in range(attempts):
@@ -359,14 +362,23 @@ class MavConn:
             end = time.monotonic() + timeout_s / attempts
             while time.monotonic() < end:
                 self.pump(0.05)
-                for m in self.log[mark:]:
-                    if (
-                        m.get_type() == "COMMAND_ACK"
-                        and m.command == cmd
-                        and m.result != mavlink.MAV_RESULT_IN_PROGRESS
-                    ):
-                        return int(m.result)
-                mark = len(self.log) if mark < len(self.log) - 200 else mark
+                acks = [
+                    m
+                    for m in self.log[mark:]
+                    if m.get_type() == "COMMAND_ACK"
+                    and m.command == cmd
+                    and m.result != mavlink.MAV_RESULT_IN_PROGRESS
+                ]
+                if acks:
+                    if settle_s > 0:
+                        since = len(self.log)
+                        self.pump(settle_s)
+                        acks += [
+                            m
+                            for m in self.log[since:]
+                            if m.get_type() == "COMMAND_ACK" and m.command == cmd
+                        ]
+                    return int(acks[-1].result)
         raise AssertionError(f"command {cmd} not acknowledged within {timeout_s} s")
 
     def set_message_interval(self, msg_id: int, rate_hz: float) -> int:
@@ -670,7 +682,8 @@ class Px4Sitl(_Sitl):
         """MAV_CMD_DO_SET_MODE (param1 1, param2 main, param3 sub); waits for it when accepted."""
         custom = px4_custom_mode(main, sub)
         p1, p2, p3 = PX4.set_mode_params(custom)
-        result = self.gcs.command(mavlink.MAV_CMD_DO_SET_MODE, p1, p2, p3)
+        # PX4 acks DO_SET_MODE twice (first always ACCEPTED): take the last of them.
+        result = self.gcs.command(mavlink.MAV_CMD_DO_SET_MODE, p1, p2, p3, settle_s=0.7)
         if result == MAV_RESULT_ACCEPTED:
             self.wait_mode(custom, timeout_s)
         return result

@@ -101,4 +101,9 @@ def test_px4_takeoff_hold_and_companion_telemetry(px4: Px4Sitl) -> None:
     z = [p.z for p in comp.of("LOCAL_POSITION_NED", mark)]
     assert z and all(-11.5 < v < -8.5 for v in z), (min(z), max(z))
     assert not any(math.isnan(v) for v in z)
+
+    # Without RC, position mode is refused in the air (PX4's second, real ACK), and the
+    # vehicle keeps loitering.
+    assert px.set_mode(Px4MainMode.POSCTL) != 0
+    assert px.mode() == loiter
     assert px.alive()
