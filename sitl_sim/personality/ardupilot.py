@@ -42,6 +42,7 @@ from companion.mavlink.stacks import ARDUPILOT, MAV_AUTOPILOT_ARDUPILOTMEGA, Ard
 from sitl_sim.mavlink_fastframe import prepack
 from sitl_sim.mavlink_vehicle import (
     CMD_GET_MESSAGE_INTERVAL,
+    CMD_NAV_TAKEOFF,
     ESC_RATE_PARAM,
     ML,
     MSG_ACTUATOR_OUTPUT_STATUS,
@@ -120,7 +121,7 @@ _ARMABLE: Final = {
 }
 #: Modes whose run() drives the horizontal position controller (GUIDED flag).
 _POSITION_MODES: Final = frozenset({M.GUIDED, M.LOITER, M.POSHOLD, M.RTL, M.LAND})
-#: Modes with a user takeoff (Mode::has_user_takeoff; ALT_HOLD only when param3 != 0).
+#: Modes with a user takeoff (Mode::has_user_takeoff; ALT_HOLD only without must_navigate).
 _TAKEOFF_MODES: Final = frozenset({M.GUIDED, M.LOITER, M.POSHOLD, M.ALT_HOLD})
 
 MAV_RESULT_FAILED: Final = 4
@@ -194,12 +195,17 @@ class ArduCopterVehicle(AutopilotVehicle):
     def _on_landed(self) -> None:
         self._say(SEV_INFO, "Disarming motors")
 
-    def takeoff(self, altitude_m: float) -> Outcome:
-        """MAV_CMD_NAV_TAKEOFF: Mode::do_user_takeoff (armed, landed, a takeoff mode)."""
+    def takeoff(self, altitude_m: float, must_navigate: bool = True) -> Outcome:
+        """MAV_CMD_NAV_TAKEOFF: Mode::do_user_takeoff (armed, landed, a takeoff mode).
+
+        ``must_navigate`` is ``is_zero(param3)`` (GCS_MAVLINK_Copter): ALT_HOLD takes
+        off only when the caller does not require horizontal navigation.
+        """
         refused = Outcome(False, "Takeoff refused", mav_result=MAV_RESULT_FAILED)
         if not (self.armed and self.landed_state == LANDED_ON_GROUND):
             return refused
-        if M(self._mode) not in _TAKEOFF_MODES:
+        mode = M(self._mode)
+        if mode not in _TAKEOFF_MODES or (mode is M.ALT_HOLD and must_navigate):
             return refused
         if not (math.isfinite(altitude_m) and altitude_m > 0.0):
             return refused
@@ -344,6 +350,7 @@ class ArduCopterFace(PersonalityFace):
         self._builders[MSG_ESC_TELEMETRY_1_TO_4] = self._esc_telemetry_1_to_4
         self._builders[MSG_EXTENDED_SYS_STATE] = self._extended_sys_state_mc
         self._commands[CMD_GET_MESSAGE_INTERVAL] = self._cmd_get_message_interval
+        self._commands[CMD_NAV_TAKEOFF] = self._cmd_takeoff
 
     def _on_param_changed(self, name: str) -> None:
         if name == ESC_RATE_ALIAS:
@@ -360,6 +367,11 @@ class ArduCopterFace(PersonalityFace):
                 return RESULT_DENIED, ""
             p2 = interval_ms * 1000.0
         return super()._set_interval(link, p1, p2)
+
+    def _cmd_takeoff(self, link: int, params: Sequence[float]) -> tuple[int, str]:
+        # param7: altitude above home [m]; param3 == 0: the mode must navigate.
+        must_navigate = not (math.isfinite(params[2]) and params[2] != 0.0)
+        return self._outcome(self.copter.takeoff(params[6], must_navigate))
 
     def _extended_sys_state_mc(self) -> Any:
         # ArduCopter reports vtol_state MAV_VTOL_STATE_MC (3) (the real SITL did).

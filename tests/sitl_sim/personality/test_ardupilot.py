@@ -57,7 +57,30 @@ def test_takeoff_only_armed_and_in_a_takeoff_mode() -> None:
     assert rig.command(176, 1, M.STABILIZE) == 0
     assert rig.command(400, 1) == 0
     assert rig.command(22, 0, 0, 0, 0, 0, 0, 5.0) == 4  # STABILIZE has no user takeoff
+    assert rig.command(176, 1, M.ALT_HOLD) == 0
+    assert rig.command(22, 0, 0, 0, 0, 0, 0, 5.0) == 4  # ALT_HOLD cannot navigate (param3 0)
     assert rig.sim.landed_state == 1
+    assert rig.command(22, 0, 0, 1, 0, 0, 0, 3.0) == 0  # param3 1: no navigation needed
+    rig.run_until(lambda: rig.sim.position_ned_m[2] < -2.8, 20)
+    assert rig.heartbeat().custom_mode == M.ALT_HOLD
+
+
+def test_setpoint_frames_offset_and_body() -> None:
+    rig = guided_hover(5.0)
+    yaw = rig.sim.attitude_rad[2]
+    start = rig.sim.position_ned_m
+    rig.setpoint((1.0, 0.0, 0.0), mask=MASK_POS_ONLY, frame=7)  # LOCAL_OFFSET_NED
+    rig.run(6.0)
+    assert rig.sim.position_ned_m == pytest.approx((start[0] + 1, start[1], start[2]), abs=0.15)
+    start = rig.sim.position_ned_m
+    rig.setpoint((0.0, 1.0, 0.0), mask=MASK_POS_ONLY, frame=9)  # BODY_OFFSET_NED: 1 m right
+    rig.run(6.0)
+    right = (-math.sin(yaw), math.cos(yaw))
+    end = rig.sim.position_ned_m
+    assert (end[0] - start[0], end[1] - start[1]) == pytest.approx(right, abs=0.15)
+    rig.setpoint((0.0, 0.0, 0.0), mask=MASK_POS_ONLY, frame=6)  # GLOBAL_RELATIVE_ALT: stop
+    rig.run(2.0)
+    assert rig.sim.position_ned_m == pytest.approx(end, abs=0.15)
 
 
 def test_guided_takeoff_climbs_holding_position_then_loiter_holds() -> None:
