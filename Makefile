@@ -6,7 +6,7 @@ BIN     = $(VENV)/bin
 STAMP   = $(VENV)/.installed-stamp
 FAULT  ?= 3:kt=0.9
 
-.PHONY: demo test lint typecheck bench campaign clean
+.PHONY: demo check test lint typecheck bench campaign clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,6 +21,15 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/rotor-health demo --fault $(FAULT)
 
+# The fast loop (under a minute on 2 cores): lint, types and the unit tests, i.e.
+# not the tests marked integration (real sockets, subprocesses, brokers) or slow.
+check: $(STAMP)
+	$(BIN)/ruff check companion sitl_sim tests benchmarks
+	$(BIN)/ruff format --check companion sitl_sim tests benchmarks
+	$(BIN)/mypy companion sitl_sim tests benchmarks
+	$(BIN)/python -m pytest -q -m "not integration and not slow"
+
+# The whole suite: what CI runs (.ci/run).
 test: $(STAMP)
 	$(BIN)/ruff check companion sitl_sim tests benchmarks
 	$(BIN)/ruff format --check companion sitl_sim tests benchmarks

@@ -40,6 +40,7 @@ def record() -> BatchRecord:
     return run_hover_batch(spec)
 
 
+@pytest.mark.slow
 def test_shapes_and_rates(record: BatchRecord) -> None:
     assert record.omega_rad_s.shape == (4, 800, 4)
     assert np.allclose(np.diff(record.t_s), 1 / 200.0)
@@ -52,6 +53,7 @@ def test_excitation_is_the_null_space_pattern() -> None:
     )
 
 
+@pytest.mark.slow
 def test_fault_signatures_in_the_record(record: BatchRecord) -> None:
     t = record.t_s
 
@@ -71,8 +73,9 @@ def test_fault_signatures_in_the_record(record: BatchRecord) -> None:
     assert mean_i[1] / mean_i[0] - 1 == pytest.approx(0.05, abs=0.015)
 
 
+@pytest.mark.slow
 def test_same_thrust_loss_on_one_diagonal_pair_is_invisible(record: BatchRecord) -> None:
-    # METHOD.md section 7: kT loss on both rotors of a pair leaves them at the
+    # docs/METHOD.md, "Physical limits": kT loss on both rotors of a pair leaves them at the
     # same speed and current as the other pair. Verify it in this model.
     kt = np.ones((1, 4))
     kt[0, 0] = kt[0, 1] = 0.95
