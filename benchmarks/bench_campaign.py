@@ -7,8 +7,8 @@ Reference, measured in the same process: one vehicle flown alone through the
 batch engine for the same session (the cost a naive per-realisation loop would
 pay per vehicle). Printed: campaign wall and CPU time, the physics/analysis
 split, the naive estimate ``vehicles x reference`` and the ratio between them,
-and the ratio against the issue's 120 s bar. CPU time is printed because the
-machine is shared: wall time depends on the load.
+and the ratio against the project's 120 s target for the whole campaign. CPU
+time is printed because the machine is shared: wall time depends on the load.
 """
 
 from __future__ import annotations

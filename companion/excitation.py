@@ -4,7 +4,7 @@ Three pieces, all plain functions and small classes:
 
 - :func:`null_space_pattern` computes the per-rotor pattern ``n`` from the
   roll / pitch / thrust rows of a layout's allocation matrix (SVD), so the same
-  code serves quad-, hexa- and octocopters (METHOD.md section 1).
+  code serves quad-, hexa- and octocopters (docs/METHOD.md, "Null-space excitation").
 - :class:`ExcitationConfig` and :func:`excitation_offsets` give the offsets
   ``u(t) = a * ramp(t) * sin(2 pi f_e (t - t0)) * n / max|n|`` at a *vehicle*
   time ``t``, with raised-cosine ramps at both ends.
@@ -44,7 +44,7 @@ __all__ = [
     "ramp_gain",
 ]
 
-#: Roll, pitch and thrust rows of the quad-X allocation in CONTRACT motor order
+#: Roll, pitch and thrust rows of the quad-X allocation in the motor order of docs/INTERFACES.md
 #: (1 front-right CCW, 2 rear-left CCW, 3 front-left CW, 4 rear-right CW), arm
 #: projection normalised to 1 (the null space does not depend on it).
 QUAD_X_ROWS: tuple[tuple[float, ...], ...] = (
@@ -87,8 +87,8 @@ def null_space_pattern(
     -----
     With ``M = U S V^T`` the right singular vectors whose singular values are
     zero span the null space of ``M``; computing it numerically keeps the
-    pattern right for any layout and motor order (METHOD.md section 1). For the
-    quad-X in CONTRACT order the result is ``[+1, +1, -1, -1]``: the rotors of
+    pattern right for any layout and motor order (docs/METHOD.md, "Null-space excitation"). For the
+    quad-X in docs/INTERFACES.md order the result is ``[+1, +1, -1, -1]``: the rotors of
     one spin direction up, the other down.
     """
     m = np.asarray(rows, dtype=float)
@@ -121,7 +121,7 @@ def null_space_pattern(
 
 @dataclass(frozen=True)
 class ExcitationConfig:
-    """Excitation parameters (METHOD.md section 1).
+    """Excitation parameters (docs/METHOD.md, "Null-space excitation").
 
     Attributes
     ----------

@@ -8,7 +8,7 @@ Public API (what :mod:`companion.service` calls)::
         mqtt.connected -> bool ; mqtt.pending -> int ; mqtt.stats -> MqttStats
     topics_for(prefix, vehicle) -> MqttTopics(status, rotor_health, event)
 
-Topics (CONTRACT.md): ``<prefix>/<vehicle>/status`` retained ``online`` on
+Topics (docs/INTERFACES.md): ``<prefix>/<vehicle>/status`` retained ``online`` on
 every (re)connect, ``offline`` as the last will (retained) and on clean exit;
 ``<prefix>/<vehicle>/rotor_health`` the retained JSON report
 (:meth:`companion.reports.SessionReport.mqtt_payload`);
@@ -75,7 +75,7 @@ class MqttTopics:
 
 
 def topics_for(prefix: str, vehicle: str) -> MqttTopics:
-    """CONTRACT.md topics under ``prefix`` (default ``fleet``) for ``vehicle``."""
+    """The docs/INTERFACES.md topics under ``prefix`` (default ``fleet``) for ``vehicle``."""
     base = f"{prefix}/{vehicle}"
     return MqttTopics(
         status=f"{base}/status", rotor_health=f"{base}/rotor_health", event=f"{base}/event"

@@ -35,7 +35,7 @@ Public API (pure; no sockets or clocks: times are given)::
     STATUSTEXT_PREFIX = "RH: "
     SEVERITY_WARNING = 4, SEVERITY_NOTICE = 5, SEVERITY_INFO = 6   # MAV_SEVERITY values
 
-Severities per CONTRACT.md: INFO healthy, NOTICE global change or
+Severities per docs/INTERFACES.md: INFO healthy, NOTICE global change or
 inconclusive, WARNING localised fault or aborted session. Naive datetimes are
 taken as UTC.
 """
@@ -83,7 +83,7 @@ SEVERITY_INFO = 6
 STATUSTEXT_PREFIX = "RH: "
 PAYLOAD_SCHEMA = 1
 
-#: CONTRACT.md's NAMED_VALUE_FLOAT names, in the order they are sent.
+#: The NAMED_VALUE_FLOAT names of docs/INTERFACES.md, in the order they are sent.
 NAMED_VALUE_NAMES = ("RH_VERDICT", "RH_ROTORS", "RH_S12", "RH_S34", "RH_CM")
 
 EVENT_SESSION_START = "session_start"
@@ -182,7 +182,7 @@ class VerdictRow:
         return _SEVERITY_LABEL[self.severity]
 
 
-#: THE table (CONTRACT.md severities).
+#: THE table (severities of docs/INTERFACES.md).
 VERDICT_TABLE: Mapping[Verdict, VerdictRow] = {
     Verdict.HEALTHY: VerdictRow(SEVERITY_INFO, "healthy", _healthy),
     Verdict.LOCALIZED: VerdictRow(SEVERITY_WARNING, "localised fault", _localized),
@@ -299,7 +299,7 @@ class SessionReport:
         return self.severity, STATUSTEXT_PREFIX + self.summary()
 
     def named_values(self) -> list[tuple[str, float]]:
-        """CONTRACT.md's NAMED_VALUE_FLOAT values, NaN where not available."""
+        """The NAMED_VALUE_FLOAT values of docs/INTERFACES.md, NaN where not available."""
         r = self.result
         return [
             ("RH_VERDICT", float(int(r.verdict))),

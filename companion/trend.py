@@ -1,9 +1,10 @@
 """The common-mode trend across sessions: environment, degradation, or stable.
 
-METHOD.md section 5: a single session cannot tell a common-mode change caused by
-the environment (battery voltage, temperature, air density: slow, reversible,
-correlated with those variables) from a global degradation of the propulsion
-(persistent, usually monotonic across sessions). The history can.
+docs/METHOD.md, "Environment or degradation": a single session cannot tell a
+common-mode change caused by the environment (battery voltage, temperature, air
+density: slow, reversible, correlated with those variables) from a global
+degradation of the propulsion (persistent, usually monotonic across sessions).
+The history can.
 
 Public API (pure functions, no I/O; :mod:`companion.history` builds the points)::
 
@@ -38,7 +39,7 @@ made with a baseline), ordered by time:
    test still reaches p < 0.05 with one session out of order (n = 6, one
    discordant pair: exact p = 0.017; n = 5: p = 0.083).
 
-``min_change`` defaults to 0.02 (2 % of CM) because METHOD.md section 9 puts
+``min_change`` defaults to 0.02 (2 % of CM) because docs/METHOD.md, "Reference estimate", puts
 the session-to-session spread from the common-mode drift alone near 1.5 %: a
 smaller persistent change is within one session's noise and not actionable.
 

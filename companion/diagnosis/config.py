@@ -24,7 +24,7 @@ def quad_x_mixer(arm_m: float = 1.0) -> np.ndarray:
 
     Rows are roll torque, pitch torque and total thrust per unit rotor thrust;
     columns are the rotors in the MAVLink autopilot order (1 front-right CCW,
-    2 rear-left CCW, 3 front-left CW, 4 rear-right CW). METHOD.md section 1.
+    2 rear-left CCW, 3 front-left CW, 4 rear-right CW). docs/METHOD.md, "Null-space excitation".
     """
     return np.array(
         [
@@ -75,7 +75,7 @@ class DiagnosisConfig:
         Null-space excitation frequency ``f_e`` [Hz].
     window_periods
         ``N``: whole excitation periods per lock-in window (``N >= 10``, i.e.
-        2 s at 5 Hz, METHOD.md section 2).
+        2 s at 5 Hz, docs/METHOD.md, "Lock-in estimator").
     window_step_periods
         Start-to-start distance of consecutive windows in periods; ``5`` with
         ``N = 10`` gives half-overlapping windows. Windows sit on a fixed
@@ -85,7 +85,7 @@ class DiagnosisConfig:
         Number of rotors (ESC channels).
     pairs
         1-based rotor pairs for the pairwise scores: the diagonal pairs,
-        rotors of equal spin direction (METHOD.md section 3).
+        rotors of equal spin direction (docs/METHOD.md, "Sensitivities and pair scores").
     excitation_pattern
         Null-space pattern ``n`` (scaled to ``max|n| = 1``) onto which the
         applied actuator commands are projected to obtain the reference.

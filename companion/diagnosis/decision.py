@@ -1,4 +1,4 @@
-"""The decision of METHOD.md section 6: features + baseline -> verdict.
+"""The decision (docs/METHOD.md, "Decision rule"): features + baseline -> verdict.
 
 Order of the rules (first that fires wins):
 
@@ -281,7 +281,8 @@ def _decide(
             global_flags.append("steady_cm")
     if "speed_cm" in base.centre and math.isfinite(stats["speed_cm"]):
         # Reported, not decided on: the hover speed level moves with mass and
-        # air density as much as with a uniform thrust loss (METHOD.md section 5).
+        # air density as much as with a uniform thrust loss (docs/METHOD.md,
+        # "Environment or degradation").
         details["speed_cm"] = math.expm1(stats["speed_cm"] - base.centre["speed_cm"])
     details["bus_voltage_v"] = _finite(features.mean_bus_voltage_v)
     if features.mean_temperature_c is not None:

@@ -6,7 +6,7 @@ lock-in sums (:mod:`companion.diagnosis.lockin`) and finish through the same
 :func:`features_from_windows`, so the service and the campaign run one
 estimator.
 
-Scores (METHOD.md sections 3-4), per valid window:
+Scores (docs/METHOD.md, "Sensitivities and pair scores" to "Common mode"), per valid window:
 
 * relative sensitivities ``S_I = A_I / A_w`` and ``S_P = A_P / A_w``;
 * pairwise score ``s_ij`` = the one of ``ln(S_I,i / S_I,j)``,

@@ -26,7 +26,7 @@ jittered and loses packets; the products then leak the offset into ``X, Y``
 (a bias of order ``c_0 * (missing fraction) / sqrt(n)``, huge because the mean
 speed is ~50 times the response amplitude). The least-squares fit is unbiased
 for any sampling pattern of full column rank and, for white noise, reaches the
-Cramer-Rao bound ``var(A) = 2 sigma^2 / n`` (METHOD.md section 2).
+Cramer-Rao bound ``var(A) = 2 sigma^2 / n`` (docs/METHOD.md, "Lock-in estimator").
 
 *Why a fitted trend and not the paper's moving average.* A moving average over
 K periods is a filter defined on a uniform grid; on lossy non-uniform samples

@@ -1,7 +1,7 @@
 """The verdict of a diagnostic session: the one type every reporter consumes.
 
 The numeric values of :class:`Verdict` are the ``RH_VERDICT`` values of
-CONTRACT.md; :attr:`Verdict.label` is the word used in JSON, MQTT and the
+docs/INTERFACES.md; :attr:`Verdict.label` is the word used in JSON, MQTT and the
 campaign's TOML (``healthy``, ``localized``, ``global``, ``inconclusive``,
 ``aborted``).
 """
@@ -17,7 +17,7 @@ __all__ = ["DiagnosisResult", "Verdict"]
 
 
 class Verdict(enum.IntEnum):
-    """Outcome of one diagnostic session (value = CONTRACT's RH_VERDICT)."""
+    """Outcome of one diagnostic session (value = RH_VERDICT of docs/INTERFACES.md)."""
 
     HEALTHY = 0
     LOCALIZED = 1

@@ -13,7 +13,7 @@ like ``pymavlink.dialects.v20.common``::
     frame = mav.esc_status_encode(0, time_usec, rpm, voltage, current).pack(mav)
     messages = mav.parse_buffer(frame)
 
-The constants below are the CONTRACT's names (modes, component ids, command ids) so
+The constants below are the names of docs/INTERFACES.md (modes, component ids, command ids) so
 that no module hard-codes them twice.
 """
 
@@ -52,7 +52,7 @@ AUTOPILOT_COMPONENT_ID: Final = 1  # MAV_COMP_ID_AUTOPILOT1
 COMPANION_COMPONENT_ID: Final = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 MAV_CMD_USER_1: Final = 31010  # ground station -> companion: param1 1 start, 0 cancel
 
-#: HEARTBEAT.custom_mode values of the vehicle (CONTRACT "Custom modes").
+#: HEARTBEAT.custom_mode values of the vehicle (docs/INTERFACES.md, "Modes").
 MODE_POSHOLD: Final = 16
 MODE_LAND: Final = 9
 MODE_DIAG_HOVER: Final = 25

@@ -4,7 +4,7 @@ The :class:`SimVehicle` below plays both the vehicle and the service's action
 executor: it emits timestamped telemetry (vehicle clock running ``rate`` times
 the local clock, delivery delayed by a latency with random jitter), applies the
 offsets it receives (zero-order hold, with transport latency), answers mode
-requests as CONTRACT says the emulator does, and ticks the session. Nothing
+requests as docs/INTERFACES.md says the emulator does, and ticks the session. Nothing
 here is a wall clock.
 """
 
@@ -555,7 +555,7 @@ def test_offsets_from_a_local_clock_would_fail_the_phase_check() -> None:
 def test_offset_rate_holds_when_every_tick_wakes_late(late_s: float) -> None:
     # The service ticks at the session's deadlines (at most 20 ms apart) and every
     # wake-up comes a little late: the offsets must still go at offset_rate_hz (the
-    # CONTRACT's minimum is 50 Hz), not at 1 / (period + latency), and not twice.
+    # docs/INTERFACES.md's minimum is 50 Hz), not at 1 / (period + latency), and not twice.
     sim, _ = started(tick_hz=None, tick_cap_s=0.02, tick_late_s=late_s)
     sim.run_to_state(S.FINISHED)
     local = np.array([loc for loc, _, so, st in sim.sent if st is S.MEASURING])

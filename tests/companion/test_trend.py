@@ -17,7 +17,7 @@ from companion.trend import TrendConfig, TrendKind, TrendPoint, assess_trend
 
 DAY_S = 86400.0
 N_SEEDS = 40
-#: Per-session CM noise (METHOD.md section 9: drift spread ~1.5 %; use a bit less).
+#: Per-session CM noise (docs/METHOD.md, "Reference estimate": drift spread ~1.5 %; use a bit less).
 NOISE = 0.008
 
 

@@ -29,7 +29,7 @@ def _directives(text: str) -> dict[str, list[str]]:
     return out
 
 
-def test_unit_declares_what_the_issue_requires() -> None:
+def test_unit_declares_notify_restart_and_watchdog() -> None:
     d = _directives(UNIT.read_text())
     assert d["Type"] == ["notify"]
     assert d["Restart"] == ["on-failure"]

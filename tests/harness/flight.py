@@ -273,7 +273,7 @@ class Verdicts:
 class ServiceProc:
     """``rotor-health run`` as a subprocess, sessions triggered from the ground station.
 
-    The trigger is the CONTRACT's MAV_CMD_USER_1 (31010) to component 191 through
+    The trigger is MAV_CMD_USER_1 (31010, docs/INTERFACES.md) to component 191 through
     the vehicle's routing; a session's end is its ``RH: `` STATUSTEXT, followed
     by the RH_VERDICT NAMED_VALUE_FLOAT.
     """

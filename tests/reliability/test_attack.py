@@ -26,8 +26,8 @@ from tests.reliability.conftest import SPEEDUP
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
-DIAG_MAX_AMP = 0.08  # CONTRACT default
-NULL = (1.0, 1.0, -1.0, -1.0)  # quad-X yaw pattern, CONTRACT motor order
+DIAG_MAX_AMP = 0.08  # default of docs/INTERFACES.md
+NULL = (1.0, 1.0, -1.0, -1.0)  # quad-X yaw pattern, motor order of docs/INTERFACES.md
 
 
 # --- signing ---------------------------------------------------------------------------------

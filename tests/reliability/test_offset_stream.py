@@ -1,7 +1,7 @@
-"""The excitation offsets reach the vehicle at the CONTRACT's rate, counted on the wire.
+"""The excitation offsets reach the vehicle at the rate of docs/INTERFACES.md, counted on the wire.
 
 The relay between the companion and the emulator timestamps every
-SET_ACTUATOR_CONTROL_TARGET the companion sends; the CONTRACT asks for 50 Hz or
+SET_ACTUATOR_CONTROL_TARGET the companion sends; docs/INTERFACES.md asks for 50 Hz or
 more of vehicle time while in DIAG_HOVER. The service sends one per wake-up on a
 fixed grid (``offset_rate_hz``, 60 by default), so a late wake-up must not lower
 the rate.

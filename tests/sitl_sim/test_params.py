@@ -1,4 +1,4 @@
-"""The default vehicle matches the issue's anchors and its own analytic hover."""
+"""The default vehicle matches the anchors in sitl_sim/params.py and its own analytic hover."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""Noise presets and the common-mode drift (METHOD.md sections 7-8)."""
+"""Noise presets and the common-mode drift (docs/METHOD.md, "Test campaign" and "Noise presets")."""
 
 from __future__ import annotations
 

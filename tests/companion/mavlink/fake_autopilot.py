@@ -1,6 +1,6 @@
 """A small pymavlink-based fake autopilot on a real UDP socket, for the vehicle-proxy tests.
 
-It speaks like the emulator (CONTRACT): system ``sysid``, component 1, HEARTBEAT,
+It speaks like the emulator (docs/INTERFACES.md): system ``sysid``, component 1, HEARTBEAT,
 streams set by MAV_CMD_SET_MESSAGE_INTERVAL, every COMMAND_LONG copy ACKed, and it
 can be told to lose command copies, refuse commands, answer IN_PROGRESS first, or
 reboot. It is independent of :mod:`companion.mavlink.link` (plain asyncio datagram

@@ -1,4 +1,4 @@
-"""Scenario files: the paper's 17 and the TOML format of the issue."""
+"""Scenario files: the paper's 17 and the TOML format of docs/INTERFACES.md."""
 
 from __future__ import annotations
 
