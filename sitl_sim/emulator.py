@@ -35,6 +35,7 @@ from typing import Any, Final, cast
 
 from companion.errors import SigningError
 from companion.mavlink.signing import load_signing_key, signing_timestamp
+from companion.mavlink.stacks import STACKS
 from sitl_sim.faults import parse_fault
 from sitl_sim.mavlink_vehicle import HomePosition, MavlinkVehicle
 
@@ -169,7 +170,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--autopilot",
-        choices=("generic", "ardupilot", "px4"),
+        choices=tuple(STACKS),  # generic, ardupilot, px4 (companion.mavlink.stacks)
         default="generic",
         help="MAVLink personality: the emulator's own protocol (default), ArduCopter or PX4",
     )

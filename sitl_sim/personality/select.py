@@ -4,20 +4,14 @@ from __future__ import annotations
 
 from typing import Final
 
+from companion.mavlink.stacks import STACKS
 from sitl_sim.mavlink_vehicle import HomePosition, MavlinkVehicle
 from sitl_sim.vehicle import SimVehicle
 
-__all__ = ["AUTOPILOTS", "build_face", "esc_rate_param"]
+__all__ = ["AUTOPILOTS", "build_face"]
 
 #: The ``--autopilot`` choices (generic is the default and the emulator's own protocol).
-AUTOPILOTS: Final = ("generic", "ardupilot", "px4")
-
-
-def esc_rate_param(autopilot: str) -> str:
-    """The parameter ``--esc-rate`` sets (SIM_ESC_RATE; ArduPilot also calls it SERVO_BLH_TRATE)."""
-    if autopilot not in AUTOPILOTS:
-        raise ValueError(f"unknown autopilot {autopilot!r}")
-    return "SIM_ESC_RATE"
+AUTOPILOTS: Final = tuple(STACKS)
 
 
 def build_face(
