@@ -28,7 +28,23 @@ from sitl_sim.vehicle import (
 )
 
 __all__ = [
+    "COARSE_GUIDANCE_DT_S",
+    "FRAME_BODY_NED",
+    "FRAME_BODY_OFFSET_NED",
+    "FRAME_LOCAL_NED",
+    "FRAME_LOCAL_OFFSET_NED",
     "GUIDANCE_DT_S",
+    "MASK_ACC",
+    "MASK_FORCE",
+    "MASK_POS",
+    "MASK_VEL",
+    "MASK_YAW",
+    "MASK_YAW_RATE",
+    "REACHED_M",
+    "SEV_CRITICAL",
+    "SEV_INFO",
+    "SEV_NOTICE",
+    "SEV_WARNING",
     "AutopilotVehicle",
     "Outcome",
     "ParamSpec",

@@ -28,10 +28,14 @@ from sitl_sim.personality.autopilot import AutopilotVehicle
 __all__ = [
     "BASE_RATES_HZ",
     "CMD_NAV_RETURN_TO_LAUNCH",
+    "MAV_STATE_ACTIVE",
+    "MAV_STATE_STANDBY",
+    "MAV_TYPE_QUADROTOR",
     "MSG_ESC_TELEMETRY_1_TO_4",
     "MSG_ESC_TELEMETRY_5_TO_8",
     "MSG_SERVO_OUTPUT_RAW",
     "MSG_SET_POSITION_TARGET_LOCAL_NED",
+    "MSG_SYSTEM_TIME",
     "PersonalityFace",
     "pwm_us",
 ]

@@ -74,6 +74,7 @@ from sitl_sim.mavlink_vehicle import (
     HomePosition,
 )
 from sitl_sim.personality.autopilot import (
+    SEV_CRITICAL,
     SEV_INFO,
     SEV_WARNING,
     AutopilotVehicle,
@@ -219,7 +220,7 @@ class Px4Vehicle(AutopilotVehicle):
         if math.isfinite(altitude_m):
             rel = altitude_m - self.home_amsl_m
             if rel < minimum_m - 0.1:
-                self._say(2, f"Using minimum takeoff altitude: {minimum_m:.2f} m")
+                self._say(SEV_CRITICAL, f"Using minimum takeoff altitude: {minimum_m:.2f} m")
             rel = max(rel, minimum_m)
         else:
             rel = minimum_m
