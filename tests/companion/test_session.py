@@ -1043,6 +1043,7 @@ RANDOM_EVENTS: list[Callable[[SimVehicle], None]] = [c[1] for c in ABORT_CASES] 
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", range(12))
 def test_invariants_hold_under_random_events(seed: int) -> None:
     rng = random.Random(seed)

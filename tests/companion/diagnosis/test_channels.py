@@ -72,6 +72,7 @@ def test_channel_status_constant_quantised_and_undetected() -> None:
     assert code[0] == CHANNEL_NO_RESPONSE
 
 
+@pytest.mark.slow
 def test_dead_channel_detection_false_alarm_matches_rayleigh() -> None:
     # Pure noise through the window fit: A/se must exceed 3 about exp(-4.5) = 1.1 %
     # of the time (the rule's stated false-detection rate per window).

@@ -176,6 +176,7 @@ def _arrival_stamped(
     return t, t + rng.normal(0.0, jitter_std_s, t.size)
 
 
+@pytest.mark.slow
 def test_arrival_stamp_jitter_attenuates_amplitude_as_predicted_and_ratios_cancel_it() -> None:
     # Samples taken at t, stamped on arrival at t + e, e ~ N(0, 3 ms): the fit
     # sees x(t_stamp - e), whose expectation is exp(-(w sigma)^2 / 2) times the

@@ -10,6 +10,10 @@ import pytest
 from companion.mavlink.stacks import ArduCopterMode as M
 from tests.sitl_sim.personality.helpers import NULL, Rig, lockin, pattern_of
 
+#: Each test flies the personality's vehicle in-process for many simulated seconds:
+#: slow (``make test`` runs them, ``make check`` skips them).
+pytestmark = pytest.mark.slow
+
 MASK_POS_ONLY = 0b0000_1101_1111_1000  # position used; velocity, accel, yaw, yaw rate ignored
 
 

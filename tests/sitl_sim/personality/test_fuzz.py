@@ -15,6 +15,10 @@ from sitl_sim.vehicle import SimVehicle
 from tests.sitl_sim.test_mavlink_vehicle_fuzz import NASTY_FLOATS
 from tests.sitl_sim.test_mavlink_vehicle_fuzz import _message as generic_message
 
+#: Each test flies the personality's vehicle in-process for many simulated seconds:
+#: slow (``make test`` runs them, ``make check`` skips them).
+pytestmark = pytest.mark.slow
+
 COMMANDS = [400, 22, 21, 20, 176, 510, 511, 512]
 
 

@@ -19,6 +19,10 @@ from sitl_sim.personality.px4 import (
 )
 from tests.sitl_sim.personality.helpers import NULL, Rig, lockin, pattern_of
 
+#: Each test flies the personality's vehicle in-process for many simulated seconds:
+#: slow (``make test`` runs them, ``make check`` skips them).
+pytestmark = pytest.mark.slow
+
 HOME_AMSL_M = 488.0
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from sitl_sim.params import DEFAULT_PARAMS, friction_for_fraction
 from sitl_sim.physics.core import (
@@ -47,6 +48,7 @@ def _stack(states: list[CoreState]) -> CoreState:
     return out
 
 
+@pytest.mark.slow
 def test_scalar_and_array_paths_agree() -> None:
     d = derive(DEFAULT_PARAMS)
     b = friction_for_fraction(0.05)

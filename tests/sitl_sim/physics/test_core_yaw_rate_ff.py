@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from sitl_sim.params import DEFAULT_PARAMS
 from sitl_sim.physics.core import CoreInputs, derive, initial_state, step
@@ -28,6 +29,7 @@ def _inputs(ff: float | np.ndarray, yaw: float | np.ndarray) -> CoreInputs:
     )
 
 
+@pytest.mark.slow
 def test_scalar_and_array_paths_agree_with_a_yaw_rate_feed_forward() -> None:
     d = derive(DEFAULT_PARAMS)
     amps = [0.0, math.radians(8.0), math.radians(30.0)]
