@@ -1577,9 +1577,15 @@ class DiagnosticSession:
         if not esc or len(esc) != len(blocking):
             return None
         what = "; ".join(esc)
-        if self._stack.name == "px4" and any(b.startswith("no ESC") for b in esc):
-            what += " (PX4 publishes ESC_STATUS only from ESCs that report telemetry)"
-        return f"cannot diagnose: {what}; {self._rate_hint()}"
+        if any(b.endswith("0 rpm") for b in esc):
+            hint = "the ESCs report no speed: enable rpm telemetry (bidirectional DShot or ESC"
+            hint += " serial telemetry)"
+        elif self._stack.name == "ardupilot":
+            hint = "enable ESC telemetry (BLHeli/AM32 telemetry with SERVO_BLH_MASK, or DroneCAN"
+            hint += " ESCs) and stream ESC_TELEMETRY_1_TO_4 to this link"
+        else:
+            hint = "enable ESC telemetry (PX4 publishes ESC_STATUS only from ESCs that report it)"
+        return f"cannot diagnose: {what}; {hint}"
 
     def _begin_offboard_request(self, now_s: float, reason: str, actions: list[Action]) -> None:
         mon = self.monitor
