@@ -190,6 +190,8 @@ def test_calibrate_then_healthy_kt_and_friction_verdicts(
         "text"
     ]
     assert _vehicle_mode(f) == HOLD[stack.name]
+    for name, run in (("healthy", healthy), ("kT x0.9 rotor 3", weak), ("friction rotor 1", drag)):
+        print(f"{stack.name} {name}: {run.report['text']} | {run.report['excitation']}")
 
 
 def test_ardupilot_default_blheli_rate_is_refused_naming_servo_blh_trate(
