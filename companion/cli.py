@@ -5,6 +5,8 @@ rotor-health diagnose   one session now, print the report (exit 0 verdict, 3 inc
                         or aborted, 2 usage or connection error)
 rotor-health calibrate  healthy sessions -> the vehicle's baseline
 rotor-health demo       emulator + MAVSDK + calibrate + fault + diagnose, then clean up
+rotor-health history    the stored sessions, baseline and trend (read-only; exit 0, or 2
+                        when the store cannot be read)
 """
 
 from __future__ import annotations
@@ -121,7 +123,53 @@ def _build_parser() -> argparse.ArgumentParser:
         help="service log level on stderr (default error: the demo narrates on stdout)",
     )
     p.add_argument("--json", action="store_true", help="print the final report as JSON")
+
+    p = sub.add_parser("history", help="the stored sessions, baseline and trend (read-only)")
+    p.add_argument(
+        "--state-dir",
+        metavar="DIR",
+        type=Path,
+        help="history and baseline (default: the configuration's [state] dir)",
+    )
+    p.add_argument(
+        "--config",
+        metavar="FILE",
+        type=Path,
+        help=f"TOML configuration (default {DEFAULT_CONFIG_PATH} if present)",
+    )
+    p.add_argument("--vehicle", metavar="NAME", help="only this vehicle (default: every one)")
+    p.add_argument(
+        "--limit",
+        type=_positive_int,
+        default=20,
+        metavar="N",
+        help="newest N sessions per vehicle (default 20)",
+    )
+    p.add_argument("--json", action="store_true", help="print the history as one JSON object")
     return parser
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return value
+
+
+def _history(args: argparse.Namespace) -> int:
+    from companion.history import read_history
+    from companion.history_report import history_payload, render_history_text
+
+    state_dir = args.state_dir if args.state_dir is not None else load_config(args.config).state.dir
+    view = read_history(state_dir, vehicle=args.vehicle, limit=args.limit)
+    if args.json:
+        print(json.dumps(history_payload(view), sort_keys=True, allow_nan=False))
+    else:
+        print(render_history_text(view, vehicle=args.vehicle))
+    return EXIT_OK
 
 
 def _config_from(args: argparse.Namespace) -> Config:
@@ -233,6 +281,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             setup_logging(args.log_level)
             return asyncio.run(run_demo(args))
+        if args.command == "history":
+            return _history(args)
         cfg = _config_from(args)
         setup_logging(cfg.log.level)
         if args.command == "run":

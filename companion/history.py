@@ -18,8 +18,17 @@ every method is short and thread-safe, meant for ``asyncio.to_thread``)::
     store.save_baseline(vehicle, data: str | Mapping, *, n_sessions: int,
                         created_utc: datetime | None = None) -> int
     store.load_baseline(vehicle) -> StoredBaseline | None        # the newest one
+    store.vehicles() -> dict[str, int]              # every vehicle -> its stored sessions
     store.path -> Path ; store.close()
-    SCHEMA_VERSION = 1 ; DB_FILENAME = "history.sqlite3"
+    SCHEMA_VERSION = 2 ; DB_FILENAME = "history.sqlite3"
+
+Reading only (``rotor-health history``, also while the service writes)::
+
+    HistoryStore(state_dir, read_only=True, busy_timeout_s=2.0)   # never writes
+    read_history(state_dir, *, vehicle=None, limit=20) -> HistoryView
+        # HistoryView(path, exists, vehicles: tuple[VehicleHistory, ...]);
+        # VehicleHistory(vehicle, n_sessions, sessions (newest first, at most
+        # limit), baseline: StoredBaseline | None, trend: TrendAssessment)
 
 After a session the service typically does (each call via ``asyncio.to_thread``)::
 
@@ -35,7 +44,10 @@ without history (the service does: a diagnosis is still worth reporting).
 
 Notes
 -----
-The schema version lives in ``PRAGMA user_version``. The database runs in
+The schema version lives in ``PRAGMA user_version``; version 2 added the
+``excitation`` column (``SessionReport.excitation`` as JSON, NULL when empty),
+and a version-1 file is migrated when it is opened for writing (a reader
+takes it as it is). The database runs in
 WAL mode (readers never block the writer; a crash mid-write loses at most
 the last transaction) with ``synchronous=NORMAL``, which is durable across an
 application crash and costs no fsync per session. One connection is opened
@@ -46,6 +58,14 @@ The baseline is stored as the diagnosis core's own JSON
 (``Baseline.to_json()``), opaque here, with its creation time and the number
 of healthy sessions it was built from; saving a new one keeps the old rows
 (the newest wins), so a bad calibration can be inspected afterwards.
+
+A read-only store (``read_only=True``) never creates the file, runs with
+``PRAGMA query_only``, never migrates it nor changes its journal mode, and reads each answer of
+:func:`read_history` inside one read transaction, so the sessions, the
+baseline and the trend agree with each other. In WAL mode a reader neither
+waits for the service's writes nor holds them up; in rollback-journal mode a
+write lock held longer than ``busy_timeout_s`` is a :class:`StateStoreError`
+saying the database is busy.
 
 Trend points come from sessions with a common-mode value whose verdict is
 HEALTHY or GLOBAL: a localised fault also moves the median speed response,
@@ -58,8 +78,9 @@ import json
 import math
 import sqlite3
 import threading
-from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from collections.abc import Iterable, Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from types import TracebackType
@@ -72,15 +93,22 @@ from companion.trend import TrendAssessment, TrendConfig, TrendPoint, assess_tre
 
 __all__ = [
     "DB_FILENAME",
+    "DEFAULT_BUSY_TIMEOUT_S",
     "REACHED_VERDICTS",
     "SCHEMA_VERSION",
     "HistoryStore",
+    "HistoryView",
     "SessionRecord",
     "StoredBaseline",
+    "VehicleHistory",
+    "read_history",
 ]
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 DB_FILENAME = "history.sqlite3"
+
+#: How long a reader waits for a write lock to clear before giving up [s].
+DEFAULT_BUSY_TIMEOUT_S = 2.0
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS sessions (
@@ -103,7 +131,8 @@ CREATE TABLE IF NOT EXISTS sessions (
     temperature_c     REAL,
     esc_temperature_c TEXT    NOT NULL,
     details           TEXT    NOT NULL,
-    features          TEXT
+    features          TEXT,
+    excitation        TEXT
 );
 CREATE INDEX IF NOT EXISTS sessions_by_vehicle_time ON sessions (vehicle, finished_s);
 CREATE TABLE IF NOT EXISTS baselines (
@@ -115,6 +144,9 @@ CREATE TABLE IF NOT EXISTS baselines (
 );
 CREATE INDEX IF NOT EXISTS baselines_by_vehicle ON baselines (vehicle, id);
 """
+
+#: Schema upgrades, by the version they start from.
+_MIGRATIONS = {1: "ALTER TABLE sessions ADD COLUMN excitation TEXT;"}
 
 _TREND_VERDICTS = (int(Verdict.HEALTHY), int(Verdict.GLOBAL))
 
@@ -150,6 +182,7 @@ class SessionRecord:
     esc_temperature_c: tuple[float, ...]
     details: Mapping[str, Any]
     features: Mapping[str, Any] | None
+    excitation: Mapping[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -161,6 +194,50 @@ class StoredBaseline:
     created_utc: datetime
     n_sessions: int
     data: str
+
+
+@dataclass(frozen=True)
+class VehicleHistory:
+    """What the store holds about one vehicle (see :func:`read_history`).
+
+    Attributes
+    ----------
+    vehicle
+        The fleet name.
+    n_sessions
+        Sessions stored in total.
+    sessions
+        The newest sessions, newest first (at most the ``limit`` asked for).
+    baseline
+        The active (newest) baseline, or None if never calibrated.
+    trend
+        :meth:`HistoryStore.trend` of this vehicle.
+    """
+
+    vehicle: str
+    n_sessions: int
+    sessions: tuple[SessionRecord, ...]
+    baseline: StoredBaseline | None
+    trend: TrendAssessment
+
+
+@dataclass(frozen=True)
+class HistoryView:
+    """A consistent read of the whole store.
+
+    Attributes
+    ----------
+    path
+        The database file.
+    exists
+        False when there is no database file yet (no session was ever stored).
+    vehicles
+        Per vehicle, sorted by name; empty when nothing is stored.
+    """
+
+    path: Path
+    exists: bool
+    vehicles: tuple[VehicleHistory, ...] = ()
 
 
 def _finite_or_none(x: float | None) -> float | None:
@@ -189,49 +266,122 @@ class HistoryStore:
         Directory holding the database (created if missing).
     filename
         Database file name inside ``state_dir``.
+    read_only
+        Open an existing file for reading only (``PRAGMA query_only``):
+        nothing is created, migrated or written (what ``rotor-health
+        history`` uses beside a running service).
+    busy_timeout_s
+        How long a statement waits for another connection's lock [s].
 
     Raises
     ------
     StateStoreError
         The directory or file cannot be created, opened or read as a
-        database of a schema this version understands.
+        database of a schema this version understands, or (read-only) the
+        file does not exist or stays locked longer than ``busy_timeout_s``.
     """
 
-    def __init__(self, state_dir: Path | str, *, filename: str = DB_FILENAME) -> None:
+    def __init__(
+        self,
+        state_dir: Path | str,
+        *,
+        filename: str = DB_FILENAME,
+        read_only: bool = False,
+        busy_timeout_s: float = 5.0,
+    ) -> None:
         self.path = Path(state_dir) / filename
+        self.read_only = read_only
+        self._busy_timeout_s = float(busy_timeout_s)
         self._lock = threading.Lock()
+        #: False for an empty file without our tables (read-only stores only).
+        self.initialised = True
+        if not read_only:
+            try:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise StateStoreError(
+                    f"history database {self.path}: cannot create its directory: "
+                    f"{exc.strerror or exc}"
+                ) from exc
         try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
+            if read_only:
+                if not self.path.is_file():
+                    raise StateStoreError(f"history database {self.path}: no such file")
+                # mode=rw: never create the file. Not mode=ro: a read-only
+                # connection to a WAL file creates -wal / -shm and leaves them
+                # behind, owned by whoever read (root beside a DynamicUser
+                # service); this one removes them when it is the last to close.
+                self._conn = sqlite3.connect(
+                    self.path.absolute().as_uri() + "?mode=rw",
+                    uri=True,
+                    timeout=self._busy_timeout_s,
+                    check_same_thread=False,
+                    isolation_level=None,
+                )
+            else:
+                self._conn = sqlite3.connect(
+                    self.path,
+                    timeout=self._busy_timeout_s,
+                    check_same_thread=False,
+                    isolation_level=None,
+                )
         except OSError as exc:
             raise StateStoreError(
-                f"history database {self.path}: cannot create its directory: {exc.strerror or exc}"
+                f"history database {self.path}: cannot read: {exc.strerror or exc}"
             ) from exc
-        try:
-            self._conn = sqlite3.connect(
-                self.path, timeout=5.0, check_same_thread=False, isolation_level=None
-            )
         except sqlite3.Error as exc:
             raise StateStoreError(f"history database {self.path}: cannot open: {exc}") from exc
         try:
-            self._init_schema()
+            if read_only:
+                self._check_schema()
+            else:
+                self._init_schema()
         except (sqlite3.Error, StateStoreError) as exc:
             self._conn.close()
             if isinstance(exc, StateStoreError):
                 raise
-            raise StateStoreError(
-                f"history database {self.path}: unusable ({exc}); move it aside to start afresh"
-            ) from exc
+            raise self._unusable(exc) from exc
 
     # ------------------------------------------------------------- lifecycle
 
-    def _init_schema(self) -> None:
-        c = self._conn
-        version = int(c.execute("PRAGMA user_version").fetchone()[0])
+    def _unusable(self, exc: sqlite3.Error) -> StateStoreError:
+        if _is_busy(exc):
+            return StateStoreError(
+                f"history database {self.path}: busy, another process holds a write lock "
+                f"(waited {self._busy_timeout_s:g} s); try again"
+            )
+        return StateStoreError(
+            f"history database {self.path}: unusable ({exc}); move it aside to start afresh"
+        )
+
+    def _schema_version(self) -> int:
+        version = int(self._conn.execute("PRAGMA user_version").fetchone()[0])
         if version > SCHEMA_VERSION:
             raise StateStoreError(
                 f"history database {self.path}: schema version {version} is newer than "
                 f"this rotor-health understands ({SCHEMA_VERSION})"
             )
+        return version
+
+    def _check_schema(self) -> None:
+        """Read-only: the file is a history of a known schema (or empty)."""
+        c = self._conn
+        c.execute("PRAGMA query_only=ON")
+        version = self._schema_version()
+        if version == 0:
+            tables = c.execute(
+                "SELECT count(*) FROM sqlite_master WHERE type = 'table' AND name = 'sessions'"
+            ).fetchone()[0]
+            if not tables:
+                self.initialised = False
+                return
+        # A corrupt file can pass the header check; make it read the tables now.
+        c.execute("SELECT count(*) FROM sessions").fetchone()
+        c.execute("SELECT count(*) FROM baselines").fetchone()
+
+    def _init_schema(self) -> None:
+        c = self._conn
+        version = self._schema_version()
         mode = str(c.execute("PRAGMA journal_mode=WAL").fetchone()[0]).lower()
         if mode != "wal":
             # Some filesystems (network mounts) refuse WAL; rollback journal still works.
@@ -239,9 +389,12 @@ class HistoryStore:
         c.execute("PRAGMA synchronous=NORMAL")
         c.execute("PRAGMA foreign_keys=ON")
         if version < SCHEMA_VERSION:
+            steps = "".join(_MIGRATIONS[v] for v in range(max(version, 1), SCHEMA_VERSION))
+            # A fresh file gets the current tables; an older one its upgrade steps.
+            script = _SCHEMA if version == 0 else steps
             try:
                 c.executescript(
-                    "BEGIN IMMEDIATE;" + _SCHEMA + f"PRAGMA user_version={SCHEMA_VERSION};COMMIT;"
+                    "BEGIN IMMEDIATE;" + script + f"PRAGMA user_version={SCHEMA_VERSION};COMMIT;"
                 )
             except sqlite3.Error:
                 if c.in_transaction:
@@ -267,7 +420,24 @@ class HistoryStore:
         self.close()
 
     def _fail(self, action: str, exc: Exception) -> StateStoreError:
+        if isinstance(exc, sqlite3.Error) and _is_busy(exc):
+            return self._unusable(exc)
         return StateStoreError(f"history database {self.path}: cannot {action}: {exc}")
+
+    @contextmanager
+    def _read_transaction(self) -> Iterator[None]:
+        """Everything read inside sees one snapshot of the database."""
+        try:
+            with self._lock:
+                self._conn.execute("BEGIN")
+        except sqlite3.Error as exc:
+            raise self._fail("start reading", exc) from exc
+        try:
+            yield
+        finally:
+            with self._lock:
+                if self._conn.in_transaction:
+                    self._conn.execute("COMMIT")
 
     # -------------------------------------------------------------- sessions
 
@@ -297,6 +467,9 @@ class HistoryStore:
             None
             if report.features is None
             else json.dumps(json_safe(report.features), allow_nan=False),
+            json.dumps(json_safe(dict(report.excitation)), allow_nan=False)
+            if report.excitation
+            else None,
         )
         try:
             with self._lock:
@@ -304,8 +477,8 @@ class HistoryStore:
                     "INSERT INTO sessions (vehicle, started_utc, finished_utc, finished_s, "
                     "trigger, verdict, verdict_label, rotors, s12, s34, cm, windows_used, "
                     "reason, baseline_present, bus_voltage_v, temperature_c, "
-                    "esc_temperature_c, details, features) "
-                    "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    "esc_temperature_c, details, features, excitation) "
+                    "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                     row,
                 )
                 return int(cur.lastrowid or 0)
@@ -388,7 +561,25 @@ class HistoryStore:
             esc_temperature_c=tuple(_nan(x) for x in json.loads(row["esc_temperature_c"])),
             details=json.loads(row["details"]),
             features=None if row["features"] is None else json.loads(row["features"]),
+            # Absent in a version-1 file read as it is.
+            excitation=json.loads(row["excitation"]) if row.get("excitation") else {},
         )
+
+    def vehicles(self) -> dict[str, int]:
+        """Every vehicle with a stored session or baseline -> its number of sessions."""
+        try:
+            with self._lock:
+                counts = dict(
+                    self._conn.execute(
+                        "SELECT vehicle, count(*) FROM sessions GROUP BY vehicle"
+                    ).fetchall()
+                )
+                calibrated = self._conn.execute("SELECT DISTINCT vehicle FROM baselines").fetchall()
+        except sqlite3.Error as exc:
+            raise self._fail("read the vehicles", exc) from exc
+        for (name,) in calibrated:
+            counts.setdefault(name, 0)
+        return {str(k): int(v) for k, v in sorted(counts.items())}
 
     # ----------------------------------------------------------------- trend
 
@@ -470,6 +661,74 @@ class HistoryStore:
             n_sessions=int(row[3]),
             data=str(row[4]),
         )
+
+
+def read_history(
+    state_dir: Path | str,
+    *,
+    vehicle: str | None = None,
+    limit: int | None = 20,
+    busy_timeout_s: float | None = None,
+) -> HistoryView:
+    """Read the store without writing to it (safe beside a running service).
+
+    Parameters
+    ----------
+    state_dir
+        The service's state directory.
+    vehicle
+        Only this vehicle (default: every vehicle in the store).
+    limit
+        Newest sessions per vehicle (None: all).
+    busy_timeout_s
+        Wait for a write lock at most this long [s] (default
+        :data:`DEFAULT_BUSY_TIMEOUT_S`).
+
+    Returns
+    -------
+    HistoryView
+        ``exists=False`` when there is no database file yet; no vehicles
+        when the file holds nothing (or nothing of ``vehicle``).
+
+    Raises
+    ------
+    StateStoreError
+        The directory or file cannot be read, is not a history database of
+        a schema this version understands, or stays locked.
+    """
+    path = Path(state_dir) / DB_FILENAME
+    try:
+        if Path(state_dir).exists() and not Path(state_dir).is_dir():
+            raise StateStoreError(f"history database {path}: {state_dir} is not a directory")
+        if not path.exists():
+            return HistoryView(path=path, exists=False)
+    except OSError as exc:
+        raise StateStoreError(
+            f"history database {path}: cannot read: {exc.strerror or exc}"
+        ) from exc
+    timeout = DEFAULT_BUSY_TIMEOUT_S if busy_timeout_s is None else busy_timeout_s
+    with HistoryStore(state_dir, read_only=True, busy_timeout_s=timeout) as store:
+        if not store.initialised:
+            return HistoryView(path=path, exists=True)
+        with store._read_transaction():
+            counts = store.vehicles()
+            names = [v for v in counts if vehicle is None or v == vehicle]
+            found = tuple(
+                VehicleHistory(
+                    vehicle=name,
+                    n_sessions=counts[name],
+                    sessions=tuple(store.sessions(name, limit=limit)),
+                    baseline=store.load_baseline(name),
+                    trend=store.trend(name),
+                )
+                for name in names
+            )
+    return HistoryView(path=path, exists=True, vehicles=found)
+
+
+def _is_busy(exc: sqlite3.Error) -> bool:
+    name = str(getattr(exc, "sqlite_errorname", ""))
+    return name.startswith(("SQLITE_BUSY", "SQLITE_LOCKED")) or "locked" in str(exc)
 
 
 def _as_epoch_s(dt: datetime) -> float:

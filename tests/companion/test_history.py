@@ -7,6 +7,7 @@ import json
 import math
 import sqlite3
 import threading
+from dataclasses import replace
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
@@ -14,7 +15,14 @@ import pytest
 
 from companion.diagnosis.result import DiagnosisResult, Verdict
 from companion.errors import StateStoreError
-from companion.history import REACHED_VERDICTS, SCHEMA_VERSION, HistoryStore
+from companion.history import (
+    DB_FILENAME,
+    REACHED_VERDICTS,
+    SCHEMA_VERSION,
+    HistoryStore,
+    HistoryView,
+    read_history,
+)
 from companion.reports import SessionReport
 from companion.trend import TrendKind
 
@@ -226,3 +234,87 @@ def test_closed_store_raises_state_store_error(tmp_path: Path) -> None:
     store.close()
     with pytest.raises(StateStoreError):
         store.record_session(_report(1))
+
+
+def test_excitation_round_trip(tmp_path: Path) -> None:
+    exc = {"autopilot": "px4", "yaw_rate_amplitude_deg_s": 18.0, "max_excursion_m": math.nan}
+    with HistoryStore(tmp_path) as store:
+        store.record_session(replace(_report(1), excitation=exc))
+        store.record_session(_report(2))
+        newest, oldest = store.sessions("sys1")
+    assert oldest.excitation == {
+        "autopilot": "px4",
+        "yaw_rate_amplitude_deg_s": 18.0,
+        "max_excursion_m": None,
+    }
+    assert newest.excitation == {}
+
+
+def _as_version_1(path: Path) -> None:
+    """What a store written before the excitation column looks like."""
+    raw = sqlite3.connect(path)
+    try:
+        raw.execute("ALTER TABLE sessions DROP COLUMN excitation")
+        raw.execute("PRAGMA user_version=1")
+        raw.commit()
+    finally:
+        raw.close()
+
+
+def test_version_1_file_is_read_as_is_and_migrated_on_write(tmp_path: Path) -> None:
+    with HistoryStore(tmp_path) as store:
+        store.record_session(_report(1))
+        path = store.path
+    _as_version_1(path)
+    view = read_history(tmp_path)
+    assert [len(v.sessions) for v in view.vehicles] == [1]
+    assert view.vehicles[0].sessions[0].excitation == {}
+    raw = sqlite3.connect(path)
+    assert raw.execute("PRAGMA user_version").fetchone()[0] == 1  # the reader changed nothing
+    raw.close()
+    with HistoryStore(tmp_path) as store:
+        store.record_session(replace(_report(2), excitation={"autopilot": "ardupilot"}))
+        assert [r.excitation for r in store.sessions("sys1")] == [{"autopilot": "ardupilot"}, {}]
+    raw = sqlite3.connect(path)
+    assert raw.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 2
+    raw.close()
+
+
+def test_read_only_store_never_writes(tmp_path: Path) -> None:
+    with pytest.raises(StateStoreError, match="no such file"):
+        HistoryStore(tmp_path / "none", read_only=True)
+    assert not (tmp_path / "none").exists()
+    HistoryStore(tmp_path).close()
+    with HistoryStore(tmp_path, read_only=True) as ro:
+        with pytest.raises(StateStoreError, match="readonly"):
+            ro.record_session(_report(1))
+        assert ro.sessions() == [] and ro.vehicles() == {}
+
+
+def test_read_history_groups_vehicles_with_baseline_and_trend(tmp_path: Path) -> None:
+    assert read_history(tmp_path / "none") == HistoryView(tmp_path / "none" / DB_FILENAME, False)
+    with HistoryStore(tmp_path) as store:
+        for k in range(8):
+            store.record_session(_report(k, cm=0.001 * (k % 2)))
+        store.record_session(_report(3, vehicle="b"))
+        store.save_baseline("c", "{}", n_sessions=2, created_utc=T0)
+    view = read_history(tmp_path, limit=3)
+    assert [(v.vehicle, v.n_sessions, len(v.sessions)) for v in view.vehicles] == [
+        ("b", 1, 1),
+        ("c", 0, 0),
+        ("sys1", 8, 3),
+    ]
+    sys1 = view.vehicles[2]
+    assert [r.started_utc for r in sys1.sessions] == [T0 + timedelta(days=k) for k in (7, 6, 5)]
+    assert sys1.baseline is None and sys1.trend.kind is TrendKind.STABLE
+    assert view.vehicles[1].baseline is not None and view.vehicles[1].baseline.n_sessions == 2
+    only = read_history(tmp_path, vehicle="b", limit=None)
+    assert [v.vehicle for v in only.vehicles] == ["b"]
+
+
+def test_read_history_refuses_a_newer_schema(tmp_path: Path) -> None:
+    raw = sqlite3.connect(tmp_path / DB_FILENAME)
+    raw.execute(f"PRAGMA user_version={SCHEMA_VERSION + 1}")
+    raw.close()
+    with pytest.raises(StateStoreError, match="newer"):
+        read_history(tmp_path)
