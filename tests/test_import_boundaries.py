@@ -1,0 +1,243 @@
+"""The emulator stands apart from the service (docs/ARCHITECTURE.md).
+
+``sitl_sim`` imports of ``companion`` only the MAVLink dialect and stack tables
+and the diagnosis core (the campaign runs the product's own pipeline); the
+service never imports ``sitl_sim`` outside ``companion/demo.py``. Checked
+statically with :mod:`ast` over every file (no import side effects):
+``import``, ``from ... import`` (relative ones resolved), anywhere in a file
+(inside functions and ``TYPE_CHECKING`` blocks too), and
+``importlib.import_module`` / ``__import__`` with a literal name.
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: What sitl_sim may import of companion (each name and its submodules).
+SIM_MAY_IMPORT = (
+    "companion.mavlink.dialect",
+    "companion.mavlink.dialect_gen",
+    "companion.mavlink.stacks",
+    "companion.diagnosis",
+)
+
+#: What those modules may pull in, transitively: themselves, the packages
+#: around them (their ``__init__`` runs) and the diagnosis core's exceptions.
+CORE_MAY_REACH = (*SIM_MAY_IMPORT, "companion.errors")
+PACKAGES_ON_THE_WAY = ("companion", "companion.mavlink")
+
+#: Imports that break the rule today, each with why it is still there and
+#: what would remove it. An entry that is no longer needed fails the test
+#: below, so this list only shrinks.
+KNOWN_EXCEPTIONS: dict[tuple[str, str], str] = {
+    ("sitl_sim/campaign/runner.py", "companion.errors"): (
+        "catches BaselineError, the exception Baseline.from_sessions raises; it lives in "
+        "companion.errors and companion.diagnosis does not re-export it. Fix: export "
+        "BaselineError from companion.diagnosis and import it from there."
+    ),
+    ("sitl_sim/emulator.py", "companion.errors"): (
+        "catches SigningError from load_signing_key (see the next entry)."
+    ),
+    ("sitl_sim/emulator.py", "companion.mavlink.signing"): (
+        "load_signing_key and signing_timestamp: the emulator must read --signing-key "
+        "exactly as the companion does (32 raw bytes, or a passphrase hashed as MAVProxy "
+        "does). Fix: move the key format and the signing clock into a table module "
+        "both sides may import (beside dialect / stacks), not a one-line change."
+    ),
+}
+
+#: The one companion module that may import sitl_sim (it starts the bundled emulator).
+COMPANION_MAY_IMPORT_SIM = ("companion/demo.py",)
+
+
+def _module_file(module: str) -> Path | None:
+    base = ROOT.joinpath(*module.split("."))
+    for candidate in (base.with_suffix(".py"), base / "__init__.py"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def _package_of(path: Path) -> list[str]:
+    """The package a file's relative imports start from (its directory)."""
+    return list(path.relative_to(ROOT).parent.parts)
+
+
+def imported_modules(path: Path, source: str | None = None) -> Iterator[tuple[int, str]]:
+    """``(line, module)`` of every import in ``path`` (``from m import x`` gives ``m.x``
+    when that is a module of this repository, else ``m``)."""
+    tree = ast.parse(path.read_text() if source is None else source, filename=str(path))
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                yield node.lineno, alias.name
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                package = _package_of(path)
+                package = package[: len(package) - (node.level - 1)]
+                base = ".".join([*package, *([node.module] if node.module else [])])
+            else:
+                base = node.module or ""
+            for alias in node.names:
+                sub = f"{base}.{alias.name}"
+                yield node.lineno, sub if _module_file(sub) is not None else base
+        elif (
+            isinstance(node, ast.Call)
+            and (
+                (isinstance(node.func, ast.Attribute) and node.func.attr == "import_module")
+                or (isinstance(node.func, ast.Name) and node.func.id == "__import__")
+            )
+            and node.args
+            and isinstance(node.args[0], ast.Constant)
+            and isinstance(node.args[0].value, str)
+        ):
+            yield node.lineno, node.args[0].value
+
+
+def imports_of(path: Path, package: str, source: str | None = None) -> list[tuple[int, str]]:
+    """:func:`imported_modules` of ``path`` within ``package``.
+
+    A file with no line that could import ``package`` (``import package``,
+    ``from package``, a relative import, ``import_module(`` / ``__import__(``)
+    is not parsed: the generated dialect is megabytes.
+    """
+    text = path.read_text() if source is None else source
+    could = re.compile(
+        rf"^\s*(?:from|import)\s+(?:{re.escape(package)}\b|\.)|import_module\(|__import__\(",
+        re.MULTILINE,
+    )
+    if not could.search(text):
+        return []
+    return [(n, m) for n, m in imported_modules(path, text) if _within(m, (package,))]
+
+
+def _within(module: str, prefixes: tuple[str, ...]) -> bool:
+    return any(module == p or module.startswith(p + ".") for p in prefixes)
+
+
+def _rel(path: Path) -> str:
+    return path.relative_to(ROOT).as_posix()
+
+
+def forbidden_for_sim(module: str) -> bool:
+    """Whether sitl_sim may not import ``module``."""
+    return _within(module, ("companion",)) and not _within(module, SIM_MAY_IMPORT)
+
+
+def sim_violations(paths: list[Path]) -> list[tuple[str, int, str]]:
+    """``(file, line, module)`` of every companion import outside :data:`SIM_MAY_IMPORT`."""
+    return [
+        (_rel(path), line, module)
+        for path in paths
+        for line, module in imports_of(path, "companion")
+        if forbidden_for_sim(module)
+    ]
+
+
+def _sim_files() -> list[Path]:
+    files = sorted((ROOT / "sitl_sim").rglob("*.py"))
+    assert len(files) > 20, "sitl_sim not found where this test expects it"
+    return files
+
+
+def test_sitl_sim_imports_only_the_dialect_stacks_and_diagnosis() -> None:
+    bad = [v for v in sim_violations(_sim_files()) if (v[0], v[2]) not in KNOWN_EXCEPTIONS]
+    assert not bad, "sitl_sim imports the service (docs/ARCHITECTURE.md):\n" + "\n".join(
+        f"{file}:{line}: imports {module}" for file, line, module in bad
+    )
+
+
+def test_known_exceptions_are_still_needed() -> None:
+    seen = {(file, module) for file, _, module in sim_violations(_sim_files())}
+    stale = sorted(set(KNOWN_EXCEPTIONS) - seen)
+    assert not stale, f"fixed, remove from KNOWN_EXCEPTIONS: {stale}"
+
+
+def test_what_sitl_sim_may_import_stays_within_the_core() -> None:
+    """The allowed modules do not drag the service in behind them."""
+    start = {
+        module
+        for path in _sim_files()
+        for _, module in imports_of(path, "companion")
+        if _within(module, SIM_MAY_IMPORT)
+    }
+    assert start, "sitl_sim imports nothing of companion: this test checks nothing"
+    seen: set[str] = set()
+    todo = sorted(start)
+    bad: list[str] = []
+    while todo:
+        module = todo.pop()
+        parts = module.split(".")
+        for k in range(1, len(parts) + 1):
+            name = ".".join(parts[:k])
+            if name in seen:
+                continue
+            seen.add(name)
+            path = _module_file(name)
+            if path is None:
+                continue
+            for line, dep in imports_of(path, "companion"):
+                if dep in PACKAGES_ON_THE_WAY or _within(dep, CORE_MAY_REACH):
+                    todo.append(dep)
+                else:
+                    bad.append(f"{_rel(path)}:{line}: imports {dep}")
+    assert "companion.diagnosis.decision" in seen  # the walk does follow imports
+    assert not bad, "an allowed module imports more of the service:\n" + "\n".join(bad)
+
+
+def test_companion_never_imports_sitl_sim_outside_its_demo() -> None:
+    files = sorted((ROOT / "companion").rglob("*.py"))
+    bad = [
+        f"{_rel(path)}:{line}: imports {module}"
+        for path in files
+        if _rel(path) not in COMPANION_MAY_IMPORT_SIM
+        for line, module in imports_of(path, "sitl_sim")
+    ]
+    assert not bad, "the service imports the emulator:\n" + "\n".join(bad)
+
+
+@pytest.mark.parametrize(
+    ("source", "module"),
+    [
+        ("from companion.session import DiagnosticSession", "companion.session"),
+        ("import companion.mqtt as m", "companion.mqtt"),
+        ("from companion import history", "companion.history"),
+        ("from companion.mavlink import signing", "companion.mavlink.signing"),
+        ("from ... import config", "companion.config"),
+        ("def f():\n    from companion.errors import LinkError", "companion.errors"),
+        ("import importlib\nimportlib.import_module('companion.service')", "companion.service"),
+        ("__import__('companion.cli')", "companion.cli"),
+    ],
+)
+def test_the_check_sees_every_form_of_import(source: str, module: str) -> None:
+    # A file two packages below companion/, so that "..." means companion.
+    where = ROOT / "companion" / "mavlink" / "dialect_gen" / "probe.py"
+    found = [m for _, m in imports_of(where, "companion", source)]
+    assert module in found
+    assert forbidden_for_sim(module)
+
+
+def test_allowed_imports_pass_the_check() -> None:
+    where = ROOT / "sitl_sim" / "probe.py"
+    source = (
+        "from companion.mavlink.dialect import mavlink\n"
+        "from companion.mavlink import stacks\n"
+        "from companion.diagnosis.result import Verdict\n"
+        "import numpy\n"
+    )
+    found = sorted(m for _, m in imported_modules(where, source))
+    assert sorted(m for _, m in imports_of(where, "companion", source)) == found[:3]
+    assert found == [
+        "companion.diagnosis.result",
+        "companion.mavlink.dialect",
+        "companion.mavlink.stacks",
+        "numpy",
+    ]
+    assert not any(forbidden_for_sim(m) for m in found)
