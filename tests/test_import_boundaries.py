@@ -37,11 +37,6 @@ PACKAGES_ON_THE_WAY = ("companion", "companion.mavlink")
 #: what would remove it. An entry that is no longer needed fails the test
 #: below, so this list only shrinks.
 KNOWN_EXCEPTIONS: dict[tuple[str, str], str] = {
-    ("sitl_sim/campaign/runner.py", "companion.errors"): (
-        "catches BaselineError, the exception Baseline.from_sessions raises; it lives in "
-        "companion.errors and companion.diagnosis does not re-export it. Fix: export "
-        "BaselineError from companion.diagnosis and import it from there."
-    ),
     ("sitl_sim/emulator.py", "companion.errors"): (
         "catches SigningError from load_signing_key (see the next entry)."
     ),

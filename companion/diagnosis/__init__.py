@@ -18,9 +18,11 @@ from companion.diagnosis.features import (
 )
 from companion.diagnosis.plan import ExcitationPlan, PlanRefusal, plan_excitation
 from companion.diagnosis.result import DiagnosisResult, Verdict
+from companion.errors import BaselineError
 
 __all__ = [
     "Baseline",
+    "BaselineError",
     "DiagnosisConfig",
     "DiagnosisResult",
     "ExcitationPlan",

@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 
 from companion.diagnosis import (
     Baseline,
+    BaselineError,
     DiagnosisConfig,
     DiagnosisResult,
     SessionFeatures,
@@ -35,7 +36,6 @@ from companion.diagnosis import (
     decide,
     session_statistics,
 )
-from companion.errors import BaselineError
 from sitl_sim.batch import BatchRecord, BatchSpec, run_hover_batch
 from sitl_sim.campaign.scenarios import CampaignSpec, Scenario
 from sitl_sim.params import DEFAULT_PARAMS, VehicleParams
