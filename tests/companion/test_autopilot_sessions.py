@@ -15,6 +15,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from companion.mavlink.dialect import mavlink, new_codec
@@ -256,3 +257,49 @@ def test_companion_killed_mid_session_px4_failsafe_leaves_offboard(
         since=mark,
     )
     assert beat.custom_mode in (PX4_RTL, PX4_LOITER)
+
+
+def _pattern_amplitude(msgs: list[Any], f_hz: float = 5.0) -> float:
+    """Per-motor amplitude along [1, 1, -1, -1] at ``f_hz`` in SERVO_OUTPUT_RAW messages."""
+    t = np.array([m.time_usec * 1e-6 for m in msgs])
+    u = np.array([[m.servo1_raw, m.servo2_raw, m.servo3_raw, m.servo4_raw] for m in msgs], float)
+    c = (u @ np.array([1.0, 1.0, -1.0, -1.0])) / 4.0 / 1000.0
+    x = np.column_stack(
+        (np.sin(2 * np.pi * f_hz * t), np.cos(2 * np.pi * f_hz * t), np.ones_like(t), t - t.mean())
+    )
+    coef, *_ = np.linalg.lstsq(x, c, rcond=None)
+    return float(np.hypot(coef[0], coef[1]))
+
+
+def test_companion_killed_mid_session_ardupilot_holds_and_the_excitation_stops(
+    flights: list[RelayFlight], tmp_path: Path
+) -> None:
+    f, _tap = _flight(flights, tmp_path, ARDUPILOT, "--esc-rate", "50")
+    f.gcs.set_rate(mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 50.0)
+    killed: dict[str, int] = {}
+
+    def kill_while_exciting(proc: Any) -> bool:
+        if _last_vehicle_mode(f) != GUIDED:
+            return False
+        f.gcs.pump(4.0)  # into the excitation
+        killed["at"] = len(f.gcs.log)
+        proc.kill()
+        return True
+
+    f.diagnose_with(kill_while_exciting)
+    assert "at" in killed, "the session never reached GUIDED"
+    at = killed["at"]
+    before = [m for m in f.gcs.log[at - 400 : at] if m.get_type() == "SERVO_OUTPUT_RAW"]
+    pos0 = f.gcs.wait_for("LOCAL_POSITION_NED", 5.0, since=at)
+    # ArduCopter keeps the last yaw rate for GUID_TIMEOUT (3 s vehicle time, 1.5 s wall at
+    # speed-up 2), then zero, and holds its position target in GUIDED.
+    f.gcs.pump(4.0)
+    mark = len(f.gcs.log)
+    f.gcs.pump(3.0)
+    after = [m for m in f.gcs.log[mark:] if m.get_type() == "SERVO_OUTPUT_RAW"]
+    assert _pattern_amplitude(before) > 0.003
+    assert _pattern_amplitude(after) < 0.2 * _pattern_amplitude(before)
+    assert _last_vehicle_mode(f) == GUIDED
+    pos1 = f.gcs.wait_for("LOCAL_POSITION_NED", 5.0, since=mark)
+    assert math.hypot(pos1.x - pos0.x, pos1.y - pos0.y) < 0.5
+    assert abs(pos1.z - pos0.z) < 0.3
