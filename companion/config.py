@@ -257,7 +257,7 @@ class SessionConfig:
 
     ``amplitude`` is the peak per-rotor offset in normalised motor-command
     units (0..1). The default 0.013 is 3 % of the default vehicle's hover
-    command (about 0.43): METHOD.md section 9 estimates the faults of interest
+    command (about 0.43): docs/METHOD.md "Reference estimate" sizes the faults of interest
     observable at that level, it stays far below the vehicle's DIAG_MAX_AMP
     (0.08) and the motors' saturation, and, projected on the yaw null space, it
     costs only a small yaw wobble. ``excitation_freq_hz`` 5 Hz sits above the

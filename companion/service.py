@@ -77,7 +77,7 @@ log = logging.getLogger("rotor_health.service")
 #: Session reports kept in memory by the service (the history store keeps all).
 REPORTS_KEPT = 16
 
-#: NAMED_VALUE_FLOAT of the latest session are repeated this often [s] (CONTRACT).
+#: NAMED_VALUE_FLOAT of the latest session are repeated this often [s] (docs/INTERFACES.md).
 NAMED_VALUE_PERIOD_S = 5.0
 #: A vehicle STATUSTEXT this recent explains a refused mode request [s].
 REFUSAL_TEXT_WINDOW_S = 1.5

@@ -72,7 +72,7 @@ Safety choices (why, not what)
   a diagnostic add-on must never do. For the same reason a vehicle that
   reports itself landing or on ground is not asked for POSHOLD. The vehicle
   itself falls back from
-  DIAG_HOVER to POSHOLD 1 s after offsets stop (CONTRACT), a second line
+  DIAG_HOVER to POSHOLD 1 s after offsets stop (docs/INTERFACES.md), a second line
   of defence if our request is lost.
 - Loss timeouts run on the companion's clock (what is lost is the link);
   the excitation and the measuring interval run on the vehicle's clock.
@@ -172,7 +172,7 @@ _LANDED_NAMES = {0: "landed state unknown", 1: "on ground", 3: "taking off", 4: 
 
 
 def mode_name(custom_mode: int | None) -> str:
-    """Readable name of a CONTRACT custom mode (``"mode 7"`` if unknown)."""
+    """Readable name of a custom mode of docs/INTERFACES.md (``"mode 7"`` if unknown)."""
     if custom_mode is None:
         return "unknown mode"
     return _MODE_NAMES.get(custom_mode, f"mode {custom_mode}")
@@ -737,7 +737,7 @@ class SessionConfig:
         if not (math.isfinite(self.mode_confirm_grace_s) and self.mode_confirm_grace_s >= 0):
             problems.append("mode_confirm_grace_s must be >= 0")
         if not (math.isfinite(self.offset_rate_hz) and self.offset_rate_hz >= 50.0):
-            problems.append(f"offset_rate_hz must be >= 50 (CONTRACT), got {self.offset_rate_hz}")
+            problems.append(f"offset_rate_hz must be >= 50, got {self.offset_rate_hz}")
         if problems:
             raise ConfigError("invalid session config: " + "; ".join(problems))
 

@@ -46,7 +46,7 @@ BATCH_ALTITUDE_M = 5.0
 
 
 def _default_amplitude() -> float:
-    # 3 % of the hover command (METHOD.md section 9's reference estimate).
+    # 3 % of the hover command (docs/METHOD.md, "Reference estimate").
     return 0.03 * DEFAULT_PARAMS.hover_command()
 
 
@@ -94,7 +94,7 @@ class BatchSpec:
 
 @dataclass(frozen=True)
 class BatchRecord:
-    """Noise-free telemetry of N vehicles over K samples (rotor order per CONTRACT)."""
+    """Noise-free telemetry of N vehicles over K samples (rotor order per docs/INTERFACES.md)."""
 
     t_s: NDArray[np.float64]
     omega_rad_s: NDArray[np.float64]

@@ -133,7 +133,7 @@ def _esc_rate(text: str) -> float:
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
-    """Add ``quad-sitl run``'s options (CONTRACT "Commands") to ``parser``."""
+    """Add ``quad-sitl run``'s options (docs/INTERFACES.md, "Commands") to ``parser``."""
     parser.add_argument(
         "--out",
         action="append",

@@ -14,7 +14,7 @@ What it does, as an autopilot does:
   last heard on; messages for another component are forwarded, not acted on),
 - telemetry streams at rates set by ``MAV_CMD_SET_MESSAGE_INTERVAL`` per link,
   scheduled in simulated time, timestamps = simulated boot time,
-- the CONTRACT's commands (every copy ACKed, the vehicle acts idempotently),
+- the commands of docs/INTERFACES.md (every copy ACKed, the vehicle acts idempotently),
 - the parameter protocol, DIAG_HOVER offset intake, companion heartbeats,
 - MAVLink 2 signing: with a key, every frame out is signed and everything in
   except heartbeats and radio status must carry a valid signature.

@@ -111,11 +111,11 @@ class PropulsionParams:
 class BatteryParams:
     """A 4S LiPo pack."""
 
-    #: Cells in series. 4S per the issue (14-15 V under load).
+    #: Cells in series: 4S, the reference pack (14-15 V under load).
     cells: int = 4
     #: Capacity [Ah]: a 5 Ah pack gives ~25 min hover for this vehicle.
     capacity_ah: float = 5.0
-    #: Pack internal resistance [ohm]. Source: the issue (0.02 ohm).
+    #: Pack internal resistance [ohm] of the reference 4S pack (0.02 ohm).
     internal_resistance_ohm: float = 0.02
     #: Open-circuit cell voltage as a cubic in state of charge s (0..1):
     #: V = c0 + c1 s + c2 s^2 + c3 s^3 [V]; 3.40 V empty, 3.80 V at half, 4.20 V
@@ -177,12 +177,12 @@ class VehicleParams:
     ambient_temperature_c: float = 20.0
     #: Physics integration step [s]; see sitl_sim.physics.model for the choice.
     physics_dt_s: float = 0.001
-    #: Rotor positions in the body frame (x forward, y right) [m], CONTRACT order:
+    #: Rotor positions in the body frame (x forward, y right) [m], docs/INTERFACES.md order:
     #: 1 front-right, 2 rear-left, 3 front-left, 4 rear-right. Filled from
     #: ``airframe.arm_length_m`` when left empty.
     rotor_xy_m: tuple[tuple[float, float], ...] = ()
     #: Spin direction per rotor seen from above: +1 counter-clockwise, -1 clockwise
-    #: (CONTRACT: 1 and 2 CCW, 3 and 4 CW).
+    #: (docs/INTERFACES.md: 1 and 2 CCW, 3 and 4 CW).
     rotor_spin: tuple[int, ...] = (1, 1, -1, -1)
 
     def __post_init__(self) -> None:
@@ -220,7 +220,7 @@ DEFAULT_PARAMS = VehicleParams()
 def friction_for_fraction(frac: float, params: VehicleParams = DEFAULT_PARAMS) -> float:
     """Viscous friction b [N m s/rad] whose torque at hover speed is ``frac`` of the hover torque.
 
-    METHOD.md's "friction" fault is ``friction_for_fraction(0.05)``.
+    The "friction" fault of docs/METHOD.md is ``friction_for_fraction(0.05)``.
     """
     return frac * params.hover_torque_nm() / params.hover_omega_rad_s()
 

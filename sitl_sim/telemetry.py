@@ -1,6 +1,6 @@
 """What the ESCs would report: noise presets and the slow common-mode drift.
 
-METHOD.md sections 7-8 define three presets:
+docs/METHOD.md, "Noise presets", defines three presets:
 
 ``none``
     Exact telemetry.
@@ -59,7 +59,7 @@ PAPER_LIVE_WINDOW_S = 2.0
 
 @dataclass(frozen=True)
 class DriftSpec:
-    """Slow multiplicative drift common to all rotors (METHOD.md section 7)."""
+    """Slow multiplicative drift common to all rotors (docs/METHOD.md, "Test campaign")."""
 
     #: Corner frequency [Hz]: a 100 s correlation time, quasi-static over a 2 s window.
     cutoff_hz: float = 0.01
@@ -73,7 +73,7 @@ class DriftSpec:
 
 @dataclass(frozen=True)
 class RealisticNoise:
-    """White noise of real ESC telemetry (METHOD.md section 8)."""
+    """White noise of real ESC telemetry (docs/METHOD.md, "Noise presets")."""
 
     rpm_std: float = 20.0
     rpm_quantum: float = 1.0

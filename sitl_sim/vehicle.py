@@ -7,7 +7,7 @@ Pure: no sockets, no wall clock. Time is simulated time, advanced by
 :meth:`SimVehicle.advance`; the MAVLink face (:mod:`sitl_sim.mavlink_vehicle`)
 owns the pacing.
 
-Safety envelope of DIAG_HOVER (CONTRACT.md): offsets are accepted only in
+Safety envelope of DIAG_HOVER (docs/INTERFACES.md): offsets are accepted only in
 DIAG_HOVER, each is clipped to DIAG_MAX_AMP, the vector is projected onto the
 mixer's null space (so it cannot make roll, pitch or thrust torque), offsets are
 faded to zero when none has arrived for DIAG_TIMEOUT s, and after 1 s with no
@@ -48,7 +48,7 @@ LANDED_IN_AIR = 2
 LANDED_TAKEOFF = 3
 LANDED_LANDING = 4
 
-#: Leave DIAG_HOVER after this long without offsets or companion heartbeat [s] (CONTRACT).
+#: Leave DIAG_HOVER after this long without offsets or companion heartbeat [s] (docs/INTERFACES.md).
 DIAG_LINK_TIMEOUT_S = 1.0
 #: Offsets fade to zero over this time once DIAG_TIMEOUT has passed [s].
 OFFSET_FADE_S = 0.05
@@ -63,7 +63,7 @@ SUPERVISOR_DT_S = 0.005
 
 
 class FlightMode(enum.IntEnum):
-    """HEARTBEAT.custom_mode values (CONTRACT.md)."""
+    """HEARTBEAT.custom_mode values (docs/INTERFACES.md)."""
 
     LAND = 9
     POSHOLD = 16
@@ -126,7 +126,7 @@ class SimVehicle:
 
     Notes
     -----
-    Parameters (CONTRACT.md), all floats: ``SIM_M1_KT`` .. ``SIM_M4_KT``
+    Parameters (docs/INTERFACES.md), all floats: ``SIM_M1_KT`` .. ``SIM_M4_KT``
     (thrust-coefficient scale, default 1.0), ``SIM_M1_FRIC`` .. ``SIM_M4_FRIC``
     (added viscous friction [N m s/rad], default 0), ``DIAG_MAX_AMP`` (largest
     accepted offset, default 0.08), ``DIAG_TIMEOUT`` (offset fade-out timeout

@@ -24,7 +24,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         "--scenarios",
         default="paper",
         metavar="paper|FILE",
-        help="the 17 scenarios of METHOD.md section 7, or a TOML scenario file (default paper)",
+        help="the 17 scenarios of docs/METHOD.md, or a TOML scenario file (default paper)",
     )
     parser.add_argument(
         "--realizations",

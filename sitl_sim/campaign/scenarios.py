@@ -246,7 +246,7 @@ def load_scenarios(source: str | Path, n_rotors: int = 4) -> CampaignSpec:
 
 
 def paper_scenarios(n_rotors: int = 4) -> CampaignSpec:
-    """The 17 scenarios of METHOD.md section 7."""
+    """The 17 scenarios of docs/METHOD.md, "Test campaign"."""
     text = resources.files("sitl_sim.campaign").joinpath("paper.toml").read_text("utf-8")
     return parse_scenarios(tomllib.loads(text), n_rotors)
 

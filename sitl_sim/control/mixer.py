@@ -8,8 +8,8 @@ The allocation matrix ``B`` maps per-rotor thrusts f [N] to the body's
     yaw_i   = s_i kQ / kT     (reaction torque per newton of thrust; s_i = +1 CCW)
     thrust_i = 1
 
-For the quad-X in CONTRACT order this gives roll l*[-1, +1, +1, -1], pitch
-l*[+1, -1, +1, -1] (l = arm x cos 45 deg), exactly METHOD.md section 1.
+For the quad-X in docs/INTERFACES.md order this gives roll l*[-1, +1, +1, -1], pitch
+l*[+1, -1, +1, -1] (l = arm x cos 45 deg), exactly docs/METHOD.md, "Null-space excitation".
 
 With yaw released, the controlled outputs are the rows roll, pitch, thrust
 (``M``, 3 x n). Its null space is computed by SVD, not hard-coded, so the same
