@@ -23,11 +23,14 @@ demo: $(STAMP)
 
 # The fast loop (under a minute on 2 cores): lint, types and the unit tests, i.e.
 # not the tests marked integration (real sockets, subprocesses, brokers) or slow.
+# Bytecode caching stays on even where the environment turns it off: pytest then
+# keeps its assertion-rewritten test modules (gitignored __pycache__), which saves
+# about 6 s of every run's collection.
 check: $(STAMP)
 	$(BIN)/ruff check companion sitl_sim tests benchmarks
 	$(BIN)/ruff format --check companion sitl_sim tests benchmarks
 	$(BIN)/mypy companion sitl_sim tests benchmarks
-	$(BIN)/python -m pytest -q -m "not integration and not slow"
+	env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest -q -m "not integration and not slow"
 
 # The whole suite: what CI runs (.ci/run).
 test: $(STAMP)
