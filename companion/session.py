@@ -204,6 +204,9 @@ class SessionState(enum.Enum):
 _INACTIVE = frozenset({SessionState.IDLE, SessionState.FINISHED, SessionState.ABORTED})
 _EXCITING = frozenset({SessionState.RAMP_IN, SessionState.MEASURING, SessionState.RAMP_OUT})
 _IN_DIAG = _EXCITING | {SessionState.REQUESTING_MODE}
+# How many periods late a send-grid wake-up may be and still be made up (see
+# DiagnosisSession._advance_send_grid).
+_CATCH_UP_PERIODS = 4.0
 
 
 class TriggerSource(enum.Enum):
@@ -1133,6 +1136,7 @@ class DiagnosticSession:
         self._pos_ref: tuple[float, float, float] | None = None
         self._last_send_v: float | None = None
         self._send_due_local: float | None = None
+        self._last_send_local: float | None = None
         self._offsets_sent = 0
         self._esc_samples = 0
         self._act_samples = 0
@@ -1225,7 +1229,12 @@ class DiagnosticSession:
         None when idle.
         """
         if self._state in _EXCITING or self._streams_setpoints():
-            return now_s if self._send_due_local is None else self._send_due_local
+            due = self._send_due_local
+            if due is None or due > now_s or self._last_send_local is None:
+                return now_s if due is None else due
+            # Behind the grid (catching up): not sooner than the send headroom after
+            # the last send, so a late loop neither spins nor sends twice.
+            return max(due, self._last_send_local + 0.5 * self._send_period_local())
         if self._state.active:
             return now_s + 0.05
         return None
@@ -1777,8 +1786,9 @@ class DiagnosticSession:
 
     def _maybe_send(self, now_s: float, v_now: float, actions: list[Action]) -> None:
         last = self._last_send_v
-        # Half a period of headroom: a tick that comes a little early still sends.
-        if last is not None and v_now - last < 0.5 / self.config.offset_rate_hz:
+        # Under half a period of headroom: a tick that comes a little early still
+        # sends, and so does one at next_deadline_s's catch-up spacing.
+        if last is not None and v_now - last < 0.45 / self.config.offset_rate_hz:
             return
         assert self._exc_start_v is not None and self._exc_stop_v is not None
         exc = self.config.excitation
@@ -1799,11 +1809,18 @@ class DiagnosticSession:
     def _advance_send_grid(self, now_s: float) -> None:
         # The next send is due one period after this one was *due*, not after it went
         # out: a tick's wake-up latency must not lower the rate below offset_rate_hz.
-        period_local = 1.0 / (self.config.offset_rate_hz * self.monitor.clock.rate)
+        # A wake-up up to _CATCH_UP_PERIODS late leaves the grid in the past, and the
+        # missed sends are made up at half-period spacing (next_deadline_s); a longer
+        # stall starts a new grid instead of a burst.
+        period_local = self._send_period_local()
         due = self._send_due_local
-        if due is None or not 0.0 <= now_s - due < period_local:
-            due = now_s  # first send, an early one, or fell a period behind: new grid
+        if due is None or not 0.0 <= now_s - due < _CATCH_UP_PERIODS * period_local:
+            due = now_s  # first send, an early one, or a long stall: new grid
         self._send_due_local = due + period_local
+        self._last_send_local = now_s
+
+    def _send_period_local(self) -> float:
+        return 1.0 / (self.config.offset_rate_hz * self.monitor.clock.rate)
 
     def _stop_offsets(self, actions: list[Action]) -> None:
         if self._hold is not None:

@@ -134,6 +134,9 @@ class SimVehicle:
         (bounded to 1 ms .. ``tick_cap_s``), each tick ``tick_late_s`` after it.
     tick_cap_s, tick_late_s
         Longest tick period, and the wake-up latency of a deadline-driven tick.
+    tick_stall
+        ``(n, extra_s)``: every n-th deadline-driven tick wakes ``extra_s`` later
+        still (a loaded machine's occasional long wake-up); n = 0 never.
     deny_reason
         Refuse DIAG_HOVER with this STATUSTEXT.
     answer_modes
@@ -153,6 +156,7 @@ class SimVehicle:
         tick_hz: float | None = 100.0,
         tick_cap_s: float = 0.01,
         tick_late_s: float = 0.0,
+        tick_stall: tuple[int, float] = (0, 0.0),
         seed: int = 1,
         deny_reason: str | None = None,
         answer_modes: bool = True,
@@ -168,6 +172,8 @@ class SimVehicle:
         self.tick_hz = tick_hz
         self.tick_cap_s = tick_cap_s
         self.tick_late_s = tick_late_s
+        self.tick_stall = tick_stall
+        self._ticks = 0
         self.rng = random.Random(seed)
         self.deny_reason = deny_reason
         self.answer_modes = answer_modes
@@ -348,6 +354,10 @@ class SimVehicle:
                     cap = self.tick_cap_s
                     step = cap if dl is None else min(max(dl - self.now_s, 0.001), cap)
                     nxt = self.now_s + step + self.tick_late_s
+                    self._ticks += 1
+                    every, extra_s = self.tick_stall
+                    if every and self._ticks % every == 0:
+                        nxt += extra_s
                 self._push(nxt, "tick", None)
             elif kind == "mode":
                 assert isinstance(payload, int)
@@ -564,6 +574,35 @@ def test_offset_rate_holds_when_every_tick_wakes_late(late_s: float) -> None:
     want = sim.session.config.offset_rate_hz
     assert want * 0.999 <= rate_hz <= want * 1.02  # 0.1 %: the vehicle-clock fit
     assert np.max(np.diff(local)) <= 1.001 / want + late_s
+
+
+@pytest.mark.parametrize("stall_periods", [1.5, 3.0])
+def test_offset_rate_recovers_from_occasional_long_wake_ups(stall_periods: float) -> None:
+    # On a loaded machine one wake-up in a few comes more than a period late. The
+    # missed send is made up by sending the next ones sooner (never closer than
+    # half a period, never twice per wake-up), so the rate over the measurement
+    # stays offset_rate_hz instead of losing one offset per stall.
+    want = SessionConfig().offset_rate_hz
+    stall = (7, stall_periods / want)
+    sim, _ = started(tick_hz=None, tick_cap_s=0.02, tick_stall=stall)
+    sim.run_to_state(S.FINISHED)
+    local = np.array([loc for loc, _, so, st in sim.sent if st is S.MEASURING])
+    assert len(local) > 100
+    rate_hz = (len(local) - 1) / (local[-1] - local[0])
+    assert rate_hz >= want * 0.98, rate_hz
+    assert np.min(np.diff(local)) >= 0.45 / want
+
+
+def test_a_long_stall_starts_a_new_send_grid_instead_of_a_burst() -> None:
+    # A stall of many periods is not made up: the next sends keep their spacing.
+    want = SessionConfig().offset_rate_hz
+    sim, _ = started(tick_hz=None, tick_cap_s=0.02, tick_stall=(50, 20.0 / want))
+    sim.run_to_state(S.FINISHED)
+    local = np.array([loc for loc, _, so, st in sim.sent if st is S.MEASURING])
+    gaps = np.diff(local)
+    after_stall = gaps[1:][gaps[:-1] > 10.0 / want]
+    assert len(after_stall) >= 1
+    assert np.all(after_stall >= 0.9 / want), after_stall
 
 
 def test_next_deadline_scales_with_vehicle_rate() -> None:
