@@ -261,7 +261,10 @@ class SessionConfig:
     observable at that level, it stays far below the vehicle's DIAG_MAX_AMP
     (0.08) and the motors' saturation, and, projected on the yaw null space, it
     costs only a small yaw wobble. ``excitation_freq_hz`` 5 Hz sits above the
-    vehicle's motion bandwidth and well inside the ESC speed loop's.
+    vehicle's motion bandwidth and well inside the ESC speed loop's. When the
+    ESC telemetry measured before a session is too slow for it, the session
+    plans a lower frequency, down to ``min_excitation_freq_hz`` (2 Hz; equal
+    to ``excitation_freq_hz``: never); a calibrated vehicle keeps its baseline's.
 
     The gate and abort defaults are :mod:`companion.session`'s (see
     ``GateConfig`` and ``AbortLimits`` there for their reasons); angles are in
@@ -270,6 +273,7 @@ class SessionConfig:
 
     amplitude: float = _opt(0.013, _between(1e-4, 0.2))
     excitation_freq_hz: float = _opt(5.0, _between(0.5, 50))
+    min_excitation_freq_hz: float = _opt(2.0, _between(0.5, 50))
     duration_s: float = _opt(20.0, _positive)
     ramp_s: float = _opt(1.0, _non_negative)
     offset_rate_hz: float = _opt(60.0, _between(50, 500))
@@ -436,6 +440,7 @@ class Config:
                 gate_timeout_s=s.gate_timeout_s,
                 offset_rate_hz=s.offset_rate_hz,
                 offboard=offboard,
+                min_frequency_hz=min(s.min_excitation_freq_hz, s.excitation_freq_hz),
             )
         except ConfigError as exc:
             raise ConfigError(f"{self.source}: [session] {exc}") from exc

@@ -264,6 +264,7 @@ class SessionReport:
         PX4 ``yaw_rate_amplitude_deg_s`` (commanded), ``amplitude`` (per-motor
         null-space amplitude measured in the applied outputs), ``bound_by``
         (what capped it below target), ``esc_rate_hz`` (fresh samples per ESC),
+        ``frequency_hz`` (the excitation frequency planned from those rates),
         ``max_excursion_m``, ``max_altitude_excursion_m``, ``max_yaw_excursion_deg``.
     """
 
@@ -526,6 +527,7 @@ def _excitation_of(md: object) -> dict[str, Any]:
         "yaw_rate_amplitude_deg_s": math.degrees(yaw_rate),
         "bound_by": str(getattr(md, "excitation_bound_by", "")),
         "esc_rate_hz": [float(x) for x in getattr(md, "esc_rate_hz", ())],
+        "frequency_hz": float(getattr(md, "excitation_frequency_hz", math.nan)),
         "max_excursion_m": float(getattr(md, "max_excursion_m", math.nan)),
         "max_altitude_excursion_m": float(getattr(md, "max_altitude_excursion_m", math.nan)),
         "max_yaw_excursion_deg": math.degrees(yaw_max),

@@ -85,7 +85,7 @@ import math
 from array import array
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
@@ -94,11 +94,14 @@ from companion.diagnosis import (
     Baseline,
     DiagnosisConfig,
     DiagnosisResult,
+    ExcitationPlan,
+    PlanRefusal,
     SessionAccumulator,
     SessionFeatures,
     Verdict,
     analyse_session,
     decide,
+    plan_excitation,
 )
 from companion.errors import ConfigError
 from companion.excitation import ExcitationConfig, VehicleClock, excitation_offsets, ramp_gain
@@ -321,6 +324,8 @@ class SessionMetadata:
     """What capped the excitation below its target, if anything."""
     esc_rate_hz: tuple[float, ...] = ()
     """Per-ESC rate of fresh samples measured before the session [Hz]."""
+    excitation_frequency_hz: float = math.nan
+    """Excitation frequency the session ran at (planned from ``esc_rate_hz``) [Hz]."""
     max_excursion_m: float = math.nan
     """Largest horizontal distance from the hold point while exciting [m]."""
     max_altitude_excursion_m: float = math.nan
@@ -373,11 +378,26 @@ class Accumulator(Protocol):
 
 
 class DiagnosisBackend(Protocol):
-    """A fresh accumulator per session, and the decision on its features."""
+    """The excitation plan, a fresh accumulator per session, and the decision.
 
-    def new_accumulator(self) -> Accumulator: ...
+    ``plan`` is None where the session runs at its configured excitation (an
+    ungated session, or one whose ESC rates were never measured).
+    """
 
-    def decide(self, features: object, baseline: object | None) -> DiagnosisResult: ...
+    def plan(
+        self,
+        rates_hz: Sequence[float],
+        band_hz: tuple[float, float],
+        *,
+        preferred_hz: float,
+        measure_s: float,
+    ) -> ExcitationPlan | PlanRefusal: ...
+
+    def new_accumulator(self, plan: ExcitationPlan | None = None) -> Accumulator: ...
+
+    def decide(
+        self, features: object, baseline: object | None, plan: ExcitationPlan | None = None
+    ) -> DiagnosisResult: ...
 
 
 class BufferedAccumulator:
@@ -481,19 +501,66 @@ class CoreDiagnosis:
         self.config = config
         self.streaming = streaming
 
-    def new_accumulator(self) -> SessionAccumulator | BufferedAccumulator:
-        """A fresh accumulator (see ``streaming``)."""
-        if self.streaming:
-            return SessionAccumulator(self.config)
-        return BufferedAccumulator(self.config)
+    def plan(
+        self,
+        rates_hz: Sequence[float],
+        band_hz: tuple[float, float],
+        *,
+        preferred_hz: float,
+        measure_s: float,
+    ) -> ExcitationPlan | PlanRefusal:
+        """:func:`companion.diagnosis.plan_excitation` with this diagnosis' validity rules.
 
-    def decide(self, features: object, baseline: object | None) -> DiagnosisResult:
+        A plan whose windows do not fit ``config.min_windows`` times into
+        ``measure_s`` [vehicle s] is refused too, with the length it needs.
+        """
+        cfg = self.config
+        plan = plan_excitation(
+            rates_hz,
+            band_hz[0],
+            band_hz[1],
+            cfg.min_samples_per_period,
+            window_periods=cfg.window_periods,
+            preferred_hz=preferred_hz,
+        )
+        if isinstance(plan, PlanRefusal):
+            return plan
+        step_s = cfg.window_step_periods / plan.frequency_hz
+        fit = (
+            0 if measure_s < plan.window_s else 1 + int((measure_s - plan.window_s) / step_s + 1e-9)
+        )
+        if fit < cfg.min_windows:
+            need_s = plan.window_s + (cfg.min_windows - 1) * step_s
+            return PlanRefusal(
+                f"ESC {plan.slowest_esc} telemetry at {plan.slowest_rate_hz:.3g} Hz allows"
+                f" at most a {plan.frequency_hz:.3g} Hz excitation, whose {cfg.min_windows}"
+                f" lock-in windows need {need_s:.0f} s of measurement (measure_s is"
+                f" {measure_s:g} s)",
+                slowest_rate_hz=plan.slowest_rate_hz,
+            )
+        return plan
+
+    def _config_for(self, plan: ExcitationPlan | None) -> DiagnosisConfig:
+        return self.config if plan is None else plan.apply(self.config)
+
+    def new_accumulator(
+        self, plan: ExcitationPlan | None = None
+    ) -> SessionAccumulator | BufferedAccumulator:
+        """A fresh accumulator (see ``streaming``) for ``plan``'s excitation."""
+        config = self._config_for(plan)
+        if self.streaming:
+            return SessionAccumulator(config)
+        return BufferedAccumulator(config)
+
+    def decide(
+        self, features: object, baseline: object | None, plan: ExcitationPlan | None = None
+    ) -> DiagnosisResult:
         """:func:`companion.diagnosis.decide`; wrong types give an inconclusive result."""
         if not isinstance(features, SessionFeatures):
             return DiagnosisResult.inconclusive(f"no session features ({type(features).__name__})")
         if baseline is not None and not isinstance(baseline, Baseline):
             return DiagnosisResult.inconclusive(f"not a baseline ({type(baseline).__name__})")
-        return decide(features, baseline, self.config)
+        return decide(features, baseline, self._config_for(plan))
 
 
 def check_compatible(session: SessionConfig, diagnosis: DiagnosisConfig) -> None:
@@ -702,6 +769,12 @@ class SessionConfig:
         [per vehicle s]; both protocols need >= 50.
     offboard
         The excitation through an offboard mode (ardupilot, px4 stacks).
+    min_frequency_hz
+        Lowest excitation frequency [Hz] the gate may plan when the measured
+        ESC telemetry is too slow for ``excitation.frequency_hz`` (the band is
+        ``[min_frequency_hz, excitation.frequency_hz]``; equal: never lower).
+        2 Hz: the yaw swing of the null-space excitation grows as 1/f^2
+        (6x that of 5 Hz) and below it approaches the attitude loops' band.
     """
 
     n_rotors: int = 4
@@ -717,9 +790,16 @@ class SessionConfig:
     restore_timeout_s: float = 5.0
     offset_rate_hz: float = 100.0
     offboard: OffboardConfig = field(default_factory=OffboardConfig)
+    min_frequency_hz: float = 2.0
 
     def __post_init__(self) -> None:
         problems: list[str] = []
+        f_min = self.min_frequency_hz
+        if not (math.isfinite(f_min) and 0.0 < f_min <= self.excitation.frequency_hz):
+            problems.append(
+                f"min_frequency_hz must be in (0, {self.excitation.frequency_hz:g}] Hz"
+                f" (the excitation frequency), got {f_min}"
+            )
         if self.n_rotors < 2:
             problems.append("n_rotors must be >= 2")
         if len(self.excitation.pattern) != self.n_rotors:
@@ -799,7 +879,7 @@ class VehicleMonitor:
         self.stack: Stack = GENERIC
         #: Count fresh ESC samples (values changed) per ESC: ESCs refreshed
         #: round-robin repeat old values between their own refreshes.
-        self.track_fresh = False
+        self.track_fresh = True
         self.last_fresh: tuple[bool, ...] = ()
         self._esc_last: list[tuple[float, float, float] | None] = [None] * n_rotors
         self._esc_fresh_v: list[deque[float]] = [deque(maxlen=512) for _ in range(n_rotors)]
@@ -1154,6 +1234,9 @@ class DiagnosticSession:
         self._next_amp_update_v = math.inf
         self._amp_measured: list[float] = []
         self._esc_rates: tuple[float, ...] = ()
+        # The gate's plan from the measured ESC rates; None: the configured excitation.
+        self._plan: ExcitationPlan | None = None
+        self._excitation = self.config.excitation
         self._max_h = math.nan
         self._max_v = math.nan
         self._max_yaw = math.nan
@@ -1218,7 +1301,9 @@ class DiagnosticSession:
         self._stack = stack
         self._stack_params = dict(params or {})
         self.monitor.stack = stack
-        self.monitor.track_fresh = stack.offboard
+        # Fresh-sample tracking for every stack: a generic vehicle's ESCs may
+        # be polled round-robin too (SIM_ESC_RATE), and a held value is no sample.
+        self.monitor.track_fresh = True
 
     def next_deadline_s(self, now_s: float) -> float | None:
         """Local time by which the session wants its next :meth:`tick`.
@@ -1528,15 +1613,17 @@ class DiagnosticSession:
                     return
             if not gate.ok:
                 return
-            if self._stack.offboard:
-                self._esc_rates = mon.esc_rate_hz()
-                if any(math.isnan(r) for r in self._esc_rates):
-                    return  # rates not measured yet: a moment more of telemetry
-                slow = self._rate_refusal(self._esc_rates)
-                if slow is not None:
-                    self._finish(now_s, DiagnosisResult.inconclusive(slow), actions)
-                    return
+            self._esc_rates = mon.esc_rate_hz()
+            if any(math.isnan(r) for r in self._esc_rates):
+                return  # rates not measured yet: a moment more of telemetry
+            slow = self._plan_excitation(self._esc_rates)
+            if slow is not None:
+                self._finish(now_s, DiagnosisResult.inconclusive(slow), actions)
+                return
             reason = "steady hover"
+            if self._plan is not None and self._excitation is not self.config.excitation:
+                reason += f"; excitation at {self._excitation.frequency_hz:.2g} Hz"
+                reason += f" for ESC telemetry at {self._plan.slowest_rate_hz:.3g} Hz"
         if self._stack.offboard:
             self._begin_offboard_request(now_s, reason, actions)
             return
@@ -1558,19 +1645,31 @@ class DiagnosticSession:
             return "raise the ESC telemetry rate (ESC_STATUS stream and the ESC driver's rate)"
         return "raise SIM_ESC_RATE"
 
-    def _rate_refusal(self, rates_hz: Sequence[float]) -> str | None:
-        """Why the measured per-ESC rates cannot carry the excitation, or None."""
-        f = self.config.excitation.frequency_hz
-        need = self.config.offboard.samples_per_period * f
-        slow = [(i + 1, r) for i, r in enumerate(rates_hz) if r < need]
-        if not slow:
-            return None
-        worst = min(r for _, r in slow)
-        escs = ", ".join(str(i) for i, _ in slow)
-        return (
-            f"ESC {escs} telemetry at {worst:.0f} Hz per ESC: too slow for the {f:g} Hz"
-            f" excitation (needs >= {need:g} Hz); {self._rate_hint()}"
+    def _plan_excitation(self, rates_hz: Sequence[float]) -> str | None:
+        """Plan the excitation for the measured per-ESC rates; why not, or None.
+
+        Without a baseline the band is ``[min_frequency_hz, frequency_hz]``
+        and the configured frequency is preferred; a baseline pins the
+        frequency it was made at (its statistics hold only there).
+        """
+        cfg = self.config
+        f_cfg = cfg.excitation.frequency_hz
+        raw = getattr(self._baseline, "excitation_freq_hz", None)
+        f_base = float(raw) if isinstance(raw, float) and math.isfinite(raw) and raw > 0 else None
+        pinned = f_base is not None
+        band = (f_base, f_base) if f_base is not None else (cfg.min_frequency_hz, f_cfg)
+        plan = self._backend.plan(
+            rates_hz, band, preferred_hz=band[1] if pinned else f_cfg, measure_s=cfg.measure_s
         )
+        if isinstance(plan, PlanRefusal):
+            what = plan.reason
+            if pinned:
+                what += f" (the baseline was made at {f_base:g} Hz; recalibrate at this rate)"
+            return f"{what}; {self._rate_hint()}"
+        self._plan = plan
+        if not math.isclose(plan.frequency_hz, f_cfg, rel_tol=1e-9):
+            self._excitation = replace(cfg.excitation, frequency_hz=plan.frequency_hz)
+        return None
 
     def _telemetry_refusal(self, now_s: float, gate: GateStatus) -> str | None:
         """A prompt, reasoned refusal when only ESC telemetry stands in the way.
@@ -1733,7 +1832,7 @@ class DiagnosticSession:
         self._exc_start_v = v_now
         meas_start = v_now + cfg.excitation.ramp_s
         if stack.offboard:
-            exc = cfg.excitation
+            exc = self._excitation
             self._yaw_plan = plan_yaw_rate(
                 stack, self._stack_params, exc.frequency_hz, cfg.offboard.max_yaw_rate_rad_s
             )
@@ -1751,7 +1850,7 @@ class DiagnosticSession:
             self._pos_ref = self._hold
         else:
             self._pos_ref = None if pos is None else (pos.x_m, pos.y_m, pos.z_m)
-        self._acc = self._backend.new_accumulator()
+        self._acc = self._backend.new_accumulator(self._plan)
         self._go(
             SessionState.RAMP_IN, now_s, f"{self._mode_name(stack.excite_mode)} accepted", actions
         )
@@ -1791,7 +1890,7 @@ class DiagnosticSession:
         if last is not None and v_now - last < 0.45 / self.config.offset_rate_hz:
             return
         assert self._exc_start_v is not None and self._exc_stop_v is not None
-        exc = self.config.excitation
+        exc = self._excitation
         if self._hold is not None:
             start, stop = self._exc_start_v, self._exc_stop_v
             gain = min(ramp_gain(v_now - start, exc.ramp_s), ramp_gain(stop - v_now, exc.ramp_s))
@@ -1977,7 +2076,7 @@ class DiagnosticSession:
             return DiagnosisResult.inconclusive("no measurement")
         try:
             self._features = acc.features()
-            return self._backend.decide(self._features, self._baseline)
+            return self._backend.decide(self._features, self._baseline, self._plan)
         except Exception as exc:
             # A numeric bug must not leave the session (and the vehicle) hanging.
             return DiagnosisResult.inconclusive(
@@ -2066,6 +2165,7 @@ class DiagnosticSession:
             yaw_rate_amplitude_rad_s=self._yaw_amp if self._amp_est is not None else math.nan,
             excitation_bound_by=self._bound_by(),
             esc_rate_hz=self._esc_rates,
+            excitation_frequency_hz=self._excitation.frequency_hz,
             max_excursion_m=self._max_h,
             max_altitude_excursion_m=self._max_v,
             max_yaw_excursion_rad=self._max_yaw,

@@ -157,6 +157,11 @@ class Baseline:
         sessions, used to remove what the bus voltage explains (0: none).
     source
         ``"sessions"`` or ``"default"``.
+    excitation_freq_hz
+        Excitation frequency of the healthy sessions [Hz]; :func:`decide`
+        refuses a session at another frequency (the responses, and so the
+        statistics, depend on it), and the session gate plans at it. None:
+        any (the default baseline, or one stored before frequencies were planned).
     """
 
     n_rotors: int
@@ -168,6 +173,7 @@ class Baseline:
     steady_voltage_exponent: float = 0.0
     source: str = "sessions"
     extra: Mapping[str, Any] = field(default_factory=dict)
+    excitation_freq_hz: float | None = None
 
     @property
     def has_cm_reference(self) -> bool:
@@ -204,7 +210,8 @@ class Baseline:
         Raises
         ------
         BaselineError
-            If no usable session is given or the layouts disagree.
+            If no usable session is given, the layouts disagree, or the
+            sessions were excited at different frequencies.
         """
         usable = [s for s in sessions if s.windows_used >= config.min_windows]
         if not usable:
@@ -212,6 +219,12 @@ class Baseline:
         for s in usable:
             if s.n_rotors != config.n_rotors or tuple(s.pairs) != tuple(config.pairs):
                 raise BaselineError("session layout differs from the configuration")
+        freqs = sorted({round(s.excitation_freq_hz, 6) for s in usable})
+        if len(freqs) > 1:
+            raise BaselineError(
+                "healthy sessions at different excitation frequencies"
+                f" ({', '.join(f'{f:g}' for f in freqs)} Hz): calibrate at one"
+            )
         stats = [session_statistics(s) for s in usable]
         keys = list(stats[0])
         table = {k: np.array([st.get(k, math.nan) for st in stats]) for k in keys}
@@ -255,6 +268,7 @@ class Baseline:
             n_sessions=len(usable),
             cm_voltage_exponent=cm_exp,
             steady_voltage_exponent=ss_exp,
+            excitation_freq_hz=float(usable[0].excitation_freq_hz),
         )
 
     @classmethod
@@ -306,6 +320,7 @@ class Baseline:
                 "steady_voltage_exponent": self.steady_voltage_exponent,
                 "source": self.source,
                 "extra": dict(self.extra),
+                "excitation_freq_hz": self.excitation_freq_hz,
             },
             sort_keys=True,
             allow_nan=False,
@@ -338,6 +353,11 @@ class Baseline:
                 steady_voltage_exponent=float(data.get("steady_voltage_exponent", 0.0)),
                 source=str(data.get("source", "sessions")),
                 extra=dict(data.get("extra", {})),
+                excitation_freq_hz=(
+                    None
+                    if data.get("excitation_freq_hz") is None
+                    else float(data["excitation_freq_hz"])
+                ),
             )
         except BaselineError:
             raise

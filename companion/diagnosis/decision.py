@@ -170,6 +170,16 @@ def _decide(
         return DiagnosisResult.inconclusive(
             "baseline was made for another rotor layout", windows_used=n_used
         )
+    f_base = base.excitation_freq_hz
+    if f_base is not None and not math.isclose(f_base, features.excitation_freq_hz, rel_tol=1e-6):
+        # The responses depend on the frequency (the speed loop's and the
+        # motor's dynamics): scores against another frequency's centres are
+        # not healthy-calibrated.
+        return DiagnosisResult.inconclusive(
+            f"baseline made at {f_base:g} Hz, this session excited at"
+            f" {features.excitation_freq_hz:g} Hz: recalibrate at the telemetry's rate",
+            windows_used=n_used,
+        )
 
     stats = session_statistics(features)
     own_se = within_session_se(features, config)

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
+from companion.diagnosis.plan import ExcitationPlan, PlanRefusal, plan_excitation
 from companion.diagnosis.result import DiagnosisResult, Verdict
 from companion.excitation import ExcitationConfig
 from companion.session import (
@@ -90,12 +91,24 @@ class FakeBackend:
         self.accumulators: list[FakeAccumulator] = []
         self.decided: list[tuple[object, object | None]] = []
 
-    def new_accumulator(self) -> FakeAccumulator:
+    def plan(
+        self,
+        rates_hz: Sequence[float],
+        band_hz: tuple[float, float],
+        *,
+        preferred_hz: float,
+        measure_s: float,
+    ) -> ExcitationPlan | PlanRefusal:
+        return plan_excitation(rates_hz, *band_hz, preferred_hz=preferred_hz)
+
+    def new_accumulator(self, plan: ExcitationPlan | None = None) -> FakeAccumulator:
         acc = FakeAccumulator()
         self.accumulators.append(acc)
         return acc
 
-    def decide(self, features: object, baseline: object | None) -> DiagnosisResult:
+    def decide(
+        self, features: object, baseline: object | None, plan: ExcitationPlan | None = None
+    ) -> DiagnosisResult:
         self.decided.append((features, baseline))
         return DiagnosisResult(verdict=Verdict.HEALTHY, windows_used=17)
 
@@ -257,7 +270,10 @@ class SimVehicle:
                 rpm.append(w)
                 cur.append(6.0 + self.current_gain[i] * 100.0 * u[i])
             volts = tuple(16.0 if math.isfinite(r) else math.nan for r in rpm)
-            return EscReport(rcv, t_v, tuple(rpm), volts, tuple(cur))
+            # Every ESC_STATUS carries a fresh sample of every ESC (the steady
+            # synthetic values repeat exactly, which a real stream's never do).
+            counts = (round(gen_local * self.esc_hz),) * 4
+            return EscReport(rcv, t_v, tuple(rpm), volts, tuple(cur), sample_count=counts)
         if name == "act":
             u = self.applied_offsets(gen_local)
             return ActuatorReport(rcv, t_v, tuple(0.5 + x for x in u))
@@ -1135,9 +1151,11 @@ def test_decision_runs_after_the_safety_actions_went_out() -> None:
     executed_at_decide: list[list[Action]] = []
     real_decide = backend.decide
 
-    def decide(features: object, baseline: object | None) -> DiagnosisResult:
+    def decide(
+        features: object, baseline: object | None, plan: ExcitationPlan | None = None
+    ) -> DiagnosisResult:
         executed_at_decide.append([a for _, _, a in sim.actions])
-        return real_decide(features, baseline)
+        return real_decide(features, baseline, plan)
 
     backend.decide = decide  # type: ignore[method-assign]
     sim.run_to_state(S.FINISHED)

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
+from companion.diagnosis.plan import ExcitationPlan, PlanRefusal, plan_excitation
 from companion.diagnosis.result import DiagnosisResult, Verdict
 from companion.excitation import ExcitationConfig
 from companion.mavlink.stacks import (
@@ -89,11 +90,23 @@ class Backend:
     def __init__(self) -> None:
         self.accumulators: list[RecordingAccumulator] = []
 
-    def new_accumulator(self) -> RecordingAccumulator:
+    def plan(
+        self,
+        rates_hz: Sequence[float],
+        band_hz: tuple[float, float],
+        *,
+        preferred_hz: float,
+        measure_s: float,
+    ) -> ExcitationPlan | PlanRefusal:
+        return plan_excitation(rates_hz, *band_hz, preferred_hz=preferred_hz)
+
+    def new_accumulator(self, plan: ExcitationPlan | None = None) -> RecordingAccumulator:
         self.accumulators.append(RecordingAccumulator())
         return self.accumulators[-1]
 
-    def decide(self, features: object, baseline: object | None) -> DiagnosisResult:
+    def decide(
+        self, features: object, baseline: object | None, plan: ExcitationPlan | None = None
+    ) -> DiagnosisResult:
         return DiagnosisResult(verdict=Verdict.HEALTHY, windows_used=17)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -180,3 +181,28 @@ def test_short_session_is_judged_by_its_own_wider_scatter(baseline: Baseline) ->
     # 3 valid windows scatter ~2.5x more than 18; their own (noisy, low) scatter
     # estimate widens the band on average (without it the ratio would be 1).
     assert mean_band(5.0) > 1.1 * mean_band(20.0)
+
+
+def test_baseline_records_its_excitation_frequency(baseline: Baseline) -> None:
+    assert baseline.excitation_freq_hz == CFG.excitation_freq_hz
+    assert Baseline.from_json(baseline.to_json()).excitation_freq_hz == CFG.excitation_freq_hz
+    assert Baseline.default(CFG).excitation_freq_hz is None
+
+
+def test_baseline_refuses_sessions_at_different_frequencies() -> None:
+    cfg3 = replace(CFG, excitation_freq_hz=3.0)
+    at3 = analyse_session(*make_session(np.random.default_rng(5), freq_hz=3.0).arrays(), cfg3)
+    with pytest.raises(BaselineError, match="different excitation frequencies"):
+        Baseline.from_sessions([_session(3), _session(4), at3], CFG)
+
+
+def test_a_session_at_another_frequency_than_the_baseline_is_inconclusive(
+    baseline: Baseline,
+) -> None:
+    cfg3 = replace(CFG, excitation_freq_hz=3.0)
+    at3 = analyse_session(*make_session(np.random.default_rng(6), freq_hz=3.0).arrays(), cfg3)
+    r = decide(at3, baseline, cfg3)
+    assert r.verdict is Verdict.INCONCLUSIVE
+    assert "baseline made at 5 Hz" in r.reason and "3 Hz" in r.reason, r.reason
+    # ... while the same session against the default baseline is judged.
+    assert decide(at3, None, cfg3).verdict is Verdict.HEALTHY
