@@ -15,12 +15,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from sitl_sim.params import DEFAULT_PARAMS, VehicleParams
+from sitl_sim.params import DEFAULT_PARAMS, ESC_MODES, VehicleParams
 from sitl_sim.physics.core import (
     CoreInputs,
     CoreState,
@@ -36,6 +36,7 @@ from sitl_sim.physics.ops import ARRAY_OPS
 __all__ = [
     "BatchRecord",
     "BatchSpec",
+    "default_amplitude",
     "excitation_pattern",
     "manufacturing_spread",
     "run_hover_batch",
@@ -45,9 +46,12 @@ __all__ = [
 BATCH_ALTITUDE_M = 5.0
 
 
-def _default_amplitude() -> float:
-    # 3 % of the hover command (docs/METHOD.md, "Reference estimate").
-    return 0.03 * DEFAULT_PARAMS.hover_command()
+def default_amplitude(esc_mode: str = "speed") -> float:
+    """3 % of the hover command (docs/METHOD.md, "Reference estimate") with ``esc_mode`` ESCs.
+
+    0.0124 for speed ESCs (speed reference 0.412), 0.0139 for duty ESCs (duty 0.464).
+    """
+    return 0.03 * DEFAULT_PARAMS.with_esc_mode(esc_mode).hover_command()
 
 
 @dataclass(frozen=True)
@@ -67,13 +71,18 @@ class BatchSpec:
     settle_s
         Yaw-released hover settle time before recording [s].
     excitation_amplitude
-        Offset amplitude in normalised command units (largest rotor).
+        Offset amplitude in normalised command units (largest rotor); NaN (the
+        default): :func:`default_amplitude` of ``esc_mode``, 3 % of the hover
+        command.
     excitation_freq_hz
         Excitation frequency [Hz].
     sample_rate_hz
         Recorded telemetry rate [Hz]; must divide the physics rate.
     manufacturing_spread
         Draw each rotor's thrust coefficient within +- the params' spread.
+    esc_mode
+        ``"speed"`` (closed-loop speed ESC) or ``"duty"`` (open loop: the
+        command is the duty cycle); it replaces the params' ``esc_mode``.
     """
 
     kt_scale: NDArray[np.float64]
@@ -81,10 +90,17 @@ class BatchSpec:
     seeds: NDArray[np.int64]
     duration_s: float = 20.0
     settle_s: float = 3.0
-    excitation_amplitude: float = field(default_factory=_default_amplitude)
+    excitation_amplitude: float = math.nan
     excitation_freq_hz: float = 5.0
     sample_rate_hz: float = 200.0
     manufacturing_spread: bool = True
+    esc_mode: str = "speed"
+
+    def __post_init__(self) -> None:
+        if self.esc_mode not in ESC_MODES:
+            raise ValueError(f"esc_mode must be one of {ESC_MODES}, got {self.esc_mode!r}")
+        if math.isnan(self.excitation_amplitude):
+            object.__setattr__(self, "excitation_amplitude", default_amplitude(self.esc_mode))
 
     @property
     def n_vehicles(self) -> int:
@@ -133,7 +149,11 @@ def run_hover_batch(
     params: VehicleParams = DEFAULT_PARAMS,
     progress: Callable[[float], None] | None = None,
 ) -> BatchRecord:
-    """Fly N vehicles in excited, yaw-released hover and record their telemetry."""
+    """Fly N vehicles in excited, yaw-released hover and record their telemetry.
+
+    The ESCs run in ``spec.esc_mode`` whatever ``params.propulsion.esc_mode`` says.
+    """
+    params = params.with_esc_mode(spec.esc_mode)
     d = for_arrays(derive(params))
     n_veh = spec.n_vehicles
     n_rot = d.n

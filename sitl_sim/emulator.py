@@ -38,6 +38,7 @@ from companion.mavlink.signing import load_signing_key, signing_timestamp
 from companion.mavlink.stacks import STACKS
 from sitl_sim.faults import parse_fault
 from sitl_sim.mavlink_vehicle import HomePosition, MavlinkVehicle
+from sitl_sim.params import DEFAULT_PARAMS, ESC_MODES
 
 __all__ = [
     "DEFAULT_OUTS",
@@ -181,6 +182,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         metavar="HZ",
         help="per-ESC telemetry refresh rate, ESCs polled round-robin (parameter SIM_ESC_RATE;"
         " default: generic 0 = every sample, ardupilot 10, px4 20)",
+    )
+    parser.add_argument(
+        "--esc-mode",
+        choices=ESC_MODES,
+        default="speed",
+        help="ESC control: speed = closed speed loop (default), duty = open loop, the command"
+        " is the duty cycle (parameter SIM_ESC_MODE 0 / 1)",
     )
     parser.add_argument(
         "--log-level",
@@ -407,7 +415,8 @@ def run(args: argparse.Namespace) -> int:
     from sitl_sim.vehicle import SimVehicle
 
     try:
-        vehicle = SimVehicle(noise=args.noise, seed=args.seed)
+        params = DEFAULT_PARAMS.with_esc_mode(getattr(args, "esc_mode", "speed"))
+        vehicle = SimVehicle(params, noise=args.noise, seed=args.seed)
         for fault in args.fault:
             for name, value in fault.params():
                 vehicle.set_param(name, value)

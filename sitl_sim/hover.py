@@ -10,6 +10,7 @@ import argparse
 import math
 
 from sitl_sim.faults import FaultSpec, parse_fault
+from sitl_sim.params import DEFAULT_PARAMS, ESC_MODES
 from sitl_sim.telemetry import NOISE_PRESETS
 from sitl_sim.vehicle import SimVehicle
 
@@ -29,13 +30,20 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         metavar="M:kt=S|M:friction=B",
         help="inject a rotor fault once in hover (repeatable; M may be 'all')",
     )
+    parser.add_argument(
+        "--esc-mode",
+        choices=ESC_MODES,
+        default="speed",
+        help="ESC control: speed = closed speed loop (default), duty = open loop (duty cycle)",
+    )
     parser.add_argument("--noise", choices=NOISE_PRESETS, default="realistic")
     parser.add_argument("--seed", type=int, default=1)
 
 
 def run(args: argparse.Namespace) -> int:
     """Fly and print; returns 0."""
-    v = SimVehicle(noise=args.noise, seed=args.seed)
+    params = DEFAULT_PARAMS.with_esc_mode(getattr(args, "esc_mode", "speed"))
+    v = SimVehicle(params, noise=args.noise, seed=args.seed)
     v.arm(True)
     v.takeoff(args.altitude)
     t_climb = 0.0

@@ -14,10 +14,11 @@ are not parameters; they are separate per-rotor inputs of the model.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 __all__ = [
     "DEFAULT_PARAMS",
+    "ESC_MODES",
     "AirframeParams",
     "BatteryParams",
     "ControlParams",
@@ -29,6 +30,9 @@ __all__ = [
 ]
 
 GRAVITY_M_S2 = 9.80665
+
+#: ESC control modes (:attr:`PropulsionParams.esc_mode`); index = the emulator's SIM_ESC_MODE.
+ESC_MODES = ("speed", "duty")
 
 
 @dataclass(frozen=True)
@@ -100,6 +104,18 @@ class PropulsionParams:
     thermal_resistance_k_per_w: float = 4.0
     #: Manufacturing spread of the thrust coefficient (uniform +- this fraction).
     kt_spread_frac: float = 0.01
+    #: ESC control mode. ``"speed"``: the ESC closes a PI speed loop on the duty
+    #: cycle and the normalised command is a speed reference (x max_speed_rad_s),
+    #: as closed-loop BLHeli_32 / AM32, FOC and many DroneCAN ESCs do. ``"duty"``:
+    #: open loop, the command is the duty cycle and the speed follows from bus
+    #: voltage, back-EMF and load, the default of BLHeli_32, AM32 and BLHeli_S
+    #: (docs/METHOD.md, "ESC control"). The autopilot's thrust curve follows the
+    #: mode (sitl_sim.physics.core, the mixer).
+    esc_mode: str = "speed"
+
+    def __post_init__(self) -> None:
+        if self.esc_mode not in ESC_MODES:
+            raise ValueError(f"esc_mode must be one of {ESC_MODES}, got {self.esc_mode!r}")
 
     @property
     def ke_v_s_rad(self) -> float:
@@ -210,8 +226,20 @@ class VehicleParams:
         return self.propulsion.k_torque_nm_per_rad2_s2 * self.hover_omega_rad_s() ** 2
 
     def hover_command(self) -> float:
-        """Normalised motor command in hover (speed reference / full-scale speed)."""
+        """Normalised motor command in hover (nominal vehicle, fresh battery at ambient).
+
+        Speed ESC: speed reference / full-scale speed. Duty ESC: the duty cycle,
+        ``(Ke w_h + R i_h) / V_bus`` (:func:`hover_equilibrium`).
+        """
+        if self.propulsion.esc_mode == "duty":
+            return hover_equilibrium(self).duty
         return self.hover_omega_rad_s() / self.propulsion.max_speed_rad_s
+
+    def with_esc_mode(self, esc_mode: str) -> VehicleParams:
+        """The same vehicle with its ESCs in ``esc_mode`` (``"speed"`` or ``"duty"``)."""
+        if esc_mode == self.propulsion.esc_mode:
+            return self
+        return replace(self, propulsion=replace(self.propulsion, esc_mode=esc_mode))
 
 
 DEFAULT_PARAMS = VehicleParams()

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sitl_sim.control.mixer import project_offsets
-from sitl_sim.params import DEFAULT_PARAMS, VehicleParams
+from sitl_sim.params import DEFAULT_PARAMS, ESC_MODES, VehicleParams
 from sitl_sim.physics.core import CoreInputs, CoreState, derive, electrical, initial_state, step
 from sitl_sim.physics.ops import SCALAR_OPS
 from sitl_sim.telemetry import LiveEscNoise
@@ -104,6 +104,7 @@ _PARAM_LIMITS = {
     "DIAG_MAX_AMP": (0.0, 0.2),
     "DIAG_TIMEOUT": (0.05, 5.0),
     "SIM_ESC_RATE": (0.0, 1000.0),
+    "SIM_ESC_MODE": (0.0, float(len(ESC_MODES) - 1)),
 }
 
 #: SIM_ESC_RATE of the generic vehicle: 0 = every ESC refreshed at every sample.
@@ -132,7 +133,11 @@ class SimVehicle:
     accepted offset, default 0.08), ``DIAG_TIMEOUT`` (offset fade-out timeout
     [s], default 0.3) and ``SIM_ESC_RATE`` (per-ESC telemetry refresh rate [Hz],
     ESCs polled round-robin; 0 = refresh at every sample, the default; read by
-    the MAVLink face). Fault parameters act at once, in flight.
+    the MAVLink face) and ``SIM_ESC_MODE`` (0 = speed ESCs, closed speed loop; 1 =
+    duty ESCs, open loop; default from ``params.propulsion.esc_mode``, 0 for the
+    default vehicle). Fault parameters and SIM_ESC_MODE act at once, in flight
+    (the mode switch is bumpless: the mixer's thrust curve follows the mode and
+    the speed loop's integrator tracks the duty while open loop).
     """
 
     def __init__(
@@ -172,6 +177,7 @@ class SimVehicle:
         self._params["DIAG_MAX_AMP"] = 0.08
         self._params["DIAG_TIMEOUT"] = 0.3
         self._params["SIM_ESC_RATE"] = GENERIC_ESC_RATE_HZ
+        self._params["SIM_ESC_MODE"] = float(ESC_MODES.index(self.params.propulsion.esc_mode))
         self._mode = FlightMode.POSHOLD
         self._armed = False
         self._landed_state = LANDED_ON_GROUND
@@ -189,6 +195,11 @@ class SimVehicle:
     def time_s(self) -> float:
         """Simulated seconds since boot."""
         return self._state.t_s
+
+    @property
+    def esc_mode(self) -> str:
+        """ESC control mode in force: ``"speed"`` or ``"duty"`` (parameter SIM_ESC_MODE)."""
+        return self.params.propulsion.esc_mode
 
     @property
     def physics_dt_s(self) -> float:
@@ -535,6 +546,11 @@ class SimVehicle:
         lo, hi = _PARAM_LIMITS[key]
         if not lo <= v <= hi:
             raise ValueError(f"{name}: {v} outside [{lo}, {hi}]")
+        if name == "SIM_ESC_MODE":
+            if v != round(v):
+                raise ValueError(f"{name}: {v} is not 0 (speed) or 1 (duty)")
+            self.params = self.params.with_esc_mode(ESC_MODES[round(v)])
+            self._d = derive(self.params)
         self._params[name] = v
         if name.startswith("SIM_M"):
             i = int(name[5:].split("_", 1)[0]) - 1

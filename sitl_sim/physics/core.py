@@ -19,8 +19,18 @@ reaction of each motor's electromagnetic torque net of its bearing friction
 Motor + propeller, per rotor:
     J dw/dt = Kt i - kQ w^2 - b w        thrust f = kT w^2
     i = (d V_bus - Ke w) / R(T)           (quasi-static, see below)
-with an ESC that closes a PI speed loop on the duty cycle ``d`` (plus back-EMF
-feed-forward), saturating to [0, 1], its integrator clamped (anti-windup). The phase
+with an ESC in one of two modes (``PropulsionParams.esc_mode``):
+
+* ``speed`` (default): the normalised command u is a speed reference
+  ``u w_max``; the ESC closes a PI speed loop on the duty cycle ``d`` (plus
+  back-EMF feed-forward), saturating to [0, 1], its integrator clamped
+  (anti-windup);
+* ``duty`` (open loop, as BLHeli_32 / AM32 / BLHeli_S by default): ``d = u``;
+  the speed follows from the bus voltage, the back-EMF and the load. The PI
+  integrator is kept at the value the speed loop would hold at this duty and
+  speed (``d - Ke w / V``), so a switch back to ``speed`` is bumpless.
+
+The phase
 current is quasi-static: the winding's L/R (~0.5 ms for a 28xx motor) is two
 decades faster than the 5 Hz excitation and one below the 1 ms step, so the
 electrical transient carries nothing the diagnosis can see; the rotor inertia,
@@ -51,8 +61,12 @@ position P (50 Hz) -> velocity PI (50 Hz) -> thrust vector -> attitude P (250 Hz
 with the inverse of the 4x4 allocation matrix, or, with yaw released
 (DIAG_HOVER), [roll, pitch, thrust] with the pseudo-inverse of its 3x4 part;
 both from :func:`sitl_sim.control.mixer.allocation`. Commands are thrusts turned
-into normalised speed references with the nominal thrust curve (the autopilot
-does not know about faults); the excitation offset is added after that.
+into normalised commands with the nominal thrust curve (the autopilot does not
+know about faults): ``w = sqrt(f / kT)``, then ``u = w / w_max`` for a speed ESC,
+or for a duty ESC the duty that holds ``w`` on the nominal motor at the nominal
+hover bus voltage, ``u = (Ke w + R20 (kQ w^2 + b0 w) / Ke) / V_h`` (battery sag
+and winding heating are left to the altitude loop, as an autopilot without
+voltage compensation does). The excitation offset is added after that.
 """
 
 from __future__ import annotations
@@ -64,7 +78,7 @@ from typing import Any
 import numpy as np
 
 from sitl_sim.control.mixer import Allocation, allocation
-from sitl_sim.params import GRAVITY_M_S2, VehicleParams
+from sitl_sim.params import GRAVITY_M_S2, VehicleParams, hover_equilibrium
 from sitl_sim.physics.ops import Ops
 
 __all__ = [
@@ -132,6 +146,11 @@ class Derived:
     alloc_cols: tuple[Any, ...]
     #: (Kp, Ki dt, Ke, kQ, w_max, dt / J) of the ESC + rotor step.
     rotor_consts: tuple[float, float, float, float, float, float]
+    #: Open-loop (duty) ESCs: the command is the duty cycle (else a speed reference).
+    esc_duty: bool
+    #: The mixer's duty curve ``u = w (c1 + c2 w)`` of a duty ESC [s/rad, s^2/rad^2]:
+    #: c1 = (Ke + R20 b0 / Ke) / V_h, c2 = R20 kQ / (Ke V_h), V_h the nominal hover bus voltage.
+    duty_curve: tuple[float, float]
     #: Per rotor: -y, x, spin, -spin J (lists, scalar path) ...
     rotor_geom: tuple[tuple[float, ...], ...]
     #: ... and the same as (n, 1) columns (array path).
@@ -186,6 +205,14 @@ def derive(params: VehicleParams) -> Derived:
         tuple(-float(sp) * pp.rotor_inertia_kg_m2 for sp in params.rotor_spin),
     )
     rows = tuple(tuple(f) + tuple(r) for f, r in zip(alloc.full, alloc.reduced, strict=True))
+    # The autopilot's thrust curve for a duty ESC: calibrated on the nominal motor
+    # at the nominal hover bus voltage (fresh battery, ambient temperature).
+    v_h = hover_equilibrium(params).bus_voltage_v
+    r20 = pp.winding_resistance_ohm
+    duty_curve = (
+        (ke + r20 * pp.intrinsic_friction_nm_s_rad / ke) / v_h,
+        r20 * pp.k_torque_nm_per_rad2_s2 / (ke * v_h),
+    )
     return Derived(
         n=params.n_rotors,
         dt_s=dt,
@@ -241,6 +268,8 @@ def derive(params: VehicleParams) -> Derived:
             pp.max_speed_rad_s,
             dt / pp.rotor_inertia_kg_m2,
         ),
+        esc_duty=pp.esc_mode == "duty",
+        duty_curve=duty_curve,
         rotor_geom=geom,
         rotor_cols=tuple(np.array(g, dtype=float).reshape(-1, 1) for g in geom),
         rate_kp=cp.rate_kp,
@@ -502,8 +531,9 @@ def initial_state(
 
     ``zeros`` is ``0.0`` for the scalar path or ``np.zeros(N)`` for a batch: it
     fixes the shape of every attribute. The hover trim is the analytic nominal
-    equilibrium (speeds, currents, integrators): the closed loop settles the
-    residual (spread, faults) within a couple of seconds.
+    equilibrium (speeds, currents, integrators, and the commands: the speed
+    reference of a speed ESC, the duty of a duty ESC): the closed loop settles
+    the residual (spread, faults) within a couple of seconds.
     """
     s = CoreState()
     z = zeros
@@ -551,7 +581,7 @@ def initial_state(
             i_dc = (p_ph + d.esc_q_w + d.esc_r * i_ph * i_ph) / v + d.esc_ksw * abs(i_ph)
             v = voc - d.r_int * d.n * i_dc
         duty = (d.ke * w0 + d.r20 * i_ph) / v
-        u0 = w0 / d.w_max
+        u0 = duty if d.esc_duty else w0 / d.w_max
         s.w = [z + w0 for _ in range(d.n)]
         s.esc_int = [z + (duty - d.ke * w0 / v) for _ in range(d.n)]
         s.i_ph = [z + i_ph for _ in range(d.n)]
@@ -692,7 +722,12 @@ def _mix(
     f_red = b0 * tx + b1 * ty + b2 * thrust
     f = f_full + rel * (f_red - f_full)
     # The autopilot's thrust curve is the nominal one: it knows nothing of faults.
-    u = ops.sqrt(ops.maximum(f, 0.0) * (1.0 / d.kt_nom)) * (1.0 / d.w_max)
+    if d.esc_duty:
+        w = ops.sqrt(ops.maximum(f, 0.0) * (1.0 / d.kt_nom))
+        c1, c2 = d.duty_curve
+        u = w * (c1 + c2 * w)
+    else:
+        u = ops.sqrt(ops.maximum(f, 0.0) * (1.0 / d.kt_nom)) * (1.0 / d.w_max)
     return ops.clip(u, d.idle, 1.0) * fly + d.idle * (1.0 - fly)
 
 
@@ -757,9 +792,12 @@ def _rotor_block(
     v: Num,
     neg_sj: Num,
     rc: tuple[float, float, float, float, float, float],
+    open_loop: bool,
     ops: Ops,
 ) -> tuple[Num, Num, Num, Num, Num, Num, Num]:
     """One physics step of motor + ESC for one rotor (scalars) or all rotors ((n, N) arrays).
+
+    ``open_loop``: a duty ESC (the command is the duty cycle), else a speed ESC.
 
     Returns the new speed, ESC integrator, applied command, phase current, and
     the rotor's thrust, yaw reaction torque and spin angular momentum (z, FRD,
@@ -767,11 +805,16 @@ def _rotor_block(
     """
     kp, ki_dt, ke, kq, w_max, dt_j = rc
     u = ops.clip(u_cmd + off * fly, 0.0, 1.0) * armed
-    w_ref = u * w_max
-    e = w_ref - w
-    duty = ops.clip(w_ref * (ke / v) + kp * e + integ, 0.0, 1.0)
-    # Integrator clamping (anti-windup) and reset while disarmed.
-    integ = ops.clip(integ + ki_dt * e, -0.5, 0.5) * armed
+    if open_loop:
+        duty = u
+        # The speed loop's integrator at this duty and speed (bumpless switch back).
+        integ = ops.clip(duty - w * (ke / v), -0.5, 0.5) * armed
+    else:
+        w_ref = u * w_max
+        e = w_ref - w
+        duty = ops.clip(w_ref * (ke / v) + kp * e + integ, 0.0, 1.0)
+        # Integrator clamping (anti-windup) and reset while disarmed.
+        integ = ops.clip(integ + ki_dt * e, -0.5, 0.5) * armed
     # A disarmed ESC leaves the phases floating: no current.
     i_ph = (duty * v - ke * w) * inv_rw * armed
     tau_em = ke * i_ph
@@ -788,6 +831,7 @@ def step(s: CoreState, inp: CoreInputs, d: Derived, ops: Ops, n_steps: int = 1) 
     g = GRAVITY_M_S2
     rng_n = range(n)
     rc = d.rotor_consts
+    open_loop = d.esc_duty
     neg_y, rx, spin, neg_sj = d.rotor_geom
     c_neg_y, c_rx, c_spin, c_neg_sj = d.rotor_cols
     inv_m_dt = dt / d.mass_kg
@@ -811,7 +855,20 @@ def step(s: CoreState, inp: CoreInputs, d: Derived, ops: Ops, n_steps: int = 1) 
             if off.shape[0] != n:
                 off = np.stack([np.broadcast_to(o, v.shape) for o in inp.offsets])
             w_new, integ, u, i_ph, f, t_yaw, hz = _rotor_block(
-                s.w, s.u_cmd, off, s.esc_int, s.inv_rw, s.kt, s.b, armed, fly, v, c_neg_sj, rc, ops
+                s.w,
+                s.u_cmd,
+                off,
+                s.esc_int,
+                s.inv_rw,
+                s.kt,
+                s.b,
+                armed,
+                fly,
+                v,
+                c_neg_sj,
+                rc,
+                open_loop,
+                ops,
             )
             s.w, s.esc_int, s.u, s.i_ph = w_new, integ, u, i_ph
             thrust_total = f.sum(axis=0)
@@ -839,6 +896,7 @@ def step(s: CoreState, inp: CoreInputs, d: Derived, ops: Ops, n_steps: int = 1) 
                     v,
                     neg_sj[i],
                     rc,
+                    open_loop,
                     ops,
                 )
                 s.w[i] = w_new

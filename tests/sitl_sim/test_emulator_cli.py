@@ -34,6 +34,7 @@ def test_parse_link() -> None:
         ["--fault", "1:kt=7"],
         ["--fault", "all:drag=1"],
         ["--noise", "loud"],
+        ["--esc-mode", "torque"],
     ],
 )
 def test_bad_arguments_exit_2_with_a_message(
@@ -80,4 +81,16 @@ def test_faults_given_at_start_are_in_force(
     assert values["SIM_M1_KT"] == pytest.approx(1.0)
     for m in range(1, 5):
         assert values[f"SIM_M{m}_FRIC"] == pytest.approx(2e-5)
+    assert emu.stop() == 0
+
+
+@pytest.mark.integration
+def test_esc_mode_given_at_start_is_sim_esc_mode(
+    emulator_with_client: Callable[..., tuple[Emulator, MavClient]],
+) -> None:
+    emu, client = emulator_with_client("--esc-mode", "duty")
+    mark = len(client.log)
+    client.send(mavlink.MAVLink_param_request_read_message(1, 1, b"SIM_ESC_MODE", -1))
+    value = client.wait_for("PARAM_VALUE", 5, lambda m: m.param_id == "SIM_ESC_MODE", mark)
+    assert value.param_value == pytest.approx(1.0)
     assert emu.stop() == 0

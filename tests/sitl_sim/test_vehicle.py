@@ -209,3 +209,50 @@ def test_seeded_runs_are_bit_reproducible() -> None:
 
     assert run(11) == run(11)
     assert run(11) != run(12)
+
+
+def test_sim_esc_mode_parameter() -> None:
+    v = SimVehicle(noise="none", seed=1)
+    assert v.get_param("SIM_ESC_MODE") == 0.0 and v.esc_mode == "speed"
+    assert SimVehicle(DEFAULT_PARAMS.with_esc_mode("duty")).get_param("SIM_ESC_MODE") == 1.0
+    for bad in (0.5, 2.0, -1.0):
+        with pytest.raises(ValueError):
+            v.set_param("SIM_ESC_MODE", bad)
+    assert v.set_param("SIM_ESC_MODE", 1.0) == 1.0
+    assert v.esc_mode == "duty" and v.params.propulsion.esc_mode == "duty"
+
+
+def test_duty_esc_vehicle_hovers_at_the_speed_esc_vehicles_speed() -> None:
+    rpm = {}
+    for mode in ("speed", "duty"):
+        v = SimVehicle(
+            DEFAULT_PARAMS.with_esc_mode(mode), noise="none", seed=1, manufacturing_spread=False
+        )
+        assert v.arm(True).accepted and v.takeoff(5.0).accepted
+        worst = 0.0
+        for _ in range(80):
+            v.advance(0.1)
+            worst = max(worst, -v.position_ned_m[2])
+        assert worst <= 5.0 * 1.10
+        z0 = v.position_ned_m[2]
+        v.advance(2.0)
+        assert abs(v.position_ned_m[2] - z0) < 0.02 and abs(v.position_ned_m[2] + 5.0) < 0.05
+        rpm[mode] = v.esc_sample().rpm
+        # The applied command is the hover command of the mode: speed reference or duty.
+        cmd = DEFAULT_PARAMS.with_esc_mode(mode).hover_command()
+        assert all(u == pytest.approx(cmd, rel=0.01) for u in v.actuator_outputs())
+    for a, b in zip(rpm["speed"], rpm["duty"], strict=True):
+        assert b == pytest.approx(a, rel=1e-3)
+
+
+def test_switching_sim_esc_mode_in_hover_is_bumpless(hovering: SimVehicle) -> None:
+    v = copy.deepcopy(hovering)
+    z0 = v.position_ned_m[2]
+    for mode, cmd in ((1.0, 0.464), (0.0, 0.412)):
+        v.set_param("SIM_ESC_MODE", mode)
+        worst = 0.0
+        for _ in range(100):
+            v.advance(0.02)
+            worst = max(worst, abs(v.position_ned_m[2] - z0))
+        assert worst < 0.02
+        assert all(u == pytest.approx(cmd, abs=0.003) for u in v.actuator_outputs())
