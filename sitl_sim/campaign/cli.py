@@ -13,7 +13,13 @@ from dataclasses import replace
 from pathlib import Path
 
 from companion.diagnosis import DiagnosisConfig
-from sitl_sim.campaign.scenarios import ScenarioError, load_scenarios
+from sitl_sim.campaign.scenarios import (
+    ESC_MODES,
+    ESC_RATE_RANGE_HZ,
+    ScenarioError,
+    load_scenarios,
+)
+from sitl_sim.esc_telemetry import TELEMETRY_PRESETS
 
 __all__ = ["configure_parser", "run"]
 
@@ -42,6 +48,41 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--duration-s", type=float, default=None, help="override the session length [s]"
+    )
+    parser.add_argument(
+        "--telemetry",
+        choices=tuple(TELEMETRY_PRESETS),
+        default=None,
+        help="override the ESC telemetry preset of the scenario file (docs/TELEMETRY.md)",
+    )
+    parser.add_argument(
+        "--esc-rate",
+        type=float,
+        default=None,
+        metavar="HZ",
+        help="override the refresh rate of each ESC [Hz] (round robin per the preset)",
+    )
+    stamps = parser.add_mutually_exclusive_group()
+    stamps.add_argument(
+        "--no-timestamps",
+        dest="timestamps",
+        action="store_const",
+        const=False,
+        default=None,
+        help="the receiver gets arrival times only (ESC_TELEMETRY_1_TO_4)",
+    )
+    stamps.add_argument(
+        "--timestamps",
+        dest="timestamps",
+        action="store_const",
+        const=True,
+        help="the receiver gets each refresh instant (ESC_STATUS, DroneCAN)",
+    )
+    parser.add_argument(
+        "--esc-mode",
+        choices=ESC_MODES,
+        default=None,
+        help="override the ESCs' control mode: closed-loop speed or open-loop duty",
     )
     parser.add_argument("--seed", type=int, default=1, help="seed of spread, noise and drift")
     parser.add_argument(
@@ -89,6 +130,18 @@ def run(args: argparse.Namespace) -> int:
     if not 0.0 <= args.loss < 1.0:
         print("quad-sitl campaign: --loss must be in [0, 1)", file=sys.stderr)
         return 2
+    if args.telemetry is not None:
+        spec = replace(spec, telemetry=args.telemetry)
+    if args.esc_rate is not None:
+        lo, hi = ESC_RATE_RANGE_HZ
+        if not lo <= args.esc_rate <= hi:
+            print(f"quad-sitl campaign: --esc-rate must be in [{lo:g}, {hi:g}]", file=sys.stderr)
+            return 2
+        spec = replace(spec, esc_rate_hz=args.esc_rate)
+    if args.timestamps is not None:
+        spec = replace(spec, timestamps=args.timestamps)
+    if args.esc_mode is not None:
+        spec = replace(spec, esc_mode=args.esc_mode)
     if args.realizations < 1 or args.calibration_sessions < 2:
         print(
             "quad-sitl campaign: --realizations >= 1 and --calibration-sessions >= 2",
@@ -139,7 +192,10 @@ def run(args: argparse.Namespace) -> int:
     figures = [] if args.no_figures else write_figures(result, out)
     print(
         f"{len(spec.scenarios)} scenarios x {result.realizations} realisations,"
-        f" noise {spec.noise}, {result.wall_s:.1f} s wall with {result.jobs} worker(s)"
+        f" noise {spec.noise}, telemetry {results['telemetry']}"
+        f" ({results['esc_rate_hz']:g} Hz per ESC,"
+        f" {'timestamped' if results['timestamps'] else 'no timestamps'}),"
+        f" {results['esc_mode']} ESCs, {result.wall_s:.1f} s wall with {result.jobs} worker(s)"
     )
     width = max(len(s["name"]) for s in results["scenarios"])
     for s in results["scenarios"]:

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from sitl_sim.campaign.runner import CampaignResult, Outcome
+from sitl_sim.campaign.runner import RECORD_RATE_HZ, CampaignResult, Outcome
 
 __all__ = ["render_report", "results_dict", "summary_stats"]
 
@@ -95,8 +95,15 @@ def results_dict(result: CampaignResult) -> dict[str, Any]:
                 "windows_used": summary_stats(float(o.windows_used) for o in outs),
             }
         )
+    model = result.spec.telemetry_model
     return {
         "noise": result.spec.noise,
+        "telemetry": result.spec.telemetry,
+        # Per-ESC refresh rate [Hz] in effect (the record's for every-sample presets).
+        "esc_rate_hz": RECORD_RATE_HZ if model.esc_rate_hz is None else model.esc_rate_hz,
+        "timestamps": model.timestamps,
+        "esc_mode": result.spec.esc_mode,
+        "telemetry_model": model.describe(),
         "realizations": result.realizations,
         "seed": result.seed,
         "wall_s": result.wall_s,
@@ -140,6 +147,10 @@ def render_report(results: dict[str, Any]) -> str:
         f"- noise preset: **{results['noise']}**, session length {results['duration_s']:g} s,"
         f" {results['realizations']} realisations per scenario, seed {results['seed']},"
         f" ESC message loss {100 * results.get('loss', 0.0):.0f} %",
+        f"- ESC telemetry: **{results.get('telemetry', 'ideal')}**,"
+        f" {results.get('esc_rate_hz', 200.0):g} Hz per ESC,"
+        f" {'timestamped' if results.get('timestamps', True) else 'arrival times (no timestamps)'},"
+        f" {results.get('esc_mode', 'speed')} ESCs (docs/TELEMETRY.md)",
         f"- each realisation is one vehicle (manufacturing spread seeded by its index), judged"
         f" against its own baseline from {results['calibration_sessions']} healthy noise draws;"
         f" healthy spreads pooled over the fleet; bands = {results['band_sigma']:g} x spread",

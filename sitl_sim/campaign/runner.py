@@ -12,7 +12,12 @@ calibration sessions would estimate its spread poorly), the centres are each
 vehicle's own.
 
 The telemetry goes through :func:`companion.diagnosis.analyse_sessions` and
-:func:`companion.diagnosis.decide`: the service's code, not a copy.
+:func:`companion.diagnosis.decide`: the service's code, not a copy. Before that
+it goes through the campaign's ESC telemetry model
+(:func:`sitl_sim.esc_telemetry.esc_telemetry`; docs/TELEMETRY.md): what a
+receiver of per-ESC, round-robin, quantised, possibly untimestamped telemetry
+gets, one sample per refreshed ESC and NaN for the stale ones, as the live
+companion feeds it.
 """
 
 from __future__ import annotations
@@ -20,7 +25,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -38,6 +43,7 @@ from companion.diagnosis import (
 )
 from sitl_sim.batch import BatchRecord, BatchSpec, run_hover_batch
 from sitl_sim.campaign.scenarios import CampaignSpec, Scenario
+from sitl_sim.esc_telemetry import EscTelemetryModel, esc_telemetry
 from sitl_sim.params import DEFAULT_PARAMS, VehicleParams
 from sitl_sim.telemetry import apply_noise
 
@@ -51,6 +57,9 @@ __all__ = [
 
 #: progress(stage, fraction of the whole campaign in [0, 1])
 Progress = Callable[[str, float], None]
+
+#: Rate of the batch record the telemetry model samples from [Hz] (BatchSpec's default).
+RECORD_RATE_HZ = 200.0
 
 
 @dataclass(frozen=True)
@@ -132,6 +141,10 @@ def _no_baseline(features: SessionFeatures, why: str, config: DiagnosisConfig) -
 
 def _subset(record: BatchRecord, idx: Sequence[int] | NDArray[np.int64]) -> BatchRecord:
     ii = np.asarray(idx)
+    extra: dict[str, Any] = {}
+    charge = getattr(record, "charge_as", None)
+    if charge is not None:  # a record that keeps the core's charge integral
+        extra["charge_as"] = charge[ii]
     return replace(
         record,
         omega_rad_s=record.omega_rad_s[ii],
@@ -139,28 +152,108 @@ def _subset(record: BatchRecord, idx: Sequence[int] | NDArray[np.int64]) -> Batc
         voltage_v=record.voltage_v[ii],
         command=record.command[ii],
         temperature_c=record.temperature_c[ii],
+        **extra,
+    )
+
+
+@dataclass(frozen=True)
+class _Received:
+    """ESC messages as the companion would feed them, plus the (exact) actuator stream.
+
+    ``t_s`` is (M,) when shared by all vehicles (timestamped refreshes, or the
+    record itself), (V, M) when each vehicle has its own arrival times;
+    ``rpm``, ``voltage_v``, ``current_a`` (V, M, n), NaN for a stale or lost ESC.
+    ``held_rpm``, ``held_current_a`` (V, M, n): the wire values with the stale
+    ESCs held (what a plot of the stream shows; the signal-chain figure).
+    """
+
+    t_s: NDArray[np.float64]
+    rpm: NDArray[np.float64]
+    voltage_v: NDArray[np.float64]
+    current_a: NDArray[np.float64]
+    held_rpm: NDArray[np.float64]
+    held_current_a: NDArray[np.float64]
+    act_t_s: NDArray[np.float64]
+    command: NDArray[np.float64]
+    temperature_c: NDArray[np.float64]
+
+
+def _receive(
+    noisy: BatchRecord, clean: BatchRecord, model: EscTelemetryModel, rng: np.random.Generator
+) -> _Received:
+    """What the receiver gets of ``noisy`` through ``model`` (the record itself for ``ideal``).
+
+    The noise preset goes on the recorded signals first and the telemetry model
+    samples them: the presets describe reported values (the paper applied its
+    'MED' noise post hoc to the recorded signals; ``realistic`` is what ESC
+    telemetry shows), so the noise at a refresh rides on the ESC's mean current
+    (computed from the clean record: the ESC averages its own shunt signal) and
+    the wire format's rounding comes last, as on a real link. This is the live
+    path's order too (:class:`sitl_sim.personality.esc.EscRoundRobin`).
+    """
+    if model.is_identity:
+        rpm = noisy.rpm
+        return _Received(
+            noisy.t_s,
+            rpm,
+            noisy.voltage_v,
+            noisy.current_a,
+            rpm,
+            noisy.current_a,
+            noisy.t_s,
+            noisy.command,
+            noisy.temperature_c,
+        )
+    tel = esc_telemetry(noisy, model, rng, clean=clean)
+    t, rpm, volt, cur = tel.received()
+    return _Received(
+        t,
+        rpm,
+        volt,
+        cur,
+        tel.rpm,
+        tel.current_a,
+        noisy.t_s,
+        noisy.command,
+        noisy.temperature_c,
     )
 
 
 def _features_all(
-    record: BatchRecord, config: DiagnosisConfig, sub_batch: int = 100
+    rx: _Received, config: DiagnosisConfig, sub_batch: int = 100
 ) -> list[SessionFeatures]:
-    """Features of every vehicle of ``record`` (sub-batched to bound memory)."""
+    """Features of every vehicle of ``rx`` (sub-batched to bound memory)."""
     out: list[SessionFeatures] = []
-    n_veh = record.omega_rad_s.shape[0]
-    rpm = record.rpm
+    n_veh = rx.rpm.shape[0]
+    if rx.t_s.ndim == 2:
+        # Arrival times differ per vehicle: one session at a time (as fast per session).
+        for v in range(n_veh):
+            s = slice(v, v + 1)
+            out.extend(
+                analyse_sessions(
+                    rx.t_s[v],
+                    rx.rpm[s],
+                    rx.voltage_v[s],
+                    rx.current_a[s],
+                    rx.act_t_s,
+                    rx.command[s],
+                    config,
+                    temperature_c=rx.temperature_c[s],
+                )
+            )
+        return out
     for a in range(0, n_veh, sub_batch):
         b = min(a + sub_batch, n_veh)
         out.extend(
             analyse_sessions(
-                record.t_s,
-                rpm[a:b],
-                record.voltage_v[a:b],
-                record.current_a[a:b],
-                record.t_s,
-                record.command[a:b],
+                rx.t_s,
+                rx.rpm[a:b],
+                rx.voltage_v[a:b],
+                rx.current_a[a:b],
+                rx.act_t_s,
+                rx.command[a:b],
                 config,
-                temperature_c=record.temperature_c[a:b],
+                temperature_c=rx.temperature_c[a:b],
             )
         )
     return out
@@ -209,6 +302,8 @@ class _ChunkTask:
     n_realizations: int
     config: DiagnosisConfig
     params: VehicleParams
+    telemetry: EscTelemetryModel = field(default_factory=EscTelemetryModel)
+    esc_mode: str = "speed"
 
 
 @dataclass
@@ -221,7 +316,7 @@ class _ChunkOut:
     analysis_s: float
 
 
-def _drop_samples(record: BatchRecord, loss: float, rng: np.random.Generator) -> BatchRecord:
+def _drop_samples(rx: _Received, loss: float, rng: np.random.Generator) -> _Received:
     """Radio-link loss: each vehicle loses a random ``loss`` fraction of its ESC messages.
 
     A lost ESC_STATUS message loses all rotors' values at once (NaN); the
@@ -229,19 +324,27 @@ def _drop_samples(record: BatchRecord, loss: float, rng: np.random.Generator) ->
     fitted on hundreds of samples per window).
     """
     if loss <= 0.0:
-        return record
-    lost = rng.random(record.omega_rad_s.shape[:2]) < loss
+        return rx
+    lost = rng.random(rx.rpm.shape[:2]) < loss
     nan = np.where(lost[..., None], np.nan, 1.0)
     return replace(
-        record,
-        omega_rad_s=record.omega_rad_s * nan,
-        current_a=record.current_a * nan,
-        voltage_v=record.voltage_v * nan,
+        rx,
+        rpm=rx.rpm * nan,
+        current_a=rx.current_a * nan,
+        voltage_v=rx.voltage_v * nan,
     )
 
 
+def _batch_spec_supports_esc_mode() -> bool:
+    return any(f.name == "esc_mode" for f in fields(BatchSpec))
+
+
 def _run_chunk(task: _ChunkTask, progress: Callable[[float], None] | None = None) -> _ChunkOut:
-    """Fly one batch, apply the noise, analyse every vehicle (and calibrate)."""
+    """Fly one batch, apply the noise and the telemetry model, analyse every vehicle
+    (and calibrate)."""
+    extra: dict[str, Any] = {}
+    if _batch_spec_supports_esc_mode():
+        extra["esc_mode"] = task.esc_mode
     bspec = BatchSpec(
         kt_scale=task.kt_scale,
         friction_nms_rad=task.friction_nms_rad,
@@ -249,13 +352,19 @@ def _run_chunk(task: _ChunkTask, progress: Callable[[float], None] | None = None
         duration_s=task.duration_s,
         settle_s=task.settle_s,
         excitation_freq_hz=task.config.excitation_freq_hz,
+        sample_rate_hz=RECORD_RATE_HZ,
+        **extra,
     )
     t0 = time.perf_counter()
     clean = run_hover_batch(bspec, task.params, progress=progress)
     physics_s = time.perf_counter() - t0
     t0 = time.perf_counter()
+    model = task.telemetry
     noisy = apply_noise(clean, task.noise, np.random.default_rng([task.seed, task.index, 1]))
-    noisy = _drop_samples(noisy, task.loss, np.random.default_rng([task.seed, task.index, 2]))
+    # The telemetry model's own stream (arrival jitter), so ``ideal`` draws exactly
+    # what it drew before the model existed.
+    rx = _receive(noisy, clean, model, np.random.default_rng([task.seed, task.index, 3]))
+    rx = _drop_samples(rx, task.loss, np.random.default_rng([task.seed, task.index, 2]))
     calibration: list[list[SessionFeatures]] | None = None
     if task.calibration_sessions:
         base_idx = [k for k, (s, _) in enumerate(task.jobs) if s == 0]
@@ -263,16 +372,19 @@ def _run_chunk(task: _ChunkTask, progress: Callable[[float], None] | None = None
         calibration = [[] for _ in base_idx]
         for c in range(task.calibration_sessions):
             rng = np.random.default_rng([task.seed, 999, c])
-            draw = _drop_samples(apply_noise(healthy, task.noise, rng), task.loss, rng)
+            noisy_c = apply_noise(healthy, task.noise, rng)
+            rx_c = _receive(noisy_c, healthy, model, np.random.default_rng([task.seed, 999, c, 3]))
+            draw = _drop_samples(rx_c, task.loss, rng)
             for r, f in enumerate(_features_all(draw, task.config)):
                 calibration[r].append(f)
-    features = _features_all(noisy, task.config)
+    features = _features_all(rx, task.config)
     chain = None
     if task.jobs and task.jobs[0] == (0, 0):
+        held_lost = np.isnan(rx.rpm[0]).all(axis=-1, keepdims=True)  # lost messages stay NaN
         chain = SignalChain(
-            t_s=noisy.t_s.copy(),
-            rpm=noisy.rpm[0].copy(),
-            current_a=noisy.current_a[0].copy(),
+            t_s=(rx.t_s[0] if rx.t_s.ndim == 2 else rx.t_s).copy(),
+            rpm=np.where(held_lost, np.nan, rx.held_rpm[0]),
+            current_a=np.where(held_lost, np.nan, rx.held_current_a[0]),
             features=features[0],
         )
     return _ChunkOut(task.index, features, calibration, chain, physics_s, time.perf_counter() - t0)
@@ -372,6 +484,11 @@ def run_campaign(
         raise ValueError("loss must be in [0, 1)")
     if calibration_sessions < 2:
         raise ValueError("calibration_sessions must be >= 2")
+    telemetry = spec.telemetry_model
+    if spec.esc_mode != "speed" and not _batch_spec_supports_esc_mode():
+        raise ValueError(
+            f"esc_mode {spec.esc_mode!r} needs the batch physics' esc_mode (BatchSpec has none)"
+        )
     vehicle_seeds = np.array([seed * 100_003 + r for r in range(n_r)], dtype=np.int64)
     # Flat list of (scenario index, realisation) in scenario-major order; the
     # first batch must hold the whole baseline scenario (it calibrates).
@@ -399,6 +516,8 @@ def run_campaign(
                 n_realizations=n_r,
                 config=cfg,
                 params=params,
+                telemetry=telemetry,
+                esc_mode=spec.esc_mode,
             )
         )
     total = float(len(all_jobs))

@@ -4,6 +4,10 @@ File format (the acceptance checks use it; keep it)::
 
     noise = "paper"          # or "realistic", "none"
     duration_s = 20          # diagnostic excitation time per realisation
+    telemetry = "ideal"      # ESC telemetry preset: "ideal", "dronecan", "blheli32", "edt"
+    esc_rate_hz = 25         # optional: refresh rate of each ESC [Hz] (overrides the preset's)
+    timestamps = false       # optional: stamped refreshes or arrival times (overrides too)
+    esc_mode = "speed"       # or "duty": closed-loop speed ESCs or open-loop duty ESCs
     [[scenario]]
     name = "kt7-M3"
     faults = [{ rotor = 3, kt = 0.93 }]            # rotor = 1..4 or "all"
@@ -28,6 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.diagnosis.result import DiagnosisResult, Verdict
+from sitl_sim.esc_telemetry import TELEMETRY_PRESETS, EscTelemetryModel
 from sitl_sim.params import DEFAULT_PARAMS, VehicleParams, friction_for_fraction
 
 __all__ = [
@@ -42,6 +47,19 @@ __all__ = [
 ]
 
 _NOISES = ("none", "paper", "realistic")
+#: ESC control modes of the batch physics (sitl_sim.params.ESC_MODES).
+ESC_MODES = ("speed", "duty")
+#: Per-ESC refresh rates a scenario file may ask for [Hz] (the record is 200 Hz).
+ESC_RATE_RANGE_HZ = (0.1, 200.0)
+_TOP_KEYS = {
+    "noise",
+    "duration_s",
+    "telemetry",
+    "esc_rate_hz",
+    "timestamps",
+    "esc_mode",
+    "scenario",
+}
 
 
 class ScenarioError(ValueError):
@@ -118,11 +136,25 @@ class Scenario:
 
 @dataclass(frozen=True)
 class CampaignSpec:
-    """A campaign: noise preset, session length, scenarios (baseline first)."""
+    """A campaign: noise preset, session length, scenarios (baseline first), telemetry.
+
+    ``telemetry`` names an ESC telemetry preset (:data:`sitl_sim.esc_telemetry.TELEMETRY_PRESETS`);
+    ``esc_rate_hz`` and ``timestamps``, when given, override the preset's.
+    ``esc_mode`` is the ESCs' control mode in the batch physics.
+    """
 
     noise: str
     duration_s: float
     scenarios: tuple[Scenario, ...]
+    telemetry: str = "ideal"
+    esc_rate_hz: float | None = None
+    timestamps: bool | None = None
+    esc_mode: str = "speed"
+
+    @property
+    def telemetry_model(self) -> EscTelemetryModel:
+        """The preset with this campaign's explicit rate and stamp mode applied."""
+        return TELEMETRY_PRESETS[self.telemetry].with_overrides(self.esc_rate_hz, self.timestamps)
 
     @property
     def baseline(self) -> Scenario:
@@ -197,6 +229,23 @@ def parse_scenarios(data: Mapping[str, Any], n_rotors: int = 4) -> CampaignSpec:
     if noise not in _NOISES:
         raise ScenarioError(f"noise must be one of {', '.join(_NOISES)}, got {noise!r}")
     duration = _number(data, "duration_s", "top level", 4.0, 3600.0)
+    unknown = set(data) - _TOP_KEYS
+    if unknown:
+        raise ScenarioError(
+            f"top level: unknown key(s) {sorted(unknown)}; known: {', '.join(sorted(_TOP_KEYS))}"
+        )
+    telemetry = data.get("telemetry", "ideal")
+    if not isinstance(telemetry, str) or telemetry not in TELEMETRY_PRESETS:
+        raise ScenarioError(
+            f"telemetry must be one of {', '.join(TELEMETRY_PRESETS)}, got {telemetry!r}"
+        )
+    esc_rate = _number(data, "esc_rate_hz", "top level", *ESC_RATE_RANGE_HZ)
+    timestamps = data.get("timestamps")
+    if timestamps is not None and not isinstance(timestamps, bool):
+        raise ScenarioError(f"top level: timestamps must be true or false, got {timestamps!r}")
+    esc_mode = data.get("esc_mode", "speed")
+    if not isinstance(esc_mode, str) or esc_mode not in ESC_MODES:
+        raise ScenarioError(f"esc_mode must be one of {', '.join(ESC_MODES)}, got {esc_mode!r}")
     raw = data.get("scenario", [])
     if not isinstance(raw, list) or not raw:
         raise ScenarioError("no [[scenario]] tables")
@@ -222,7 +271,15 @@ def parse_scenarios(data: Mapping[str, Any], n_rotors: int = 4) -> CampaignSpec:
         scenarios.insert(0, scenarios.pop(idx))
     if not scenarios[0].is_healthy:
         raise ScenarioError("scenario 'baseline' must have no faults")
-    return CampaignSpec(noise, 20.0 if duration is None else duration, tuple(scenarios))
+    return CampaignSpec(
+        noise,
+        20.0 if duration is None else duration,
+        tuple(scenarios),
+        telemetry=telemetry,
+        esc_rate_hz=esc_rate,
+        timestamps=timestamps,
+        esc_mode=esc_mode,
+    )
 
 
 def load_scenarios(source: str | Path, n_rotors: int = 4) -> CampaignSpec:

@@ -107,3 +107,69 @@ def test_heavy_loss_reports_instead_of_crashing(
         assert s["verdict_counts"]["inconclusive"] == 1
     assert all(why.startswith("baseline could not be made: ") for why in res["reasons"])
     assert "## Inconclusive sessions" in (tmp_path / "report.md").read_text()
+
+
+ROUND_ROBIN = """
+noise = "realistic"
+duration_s = 6
+telemetry = "blheli32"
+esc_rate_hz = 25
+timestamps = false
+esc_mode = "speed"
+[[scenario]]
+name = "kt10-M3"
+faults = [{ rotor = 3, kt = 0.90 }]
+expect = { verdict = "localized", rotors = [3] }
+"""
+
+
+@pytest.mark.slow
+def test_round_robin_campaign_at_25_hz_completes_with_verdicts(tmp_path: Path) -> None:
+    (tmp_path / "s.toml").write_text(ROUND_ROBIN)
+    argv = ["campaign", "--scenarios", str(tmp_path / "s.toml"), "--realizations", "2"]
+    argv += ["--jobs", "1", "--out", str(tmp_path)]
+    assert main(argv) == 0
+    res = json.loads((tmp_path / "results.json").read_text())
+    assert (res["telemetry"], res["esc_rate_hz"], res["timestamps"], res["esc_mode"]) == (
+        "blheli32",
+        25.0,
+        False,
+        "speed",
+    )
+    assert res["telemetry_model"]["current_quantum_a"] == 0.01
+    assert not res["baseline_failures"]
+    verdicts = [
+        v for s in res["scenarios"] for v, n in s["verdict_counts"].items() for _ in range(n)
+    ]
+    assert len(verdicts) == 4
+    assert {"healthy", "localized"} & set(verdicts)
+    assert "25 Hz per ESC" in (tmp_path / "report.md").read_text()
+
+
+@pytest.mark.slow
+def test_campaign_at_10_hz_is_inconclusive_with_the_reason(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "s.toml").write_text(ROUND_ROBIN.replace("duration_s = 6", "duration_s = 5"))
+    argv = ["campaign", "--scenarios", str(tmp_path / "s.toml"), "--realizations", "1"]
+    argv += ["--esc-rate", "10", "--timestamps", "--jobs", "1", "--no-figures"]
+    argv += ["--out", str(tmp_path)]
+    assert main(argv) == 0
+    assert "got no baseline" in capsys.readouterr().out
+    res = json.loads((tmp_path / "results.json").read_text())
+    assert (res["esc_rate_hz"], res["timestamps"]) == (10.0, True)  # the CLI overrides
+    why = res["baseline_failures"]["0"]
+    assert why.startswith("baseline could not be made: ")
+    assert "too slow for a 5 Hz excitation" in why
+    for s in res["scenarios"]:
+        assert s["verdict_counts"]["inconclusive"] == 1
+
+
+def test_bad_esc_rate_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "s.toml").write_text(ROUND_ROBIN)
+    argv = ["campaign", "--scenarios", str(tmp_path / "s.toml"), "--esc-rate", "0"]
+    assert main([*argv, "--out", str(tmp_path / "o")]) == 2
+    assert "--esc-rate must be in" in capsys.readouterr().err
+    (tmp_path / "b.toml").write_text(ROUND_ROBIN.replace("= false", '= "yes"'))
+    assert main(["campaign", "--scenarios", str(tmp_path / "b.toml"), "--out", str(tmp_path)]) == 2
+    assert "timestamps must be true or false" in capsys.readouterr().err

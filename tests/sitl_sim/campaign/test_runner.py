@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
-from sitl_sim.campaign.runner import _split, pooled_spread
+from sitl_sim.batch import BatchRecord
+from sitl_sim.campaign.runner import _drop_samples, _receive, _split, pooled_spread
+from sitl_sim.esc_telemetry import TELEMETRY_PRESETS
 
 
 @pytest.mark.parametrize("workers", [1, 2, 3, 5])
@@ -59,3 +62,36 @@ def test_unusable_calibration_is_a_reason_not_a_traceback() -> None:
     good = analyse_session(*make_session(np.random.default_rng(9)).arrays(), cfg)
     r = _no_baseline(good, made, cfg)
     assert r.verdict is Verdict.INCONCLUSIVE and r.reason == made and r.windows_used > 0
+
+
+def _record(n_veh: int = 3, n_samp: int = 800, fs: float = 200.0) -> BatchRecord:
+    t = 3.0 + np.arange(1, n_samp + 1) / fs
+    s = np.sin(2 * np.pi * 5 * t)[None, :, None] * np.array([1.0, 1.0, -1.0, -1.0])
+    ones = np.ones((n_veh, 1, 4))
+    return BatchRecord(
+        t_s=t,
+        omega_rad_s=(474.0 + 15.0 * s) * ones,
+        current_a=(2.6 + 0.9 * s) * ones,
+        voltage_v=np.full((n_veh, n_samp, 4), 15.1),
+        command=(0.41 + 0.012 * s) * ones,
+        temperature_c=np.full((n_veh, n_samp, 4), 30.0),
+    )
+
+
+def test_ideal_telemetry_hands_the_record_through() -> None:
+    rec = _record()
+    rx = _receive(rec, rec, TELEMETRY_PRESETS["ideal"], np.random.default_rng(0))
+    assert rx.t_s is rec.t_s and rx.current_a is rec.current_a
+    assert np.array_equal(rx.rpm, rec.rpm)
+
+
+def test_round_robin_telemetry_gives_one_fresh_esc_per_message() -> None:
+    rec = _record()
+    model = TELEMETRY_PRESETS["blheli32"].with_overrides(esc_rate_hz=25.0)
+    rx = _receive(rec, rec, model, np.random.default_rng(0))
+    assert rx.t_s.shape == (3, 400)  # per-vehicle arrival times, 100 messages per second
+    assert np.all(np.isfinite(rx.rpm).sum(axis=-1) == 1)
+    assert np.all(np.isfinite(rx.held_rpm))
+    lost = _drop_samples(rx, 0.5, np.random.default_rng(1))
+    frac = np.mean(np.isnan(lost.rpm).all(axis=-1))
+    assert frac == pytest.approx(0.5, abs=0.05)

@@ -85,3 +85,62 @@ def test_unreadable_file_is_a_scenario_error(tmp_path: Path) -> None:
         load_scenarios(bad)
     with pytest.raises(ScenarioError, match="noise"):
         parse_scenarios({"noise": "loud", "scenario": [{"name": "a"}]})
+
+
+TELEMETRY_HEAD = """
+noise = "realistic"
+duration_s = 8
+telemetry = "blheli32"
+esc_rate_hz = 25
+timestamps = true
+esc_mode = "duty"
+[[scenario]]
+name = "kt10-M3"
+faults = [{ rotor = 3, kt = 0.90 }]
+expect = { verdict = "localized", rotors = [3] }
+"""
+
+
+def test_telemetry_keys_are_read_and_override_the_preset() -> None:
+    spec = parse_scenarios(tomllib.loads(TELEMETRY_HEAD))
+    assert (spec.telemetry, spec.esc_rate_hz, spec.timestamps, spec.esc_mode) == (
+        "blheli32",
+        25.0,
+        True,
+        "duty",
+    )
+    model = spec.telemetry_model
+    assert model.esc_rate_hz == 25.0 and model.timestamps  # explicit keys win
+    assert model.current_quantum_a == 0.01  # the rest is the preset's
+
+
+def test_telemetry_keys_default_to_todays_campaign() -> None:
+    spec = parse_scenarios(tomllib.loads(EXAMPLE))
+    assert (spec.telemetry, spec.esc_rate_hz, spec.timestamps, spec.esc_mode) == (
+        "ideal",
+        None,
+        None,
+        "speed",
+    )
+    assert spec.telemetry_model.is_identity
+    blh = parse_scenarios(tomllib.loads('telemetry = "blheli32"\n' + EXAMPLE)).telemetry_model
+    assert (blh.esc_rate_hz, blh.timestamps) == (10.0, False)  # the preset's own
+
+
+@pytest.mark.parametrize(
+    ("line", "message"),
+    [
+        ('telemetry = "dshot"', "telemetry must be one of ideal, dronecan, blheli32, edt"),
+        ("telemetry = 3", "telemetry must be one of"),
+        ('esc_rate_hz = "fast"', "esc_rate_hz must be a number"),
+        ("esc_rate_hz = 0", "esc_rate_hz = 0 outside [0.1, 200.0]"),
+        ("esc_rate_hz = 500", "outside [0.1, 200.0]"),
+        ('timestamps = "no"', "timestamps must be true or false"),
+        ('esc_mode = "foc"', "esc_mode must be one of speed, duty"),
+        ("esc_rate = 25", "unknown key(s) ['esc_rate']"),
+    ],
+)
+def test_bad_telemetry_keys_are_rejected_with_a_message(line: str, message: str) -> None:
+    with pytest.raises(ScenarioError) as err:
+        parse_scenarios(tomllib.loads(line + "\n" + EXAMPLE))
+    assert message in str(err.value)
