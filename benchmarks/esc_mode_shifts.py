@@ -11,8 +11,9 @@ speed response per unit command ``A_w / A_u`` [rpm], the DC-current response per
 unit command ``A_I / A_u`` [A] (``A_u``: the rotor's own applied 5 Hz command
 amplitude, a least-squares fit over the record: the controller adds a little to
 the excitation of a faulty vehicle), the relative sensitivity ``S_I = A_I / A_w``
-[mA/rpm], the steady speed and current, the session's pair scores s12 and s34
-and CM, and each faulty vehicle's shifts against the healthy one.
+[mA/rpm], the steady speed and current, the session's pair scores s12 and s34,
+CM, the lock-in, ``ln(P/w^3)`` and ``ln w`` isolations, and each faulty
+vehicle's shifts against the healthy one.
 
     .venv/bin/python benchmarks/esc_mode_shifts.py    (about 20 s)
 """
@@ -92,6 +93,10 @@ def main() -> None:
         for name, f, a_u in zip(CASES, feats, amps, strict=True):
             r = responses(f, a_u)
             print(f"{name}: s12 {f.s12:+.4f}  s34 {f.s34:+.4f}  CM {f.cm_rpm:.1f} rpm")
+            iso = " ".join(f"{x:+.4f}" for x in f.isolation_medians())
+            ss = " ".join(f"{x:+.4f}" for x in f.steady_isolation())
+            sp = " ".join(f"{x:+.4f}" for x in f.speed_isolation())
+            print(f"  iso {iso}   ln(P/w^3) iso {ss}   ln w iso {sp}")
             for key, unit, scale in (
                 ("w_per_u", "rpm/u", 1.0),
                 ("i_per_u", "A/u", 1.0),
