@@ -13,13 +13,9 @@ from dataclasses import replace
 from pathlib import Path
 
 from companion.diagnosis import DiagnosisConfig
-from sitl_sim.campaign.scenarios import (
-    ESC_MODES,
-    ESC_RATE_RANGE_HZ,
-    ScenarioError,
-    load_scenarios,
-)
+from sitl_sim.campaign.scenarios import ESC_RATE_RANGE_HZ, ScenarioError, load_scenarios
 from sitl_sim.esc_telemetry import TELEMETRY_PRESETS
+from sitl_sim.params import ESC_MODES
 
 __all__ = ["configure_parser", "run"]
 

@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -335,16 +335,9 @@ def _drop_samples(rx: _Received, loss: float, rng: np.random.Generator) -> _Rece
     )
 
 
-def _batch_spec_supports_esc_mode() -> bool:
-    return any(f.name == "esc_mode" for f in fields(BatchSpec))
-
-
 def _run_chunk(task: _ChunkTask, progress: Callable[[float], None] | None = None) -> _ChunkOut:
     """Fly one batch, apply the noise and the telemetry model, analyse every vehicle
     (and calibrate)."""
-    extra: dict[str, Any] = {}
-    if _batch_spec_supports_esc_mode():
-        extra["esc_mode"] = task.esc_mode
     bspec = BatchSpec(
         kt_scale=task.kt_scale,
         friction_nms_rad=task.friction_nms_rad,
@@ -353,7 +346,7 @@ def _run_chunk(task: _ChunkTask, progress: Callable[[float], None] | None = None
         settle_s=task.settle_s,
         excitation_freq_hz=task.config.excitation_freq_hz,
         sample_rate_hz=RECORD_RATE_HZ,
-        **extra,
+        esc_mode=task.esc_mode,
     )
     t0 = time.perf_counter()
     clean = run_hover_batch(bspec, task.params, progress=progress)
@@ -485,10 +478,6 @@ def run_campaign(
     if calibration_sessions < 2:
         raise ValueError("calibration_sessions must be >= 2")
     telemetry = spec.telemetry_model
-    if spec.esc_mode != "speed" and not _batch_spec_supports_esc_mode():
-        raise ValueError(
-            f"esc_mode {spec.esc_mode!r} needs the batch physics' esc_mode (BatchSpec has none)"
-        )
     vehicle_seeds = np.array([seed * 100_003 + r for r in range(n_r)], dtype=np.int64)
     # Flat list of (scenario index, realisation) in scenario-major order; the
     # first batch must hold the whole baseline scenario (it calibrates).

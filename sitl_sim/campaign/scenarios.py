@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 
 from companion.diagnosis.result import DiagnosisResult, Verdict
 from sitl_sim.esc_telemetry import TELEMETRY_PRESETS, EscTelemetryModel
-from sitl_sim.params import DEFAULT_PARAMS, VehicleParams, friction_for_fraction
+from sitl_sim.params import DEFAULT_PARAMS, ESC_MODES, VehicleParams, friction_for_fraction
 
 __all__ = [
     "CampaignSpec",
@@ -47,8 +47,6 @@ __all__ = [
 ]
 
 _NOISES = ("none", "paper", "realistic")
-#: ESC control modes of the batch physics (sitl_sim.params.ESC_MODES).
-ESC_MODES = ("speed", "duty")
 #: Per-ESC refresh rates a scenario file may ask for [Hz] (the record is 200 Hz).
 ESC_RATE_RANGE_HZ = (0.1, 200.0)
 _TOP_KEYS = {

@@ -173,3 +173,15 @@ def test_bad_esc_rate_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     (tmp_path / "b.toml").write_text(ROUND_ROBIN.replace("= false", '= "yes"'))
     assert main(["campaign", "--scenarios", str(tmp_path / "b.toml"), "--out", str(tmp_path)]) == 2
     assert "timestamps must be true or false" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_duty_esc_mode_reaches_the_physics(tmp_path: Path) -> None:
+    (tmp_path / "s.toml").write_text(ROUND_ROBIN.replace('"speed"', '"duty"'))
+    argv = ["campaign", "--scenarios", str(tmp_path / "s.toml"), "--realizations", "1"]
+    argv += ["--telemetry", "ideal", "--jobs", "1", "--no-figures", "--out", str(tmp_path)]
+    assert main(argv) == 0
+    res = json.loads((tmp_path / "results.json").read_text())
+    # ideal with the file's explicit 25 Hz / no-timestamp keys on top
+    assert (res["telemetry"], res["esc_mode"], res["esc_rate_hz"]) == ("ideal", "duty", 25.0)
+    assert sum(s["verdict_counts"]["inconclusive"] < 1 for s in res["scenarios"]) >= 1
