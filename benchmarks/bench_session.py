@@ -20,7 +20,14 @@ import argparse
 import time
 from collections.abc import Callable, Sequence
 
-from companion.diagnosis import DiagnosisConfig, DiagnosisResult, Verdict
+from companion.diagnosis import (
+    DiagnosisConfig,
+    DiagnosisResult,
+    ExcitationPlan,
+    PlanRefusal,
+    Verdict,
+    plan_excitation,
+)
 from companion.session import (
     CUSTOM_MODE_POSHOLD,
     CoreDiagnosis,
@@ -69,10 +76,22 @@ class _NullAccumulator:
 
 
 class _NullBackend:
-    def new_accumulator(self) -> _NullAccumulator:
+    def plan(
+        self,
+        rates_hz: Sequence[float],
+        band_hz: tuple[float, float],
+        *,
+        preferred_hz: float,
+        measure_s: float,
+    ) -> ExcitationPlan | PlanRefusal:
+        return plan_excitation(rates_hz, *band_hz, preferred_hz=preferred_hz)
+
+    def new_accumulator(self, plan: ExcitationPlan | None = None) -> _NullAccumulator:
         return _NullAccumulator()
 
-    def decide(self, features: object, baseline: object | None) -> DiagnosisResult:
+    def decide(
+        self, features: object, baseline: object | None, plan: ExcitationPlan | None = None
+    ) -> DiagnosisResult:
         return DiagnosisResult(verdict=Verdict.HEALTHY)
 
 
@@ -104,7 +123,10 @@ def run(backend: DiagnosisBackend | None, measure_s: float) -> tuple[float, int,
         rep: TelemetryReport | None = None
         if kind == "esc":
             rpm = tuple(5000.0 + 20000.0 * o for o in offsets)
-            rep = EscReport(rcv, tv, rpm, (16.0,) * 4, tuple(6.0 + 100.0 * o for o in offsets))
+            cur = tuple(6.0 + 100.0 * o for o in offsets)
+            # The packet counter marks every report fresh (the values repeat exactly).
+            count = (calls % 65536,) * 4
+            rep = EscReport(rcv, tv, rpm, (16.0,) * 4, cur, sample_count=count)
         elif kind == "act":
             rep = ActuatorReport(rcv, tv, tuple(0.5 + o for o in offsets))
         elif kind == "att":

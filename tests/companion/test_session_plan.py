@@ -78,7 +78,7 @@ def _zero_crossing_hz(sim: SimVehicle) -> float:
     v = np.array([r[0] for r in rows])
     x = np.array([r[1] for r in rows])
     flips = np.count_nonzero(np.diff(np.sign(x)) != 0)
-    return flips / (2.0 * (v[-1] - v[0]))
+    return float(flips / (2.0 * (v[-1] - v[0])))
 
 
 def test_full_rate_telemetry_keeps_the_configured_excitation() -> None:
@@ -110,7 +110,7 @@ def test_too_slow_for_any_allowed_frequency_is_refused_before_the_vehicle_moves(
     sim, backend = _fly(10.0)
     rep = sim.reports()[0]
     assert rep.result.verdict is Verdict.INCONCLUSIVE
-    reason = rep.result.reason
+    reason = rep.result.reason or ""
     assert "telemetry at 10 Hz: too slow for a 2 Hz excitation" in reason, reason
     assert "SIM_ESC_RATE" in reason  # the generic stack's hint
     assert not [a for _, _, a in sim.actions if isinstance(a, (RequestMode, SendOffsets))]
@@ -137,7 +137,8 @@ def test_telemetry_too_slow_for_the_baselines_frequency_asks_for_recalibration()
     sim, backend = _fly(25.0, baseline=at5)
     rep = sim.reports()[0]
     assert rep.result.verdict is Verdict.INCONCLUSIVE
-    assert "the baseline was made at 5 Hz; recalibrate" in rep.result.reason, rep.result.reason
+    reason = rep.result.reason or ""
+    assert "the baseline was made at 5 Hz; recalibrate" in reason, reason
     assert backend.plans == []
 
 

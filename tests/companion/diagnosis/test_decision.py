@@ -203,6 +203,7 @@ def test_a_session_at_another_frequency_than_the_baseline_is_inconclusive(
     at3 = analyse_session(*make_session(np.random.default_rng(6), freq_hz=3.0).arrays(), cfg3)
     r = decide(at3, baseline, cfg3)
     assert r.verdict is Verdict.INCONCLUSIVE
-    assert "baseline made at 5 Hz" in r.reason and "3 Hz" in r.reason, r.reason
+    reason = r.reason or ""
+    assert "baseline made at 5 Hz" in reason and "3 Hz" in reason, reason
     # ... while the same session against the default baseline is judged.
     assert decide(at3, None, cfg3).verdict is Verdict.HEALTHY
