@@ -31,7 +31,7 @@ from companion.session import (
     SessionState,
     StateChanged,
 )
-from tests.companion.test_session import FakeAccumulator, FakeBackend, SimVehicle
+from tests.companion.session.test_machine import FakeAccumulator, FakeBackend, SimVehicle
 
 S = SessionState
 

@@ -1,0 +1,347 @@
+"""What the session knows of the vehicle: latest reports, the steady-hover gate,
+ESC freshness and rates, the vehicle clock. Pure (no clock of its own).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.excitation import VehicleClock
+from companion.mavlink.stacks import GENERIC, Stack
+from companion.session.actions import (
+    _LANDED_NAMES,
+    MAV_LANDED_STATE_IN_AIR,
+)
+from companion.session.config import GateConfig
+from companion.telemetry import (
+    ActuatorReport,
+    AttitudeReport,
+    EscInfoReport,
+    EscReport,
+    ExtendedStateReport,
+    HeartbeatReport,
+    PositionReport,
+    StatusTextReport,
+    TelemetryReport,
+)
+
+__all__ = [
+    "GateStatus",
+    "VehicleMonitor",
+    "arrival_jitter_s",
+    "tilt_rad",
+]
+
+
+# ----------------------------------------------------------------------------- vehicle monitor
+
+
+@dataclass(frozen=True)
+class GateStatus:
+    """The gate's verdict at one instant.
+
+    Attributes
+    ----------
+    ok
+        All conditions hold, steadily for ``steady_time_s``.
+    missing
+        Every unmet condition, readable ("not armed", "on ground",
+        "ESC 3 telemetry lost", "steady for 1.2 s of 5 s").
+    blocking
+        The subset of ``missing`` that makes a session unsafe or impossible
+        now (everything except not-yet-steady motion): a ground-station start
+        is DENIED for these and merely waits for the rest.
+    steady_for_s
+        How long [vehicle s] all conditions have held continuously (0 if not).
+    """
+
+    ok: bool
+    missing: tuple[str, ...]
+    blocking: tuple[str, ...]
+    steady_for_s: float
+
+    @property
+    def reason(self) -> str:
+        """``missing`` as one phrase."""
+        return ", ".join(self.missing) if self.missing else "ready"
+
+
+class VehicleMonitor:
+    """Latest vehicle state from the reports: the gate and the loss checks.
+
+    Pure bookkeeping, O(n_rotors) per report. Owns the :class:`VehicleClock`.
+    """
+
+    def __init__(self, n_rotors: int, gate: GateConfig) -> None:
+        self._n = n_rotors
+        self._cfg = gate
+        self.clock = VehicleClock()
+        self.heartbeat: HeartbeatReport | None = None
+        self.landed_state: int | None = None
+        self.attitude: AttitudeReport | None = None
+        self.position: PositionReport | None = None
+        self.last_statustext: StatusTextReport | None = None
+        self.temperature_c: tuple[float, ...] | None = None
+        self.rebooted = False
+        #: The stack the vehicle runs (names modes; which modes hold position).
+        self.stack: Stack = GENERIC
+        #: Count fresh ESC samples (values changed) per ESC: ESCs refreshed
+        #: round-robin repeat old values between their own refreshes.
+        self.track_fresh = True
+        self.last_fresh: tuple[bool, ...] = ()
+        self._esc_last: list[tuple[float, float, float] | None] = [None] * n_rotors
+        self._esc_fresh_v: list[deque[float]] = [deque(maxlen=512) for _ in range(n_rotors)]
+        self._esc_seen_s = [-math.inf] * n_rotors
+        self._esc_valid_s = [-math.inf] * n_rotors
+        self._att_ok_since: float | None = None
+        self._pos_ok_since: float | None = None
+        self._state_ok_since: float | None = None
+        self._alt_ref_m: float | None = None
+
+    # --- intake -----------------------------------------------------------------------------
+
+    def update(self, report: TelemetryReport) -> None:
+        """Take one report."""
+        if isinstance(report, EscReport):
+            self._observe_time(report.received_s, report.time_s)
+            if self.track_fresh:
+                self.last_fresh = self.fresh_mask(report, record=True)
+            for i in range(min(self._n, len(report.rpm))):
+                rpm = report.rpm[i]
+                if math.isfinite(rpm):
+                    self._esc_seen_s[i] = report.received_s
+                    if rpm > 0.0:
+                        self._esc_valid_s[i] = report.received_s
+        elif isinstance(report, ActuatorReport):
+            self._observe_time(report.received_s, report.time_s)
+        elif isinstance(report, AttitudeReport):
+            self._observe_time(report.received_s, report.time_s)
+            tilt = tilt_rad(report)
+            if math.isnan(tilt):
+                # Unusable: not steady, and not fresh either (it cannot show an excursion).
+                self._att_ok_since = None
+                return
+            self.attitude = report
+            if tilt > self._cfg.max_tilt_rad:
+                self._att_ok_since = None
+            elif self._att_ok_since is None:
+                self._att_ok_since = report.time_s
+        elif isinstance(report, PositionReport):
+            self._observe_time(report.received_s, report.time_s)
+            if not (
+                math.isfinite(report.x_m)
+                and math.isfinite(report.y_m)
+                and math.isfinite(report.z_m)
+            ):
+                self._pos_ok_since = None
+                self._alt_ref_m = None
+                return
+            self.position = report
+            cfg = self._cfg
+            steady = (
+                math.hypot(report.vx_m_s, report.vy_m_s) <= cfg.max_horizontal_speed_m_s
+                and abs(report.vz_m_s) <= cfg.max_vertical_speed_m_s
+            )
+            if steady and self._alt_ref_m is not None:
+                steady = abs(report.z_m - self._alt_ref_m) <= cfg.max_altitude_change_m
+            if not steady:
+                self._pos_ok_since = None
+                self._alt_ref_m = None
+            elif self._pos_ok_since is None:
+                self._pos_ok_since = report.time_s
+                self._alt_ref_m = report.z_m
+        elif isinstance(report, EscInfoReport):
+            self._observe_time(report.received_s, report.time_s)
+            self.temperature_c = report.temperature_c
+        elif isinstance(report, HeartbeatReport):
+            self.heartbeat = report
+            if not report.armed or report.custom_mode not in self.stack.hold_modes:
+                self._state_ok_since = None
+        elif isinstance(report, ExtendedStateReport):
+            self.landed_state = report.landed_state
+            if report.landed_state != MAV_LANDED_STATE_IN_AIR:
+                self._state_ok_since = None
+        elif isinstance(report, StatusTextReport) and not report.text.startswith("RH: "):
+            # Our own reports may come back through the autopilot's routing.
+            self.last_statustext = report
+
+    def fresh_mask(self, report: EscReport, *, record: bool = False) -> tuple[bool, ...]:
+        """Which ESCs in ``report`` carry a new sample.
+
+        A sample is new when the ESC's packet counter moved (ESC_TELEMETRY's
+        ``count``), or, for messages without one, when any of its values changed.
+
+        With ``record`` the new values become the reference and the fresh
+        sample times feed :meth:`esc_rate_hz`.
+        """
+        out: list[bool] = []
+        n = min(self._n, len(report.rpm), len(report.current_a), len(report.voltage_v))
+        counts = report.sample_count
+        for i in range(n):
+            if len(counts) > i:
+                # The ESC's own packet counter: a repeat of every value is still a sample.
+                key: tuple[float, float, float] = (float(counts[i]), 0.0, 0.0)
+            else:
+                key = (report.rpm[i], report.current_a[i], report.voltage_v[i])
+            fresh = key != self._esc_last[i] and math.isfinite(report.rpm[i])
+            if record and fresh:
+                self._esc_last[i] = key
+                self._esc_fresh_v[i].append(report.time_s)
+            out.append(fresh)
+        return tuple(out)
+
+    def esc_rate_hz(self, span_s: float = 3.0) -> tuple[float, ...]:
+        """Per-ESC rate of fresh samples over the latest ``span_s`` [vehicle s].
+
+        NaN for an ESC with fewer than three fresh samples, or whose samples
+        cover less than a third of ``span_s`` (not measured yet).
+        """
+        rates: list[float] = []
+        latest = self.clock.latest_time_s
+        for times in self._esc_fresh_v:
+            if latest is None or len(times) < 3:
+                rates.append(math.nan)
+                continue
+            recent = [t for t in times if t >= latest - span_s]
+            if len(recent) < 3 or recent[-1] - recent[0] < span_s / 3.0:
+                rates.append(math.nan if len(recent) >= 1 else 0.0)
+                continue
+            rates.append((len(recent) - 1) / (recent[-1] - recent[0]))
+        return tuple(rates)
+
+    def _observe_time(self, received_s: float, time_s: float) -> None:
+        if self.clock.observe(received_s, time_s):
+            self.rebooted = True
+            self._att_ok_since = self._pos_ok_since = self._state_ok_since = None
+            self._alt_ref_m = None
+
+    # --- queries ----------------------------------------------------------------------------
+
+    def heartbeat_fresh(self, now_s: float) -> bool:
+        """A vehicle HEARTBEAT arrived within the timeout."""
+        hb = self.heartbeat
+        return hb is not None and now_s - hb.received_s <= self._cfg.heartbeat_timeout_s
+
+    def esc_problems(self, now_s: float, *, in_session: bool) -> list[str]:
+        """Readable ESC problems: lost / never seen / zero-rpm ESCs, named 1-based."""
+        timeout = self._cfg.esc_timeout_s
+        stale = [i + 1 for i in range(self._n) if now_s - self._esc_seen_s[i] > timeout]
+        if len(stale) == self._n:
+            never = all(s == -math.inf for s in self._esc_seen_s)
+            return ["no ESC telemetry" if never and not in_session else "ESC telemetry lost"]
+        out: list[str] = []
+        if stale:
+            out.append(f"ESC {', '.join(map(str, stale))} telemetry lost")
+        zero = [
+            i + 1
+            for i in range(self._n)
+            if (i + 1) not in stale and now_s - self._esc_valid_s[i] > timeout
+        ]
+        if zero:
+            out.append(f"ESC {', '.join(map(str, zero))} reports 0 rpm")
+        return out
+
+    def telemetry_problems(self, now_s: float) -> list[str]:
+        """ATTITUDE / LOCAL_POSITION_NED missing or stale."""
+        timeout = self._cfg.telemetry_timeout_s
+        out: list[str] = []
+        if self.attitude is None:
+            out.append("no attitude telemetry")
+        elif now_s - self.attitude.received_s > timeout:
+            out.append("attitude telemetry lost")
+        if self.position is None:
+            out.append("no position telemetry")
+        elif now_s - self.position.received_s > timeout:
+            out.append("position telemetry lost")
+        return out
+
+    def gate(self, now_s: float) -> GateStatus:
+        """Evaluate the steady-hover gate at local time ``now_s``."""
+        cfg = self._cfg
+        blocking: list[str] = []
+        hb = self.heartbeat
+        if hb is None:
+            blocking.append("no heartbeat")
+        elif not self.heartbeat_fresh(now_s):
+            blocking.append("vehicle heartbeat lost")
+        else:
+            if not hb.armed:
+                blocking.append("not armed")
+            if self.landed_state != MAV_LANDED_STATE_IN_AIR:
+                blocking.append(_LANDED_NAMES.get(self.landed_state or 0, "not airborne"))
+            stack = self.stack
+            if hb.custom_mode not in stack.hold_modes:
+                blocking.append(
+                    f"not in {stack.hold_names()} (in {stack.mode_name(hb.custom_mode)})"
+                )
+        blocking += self.esc_problems(now_s, in_session=False)
+        blocking += self.telemetry_problems(now_s)
+
+        latest = self.clock.latest_time_s
+        if blocking or latest is None:
+            self._state_ok_since = None
+        elif self._state_ok_since is None:
+            self._state_ok_since = latest
+
+        waiting: list[str] = []
+        att, pos = self.attitude, self.position
+        if att is not None and self._att_ok_since is None:
+            waiting.append(
+                f"tilt {math.degrees(tilt_rad(att)):.1f} deg > "
+                f"{math.degrees(cfg.max_tilt_rad):.1f} deg"
+            )
+        if pos is not None and self._pos_ok_since is None:
+            h = math.hypot(pos.vx_m_s, pos.vy_m_s)
+            if h > cfg.max_horizontal_speed_m_s:
+                waiting.append(
+                    f"horizontal speed {h:.2f} m/s > {cfg.max_horizontal_speed_m_s:g} m/s"
+                )
+            elif abs(pos.vz_m_s) > cfg.max_vertical_speed_m_s:
+                waiting.append(
+                    f"vertical speed {abs(pos.vz_m_s):.2f} m/s > {cfg.max_vertical_speed_m_s:g} m/s"
+                )
+            else:
+                waiting.append(f"altitude changed by more than {cfg.max_altitude_change_m:g} m")
+
+        steady_for = 0.0
+        sinces = (self._att_ok_since, self._pos_ok_since, self._state_ok_since)
+        if latest is not None and not blocking and not waiting and None not in sinces:
+            steady_for = max(0.0, latest - max(s for s in sinces if s is not None))
+            if steady_for < cfg.steady_time_s:
+                waiting.append(f"steady for {steady_for:.1f} s of {cfg.steady_time_s:g} s")
+        missing = tuple(blocking + waiting)
+        return GateStatus(
+            ok=not missing, missing=missing, blocking=tuple(blocking), steady_for_s=steady_for
+        )
+
+
+def arrival_jitter_s(stamps: Sequence[float]) -> float:
+    """Timing noise of arrival-stamped samples [s]; NaN with fewer than 10 samples.
+
+    ``1.4826 * MAD(d - median(d)) / sqrt(2)`` over the intervals ``d``: the MAD
+    ignores the occasional batch gap, and each interval carries the error of
+    two stamps.
+
+    Examples
+    --------
+    >>> round(arrival_jitter_s([0.01 * k for k in range(50)]), 6)
+    0.0
+    """
+    if len(stamps) < 10:
+        return math.nan
+    d = np.diff(np.asarray(stamps, dtype=float))
+    dev = np.abs(d - np.median(d))
+    return float(1.4826 * np.median(dev) / math.sqrt(2.0))
+
+
+def tilt_rad(att: AttitudeReport) -> float:
+    """Angle between the body z axis and the vertical [rad]."""
+    if not (math.isfinite(att.roll_rad) and math.isfinite(att.pitch_rad)):
+        return math.nan  # math.cos(inf) raises; NaN through the clamp would read as level
+    c = math.cos(att.roll_rad) * math.cos(att.pitch_rad)
+    return math.acos(max(-1.0, min(1.0, c)))
