@@ -16,7 +16,12 @@ from companion.diagnosis.features import (
     analyse_session,
     analyse_sessions,
 )
-from companion.diagnosis.plan import ExcitationPlan, PlanRefusal, plan_excitation
+from companion.diagnosis.plan import (
+    ExcitationPlan,
+    PlanRefusal,
+    plan_excitation,
+    plan_for_session,
+)
 from companion.diagnosis.result import DiagnosisResult, Verdict
 from companion.errors import BaselineError
 
@@ -35,6 +40,7 @@ __all__ = [
     "decide",
     "null_space_pattern",
     "plan_excitation",
+    "plan_for_session",
     "quad_x_mixer",
     "session_statistics",
 ]

@@ -16,7 +16,13 @@ from dataclasses import dataclass, replace
 
 from companion.diagnosis.config import DiagnosisConfig
 
-__all__ = ["ExcitationPlan", "PlanRefusal", "plan_excitation", "samples_needed"]
+__all__ = [
+    "ExcitationPlan",
+    "PlanRefusal",
+    "plan_excitation",
+    "plan_for_session",
+    "samples_needed",
+]
 
 #: Count fluctuation margin, in standard deviations of a Poisson count.
 _COUNT_SIGMAS = 3.0
@@ -190,3 +196,72 @@ def plan_excitation(
         slowest_esc=esc,
         max_gap_s=gap,
     )
+
+
+def plan_for_session(
+    rates_hz: Sequence[float],
+    band_hz: tuple[float, float],
+    config: DiagnosisConfig,
+    *,
+    preferred_hz: float,
+    measure_s: float,
+) -> ExcitationPlan | PlanRefusal:
+    """:func:`plan_excitation` under ``config``'s validity rules, for a ``measure_s`` session.
+
+    The live session's gate (``companion.session.CoreDiagnosis.plan``) and the
+    campaign both plan with this, so that both excite at the same frequency
+    for the same telemetry.
+
+    Parameters
+    ----------
+    rates_hz
+        Measured (or, in the campaign, modelled) per-ESC sample rates [Hz].
+    band_hz
+        Allowed excitation band ``(f_min, f_max)`` [Hz]; equal ends pin it.
+    config
+        Diagnosis configuration: samples per period, window length and step,
+        the minimum number of windows.
+    preferred_hz
+        Frequency to use if the telemetry supports it.
+    measure_s
+        Measuring interval of the session [s]: a plan whose windows do not
+        fit ``config.min_windows`` times into it is refused, with the length
+        it would need.
+
+    Returns
+    -------
+    ExcitationPlan or PlanRefusal
+
+    Examples
+    --------
+    >>> plan = plan_for_session([25.0] * 4, (2.0, 5.0), DiagnosisConfig(),
+    ...                         preferred_hz=5.0, measure_s=20.0)
+    >>> round(plan.frequency_hz, 2), round(plan.window_s, 2)
+    (3.28, 3.05)
+    >>> plan_for_session([10.0] * 4, (2.0, 5.0), DiagnosisConfig(),
+    ...                  preferred_hz=5.0, measure_s=20.0).reason[:44]
+    'ESC 1 telemetry at 10 Hz: too slow for a 2 H'
+    """
+    plan = plan_excitation(
+        rates_hz,
+        band_hz[0],
+        band_hz[1],
+        config.min_samples_per_period,
+        window_periods=config.window_periods,
+        preferred_hz=preferred_hz,
+    )
+    if isinstance(plan, PlanRefusal):
+        return plan
+    step_s = config.window_step_periods / plan.frequency_hz
+    spare_s = measure_s - plan.window_s
+    fit = 0 if spare_s < 0 else 1 + int(spare_s / step_s + 1e-9)
+    if fit < config.min_windows:
+        need_s = plan.window_s + (config.min_windows - 1) * step_s
+        return PlanRefusal(
+            f"ESC {plan.slowest_esc} telemetry at {plan.slowest_rate_hz:.3g} Hz allows"
+            f" at most a {plan.frequency_hz:.3g} Hz excitation, whose {config.min_windows}"
+            f" lock-in windows need {need_s:.0f} s of measurement (measure_s is"
+            f" {measure_s:g} s)",
+            slowest_rate_hz=plan.slowest_rate_hz,
+        )
+    return plan

@@ -24,7 +24,7 @@ from companion.diagnosis import (
     SessionFeatures,
     analyse_session,
     decide,
-    plan_excitation,
+    plan_for_session,
 )
 from companion.errors import ConfigError
 from companion.session.config import SessionConfig
@@ -191,36 +191,14 @@ class CoreDiagnosis:
         preferred_hz: float,
         measure_s: float,
     ) -> ExcitationPlan | PlanRefusal:
-        """:func:`companion.diagnosis.plan_excitation` with this diagnosis' validity rules.
+        """:func:`companion.diagnosis.plan_for_session` with this diagnosis' config.
 
         A plan whose windows do not fit ``config.min_windows`` times into
         ``measure_s`` [vehicle s] is refused too, with the length it needs.
         """
-        cfg = self.config
-        plan = plan_excitation(
-            rates_hz,
-            band_hz[0],
-            band_hz[1],
-            cfg.min_samples_per_period,
-            window_periods=cfg.window_periods,
-            preferred_hz=preferred_hz,
+        return plan_for_session(
+            rates_hz, band_hz, self.config, preferred_hz=preferred_hz, measure_s=measure_s
         )
-        if isinstance(plan, PlanRefusal):
-            return plan
-        step_s = cfg.window_step_periods / plan.frequency_hz
-        fit = (
-            0 if measure_s < plan.window_s else 1 + int((measure_s - plan.window_s) / step_s + 1e-9)
-        )
-        if fit < cfg.min_windows:
-            need_s = plan.window_s + (cfg.min_windows - 1) * step_s
-            return PlanRefusal(
-                f"ESC {plan.slowest_esc} telemetry at {plan.slowest_rate_hz:.3g} Hz allows"
-                f" at most a {plan.frequency_hz:.3g} Hz excitation, whose {cfg.min_windows}"
-                f" lock-in windows need {need_s:.0f} s of measurement (measure_s is"
-                f" {measure_s:g} s)",
-                slowest_rate_hz=plan.slowest_rate_hz,
-            )
-        return plan
 
     def _config_for(self, plan: ExcitationPlan | None) -> DiagnosisConfig:
         return self.config if plan is None else plan.apply(self.config)

@@ -102,6 +102,14 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         metavar="N",
         help="worker processes (default: min(2, CPUs))",
     )
+    parser.add_argument(
+        "--min-excitation-freq",
+        type=float,
+        default=2.0,
+        metavar="HZ",
+        help="lowest excitation frequency planned for slow ESC telemetry (default 2, as the"
+        " service's [session] min_excitation_freq_hz)",
+    )
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
 
@@ -179,6 +187,7 @@ def run(args: argparse.Namespace) -> int:
             loss=args.loss,
             jobs=max(1, args.jobs),
             progress=progress,
+            min_excitation_freq_hz=args.min_excitation_freq,
         )
     finally:
         bar.close()
@@ -193,6 +202,11 @@ def run(args: argparse.Namespace) -> int:
         f" {'timestamped' if results['timestamps'] else 'no timestamps'}),"
         f" {results['esc_mode']} ESCs, {result.wall_s:.1f} s wall with {result.jobs} worker(s)"
     )
+    planned = results["excitation"]
+    if "refused" in planned:
+        print(f"  no excitation planned: {planned['refused']}")
+    else:
+        print(f"  excitation planned at {planned['frequency_hz']:.3g} Hz")
     width = max(len(s["name"]) for s in results["scenarios"])
     for s in results["scenarios"]:
         print(

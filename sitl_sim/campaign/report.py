@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.diagnosis import PlanRefusal
 from sitl_sim.campaign.runner import RECORD_RATE_HZ, CampaignResult, Outcome
 
 __all__ = ["render_report", "results_dict", "summary_stats"]
@@ -104,6 +105,7 @@ def results_dict(result: CampaignResult) -> dict[str, Any]:
         "timestamps": model.timestamps,
         "esc_mode": result.spec.esc_mode,
         "telemetry_model": model.describe(),
+        "excitation": _plan_dict(result),
         "realizations": result.realizations,
         "seed": result.seed,
         "wall_s": result.wall_s,
@@ -118,6 +120,35 @@ def results_dict(result: CampaignResult) -> dict[str, Any]:
         "reasons": _reasons(result),
         "scenarios": scenarios,
     }
+
+
+def _plan_dict(result: CampaignResult) -> dict[str, Any]:
+    """The planned excitation (frequency, window, the rate that set it), or the refusal."""
+    plan = result.plan
+    if isinstance(plan, PlanRefusal):
+        return {"refused": plan.reason}
+    if plan is None:
+        return {"frequency_hz": result.config.excitation_freq_hz}
+    return {
+        "frequency_hz": plan.frequency_hz,
+        "window_s": plan.window_s,
+        "samples_per_period": plan.samples_per_period,
+        "esc_rate_hz": plan.slowest_rate_hz,
+        "max_gap_s": plan.max_gap_s,
+    }
+
+
+def _plan_text(exc: dict[str, Any]) -> str:
+    if "refused" in exc:
+        return f"none planned ({exc['refused']}): no vehicle flew"
+    f = exc.get("frequency_hz")
+    if not isinstance(f, float):
+        return "-"
+    text = f"{f:.3g} Hz"
+    if isinstance(exc.get("window_s"), float):
+        text += f", {exc['window_s']:.2g} s lock-in windows"
+        text += f" (planned for {exc['esc_rate_hz']:.3g} Hz per ESC, as the service's gate does)"
+    return text
 
 
 def _fmt(x: float | None, digits: int = 4, signed: bool = True) -> str:
@@ -151,6 +182,7 @@ def render_report(results: dict[str, Any]) -> str:
         f" {results.get('esc_rate_hz', 200.0):g} Hz per ESC,"
         f" {'timestamped' if results.get('timestamps', True) else 'arrival times (no timestamps)'},"
         f" {results.get('esc_mode', 'speed')} ESCs (docs/TELEMETRY.md)",
+        f"- excitation: {_plan_text(results.get('excitation', {}))}",
         f"- each realisation is one vehicle (manufacturing spread seeded by its index), judged"
         f" against its own baseline from {results['calibration_sessions']} healthy noise draws;"
         f" healthy spreads pooled over the fleet; bands = {results['band_sigma']:g} x spread",

@@ -36,9 +36,12 @@ from companion.diagnosis import (
     BaselineError,
     DiagnosisConfig,
     DiagnosisResult,
+    ExcitationPlan,
+    PlanRefusal,
     SessionFeatures,
     analyse_sessions,
     decide,
+    plan_for_session,
     session_statistics,
 )
 from sitl_sim.batch import BatchRecord, BatchSpec, run_hover_batch
@@ -114,6 +117,9 @@ class CampaignResult:
     loss: float = 0.0
     #: realisation -> why its vehicle got no baseline (its sessions are inconclusive)
     baseline_failures: dict[int, str] = field(default_factory=dict)
+    #: The excitation planned for the telemetry (as the live gate plans it), or why
+    #: none could be: then no vehicle flew and every session is inconclusive with it.
+    plan: ExcitationPlan | PlanRefusal | None = None
 
 
 def _make_baseline(
@@ -435,6 +441,7 @@ def run_campaign(
     max_batch_vehicles: int = 2000,
     settle_s: float = 3.0,
     progress: Progress | None = None,
+    min_excitation_freq_hz: float = 2.0,
 ) -> CampaignResult:
     """Run every scenario ``realizations`` times and diagnose each one.
 
@@ -464,6 +471,11 @@ def run_campaign(
         Hover settle time before recording.
     progress
         Called with a stage name and the overall fraction done.
+    min_excitation_freq_hz
+        Lowest excitation frequency the plan may choose [Hz] (the service's
+        ``[session] min_excitation_freq_hz``): the excitation is planned from the
+        per-ESC rate the telemetry model and the loss leave, with the live
+        gate's rule (:func:`planned_excitation`).
     """
     t_start = time.perf_counter()
     cfg = config or DiagnosisConfig()
@@ -478,6 +490,10 @@ def run_campaign(
     if calibration_sessions < 2:
         raise ValueError("calibration_sessions must be >= 2")
     telemetry = spec.telemetry_model
+    plan = planned_excitation(spec, cfg, loss=loss, min_excitation_freq_hz=min_excitation_freq_hz)
+    if isinstance(plan, PlanRefusal):
+        return _refused_campaign(spec, n_r, seed, cfg, plan, calibration_sessions, jobs, loss)
+    cfg, cfg_lockin = plan.apply(cfg), plan.apply(cfg_lockin)
     vehicle_seeds = np.array([seed * 100_003 + r for r in range(n_r)], dtype=np.int64)
     # Flat list of (scenario index, realisation) in scenario-major order; the
     # first batch must hold the whole baseline scenario (it calibrates).
@@ -616,10 +632,94 @@ def run_campaign(
         jobs=max(jobs, 1),
         loss=loss,
         baseline_failures=failures,
+        plan=plan,
         timings_s={
             "physics_s": sum(o.physics_s for o in results),
             "analysis_s": sum(o.analysis_s for o in results),
         },
+    )
+
+
+def esc_rate_received_hz(spec: CampaignSpec, loss: float = 0.0) -> float:
+    """Fresh samples per ESC per second the receiver gets [Hz] (model rate x (1 - loss))."""
+    model = spec.telemetry_model
+    rate = RECORD_RATE_HZ if model.esc_rate_hz is None else float(model.esc_rate_hz)
+    return rate * (1.0 - loss)
+
+
+def planned_excitation(
+    spec: CampaignSpec,
+    config: DiagnosisConfig,
+    *,
+    loss: float = 0.0,
+    min_excitation_freq_hz: float = 2.0,
+) -> ExcitationPlan | PlanRefusal:
+    """The excitation the live gate would plan for this campaign's telemetry.
+
+    The gate measures each ESC's rate of fresh samples and calls
+    :func:`companion.diagnosis.plan_for_session`; here the rate is the
+    telemetry model's, thinned by the link loss.
+    """
+    f_cfg = config.excitation_freq_hz
+    rate = esc_rate_received_hz(spec, loss)
+    return plan_for_session(
+        [rate] * config.n_rotors,
+        (min(min_excitation_freq_hz, f_cfg), f_cfg),
+        config,
+        preferred_hz=f_cfg,
+        measure_s=spec.duration_s,
+    )
+
+
+def _refused_campaign(
+    spec: CampaignSpec,
+    n_r: int,
+    seed: int,
+    cfg: DiagnosisConfig,
+    refusal: PlanRefusal,
+    calibration_sessions: int,
+    jobs: int,
+    loss: float,
+) -> CampaignResult:
+    """Every session inconclusive with the plan's refusal, as the live gate ends it."""
+    outcomes: dict[str, list[Outcome]] = {}
+    result = DiagnosisResult.inconclusive(refusal.reason)
+    nan = math.nan
+    for sc in spec.scenarios:
+        outcomes[sc.name] = [
+            Outcome(
+                scenario=sc.name,
+                realization=r,
+                verdict=result.verdict.label,
+                rotors=(),
+                correct=sc.expect.matches(result),
+                correct_lockin_only=sc.expect.matches(result),
+                windows_used=0,
+                s12=nan,
+                s34=nan,
+                ds12=nan,
+                ds34=nan,
+                cm=None,
+                steady_cm=None,
+                speed_cm=None,
+                iso=(),
+                steady_iso=(),
+                fault_type={},
+                reason=refusal.reason,
+            )
+            for r in range(n_r)
+        ]
+    return CampaignResult(
+        spec=spec,
+        realizations=n_r,
+        seed=seed,
+        config=cfg,
+        outcomes=outcomes,
+        spread={},
+        calibration_sessions=calibration_sessions,
+        jobs=max(jobs, 1),
+        loss=loss,
+        plan=refusal,
     )
 
 

@@ -3,11 +3,21 @@
 from __future__ import annotations
 
 import json
+import tomllib
 from pathlib import Path
 
 import pytest
 
+from companion.diagnosis import DiagnosisConfig, ExcitationPlan, PlanRefusal
+from companion.diagnosis.plan import samples_needed
+from sitl_sim.campaign.runner import planned_excitation
+from sitl_sim.campaign.scenarios import CampaignSpec, parse_scenarios
 from sitl_sim.cli import main
+
+
+def parse_campaign(text: str) -> CampaignSpec:
+    return parse_scenarios(tomllib.loads(text))
+
 
 SCENARIOS = """
 noise = "paper"
@@ -94,24 +104,28 @@ def test_bad_scenario_file_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture
 def test_heavy_loss_reports_instead_of_crashing(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    # 87.5 % of the ESC messages lost (~25 Hz per ESC): no window is valid, so
-    # no baseline can be made; the campaign says so and writes its results.
+    # 87.5 % of the ESC messages lost (25 Hz per ESC) allows a 3.3 Hz excitation,
+    # whose three lock-in windows do not fit into 5 s sessions: the campaign says
+    # so, as the service's gate would, and writes its results (it once stopped on
+    # a BaselineError traceback here).
     (tmp_path / "s.toml").write_text(SCENARIOS.replace("duration_s = 6", "duration_s = 5"))
     argv = ["campaign", "--scenarios", str(tmp_path / "s.toml"), "--realizations", "1"]
     argv += ["--loss", "0.875", "--jobs", "1", "--no-figures", "--out", str(tmp_path)]
     assert main(argv) == 0
-    assert "got no baseline" in capsys.readouterr().out
+    assert "no excitation planned: ESC 1 telemetry at 25 Hz" in capsys.readouterr().out
     res = json.loads((tmp_path / "results.json").read_text())
-    assert res["baseline_failures"]["0"].startswith("baseline could not be made: ")
+    why = res["excitation"]["refused"]
+    assert "need 6 s of measurement (measure_s is 5 s)" in why, why
     for s in res["scenarios"]:
         assert s["verdict_counts"]["inconclusive"] == 1
-    assert all(why.startswith("baseline could not be made: ") for why in res["reasons"])
+        assert sum(s["verdict_counts"].values()) == 1
+    assert all(w == why for w in res["reasons"])
     assert "## Inconclusive sessions" in (tmp_path / "report.md").read_text()
 
 
 ROUND_ROBIN = """
 noise = "realistic"
-duration_s = 6
+duration_s = 8
 telemetry = "blheli32"
 esc_rate_hz = 25
 timestamps = false
@@ -144,25 +158,52 @@ def test_round_robin_campaign_at_25_hz_completes_with_verdicts(tmp_path: Path) -
     assert len(verdicts) == 4
     assert {"healthy", "localized"} & set(verdicts)
     assert "25 Hz per ESC" in (tmp_path / "report.md").read_text()
+    # The excitation is planned for 25 Hz as the service's gate plans it: 3.3 Hz.
+    planned = res["excitation"]
+    assert planned["frequency_hz"] == pytest.approx(25.0 * 10 / samples_needed(5.0, 10))
+    assert planned["esc_rate_hz"] == 25.0
+    assert "3.28 Hz" in (tmp_path / "report.md").read_text()
 
 
-@pytest.mark.slow
 def test_campaign_at_10_hz_is_inconclusive_with_the_reason(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    (tmp_path / "s.toml").write_text(ROUND_ROBIN.replace("duration_s = 6", "duration_s = 5"))
-    argv = ["campaign", "--scenarios", str(tmp_path / "s.toml"), "--realizations", "1"]
+    # 10 Hz per ESC is too slow for any excitation in the 2-5 Hz band: as on the
+    # live vehicle, no session is flown and every one says why.
+    (tmp_path / "s.toml").write_text(ROUND_ROBIN)
+    argv = ["campaign", "--scenarios", str(tmp_path / "s.toml"), "--realizations", "3"]
     argv += ["--esc-rate", "10", "--timestamps", "--jobs", "1", "--no-figures"]
     argv += ["--out", str(tmp_path)]
     assert main(argv) == 0
-    assert "got no baseline" in capsys.readouterr().out
+    assert "no excitation planned: ESC 1 telemetry at 10 Hz" in capsys.readouterr().out
     res = json.loads((tmp_path / "results.json").read_text())
     assert (res["esc_rate_hz"], res["timestamps"]) == (10.0, True)  # the CLI overrides
-    why = res["baseline_failures"]["0"]
-    assert why.startswith("baseline could not be made: ")
-    assert "too slow for a 5 Hz excitation" in why
+    why = res["excitation"]["refused"]
+    assert "too slow for a 2 Hz excitation" in why
     for s in res["scenarios"]:
-        assert s["verdict_counts"]["inconclusive"] == 1
+        assert s["verdict_counts"]["inconclusive"] == 3
+        assert sum(s["verdict_counts"].values()) == 3
+    assert list(res["reasons"]) == [why]
+
+
+def test_a_lower_band_plans_10_hz_telemetry_for_long_enough_sessions() -> None:
+    spec = parse_campaign(ROUND_ROBIN.replace("esc_rate_hz = 25", "esc_rate_hz = 10"))
+    cfg = DiagnosisConfig()
+    assert isinstance(planned_excitation(spec, cfg), PlanRefusal)
+    short = planned_excitation(spec, cfg, min_excitation_freq_hz=1.0)
+    assert isinstance(short, PlanRefusal) and "of measurement (measure_s is 8 s)" in short.reason
+    long = parse_campaign(
+        ROUND_ROBIN.replace("esc_rate_hz = 25", "esc_rate_hz = 10").replace(
+            "duration_s = 8", "duration_s = 20"
+        )
+    )
+    plan = planned_excitation(long, cfg, min_excitation_freq_hz=1.0)
+    assert isinstance(plan, ExcitationPlan)
+    assert plan.frequency_hz == pytest.approx(10.0 * 10 / samples_needed(5.0, 10))
+    # Link loss thins the rate the plan sees.
+    lossy = planned_excitation(parse_campaign(ROUND_ROBIN), cfg, loss=0.2)
+    assert isinstance(lossy, ExcitationPlan)
+    assert lossy.slowest_rate_hz == pytest.approx(20.0)
 
 
 def test_bad_esc_rate_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
