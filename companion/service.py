@@ -265,14 +265,24 @@ class RotorHealthService:
         timeout_s: float | None = None,
         trigger: TriggerSource = TriggerSource.CLI,
         require_gate: bool = True,
+        calibrating: bool = False,
+        frequency_hz: float | None = None,
     ) -> SessionReport:
         """Run one session now and return its report.
 
         Waits for steady hover at most ``timeout_s`` (then the report is
-        inconclusive and says what was missing).
+        inconclusive and says what was missing). ``calibrating`` leaves the
+        stored baseline out (a recalibration plans afresh, at today's ESC rates);
+        ``frequency_hz`` pins the excitation frequency.
         """
         n_before = self.report_count
-        self._start(trigger, gate_timeout_s=timeout_s, require_gate=require_gate)
+        self._start(
+            trigger,
+            gate_timeout_s=timeout_s,
+            require_gate=require_gate,
+            use_baseline=not calibrating,
+            frequency_hz=frequency_hz,
+        )
         while self.report_count <= n_before:
             self._report_event.clear()
             await self._report_event.wait()
@@ -291,7 +301,10 @@ class RotorHealthService:
         reports: list[SessionReport] = []
         feats: list[SessionFeatures] = []
         for k in range(sessions):
-            rep = await self.diagnose_once(timeout_s=timeout_s)
+            # The first usable session's frequency (planned from the ESC rates)
+            # is every later one's: one baseline is made at one frequency.
+            pin = feats[0].excitation_freq_hz if feats else None
+            rep = await self.diagnose_once(timeout_s=timeout_s, calibrating=True, frequency_hz=pin)
             reports.append(rep)
             log.info("calibration session %d/%d: %s", k + 1, sessions, rep.summary())
             f = self.session.features
@@ -371,14 +384,17 @@ class RotorHealthService:
         *,
         gate_timeout_s: float | None = None,
         require_gate: bool = True,
+        use_baseline: bool = True,
+        frequency_hz: float | None = None,
     ) -> bool:
         now = self._clock()
         actions = self.session.start(
             now,
             trigger=trigger,
-            baseline=self._baseline,
+            baseline=self._baseline if use_baseline else None,
             gate_timeout_s=gate_timeout_s,
             require_gate=require_gate,
+            frequency_hz=frequency_hz,
         )
         if not actions:
             return False

@@ -138,6 +138,7 @@ class DiagnosticSession:
         self, now_s: float, trigger: TriggerSource, baseline: object | None, gate_timeout_s: float
     ) -> None:
         self._trigger = trigger
+        self._pinned_hz: float | None = None
         self._gated = True
         self._baseline = baseline
         self._gate_timeout_s = gate_timeout_s
@@ -279,6 +280,7 @@ class DiagnosticSession:
         baseline: object | None = None,
         gate_timeout_s: float | None = None,
         require_gate: bool = True,
+        frequency_hz: float | None = None,
     ) -> list[Action]:
         """Begin a session (IDLE/FINISHED/ABORTED -> WAITING_FOR_HOVER).
 
@@ -298,6 +300,10 @@ class DiagnosticSession:
             airborne and in steady POSHOLD, and says why): for tests of that
             refusal and for experts. The session's own excursion and loss
             checks still apply once DIAG_HOVER is accepted.
+        frequency_hz
+            Excite at this frequency or not at all [Hz], instead of planning it
+            from the ESC rates (or taking the baseline's): the later sessions of
+            a calibration take the first one's, so that they make one baseline.
 
         Returns no actions when a session is already running (the caller
         decides how to answer, see :mod:`companion.trigger`).
@@ -306,6 +312,7 @@ class DiagnosticSession:
             return []
         timeout = self.config.gate_timeout_s if gate_timeout_s is None else gate_timeout_s
         self._reset_run(now_s, trigger, baseline, timeout)
+        self._pinned_hz = frequency_hz
         self._gated = require_gate
         self._started_vehicle_s = self.monitor.clock.now(now_s)
         self.monitor.rebooted = False
@@ -599,7 +606,9 @@ class DiagnosticSession:
         """
         cfg = self.config
         f_cfg = cfg.excitation.frequency_hz
-        raw = getattr(self._baseline, "excitation_freq_hz", None)
+        raw = self._pinned_hz
+        if raw is None:
+            raw = getattr(self._baseline, "excitation_freq_hz", None)
         f_base = float(raw) if isinstance(raw, float) and math.isfinite(raw) and raw > 0 else None
         pinned = f_base is not None
         band = (f_base, f_base) if f_base is not None else (cfg.min_frequency_hz, f_cfg)
@@ -608,8 +617,10 @@ class DiagnosticSession:
         )
         if isinstance(plan, PlanRefusal):
             what = plan.reason
-            if pinned:
-                what += f" (the baseline was made at {f_base:g} Hz; recalibrate at this rate)"
+            if pinned and self._pinned_hz is not None:
+                what += f" (this calibration excites at {f_base:.3g} Hz)"
+            elif pinned:
+                what += f" (the baseline was made at {f_base:.3g} Hz; recalibrate at this rate)"
             return f"{what}; {self._rate_hint()}"
         self._plan = plan
         if not math.isclose(plan.frequency_hz, f_cfg, rel_tol=1e-9):

@@ -49,7 +49,10 @@ class PlanRecorder(FakeBackend):
 
 
 def _fly(
-    esc_hz: float, baseline: object | None = None, **config: object
+    esc_hz: float,
+    baseline: object | None = None,
+    frequency_hz: float | None = None,
+    **config: object,
 ) -> tuple[SimVehicle, PlanRecorder]:
     kw: dict[str, object] = {
         "measure_s": 20.0,
@@ -62,7 +65,7 @@ def _fly(
     session = DiagnosticSession(SessionConfig(**kw), backend)  # type: ignore[arg-type]
     sim = SimVehicle(session, esc_hz=esc_hz)
     sim.run_until(0.5)
-    sim.start(baseline=baseline)
+    sim.start(baseline=baseline, frequency_hz=frequency_hz)
     sim.run_to_state(S.FINISHED)
     return sim, backend
 
@@ -166,3 +169,15 @@ def test_core_plan_refuses_windows_that_do_not_fit_the_measurement() -> None:
     cfg = ok.apply(DiagnosisConfig())
     assert cfg.excitation_freq_hz == ok.frequency_hz
     assert CoreDiagnosis(DiagnosisConfig()).new_accumulator(ok) is not None
+
+
+def test_a_pinned_frequency_wins_over_the_baseline_and_the_rates() -> None:
+    # A calibration's later sessions excite at its first session's frequency.
+    at5 = replace(Baseline.default(DiagnosisConfig()), excitation_freq_hz=5.0)
+    sim, backend = _fly(250.0, baseline=at5, frequency_hz=3.0)
+    (plan,) = backend.plans
+    assert plan is not None and plan.frequency_hz == 3.0
+    sim, backend = _fly(25.0, frequency_hz=5.0)
+    reason = sim.reports()[0].result.reason or ""
+    assert "(this calibration excites at 5 Hz)" in reason, reason
+    assert backend.plans == []
