@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 __all__ = [
     "ActuatorReport",
+    "AirDataReport",
     "AttitudeReport",
     "CommandAckReport",
     "EscInfoReport",
@@ -63,6 +64,20 @@ class EscInfoReport:
     time_s: float
     temperature_c: tuple[float, ...]
     failure_flags: tuple[int, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class AirDataReport:
+    """The barometer (SCALED_PRESSURE): static pressure [Pa] and air temperature [degC].
+
+    ``temperature_c`` is NaN when the vehicle sends none (0 cdegC with a zero
+    pressure, or a non-finite value).
+    """
+
+    received_s: float
+    time_s: float
+    pressure_pa: float
+    temperature_c: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -134,6 +149,7 @@ TelemetryReport = (
     EscReport
     | ActuatorReport
     | EscInfoReport
+    | AirDataReport
     | AttitudeReport
     | PositionReport
     | HeartbeatReport

@@ -15,12 +15,21 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
-from sitl_sim.params import DEFAULT_PARAMS, ESC_MODES, VehicleParams
+from sitl_sim.params import (
+    DEFAULT_PARAMS,
+    ESC_MODES,
+    ISA_SEA_LEVEL_TEMPERATURE_C,
+    REFERENCE_DENSITY_KG_M3,
+    THRUST_DEMAND_RANGE,
+    VehicleParams,
+    air_density_kg_m3,
+    isa_pressure_pa,
+)
 from sitl_sim.physics.core import (
     CoreInputs,
     CoreState,
@@ -83,6 +92,16 @@ class BatchSpec:
     esc_mode
         ``"speed"`` (closed-loop speed ESC) or ``"duty"`` (open loop: the
         command is the duty cycle); it replaces the params' ``esc_mode``.
+    temperature_c
+        (N,) air temperature per vehicle [degC]; None (default): 15, the ISA
+        sea level (:class:`sitl_sim.params.Environment`).
+    baro_alt_m
+        (N,) pressure altitude per vehicle [m]; None (default): 0.
+    payload_kg
+        (N,) payload per vehicle [kg]; None (default): 0.
+    soc
+        (N,) battery state of charge at the start [0..1]; None (default): the
+        params' ``battery.initial_soc``.
     """
 
     kt_scale: NDArray[np.float64]
@@ -95,17 +114,65 @@ class BatchSpec:
     sample_rate_hz: float = 200.0
     manufacturing_spread: bool = True
     esc_mode: str = "speed"
+    temperature_c: NDArray[np.float64] | None = field(default=None)
+    baro_alt_m: NDArray[np.float64] | None = field(default=None)
+    payload_kg: NDArray[np.float64] | None = field(default=None)
+    soc: NDArray[np.float64] | None = field(default=None)
 
     def __post_init__(self) -> None:
         if self.esc_mode not in ESC_MODES:
             raise ValueError(f"esc_mode must be one of {ESC_MODES}, got {self.esc_mode!r}")
         if math.isnan(self.excitation_amplitude):
             object.__setattr__(self, "excitation_amplitude", default_amplitude(self.esc_mode))
+        n = self.n_vehicles
+        for name in ("temperature_c", "baro_alt_m", "payload_kg", "soc"):
+            value = getattr(self, name)
+            if value is not None and np.shape(value) != (n,):
+                raise ValueError(f"{name} must have shape ({n},), got {np.shape(value)}")
+        if self.payload_kg is not None and np.any(np.asarray(self.payload_kg) < 0.0):
+            raise ValueError("payload_kg must be >= 0")
+        if self.soc is not None and not np.all(
+            (np.asarray(self.soc) >= 0.0) & (np.asarray(self.soc) <= 1.0)
+        ):
+            raise ValueError("soc must be within 0..1")
 
     @property
     def n_vehicles(self) -> int:
         """Number of vehicles N."""
         return int(np.asarray(self.kt_scale).shape[0])
+
+    def environment_arrays(
+        self, params: VehicleParams = DEFAULT_PARAMS
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """(N,) arrays: density ratio rho / rho0, payload [kg], air over ISA 15 degC [K].
+
+        Raises
+        ------
+        ValueError
+            A vehicle needs a hover thrust the altitude loop cannot trim
+            (:data:`sitl_sim.params.THRUST_DEMAND_RANGE`).
+        """
+        n = self.n_vehicles
+        temp = _or_default(self.temperature_c, n, ISA_SEA_LEVEL_TEMPERATURE_C)
+        alt = _or_default(self.baro_alt_m, n, 0.0)
+        payload = _or_default(self.payload_kg, n, 0.0)
+        ratio = air_density_kg_m3(isa_pressure_pa(alt), temp) / REFERENCE_DENSITY_KG_M3
+        m0 = params.airframe.mass_kg
+        demand = ((m0 + payload) / m0) / ratio
+        lo, hi = THRUST_DEMAND_RANGE
+        bad = np.flatnonzero((demand < lo) | (demand > hi))
+        if bad.size:
+            raise ValueError(
+                f"vehicles {bad[:5].tolist()} need {demand[bad[0]]:.2f} x the nominal hover "
+                f"thrust; the altitude loop trims {lo}..{hi}"
+            )
+        return ratio, payload, temp - ISA_SEA_LEVEL_TEMPERATURE_C
+
+
+def _or_default(value: NDArray[np.float64] | None, n: int, default: float) -> NDArray[np.float64]:
+    if value is None:
+        return np.full(n, default)
+    return np.asarray(value, dtype=float).reshape(n)
 
 
 @dataclass(frozen=True)
@@ -168,8 +235,17 @@ def run_hover_batch(
         spread = np.ones((n_veh, n_rot))
     kt_eff = kt * spread
     zeros = np.zeros(n_veh)
+    ratio, payload, offset_k = spec.environment_arrays(params)
+    soc = params.battery.initial_soc if spec.soc is None else _or_default(spec.soc, n_veh, 0.0)
     state: CoreState = initial_state(
-        d, zeros=zeros, hover=True, altitude_m=BATCH_ALTITUDE_M, soc=params.battery.initial_soc
+        d,
+        zeros=zeros,
+        hover=True,
+        altitude_m=BATCH_ALTITUDE_M,
+        soc=soc,
+        density_ratio=ratio,
+        payload_kg=payload,
+        ambient_offset_k=offset_k,
     )
     pattern = excitation_pattern(d)
     inp = CoreInputs(
@@ -183,6 +259,9 @@ def run_hover_batch(
         offsets=[0.0] * n_rot,
         kt_scale=[kt_eff[:, i].copy() for i in range(n_rot)],
         friction_nms_rad=[fr[:, i].copy() for i in range(n_rot)],
+        density_ratio=ratio,
+        payload_kg=payload,
+        ambient_offset_k=offset_k,
     )
     every = round(1.0 / (spec.sample_rate_hz * d.dt_s))
     if every < 1 or abs(every * d.dt_s * spec.sample_rate_hz - 1.0) > 1e-9:

@@ -61,6 +61,7 @@ ML: Any = mavlink  # the generated module is untyped; one alias keeps mypy quiet
 MSG_HEARTBEAT: Final = 0
 MSG_SYS_STATUS: Final = 1
 MSG_GPS_RAW_INT: Final = 24
+MSG_SCALED_PRESSURE: Final = 29
 MSG_ATTITUDE: Final = 30
 MSG_LOCAL_POSITION_NED: Final = 32
 MSG_GLOBAL_POSITION_INT: Final = 33
@@ -88,6 +89,8 @@ DEFAULT_RATES_HZ: Final[dict[int, float]] = {
     MSG_ESC_INFO: 1.0,
     MSG_ACTUATOR_OUTPUT_STATUS: 10.0,
     MSG_HOME_POSITION: 0.2,
+    # The barometer (ArduPilot's EXTRA3 / SENSOR group; PX4 streams it too).
+    MSG_SCALED_PRESSURE: 2.0,
 }
 
 # MAV_RESULT
@@ -203,6 +206,7 @@ class VehicleLike(Protocol):
     @property
     def battery_remaining(self) -> float: ...
 
+    def baro_sample(self) -> tuple[float, float]: ...
     def advance(self, duration_s: float) -> None: ...
     def esc_sample(self) -> _EscSample: ...
     def actuator_outputs(self) -> tuple[float, ...]: ...
@@ -359,6 +363,7 @@ class MavlinkVehicle:
             MSG_ACTUATOR_OUTPUT_STATUS: self._actuator_output_status,
             MSG_HOME_POSITION: self._home_position,
             MSG_AUTOPILOT_VERSION: self._autopilot_version,
+            MSG_SCALED_PRESSURE: self._scaled_pressure,
         }
         self._esc_cache: _EscSample | None = None
         self._esc_cache_time_s = math.nan
@@ -746,6 +751,18 @@ class MavlinkVehicle:
             self._boot_us(),
             0b1111,
             outputs + [0.0] * (32 - len(outputs)),
+        )
+
+    def _scaled_pressure(self) -> Any:
+        # press_abs [hPa], press_diff [hPa] (no airspeed sensor: 0), temperature
+        # [cdegC], temperature_press_diff (extension, 0: not available).
+        pressure_pa, temperature_c = self._vehicle.baro_sample()
+        return ML.MAVLink_scaled_pressure_message(
+            self._boot_ms(),
+            pressure_pa * 0.01,
+            0.0,
+            _clamp_int(temperature_c * 100.0, -_INT16_MAX, _INT16_MAX),
+            0,
         )
 
     def _home_position(self) -> Any:

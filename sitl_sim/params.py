@@ -15,24 +15,127 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 __all__ = [
+    "DEFAULT_ENVIRONMENT",
     "DEFAULT_PARAMS",
     "ESC_MODES",
+    "ISA_SEA_LEVEL_PRESSURE_PA",
+    "ISA_SEA_LEVEL_TEMPERATURE_C",
+    "REFERENCE_DENSITY_KG_M3",
+    "THRUST_DEMAND_RANGE",
     "AirframeParams",
     "BatteryParams",
     "ControlParams",
+    "Environment",
     "HoverEquilibrium",
     "PropulsionParams",
     "VehicleParams",
+    "air_density_kg_m3",
     "friction_for_fraction",
     "hover_equilibrium",
+    "isa_pressure_pa",
 ]
 
 GRAVITY_M_S2 = 9.80665
 
 #: ESC control modes (:attr:`PropulsionParams.esc_mode`); index = the emulator's SIM_ESC_MODE.
 ESC_MODES = ("speed", "duty")
+
+#: ISA sea-level pressure [Pa]. Source: ICAO Doc 7488 (Manual of the ICAO Standard
+#: Atmosphere), ISO 2533:1975.
+ISA_SEA_LEVEL_PRESSURE_PA = 101325.0
+#: ISA sea-level temperature [degC] (288.15 K). Source: ICAO Doc 7488.
+ISA_SEA_LEVEL_TEMPERATURE_C = 15.0
+#: ISA troposphere pressure-altitude law ``p = p0 (1 - k h)^n``: k = L / T0 =
+#: 0.0065 K/m / 288.15 K = 2.25577e-5 1/m and n = g M / (R* L) = 5.25588.
+#: Source: ICAO Doc 7488; the same constants as the NOAA / NWS "pressure altitude"
+#: formula and ArduPilot's AP_Baro (get_altitude_difference).
+_ISA_K_PER_M = 2.25577e-5
+_ISA_EXPONENT = 5.25588
+#: Specific gas constant of dry air [J/(kg K)] = R* / M = 8.31446 / 0.0289644.
+#: Source: ICAO Doc 7488 (287.05287); 287.05 is the value in common use.
+DRY_AIR_GAS_CONSTANT_J_KG_K = 287.05
+_KELVIN = 273.15
+
+
+def isa_pressure_pa(pressure_altitude_m: Any) -> Any:
+    """Static pressure [Pa] at a pressure altitude [m] in the ISA troposphere.
+
+    ``p = 101325 (1 - 2.25577e-5 h)^5.25588`` (ICAO Doc 7488; valid to 11 km).
+    Element-wise: a float or an array.
+    """
+    return ISA_SEA_LEVEL_PRESSURE_PA * (1.0 - _ISA_K_PER_M * pressure_altitude_m) ** _ISA_EXPONENT
+
+
+def air_density_kg_m3(pressure_pa: Any, temperature_c: Any) -> Any:
+    """Density of dry air [kg/m^3] from the ideal-gas law, ``rho = p / (R T)``.
+
+    ``R`` = 287.05 J/(kg K), ``T`` in kelvin. Element-wise: floats or arrays.
+    The ISA sea level (101325 Pa, 15 degC) gives 1.2250 kg/m^3.
+    """
+    return pressure_pa / (DRY_AIR_GAS_CONSTANT_J_KG_K * (temperature_c + _KELVIN))
+
+
+#: Density at which the propulsion's kT and kQ hold [kg/m^3]: the ISA sea level,
+#: computed with the same formula (1.22501; the Simscape model's rho = 1.225) so
+#: that the default environment's density ratio is exactly 1.0.
+REFERENCE_DENSITY_KG_M3: float = air_density_kg_m3(
+    ISA_SEA_LEVEL_PRESSURE_PA, ISA_SEA_LEVEL_TEMPERATURE_C
+)
+
+
+@dataclass(frozen=True)
+class Environment:
+    """What one flight's air and load are (the emulator's SIM_TEMP_C, SIM_BARO_ALT_M,
+    SIM_PAYLOAD_KG; the batch's per-vehicle arrays).
+
+    Thrust and rotor drag torque scale with the density ratio ``rho / rho0``
+    (blade-element / momentum theory: both coefficients are proportional to the
+    density at a given speed); the payload adds to the mass (a point mass at
+    the centre of mass: the inertia is unchanged). The thermal model's ambient
+    follows the air: ``VehicleParams.ambient_temperature_c`` is the motors' ambient
+    at the ISA default, shifted by ``temperature_c - 15``.
+    """
+
+    #: Outside air temperature [degC]. Default: ISA sea level.
+    temperature_c: float = ISA_SEA_LEVEL_TEMPERATURE_C
+    #: Pressure altitude of the flight [m] (the altitude of the static pressure in
+    #: the ISA: weather and elevation in one number). Default: 0 (1013.25 hPa).
+    baro_alt_m: float = 0.0
+    #: Payload carried on top of the airframe's mass [kg]. Default: none.
+    payload_kg: float = 0.0
+
+    @property
+    def pressure_pa(self) -> float:
+        """Static pressure [Pa] (ISA law at :attr:`baro_alt_m`)."""
+        return float(isa_pressure_pa(self.baro_alt_m))
+
+    @property
+    def density_kg_m3(self) -> float:
+        """Air density [kg/m^3]."""
+        return float(air_density_kg_m3(self.pressure_pa, self.temperature_c))
+
+    @property
+    def density_ratio(self) -> float:
+        """``rho / rho0`` with rho0 = :data:`REFERENCE_DENSITY_KG_M3` (1.0 by default)."""
+        return self.density_kg_m3 / REFERENCE_DENSITY_KG_M3
+
+    @property
+    def ambient_offset_k(self) -> float:
+        """Air temperature over the ISA default [K]: the shift of the thermal ambient."""
+        return self.temperature_c - ISA_SEA_LEVEL_TEMPERATURE_C
+
+
+DEFAULT_ENVIRONMENT = Environment()
+
+#: Range of the thrust the autopilot's nominal thrust curve must be trimmed by,
+#: ``(m / m0) / (rho / rho0)`` (:meth:`VehicleParams.thrust_demand`): the altitude
+#: loop's integrator is clipped to +-2 m/s at Ki = 2 1/s^2 (ControlParams), +-0.41 g;
+#: 0.65 .. 1.35 keeps a margin for manoeuvres. Outside it the vehicle could not
+#: hold altitude, so the emulator refuses such an environment.
+THRUST_DEMAND_RANGE = (0.65, 1.35)
 
 
 @dataclass(frozen=True)
@@ -213,17 +316,42 @@ class VehicleParams:
         """Number of rotors."""
         return len(self.rotor_spin)
 
-    def hover_thrust_per_rotor_n(self) -> float:
-        """Thrust each rotor carries in hover [N] (nominal, symmetric vehicle)."""
-        return self.airframe.mass_kg * GRAVITY_M_S2 / self.n_rotors
+    def hover_thrust_per_rotor_n(self, env: Environment | None = None) -> float:
+        """Thrust each rotor carries in hover [N] (nominal symmetric vehicle, ``env``'s payload)."""
+        payload = 0.0 if env is None else env.payload_kg
+        return (self.airframe.mass_kg + payload) * GRAVITY_M_S2 / self.n_rotors
 
-    def hover_omega_rad_s(self) -> float:
-        """Rotor speed in hover [rad/s] (nominal vehicle)."""
-        return math.sqrt(self.hover_thrust_per_rotor_n() / self.propulsion.k_thrust_n_per_rad2_s2)
+    def hover_omega_rad_s(self, env: Environment | None = None) -> float:
+        """Rotor speed in hover [rad/s] (nominal vehicle, in ``env``: default the ISA default).
 
-    def hover_torque_nm(self) -> float:
-        """Aerodynamic drag torque of one rotor in hover [N m]."""
-        return self.propulsion.k_torque_nm_per_rad2_s2 * self.hover_omega_rad_s() ** 2
+        ``w_h = sqrt(m g / (n kT rho / rho0))``.
+        """
+        ratio = 1.0 if env is None else env.density_ratio
+        kt = self.propulsion.k_thrust_n_per_rad2_s2 * ratio
+        return math.sqrt(self.hover_thrust_per_rotor_n(env) / kt)
+
+    def hover_torque_nm(self, env: Environment | None = None) -> float:
+        """Aerodynamic drag torque of one rotor in hover [N m] (in ``env``)."""
+        ratio = 1.0 if env is None else env.density_ratio
+        kq = self.propulsion.k_torque_nm_per_rad2_s2 * ratio
+        return kq * self.hover_omega_rad_s(env) ** 2
+
+    def thrust_demand(self, env: Environment) -> float:
+        """Hover thrust needed over the nominal thrust curve's: ``(m / m0) / (rho / rho0)``."""
+        return ((self.airframe.mass_kg + env.payload_kg) / self.airframe.mass_kg) / (
+            env.density_ratio
+        )
+
+    def check_environment(self, env: Environment) -> None:
+        """Raise ValueError if the altitude loop cannot trim ``env`` (THRUST_DEMAND_RANGE)."""
+        lo, hi = THRUST_DEMAND_RANGE
+        demand = self.thrust_demand(env)
+        if not lo <= demand <= hi:
+            raise ValueError(
+                f"environment needs {demand:.2f} x the nominal hover thrust "
+                f"(density {env.density_kg_m3:.3f} kg/m^3, payload {env.payload_kg:.2f} kg); "
+                f"the altitude loop trims {lo}..{hi}"
+            )
 
     def hover_command(self) -> float:
         """Normalised motor command in hover (nominal vehicle, fresh battery at ambient).
@@ -271,20 +399,36 @@ def hover_equilibrium(
     params: VehicleParams = DEFAULT_PARAMS,
     soc: float | None = None,
     temperature_c: float | None = None,
+    env: Environment | None = None,
 ) -> HoverEquilibrium:
     """Solve the steady hover of the nominal vehicle in closed form.
 
     Thrust balance gives the speed; torque balance the phase current; the ESC's
     loss model and the battery's internal resistance the DC current and bus
     voltage (a quadratic in the bus voltage, solved exactly).
+
+    Parameters
+    ----------
+    params
+        The vehicle.
+    soc
+        Battery state of charge [0..1]; default ``params.battery.initial_soc``.
+    temperature_c
+        Winding temperature [degC]; default the ambient (``params`` shifted by
+        the environment's air temperature).
+    env
+        Air and payload (:class:`Environment`); default the ISA default, no payload.
     """
     pp = params.propulsion
     bp = params.battery
+    env = DEFAULT_ENVIRONMENT if env is None else env
     soc = bp.initial_soc if soc is None else soc
-    t_c = params.ambient_temperature_c if temperature_c is None else temperature_c
-    omega = params.hover_omega_rad_s()
+    t_amb = params.ambient_temperature_c + env.ambient_offset_k
+    t_c = t_amb if temperature_c is None else temperature_c
+    omega = params.hover_omega_rad_s(env)
     ke = pp.ke_v_s_rad
-    torque = pp.k_torque_nm_per_rad2_s2 * omega**2 + pp.intrinsic_friction_nm_s_rad * omega
+    kq = pp.k_torque_nm_per_rad2_s2 * env.density_ratio
+    torque = kq * omega**2 + pp.intrinsic_friction_nm_s_rad * omega
     i_ph = torque / ke
     r_w = pp.winding_resistance_ohm * (1.0 + pp.copper_tempco_per_k * (t_c - 20.0))
     p_phase = (ke * omega + r_w * i_ph) * i_ph

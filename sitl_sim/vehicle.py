@@ -19,17 +19,27 @@ from __future__ import annotations
 import enum
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from sitl_sim.control.mixer import project_offsets
-from sitl_sim.params import DEFAULT_PARAMS, ESC_MODES, VehicleParams
+from sitl_sim.params import (
+    DEFAULT_ENVIRONMENT,
+    DEFAULT_PARAMS,
+    ESC_MODES,
+    Environment,
+    VehicleParams,
+    isa_pressure_pa,
+)
 from sitl_sim.physics.core import CoreInputs, CoreState, derive, electrical, initial_state, step
 from sitl_sim.physics.ops import SCALAR_OPS
 from sitl_sim.telemetry import LiveEscNoise
 
 __all__ = [
+    "BARO_PRESSURE_STD_PA",
+    "BARO_TEMPERATURE_STD_C",
+    "ENVIRONMENT_PARAMS",
     "GENERIC_ESC_RATE_HZ",
     "CommandOutcome",
     "EscSample",
@@ -105,7 +115,28 @@ _PARAM_LIMITS = {
     "DIAG_TIMEOUT": (0.05, 5.0),
     "SIM_ESC_RATE": (0.0, 1000.0),
     "SIM_ESC_MODE": (0.0, float(len(ESC_MODES) - 1)),
+    # The environment (docs/INTERFACES.md): air temperature [degC], pressure
+    # altitude [m], payload [kg], battery state of charge at the next flight [0..1].
+    # Combinations the altitude loop cannot trim are refused as well
+    # (VehicleParams.check_environment).
+    "SIM_TEMP_C": (-30.0, 50.0),
+    "SIM_BARO_ALT_M": (-500.0, 4000.0),
+    "SIM_PAYLOAD_KG": (0.0, 1.0),
+    "SIM_BATT_SOC": (0.0, 1.0),
 }
+
+#: The environment's parameters and the :class:`Environment` field each sets.
+ENVIRONMENT_PARAMS = {
+    "SIM_TEMP_C": "temperature_c",
+    "SIM_BARO_ALT_M": "baro_alt_m",
+    "SIM_PAYLOAD_KG": "payload_kg",
+}
+
+#: Barometer noise (SCALED_PRESSURE) unless the noise preset is ``none``: white,
+#: 1.2 Pa, the MS5611's resolution RMS at OSR 4096 (0.012 mbar, MS5611-01BA03
+#: datasheet), the common autopilot baro; temperature 0.01 degC.
+BARO_PRESSURE_STD_PA = 1.2
+BARO_TEMPERATURE_STD_C = 0.01
 
 #: SIM_ESC_RATE of the generic vehicle: 0 = every ESC refreshed at every sample.
 GENERIC_ESC_RATE_HZ = 0.0
@@ -124,6 +155,10 @@ class SimVehicle:
         Seeds the manufacturing spread, noise and drift (reproducible runs).
     manufacturing_spread
         Draw each rotor's thrust coefficient within +- the params' spread.
+    environment
+        Air and payload at boot (default :data:`sitl_sim.params.DEFAULT_ENVIRONMENT`:
+        15 degC, pressure altitude 0 m, no payload); the SIM_TEMP_C,
+        SIM_BARO_ALT_M and SIM_PAYLOAD_KG parameters change it.
 
     Notes
     -----
@@ -138,6 +173,14 @@ class SimVehicle:
     default vehicle). Fault parameters and SIM_ESC_MODE act at once, in flight
     (the mode switch is bumpless: the mixer's thrust curve follows the mode and
     the speed loop's integrator tracks the duty while open loop).
+
+    The environment: ``SIM_TEMP_C`` (air temperature [degC], default 15, ISA),
+    ``SIM_BARO_ALT_M`` (pressure altitude of home [m], default 0: 1013.25 hPa),
+    ``SIM_PAYLOAD_KG`` (payload [kg], default 0) act at once (density scales
+    thrust and rotor drag torque; the payload adds to the mass);
+    ``SIM_BATT_SOC`` (state of charge [0..1], default
+    ``params.battery.initial_soc``) puts in a pack of that charge at once (meant
+    for the ground). SCALED_PRESSURE reports :meth:`baro_sample`.
     """
 
     def __init__(
@@ -147,16 +190,34 @@ class SimVehicle:
         noise: str = "realistic",
         seed: int | None = None,
         manufacturing_spread: bool = True,
+        environment: Environment | None = None,
     ) -> None:
         self.params = params or DEFAULT_PARAMS
+        env = DEFAULT_ENVIRONMENT if environment is None else environment
+        self.params.check_environment(env)
+        self._env = env
         self._d = derive(self.params)
         n = self.params.n_rotors
         rng = np.random.default_rng(seed)
         spread = self.params.propulsion.kt_spread_frac if manufacturing_spread else 0.0
         self._spread = [float(x) for x in 1.0 + rng.uniform(-spread, spread, n)]
         self._noise = LiveEscNoise(noise, n, rng)
+        # The barometer's own generator: the ESC noise stream is the same as without it.
+        self._baro_rng = (
+            None
+            if noise == "none"
+            else np.random.default_rng(
+                None if seed is None else np.random.SeedSequence(seed).spawn(1)[0]
+            )
+        )
         self._state: CoreState = initial_state(
-            self._d, zeros=0.0, hover=False, soc=self.params.battery.initial_soc
+            self._d,
+            zeros=0.0,
+            hover=False,
+            soc=self.params.battery.initial_soc,
+            density_ratio=env.density_ratio,
+            payload_kg=env.payload_kg,
+            ambient_offset_k=env.ambient_offset_k,
         )
         self._inp = CoreInputs(
             armed=0.0,
@@ -170,6 +231,7 @@ class SimVehicle:
             kt_scale=list(self._spread),
             friction_nms_rad=[0.0] * n,
         )
+        self._apply_environment()
         self._params: dict[str, float] = {}
         for i in range(n):
             self._params[f"SIM_M{i + 1}_KT"] = 1.0
@@ -178,6 +240,10 @@ class SimVehicle:
         self._params["DIAG_TIMEOUT"] = 0.3
         self._params["SIM_ESC_RATE"] = GENERIC_ESC_RATE_HZ
         self._params["SIM_ESC_MODE"] = float(ESC_MODES.index(self.params.propulsion.esc_mode))
+        self._params["SIM_TEMP_C"] = env.temperature_c
+        self._params["SIM_BARO_ALT_M"] = env.baro_alt_m
+        self._params["SIM_PAYLOAD_KG"] = env.payload_kg
+        self._params["SIM_BATT_SOC"] = self.params.battery.initial_soc
         self._mode = FlightMode.POSHOLD
         self._armed = False
         self._landed_state = LANDED_ON_GROUND
@@ -287,6 +353,35 @@ class SimVehicle:
     def home_lat_lon_alt(self) -> tuple[float, float, float]:
         """Home position: latitude [deg], longitude [deg], altitude AMSL [m]."""
         return (47.397742, 8.545594, 488.0)
+
+    @property
+    def environment(self) -> Environment:
+        """Air and payload in force (SIM_TEMP_C, SIM_BARO_ALT_M, SIM_PAYLOAD_KG)."""
+        return self._env
+
+    @property
+    def air_pressure_pa(self) -> float:
+        """True static pressure at the vehicle [Pa]: ISA at home's pressure altitude plus height.
+
+        (The physics uses the density at home's pressure altitude: the few metres
+        of a hover change it by < 0.1 %.)
+        """
+        return float(isa_pressure_pa(self._env.baro_alt_m - float(self._state.pz)))
+
+    def baro_sample(self) -> tuple[float, float]:
+        """(static pressure [Pa], air temperature [degC]) as the barometer reads them now.
+
+        White noise of :data:`BARO_PRESSURE_STD_PA` and :data:`BARO_TEMPERATURE_STD_C`
+        unless the noise preset is ``none`` (draws from the barometer's own generator).
+        """
+        p = self.air_pressure_pa
+        t = self._env.temperature_c
+        rng = self._baro_rng
+        if rng is not None:
+            e = rng.standard_normal(2)
+            p += BARO_PRESSURE_STD_PA * float(e[0])
+            t += BARO_TEMPERATURE_STD_C * float(e[1])
+        return p, t
 
     @property
     def core_state(self) -> CoreState:
@@ -551,6 +646,14 @@ class SimVehicle:
                 raise ValueError(f"{name}: {v} is not 0 (speed) or 1 (duty)")
             self.params = self.params.with_esc_mode(ESC_MODES[round(v)])
             self._d = derive(self.params)
+        field_name = ENVIRONMENT_PARAMS.get(name)
+        if field_name is not None:
+            env = replace(self._env, **{field_name: v})
+            self.params.check_environment(env)
+            self._env = env
+            self._apply_environment()
+        if name == "SIM_BATT_SOC":
+            self._state.soc = v
         self._params[name] = v
         if name.startswith("SIM_M"):
             i = int(name[5:].split("_", 1)[0]) - 1
@@ -570,6 +673,12 @@ class SimVehicle:
         self._events.append(VehicleEvent(severity, text))
         if len(self._events) > 100:
             del self._events[:-100]
+
+    def _apply_environment(self) -> None:
+        env = self._env
+        self._inp.density_ratio = env.density_ratio
+        self._inp.payload_kg = env.payload_kg
+        self._inp.ambient_offset_k = env.ambient_offset_k
 
     def _hold_here(self) -> None:
         s = self._state

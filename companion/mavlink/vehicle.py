@@ -22,10 +22,12 @@ What it does
 - Requests its streams with MAV_CMD_SET_MESSAGE_INTERVAL: ESC_STATUS and
   ACTUATOR_OUTPUT_STATUS at ``fast_rate_hz`` (default 200 Hz), ATTITUDE,
   LOCAL_POSITION_NED and EXTENDED_SYS_STATE at ``slow_rate_hz``, ESC_INFO at
-  ``esc_info_rate_hz``; for an ArduPilot vehicle also ESC_TELEMETRY_1_TO_4 and
-  SERVO_OUTPUT_RAW. It asks again, with backoff, for any stream that goes silent,
-  and for all of them after a reboot (a heartbeat gap longer than
-  ``vehicle_timeout_s``, or the vehicle's boot time going backwards).
+  ``esc_info_rate_hz``, SCALED_PRESSURE (the barometer: pressure and air
+  temperature, the session's air density) at ``air_data_rate_hz`` on every
+  stack; for an ArduPilot vehicle also ESC_TELEMETRY_1_TO_4 and SERVO_OUTPUT_RAW.
+  It asks again, with backoff, for any stream that goes silent, and for all of
+  them after a reboot (a heartbeat gap longer than ``vehicle_timeout_s``, or the
+  vehicle's boot time going backwards).
 - Translates messages into :mod:`companion.telemetry` reports and hands them to
   subscribers (bounded, drop-oldest for telemetry; acks, statustexts and incoming
   commands are never dropped for telemetry) and to registered callbacks.
@@ -71,6 +73,7 @@ from companion.mavlink.link import Link
 from companion.mavlink.stacks import GENERIC, STACKS, Stack, stack_for_autopilot
 from companion.telemetry import (
     ActuatorReport,
+    AirDataReport,
     AttitudeReport,
     CommandAckReport,
     EscInfoReport,
@@ -89,6 +92,7 @@ __all__ = [
     "VehicleConfig",
     "VehicleReport",
     "open_vehicle",
+    "scaled_pressure_report",
 ]
 
 _log = logging.getLogger(__name__)
@@ -113,6 +117,7 @@ ID_LOCAL_POSITION_NED: Final = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 ID_EXTENDED_SYS_STATE: Final = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
 ID_ESC_TELEMETRY_1_TO_4: Final = mavlink.MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4
 ID_SERVO_OUTPUT_RAW: Final = mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW
+ID_SCALED_PRESSURE: Final = mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE
 #: SET_POSITION_TARGET_LOCAL_NED.type_mask: position and yaw rate used, the rest ignored.
 POSITION_YAW_RATE_TYPE_MASK: Final = 1528
 
@@ -151,6 +156,8 @@ class VehicleConfig:
     slow_rate_hz: float = 20.0
     """ATTITUDE, LOCAL_POSITION_NED, EXTENDED_SYS_STATE."""
     esc_info_rate_hz: float = 5.0
+    air_data_rate_hz: float = 2.0
+    """SCALED_PRESSURE (pressure and air temperature)."""
     heartbeat_period_s: float = 1.0
     vehicle_timeout_s: float = 3.0
     """No vehicle heartbeat for this long: disconnected (and a reboot on return)."""
@@ -180,7 +187,7 @@ class VehicleConfig:
             )
         if not 1 <= self.rotor_count <= 8:
             raise ConfigError(f"rotor_count must be 1..8, got {self.rotor_count}")
-        for name in ("fast_rate_hz", "slow_rate_hz", "esc_info_rate_hz"):
+        for name in ("fast_rate_hz", "slow_rate_hz", "esc_info_rate_hz", "air_data_rate_hz"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0")
         for name in (
@@ -419,6 +426,7 @@ class Vehicle:
             ID_ESC_STATUS: self._on_esc_status,
             ID_ACTUATOR_OUTPUT_STATUS: self._on_actuator_output_status,
             ID_ESC_INFO: self._on_esc_info,
+            ID_SCALED_PRESSURE: self._on_scaled_pressure,
             ID_ATTITUDE: self._on_attitude,
             ID_LOCAL_POSITION_NED: self._on_local_position,
             ID_EXTENDED_SYS_STATE: self._on_extended_sys_state,
@@ -666,6 +674,8 @@ class Vehicle:
             ID_ATTITUDE: cfg.slow_rate_hz,
             ID_LOCAL_POSITION_NED: cfg.slow_rate_hz,
             ID_EXTENDED_SYS_STATE: cfg.slow_rate_hz,
+            # Every stack streams the barometer (ArduPilot: EXTRA3 group; PX4).
+            ID_SCALED_PRESSURE: cfg.air_data_rate_hz,
         }
         if self.stack.name == "ardupilot":
             # ArduPilot sends neither ESC_STATUS nor ACTUATOR_OUTPUT_STATUS: its ESC data
@@ -842,6 +852,9 @@ class Vehicle:
                 failure_flags=tuple(int(f) for f in msg.failure_flags[:n]),
             )
         )
+
+    def _on_scaled_pressure(self, msg: Any, now: float) -> None:
+        self._publish(scaled_pressure_report(msg, now))
 
     def _on_attitude(self, msg: Any, now: float) -> None:
         time_s = msg.time_boot_ms * 1e-3
@@ -1294,3 +1307,20 @@ async def open_vehicle(
             task.cancel()
     if body_error is not None:
         raise body_error
+
+
+def scaled_pressure_report(msg: Any, received_s: float) -> AirDataReport:
+    """The :class:`~companion.telemetry.AirDataReport` of a SCALED_PRESSURE message.
+
+    ``press_abs`` [hPa] -> Pa; ``temperature`` [cdegC] -> degC. A pressure that
+    is not positive and finite becomes NaN; so does the temperature then (a
+    vehicle without a barometer sends zeros).
+    """
+    press_hpa = float(msg.press_abs)
+    ok = math.isfinite(press_hpa) and press_hpa > 0.0
+    return AirDataReport(
+        received_s=received_s,
+        time_s=msg.time_boot_ms * 1e-3,
+        pressure_pa=press_hpa * 100.0 if ok else math.nan,
+        temperature_c=int(msg.temperature) * 0.01 if ok else math.nan,
+    )

@@ -257,6 +257,10 @@ class AutopilotVehicle:
         """State of charge (0..1)."""
         return self.sim.battery_remaining
 
+    def baro_sample(self) -> tuple[float, float]:
+        """(static pressure [Pa], air temperature [degC]) as the barometer reads them."""
+        return self.sim.baro_sample()
+
     @property
     def home_amsl_m(self) -> float:
         """Home altitude AMSL [m]."""

@@ -17,7 +17,14 @@ reaction of each motor's electromagnetic torque net of its bearing friction
 ``tau_z = sum s_i (tau_em,i - b_i w_i)``, s_i = +1 for a CCW rotor.
 
 Motor + propeller, per rotor:
-    J dw/dt = Kt i - kQ w^2 - b w        thrust f = kT w^2
+    J dw/dt = Kt i - s kQ w^2 - b w      thrust f = s kT w^2
+where s = rho / rho0 is the air density over the density at which kT and kQ
+hold (ISA sea level, :data:`sitl_sim.params.REFERENCE_DENSITY_KG_M3`), a
+per-vehicle input (:class:`CoreInputs`, from :class:`sitl_sim.params.Environment`);
+the mass is the airframe's plus the payload, also an input. The autopilot's
+thrust curve and mass model stay nominal: the altitude loop's integrator takes
+up what density and payload change, as a hover-thrust estimate does;
+:func:`initial_state` starts it there.
     i = (d V_bus - Ke w) / R(T)           (quasi-static, see below)
 with an ESC in one of two modes (``PropulsionParams.esc_mode``):
 
@@ -474,14 +481,25 @@ class CoreInputs:
         Per-rotor thrust-coefficient scale (fault x manufacturing spread).
     friction_nms_rad
         Per-rotor added viscous friction [N m s/rad] (fault).
+    density_ratio
+        Air density over the reference density, rho / rho0 (default 1.0, the
+        ISA sea level): scales thrust and rotor drag torque.
+    payload_kg
+        Mass carried on top of the airframe [kg] (default 0).
+    ambient_offset_k
+        Air temperature over the ISA default [K] (default 0): shifts the
+        thermal model's ambient.
     """
 
     __slots__ = (
+        "ambient_offset_k",
         "armed",
+        "density_ratio",
         "flying",
         "friction_nms_rad",
         "kt_scale",
         "offsets",
+        "payload_kg",
         "x_sp_m",
         "y_sp_m",
         "yaw_rate_ff_rad_s",
@@ -504,6 +522,9 @@ class CoreInputs:
         kt_scale: list[Num],
         friction_nms_rad: list[Num],
         yaw_rate_ff_rad_s: Num = 0.0,
+        density_ratio: Num = 1.0,
+        payload_kg: Num = 0.0,
+        ambient_offset_k: Num = 0.0,
     ) -> None:
         self.armed = armed
         self.flying = flying
@@ -516,6 +537,9 @@ class CoreInputs:
         self.kt_scale = kt_scale
         self.friction_nms_rad = friction_nms_rad
         self.yaw_rate_ff_rad_s = yaw_rate_ff_rad_s
+        self.density_ratio = density_ratio
+        self.payload_kg = payload_kg
+        self.ambient_offset_k = ambient_offset_k
 
 
 def initial_state(
@@ -525,18 +549,27 @@ def initial_state(
     hover: bool,
     altitude_m: float = 0.0,
     yaw_rad: float = 0.0,
-    soc: float,
+    soc: Num,
+    density_ratio: Num = 1.0,
+    payload_kg: Num = 0.0,
+    ambient_offset_k: Num = 0.0,
 ) -> CoreState:
     """A state at rest on the ground (``hover=False``) or trimmed in hover.
 
     ``zeros`` is ``0.0`` for the scalar path or ``np.zeros(N)`` for a batch: it
     fixes the shape of every attribute. The hover trim is the analytic nominal
-    equilibrium (speeds, currents, integrators, and the commands: the speed
-    reference of a speed ESC, the duty of a duty ESC): the closed loop settles
-    the residual (spread, faults) within a couple of seconds.
+    equilibrium in the environment (``density_ratio``, ``payload_kg``,
+    ``ambient_offset_k``, floats or ``(N,)`` arrays, as :class:`CoreInputs`):
+    speeds, currents, ESC integrators, the commands (the speed reference of a
+    speed ESC, the duty of a duty ESC) and the altitude loop's integrator at
+    the value that makes the nominal thrust curve carry the real weight. The
+    closed loop settles the residual (spread, faults; for a duty ESC the
+    thrust curve's density mismatch) within a couple of seconds.
     """
     s = CoreState()
     z = zeros
+    ops_array = isinstance(zeros, np.ndarray)
+    sqrt = np.sqrt if ops_array else math.sqrt
     s.px = z + 0.0
     s.py = z + 0.0
     s.pz = z - altitude_m
@@ -570,10 +603,12 @@ def initial_state(
     s.att_yaw = z + yaw_rad
     c0, c1, c2, c3 = d.ocv
     voc = d.cells * (c0 + soc * (c1 + soc * (c2 + soc * c3)))
-    weight = d.mass_kg * GRAVITY_M_S2
+    mass = d.mass_kg + payload_kg
+    weight = mass * GRAVITY_M_S2
+    t_amb = d.t_amb + ambient_offset_k
     if hover:
-        w0 = math.sqrt(weight / d.n / d.kt_nom)
-        tau = d.kq * w0 * w0 + d.b0 * w0
+        w0 = sqrt(weight / d.n / (d.kt_nom * density_ratio))
+        tau = (d.kq * density_ratio) * w0 * w0 + d.b0 * w0
         i_ph = tau / d.ke
         v = voc
         for _ in range(20):  # fixed point for the bus sag; converges in a few rounds
@@ -591,6 +626,11 @@ def initial_state(
         s.u_cmd = [z + u0 for _ in range(d.n)]
         s.v_bus = z + v
         s.thrust_sp = z + weight
+        # The altitude loop's integrator where the nominal thrust curve and mass
+        # model command the real weight: m_c (g - Ki int_vz) = m g / (rho / rho0).
+        # Exactly 0 in the default environment.
+        trim = (GRAVITY_M_S2 / d.vel_ki_z) * (1.0 - (mass / d.mass_kg) / density_ratio)
+        s.int_vz = z + (np.clip(trim, -2.0, 2.0) if ops_array else max(-2.0, min(2.0, trim)))
     else:
         s.w = [z + 0.0 for _ in range(d.n)]
         s.esc_int = [z + 0.0 for _ in range(d.n)]
@@ -601,9 +641,9 @@ def initial_state(
         s.u_cmd = [z + 0.0 for _ in range(d.n)]
         s.v_bus = z + voc
         s.thrust_sp = z + 0.0
-    s.temp_c = [z + d.t_amb for _ in range(d.n)]
+    s.temp_c = [z + t_amb for _ in range(d.n)]
     s.q_dc_as = [z + 0.0 for _ in range(d.n)]
-    s.inv_rw = [z + 1.0 / (d.r20 * (1.0 + d.tempco * (d.t_amb - 20.0))) for _ in range(d.n)]
+    s.inv_rw = [z + 1.0 / (d.r20 * (1.0 + d.tempco * (t_amb - 20.0))) for _ in range(d.n)]
     s.kt = [z + d.kt_nom for _ in range(d.n)]
     s.b = [z + d.b0 for _ in range(d.n)]
     s.step_count = 0
@@ -760,15 +800,17 @@ def _slow_update(s: CoreState, inp: CoreInputs, d: Derived, ops: Ops, dt: float)
     s.esc_on = inp.armed
     i_dc = electrical(s, d, ops)
     i_total = 0.0 * s.v_bus
+    t_amb = d.t_amb + inp.ambient_offset_k
+    rho_ratio = inp.density_ratio
     for i in range(d.n):
         i_ph = s.i_ph[i]
         temp = s.temp_c[i]
         r_w = d.r20 * (1.0 + d.tempco * (temp - 20.0))
         p_loss = (r_w + d.esc_r) * i_ph * i_ph + s.esc_on * d.esc_q_w
         p_loss = p_loss + d.esc_ksw * s.v_bus * ops.abs(i_ph)
-        s.temp_c[i] = temp + (p_loss - (temp - d.t_amb) / d.r_th) * (dt / d.c_th)
+        s.temp_c[i] = temp + (p_loss - (temp - t_amb) / d.r_th) * (dt / d.c_th)
         s.inv_rw[i] = 1.0 / (d.r20 * (1.0 + d.tempco * (s.temp_c[i] - 20.0)))
-        s.kt[i] = d.kt_nom * inp.kt_scale[i]
+        s.kt[i] = d.kt_nom * inp.kt_scale[i] * rho_ratio
         s.b[i] = d.b0 + inp.friction_nms_rad[i]
         i_total = i_total + i_dc[i]
         s.q_dc_as[i] = s.q_dc_as[i] + i_dc[i] * dt
@@ -791,7 +833,7 @@ def _rotor_block(
     fly: Num,
     v: Num,
     neg_sj: Num,
-    rc: tuple[float, float, float, float, float, float],
+    rc: tuple[Num, Num, Num, Num, Num, Num],
     open_loop: bool,
     ops: Ops,
 ) -> tuple[Num, Num, Num, Num, Num, Num, Num]:
@@ -830,11 +872,13 @@ def step(s: CoreState, inp: CoreInputs, d: Derived, ops: Ops, n_steps: int = 1) 
     dt = d.dt_s
     g = GRAVITY_M_S2
     rng_n = range(n)
-    rc = d.rotor_consts
+    kp, ki_dt, ke, kq, w_max, dt_j = d.rotor_consts
+    # Rotor drag torque scales with the air density, as the thrust does (s.kt).
+    rc = (kp, ki_dt, ke, kq * inp.density_ratio, w_max, dt_j)
     open_loop = d.esc_duty
     neg_y, rx, spin, neg_sj = d.rotor_geom
     c_neg_y, c_rx, c_spin, c_neg_sj = d.rotor_cols
-    inv_m_dt = dt / d.mass_kg
+    inv_m_dt = dt / (d.mass_kg + inp.payload_kg)
     for _ in range(n_steps):
         k = s.step_count
         if k % d.slow_every == 0:

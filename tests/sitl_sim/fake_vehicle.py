@@ -88,6 +88,9 @@ class FakeVehicle:
             (40.0, 41.0, 42.0, 43.0),
         )
 
+    def baro_sample(self) -> tuple[float, float]:
+        return (101325.0, 15.0)
+
     def actuator_outputs(self) -> tuple[float, float, float, float]:
         return (0.5, 0.5, 0.5, 0.5)
 

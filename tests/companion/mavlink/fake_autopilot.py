@@ -116,6 +116,8 @@ class FakeAutopilot:
             return c.attitude_encode(t_ms, 0.01, -0.02, 1.5, 0.0, 0.0, 0.1)
         if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             return c.local_position_ned_encode(t_ms, 1.0, 2.0, -5.0, 0.1, 0.0, 0.0)
+        if msg_id == mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE:
+            return c.scaled_pressure_encode(t_ms, 954.61, 0.0, 2250, 0)
         if msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return c.extended_sys_state_encode(0, mavlink.MAV_LANDED_STATE_IN_AIR)
         if msg_id == mavlink.MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4:

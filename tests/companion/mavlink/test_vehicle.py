@@ -25,6 +25,7 @@ from companion.mavlink.vehicle import (
 )
 from companion.telemetry import (
     ActuatorReport,
+    AirDataReport,
     AttitudeReport,
     CommandAckReport,
     EscInfoReport,
@@ -118,7 +119,11 @@ def test_requests_streams_and_translates_them() -> None:
                 att = await next_of(sub, AttitudeReport)
                 pos = await next_of(sub, PositionReport)
                 ext = await next_of(sub, ExtendedStateReport)
+                air = await next_of(sub, AirDataReport)
             requested = fake.intervals_requested()
+            assert requested[mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE] == pytest.approx(5e5)
+            assert air.pressure_pa == pytest.approx(95461.0, rel=1e-6)
+            assert air.temperature_c == pytest.approx(22.5)
             assert requested[mavlink.MAVLINK_MSG_ID_ESC_STATUS] <= 1e6 / 100
             assert requested[mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS] <= 1e6 / 100
             assert requested[mavlink.MAVLINK_MSG_ID_ESC_STATUS] == pytest.approx(5000)
@@ -157,8 +162,8 @@ def test_rerequests_after_reboot_and_after_silence() -> None:
                 fake.reboot()  # boot time restarts, every stream forgotten
                 await until(lambda: esc_id in fake.intervals_s)
                 await until(lambda: vehicle.reboots >= 1)
-                await until(lambda: len(fake.intervals_s) == 6)  # every stream is back
-                assert len(fake.seen(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL)) >= before + 6
+                await until(lambda: len(fake.intervals_s) == 7)  # every stream is back
+                assert len(fake.seen(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL)) >= before + 7
                 while (report := await next_of(sub, EscReport)).time_s > 1.5:
                     pass  # reports queued before the reboot
                 assert report.time_s < 1.5
