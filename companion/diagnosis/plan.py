@@ -28,7 +28,9 @@ __all__ = [
 _COUNT_SIGMAS = 3.0
 
 
-def samples_needed(samples_per_period: float, window_periods: int) -> float:
+def samples_needed(
+    samples_per_period: float, window_periods: int, count_sigmas: float = _COUNT_SIGMAS
+) -> float:
     """Expected samples per window for the validity minimum to hold with margin.
 
     A window is valid with ``ceil(samples_per_period * window_periods)``
@@ -36,9 +38,10 @@ def samples_needed(samples_per_period: float, window_periods: int) -> float:
     Poisson (a regular stream fluctuates far less). Solving
     ``n - 3 sqrt(n) >= n_min`` gives ``n = ((3 + sqrt(9 + 4 n_min)) / 2)^2``:
     76 expected samples for the 50 of 5 per period over 10 periods.
+    ``count_sigmas`` 0 asks for the bare minimum on average.
     """
     n_min = max(math.ceil(samples_per_period * window_periods), 8)
-    k = _COUNT_SIGMAS
+    k = count_sigmas
     return float(((k + math.sqrt(k * k + 4.0 * n_min)) / 2.0) ** 2)
 
 
@@ -97,6 +100,7 @@ def plan_excitation(
     window_periods: int = 10,
     preferred_hz: float | None = None,
     max_lost_in_a_row: int = 2,
+    count_sigmas: float = _COUNT_SIGMAS,
 ) -> ExcitationPlan | PlanRefusal:
     """Excitation frequency and window for the measured per-ESC sample rates.
 
@@ -118,6 +122,9 @@ def plan_excitation(
     max_lost_in_a_row
         Consecutive lost messages of the slowest ESC that a window should
         survive (sets the gap limit, see Notes).
+    count_sigmas
+        Margin on the window's sample count, in Poisson standard deviations
+        (see Notes); 0 accepts a rate that gives the minimum on average.
 
     Returns
     -------
@@ -171,7 +178,7 @@ def plan_excitation(
         if not (math.isfinite(r) and r > 0):
             return PlanRefusal(f"ESC {esc} sends no telemetry", slowest_rate_hz=0.0)
     rate, esc = min((float(r), k) for k, r in enumerate(rates_hz, 1))
-    n_window = samples_needed(samples_per_period, window_periods)
+    n_window = samples_needed(samples_per_period, window_periods, count_sigmas)
     f_cap = rate * window_periods / n_window
     needed = f_min_hz * n_window / window_periods
     if f_cap < f_min_hz:
@@ -217,7 +224,9 @@ def plan_for_session(
     rates_hz
         Measured (or, in the campaign, modelled) per-ESC sample rates [Hz].
     band_hz
-        Allowed excitation band ``(f_min, f_max)`` [Hz]; equal ends pin it.
+        Allowed excitation band ``(f_min, f_max)`` [Hz]; equal ends pin it,
+        and then the rates need only give ``min_samples_per_period`` per
+        period on average (no count margin): 16.4 Hz for 3.28 Hz.
     config
         Diagnosis configuration: samples per period, window length and step,
         the minimum number of windows.
@@ -242,6 +251,11 @@ def plan_for_session(
     ...                  preferred_hz=5.0, measure_s=20.0).reason[:44]
     'ESC 1 telemetry at 10 Hz: too slow for a 2 H'
     """
+    # A pinned frequency (a baseline's, a calibration's) was planned with the
+    # count margin from rates like today's; a rate a few % lower must not refuse
+    # it, so it only needs the validity minimum on average (a window short of
+    # samples is rejected, with its reason, by the lock-in).
+    pinned = band_hz[0] == band_hz[1]
     plan = plan_excitation(
         rates_hz,
         band_hz[0],
@@ -249,6 +263,7 @@ def plan_for_session(
         config.min_samples_per_period,
         window_periods=config.window_periods,
         preferred_hz=preferred_hz,
+        count_sigmas=0.0 if pinned else _COUNT_SIGMAS,
     )
     if isinstance(plan, PlanRefusal):
         return plan

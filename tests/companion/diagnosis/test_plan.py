@@ -15,6 +15,7 @@ from companion.diagnosis import (
     analyse_session,
     decide,
     plan_excitation,
+    plan_for_session,
 )
 from companion.diagnosis.plan import samples_needed
 from tests.companion.diagnosis._synth import make_session
@@ -99,3 +100,18 @@ def test_the_planned_excitation_makes_slow_telemetry_usable() -> None:
     assert f.windows_used >= interior / 2 and interior > 5, f.invalid_reasons
     assert decide(f, None, cfg).verdict is Verdict.HEALTHY
     assert np.median(np.asarray(f.amp_current_a)) == pytest.approx(0.6, rel=0.1)
+
+
+def test_a_pinned_frequency_tolerates_a_slightly_lower_rate() -> None:
+    # Planned from 25 Hz with the count margin, 3.28 Hz stays usable when the
+    # measured rate reads 24.9 Hz next time (it needs only 5 samples per period
+    # on average: 16.4 Hz); a free band would plan a little lower.
+    cfg = DiagnosisConfig()
+    first = plan_for_session([25.0] * 4, (2.0, 5.0), cfg, preferred_hz=5.0, measure_s=20.0)
+    assert isinstance(first, ExcitationPlan)
+    f = first.frequency_hz
+    again = plan_for_session([24.9] * 4, (f, f), cfg, preferred_hz=f, measure_s=20.0)
+    assert isinstance(again, ExcitationPlan) and again.frequency_hz == f
+    too_slow = plan_for_session([16.0] * 4, (f, f), cfg, preferred_hz=f, measure_s=20.0)
+    assert isinstance(too_slow, PlanRefusal)
+    assert "needs >= 16.4 Hz" in too_slow.reason, too_slow.reason
