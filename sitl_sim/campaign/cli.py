@@ -11,6 +11,7 @@ import os
 import sys
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 from companion.diagnosis import DiagnosisConfig
 from sitl_sim.campaign.scenarios import ESC_RATE_RANGE_HZ, ScenarioError, load_scenarios
@@ -111,10 +112,95 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         " service's [session] min_excitation_freq_hz)",
     )
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    parser.add_argument(
+        "--detection-limits",
+        action="store_true",
+        help="instead of scenarios: the detection-limit grid (speed and duty ESCs x 200, 50,"
+        " 25, 10 Hz per ESC x 20 and 60 s, realistic noise); writes limits.json, limits.md"
+        " and limits.png (docs/DIAGNOSIS.md, 'Detection limits at real telemetry rates')",
+    )
+    parser.add_argument(
+        "--limits-grid",
+        choices=("full", "reduced"),
+        default="full",
+        help="with --detection-limits: the full grid, or without the 60 s sessions at 200"
+        " and 50 Hz (default full)",
+    )
+
+
+#: Options the detection-limit grid sets itself (dest, default).
+_LIMITS_FIXED = (
+    ("scenarios", "paper"),
+    ("noise", None),
+    ("duration_s", None),
+    ("telemetry", None),
+    ("esc_rate", None),
+    ("timestamps", None),
+    ("esc_mode", None),
+    ("loss", 0.0),
+    ("min_excitation_freq", 2.0),
+)
+
+
+def _run_limits(args: argparse.Namespace) -> int:
+    """``--detection-limits``: fly the grid, write limits.json, limits.md, limits.png."""
+    from sitl_sim.campaign.limits import (
+        detection_grid,
+        run_detection_limits,
+        write_detection_limits,
+    )
+
+    given = [
+        "--" + dest.replace("_", "-")
+        for dest, default in _LIMITS_FIXED
+        if getattr(args, dest) != default
+    ]
+    if given:
+        print(
+            f"quad-sitl campaign: --detection-limits sets its own scenarios, noise, telemetry,"
+            f" session lengths, ESC modes and band; drop {', '.join(given)}",
+            file=sys.stderr,
+        )
+        return 2
+    if args.realizations < 1 or args.calibration_sessions < 2:
+        print(
+            "quad-sitl campaign: --realizations >= 1 and --calibration-sessions >= 2",
+            file=sys.stderr,
+        )
+        return 2
+    skip = ((200.0, 60.0), (50.0, 60.0)) if args.limits_grid == "reduced" else ()
+    grid = detection_grid(skip=skip)
+    args.out.mkdir(parents=True, exist_ok=True)
+    partial = args.out / "limits.partial.jsonl"
+    partial.write_text("")
+
+    def progress(msg: str, summary: dict[str, Any]) -> None:
+        print(msg, file=sys.stderr, flush=True)
+        with partial.open("a") as fh:  # kept if the run is cut short
+            fh.write(json.dumps(summary, allow_nan=False) + "\n")
+
+    data = run_detection_limits(
+        grid,
+        args.realizations,
+        seed=args.seed,
+        jobs=max(1, args.jobs),
+        calibration_sessions=args.calibration_sessions,
+        progress=progress,
+    )
+    partial.unlink()
+    data["grid"] = args.limits_grid
+    files = write_detection_limits(data, args.out, figure=not args.no_figures)
+    print(
+        f"{len(grid)} grid points x {args.realizations} realisations, {data['wall_s']:.0f} s wall"
+        f" with {data['jobs']} worker(s); wrote {', '.join(str(f) for f in files)}"
+    )
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the campaign; 0 on success, 2 on bad arguments or scenario files."""
+    if args.detection_limits:
+        return _run_limits(args)
     from sitl_sim.campaign.figures import write_figures
     from sitl_sim.campaign.report import render_report, results_dict
     from sitl_sim.campaign.runner import run_campaign
