@@ -84,6 +84,14 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.add_argument(
+        "--payload-kg",
+        type=float,
+        default=None,
+        metavar="KG",
+        help="payload carried this session on top of the usual take-off mass, recorded in the"
+        " history (default: [vehicle] payload_kg, 0)",
+    )
+    p.add_argument(
         "--no-gate",
         action="store_true",
         help="ask the vehicle for DIAG_HOVER at once and let it judge (experts, tests)",
@@ -182,6 +190,7 @@ def _config_from(args: argparse.Namespace) -> Config:
         "mavlink.signing_key": args.signing_key,
         "log.level": args.log_level,
         "vehicle.autopilot": args.autopilot,
+        "vehicle.payload_kg": getattr(args, "payload_kg", None),
     }
     if getattr(args, "auto", None) is not None:
         overrides["trigger.auto"] = args.auto

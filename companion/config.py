@@ -304,6 +304,10 @@ class VehicleSection:
     hold-point setpoints stream before the mode request (PX4 accepts OFFBOARD
     only while setpoints arrive), ``settle_s`` the time the amplitude loop gets
     before measuring. The defaults are :class:`companion.session.OffboardConfig`'s.
+    ``payload_kg`` is the payload the vehicle carries on top of its usual
+    take-off mass [kg], recorded with every session (the history's
+    ``payload_kg``; ``rotor-health diagnose --payload-kg`` overrides it per
+    session): the hover levels move with the mass as they do with a fault.
     """
 
     autopilot: str = _opt("auto", _autopilot)
@@ -311,6 +315,7 @@ class VehicleSection:
     abort_max_yaw_deg: float = _opt(20.0, _between(1, 180))
     prestream_s: float = _opt(1.5, _between(1, 30))
     settle_s: float = _opt(4.0, _between(0, 60))
+    payload_kg: float = _opt(0.0, _between(0, 100))
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ every method is short and thread-safe, meant for ``asyncio.to_thread``)::
     store.load_baseline(vehicle) -> StoredBaseline | None        # the newest one
     store.vehicles() -> dict[str, int]              # every vehicle -> its stored sessions
     store.path -> Path ; store.close()
-    SCHEMA_VERSION = 2 ; DB_FILENAME = "history.sqlite3"
+    SCHEMA_VERSION = 3 ; DB_FILENAME = "history.sqlite3"
 
 Reading only (``rotor-health history``, also while the service writes)::
 
@@ -46,8 +46,12 @@ Notes
 -----
 The schema version lives in ``PRAGMA user_version``; version 2 added the
 ``excitation`` column (``SessionReport.excitation`` as JSON, NULL when empty),
-and a version-1 file is migrated when it is opened for writing (a reader
-takes it as it is). The database runs in
+version 3 the environment (``air_density_kg_m3``, ``air_pressure_pa``,
+``air_temperature_c``, ``density_source``, ``payload_kg``: the session's mean
+barometer figures and the declared payload, NULL when unknown; plain columns,
+so that a fit of a vehicle's healthy levels against them is one query), and
+an older file is migrated when it is opened for writing, its rows kept (a
+reader takes it as it is). The database runs in
 WAL mode (readers never block the writer; a crash mid-write loses at most
 the last transaction) with ``synchronous=NORMAL``, which is durable across an
 application crash and costs no fsync per session. One connection is opened
@@ -104,7 +108,7 @@ __all__ = [
     "read_history",
 ]
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 DB_FILENAME = "history.sqlite3"
 
 #: How long a reader waits for a write lock to clear before giving up [s].
@@ -132,7 +136,12 @@ CREATE TABLE IF NOT EXISTS sessions (
     esc_temperature_c TEXT    NOT NULL,
     details           TEXT    NOT NULL,
     features          TEXT,
-    excitation        TEXT
+    excitation        TEXT,
+    air_density_kg_m3 REAL,
+    air_pressure_pa   REAL,
+    air_temperature_c REAL,
+    density_source    TEXT,
+    payload_kg        REAL
 );
 CREATE INDEX IF NOT EXISTS sessions_by_vehicle_time ON sessions (vehicle, finished_s);
 CREATE TABLE IF NOT EXISTS baselines (
@@ -146,7 +155,14 @@ CREATE INDEX IF NOT EXISTS baselines_by_vehicle ON baselines (vehicle, id);
 """
 
 #: Schema upgrades, by the version they start from.
-_MIGRATIONS = {1: "ALTER TABLE sessions ADD COLUMN excitation TEXT;"}
+_MIGRATIONS = {
+    1: "ALTER TABLE sessions ADD COLUMN excitation TEXT;",
+    2: "ALTER TABLE sessions ADD COLUMN air_density_kg_m3 REAL;"
+    "ALTER TABLE sessions ADD COLUMN air_pressure_pa REAL;"
+    "ALTER TABLE sessions ADD COLUMN air_temperature_c REAL;"
+    "ALTER TABLE sessions ADD COLUMN density_source TEXT;"
+    "ALTER TABLE sessions ADD COLUMN payload_kg REAL;",
+}
 
 _TREND_VERDICTS = (int(Verdict.HEALTHY), int(Verdict.GLOBAL))
 
@@ -183,6 +199,26 @@ class SessionRecord:
     details: Mapping[str, Any]
     features: Mapping[str, Any] | None
     excitation: Mapping[str, Any] = field(default_factory=dict)
+    air_density_kg_m3: float = math.nan
+    """Mean air density of the session [kg/m^3] (NaN: unknown, or a version-2 row)."""
+    air_pressure_pa: float = math.nan
+    air_temperature_c: float = math.nan
+    density_source: str = ""
+    payload_kg: float = math.nan
+    """The payload declared for the session [kg] (NaN: not declared)."""
+
+    @property
+    def environment(self) -> dict[str, Any]:
+        """The stored environment as ``SessionReport.environment`` has it ({} if none)."""
+        if not (math.isfinite(self.air_density_kg_m3) or math.isfinite(self.payload_kg)):
+            return {}
+        return {
+            "air_density_kg_m3": self.air_density_kg_m3,
+            "air_pressure_pa": self.air_pressure_pa,
+            "air_temperature_c": self.air_temperature_c,
+            "density_source": self.density_source,
+            "payload_kg": self.payload_kg,
+        }
 
 
 @dataclass(frozen=True)
@@ -445,6 +481,7 @@ class HistoryStore:
         """Store a finished session; returns its row id."""
         r = report.result
         temps = tuple(float(t) for t in report.esc_temperature_c)
+        env = report.environment
         row = (
             report.vehicle,
             iso_utc(report.started_utc),
@@ -470,6 +507,11 @@ class HistoryStore:
             json.dumps(json_safe(dict(report.excitation)), allow_nan=False)
             if report.excitation
             else None,
+            _finite_or_none(env.get("air_density_kg_m3")),
+            _finite_or_none(env.get("air_pressure_pa")),
+            _finite_or_none(env.get("air_temperature_c")),
+            str(env.get("density_source") or "") or None,
+            _finite_or_none(env.get("payload_kg")),
         )
         try:
             with self._lock:
@@ -477,8 +519,10 @@ class HistoryStore:
                     "INSERT INTO sessions (vehicle, started_utc, finished_utc, finished_s, "
                     "trigger, verdict, verdict_label, rotors, s12, s34, cm, windows_used, "
                     "reason, baseline_present, bus_voltage_v, temperature_c, "
-                    "esc_temperature_c, details, features, excitation) "
-                    "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    "esc_temperature_c, details, features, excitation, air_density_kg_m3, "
+                    "air_pressure_pa, air_temperature_c, density_source, payload_kg) "
+                    "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, "
+                    "?, ?, ?, ?, ?)",
                     row,
                 )
                 return int(cur.lastrowid or 0)
@@ -563,6 +607,12 @@ class HistoryStore:
             features=None if row["features"] is None else json.loads(row["features"]),
             # Absent in a version-1 file read as it is.
             excitation=json.loads(row["excitation"]) if row.get("excitation") else {},
+            # Absent in a version-2 file read as it is.
+            air_density_kg_m3=_nan(row.get("air_density_kg_m3")),
+            air_pressure_pa=_nan(row.get("air_pressure_pa")),
+            air_temperature_c=_nan(row.get("air_temperature_c")),
+            density_source=str(row.get("density_source") or ""),
+            payload_kg=_nan(row.get("payload_kg")),
         )
 
     def vehicles(self) -> dict[str, int]:

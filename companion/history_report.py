@@ -95,6 +95,7 @@ def session_report(record: SessionRecord) -> SessionReport:
         bus_voltage_v=record.bus_voltage_v,
         esc_temperature_c=record.esc_temperature_c,
         excitation=session_excitation(record),
+        environment=record.environment,
     )
 
 

@@ -11,7 +11,8 @@ Public API (pure; no sockets or clocks: times are given)::
                   trend: TrendAssessment | None = None, baseline_present: bool = False,
                   session_id: int | None = None, trigger: str | None = None,
                   bus_voltage_v: float = nan, esc_temperature_c: tuple[float, ...] = (),
-                  features: Mapping[str, Any] | None = None)
+                  features: Mapping[str, Any] | None = None,
+                  excitation: Mapping[str, Any] = {}, environment: Mapping[str, Any] = {})
         .statustext() -> tuple[int, str]          # (MAV_SEVERITY, "RH: ...")
         .named_values() -> list[tuple[str, float]]
             # [("RH_VERDICT", v), ("RH_ROTORS", mask), ("RH_S12", s12),
@@ -21,7 +22,8 @@ Public API (pure; no sockets or clocks: times are given)::
         .render_text() -> str                     # multi-line, for `rotor-health diagnose`
         .severity -> int
     session_report_from(report, *, vehicle, started_utc, finished_utc, trend=None,
-                        baseline_present=False, session_id=None) -> SessionReport
+                        baseline_present=False, session_id=None,
+                        payload_kg=nan) -> SessionReport
         # from companion.session.Report (result, metadata, features)
     VERDICT_TABLE: Mapping[Verdict, VerdictRow]   # severity, headline, MQTT severity label
     event_payload(kind, vehicle, at_utc, **fields) -> dict[str, Any]
@@ -65,6 +67,8 @@ __all__ = [
     "VERDICT_TABLE",
     "SessionReport",
     "VerdictRow",
+    "environment_of",
+    "environment_text",
     "event_payload",
     "iso_utc",
     "json_safe",
@@ -266,6 +270,12 @@ class SessionReport:
         (what capped it below target), ``esc_rate_hz`` (fresh samples per ESC),
         ``frequency_hz`` (the excitation frequency planned from those rates),
         ``max_excursion_m``, ``max_altitude_excursion_m``, ``max_yaw_excursion_deg``.
+    environment
+        What the session flew in (:func:`environment_of`): ``air_density_kg_m3``,
+        ``air_pressure_pa``, ``air_temperature_c`` (session means of the
+        barometer, SCALED_PRESSURE), ``density_source`` (``baro``,
+        ``baro_isa_temperature`` or ``""``) and ``payload_kg`` (declared with
+        ``--payload-kg`` or ``[vehicle] payload_kg``); empty if unknown.
     """
 
     result: DiagnosisResult
@@ -280,6 +290,7 @@ class SessionReport:
     esc_temperature_c: tuple[float, ...] = ()
     features: Mapping[str, Any] | None = None
     excitation: Mapping[str, Any] = field(default_factory=dict)
+    environment: Mapping[str, Any] = field(default_factory=dict)
 
     @property
     def row(self) -> VerdictRow:
@@ -339,6 +350,7 @@ class SessionReport:
             "esc_temperature_c": list(self.esc_temperature_c),
             "trend": self.trend.to_dict() if self.trend is not None else None,
             "excitation": dict(self.excitation),
+            "environment": dict(self.environment),
             "details": dict(r.details),
         }
         return dict(json_safe(payload))
@@ -360,6 +372,9 @@ class SessionReport:
         exc = _excitation_text(self.excitation)
         if exc:
             lines.append(f"  excitation: {exc}")
+        env = environment_text(self.environment)
+        if env:
+            lines.append(f"  air, load: {env}")
         if self.trend is not None:
             lines.append(f"  trend     : {self.trend.kind.value}: {self.trend.explanation}")
         return "\n".join(lines)
@@ -382,6 +397,24 @@ def _excitation_text(exc: Mapping[str, Any]) -> str:
             f"held within {h:.2f} m, {exc.get('max_altitude_excursion_m', math.nan):.2f} m"
             f" vertically, {exc.get('max_yaw_excursion_deg', math.nan):.1f} deg"
         )
+    return "; ".join(parts)
+
+
+def environment_text(env: Mapping[str, Any]) -> str:
+    """One line on a session's air and payload ('' when nothing is known)."""
+    parts = []
+    rho = env.get("air_density_kg_m3")
+    if isinstance(rho, float) and math.isfinite(rho):
+        p, t = env.get("air_pressure_pa"), env.get("air_temperature_c")
+        detail = []
+        if isinstance(p, float) and math.isfinite(p):
+            detail.append(f"{p / 100.0:.1f} hPa")
+        if isinstance(t, float) and math.isfinite(t):
+            detail.append(f"{t:.1f} C")
+        parts.append(f"density {rho:.3f} kg/m^3" + (f" ({', '.join(detail)})" if detail else ""))
+    payload = env.get("payload_kg")
+    if isinstance(payload, float) and math.isfinite(payload):
+        parts.append(f"payload {payload:.2f} kg")
     return "; ".join(parts)
 
 
@@ -479,13 +512,15 @@ def session_report_from(
     trend: TrendAssessment | None = None,
     baseline_present: bool = False,
     session_id: int | None = None,
+    payload_kg: float = math.nan,
 ) -> SessionReport:
     """Build a :class:`SessionReport` from the session core's ``Report``.
 
     The session core keeps monotonic times; the adapter that calls this gives
     the wall-clock (UTC) start and end. ``metadata.trigger`` may be an enum
     (its ``value`` is used, lower-cased) or a string; ``features`` is kept if
-    it has ``to_dict()`` or is a mapping.
+    it has ``to_dict()`` or is a mapping. ``payload_kg`` is the payload the
+    operator declared for this session (NaN: not declared).
     """
     md = report.metadata
     trig = getattr(md.trigger, "value", md.trigger)
@@ -511,7 +546,26 @@ def session_report_from(
         esc_temperature_c=tuple(float(t) for t in md.temperature_mean_c),
         features=features,
         excitation=_excitation_of(md),
+        environment=environment_of(md, payload_kg),
     )
+
+
+def environment_of(md: object, payload_kg: float = math.nan) -> dict[str, Any]:
+    """The air and load of a session (its metadata's barometer means, the declared payload).
+
+    Empty when neither is known; otherwise every key, NaN where unknown.
+    """
+    rho = float(getattr(md, "air_density_mean_kg_m3", math.nan))
+    payload = float(payload_kg)
+    if not (math.isfinite(rho) or math.isfinite(payload)):
+        return {}
+    return {
+        "air_density_kg_m3": rho,
+        "air_pressure_pa": float(getattr(md, "air_pressure_mean_pa", math.nan)),
+        "air_temperature_c": float(getattr(md, "air_temperature_mean_c", math.nan)),
+        "density_source": str(getattr(md, "air_density_source", "")),
+        "payload_kg": payload,
+    }
 
 
 def _excitation_of(md: object) -> dict[str, Any]:

@@ -519,6 +519,7 @@ class RotorHealthService:
             started_utc=started,
             finished_utc=finished,
             baseline_present=self._baseline is not None,
+            payload_kg=self.config.vehicle.payload_kg,
         )
         if self.history is not None:
             try:

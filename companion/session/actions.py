@@ -206,6 +206,16 @@ class SessionMetadata:
     """Timing noise of ESC samples stamped on arrival (ArduPilot's ESC_TELEMETRY
     has no timestamp) [s]: robust spread of their intervals about the median
     interval, divided by sqrt(2) (each interval carries two stamps' errors)."""
+    air_pressure_mean_pa: float = math.nan
+    """Mean static pressure of the barometer (SCALED_PRESSURE) over the session [Pa]."""
+    air_temperature_mean_c: float = math.nan
+    """Mean air temperature of the barometer over the session [degC]."""
+    air_density_mean_kg_m3: float = math.nan
+    """Air density of the session [kg/m^3] (:func:`companion.environment.session_air_density_kg_m3`
+    of the two means: baro pressure and temperature, or pressure and ISA temperature)."""
+    air_density_source: str = ""
+    """Where :attr:`air_density_mean_kg_m3` came from: ``baro``, ``baro_isa_temperature``,
+    or empty (no barometer heard)."""
 
     @property
     def temperature_overall_mean_c(self) -> float:

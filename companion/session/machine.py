@@ -17,6 +17,7 @@ from companion.diagnosis import (
     PlanRefusal,
     Verdict,
 )
+from companion.environment import session_air_density_kg_m3
 from companion.excitation import excitation_offsets, ramp_gain
 from companion.mavlink.stacks import GENERIC, Stack
 from companion.offboard import (
@@ -60,6 +61,7 @@ from companion.session.monitor import (
 )
 from companion.telemetry import (
     ActuatorReport,
+    AirDataReport,
     AttitudeReport,
     EscInfoReport,
     EscReport,
@@ -168,6 +170,8 @@ class DiagnosticSession:
         self._act_samples = 0
         self._voltage = _Means(1)
         self._temperature = _Means(self.config.n_rotors)
+        # The barometer over the whole session: (pressure [Pa], temperature [degC]).
+        self._air = _Means(2)
         # Offboard stacks (ardupilot, px4): hold point, heading and mode to restore.
         self._hold: tuple[float, float, float] | None = None
         self._heading_ref: float | None = None
@@ -383,6 +387,8 @@ class DiagnosticSession:
                 assert self._acc is not None
                 self._acc.add_actuator(report.time_s, report.command)
                 self._act_samples += 1
+        elif isinstance(report, AirDataReport):
+            self._air.add((report.pressure_pa, report.temperature_c))
         elif isinstance(report, EscInfoReport):
             if exciting:
                 assert self._acc is not None
@@ -1100,6 +1106,8 @@ class DiagnosticSession:
         temps = self._temperature.per_channel()
         if all(math.isnan(t) for t in temps) and self.monitor.temperature_c is not None:
             temps = tuple(self.monitor.temperature_c[: self.config.n_rotors])
+        pressure_pa, air_temp_c = self._air.per_channel()
+        air = session_air_density_kg_m3(pressure_pa, air_temp_c)
         meta = SessionMetadata(
             trigger=self._trigger,
             started_local_s=self._started_local_s,
@@ -1126,6 +1134,10 @@ class DiagnosticSession:
             max_altitude_excursion_m=self._max_v,
             max_yaw_excursion_rad=self._max_yaw,
             esc_time_jitter_s=arrival_jitter_s(self._arrival_stamps),
+            air_pressure_mean_pa=pressure_pa,
+            air_temperature_mean_c=air_temp_c,
+            air_density_mean_kg_m3=math.nan if air is None else air[0],
+            air_density_source="" if air is None else air[1],
         )
         self._result = result
         self._metadata = meta

@@ -250,8 +250,30 @@ def test_excitation_round_trip(tmp_path: Path) -> None:
     assert newest.excitation == {}
 
 
+_V3_COLUMNS = (
+    "air_density_kg_m3",
+    "air_pressure_pa",
+    "air_temperature_c",
+    "density_source",
+    "payload_kg",
+)
+
+
+def _as_version_2(path: Path) -> None:
+    """What a store written before the environment columns looks like."""
+    raw = sqlite3.connect(path)
+    try:
+        for column in _V3_COLUMNS:
+            raw.execute(f"ALTER TABLE sessions DROP COLUMN {column}")
+        raw.execute("PRAGMA user_version=2")
+        raw.commit()
+    finally:
+        raw.close()
+
+
 def _as_version_1(path: Path) -> None:
     """What a store written before the excitation column looks like."""
+    _as_version_2(path)
     raw = sqlite3.connect(path)
     try:
         raw.execute("ALTER TABLE sessions DROP COLUMN excitation")
@@ -276,8 +298,52 @@ def test_version_1_file_is_read_as_is_and_migrated_on_write(tmp_path: Path) -> N
         store.record_session(replace(_report(2), excitation={"autopilot": "ardupilot"}))
         assert [r.excitation for r in store.sessions("sys1")] == [{"autopilot": "ardupilot"}, {}]
     raw = sqlite3.connect(path)
-    assert raw.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 2
+    assert raw.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 3
     raw.close()
+
+
+ENV = {
+    "air_density_kg_m3": 1.118,
+    "air_pressure_pa": 95461.0,
+    "air_temperature_c": 24.5,
+    "density_source": "baro",
+    "payload_kg": 0.25,
+}
+
+
+def test_environment_is_stored_and_read_back(tmp_path: Path) -> None:
+    with HistoryStore(tmp_path) as store:
+        store.record_session(replace(_report(1), environment=ENV))
+        store.record_session(_report(2))
+        newest, oldest = store.sessions("sys1")
+    assert oldest.environment == ENV and oldest.payload_kg == 0.25
+    assert newest.environment == {} and math.isnan(newest.air_density_kg_m3)
+    assert newest.density_source == ""
+
+
+def test_version_2_file_is_migrated_to_3_keeping_its_rows(tmp_path: Path) -> None:
+    with HistoryStore(tmp_path) as store:
+        store.record_session(replace(_report(1), excitation={"autopilot": "px4"}))
+        store.record_session(_report(2, cm=0.002))
+        path = store.path
+        before = [(r.verdict, r.cm, r.excitation, r.features) for r in store.sessions()]
+    _as_version_2(path)
+    view = read_history(tmp_path)  # a reader takes it as it is
+    assert [r.environment for r in view.vehicles[0].sessions] == [{}, {}]
+    raw = sqlite3.connect(path)
+    assert raw.execute("PRAGMA user_version").fetchone()[0] == 2
+    raw.close()
+    with HistoryStore(tmp_path) as store:
+        store.record_session(replace(_report(3), environment=ENV))
+        rows = store.sessions()
+    assert [(r.verdict, r.cm, r.excitation, r.features) for r in rows[1:]] == before
+    assert rows[0].environment == ENV
+    assert [r.environment for r in rows[1:]] == [{}, {}]
+    raw = sqlite3.connect(path)
+    assert raw.execute("PRAGMA user_version").fetchone()[0] == 3
+    cols = {row[1] for row in raw.execute("PRAGMA table_info(sessions)")}
+    raw.close()
+    assert set(_V3_COLUMNS) <= cols
 
 
 def test_read_only_store_never_writes(tmp_path: Path) -> None:

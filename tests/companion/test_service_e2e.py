@@ -111,6 +111,10 @@ def test_healthy_vehicle_is_healthy_and_the_ground_station_sees_it(flight: Fligh
     assert rc == 0
     assert rep["rotors"] == []
     assert rep["windows_used"] >= 10
+    # The emulator's barometer (SCALED_PRESSURE, 15 degC at 1013.25 hPa) reached the report.
+    env = rep["environment"]
+    assert env["density_source"] == "baro" and env["payload_kg"] == 0.0
+    assert env["air_density_kg_m3"] == pytest.approx(1.225, rel=5e-3)
     flight.gcs.pump(1.0)
     texts = [
         m for m in flight.gcs.log[mark:]
