@@ -121,10 +121,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--limits-grid",
-        choices=("full", "reduced"),
+        choices=("full", "reduced", "short"),
         default="full",
-        help="with --detection-limits: the full grid, or without the 60 s sessions at 200"
-        " and 50 Hz (default full)",
+        help="with --detection-limits: the full grid, without the 60 s sessions at 200"
+        " and 50 Hz (reduced), or 20 s sessions only (short) (default full)",
     )
 
 
@@ -169,7 +169,8 @@ def _run_limits(args: argparse.Namespace) -> int:
         )
         return 2
     skip = ((200.0, 60.0), (50.0, 60.0)) if args.limits_grid == "reduced" else ()
-    grid = detection_grid(skip=skip)
+    durations = (20.0,) if args.limits_grid == "short" else (20.0, 60.0)
+    grid = detection_grid(durations_s=durations, skip=skip)
     args.out.mkdir(parents=True, exist_ok=True)
     partial = args.out / "limits.partial.jsonl"
     partial.write_text("")

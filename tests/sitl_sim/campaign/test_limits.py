@@ -78,6 +78,11 @@ def test_reduced_grid_skips_long_fast_sessions() -> None:
     assert not any(p.duration_s == 60.0 and p.esc_rate_hz >= 50.0 for p in grid)
 
 
+def test_short_grid_is_20_s_sessions_only() -> None:
+    grid = detection_grid(durations_s=(20.0,))
+    assert len(grid) == 8 and {p.duration_s for p in grid} == {20.0}
+
+
 def test_grid_refuses_rates_above_the_record() -> None:
     with pytest.raises(ValueError, match="250"):
         detection_grid(rates_hz=(250.0,))
