@@ -274,7 +274,7 @@ class SessionReport:
         What the session flew in (:func:`environment_of`): ``air_density_kg_m3``,
         ``air_pressure_pa``, ``air_temperature_c`` (session means of the
         barometer, SCALED_PRESSURE), ``density_source`` (``baro``,
-        ``baro_isa_temperature`` or ``""``) and ``payload_kg`` (declared with
+        ``baro_isa_temperature``, ``altitude`` or ``""``) and ``payload_kg`` (declared with
         ``--payload-kg`` or ``[vehicle] payload_kg``); empty if unknown.
     """
 

@@ -21,6 +21,7 @@ __all__ = [
     "EscInfoReport",
     "EscReport",
     "ExtendedStateReport",
+    "GlobalPositionReport",
     "HeartbeatReport",
     "PositionReport",
     "StatusTextReport",
@@ -109,6 +110,16 @@ class PositionReport:
 
 
 @dataclass(frozen=True, slots=True)
+class GlobalPositionReport:
+    """GLOBAL_POSITION_INT's altitudes [m]: AMSL and above home (the air-density fallback)."""
+
+    received_s: float
+    time_s: float
+    altitude_amsl_m: float
+    relative_altitude_m: float
+
+
+@dataclass(frozen=True, slots=True)
 class HeartbeatReport:
     """The vehicle's HEARTBEAT (autopilot component only)."""
 
@@ -152,6 +163,7 @@ TelemetryReport = (
     | AirDataReport
     | AttitudeReport
     | PositionReport
+    | GlobalPositionReport
     | HeartbeatReport
     | ExtendedStateReport
     | CommandAckReport

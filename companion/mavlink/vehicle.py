@@ -25,6 +25,8 @@ What it does
   ``esc_info_rate_hz``, SCALED_PRESSURE (the barometer: pressure and air
   temperature, the session's air density) at ``air_data_rate_hz`` on every
   stack; for an ArduPilot vehicle also ESC_TELEMETRY_1_TO_4 and SERVO_OUTPUT_RAW.
+  GLOBAL_POSITION_INT, which every stack streams by itself, is translated but
+  not requested (its altitude is the air density's fallback without a barometer).
   It asks again, with backoff, for any stream that goes silent, and for all of
   them after a reboot (a heartbeat gap longer than ``vehicle_timeout_s``, or the
   vehicle's boot time going backwards).
@@ -79,6 +81,7 @@ from companion.telemetry import (
     EscInfoReport,
     EscReport,
     ExtendedStateReport,
+    GlobalPositionReport,
     HeartbeatReport,
     PositionReport,
     StatusTextReport,
@@ -427,6 +430,7 @@ class Vehicle:
             ID_ACTUATOR_OUTPUT_STATUS: self._on_actuator_output_status,
             ID_ESC_INFO: self._on_esc_info,
             ID_SCALED_PRESSURE: self._on_scaled_pressure,
+            mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._on_global_position,
             ID_ATTITUDE: self._on_attitude,
             ID_LOCAL_POSITION_NED: self._on_local_position,
             ID_EXTENDED_SYS_STATE: self._on_extended_sys_state,
@@ -850,6 +854,16 @@ class Vehicle:
                 time_s=msg.time_usec * 1e-6,
                 temperature_c=temperature,
                 failure_flags=tuple(int(f) for f in msg.failure_flags[:n]),
+            )
+        )
+
+    def _on_global_position(self, msg: Any, now: float) -> None:
+        self._publish(
+            GlobalPositionReport(
+                received_s=now,
+                time_s=msg.time_boot_ms * 1e-3,
+                altitude_amsl_m=msg.alt * 1e-3,
+                relative_altitude_m=msg.relative_alt * 1e-3,
             )
         )
 

@@ -211,11 +211,12 @@ class SessionMetadata:
     air_temperature_mean_c: float = math.nan
     """Mean air temperature of the barometer over the session [degC]."""
     air_density_mean_kg_m3: float = math.nan
-    """Air density of the session [kg/m^3] (:func:`companion.environment.session_air_density_kg_m3`
-    of the two means: baro pressure and temperature, or pressure and ISA temperature)."""
+    """Air density of the session [kg/m^3]: ``session_air_density_kg_m3`` of
+    :mod:`companion.environment` on the barometer means, else on the mean altitude."""
     air_density_source: str = ""
     """Where :attr:`air_density_mean_kg_m3` came from: ``baro``, ``baro_isa_temperature``,
-    or empty (no barometer heard)."""
+    ``altitude`` (no barometer: the standard atmosphere at the mean GLOBAL_POSITION_INT
+    altitude), or empty (neither heard)."""
 
     @property
     def temperature_overall_mean_c(self) -> float:

@@ -66,6 +66,7 @@ from companion.telemetry import (
     EscInfoReport,
     EscReport,
     ExtendedStateReport,
+    GlobalPositionReport,
     HeartbeatReport,
     PositionReport,
     TelemetryReport,
@@ -170,8 +171,10 @@ class DiagnosticSession:
         self._act_samples = 0
         self._voltage = _Means(1)
         self._temperature = _Means(self.config.n_rotors)
-        # The barometer over the whole session: (pressure [Pa], temperature [degC]).
+        # The barometer over the whole session: (pressure [Pa], temperature [degC]);
+        # the altitude AMSL [m] for the density without a barometer.
         self._air = _Means(2)
+        self._altitude = _Means(1)
         # Offboard stacks (ardupilot, px4): hold point, heading and mode to restore.
         self._hold: tuple[float, float, float] | None = None
         self._heading_ref: float | None = None
@@ -389,6 +392,8 @@ class DiagnosticSession:
                 self._act_samples += 1
         elif isinstance(report, AirDataReport):
             self._air.add((report.pressure_pa, report.temperature_c))
+        elif isinstance(report, GlobalPositionReport):
+            self._altitude.add((report.altitude_amsl_m,))
         elif isinstance(report, EscInfoReport):
             if exciting:
                 assert self._acc is not None
@@ -1107,7 +1112,10 @@ class DiagnosticSession:
         if all(math.isnan(t) for t in temps) and self.monitor.temperature_c is not None:
             temps = tuple(self.monitor.temperature_c[: self.config.n_rotors])
         pressure_pa, air_temp_c = self._air.per_channel()
-        air = session_air_density_kg_m3(pressure_pa, air_temp_c)
+        altitude_m = self._altitude.overall()
+        air = session_air_density_kg_m3(
+            pressure_pa, air_temp_c, altitude_m if math.isfinite(altitude_m) else None
+        )
         meta = SessionMetadata(
             trigger=self._trigger,
             started_local_s=self._started_local_s,

@@ -6,9 +6,9 @@ import math
 
 import pytest
 
-from companion.environment import air_density_kg_m3
+from companion.environment import air_density_kg_m3, density_from_altitude_kg_m3
 from companion.session import SessionState
-from companion.telemetry import AirDataReport
+from companion.telemetry import AirDataReport, GlobalPositionReport
 from tests.companion.session.test_machine import SimVehicle, started
 
 S = SessionState
@@ -34,7 +34,20 @@ def test_session_metadata_has_the_mean_air_and_its_density() -> None:
     assert meta.air_density_source == "baro"
 
 
-def test_without_a_barometer_the_density_is_unknown() -> None:
+def test_without_a_barometer_the_altitude_gives_the_standard_atmosphere() -> None:
+    sim, _ = started()
+    sim.run_to_state(S.MEASURING)
+    for alt in (480.0, 490.0):
+        now = sim.now_s
+        report = GlobalPositionReport(now, sim.vehicle_time(now), alt, alt - 478.0)
+        sim.execute(sim.session.handle(report))
+    sim.run_to_state(S.FINISHED)
+    meta = sim.reports()[0].metadata
+    assert meta.air_density_source == "altitude"
+    assert meta.air_density_mean_kg_m3 == pytest.approx(density_from_altitude_kg_m3(485.0))
+
+
+def test_without_a_barometer_or_altitude_the_density_is_unknown() -> None:
     sim, _ = started()
     sim.run_to_state(S.FINISHED)
     meta = sim.reports()[0].metadata
