@@ -4,9 +4,9 @@ For every point of a grid (ESC mode x per-ESC telemetry rate x session length)
 a campaign flies the healthy baseline and two single-rotor fault ladders:
 thrust-coefficient loss on rotor 3 and added viscous friction on rotor 2 (as a
 fraction of the hover torque). The detection limit of a ladder is the smallest
-fault size from which every larger size of the ladder too is diagnosed
-correctly (verdict localized, right rotor) in at least ``pd_min`` of the
-realisations, provided the healthy baseline's false-alarm fraction (verdict
+fault size diagnosed correctly (verdict localized, right rotor) in at least
+``pd_min`` of the realisations (larger sizes that fall below it again are
+listed beside it), provided the healthy baseline's false-alarm fraction (verdict
 localized or global) is at most ``pfa_max``. No threshold is tuned here: the
 diagnosis runs with :class:`companion.diagnosis.DiagnosisConfig` defaults and
 the excitation is planned from the per-ESC rate as the live gate plans it.
@@ -46,9 +46,11 @@ __all__ = [
     "detection_grid",
     "detection_limit",
     "limit_spec",
+    "misses_above",
     "render_limits",
     "run_detection_limits",
     "summarise_point",
+    "with_limits",
     "write_detection_limits",
     "write_figure",
 ]
@@ -187,7 +189,7 @@ def detection_limit(
     pd_min: float = 0.95,
     pfa_max: float = 0.01,
 ) -> float | str:
-    """The smallest size detected at ``>= pd_min`` from which all larger sizes are too.
+    """The smallest size diagnosed correctly in at least ``pd_min`` of the realisations.
 
     Parameters
     ----------
@@ -203,7 +205,8 @@ def detection_limit(
     Returns
     -------
     float or str
-        The size, :data:`PFA_TOO_HIGH` or :data:`NOT_REACHED`.
+        The size, :data:`PFA_TOO_HIGH` or :data:`NOT_REACHED`. Larger sizes
+        that fall below ``pd_min`` again are reported by :func:`misses_above`.
 
     Examples
     --------
@@ -212,19 +215,63 @@ def detection_limit(
     >>> detection_limit([1, 2, 3], [0.5, 0.94, 0.96], 0.02)
     'Pfa too high'
     """
+    _check_ladder(sizes, correct_fraction)
+    if not pfa <= pfa_max:
+        return PFA_TOO_HIGH
+    return next(
+        (s for s, f in zip(sizes, correct_fraction, strict=True) if f >= pd_min), NOT_REACHED
+    )
+
+
+def misses_above(
+    sizes: Sequence[float],
+    correct_fraction: Sequence[float],
+    limit: float | str,
+    *,
+    pd_min: float = 0.95,
+) -> list[tuple[float, float]]:
+    """``(size, fraction)`` of the sizes above a numeric ``limit`` correct in < ``pd_min``.
+
+    Examples
+    --------
+    >>> misses_above([1, 2, 3], [0.96, 1.0, 0.13], 1)
+    [(3, 0.13)]
+    """
+    _check_ladder(sizes, correct_fraction)
+    if isinstance(limit, str):
+        return []
+    return [
+        (s, f) for s, f in zip(sizes, correct_fraction, strict=True) if s > limit and f < pd_min
+    ]
+
+
+def _check_ladder(sizes: Sequence[float], correct_fraction: Sequence[float]) -> None:
     if len(sizes) != len(correct_fraction):
         raise ValueError("sizes and correct_fraction differ in length")
     if list(sizes) != sorted(sizes):
         raise ValueError("sizes must increase")
-    if not pfa <= pfa_max:
-        return PFA_TOO_HIGH
-    limit: float | str = NOT_REACHED
-    for size, frac in zip(reversed(sizes), reversed(correct_fraction), strict=True):
-        if frac >= pd_min:
-            limit = size
-        else:
-            break
-    return limit
+
+
+def with_limits(
+    data: Mapping[str, Any], *, pd_min: float = 0.95, pfa_max: float = 0.01
+) -> dict[str, Any]:
+    """``data`` (``limits.json``) with every point's limits computed from its fractions.
+
+    A pure function of the stored ``pfa`` and correct fractions: the same
+    rule :func:`run_detection_limits` applies.
+    """
+    points = []
+    for p in data["points"]:
+        q = dict(p)
+        for ladder, name in (("kt_loss_pct", "kt"), ("friction_pct", "friction")):
+            sizes, frac = p[ladder]["sizes"], p[ladder]["correct_fraction"]
+            lim = detection_limit(sizes, frac, p["pfa"], pd_min=pd_min, pfa_max=pfa_max)
+            q[f"{name}_limit_pct"] = lim
+            q[f"{name}_misses_above"] = [
+                list(m) for m in misses_above(sizes, frac, lim, pd_min=pd_min)
+            ]
+        points.append(q)
+    return {**data, "pd_min": pd_min, "pfa_max": pfa_max, "points": points}
 
 
 def _plan_dict(plan: ExcitationPlan | PlanRefusal | None) -> dict[str, Any]:
@@ -257,6 +304,16 @@ def summarise_point(point: GridPoint, result: CampaignResult) -> dict[str, Any]:
         windows = [round(sum(o.windows_used for o in result.outcomes[nm]) / n, 2) for nm in names]
         return frac, [round(f, 4) for f in frac], windows
 
+    def verdicts(names: Sequence[str]) -> list[dict[str, int]]:
+        out = []
+        for nm in names:
+            counts: dict[str, int] = {}
+            for o in result.outcomes[nm]:
+                label = o.verdict + (f" {list(o.rotors)}" if o.rotors else "")
+                counts[label] = counts.get(label, 0) + 1
+            out.append(dict(sorted(counts.items())))
+        return out
+
     kt_sizes = [round(100 * (1 - kt), 6) for kt in KT_LADDER]
     fr_sizes = [round(100 * fr, 6) for fr in FRICTION_LADDER_FRAC]
     kt_frac, kt_round, kt_win = ladder([_kt_name(kt) for kt in KT_LADDER])
@@ -279,8 +336,18 @@ def summarise_point(point: GridPoint, result: CampaignResult) -> dict[str, Any]:
         "baseline_inconclusive_fraction": inconclusive / n,
         "baseline_windows_used_mean": round(baseline_windows, 2),
         "baseline_reasons": sorted({o.reason for o in base if o.reason}),
-        "kt_loss_pct": {"sizes": kt_sizes, "correct_fraction": kt_round, "windows_mean": kt_win},
-        "friction_pct": {"sizes": fr_sizes, "correct_fraction": fr_round, "windows_mean": fr_win},
+        "kt_loss_pct": {
+            "sizes": kt_sizes,
+            "correct_fraction": kt_round,
+            "windows_mean": kt_win,
+            "verdicts": verdicts([_kt_name(kt) for kt in KT_LADDER]),
+        },
+        "friction_pct": {
+            "sizes": fr_sizes,
+            "correct_fraction": fr_round,
+            "windows_mean": fr_win,
+            "verdicts": verdicts([_fric_name(fr) for fr in FRICTION_LADDER_FRAC]),
+        },
         "kt_limit_pct": detection_limit(kt_sizes, kt_frac, pfa),
         "friction_limit_pct": detection_limit(fr_sizes, fr_frac, pfa),
         "wall_s": round(result.wall_s, 1),
@@ -350,23 +417,30 @@ def run_detection_limits(
             ]
             for fut in as_completed(futures):
                 note(fut.result())
-    return {
-        "realizations": realizations,
-        "seed": seed,
-        "calibration_sessions": calibration_sessions,
-        "noise": NOISE,
-        "pd_min": 0.95,
-        "pfa_max": 0.01,
-        "kt_rotor": KT_ROTOR,
-        "friction_rotor": FRICTION_ROTOR,
-        "jobs": jobs,
-        "wall_s": round(time.perf_counter() - t0, 1),
-        "points": [done[p.key] for p in grid],
-    }
+    return with_limits(
+        {
+            "realizations": realizations,
+            "seed": seed,
+            "calibration_sessions": calibration_sessions,
+            "noise": NOISE,
+            "pd_min": 0.95,
+            "pfa_max": 0.01,
+            "kt_rotor": KT_ROTOR,
+            "friction_rotor": FRICTION_ROTOR,
+            "jobs": jobs,
+            "wall_s": round(time.perf_counter() - t0, 1),
+            "points": [done[p.key] for p in grid],
+        }
+    )
 
 
-def _fmt_limit(limit: float | str, unit: str) -> str:
-    return f"{limit:g} {unit}" if isinstance(limit, int | float) else str(limit)
+def _fmt_limit(limit: float | str, unit: str, misses: Sequence[Sequence[float]] = ()) -> str:
+    if not isinstance(limit, int | float):
+        return str(limit)
+    out = f"{limit:g} {unit}"
+    if misses:
+        out += " (but " + ", ".join(f"{s:g} {unit}: {100 * f:.0f} %" for s, f in misses) + ")"
+    return out
 
 
 def _fmt_plan(plan: Mapping[str, Any]) -> str:
@@ -383,9 +457,10 @@ def render_limits(data: Mapping[str, Any]) -> str:
         f"{data['realizations']} realisations per scenario, seed {data['seed']},"
         f" {data['noise']} noise, {data['calibration_sessions']} calibration draws per vehicle;"
         f" single-rotor kT loss on rotor {data['kt_rotor']}, friction on rotor"
-        f" {data['friction_rotor']} (% of hover torque). Limit = smallest size from which"
-        f" every larger size is correct in >= {100 * data['pd_min']:g} % of realisations, with"
-        f" the baseline's false alarms <= {100 * data['pfa_max']:g} %.",
+        f" {data['friction_rotor']} (% of hover torque). Limit = smallest size correct"
+        f" (localized, right rotor) in >= {100 * data['pd_min']:g} % of realisations, with"
+        f" the baseline's false alarms (localized or global) <= {100 * data['pfa_max']:g} %;"
+        " larger sizes below that again are named in brackets.",
         "",
         "| ESC | rate per ESC | telemetry | session | excitation (band) | default 2-5 Hz band"
         " | Pfa | baseline inconclusive | kT loss limit | friction limit |",
@@ -398,7 +473,8 @@ def render_limits(data: Mapping[str, Any]) -> str:
             f" {p['duration_s']:g} s | {_fmt_plan(p['plan'])} ({band}) |"
             f" {_fmt_plan(p['default_band_plan'])} | {100 * p['pfa']:.0f} % |"
             f" {100 * p['baseline_inconclusive_fraction']:.0f} % |"
-            f" {_fmt_limit(p['kt_limit_pct'], '%')} | {_fmt_limit(p['friction_limit_pct'], '%')} |"
+            f" {_fmt_limit(p['kt_limit_pct'], '%', p.get('kt_misses_above', ()))} |"
+            f" {_fmt_limit(p['friction_limit_pct'], '%', p.get('friction_misses_above', ()))} |"
         )
     lines += ["", "Correct fraction per size (%):", ""]
     for name, key in (("kT loss", "kt_loss_pct"), ("friction", "friction_pct")):

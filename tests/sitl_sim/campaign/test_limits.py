@@ -17,8 +17,10 @@ from sitl_sim.campaign.limits import (
     detection_grid,
     detection_limit,
     limit_spec,
+    misses_above,
     render_limits,
     run_detection_limits,
+    with_limits,
     write_detection_limits,
 )
 from sitl_sim.campaign.runner import planned_excitation
@@ -31,9 +33,24 @@ def test_limit_is_first_size_at_or_above_95_percent() -> None:
     assert detection_limit(SIZES, [0.2, 0.94, 0.96, 1.0], pfa=0.0) == 3.0
 
 
-def test_limit_needs_every_larger_size_too() -> None:
-    # 0.96 at 2 % but 0.90 at 3 %: the limit is where it stays above.
-    assert detection_limit(SIZES, [0.5, 0.96, 0.90, 0.97], pfa=0.0) == 5.0
+def test_larger_sizes_that_miss_again_are_reported() -> None:
+    frac = [0.5, 0.96, 0.90, 0.97]
+    assert detection_limit(SIZES, frac, pfa=0.0) == 2.0
+    assert misses_above(SIZES, frac, 2.0) == [(3.0, 0.90)]
+    assert misses_above(SIZES, frac, NOT_REACHED) == []
+
+
+def test_with_limits_recomputes_from_the_fractions() -> None:
+    point = {
+        "pfa": 0.0,
+        "kt_loss_pct": {"sizes": SIZES, "correct_fraction": [0.2, 0.94, 0.96, 1.0]},
+        "friction_pct": {"sizes": SIZES, "correct_fraction": [0.96, 1.0, 1.0, 0.1]},
+    }
+    (p,) = with_limits({"points": [point]})["points"]
+    assert p["kt_limit_pct"] == 3.0 and p["kt_misses_above"] == []
+    assert p["friction_limit_pct"] == 1.0 and p["friction_misses_above"] == [[5.0, 0.1]]
+    (q,) = with_limits({"points": [{**point, "pfa": 0.02}]})["points"]
+    assert q["kt_limit_pct"] == q["friction_limit_pct"] == PFA_TOO_HIGH
 
 
 def test_limit_at_exactly_95_percent_and_1_percent_pfa() -> None:
