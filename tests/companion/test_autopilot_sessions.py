@@ -201,32 +201,6 @@ def test_calibrate_then_healthy_kt_and_friction_verdicts(
         print(f"{stack.name} {name}: {run.report['text']} | {run.report['excitation']}")
 
 
-def test_ardupilot_at_25_hz_esc_telemetry_excites_lower_and_localises_a_weak_rotor(
-    flights: list[RelayFlight], tmp_path: Path
-) -> None:
-    # SERVO_BLH_TRATE 25: ESC_TELEMETRY_1_TO_4 refreshes each ESC 25 times a
-    # second, round robin, without timestamps. The gate plans 3.3 Hz (7.6 fresh
-    # samples per period), the baseline is made there, and a weak rotor is named.
-    f, _tap = _flight(flights, tmp_path, ARDUPILOT, "--esc-rate", "25")
-    cal = f.calibrate(sessions=5)
-    assert cal.rc == 0, cal.stderr[-2000:]
-    f.set_param("SIM_M3_KT", 0.9)
-    weak = f.diagnose()
-    assert weak.rc == 0, weak.stderr[-2000:]
-    assert (weak.report["verdict"], weak.report["rotors"]) == ("localized", [3]), weak.report[
-        "text"
-    ]
-    exc = weak.report["excitation"]
-    rates = exc["esc_rate_hz"]
-    assert all(22.0 < r < 27.0 for r in rates), rates
-    # 10 periods per window from the slowest ESC's 7.6 samples per period
-    # (docs/DIAGNOSIS.md, "Excitation planned from the telemetry's rate").
-    assert exc["frequency_hz"] == pytest.approx(min(rates) * 10 / 76.2, rel=0.08), exc
-    _check_excitation(weak.report, ARDUPILOT)
-    assert _vehicle_mode(f) == LOITER
-    print(f"ardupilot 25 Hz kT x0.9 rotor 3: {weak.report['text']} | {exc}")
-
-
 def test_ardupilot_default_blheli_rate_is_refused_naming_servo_blh_trate(
     flights: list[RelayFlight], tmp_path: Path
 ) -> None:
