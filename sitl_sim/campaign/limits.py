@@ -525,7 +525,7 @@ def write_figure(data: Mapping[str, Any], path: Path) -> Path:
     axes[0].set_ylabel("correct diagnoses [%]")
     axes[0].set_title("thrust-coefficient loss")
     axes[1].set_title("added friction")
-    axes[1].legend(fontsize=7, loc="lower right")
+    axes[0].legend(fontsize=7, loc="lower right")  # the kT panel's corner is free
     fig.suptitle(
         f"Detection rate vs fault size ({data['realizations']} realisations, {data['noise']} noise)"
     )
