@@ -15,6 +15,9 @@ every method is short and thread-safe, meant for ``asyncio.to_thread``)::
     store.trend_points(vehicle, *, limit=100, since_baseline=True) -> list[TrendPoint]
                                                     # oldest first
     store.trend(vehicle, config: TrendConfig | None = None) -> TrendAssessment
+    store.history_sessions(vehicle) -> list[HistorySession]   # oldest first
+    store.history_test(vehicle, config: HistoryConfig | None = None) -> HistoryAssessment
+        # companion.environment_model.assess_history: the "global change" over sessions
     store.save_baseline(vehicle, data: str | Mapping, *, n_sessions: int,
                         created_utc: datetime | None = None) -> int
     store.load_baseline(vehicle) -> StoredBaseline | None        # the newest one
@@ -28,13 +31,15 @@ Reading only (``rotor-health history``, also while the service writes)::
     read_history(state_dir, *, vehicle=None, limit=20) -> HistoryView
         # HistoryView(path, exists, vehicles: tuple[VehicleHistory, ...]);
         # VehicleHistory(vehicle, n_sessions, sessions (newest first, at most
-        # limit), baseline: StoredBaseline | None, trend: TrendAssessment)
+        # limit), baseline: StoredBaseline | None, trend: TrendAssessment,
+        # history: HistoryAssessment | None)
 
 After a session the service typically does (each call via ``asyncio.to_thread``)::
 
     sid = store.record_session(report)
     trend = store.trend(report.vehicle)           # includes the new session
-    report = dataclasses.replace(report, session_id=sid, trend=trend)
+    test = store.history_test(report.vehicle)     # the CUSUM over the history
+    report = dataclasses.replace(report, session_id=sid, trend=trend, history=test)
     # ... then STATUSTEXT / NAMED_VALUE_FLOAT / MQTT from ``report``
 
 Every failure (unwritable directory, corrupt file, a database written by a
@@ -73,7 +78,11 @@ saying the database is busy.
 
 Trend points come from sessions with a common-mode value whose verdict is
 HEALTHY or GLOBAL: a localised fault also moves the median speed response,
-and would be mistaken for a common-mode trend.
+and would be mistaken for a common-mode trend. The history test's sessions
+(:meth:`HistoryStore.history_sessions`) are of the same verdicts, from the
+oldest of the healthy sessions the newest baseline was made from (its
+``n_sessions`` newest healthy sessions before it was saved) on, or all of
+them without a baseline: a recalibration restarts the test.
 """
 
 from __future__ import annotations
@@ -91,6 +100,12 @@ from types import TracebackType
 from typing import Any
 
 from companion.diagnosis.result import Verdict
+from companion.environment_model import (
+    HistoryAssessment,
+    HistoryConfig,
+    HistorySession,
+    assess_history,
+)
 from companion.errors import StateStoreError
 from companion.reports import SessionReport, iso_utc, json_safe
 from companion.trend import TrendAssessment, TrendConfig, TrendPoint, assess_trend
@@ -248,6 +263,8 @@ class VehicleHistory:
         The active (newest) baseline, or None if never calibrated.
     trend
         :meth:`HistoryStore.trend` of this vehicle.
+    history
+        :meth:`HistoryStore.history_test` of this vehicle (None: not assessed).
     """
 
     vehicle: str
@@ -255,6 +272,7 @@ class VehicleHistory:
     sessions: tuple[SessionRecord, ...]
     baseline: StoredBaseline | None
     trend: TrendAssessment
+    history: HistoryAssessment | None = None
 
 
 @dataclass(frozen=True)
@@ -667,6 +685,59 @@ class HistoryStore:
         """:func:`companion.trend.assess_trend` over :meth:`trend_points`."""
         return assess_trend(self.trend_points(vehicle), config)
 
+    def history_sessions(self, vehicle: str) -> list[HistorySession]:
+        """The history test's sessions of ``vehicle``, oldest first (module Notes)."""
+        since_s = -math.inf
+        try:
+            with self._lock:
+                base = self._conn.execute(
+                    "SELECT created_utc, n_sessions FROM baselines WHERE vehicle = ? "
+                    "ORDER BY id DESC LIMIT 1",
+                    (vehicle,),
+                ).fetchone()
+                if base is not None:
+                    created_s = _parse_utc(base[0]).timestamp()
+                    first = self._conn.execute(
+                        "SELECT MIN(finished_s) FROM (SELECT finished_s FROM sessions "
+                        "WHERE vehicle = ? AND verdict = ? AND finished_s <= ? "
+                        "ORDER BY finished_s DESC LIMIT ?)",
+                        (vehicle, int(Verdict.HEALTHY), created_s, max(1, int(base[1]))),
+                    ).fetchone()
+                    since_s = float(first[0]) if first and first[0] is not None else created_s
+                cur = self._conn.execute(
+                    "SELECT * FROM sessions "
+                    f"WHERE vehicle = ? AND finished_s >= ? AND verdict IN "
+                    f"({', '.join('?' * len(_TREND_VERDICTS))}) "
+                    "ORDER BY finished_s, id",
+                    (vehicle, since_s, *_TREND_VERDICTS),
+                )
+                cols = [d[0] for d in cur.description]
+                rows = [dict(zip(cols, values, strict=True)) for values in cur.fetchall()]
+        except sqlite3.Error as exc:
+            raise self._fail("read the history", exc) from exc
+        out = []
+        # An older file (read-only, not migrated) lacks the environment columns: NaN.
+        for row in rows:
+            try:
+                features = json.loads(row["features"]) if row.get("features") else None
+            except ValueError:
+                features = None
+            out.append(
+                HistorySession.from_features(
+                    float(row["finished_s"]),
+                    features if isinstance(features, Mapping) else None,
+                    air_density_kg_m3=_nan(row.get("air_density_kg_m3")),
+                    payload_kg=_nan(row.get("payload_kg")),
+                    bus_voltage_v=_nan(row.get("bus_voltage_v")),
+                    temperature_c=_nan(row.get("temperature_c")),
+                )
+            )
+        return out
+
+    def history_test(self, vehicle: str, config: HistoryConfig | None = None) -> HistoryAssessment:
+        """:func:`companion.environment_model.assess_history` over :meth:`history_sessions`."""
+        return assess_history(self.history_sessions(vehicle), config)
+
     # -------------------------------------------------------------- baseline
 
     def save_baseline(
@@ -770,6 +841,7 @@ def read_history(
                     sessions=tuple(store.sessions(name, limit=limit)),
                     baseline=store.load_baseline(name),
                     trend=store.trend(name),
+                    history=store.history_test(name),
                 )
                 for name in names
             )

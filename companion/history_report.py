@@ -1,4 +1,4 @@
-"""What ``rotor-health history`` prints: the stored sessions, baseline and trend.
+"""What ``rotor-health history`` prints: the stored sessions, baseline, trend and history test.
 
 Public API (pure; :func:`companion.history.read_history` does the reading)::
 
@@ -102,6 +102,7 @@ def session_report(record: SessionRecord) -> SessionReport:
 def _session_payload(record: SessionRecord) -> dict[str, Any]:
     payload = session_report(record).mqtt_payload()
     payload.pop("trend", None)
+    payload.pop("history", None)
     payload["temperature_c"] = json_safe(record.temperature_c)
     return payload
 
@@ -119,6 +120,7 @@ def _vehicle_payload(v: VehicleHistory) -> dict[str, Any]:
         "sessions": [_session_payload(r) for r in v.sessions],
         "baseline": _baseline_payload(v.baseline),
         "trend": v.trend.to_dict(),
+        "history": v.history.to_dict() if v.history is not None else None,
     }
 
 
@@ -126,7 +128,9 @@ def history_payload(view: HistoryView) -> dict[str, Any]:
     """The ``rotor-health history --json`` object (JSON-ready, no NaN).
 
     ``{"schema", "database", "exists", "vehicles": [{"vehicle", "n_sessions",
-    "sessions": [...newest first], "baseline": {...} | null, "trend": {...}}]}``.
+    "sessions": [...newest first], "baseline": {...} | null, "trend": {...},
+    "history": {...} | null}]}`` (``history``: the history test,
+    :meth:`companion.environment_model.HistoryAssessment.to_dict`).
     """
     return {
         "schema": HISTORY_SCHEMA,
@@ -203,6 +207,8 @@ def _vehicle_text(v: VehicleHistory) -> list[str]:
         lines.append(
             f"  baseline: from {b.n_sessions} healthy session(s), made {_time_text(b.created_utc)}"
         )
+    if v.history is not None:
+        lines.append(f"  history test: {v.history.status.value}: {v.history.explanation}")
     lines.append(f"  trend: {v.trend.kind.value}: {v.trend.explanation}")
     return lines
 

@@ -12,7 +12,10 @@ Public API (pure; no sockets or clocks: times are given)::
                   session_id: int | None = None, trigger: str | None = None,
                   bus_voltage_v: float = nan, esc_temperature_c: tuple[float, ...] = (),
                   features: Mapping[str, Any] | None = None,
-                  excitation: Mapping[str, Any] = {}, environment: Mapping[str, Any] = {})
+                  excitation: Mapping[str, Any] = {}, environment: Mapping[str, Any] = {},
+                  history: HistoryAssessment | None = None)
+        .verdict -> Verdict                       # GLOBAL when the history test flags a
+                                                  # change on a healthy session
         .statustext() -> tuple[int, str]          # (MAV_SEVERITY, "RH: ...")
         .named_values() -> list[tuple[str, float]]
             # [("RH_VERDICT", v), ("RH_ROTORS", mask), ("RH_S12", s12),
@@ -40,6 +43,14 @@ Public API (pure; no sockets or clocks: times are given)::
 Severities per docs/INTERFACES.md: INFO healthy, NOTICE global change or
 inconclusive, WARNING localised fault or aborted session. Naive datetimes are
 taken as UTC.
+
+A global change comes from the session itself (the lock-in CM out of its
+band) or from the history test across sessions
+(:func:`companion.environment_model.assess_history`, attached as
+``SessionReport.history``): a session the diagnosis judged healthy is reported
+as GLOBAL (RH_VERDICT 2, NOTICE, MQTT ``verdict: "global"``) while the history
+test flags a change; the MQTT payload keeps the session's own verdict in
+``session_verdict`` and the test in ``history``. A localised fault stays one.
 """
 
 from __future__ import annotations
@@ -51,6 +62,7 @@ from datetime import UTC, datetime
 from typing import Any, Protocol
 
 from companion.diagnosis.result import DiagnosisResult, Verdict
+from companion.environment_model import HistoryAssessment
 from companion.trend import TrendAssessment, TrendKind
 
 __all__ = [
@@ -148,6 +160,19 @@ def _localized(report: SessionReport) -> str:
 
 def _global(report: SessionReport) -> str:
     r = report.result
+    hist = report.history
+    if hist is not None and hist.flagged:
+        if r.verdict is not Verdict.GLOBAL:
+            return (
+                f"{hist.explanation} (this session: {_scores(r)}; {_cm_text(report)}; "
+                f"{r.windows_used} windows){_trend_text(report)}"
+            )
+        return (
+            f"global change, all rotors alike ({_cm_text(report)} vs baseline; {_scores(r)}; "
+            f"{r.windows_used} windows); history: {hist.indicator} "
+            f"{hist.change * 100:+.1f} % after {hist.sessions_to_detect} session(s)"
+            f"{_trend_text(report, always=True)}"
+        )
     return (
         f"global change, all rotors alike ({_cm_text(report)} vs baseline; {_scores(r)}; "
         f"{r.windows_used} windows){_trend_text(report, always=True)}"
@@ -276,6 +301,10 @@ class SessionReport:
         barometer, SCALED_PRESSURE), ``density_source`` (``baro``,
         ``baro_isa_temperature``, ``altitude`` or ``""``) and ``payload_kg`` (declared with
         ``--payload-kg`` or ``[vehicle] payload_kg``); empty if unknown.
+    history
+        The history test across sessions (environment model and CUSUM,
+        :mod:`companion.environment_model`); None when not assessed. A flagged
+        change turns a healthy session's report into GLOBAL (:attr:`verdict`).
     """
 
     result: DiagnosisResult
@@ -291,11 +320,21 @@ class SessionReport:
     features: Mapping[str, Any] | None = None
     excitation: Mapping[str, Any] = field(default_factory=dict)
     environment: Mapping[str, Any] = field(default_factory=dict)
+    history: HistoryAssessment | None = None
+
+    @property
+    def verdict(self) -> Verdict:
+        """The verdict reported: the session's, or GLOBAL when the history test
+        flags a change and the session itself found no rotor fault."""
+        v = self.result.verdict
+        if v is Verdict.HEALTHY and self.history is not None and self.history.flagged:
+            return Verdict.GLOBAL
+        return v
 
     @property
     def row(self) -> VerdictRow:
         """This verdict's row of :data:`VERDICT_TABLE`."""
-        return VERDICT_TABLE[self.result.verdict]
+        return VERDICT_TABLE[self.verdict]
 
     @property
     def severity(self) -> int:
@@ -314,7 +353,7 @@ class SessionReport:
         """The NAMED_VALUE_FLOAT values of docs/INTERFACES.md, NaN where not available."""
         r = self.result
         return [
-            ("RH_VERDICT", float(int(r.verdict))),
+            ("RH_VERDICT", float(int(self.verdict))),
             ("RH_ROTORS", float(r.rotor_mask)),
             ("RH_S12", float(r.s12)),
             ("RH_S34", float(r.s34)),
@@ -330,8 +369,9 @@ class SessionReport:
             "vehicle": self.vehicle,
             "session_id": self.session_id,
             "trigger": self.trigger,
-            "verdict": r.verdict.label,
-            "verdict_code": int(r.verdict),
+            "verdict": self.verdict.label,
+            "verdict_code": int(self.verdict),
+            "session_verdict": r.verdict.label,
             "headline": self.row.headline,
             "severity": self.row.severity_label,
             "text": self.summary(),
@@ -349,6 +389,7 @@ class SessionReport:
             "bus_voltage_v": self.bus_voltage_v,
             "esc_temperature_c": list(self.esc_temperature_c),
             "trend": self.trend.to_dict() if self.trend is not None else None,
+            "history": self.history.to_dict() if self.history is not None else None,
             "excitation": dict(self.excitation),
             "environment": dict(self.environment),
             "details": dict(r.details),
@@ -377,6 +418,8 @@ class SessionReport:
             lines.append(f"  air, load: {env}")
         if self.trend is not None:
             lines.append(f"  trend     : {self.trend.kind.value}: {self.trend.explanation}")
+        if self.history is not None:
+            lines.append(f"  history   : {self.history.status.value}: {self.history.explanation}")
         return "\n".join(lines)
 
 
