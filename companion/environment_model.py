@@ -85,9 +85,13 @@ CUSUM (Page 1954), per indicator, two-sided, from zero::
 
 alarm when either exceeds ``h``. The first alarm over the history latches
 (global change until a new baseline restarts the history). Its onset is the
-session after the side's last zero, its size the mean raw residual since then
-(``exp(mean) - 1``, a fraction of the level), the delay the sessions from onset
-to alarm.
+session ``j`` of the run since the side's last zero that maximises
+``(sum_{j..alarm} z)^2 / (alarm - j + 1)`` (the likelihood-ratio estimate of
+the change point of a normal mean within the run; the run's start alone,
+Page's estimate, takes in the chance excursions before a change), its
+size the mean residual of the sessions since then against the model fitted on
+the sessions before it (``exp(mean) - 1``, a fraction of the level), the delay
+the sessions from onset to alarm.
 
 Threshold from Siegmund's approximation of the one-sided ARL for N(mu, 1) data
 (Siegmund 1985, eq. for the CUSUM with ``b = h + 1.166``)::
@@ -402,6 +406,12 @@ class IndicatorTrace:
         The reference's residual spread ``s`` at each session (NaN: none).
     free
         Free covariates of the last fit.
+    y
+        The indicator less its fixed physics, per used session.
+    x_free
+        ``[session, covariate]`` values of :attr:`free_names`.
+    free_names
+        The covariates the physics leaves free (fitted when allowed).
     """
 
     name: str
@@ -410,6 +420,27 @@ class IndicatorTrace:
     residual: NDArray[np.float64]
     sigma: NDArray[np.float64]
     free: tuple[str, ...]
+    y: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    x_free: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 0)))
+    free_names: tuple[str, ...] = ()
+
+    def shift_since(self, onset: int, end: int) -> float:
+        """Mean residual of sessions ``onset..end`` against a model of those before.
+
+        The fit uses the covariates of the last fit when ``onset`` sessions
+        leave 3 residual degrees of freedom, else the intercept only.
+        """
+        cols = [self.free_names.index(c) for c in self.free]
+        if onset - 1 - len(cols) < 3:
+            cols = []
+        ref = self.x_free[:onset][:, cols]
+        centre = ref.mean(axis=0)
+        X = np.column_stack([np.ones(onset), ref - centre])
+        coef, *_ = np.linalg.lstsq(X, self.y[:onset], rcond=None)
+        new = np.column_stack(
+            [np.ones(end - onset + 1), self.x_free[onset : end + 1][:, cols] - centre]
+        )
+        return float(np.mean(self.y[onset : end + 1] - new @ coef))
 
 
 def _covariates(s: HistorySession, m0: float) -> dict[str, float]:
@@ -504,6 +535,9 @@ def standardised_residuals(
         residual=resid,
         sigma=sigma,
         free=used,
+        y=ys,
+        x_free=xs,
+        free_names=tuple(free_names),
     )
 
 
@@ -569,7 +603,8 @@ class HistoryAssessment:
     indicator
         The alarming indicator's label (``"hover speed"``), "" when none.
     change
-        Its size: mean residual since onset, as a fraction of the level (NaN: none).
+        Its size: mean residual since onset against the model of the sessions
+        before it, as a fraction of the level (NaN: none).
     sessions_to_detect
         Sessions from onset to alarm, both counted (0: none).
     onset_time_s, alarm_time_s
@@ -705,12 +740,18 @@ def assess_history(
     pos, _, j = best
     tr, run, m = traces[j], runs[j], cfg.indicators[j]
     a = int(run.alarm)
-    side = run.upper if run.upper[a] > h else run.lower
+    upper_side = bool(run.upper[a] > h)
+    side = run.upper if upper_side else run.lower
     zero = np.flatnonzero(side[: a + 1] <= 0.0)
     first_monitored = int(np.flatnonzero(np.isfinite(tr.z))[0])
-    onset = max(int(zero[-1]) + 1 if zero.size else first_monitored, first_monitored)
-    seg = tr.residual[onset : a + 1]
-    change = math.expm1(float(np.nanmean(seg)))
+    start = max(int(zero[-1]) + 1 if zero.size else first_monitored, first_monitored)
+    # The change point within the CUSUM's run: the likelihood-ratio estimate
+    # argmax_j (sum_{j..a} z)^2 / (a - j + 1) over the sessions of the run.
+    signed = np.nan_to_num(tr.z[start : a + 1]) * (1.0 if upper_side else -1.0)
+    tail = np.cumsum(signed[::-1])[::-1]
+    score = np.where(tail > 0, tail**2 / np.arange(len(tail), 0, -1), -1.0)
+    onset = start + int(np.argmax(score))
+    change = math.expm1(tr.shift_since(onset, a))
     delay = a - onset + 1
     return _with(
         base,
