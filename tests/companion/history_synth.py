@@ -6,8 +6,8 @@ bus voltage is uniform over a 4S pack's 14.8-16.8 V, the ESC temperature the
 air's + 10 K + N(0, 3 K). The indicators follow the physics the model fixes
 (hover speed: -1/2 on ln rho, +1/2 on ln total mass; P/w^3: +1 on ln rho)
 plus the free slopes it has to fit (voltage, temperature) and a residual noise:
-0.4 % on the hover speed, 1 % on P/w^3 and on the lock-in CM. The noise levels
-are assumptions of this synthetic study, not measurements.
+0.4 % on the hover speed, 1 % on P/w^3 and on the lock-in CM by default. The
+noise levels are assumptions of this synthetic study, not measurements.
 """
 
 from __future__ import annotations
@@ -43,6 +43,9 @@ def history(
     declared: bool = True,
     temp_std: float = 8.0,
     alt_std: float = 300.0,
+    speed_noise: float = 0.004,
+    p_w3_noise: float = 0.01,
+    cm_noise: float = 0.01,
 ) -> list[HistorySession]:
     """One vehicle's ``n`` sessions, a day apart (steps from ``step_at`` on)."""
     temp = 15.0 + temp_std * rng.standard_normal(n)
@@ -55,11 +58,10 @@ def history(
         pay[payload_at:] = payload_kg
     lr = np.log(rho / RHO0_KG_M3)
     lm = np.log1p(pay / M0_KG)
-    ln_speed = math.log(4528.0) - 0.5 * lr + 0.5 * lm + 0.004 * rng.standard_normal(n)
-    ln_p_w3 = (
-        -20.0 + lr + 0.0015 * (t_esc - 25.0) + 0.05 * np.log(volt) + 0.01 * rng.standard_normal(n)
-    )
-    ln_cm = math.log(300.0) + 0.02 * np.log(volt) + 0.01 * rng.standard_normal(n)
+    ln_speed = math.log(4528.0) - 0.5 * lr + 0.5 * lm + speed_noise * rng.standard_normal(n)
+    copper = 0.0015 * (t_esc - 25.0)
+    ln_p_w3 = -20.0 + lr + copper + 0.05 * np.log(volt) + p_w3_noise * rng.standard_normal(n)
+    ln_cm = math.log(300.0) + 0.02 * np.log(volt) + cm_noise * rng.standard_normal(n)
     if step_at is not None:
         ln_speed[step_at:] += math.log1p(speed_step)
         ln_p_w3[step_at:] += math.log1p(p_w3_step)
