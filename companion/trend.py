@@ -6,6 +6,12 @@ density: slow, reversible, correlated with those variables) from a global
 degradation of the propulsion (persistent, usually monotonic across sessions).
 The history can.
 
+This module describes the lock-in common mode's course in words (the
+report's "trend: ..."); it decides nothing. Whether the history shows a
+change on every rotor, the "global change" with its indicator, size and
+delay, is decided in one place, :func:`companion.environment_model.assess_history`
+(the environment model and the CUSUM across sessions).
+
 Public API (pure functions, no I/O; :mod:`companion.history` builds the points)::
 
     TrendPoint(time_s, cm, bus_voltage_v=nan, temperature_c=nan)
