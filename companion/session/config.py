@@ -126,9 +126,6 @@ class OffboardConfig:
         Time at full ramp for the amplitude loop before measuring [vehicle s].
     max_yaw_excursion_rad
         Abort when the heading leaves the hold heading by more [rad].
-    samples_per_period
-        Fresh ESC samples per excitation period an ESC must deliver; the
-        lock-in's window validity wants about five.
     rate_probe_s
         After this long [local s] with the vehicle otherwise ready, ESC
         telemetry that is missing or too slow ends the session as
@@ -140,7 +137,6 @@ class OffboardConfig:
     prestream_s: float = 1.5
     settle_s: float = 4.0
     max_yaw_excursion_rad: float = math.radians(20.0)
-    samples_per_period: float = 5.0
     rate_probe_s: float = 5.0
 
     def __post_init__(self) -> None:
@@ -151,7 +147,6 @@ class OffboardConfig:
             initial_yaw_rate_rad_s=self.initial_yaw_rate_rad_s,
             prestream_s=self.prestream_s,
             max_yaw_excursion_rad=self.max_yaw_excursion_rad,
-            samples_per_period=self.samples_per_period,
             rate_probe_s=self.rate_probe_s,
         )
         if not (math.isfinite(self.settle_s) and self.settle_s >= 0):

@@ -254,9 +254,6 @@ class DiagnosticSession:
         self._stack = stack
         self._stack_params = dict(params or {})
         self.monitor.stack = stack
-        # Fresh-sample tracking for every stack: a generic vehicle's ESCs may
-        # be polled round-robin too (SIM_ESC_RATE), and a held value is no sample.
-        self.monitor.track_fresh = True
 
     def next_deadline_s(self, now_s: float) -> float | None:
         """Local time by which the session wants its next :meth:`tick`.
@@ -834,12 +831,12 @@ class DiagnosticSession:
         if report.source.startswith("ESC_TELEMETRY") and len(self._arrival_stamps) < 100_000:
             self._arrival_stamps.append(report.time_s)
         rpm, volt, cur = report.rpm, report.voltage_v, report.current_a
-        if self.monitor.track_fresh:
-            # Round-robin ESCs repeat a value until their next refresh: feed each ESC's
-            # fresh samples only (a repeat at a new time would smear the lock-in's phase).
-            fresh = self.monitor.last_fresh
-            if not any(fresh):
-                return
+        # Round-robin ESCs repeat a value until their next refresh: feed each ESC's
+        # fresh samples only (a repeat at a new time would smear the lock-in's phase).
+        fresh = self.monitor.last_fresh
+        if not any(fresh):
+            return
+        if not all(fresh):
             nan = math.nan
             rpm = tuple(v if f else nan for v, f in zip(rpm, fresh, strict=False))
             volt = tuple(v if f else nan for v, f in zip(volt, fresh, strict=False))

@@ -90,9 +90,9 @@ class VehicleMonitor:
         self.rebooted = False
         #: The stack the vehicle runs (names modes; which modes hold position).
         self.stack: Stack = GENERIC
-        #: Count fresh ESC samples (values changed) per ESC: ESCs refreshed
-        #: round-robin repeat old values between their own refreshes.
-        self.track_fresh = True
+        #: Which ESCs the latest ESC report refreshed (packet counter moved, or a
+        #: value changed): ESCs refreshed round-robin repeat old values between
+        #: their own refreshes, on every stack.
         self.last_fresh: tuple[bool, ...] = ()
         self._esc_last: list[tuple[float, float, float] | None] = [None] * n_rotors
         self._esc_fresh_v: list[deque[float]] = [deque(maxlen=512) for _ in range(n_rotors)]
@@ -109,8 +109,7 @@ class VehicleMonitor:
         """Take one report."""
         if isinstance(report, EscReport):
             self._observe_time(report.received_s, report.time_s)
-            if self.track_fresh:
-                self.last_fresh = self.fresh_mask(report, record=True)
+            self.last_fresh = self.fresh_mask(report, record=True)
             for i in range(min(self._n, len(report.rpm))):
                 rpm = report.rpm[i]
                 if math.isfinite(rpm):
