@@ -118,7 +118,22 @@ def _rotor_list(rotors: tuple[int, ...]) -> str:
 
 
 def _scores(r: DiagnosisResult) -> str:
-    return f"s12 {_fmt_signed(r.s12)}, s34 {_fmt_signed(r.s34)}"
+    text = f"s12 {_fmt_signed(r.s12)}, s34 {_fmt_signed(r.s34)}"
+    if isinstance(r.details, Mapping) and r.details.get("scores") == "speed-only":
+        # No current or power statistic took part (refused channels): say so,
+        # with the speed-response pair scores that stood in for them.
+        dev = r.details.get("speed_response_deviation")
+        pairs = (
+            [
+                f"{k} {_fmt_signed(v)}"
+                for k, v in dev.items()
+                if k.startswith("w") and k[1:].isdigit() and isinstance(v, float)
+            ]
+            if isinstance(dev, Mapping)
+            else []
+        )
+        text += "; speed-only scores" + (f" ({', '.join(pairs)} vs baseline)" if pairs else "")
+    return text
 
 
 def _fmt_signed(x: float) -> str:

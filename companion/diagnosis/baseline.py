@@ -11,6 +11,9 @@ Statistics (one value per session; names are the keys of ``centre``/``spread``):
 ``iso_m``          session median of rotor m's lock-in isolation score
 ``ss_iso_m``       rotor m's steady-state isolation ``ln(P/w^3)`` vs the others
 ``speed_iso_m``    rotor m's ``ln w`` vs the others (fault-type hint only)
+``w12``, ``w34``   speed-response pair scores ``ln(A_w,i / A_w,j)`` (open-loop
+                   ESCs whose current channel is refused)
+``w_iso_m``        rotor m's ``ln A_w`` vs the others (same)
 ``ln_cm``          ``ln CM - ln A_u`` (CM = median over rotors of ``A_w`` [rpm],
                    A_u = the applied excitation amplitude; see below)
 ``steady_cm``      median over rotors of ``ln(P/w^3)``
@@ -77,6 +80,7 @@ def session_statistics(features: SessionFeatures) -> dict[str, float]:
         stats[f"iso_{m + 1}"] = float(iso[m])
         stats[f"ss_iso_{m + 1}"] = float(ss[m])
         stats[f"speed_iso_{m + 1}"] = float(sp[m])
+    stats.update(features.speed_response_medians())
     cm = features.cm_rpm
     a_u = features.ref_amplitude
     stats["ln_cm"] = (
@@ -110,6 +114,12 @@ def within_session_se(features: SessionFeatures, config: DiagnosisConfig) -> dic
     iso = features.isolation_scores()
     for m in range(features.n_rotors):
         out[f"iso_{m + 1}"] = float(np.std(iso[:, m], ddof=1)) * k
+    w_pairs = features.speed_response_pair_scores()
+    for p, name in enumerate(features.speed_response_names):
+        out[name] = float(np.std(w_pairs[:, p], ddof=1)) * k
+    w_iso = features.speed_response_isolation_scores()
+    for m in range(features.n_rotors):
+        out[f"w_iso_{m + 1}"] = float(np.std(w_iso[:, m], ddof=1)) * k
     ss, sp = features.window_steady_isolation()
     if ss.shape[0] >= 2:
         for m in range(features.n_rotors):

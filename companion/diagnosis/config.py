@@ -16,7 +16,10 @@ import numpy as np
 
 from companion.errors import ConfigError
 
-__all__ = ["DiagnosisConfig", "null_space_pattern", "quad_x_mixer"]
+__all__ = ["ESC_MODES", "DiagnosisConfig", "null_space_pattern", "quad_x_mixer"]
+
+#: ESC control modes: closed-loop speed, open-loop duty (DiagnosisConfig.esc_mode).
+ESC_MODES: tuple[str, ...] = ("speed", "duty")
 
 
 def quad_x_mixer(arm_m: float = 1.0) -> np.ndarray:
@@ -162,6 +165,19 @@ class DiagnosisConfig:
     use_steady_state
         Let the steady-state feature (``ln P/w^3`` per rotor and its median)
         take part in the decision, not only be reported.
+    esc_mode
+        How the ESCs control their motors: ``"speed"`` (a closed speed loop:
+        DroneCAN/FOC ESCs, the emulator's default) or ``"duty"`` (open loop,
+        the command sets the duty cycle: BLHeli_32, AM32 and BLHeli_S as
+        shipped). With ``"duty"`` the speed response per unit command is the
+        motor's own and carries the rotor's load, so the speed-response scores
+        (``w12``, ``w_iso_m``) are judged wherever a refused current channel
+        leaves a pair or rotor without its current/power score. They are not
+        judged next to a valid current channel: it carries the same faults
+        3-10 times more strongly (kT x 0.9: ``S_I`` +4.9 % against a speed
+        response -0.44 %; friction 5 %: +0.9 % against -0.27 %), so a weaker
+        statistic would only add false alarms. With ``"speed"`` the loop holds
+        the gain and the scores are reported, never judged.
     default_pair_spread, default_isolation_spread
         Healthy spreads used by :meth:`Baseline.default` when no healthy
         session of this vehicle exists: the std of the raw session-median
@@ -195,9 +211,13 @@ class DiagnosisConfig:
     use_steady_state: bool = True
     default_pair_spread: float = 0.012
     default_isolation_spread: float = 0.012
+    esc_mode: str = "speed"
 
     def __post_init__(self) -> None:
         problems: list[str] = []
+        if self.esc_mode not in ESC_MODES:
+            modes = ", ".join(ESC_MODES)
+            problems.append(f"esc_mode must be one of {modes}, got {self.esc_mode!r}")
         if not (math.isfinite(self.excitation_freq_hz) and self.excitation_freq_hz > 0):
             problems.append("excitation_freq_hz must be > 0")
         if self.window_periods < 1:

@@ -255,6 +255,43 @@ def _decide(
     details["steady_isolation_deviation"] = ss_dev
     details["speed_isolation_deviation"] = sp_dev
 
+    # --- speed response per unit command (open-loop ESCs) -------------------------
+    # Judged only where a refused current channel left no current/power score
+    # (DiagnosisConfig.esc_mode). Two-sided: in the model friction and a
+    # thrust-loss rotor's higher speed both lower the motor's |dw/dd|, but a
+    # chipped blade that also loses drag torque unloads the motor and raises
+    # it. A pair score cannot tell "i up" from "j down", so an out-of-band
+    # pair names the one of its rotors whose own isolation moved most.
+    duty = config.esc_mode == "duty"
+    w_dev: dict[str, float | None] = {}
+    w_out: dict[str, bool] = {}
+    w_judged: list[str] = []
+    w_keys = [(f"w{i}{j}", f"s{i}{j}", config.pair_floor) for i, j in config.pairs] + [
+        (f"w_iso_{m}", f"iso_{m}", config.isolation_floor) for m in range(1, config.n_rotors + 1)
+    ]
+    for key, current_key, floor in w_keys:
+        if key not in base.centre or not math.isfinite(stats.get(key, math.nan)):
+            w_dev[key] = None
+            continue
+        dev = stats[key] - base.centre[key]
+        w_dev[key] = dev
+        band = _band(base, key, floor, config, own_se)
+        if not (duty and math.isfinite(band)) or current_key in judged:
+            continue
+        w_judged.append(key)
+        w_out[key] = abs(dev) > band
+    w_named: set[int] = {m for m in range(1, config.n_rotors + 1) if w_out.get(f"w_iso_{m}", False)}
+    for i, j in config.pairs:
+        if w_out.get(f"w{i}{j}", False):
+            iso_i = abs(w_dev.get(f"w_iso_{i}") or 0.0)
+            iso_j = abs(w_dev.get(f"w_iso_{j}") or 0.0)
+            w_named.add(i if iso_i >= iso_j else j)
+    details["speed_response_deviation"] = {
+        k: None if v is None else _finite(v) for k, v in w_dev.items()
+    }
+    details["speed_response_judged"] = list(w_judged)
+    judged.extend(w_judged)
+
     # --- common mode ---------------------------------------------------------------
     cm: float | None = None
     global_flags: list[str] = []
@@ -325,6 +362,13 @@ def _decide(
         for r in (i, j)
     }
     named |= {m for m in iso_named if m not in out_pairs}
+    w_only = w_named - named
+    named |= w_named
+    # Reported as such: a verdict made without any current or power statistic.
+    uses_current = any(
+        k in pair_names or k.startswith(("iso_", "ss_iso_")) or k == "steady_cm" for k in judged
+    )
+    details["scores"] = "current and speed" if uses_current else "speed-only"
     if named:
         rotors = tuple(sorted(named))
         hints: dict[str, str] = {}
@@ -342,7 +386,10 @@ def _decide(
         details["fault_type"] = hints
         by_pair = {m for m in rotors if m in out_pairs}
         details["localised_by"] = {
-            str(m): ("pairwise" if m in by_pair else "isolation") for m in rotors
+            str(m): (
+                "pairwise" if m in by_pair else "speed response" if m in w_only else "isolation"
+            )
+            for m in rotors
         }
         return DiagnosisResult(
             Verdict.LOCALIZED,

@@ -274,6 +274,52 @@ class SessionFeatures:
         iso = self.isolation_scores()
         return np.median(iso, axis=0) if iso.shape[0] else np.full(self.n_rotors, math.nan)
 
+    # ----- derived: speed response per unit command (open-loop ESCs) ---------------
+    def speed_response_pair_scores(self) -> FloatArray:
+        """``(windows, pairs)`` speed-response pair scores ``w_ij = ln(A_w,i / A_w,j)``.
+
+        Notes
+        -----
+        The speed response per unit command of rotor ``m`` is ``A_w,m / A_u``,
+        with ``A_u`` the window's applied excitation amplitude. Every rotor
+        gets the same ``|A_u|`` (the excitation runs along the null-space
+        pattern, whose entries are +-1), so a ratio between two rotors is the
+        ratio of their speed amplitudes. With a closed-loop speed ESC the loop
+        sets this gain and it is blind to the rotor; with an open-loop (duty)
+        ESC it is the motor's own ``|dw/dd|``, which friction and the higher
+        speed of a thrust-loss rotor lower (docs/DIAGNOSIS.md, "Open-loop
+        (duty) ESCs"). These are the only lock-in scores left when a rotor's
+        current channel is refused.
+        """
+        a_w, _, _ = self._amps()
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ln_w = np.log(a_w)
+        cols = [ln_w[:, i - 1] - ln_w[:, j - 1] for i, j in self.pairs]
+        return np.stack(cols, axis=-1) if cols else np.zeros((self.windows_used, 0))
+
+    def speed_response_isolation_scores(self) -> FloatArray:
+        """``(windows, rotors)`` ``ln A_w,m - median_{k != m} ln A_w,k`` per window."""
+        a_w, _, _ = self._amps()
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return isolation(np.log(a_w))
+
+    @property
+    def speed_response_names(self) -> tuple[str, ...]:
+        """``("w12", "w34")`` for the default pairs."""
+        return tuple(f"w{i}{j}" for i, j in self.pairs)
+
+    def speed_response_medians(self) -> dict[str, float]:
+        """Time-medians of the speed-response pair (``w12``) and isolation (``w_iso_m``) scores."""
+        s = self.speed_response_pair_scores()
+        iso = self.speed_response_isolation_scores()
+        out = {
+            name: float(np.median(s[:, p])) if s.shape[0] else math.nan
+            for p, name in enumerate(self.speed_response_names)
+        }
+        for m in range(self.n_rotors):
+            out[f"w_iso_{m + 1}"] = float(np.median(iso[:, m])) if iso.shape[0] else math.nan
+        return out
+
     def cm_windows_rpm(self) -> FloatArray:
         """Per-window common-mode indicator ``median_m A_w,m`` [rpm]."""
         a_w, _, _ = self._amps()
@@ -297,18 +343,60 @@ class SessionFeatures:
         """Per rotor ``ln(P/w^3)`` against the median of the other rotors."""
         return isolation(self.ln_power_per_speed3())
 
+    def spin_pattern(self) -> FloatArray | None:
+        """Per rotor ``+1`` / ``-1`` by spin direction, when two pairs cover every rotor.
+
+        The pairs are rotors of equal spin direction (docs/METHOD.md,
+        "Sensitivities and pair scores"), so for a quad-X the first pair's
+        rotors get ``+1`` and the second's ``-1``. None for another layout.
+        """
+        if len(self.pairs) != 2:
+            return None
+        out = np.zeros(self.n_rotors)
+        for sign, pair in zip((1.0, -1.0), self.pairs, strict=True):
+            for r in pair:
+                out[r - 1] = sign
+        return out if np.all(out != 0.0) else None
+
+    def _without_yaw_trim(self, ln_w: FloatArray) -> FloatArray:
+        """``ln w`` less its component along the spin pattern (the yaw trim).
+
+        Notes
+        -----
+        The yaw torque is ``sum_m d_m kQ w_m^2`` (``d_m`` the spin direction),
+        so the flight controller's yaw output moves ``ln w`` along ``d``. A
+        thrust loss leaves that component alone to first order: the yaw balance
+        ``w1^2 + w2^2 = w3^2 + w4^2`` holds however the thrust is shared, and
+        kT x 0.9 on rotor 3 moves it by 2e-4 against a speed isolation of
+        +0.026. A torque fault does move it: with open-loop ESCs, friction on
+        rotor 2 slows that rotor at its duty and the yaw loop re-trims, which
+        raises rotors 3 and 4 alike (+0.0018 in ``ln w`` per 5 % of hover
+        torque). Left in, that trim reads as a thrust loss on the other pair's
+        two rotors. Taking it out keeps the mean-speed isolation a thrust-share
+        statistic.
+        """
+        d = self.spin_pattern()
+        if d is None:
+            return ln_w
+        coef = (ln_w @ d) / float(d @ d)
+        return np.asarray(ln_w - np.multiply.outer(coef, d), dtype=float)
+
     def speed_isolation(self) -> FloatArray:
-        """Per rotor ``ln w`` against the median of the other rotors."""
+        """Per rotor ``ln w`` (yaw trim removed) against the median of the other rotors."""
         with np.errstate(divide="ignore", invalid="ignore"):
-            return isolation(np.log(np.asarray(self.mean_speed_rpm, dtype=float)))
+            ln_w = np.log(np.asarray(self.mean_speed_rpm, dtype=float))
+        return isolation(self._without_yaw_trim(ln_w))
 
     def window_steady_isolation(self) -> tuple[FloatArray, FloatArray]:
-        """Per window ``(ln P/w^3 isolation, ln w isolation)``, each (windows, rotors)."""
+        """Per window ``(ln P/w^3 isolation, ln w isolation)``, each (windows, rotors).
+
+        The ``ln w`` isolation is taken as :meth:`speed_isolation` takes it (yaw trim removed).
+        """
         w = np.asarray(self.window_mean_speed_rpm, dtype=float).reshape(-1, self.n_rotors)
         p = np.asarray(self.window_mean_power_w, dtype=float).reshape(-1, self.n_rotors)
         with np.errstate(divide="ignore", invalid="ignore"):
             ln_w = np.log(w * _RPM_TO_RAD_S)
-            return isolation(np.log(p) - 3.0 * ln_w), isolation(ln_w)
+            return isolation(np.log(p) - 3.0 * ln_w), isolation(self._without_yaw_trim(ln_w))
 
     @property
     def steady_cm(self) -> float:
@@ -332,6 +420,9 @@ class SessionFeatures:
             "pair_medians": {k: _nan_to_none(v) for k, v in self.pair_medians().items()},
             "pair_spreads": {k: _nan_to_none(v) for k, v in self.pair_spreads().items()},
             "isolation_medians": _nan_to_none(_tuple1(self.isolation_medians())),
+            "speed_response": {
+                k: _nan_to_none(v) for k, v in self.speed_response_medians().items()
+            },
             "cm_rpm": _nan_to_none(self.cm_rpm),
             "ln_p_w3": _nan_to_none(_tuple1(self.ln_power_per_speed3())),
             "steady_isolation": _nan_to_none(_tuple1(self.steady_isolation())),

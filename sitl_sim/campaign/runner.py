@@ -478,7 +478,10 @@ def run_campaign(
         gate's rule (:func:`planned_excitation`).
     """
     t_start = time.perf_counter()
-    cfg = config or DiagnosisConfig()
+    # The diagnosis is told the ESCs' control mode, as an operator declares it
+    # ([diagnosis] esc_mode): with open-loop ESCs the speed-response scores
+    # stand in for a refused current channel.
+    cfg = replace(config or DiagnosisConfig(), esc_mode=spec.esc_mode)
     cfg_lockin = replace(cfg, use_steady_state=False)
     n_rot = params.n_rotors
     scenarios = list(spec.scenarios)
