@@ -12,7 +12,8 @@ unit command ``A_I / A_u`` [A] (``A_u``: the rotor's own applied 5 Hz command
 amplitude, a least-squares fit over the record: the controller adds a little to
 the excitation of a faulty vehicle), the relative sensitivity ``S_I = A_I / A_w``
 [mA/rpm], the steady speed and current, the session's pair scores s12 and s34,
-CM, the lock-in, ``ln(P/w^3)`` and ``ln w`` isolations, and each faulty
+CM, the lock-in, ``ln(P/w^3)`` and ``ln w`` isolations (yaw trim removed), the
+speed-response scores ``w12``, ``w34`` and ``w_iso_m``, and each faulty
 vehicle's shifts against the healthy one.
 
     .venv/bin/python benchmarks/esc_mode_shifts.py    (about 20 s)
@@ -97,6 +98,10 @@ def main() -> None:
             ss = " ".join(f"{x:+.4f}" for x in f.steady_isolation())
             sp = " ".join(f"{x:+.4f}" for x in f.speed_isolation())
             print(f"  iso {iso}   ln(P/w^3) iso {ss}   ln w iso {sp}")
+            wr = f.speed_response_medians()
+            w_pairs = " ".join(f"{k} {wr[k]:+.4f}" for k in f.speed_response_names)
+            w_iso = " ".join(f"{wr[f'w_iso_{m + 1}']:+.4f}" for m in range(f.n_rotors))
+            print(f"  speed response: {w_pairs}   w_iso {w_iso}")
             for key, unit, scale in (
                 ("w_per_u", "rpm/u", 1.0),
                 ("i_per_u", "A/u", 1.0),

@@ -286,6 +286,12 @@ def _decide(
             iso_i = abs(w_dev.get(f"w_iso_{i}") or 0.0)
             iso_j = abs(w_dev.get(f"w_iso_{j}") or 0.0)
             w_named.add(i if iso_i >= iso_j else j)
+    if sp_over and use_ss:
+        # A thrust loss (the mean speeds say so) moves every rotor's operating
+        # point, and the motor's speed response follows it: kT x 0.9 on rotor 3
+        # moves w_iso_4 by -0.0054, noise-free (benchmarks/esc_mode_shifts.py).
+        # The speed response then names nothing of its own.
+        w_named = set()
     details["speed_response_deviation"] = {
         k: None if v is None else _finite(v) for k, v in w_dev.items()
     }

@@ -155,3 +155,18 @@ def test_mean_speed_isolation_ignores_a_yaw_trim_but_keeps_a_thrust_share() -> N
     # A layout without two spin pairs keeps the plain isolation.
     odd = replace(f, pairs=((1, 2),))
     assert odd.spin_pattern() is None
+
+
+def test_a_thrust_loss_keeps_the_speed_response_from_naming_other_rotors(
+    speed_only_baseline: Baseline,
+) -> None:
+    # kT loss on rotor 3: the mean speeds show it (rotor 3 faster than its peers),
+    # and every rotor's operating point moved, so the speed responses moved too.
+    # Here rotor 4's response is made to drop by 4 %, far outside its band: it
+    # must not be named next to the weak rotor.
+    speeds = 6000.0 * np.array([1.0130, 1.0130, 1.0400, 0.9860])
+    f = _no_current(11, speed_rpm=speeds, amp_speed_rpm=np.array([150.0, 150.0, 150.0, 144.0]))
+    r = decide(f, speed_only_baseline, DUTY)
+    assert r.verdict is Verdict.LOCALIZED and r.rotors == (3,), r
+    assert r.details["speed_response_deviation"]["w_iso_4"] < -0.03
+    assert r.details["localised_by"] == {"3": "isolation"}
