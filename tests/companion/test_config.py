@@ -204,6 +204,13 @@ def test_diagnosis_passthrough_against_the_real_core() -> None:
         parse_config("[diagnosis]\nwindow_periods = 0\n").build_diagnosis_config(
             diag.DiagnosisConfig
         )
+    assert dc.esc_mode == "speed"
+    duty = parse_config('[diagnosis]\nesc_mode = "duty"\n').build_diagnosis_config(
+        diag.DiagnosisConfig
+    )
+    assert duty.esc_mode == "duty"
+    with pytest.raises(ConfigError, match=r"\[diagnosis\] .*esc_mode must be one of speed, duty"):
+        parse_config('[diagnosis]\nesc_mode = "foc"\n').build_diagnosis_config(diag.DiagnosisConfig)
 
 
 def test_vehicle_section_picks_the_stack_and_the_offboard_limits() -> None:
