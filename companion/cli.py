@@ -171,8 +171,16 @@ def _history(args: argparse.Namespace) -> int:
     from companion.history import read_history
     from companion.history_report import history_payload, render_history_text
 
-    state_dir = args.state_dir if args.state_dir is not None else load_config(args.config).state.dir
-    view = read_history(state_dir, vehicle=args.vehicle, limit=args.limit)
+    # The config gives the state directory and the vehicle's mass (the history
+    # test's payload covariate); a missing default file means all defaults.
+    cfg = load_config(args.config)
+    state_dir = args.state_dir if args.state_dir is not None else cfg.state.dir
+    view = read_history(
+        state_dir,
+        vehicle=args.vehicle,
+        limit=args.limit,
+        history_config=cfg.build_history_config(),
+    )
     if args.json:
         print(json.dumps(history_payload(view), sort_keys=True, allow_nan=False))
     else:

@@ -23,6 +23,8 @@ Public API (what :mod:`companion.cli` and :mod:`companion.service` call)::
         # ExcitationConfig (degrees -> radians)
     cfg.build_trigger_config() -> companion.trigger.AutoTriggerConfig
     cfg.build_vehicle_config() -> companion.mavlink.vehicle.VehicleConfig
+    cfg.build_history_config() -> companion.environment_model.HistoryConfig
+        # [vehicle] mass_kg for the history test's payload covariate
     parse_mqtt_url(url: str) -> MqttEndpoint         # host, port, username, password, tls
 
 Sections (see deploy/config.example.toml for a commented file):
@@ -57,6 +59,7 @@ from urllib.parse import unquote, urlsplit
 from companion.errors import ConfigError
 
 if TYPE_CHECKING:
+    from companion.environment_model import HistoryConfig as HistoryCoreConfig
     from companion.mavlink.vehicle import VehicleConfig as VehicleCoreConfig
     from companion.session import SessionConfig as SessionCoreConfig
     from companion.trigger import AutoTriggerConfig as AutoTriggerCoreConfig
@@ -308,6 +311,10 @@ class VehicleSection:
     take-off mass [kg], recorded with every session (the history's
     ``payload_kg``; ``rotor-health diagnose --payload-kg`` overrides it per
     session): the hover levels move with the mass as they do with a fault.
+    ``mass_kg`` is the take-off mass without that payload [kg], which the
+    history test needs to turn a declared payload into its expected hover-speed
+    shift (``ln(1 + payload / mass)``); unset, it is the bundled emulator's
+    1.27 kg, so set it for a real vehicle that ever flies with a payload.
     """
 
     autopilot: str = _opt("auto", _autopilot)
@@ -316,6 +323,7 @@ class VehicleSection:
     prestream_s: float = _opt(1.5, _between(1, 30))
     settle_s: float = _opt(4.0, _between(0, 60))
     payload_kg: float = _opt(0.0, _between(0, 100))
+    mass_kg: float | None = _opt(None, _optional(_between(0.05, 500)))
 
 
 @dataclass(frozen=True)
@@ -402,6 +410,14 @@ class Config:
             )
         except ConfigError as exc:
             raise ConfigError(f"{self.source}: [mavlink] {exc}") from exc
+
+    def build_history_config(self) -> HistoryCoreConfig:
+        """The history test's config (``companion.environment_model.HistoryConfig``)."""
+        from companion.environment_model import HistoryConfig
+
+        if self.vehicle.mass_kg is None:
+            return HistoryConfig()
+        return HistoryConfig(vehicle_mass_kg=self.vehicle.mass_kg)
 
     def build_session_config(self) -> SessionCoreConfig:
         """The session core's config (``companion.session.SessionConfig``) from ``[session]``."""

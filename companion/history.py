@@ -790,6 +790,7 @@ def read_history(
     vehicle: str | None = None,
     limit: int | None = 20,
     busy_timeout_s: float | None = None,
+    history_config: HistoryConfig | None = None,
 ) -> HistoryView:
     """Read the store without writing to it (safe beside a running service).
 
@@ -804,6 +805,10 @@ def read_history(
     busy_timeout_s
         Wait for a write lock at most this long [s] (default
         :data:`DEFAULT_BUSY_TIMEOUT_S`).
+    history_config
+        The history test's configuration (``[vehicle] mass_kg``,
+        :meth:`companion.config.Config.build_history_config`); default
+        :class:`~companion.environment_model.HistoryConfig`.
 
     Returns
     -------
@@ -841,7 +846,7 @@ def read_history(
                     sessions=tuple(store.sessions(name, limit=limit)),
                     baseline=store.load_baseline(name),
                     trend=store.trend(name),
-                    history=store.history_test(name),
+                    history=store.history_test(name, history_config),
                 )
                 for name in names
             )

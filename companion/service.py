@@ -525,7 +525,11 @@ class RotorHealthService:
             try:
                 sid = await asyncio.to_thread(self.history.record_session, report)
                 trend = await asyncio.to_thread(self.history.trend, self.vehicle_name)
-                test = await asyncio.to_thread(self.history.history_test, self.vehicle_name)
+                test = await asyncio.to_thread(
+                    self.history.history_test,
+                    self.vehicle_name,
+                    self.config.build_history_config(),
+                )
                 report = replace(report, session_id=sid, trend=trend, history=test)
             except StateStoreError as exc:
                 log.error("history not written: %s", exc)

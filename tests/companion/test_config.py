@@ -213,6 +213,14 @@ def test_diagnosis_passthrough_against_the_real_core() -> None:
         parse_config('[diagnosis]\nesc_mode = "foc"\n').build_diagnosis_config(diag.DiagnosisConfig)
 
 
+def test_vehicle_mass_reaches_the_history_test() -> None:
+    assert load_config(EXAMPLE).build_history_config().vehicle_mass_kg == pytest.approx(1.27)
+    cfg = parse_config("[vehicle]\nmass_kg = 2.5\npayload_kg = 0.4\n")
+    assert cfg.build_history_config().vehicle_mass_kg == 2.5
+    with pytest.raises(ConfigError, match=r"\[vehicle\] mass_kg: must be between 0.05 and 500"):
+        parse_config("[vehicle]\nmass_kg = 0\n")
+
+
 def test_vehicle_section_picks_the_stack_and_the_offboard_limits() -> None:
     cfg = parse_config(
         '[vehicle]\nautopilot = "ardupilot"\nmax_yaw_rate_deg_s = 12.0\n'

@@ -102,6 +102,20 @@ def test_declared_payload_does_not_alarm_an_undeclared_one_does() -> None:
     assert undeclared >= 0.95 * n_vehicles
 
 
+def test_the_vehicle_mass_sets_what_a_declared_payload_explains() -> None:
+    # The synthetic vehicles weigh 1.27 kg and take a +10 % payload, declared.
+    # Told the right mass, the test expects the +4.9 % hover-speed step; told a
+    # vehicle ten times heavier, it expects +0.5 % and the step is a change.
+    rng = np.random.default_rng(6)
+    right = wrong = 0
+    for _ in range(10):
+        sessions = history(rng, payload_at=15, declared=True)
+        right += assess_history(sessions, HistoryConfig(vehicle_mass_kg=1.27)).flagged
+        wrong += assess_history(sessions, HistoryConfig(vehicle_mass_kg=12.7)).flagged
+    assert right == 0
+    assert wrong >= 9
+
+
 def test_physics_only_until_enough_sessions_then_the_free_slopes() -> None:
     rng = np.random.default_rng(5)
     sessions = history(rng, 40)
