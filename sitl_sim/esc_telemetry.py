@@ -1,10 +1,14 @@
 """What a receiver of real ESC telemetry gets: per-ESC refresh, means, wire formats, stamps.
 
-One model for the live emulator and the batch campaign (docs/TELEMETRY.md). The
-live emulator runs it one poll at a time (:class:`sitl_sim.personality.esc.EscRoundRobin`);
-:func:`esc_telemetry` runs it on whole recorded series, vectorised over vehicles,
-and a test checks that both give the same refresh instants, held values and mean
-currents for the same input.
+One model for the live emulator and the batch campaign (docs/TELEMETRY.md), in
+one place: :class:`EscTelemetryCore` does one poll (steps 2-5 below) on the held
+readings of V vehicles at once. The live emulator drives it with V = 1 at every
+poll instant of its scheduler (:class:`sitl_sim.personality.esc.EscRoundRobin`);
+:func:`esc_telemetry` drives it over the polls of a whole recorded series,
+vectorised over the vehicles, and adds the refresh schedule (step 1) and the
+arrival stamps (step 6), which the live emulator gets from its clock and its
+links. A test feeds both paths the same recorded input and checks that they hold
+the same values, counts and mean currents, bit for bit, for every preset.
 
 The model, in the order the signal meets it:
 
@@ -27,7 +31,9 @@ The model, in the order the signal meets it:
    voltage come in their own, slower frames; between them the last ones are held
    while the speed keeps refreshing.
 4. **Low-pass** (``current_tau_s``): an optional first-order filter on each ESC's
-   reported current sequence, ``y += (1 - exp(-dt / tau)) (x - y)``.
+   reported current sequence, ``y += (1 - exp(-dt / tau)) (x - y)`` with ``dt``
+   the time since that ESC's previous current frame; its first frame starts
+   the filter (``y = x``).
 5. **Wire format.** rpm, current and voltage rounded to the message's quanta
    (ESC_TELEMETRY_1_TO_4: whole rpm, cA, cV; DShot EDT: 1 A, 0.25 V).
 6. **Stamps.** With ``timestamps`` the receiver knows each refresh instant (a
@@ -43,6 +49,7 @@ others (the stale ones the live companion also masks).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -52,7 +59,9 @@ from numpy.typing import NDArray
 __all__ = [
     "JITTER_KINDS",
     "TELEMETRY_PRESETS",
+    "EscHeld",
     "EscTelemetry",
+    "EscTelemetryCore",
     "EscTelemetryModel",
     "esc_telemetry",
     "telemetry_preset",
@@ -313,8 +322,8 @@ class EscTelemetry:
 
 def _schedule(
     t: NDArray[np.float64], n: int, rate_hz: float, round_robin: bool, anchor_s: float
-) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
-    """Record index of every poll and the ESCs it refreshes, (P,) and (P, n)."""
+) -> NDArray[np.int64]:
+    """(P,) record index of every poll (which ESCs each refreshes is the core's turn)."""
     poll_hz = rate_hz * n if round_robin else rate_hz
     span = float(t[-1]) - anchor_s
     n_polls = max(0, math.floor(span * poll_hz + 1e-9) + 1) if span >= 0 else 0
@@ -322,14 +331,9 @@ def _schedule(
     # The first recorded sample at or after each nominal instant (1 ns tolerance
     # for the grid's rounding).
     idx = np.searchsorted(t, nominal - 1e-9, side="left").astype(np.int64)
-    keep = idx < t.size
-    idx = idx[keep]
-    polls = np.flatnonzero(keep)
-    if round_robin:
-        fresh = (polls[:, None] % n) == np.arange(n)[None, :]
-    else:
-        fresh = np.ones((idx.size, n), dtype=bool)
-    return idx, fresh
+    # Only the last polls can fall past the record's end.
+    out: NDArray[np.int64] = idx[idx < t.size]
+    return out
 
 
 def _charge(
@@ -344,41 +348,350 @@ def _charge(
     return np.concatenate([np.zeros_like(current[:, :1]), np.cumsum(inc, axis=1)], axis=1)
 
 
-def _per_esc_values(
-    t: NDArray[np.float64],
-    idx: NDArray[np.int64],
-    fresh: NDArray[np.bool_],
-    point: NDArray[np.float64],
-    clean: NDArray[np.float64],
-    q: NDArray[np.float64],
-    mean: bool,
-    tau_s: float,
-) -> NDArray[np.float64]:
-    """(V, P, n) current of each ESC at each of its refreshes (anything elsewhere)."""
-    v_n, _, n = point.shape
-    out = np.zeros((v_n, idx.size, n))
-    for i in range(n):
-        rows = np.flatnonzero(fresh[:, i])
-        if rows.size == 0:
-            continue
-        j = idx[rows]
-        val = point[:, j, i]
-        if mean and j.size > 1:
-            dt = t[j[1:]] - t[j[:-1]]
-            with np.errstate(invalid="ignore", divide="ignore"):
-                m = (q[:, j[1:], i] - q[:, j[:-1], i]) / dt[None, :]
-            m = np.where(dt[None, :] > 0, m, clean[:, j[1:], i])
-            # The noise at the refresh rides on top of the clean mean.
-            val = val.copy()
-            val[:, 1:] = point[:, j[1:], i] - clean[:, j[1:], i] + m
-        if tau_s > 0.0 and j.size > 1:
-            from scipy.signal import lfilter
+@dataclass(frozen=True)
+class EscHeld:
+    """What an :class:`EscTelemetryCore` holds after each poll of a run of P polls.
 
-            step = float(np.median(np.diff(t[j])))
-            a = math.exp(-step / tau_s)
-            val = lfilter([1.0 - a], [1.0, -a], val, axis=-1, zi=a * val[:, :1])[0]
-        out[:, rows, i] = val
-    return out
+    Attributes
+    ----------
+    fresh
+        (P, n) the ESCs each poll refreshed.
+    rpm, current_a, voltage_v
+        (V, P, n) every ESC's held wire values after each poll (quanta applied).
+    count
+        (P, n) refreshes of each ESC so far (ESC_TELEMETRY ``count``).
+    """
+
+    fresh: NDArray[np.bool_]
+    rpm: NDArray[np.float64]
+    current_a: NDArray[np.float64]
+    voltage_v: NDArray[np.float64]
+    count: NDArray[np.int64]
+
+
+class EscTelemetryCore:
+    """Held ESC readings of V vehicles, advanced over polls (steps 2-5 of the module notes).
+
+    The one implementation of what an ESC reports at a refresh: the mean current
+    since its previous current frame, the slow current/voltage frames, the
+    low-pass and the wire quanta. Pure (no clock): the driver says when the polls
+    happen and what the ESCs measure then, and the core carries its state from
+    one call to the next, so any split of a run of polls into calls gives the
+    same readings. The live emulator calls :meth:`poll` at each poll of its
+    scheduler with V = 1 (:class:`sitl_sim.personality.esc.EscRoundRobin`);
+    :func:`esc_telemetry` calls :meth:`polls` once with every poll of a record's
+    schedule and all its vehicles.
+
+    Parameters
+    ----------
+    model
+        The telemetry model; its ``round_robin``, ``mean_current``, quanta,
+        ``current_rate_hz`` and ``current_tau_s`` are used here (the stamps
+        belong to the driver).
+    rate_hz
+        Refresh rate of each ESC [Hz] (the poll rate is ``n rate_hz`` in a round
+        robin); it sets the low-pass step.
+    t0_s
+        Time of ``rpm0`` etc. [s]: the initial fill.
+    rpm0, current0_a, voltage0_v
+        (V, n) values that fill every ESC at once (the state at boot or at a rate
+        change; a record's first sample); they count as refresh 1 and are point
+        values.
+    round_robin
+        One ESC per poll (True) or all at once; None: the model's.
+    anchor_s
+        Nominal instant of the first slow current frame [s] (default ``t0_s``).
+
+    Attributes
+    ----------
+    rpm, current_a, voltage_v
+        (V, n) every ESC's held wire values now.
+
+    Notes
+    -----
+    Why runs of polls and not one poll per call: the campaign's EDT preset polls
+    at every 200 Hz sample, 4,000 polls per 20 s session, and a numpy call per
+    poll alone costs about a fifth of the whole conversion; vectorised over the
+    polls (each ESC's frames at once: the mean needs only the previous frame's
+    charge and time, the hold is a forward fill, the low-pass a linear filter
+    with its state carried in), a run costs what one poll does.
+    """
+
+    def __init__(
+        self,
+        model: EscTelemetryModel,
+        rate_hz: float,
+        t0_s: float,
+        rpm0: NDArray[np.float64],
+        current0_a: NDArray[np.float64],
+        voltage0_v: NDArray[np.float64],
+        *,
+        round_robin: bool | None = None,
+        anchor_s: float | None = None,
+    ) -> None:
+        shape = np.shape(rpm0)
+        if len(shape) != 2 or np.shape(current0_a) != shape or np.shape(voltage0_v) != shape:
+            raise ValueError(f"initial values must all be (V, n), got {shape}")
+        if not (math.isfinite(rate_hz) and rate_hz > 0.0):
+            raise ValueError(f"ESC refresh rate must be positive, got {rate_hz}")
+        v_n, n = shape
+        self.model = model
+        self.rate_hz = float(rate_hz)
+        self.n_escs = n
+        self.round_robin = model.round_robin if round_robin is None else bool(round_robin)
+        self.rpm = _quantise(np.array(rpm0, dtype=float), model.rpm_quantum)
+        self.current_a = _quantise(np.array(current0_a, dtype=float), model.current_quantum_a)
+        self.voltage_v = _quantise(np.array(voltage0_v, dtype=float), model.voltage_quantum_v)
+        # Per-ESC bookkeeping in plain lists: poll() reads and writes it per ESC.
+        self._count = [1] * n
+        self._refresh_t_s = [float(t0_s)] * n
+        self._next = 0
+        # Per ESC: time and charge of its last current frame (NaN: none yet, so its
+        # first frame is a point sample: the initial fill has no charge to
+        # difference against, as an ESC that has just started has no previous
+        # frame), and the low-pass output.
+        self._frame_t_s = [math.nan] * n
+        self._frame_q_as = np.zeros((v_n, n))
+        self._lp_a = np.zeros((v_n, n))
+        # Slow current (DShot EDT): ESC i's current frame m is due at slot
+        # anchor + (m n + i) / (n current_rate), staggered as a round robin would
+        # be, and goes with the first refresh of that ESC at or after it (an ESC
+        # only answers when asked; a late poll does not send the frames it missed).
+        # _slots writes the instants as _schedule writes a poll's, 1 ns tolerance
+        # included, so both round alike. _slot_m: each ESC's next slot m.
+        self._anchor_s = float(t0_s if anchor_s is None else anchor_s)
+        self._slot_m = [0] * n
+
+    @property
+    def next_index(self) -> int:
+        """Index (0-based) of the ESC the next round-robin poll refreshes."""
+        return self._next
+
+    @property
+    def count(self) -> NDArray[np.int64]:
+        """(n,) refreshes of each ESC so far (the initial fill counts 1), wrapping at 65536."""
+        return np.array(self._count, dtype=np.int64)
+
+    @property
+    def refresh_t_s(self) -> NDArray[np.float64]:
+        """(n,) time of each ESC's last speed refresh [s]."""
+        return np.array(self._refresh_t_s)
+
+    def esc_state(self, i: int) -> tuple[int, float]:
+        """ESC ``i``'s ``(count, last refresh time [s])``, as plain numbers."""
+        return self._count[i], self._refresh_t_s[i]
+
+    def poll(
+        self,
+        t_s: float,
+        rpm: Sequence[float],
+        current_a: Sequence[float],
+        voltage_v: Sequence[float],
+        clean_current_a: Sequence[float] | None = None,
+        charge_as: Sequence[float] | None = None,
+    ) -> int | None:
+        """One poll of one vehicle (V = 1) at ``t_s``, in plain floats: the live path.
+
+        The same model as :meth:`polls` (the same formulas, state and slots, and a
+        test holds both to the same bits), written per ESC for the live emulator,
+        whose scheduler polls one ESC at a time: a run of one poll through
+        :meth:`polls` costs some fifty numpy calls, about fifty times this.
+
+        Parameters
+        ----------
+        t_s
+            Time of the poll [s], not before the previous one.
+        rpm, current_a, voltage_v
+            (n,) reported values now, noise included.
+        clean_current_a, charge_as
+            (n,) noise-free current now [A] and charge integral [A s], as in
+            :meth:`polls`; None: a point sample.
+
+        Returns
+        -------
+        int or None
+            The ESC refreshed, or None when every ESC was (simultaneous).
+
+        Raises
+        ------
+        ValueError
+            If the core holds more than one vehicle.
+        """
+        if self.rpm.shape[0] != 1:
+            raise ValueError("poll() drives one vehicle; use polls() for V > 1")
+        model, n = self.model, self.n_escs
+        mean = model.mean_current and charge_as is not None and clean_current_a is not None
+        if self.round_robin:
+            i: int | None = self._next
+            escs: Sequence[int] = (self._next,)
+            self._next = (self._next + 1) % n
+        else:
+            i, escs = None, range(n)
+        for e in escs:
+            self.rpm[0, e] = _quantise(float(rpm[e]), model.rpm_quantum)
+            self._count[e] = (self._count[e] + 1) % 65536
+            self._refresh_t_s[e] = t_s
+            if model.current_rate_hz is not None:
+                m = self._slot_m[e]
+                if t_s < self._slot_s(m, e):
+                    continue  # no current frame with this refresh
+                while t_s >= self._slot_s(m, e):
+                    m += 1
+                self._slot_m[e] = m
+            value = float(current_a[e])
+            dt_s = t_s - self._frame_t_s[e]  # NaN before the first frame
+            if mean:
+                assert charge_as is not None and clean_current_a is not None
+                q = float(charge_as[e])
+                if dt_s > 0.0:
+                    value = _reported_current(
+                        value, float(clean_current_a[e]), q, float(self._frame_q_as[0, e]), dt_s
+                    )
+                self._frame_q_as[0, e] = q
+            if model.current_tau_s > 0.0:
+                # y = (1 - a) x + a y_prev, lfilter's order of operations in polls();
+                # the first frame starts the filter at itself.
+                a = self._lp_coefficient()
+                y_prev = float(self._lp_a[0, e]) if math.isfinite(dt_s) else value
+                value = (1.0 - a) * value + a * y_prev
+                self._lp_a[0, e] = value
+            self._frame_t_s[e] = t_s
+            self.current_a[0, e] = _quantise(value, model.current_quantum_a)
+            self.voltage_v[0, e] = _quantise(float(voltage_v[e]), model.voltage_quantum_v)
+        return i
+
+    def polls(
+        self,
+        t_s: NDArray[np.float64],
+        sample_index: NDArray[np.int64],
+        rpm: NDArray[np.float64],
+        current_a: NDArray[np.float64],
+        voltage_v: NDArray[np.float64],
+        clean_current_a: NDArray[np.float64] | None = None,
+        charge_as: NDArray[np.float64] | None = None,
+        *,
+        record: bool = True,
+    ) -> EscHeld | None:
+        """A run of P polls, after the ones before.
+
+        Parameters
+        ----------
+        t_s
+            (K,) sample times [s], ascending, not before the previous poll.
+        sample_index
+            (P,) the sample each poll takes, ascending.
+        rpm, current_a, voltage_v
+            (V, K, n) reported values, noise included.
+        clean_current_a, charge_as
+            (V, K, n) noise-free current [A] and charge integral [A s] (any
+            origin): with ``mean_current``, the reported current is the mean since
+            the ESC's previous current frame, with the noise of ``current_a`` on
+            top (module notes, step 2). None: point samples.
+        record
+            Return the readings after every poll (False: only update the state).
+
+        Returns
+        -------
+        EscHeld or None
+            The readings after each poll (None without ``record``).
+        """
+        model, n = self.model, self.n_escs
+        p_n = int(sample_index.size)
+        if p_n == 0:
+            return None
+        t_p = t_s[sample_index]
+        if self.round_robin:
+            esc = (self._next + np.arange(p_n)) % n
+            fresh = esc[:, None] == np.arange(n)[None, :]
+            self._next = int(esc[-1] + 1) % n
+        else:
+            fresh = np.ones((p_n, n), dtype=bool)
+        count = (np.array(self._count)[None, :] + np.cumsum(fresh, axis=0)) % 65536
+        rpm_p = _quantise(rpm[:, sample_index, :], model.rpm_quantum)
+        rpm_w = rpm_p if not self.round_robin else _hold(fresh, rpm_p, self.rpm)
+        frames = np.zeros((p_n, n), dtype=bool)
+        cur_f = np.empty_like(rpm_p)
+        volt_f = np.empty_like(rpm_p)
+        mean = model.mean_current and charge_as is not None and clean_current_a is not None
+        for i in range(n):
+            rows = np.flatnonzero(fresh[:, i])
+            if rows.size == 0:
+                continue
+            self._refresh_t_s[i] = float(t_p[rows[-1]])
+            rows = self._frame_rows(i, t_p, rows)
+            if rows.size == 0:
+                continue
+            frames[rows, i] = True
+            j = sample_index[rows]
+            tf = t_p[rows]
+            val = current_a[:, j, i]
+            if mean:
+                assert charge_as is not None and clean_current_a is not None
+                q = charge_as[:, j, i]
+                prev_t = np.concatenate(([self._frame_t_s[i]], tf[:-1]))
+                prev_q = np.concatenate((self._frame_q_as[:, i : i + 1], q[:, :-1]), axis=1)
+                dt = tf - prev_t  # NaN before the ESC's first frame: a point sample
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    mean_val = _reported_current(val, clean_current_a[:, j, i], q, prev_q, dt)
+                val = np.where(dt[None, :] > 0, mean_val, val)
+                self._frame_q_as[:, i] = q[:, -1]
+            if model.current_tau_s > 0.0:
+                val = self._low_pass(i, val)
+            self._frame_t_s[i] = float(tf[-1])
+            cur_f[:, rows, i] = val
+            volt_f[:, rows, i] = voltage_v[:, j, i]
+        cur_w = _hold(frames, _quantise(cur_f, model.current_quantum_a), self.current_a)
+        volt_w = _hold(frames, _quantise(volt_f, model.voltage_quantum_v), self.voltage_v)
+        self.rpm = np.array(rpm_w[:, -1, :])
+        self.current_a = np.array(cur_w[:, -1, :])
+        self.voltage_v = np.array(volt_w[:, -1, :])
+        self._count = count[-1].tolist()
+        if not record:
+            return None
+        return EscHeld(fresh, rpm_w, cur_w, volt_w, count.astype(np.int64))
+
+    def _slot_s(self, m: Any, i: int) -> Any:
+        """Instant of ESC ``i``'s slow current slot(s) ``m``, less the 1 ns tolerance [s].
+
+        Written as :func:`_schedule` writes a nominal poll instant (``anchor + c /
+        poll_hz``, ``c = m n + i``), for an int or an int array alike.
+        """
+        rate = self.model.current_rate_hz
+        assert rate is not None
+        return self._anchor_s + (m * self.n_escs + i) / (rate * self.n_escs) - 1e-9
+
+    def _lp_coefficient(self) -> float:
+        """``exp(-T / tau)``: one low-pass step per current frame, ``T`` their nominal interval."""
+        rate = self.model.current_rate_hz or self.rate_hz
+        return math.exp(-1.0 / (rate * self.model.current_tau_s))
+
+    def _frame_rows(
+        self, i: int, t_p: NDArray[np.float64], rows: NDArray[np.intp]
+    ) -> NDArray[np.intp]:
+        """Which of ESC ``i``'s refreshes (poll ``rows``) carry a current frame."""
+        rate = self.model.current_rate_hz
+        if rate is None:
+            return rows  # current and voltage in every frame
+        t = t_p[rows]
+        m0 = int(self._slot_m[i])
+        m_hi = max(m0, math.floor((float(t[-1]) - self._anchor_s) * rate + 1e-6) + 2)
+        slots = self._slot_s(np.arange(m0, m_hi + 1), i)
+        # Slots due by each refresh; a refresh is a frame when that number grows
+        # (several missed slots still make one frame).
+        due = m0 + np.searchsorted(slots, t, side="right")
+        grew = np.diff(np.concatenate(([m0], due))) > 0
+        self._slot_m[i] = int(due[-1])
+        return rows[grew]
+
+    def _low_pass(self, i: int, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """ESC ``i``'s current frames ``x`` (V, F) through the first-order low-pass."""
+        from scipy.signal import lfilter
+
+        a = self._lp_coefficient()
+        y0 = self._lp_a[:, i] if math.isfinite(self._frame_t_s[i]) else x[:, 0]
+        y: NDArray[np.float64] = lfilter([1.0 - a], [1.0, -a], x, axis=-1, zi=(a * y0)[:, None])[0]
+        self._lp_a[:, i] = y[:, -1]
+        return y
 
 
 def _hold(
@@ -387,12 +700,20 @@ def _hold(
     """Forward-fill (V, P, n) ``values`` where ``fresh`` (P, n); ``initial`` (V, n) before."""
     p_n = fresh.shape[0]
     last = np.maximum.accumulate(np.where(fresh, np.arange(p_n)[:, None], -1), axis=0)
-    ext = np.concatenate([initial[:, None, :], values], axis=1)  # row 0: the initial fill
+    ext = np.concatenate([initial[:, None, :], values], axis=1)  # row 0: the held state
     return np.take_along_axis(ext, (last + 1)[None, :, :], axis=1)
 
 
-def _quantise(x: NDArray[np.float64], q: float) -> NDArray[np.float64]:
+def _quantise(x: Any, q: float) -> Any:
+    """``x`` (a float or an array) on the wire's grid ``q`` (0: as it is), half to even."""
     return x if q <= 0.0 else np.round(x / q) * q
+
+
+def _reported_current(point: Any, clean: Any, q: Any, q_prev: Any, dt_s: Any) -> Any:
+    """The reported current, floats or arrays: the clean mean since the previous frame
+    with the noise at the refresh on top (module notes, step 2),
+    ``noisy point + (clean mean - clean point)``."""
+    return point - clean + (q - q_prev) / dt_s
 
 
 def esc_telemetry(
@@ -429,12 +750,12 @@ def esc_telemetry(
         are asked for without ``rng``.
     """
     t = np.asarray(record.t_s, dtype=float)
-    rpm_in = np.asarray(record.omega_rad_s, dtype=float) * _RPM_PER_RAD_S
+    omega_in = np.asarray(record.omega_rad_s, dtype=float)
     cur_in = np.asarray(record.current_a, dtype=float)
     volt_in = np.asarray(record.voltage_v, dtype=float)
     src = record if clean is None else clean
     cur_clean = np.asarray(src.current_a, dtype=float)
-    v_n, k_n, n = rpm_in.shape
+    v_n, k_n, n = omega_in.shape
     if k_n == 0:
         raise ValueError("the record has no samples")
     fs = (k_n - 1) / (float(t[-1]) - float(t[0])) if k_n > 1 else math.inf
@@ -450,39 +771,33 @@ def esc_telemetry(
         raise ValueError(
             f"current refresh rate {model.current_rate_hz:g} Hz exceeds the record's {fs:g} Hz"
         )
-    idx, fresh = _schedule(t, n, rate, round_robin, anchor)
+    idx = _schedule(t, n, rate, round_robin, anchor)
     p_n = idx.size
-    q = _charge(t, cur_clean, getattr(src, "charge_as", None)) if model.mean_current else cur_clean
-
-    def initial(x: NDArray[np.float64]) -> NDArray[np.float64]:
-        return np.asarray(x[:, 0, :])
-
-    rpm_w = _hold(fresh, rpm_in[:, idx, :], initial(rpm_in))
-    if model.current_rate_hz is None:
-        cur_f = _per_esc_values(
-            t, idx, fresh, cur_in, cur_clean, q, model.mean_current, model.current_tau_s
-        )
-        cur_w = _hold(fresh, cur_f, initial(cur_in))
-        volt_w = _hold(fresh, volt_in[:, idx, :], initial(volt_in))
-    else:
-        # Current and voltage in their own slower frames (staggered like a round
-        # robin), held at every speed refresh in between.
-        c_idx, c_fresh = _schedule(t, n, model.current_rate_hz, True, anchor)
-        cur_c = _per_esc_values(
-            t, c_idx, c_fresh, cur_in, cur_clean, q, model.mean_current, model.current_tau_s
-        )
-        cur_c = _hold(c_fresh, cur_c, initial(cur_in))
-        volt_c = _hold(c_fresh, volt_in[:, c_idx, :], initial(volt_in))
-        # The latest current frame at or before each speed refresh (same sample: taken).
-        pos = np.searchsorted(c_idx, idx, side="right") - 1
-        ext_c = np.concatenate([initial(cur_in)[:, None, :], cur_c], axis=1)
-        ext_v = np.concatenate([initial(volt_in)[:, None, :], volt_c], axis=1)
-        cur_w = ext_c[:, pos + 1, :]
-        volt_w = ext_v[:, pos + 1, :]
-    rpm_w = _quantise(rpm_w, model.rpm_quantum)
-    cur_w = _quantise(cur_w, model.current_quantum_a)
-    volt_w = _quantise(volt_w, model.voltage_quantum_v)
-    count = ((1 + np.cumsum(fresh, axis=0)) % 65536).astype(np.int64)
+    q = _charge(t, cur_clean, getattr(src, "charge_as", None)) if model.mean_current else None
+    rpm_in = omega_in * _RPM_PER_RAD_S
+    core = EscTelemetryCore(
+        model,
+        rate,
+        float(t[0]),
+        rpm_in[:, 0, :],
+        cur_in[:, 0, :],
+        volt_in[:, 0, :],
+        round_robin=round_robin,
+        anchor_s=anchor,
+    )
+    # Every poll of the schedule in one run: the same code the live emulator runs
+    # one poll at a time.
+    held = core.polls(t, idx, rpm_in, cur_in, volt_in, cur_clean, q)
+    if held is None:  # no poll falls in the record
+        empty = np.zeros((v_n, 0, n))
+        held = EscHeld(np.zeros((0, n), bool), empty, empty, empty, np.zeros((0, n), np.int64))
+    fresh, rpm_w, cur_w, volt_w, count = (
+        held.fresh,
+        held.rpm,
+        held.current_a,
+        held.voltage_v,
+        held.count,
+    )
     refresh_t = t[idx]
     if model.timestamps:
         stamps = refresh_t.copy()

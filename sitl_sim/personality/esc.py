@@ -17,8 +17,18 @@ over 0.57-0.94 A while their speed responses agreed within 1 %.
 
 :class:`EscRoundRobin` holds those values. The MAVLink face calls
 :meth:`EscRoundRobin.poll` at every poll instant (``n * rate`` per second, so each
-ESC is refreshed at ``rate`` Hz, ESC ``i`` at ``anchor + (k n + i) / (n rate)``);
-the telemetry builders only read. Pure: no clock.
+ESC is refreshed at ``rate`` Hz, ESC ``i`` at ``anchor + (k n + i) / (n rate)``;
+``rate`` per second when a model refreshes every ESC at once); the telemetry
+builders only read. Pure: no clock.
+
+What a refresh reports is not computed here: :class:`EscRoundRobin` drives the
+one ESC telemetry model of :mod:`sitl_sim.esc_telemetry`
+(:class:`~sitl_sim.esc_telemetry.EscTelemetryCore`, one vehicle) that the batch
+campaign runs over whole records, so a preset's quanta, slow EDT current
+frames and low-pass are the same in both (docs/TELEMETRY.md). The default model
+is today's live one: round robin, mean current, no quanta (the personalities'
+message builders round to their wire formats, ESC_TELEMETRY_1_TO_4's cA and
+cV; ESC_STATUS carries floats).
 """
 
 from __future__ import annotations
@@ -26,6 +36,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
+
+import numpy as np
+
+from sitl_sim.esc_telemetry import EscTelemetryCore, EscTelemetryModel
 
 __all__ = ["EscReading", "EscRoundRobin", "EscSampleLike"]
 
@@ -71,7 +85,7 @@ class EscReading:
 
 
 class EscRoundRobin:
-    """Per-ESC telemetry refreshed one ESC at a time.
+    """Per-ESC telemetry refreshed one ESC at a time (or all at once, per the model).
 
     Parameters
     ----------
@@ -81,78 +95,111 @@ class EscRoundRobin:
         Refresh rate of each ESC [Hz] (> 0).
     first
         A sample that fills every ESC at once (the state at boot or at a rate change).
+    model
+        The telemetry model (:data:`sitl_sim.esc_telemetry.TELEMETRY_PRESETS`);
+        its refresh rate and stamps are the face's (``rate_hz``; the links), the
+        rest applies. Default: round robin, mean current, no quanta.
     """
 
-    def __init__(self, n_escs: int, rate_hz: float, first: EscSampleLike) -> None:
+    def __init__(
+        self,
+        n_escs: int,
+        rate_hz: float,
+        first: EscSampleLike,
+        model: EscTelemetryModel | None = None,
+    ) -> None:
         if not rate_hz > 0.0:
             raise ValueError(f"ESC refresh rate must be positive, got {rate_hz}")
         self.n_escs = n_escs
         self.rate_hz = float(rate_hz)
-        self._next = 0
-        self._readings = [self._reading(first, i, None) for i in range(n_escs)]
-        self._charge_as: list[float | None] = [None] * n_escs
+        self.model = EscTelemetryModel(esc_rate_hz=self.rate_hz) if model is None else model
+        self._core = EscTelemetryCore(
+            self.model,
+            self.rate_hz,
+            float(first.time_s),
+            _row(first.rpm),
+            _row(first.current_a),
+            _row(first.voltage_v),
+        )
+        # What the core does not model: temperature (refreshed with the speed) and
+        # the consumed charge, integrated at each ESC's refreshes.
+        self._temperature_c = [float(first.temperature_c[i]) for i in range(n_escs)]
+        self._consumed_mah = [0.0] * n_escs
+        self._readings: tuple[EscReading, ...] | None = None
 
     @property
     def poll_interval_s(self) -> float:
-        """Time between two polls (of successive ESCs) [s]: ``1 / (n rate)``."""
-        return 1.0 / (self.n_escs * self.rate_hz)
+        """Time between two polls [s]: ``1 / (n rate)`` in a round robin, else ``1 / rate``."""
+        if self._core.round_robin:
+            return 1.0 / (self.n_escs * self.rate_hz)
+        return 1.0 / self.rate_hz
 
     @property
     def readings(self) -> tuple[EscReading, ...]:
         """Every ESC's last reading, ESC 1 first."""
-        return tuple(self._readings)
+        if self._readings is None:
+            c = self._core
+            rpm, volt, cur = c.rpm[0].tolist(), c.voltage_v[0].tolist(), c.current_a[0].tolist()
+            state = [c.esc_state(i) for i in range(self.n_escs)]
+            self._readings = tuple(
+                EscReading(
+                    time_s=state[i][1],
+                    rpm=rpm[i],
+                    voltage_v=volt[i],
+                    current_a=cur[i],
+                    temperature_c=self._temperature_c[i],
+                    consumed_mah=self._consumed_mah[i],
+                    count=state[i][0],
+                )
+                for i in range(self.n_escs)
+            )
+        return self._readings
 
     @property
     def next_index(self) -> int:
         """Index (0-based) of the ESC the next poll refreshes."""
-        return self._next
+        return self._core.next_index
 
     @property
     def newest_time_s(self) -> float:
         """Time of the most recent refresh of any ESC [s]."""
-        return max(r.time_s for r in self._readings)
+        return max(self._core.esc_state(i)[1] for i in range(self.n_escs))
 
     def poll(
         self,
         sample: EscSampleLike,
         average: tuple[Sequence[float], Sequence[float]] | None = None,
-    ) -> int:
-        """Refresh the next ESC in turn from ``sample`` (taken now); return its index.
+    ) -> int | None:
+        """Refresh the next ESC in turn (or every ESC) from ``sample`` (taken now).
 
         ``average`` is ``(charge since boot [A s], current now [A])`` per ESC,
         noise-free: the reported current becomes the mean since this ESC's
         previous refresh, with the sample's noise on top. None: a point sample.
+        Returns the ESC refreshed, None when every ESC was.
         """
-        i = self._next
-        previous = self._readings[i]
-        mean_a: float | None = None
-        if average is not None:
-            charge_as, now_a = float(average[0][i]), float(average[1][i])
-            last = self._charge_as[i]
-            dt_s = float(sample.time_s) - previous.time_s
-            if last is not None and dt_s > 0.0:
-                mean_a = float(sample.current_a[i]) - now_a + (charge_as - last) / dt_s
-            self._charge_as[i] = charge_as
-        self._readings[i] = self._reading(sample, i, previous, mean_a)
-        self._next = (i + 1) % self.n_escs
+        core = self._core
+        t_s = float(sample.time_s)
+        refreshed = (core.next_index,) if core.round_robin else tuple(range(self.n_escs))
+        before_s = [core.esc_state(e)[1] for e in refreshed]
+        i = core.poll(
+            t_s,
+            sample.rpm,
+            sample.current_a,
+            sample.voltage_v,
+            None if average is None else average[1],
+            None if average is None else average[0],
+        )
+        cur = core.current_a[0].tolist()
+        # Consumed charge: the reported current over the time since the ESC's
+        # previous refresh (the live path's rule before the shared model).
+        for e, last_s in zip(refreshed, before_s, strict=True):
+            dt_h = max(0.0, t_s - last_s) / 3600.0
+            self._consumed_mah[e] += 1000.0 * cur[e] * dt_h
+            self._temperature_c[e] = float(sample.temperature_c[e])
+        self._readings = None
         return i
 
-    @staticmethod
-    def _reading(
-        sample: EscSampleLike, i: int, previous: EscReading | None, mean_a: float | None = None
-    ) -> EscReading:
-        current = float(sample.current_a[i]) if mean_a is None else mean_a
-        consumed, count = 0.0, 1
-        if previous is not None:
-            dt_h = max(0.0, sample.time_s - previous.time_s) / 3600.0
-            consumed = previous.consumed_mah + 1000.0 * current * dt_h
-            count = (previous.count + 1) % 65536
-        return EscReading(
-            time_s=float(sample.time_s),
-            rpm=float(sample.rpm[i]),
-            voltage_v=float(sample.voltage_v[i]),
-            current_a=current,
-            temperature_c=float(sample.temperature_c[i]),
-            consumed_mah=consumed,
-            count=count,
-        )
+
+def _row(values: Sequence[float]) -> np.ndarray:  # type: ignore[type-arg]
+    """One vehicle's per-ESC values as the core's (1, n)."""
+    return np.asarray(values, dtype=float).reshape(1, -1)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
@@ -11,6 +11,7 @@ from numpy.typing import NDArray
 
 from sitl_sim.esc_telemetry import (
     TELEMETRY_PRESETS,
+    EscTelemetryCore,
     EscTelemetryModel,
     esc_telemetry,
     telemetry_preset,
@@ -214,9 +215,29 @@ class _Sample:
     temperature_c: tuple[float, ...]
 
 
-def test_live_round_robin_and_batch_agree() -> None:
-    """The live EscRoundRobin, polled at the batch model's instants, holds the same values."""
-    clean = _record(n_veh=1)
+#: Every preset, and the paths no preset takes: a round robin with slow current
+#: frames, a low-pass, point samples, simultaneous refreshes with mean currents.
+_LIVE_MODELS = {
+    **{name: m for name, m in TELEMETRY_PRESETS.items() if name != "ideal"},
+    "ideal@1000": TELEMETRY_PRESETS["ideal"],
+    "blheli32@25": TELEMETRY_PRESETS["blheli32"].with_overrides(esc_rate_hz=25.0),
+    "rr-slow-current": EscTelemetryModel(
+        esc_rate_hz=50.0, current_rate_hz=3.0, current_quantum_a=0.1, voltage_quantum_v=0.25
+    ),
+    "low-pass": EscTelemetryModel(esc_rate_hz=50.0, current_tau_s=0.05, current_quantum_a=0.01),
+    "edt-low-pass": replace(TELEMETRY_PRESETS["edt"], current_tau_s=0.5, esc_rate_hz=250.0),
+    "point": EscTelemetryModel(esc_rate_hz=40.0, mean_current=False, rpm_quantum=1.0),
+    "simultaneous": EscTelemetryModel(esc_rate_hz=100.0, round_robin=False),
+}
+
+
+@pytest.mark.parametrize("name", list(_LIVE_MODELS))
+def test_live_path_and_batch_path_hold_the_same_bits(name: str) -> None:
+    """The live EscRoundRobin (one poll at a time, plain floats) and esc_telemetry
+    (every poll at once, vectorised over vehicles) are one model: polled at the
+    batch schedule's instants with the same record, they hold the same values,
+    counts and mean currents, bit for bit."""
+    clean = _record(n_veh=1, dur=4.0)
     rng = np.random.default_rng(7)
     noisy = Record(
         clean.t_s,
@@ -224,8 +245,11 @@ def test_live_round_robin_and_batch_agree() -> None:
         clean.current_a + rng.normal(0, 0.25, clean.current_a.shape),
         clean.voltage_v + rng.normal(0, 0.05, clean.voltage_v.shape),
     )
-    model = EscTelemetryModel(esc_rate_hz=25.0)
-    batch = esc_telemetry(noisy, model, clean=clean)
+    model = _LIVE_MODELS[name]
+    batch = esc_telemetry(noisy, model, np.random.default_rng(0), clean=clean)
+    assert clean.charge_as is not None
+    # The batch path differences the charge from the record's start; this one's is 0.
+    assert np.all(clean.charge_as[:, 0] == 0.0)
 
     def sample(j: int) -> _Sample:
         return _Sample(
@@ -236,18 +260,59 @@ def test_live_round_robin_and_batch_agree() -> None:
             (30.0,) * 4,
         )
 
-    assert clean.charge_as is not None
-    live = EscRoundRobin(4, 25.0, sample(0))
-    t = clean.t_s
-    for m in range(batch.n_messages):
-        # The live face polls every 1 / (n rate) s from the start.
-        j = int(np.searchsorted(t, t[0] + m * live.poll_interval_s - 1e-9))
-        average = (tuple(clean.charge_as[0, j]), tuple(clean.current_a[0, j]))
+    rate = model.esc_rate_hz if model.esc_rate_hz is not None else 1000.0  # the record's
+    simultaneous = model.esc_rate_hz is None or not model.round_robin
+    live_model = replace(model, round_robin=False) if simultaneous else model
+    live = EscRoundRobin(4, rate, sample(0), live_model)
+    assert live.poll_interval_s == pytest.approx(1 / rate if simultaneous else 1 / (4 * rate))
+    mean = model.mean_current
+    for m, j in enumerate(batch.sample_index.tolist()):
+        assert clean.charge_as is not None
+        average = (tuple(clean.charge_as[0, j]), tuple(clean.current_a[0, j])) if mean else None
         i = live.poll(sample(j), average)
-        assert batch.fresh[m, i] and batch.fresh[m].sum() == 1
-        assert batch.refresh_t_s[m] == live.readings[i].time_s
-        for e, r in enumerate(live.readings):
-            assert batch.rpm[0, m, e] == pytest.approx(r.rpm, abs=1e-9)
-            assert batch.voltage_v[0, m, e] == pytest.approx(r.voltage_v, abs=1e-9)
-            assert batch.current_a[0, m, e] == pytest.approx(r.current_a, abs=1e-9)
-            assert batch.count[m, e] == r.count
+        if simultaneous:
+            assert i is None and batch.fresh[m].all()
+        else:
+            assert i is not None and batch.fresh[m, i] and batch.fresh[m].sum() == 1
+            assert batch.refresh_t_s[m] == live.readings[i].time_s
+        held = live.readings
+        assert [r.rpm for r in held] == batch.rpm[0, m].tolist()
+        assert [r.current_a for r in held] == batch.current_a[0, m].tolist()
+        assert [r.voltage_v for r in held] == batch.voltage_v[0, m].tolist()
+        assert [r.count for r in held] == batch.count[m].tolist()
+    # The model did something: the current was refreshed and, with a mean, averaged.
+    changes = np.count_nonzero(np.diff(batch.current_a[0], axis=0))
+    assert changes > 0
+    if mean and name != "ideal@1000":
+        point = noisy.current_a[0, batch.sample_index]
+        assert not np.allclose(batch.received()[3][0][batch.fresh], point[batch.fresh])
+
+
+def test_core_runs_of_polls_split_anywhere_give_the_same_readings() -> None:
+    """The core carries its state from call to call: any split of the polls agrees."""
+    rec = _record(n_veh=3, dur=3.0)
+    assert rec.charge_as is not None
+    rpm = rec.omega_rad_s * RPM
+    for model in (
+        TELEMETRY_PRESETS["edt"].with_overrides(esc_rate_hz=200.0),
+        EscTelemetryModel(esc_rate_hz=25.0, current_tau_s=0.1, current_quantum_a=0.01),
+        EscTelemetryModel(esc_rate_hz=50.0, current_rate_hz=2.0),
+    ):
+        idx = np.arange(0, rec.t_s.size, 5)
+
+        def core(model: EscTelemetryModel = model) -> EscTelemetryCore:
+            rate = model.esc_rate_hz
+            assert rate is not None
+            return EscTelemetryCore(
+                model, rate, float(rec.t_s[0]), rpm[:, 0], rec.current_a[:, 0], rec.voltage_v[:, 0]
+            )
+
+        args = (rpm, rec.current_a, rec.voltage_v, rec.current_a, rec.charge_as)
+        whole = core().polls(rec.t_s, idx, *args)
+        assert whole is not None
+        split = core()
+        parts = [split.polls(rec.t_s, chunk, *args) for chunk in np.split(idx, [1, 7, 8, 250])]
+        for field in ("fresh", "rpm", "current_a", "voltage_v", "count"):
+            axis = 0 if field in ("fresh", "count") else 1
+            joined = np.concatenate([getattr(p, field) for p in parts if p is not None], axis=axis)
+            assert np.array_equal(joined, getattr(whole, field)), field
