@@ -9,10 +9,15 @@ Reports carry ``received_s`` (our clock) and, where the vehicle timestamps the
 message, ``time_s`` = vehicle boot time. ArduPilot's ESC_TELEMETRY_1_TO_4 has no
 timestamp: its ``time_s`` is the vehicle time of the latest timestamped message
 before it in the stream (ATTITUDE, SERVO_OUTPUT_RAW, ESC_STATUS,
-ACTUATOR_OUTPUT_STATUS, SYSTEM_TIME, LOCAL_POSITION_NED) when that one came within
-0.1 s; with SERVO_OUTPUT_RAW at the same rate the error is at most one stream
-period. After a longer silence it is that message's time plus our clock's time
-since, and before any timestamped message our own clock.
+ACTUATOR_OUTPUT_STATUS, SYSTEM_TIME, LOCAL_POSITION_NED); with SERVO_OUTPUT_RAW at
+the same rate the error is at most one stream period. "Just before it in the
+stream" is judged by the MAVLink sequence numbers (at most
+``_ARRIVAL_REF_MAX_FRAMES`` frames of the vehicle's in between), not by our
+arrival times: reads are batched, and after a stall of the companion a whole
+batch carries one arrival instant however much vehicle time it spans. Without
+such a neighbour, a timestamped message that came within 0.1 s is used; after a
+longer silence it is that message's time plus our clock's time since, and
+before any timestamped message our own clock.
 
 SERVO_OUTPUT_RAW (ArduPilot) is mapped servo N -> rotor N with PWM 1000..2000 us
 -> 0..1 (ArduPilot's default SERVOn_FUNCTION = MotorN and MOT_PWM_MIN/MAX), and
@@ -71,6 +76,14 @@ _REBOOT_BACKSTEP_S: Final = 1.0
 #: An untimestamped sample takes the previous timestamped message's time if that
 #: came within this [local s]; otherwise it is extrapolated with our clock.
 _ARRIVAL_REF_MAX_AGE_S: Final = 0.1
+#: ... or, whatever our arrival times say, if the vehicle sent at most this many
+#: frames from that message to this one (MAVLink ``seq``, modulo 256). We ask
+#: ArduPilot for ESC_TELEMETRY_1_TO_4 and SERVO_OUTPUT_RAW at one rate, so an
+#: ESC message follows a SERVO_OUTPUT_RAW with at most a few frames of the
+#: slower streams between. A reordered (older) frame is about 256 "ahead" and
+#: does not qualify. After an outage the counter lands within 8 of the old
+#: reference by chance (8 in 256): one or two samples then keep the old time.
+_ARRIVAL_REF_MAX_FRAMES: Final = 8
 
 
 def _index(where: slice | int) -> int:
@@ -126,6 +139,9 @@ class _Decoder(_Commands):
             _first(esc["current"], n),
         )
         self._act_at = (_index(act["time_usec"]), _first(act["actuator"], n))
+        #: MAVLink ``seq`` of the message that set ``_time_ref`` (-1: unknown, e.g. a
+        #: bare payload of the fast path, which carries none).
+        self._time_ref_seq = -1
 
     # -- receive path ------------------------------------------------------------------
     def _handle(self, msg: Any) -> None:
@@ -150,7 +166,10 @@ class _Decoder(_Commands):
                     return
             elif msg.get_srcComponent() != AUTOPILOT_COMPONENT_ID:
                 return
+            ref = self._time_ref
             handler(msg, now)
+            if self._time_ref is not ref:
+                self._time_ref_seq = msg.get_seq()
 
     def _on_heartbeat(self, msg: Any, now: float) -> None:
         if (
@@ -190,6 +209,7 @@ class _Decoder(_Commands):
             self._on_reboot(f"boot time went back {self._last_boot_s:.1f} -> {time_s:.1f} s")
         self._last_boot_s = time_s
         self._time_ref = (time_s, now)
+        self._time_ref_seq = -1  # _handle records it when a whole message set this
 
     def _on_esc_status(self, msg: Any, now: float) -> None:
         n = self.config.rotor_count
@@ -325,24 +345,34 @@ class _Decoder(_Commands):
     def _on_system_time(self, msg: Any, now: float) -> None:
         self._time_ref = (msg.time_boot_ms * 1e-3, now)
 
-    def _esc_arrival_time(self, now: float) -> float:
+    def _esc_arrival_time(self, now: float, seq: int = -1) -> float:
         """Vehicle time of an ESC sample that carries no timestamp (see module notes).
 
         The vehicle time of the timestamped message that came just before it in
-        the stream, when that one is recent: ArduPilot sends ESC_TELEMETRY and
-        SERVO_OUTPUT_RAW from the same scheduler at the same rate, so the error
-        is at most one stream period. Extrapolating with our own clock instead
-        would add the receive batching's delay to the first sample of each batch
-        (measured: stamps 70 ms ahead, then going backwards).
+        the stream: ArduPilot sends ESC_TELEMETRY and SERVO_OUTPUT_RAW from the
+        same scheduler at the same rate (GCS_MAVLINK::update_send,
+        libraries/GCS_MAVLink/GCS_Common.cpp), so the error is at most one
+        stream period. Extrapolating with our own clock instead would add the
+        receive batching's delay to the first sample of each batch (measured:
+        stamps 70 ms ahead, then going backwards). For the same reason the
+        neighbour is found by sequence number (``seq``, the ESC frame's): our
+        arrival times of a batch read after a stall of the companion all lie
+        long after the previous batch, whose last SERVO_OUTPUT_RAW is still the
+        stream neighbour (measured on a loaded machine: reads 100-500 ms apart,
+        and each time the first ESC samples of the batch stamped 60-250 ms late).
         """
         ref = self._time_ref
-        if ref is not None and 0.0 <= now - ref[1] <= _ARRIVAL_REF_MAX_AGE_S:
-            return ref[0]
+        if ref is not None:
+            if 0.0 <= now - ref[1] <= _ARRIVAL_REF_MAX_AGE_S:
+                return ref[0]
+            ref_seq = self._time_ref_seq
+            if ref_seq >= 0 and seq >= 0 and 0 < (seq - ref_seq) % 256 <= _ARRIVAL_REF_MAX_FRAMES:
+                return ref[0]
         return self.vehicle_time_estimate(now)
 
     def _on_esc_telemetry(self, msg: Any, now: float) -> None:
         n = self.config.rotor_count
-        time_s = self._esc_arrival_time(now)
+        time_s = self._esc_arrival_time(now, msg.get_seq())
         self._publish(
             EscReport(
                 received_s=now,

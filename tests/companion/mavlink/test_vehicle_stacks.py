@@ -13,7 +13,7 @@ from typing import Any, TypeVar
 
 import pytest
 
-from companion.mavlink.dialect import mavlink
+from companion.mavlink.dialect import mavlink, new_codec
 from companion.mavlink.memory import memory_link_pair
 from companion.mavlink.stacks import (
     MAV_AUTOPILOT_ARDUPILOTMEGA,
@@ -24,7 +24,7 @@ from companion.mavlink.stacks import (
     px4_custom_mode,
 )
 from companion.mavlink.vehicle import POSITION_YAW_RATE_TYPE_MASK, VehicleConfig, open_vehicle
-from companion.telemetry import ActuatorReport
+from companion.telemetry import ActuatorReport, EscReport
 
 T = TypeVar("T")
 FAST = VehicleConfig(heartbeat_period_s=0.1, command_timeout_s=0.1, command_retries=1)
@@ -188,5 +188,67 @@ def test_configured_autopilot_overrides_the_heartbeat() -> None:
             peer.send_nowait(peer.codec.heartbeat_encode(2, MAV_AUTOPILOT_PX4, 1, 0, 4))
             await vehicle.wait_detected(2)
             assert vehicle.stack.name == "generic"
+
+    run(main())
+
+
+def test_esc_telemetry_after_a_read_stall_takes_its_stream_neighbours_time() -> None:
+    # ArduPilot's ESC_TELEMETRY_1_TO_4 has no timestamp: it takes the time of the
+    # SERVO_OUTPUT_RAW just before it in the stream. Reads are batched: after the
+    # companion stalls (a loaded machine), the whole queued batch arrives at one
+    # instant, long after the previous batch. The ESC sample at the head of that
+    # batch was still sent right after the previous batch's last SERVO_OUTPUT_RAW
+    # (consecutive sequence numbers), and must carry its time, not that time plus
+    # the stall (which it did: stamps 60-250 ms late, measured on the live path).
+
+    async def main() -> None:
+        peer, us = memory_link_pair()
+        now = [0.0]
+        async with open_vehicle(us, FAST, clock=lambda: now[0]) as vehicle:
+            vehicle_codec = new_codec(1, 1)
+            us.feed(
+                vehicle_codec.heartbeat_encode(2, MAV_AUTOPILOT_ARDUPILOTMEGA, 1, 0, 4).pack(
+                    vehicle_codec
+                ),
+                datagram=True,
+            )
+            await vehicle.wait_detected(2)
+            with vehicle.subscribe(kinds=(EscReport, ActuatorReport)) as sub:
+
+                def frame(m: Any) -> bytes:
+                    out = bytes(m.pack(vehicle_codec))
+                    vehicle_codec.seq = (vehicle_codec.seq + 1) % 256  # as send() does
+                    return out
+
+                def servo(time_us: int) -> bytes:
+                    return frame(vehicle_codec.servo_output_raw_encode(time_us, 0, *([1500] * 8)))
+
+                def esc(count: int) -> bytes:
+                    return frame(
+                        vehicle_codec.esc_telemetry_1_to_4_encode(
+                            [30] * 4, [1500] * 4, [1000] * 4, [0] * 4, [9000] * 4, [count] * 4
+                        )
+                    )
+
+                # Batch 1 at local 10.0 s: SERVO 20.000 s, ESC, SERVO 20.005 s.
+                now[0] = 10.0
+                for f in (servo(20_000_000), esc(1), servo(20_005_000)):
+                    us.feed(f, datagram=True)
+                # Stall: batch 2 is read 0.3 s later, its ESC sample first.
+                now[0] = 10.3
+                for f in (esc(2), servo(20_010_000), esc(3)):
+                    us.feed(f, datagram=True)
+                stamps = [r.time_s for r in sub.take_all() if isinstance(r, EscReport)]
+            assert stamps == pytest.approx([20.000, 20.005, 20.010], abs=1e-9)
+            # A long outage (frames lost, counter far off): no neighbour any more,
+            # the sample is placed by our clock from the last timestamped message.
+            vehicle_codec.seq = (vehicle_codec.seq + 100) % 256
+            now[0] = 12.3
+            with vehicle.subscribe(kinds=(EscReport,)) as sub:
+                us.feed(esc(4), datagram=True)
+                (late,) = sub.take_all()
+            assert isinstance(late, EscReport)
+            assert late.time_s == pytest.approx(20.010 + 2.0)
+        del peer
 
     run(main())
