@@ -29,11 +29,16 @@ The model, in the order the signal meets it:
    ``reported = noisy point + (clean mean - clean point)``, the live path's rule.
 3. **Slow current** (``current_rate_hz``, DShot extended telemetry): current and
    voltage come in their own, slower frames; between them the last ones are held
-   while the speed keeps refreshing.
+   while the speed keeps refreshing. ESC ``i``'s frames are due at
+   ``anchor + (m n + i) / (n current_rate)`` and go with its first refresh at or
+   after that instant (it only answers when asked), so with a refresh at every
+   sample (``edt``) a frame takes the sample at or after its instant.
 4. **Low-pass** (``current_tau_s``): an optional first-order filter on each ESC's
-   reported current sequence, ``y += (1 - exp(-dt / tau)) (x - y)`` with ``dt``
-   the time since that ESC's previous current frame; its first frame starts
-   the filter (``y = x``).
+   reported current sequence, ``y = (1 - a) x + a y_prev``, ``a = exp(-T / tau)``
+   with ``T`` the frames' nominal interval (as an ESC's firmware filter runs at
+   its own fixed rate; the batch path used the median of the actual intervals,
+   the same on a regular grid but not known one poll at a time); the first
+   frame starts the filter at itself.
 5. **Wire format.** rpm, current and voltage rounded to the message's quanta
    (ESC_TELEMETRY_1_TO_4: whole rpm, cA, cV; DShot EDT: 1 A, 0.25 V).
 6. **Stamps.** With ``timestamps`` the receiver knows each refresh instant (a

@@ -40,6 +40,7 @@ from companion.mavlink.dialect import (
     new_codec,
 )
 from companion.mavlink.stacks import GENERIC, Stack
+from sitl_sim.esc_telemetry import EscTelemetryModel
 from sitl_sim.mavlink_fastframe import FAST_FRAMING, Prepacked, prepack
 from sitl_sim.mavlink_streams import StreamSchedule
 from sitl_sim.personality.esc import EscRoundRobin
@@ -386,6 +387,7 @@ class MavlinkVehicle:
         #: Personalities' commands: MAV_CMD -> handler(link, params) -> (result, text).
         self._commands: dict[int, Callable[[int, Sequence[float]], tuple[int, str]]] = {}
         self._esc_rr: EscRoundRobin | None = None
+        self._esc_model: EscTelemetryModel | None = None
         self._configure_esc_rate()
 
     # ------------------------------------------------------------------ public
@@ -676,6 +678,19 @@ class MavlinkVehicle:
             self._esc_cache_time_s = now
         return cached
 
+    def set_esc_telemetry_model(self, model: EscTelemetryModel | None) -> None:
+        """Apply an ESC telemetry model (a preset of :mod:`sitl_sim.esc_telemetry`) to the poll.
+
+        The batch campaign's model, run one poll at a time (docs/TELEMETRY.md):
+        the preset's order (round robin or all at once), mean current, slow EDT
+        current frames, low-pass and wire quanta. The refresh rate stays the
+        vehicle's SIM_ESC_RATE (0: every message a fresh sample, no model) and the
+        stamps are the links' own. None: the default live model (round robin, mean
+        current, no quanta beyond the message builders' wire formats).
+        """
+        self._esc_model = model
+        self._configure_esc_rate()
+
     def _configure_esc_rate(self) -> None:
         """(Re)start the round-robin ESC poll at the vehicle's SIM_ESC_RATE (0: every sample)."""
         rate = (
@@ -685,7 +700,10 @@ class MavlinkVehicle:
         )
         now = self._vehicle.time_s
         if rate > 0.0:
-            self._esc_rr = EscRoundRobin(N_ESCS, rate, self._vehicle.esc_sample())
+            model = self._esc_model
+            if model is not None:
+                model = model.with_overrides(esc_rate_hz=rate)
+            self._esc_rr = EscRoundRobin(N_ESCS, rate, self._vehicle.esc_sample(), model)
             self._schedule.set_interval(INTERNAL_LINK, _ESC_POLL, None, now)
             self._schedule.set_interval(INTERNAL_LINK, _ESC_POLL, self._esc_rr.poll_interval_s, now)
         else:

@@ -46,3 +46,30 @@ def test_consumed_charge_integrates_between_an_escs_refreshes() -> None:
 def test_rate_must_be_positive() -> None:
     with pytest.raises(ValueError):
         EscRoundRobin(4, 0.0, sample(0.0, 1.0))
+
+
+def test_the_live_face_applies_a_telemetry_preset() -> None:
+    """The batch presets, live: quanta, slow EDT current, simultaneous refreshes."""
+    import numpy as np
+
+    from sitl_sim.esc_telemetry import TELEMETRY_PRESETS
+    from tests.sitl_sim.personality.helpers import Rig
+
+    rig = Rig("generic", noise="realistic", esc_rate_hz=25.0)
+    rig.set_rate(291, 100.0)  # ESC_STATUS
+
+    def currents(seconds: float) -> np.ndarray:  # type: ignore[type-arg]
+        mark = len(rig.gcs.received)
+        rig.run(seconds)
+        return np.array([m.current for m in rig.since(mark, "ESC_STATUS")])
+
+    default = currents(1.0)
+    assert not np.allclose(default * 100, np.round(default * 100))  # no quanta by default
+    rig.face.set_esc_telemetry_model(TELEMETRY_PRESETS["blheli32"])
+    blh = currents(1.0)
+    assert np.allclose(blh * 100, np.round(blh * 100), atol=1e-6)  # cA
+    rig.face.set_esc_telemetry_model(TELEMETRY_PRESETS["edt"])
+    edt = currents(3.0)
+    assert np.allclose(edt, np.round(edt))  # 1 A steps
+    for i in range(4):  # about one current frame a second per ESC
+        assert np.count_nonzero(np.diff(edt[:, i])) <= 4
