@@ -95,6 +95,7 @@ __all__ = [
     "CHANNEL_CONSTANT",
     "CHANNEL_NO_RESPONSE",
     "CHANNEL_OK",
+    "WINDOW_PAST_DATA",
     "LockinFit",
     "WindowBatch",
     "WindowEstimates",
@@ -786,6 +787,9 @@ def _wrap(phase_rad: FloatArray) -> FloatArray:
     return np.asarray(np.angle(np.exp(1j * phase_rad)), dtype=float)
 
 
+#: Why a window at an end of the session is not used: it reaches past the data.
+WINDOW_PAST_DATA = "window reaches past the session's data (end of the measuring interval)"
+
 #: :func:`channel_status` codes.
 CHANNEL_OK, CHANNEL_CONSTANT, CHANNEL_BELOW_STEP, CHANNEL_NO_RESPONSE = range(4)
 
@@ -916,7 +920,19 @@ def solve_windows(batch: WindowBatch, config: DiagnosisConfig) -> WindowEstimate
     se0 = se_r.reshape(v_n, w_n)
     with np.errstate(divide="ignore", invalid="ignore"):
         ref_snr = np.where(se0 > 0, ref_amp / se0, np.inf)
+    # The windows overlap by half, so the two at each end of the measuring interval
+    # reach past the session's data: they were never covered, and the first check
+    # they fail must say so, not report a hole in the reference (which is what it
+    # said, and read as lost SERVO_OUTPUT_RAW on ArduPilot).
+    if w_n:
+        with np.errstate(invalid="ignore"):
+            span_lo = np.minimum(batch.ref_first_s.min(axis=1), batch.first_s.min(axis=(1, 2)))
+            span_hi = np.maximum(batch.ref_last_s.max(axis=1), batch.last_s.max(axis=(1, 2)))
+        edge = (start_b < span_lo[:, None] - gap_limit) | (end_b > span_hi[:, None] + gap_limit)
+    else:
+        edge = np.zeros((v_n, 0), dtype=bool)
     ref_checks = (
+        (WINDOW_PAST_DATA, edge),
         ("no actuator reference", batch.ref_count == 0),
         (
             "actuator reference has gaps",

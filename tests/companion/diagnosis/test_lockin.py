@@ -246,3 +246,34 @@ def test_jittered_irregular_slow_telemetry_through_the_windows() -> None:
     assert f.windows_used >= (f.windows_total - 4) / 2 >= 5, f.invalid_reasons
     assert f.s12 == pytest.approx(math.log(1.1), abs=0.02)
     assert f.s34 == pytest.approx(0.0, abs=0.02)
+
+
+def test_windows_past_the_session_ends_say_so_and_a_real_reference_hole_still_counts() -> None:
+    # Windows overlap by half: the two at each end of a session reach past its data.
+    # They used to fail as "actuator reference has gaps" (the reference is checked
+    # first), which read as lost SERVO_OUTPUT_RAW on ArduPilot; a hole in the
+    # middle of the reference is still one.
+    from companion.diagnosis.lockin import WINDOW_PAST_DATA
+
+    rng = np.random.default_rng(5)
+    w = 2 * np.pi * F_E
+    pattern = np.array([1.0, 1.0, -1.0, -1.0])
+    t = np.arange(10.0, 30.0, 0.005)
+    rpm = 6000 + 150 * np.sin(w * t)[:, None] * pattern + rng.normal(0, 20, (t.size, 4))
+    x = np.stack([rpm, np.full_like(rpm, 8.0), np.full_like(rpm, 120.0), np.full_like(rpm, 15.0)])
+    x = np.moveaxis(x, 0, -1)
+    hole = (t > 20.0) & (t < 20.3)  # 300 ms of SERVO_OUTPUT_RAW lost mid-session
+    ta = t[~hole]
+    ref = reference_signal(0.5 + 0.015 * np.sin(w * ta)[:, None] * pattern, CFG)
+    batch = accumulate_batch(
+        t, x[None], np.ones((1, t.size, 4), bool), ta, ref[None], np.ones((1, ta.size), bool), CFG
+    )
+    est = solve_windows(batch, CFG)
+    reasons = dict(zip(est.start_s.round(3), est.reasons[0], strict=True))
+    inside = {s: r for s, r in reasons.items() if s >= 10.0 and s + CFG.window_s <= 30.0}
+    edges = {s: r for s, r in reasons.items() if s not in inside}
+    assert sorted(edges) == [9.0, 29.0]  # 2 s windows every 1 s on 10-30 s of data
+    assert set(edges.values()) == {WINDOW_PAST_DATA}
+    across_hole = {s for s in inside if s < 20.3 and s + CFG.window_s > 20.0}
+    assert {inside[s] for s in across_hole} == {"actuator reference has gaps"}
+    assert all(inside[s] is None for s in inside if s not in across_hole)
