@@ -201,6 +201,41 @@ def test_calibrate_then_healthy_kt_and_friction_verdicts(
         print(f"{stack.name} {name}: {run.report['text']} | {run.report['excitation']}")
 
 
+def _why(run: Any, f: RelayFlight) -> str:
+    """A failed session's text and rejected windows, and whether the emulator kept up."""
+    details = run.report.get("details", {})
+    slips = f.emulator_log().count("behind by")
+    return f"{run.report['text']} | {details.get('notes')} | emulator fell behind {slips} time(s)"
+
+
+def test_ardupilot_at_25_hz_esc_telemetry_excites_lower_and_localises_a_weak_rotor(
+    flights: list[RelayFlight], tmp_path: Path
+) -> None:
+    # SERVO_BLH_TRATE 25: ESC_TELEMETRY_1_TO_4 refreshes each ESC 25 times a
+    # second, round robin, without timestamps: each sample takes the time of the
+    # SERVO_OUTPUT_RAW before it in the stream. The gate plans 3.3 Hz (7.6 fresh
+    # samples per period), the baseline is made there, and a weak rotor is named.
+    # Of the 15-16 windows of a session the 3-4 at its ends reach past the data;
+    # on a loaded machine the others lose windows where the yaw-rate setpoints
+    # reached the vehicle with holes (the speed response's SNR then drops).
+    f, _tap = _flight(flights, tmp_path, ARDUPILOT, "--esc-rate", "25")
+    cal = f.calibrate(sessions=5)
+    assert cal.rc == 0, cal.stderr[-2000:]
+    f.set_param("SIM_M3_KT", 0.9)
+    weak = f.diagnose()
+    assert weak.rc == 0, (_why(weak, f), weak.stderr[-2000:])
+    assert (weak.report["verdict"], weak.report["rotors"]) == ("localized", [3]), _why(weak, f)
+    exc = weak.report["excitation"]
+    rates = exc["esc_rate_hz"]
+    assert all(22.0 < r < 27.0 for r in rates), rates
+    # 10 periods per window from the slowest ESC's 7.6 samples per period
+    # (docs/DIAGNOSIS.md, "Excitation planned from the telemetry's rate").
+    assert exc["frequency_hz"] == pytest.approx(min(rates) * 10 / 76.2, rel=0.08), exc
+    _check_excitation(weak.report, ARDUPILOT)
+    assert _vehicle_mode(f) == LOITER
+    print(f"ardupilot 25 Hz kT x0.9 rotor 3: {_why(weak, f)} | {exc}")
+
+
 def test_ardupilot_default_blheli_rate_is_refused_naming_servo_blh_trate(
     flights: list[RelayFlight], tmp_path: Path
 ) -> None:
