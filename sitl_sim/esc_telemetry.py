@@ -63,16 +63,20 @@ from numpy.typing import NDArray
 
 __all__ = [
     "JITTER_KINDS",
+    "RPM_ENCODINGS",
     "TELEMETRY_PRESETS",
     "EscHeld",
     "EscTelemetry",
     "EscTelemetryCore",
     "EscTelemetryModel",
+    "encode_rpm",
     "esc_telemetry",
     "telemetry_preset",
 ]
 
 JITTER_KINDS = ("uniform", "exponential")
+#: Speed encodings on the ESC's wire (EscTelemetryModel.rpm_encoding).
+RPM_ENCODINGS = ("plain", "erpm100", "dshot_period")
 
 _RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 
@@ -96,7 +100,22 @@ class EscTelemetryModel:
         Report the mean current since the ESC's previous refresh (True) or a
         point sample.
     rpm_quantum, current_quantum_a, voltage_quantum_v
-        Wire resolution; 0 leaves the value as it is.
+        Wire resolution; 0 leaves the value as it is. ``rpm_quantum`` applies
+        to the ``"plain"`` rpm encoding only.
+    rpm_encoding
+        How the speed reaches the flight controller (:data:`RPM_ENCODINGS`):
+        ``"plain"`` (an rpm number rounded to ``rpm_quantum``), ``"erpm100"``
+        (BLHeli_32 / KISS serial telemetry: electrical rpm / 100 as an
+        integer, turned into rpm by ArduPilot as ``erpm100 * 200 / poles`` in
+        integers, libraries/AP_BLHeli/AP_BLHeli.cpp; 14.3 rpm steps with 14
+        poles) or ``"dshot_period"`` (bidirectional DShot: the electrical
+        period in microseconds as a 9-bit mantissa and 3-bit exponent, decoded
+        to ``(600000 + period/2) / period`` eRPM / 100 and then to rpm as
+        above, libraries/AP_HAL_ChibiOS/RCOutput_bdshot.cpp; Betaflight and
+        PX4 decode the same frame alike).
+    motor_poles
+        Magnet poles of the motor (ArduPilot's SERVO_BLH_POLES, default 14),
+        for the eRPM encodings.
     current_rate_hz
         Refresh rate of current and voltage when slower than the speed's
         (DShot extended telemetry); None: with the speed.
@@ -117,6 +136,8 @@ class EscTelemetryModel:
     timestamps: bool = True
     mean_current: bool = True
     rpm_quantum: float = 0.0
+    rpm_encoding: str = "plain"
+    motor_poles: int = 14
     current_quantum_a: float = 0.0
     voltage_quantum_v: float = 0.0
     current_rate_hz: float | None = None
@@ -143,6 +164,12 @@ class EscTelemetryModel:
                 raise ValueError(f"{key} must be a number >= 0, got {v!r}")
         if self.jitter not in JITTER_KINDS:
             raise ValueError(f"jitter must be one of {JITTER_KINDS}, got {self.jitter!r}")
+        if self.rpm_encoding not in RPM_ENCODINGS:
+            raise ValueError(
+                f"rpm_encoding must be one of {RPM_ENCODINGS}, got {self.rpm_encoding!r}"
+            )
+        if not (isinstance(self.motor_poles, int) and self.motor_poles >= 2):
+            raise ValueError(f"motor_poles must be an integer >= 2, got {self.motor_poles!r}")
 
     @property
     def is_identity(self) -> bool:
@@ -153,6 +180,7 @@ class EscTelemetryModel:
             and self.current_rate_hz is None
             and self.current_tau_s == 0.0
             and self.rpm_quantum == 0.0
+            and self.rpm_encoding == "plain"
             and self.current_quantum_a == 0.0
             and self.voltage_quantum_v == 0.0
         )
@@ -177,6 +205,8 @@ class EscTelemetryModel:
             "timestamps": self.timestamps,
             "mean_current": self.mean_current,
             "rpm_quantum": self.rpm_quantum,
+            "rpm_encoding": self.rpm_encoding,
+            "motor_poles": self.motor_poles,
             "current_quantum_a": self.current_quantum_a,
             "voltage_quantum_v": self.voltage_quantum_v,
             "current_rate_hz": self.current_rate_hz,
@@ -222,13 +252,15 @@ TELEMETRY_PRESETS: dict[str, EscTelemetryModel] = {
     ),
     # BLHeli_32 / AM32 serial telemetry through ArduPilot's AP_BLHeli: one ESC
     # asked per poll, SERVO_BLH_TRATE Hz per ESC (default 10,
-    # libraries/AP_BLHeli/AP_BLHeli.cpp); ESC_TELEMETRY_1_TO_4 carries rpm,
-    # voltage in cV and current in cA, and no timestamp.
+    # libraries/AP_BLHeli/AP_BLHeli.cpp); the 10-byte frame carries eRPM / 100,
+    # which AP_BLHeli turns into rpm as `erpm100 * 200 / motor_poles` in integers
+    # (SERVO_BLH_POLES, default 14: 14.3 rpm steps); ESC_TELEMETRY_1_TO_4 carries
+    # that rpm, voltage in cV and current in cA, and no timestamp.
     "blheli32": EscTelemetryModel(
         name="blheli32",
         esc_rate_hz=10.0,
         timestamps=False,
-        rpm_quantum=1.0,
+        rpm_encoding="erpm100",
         current_quantum_a=0.01,
         voltage_quantum_v=0.01,
         latency_s=_LATENCY_S,
@@ -240,12 +272,15 @@ TELEMETRY_PRESETS: dict[str, EscTelemetryModel] = {
     # real loops run at 400 Hz or more), and current (1 A steps) and voltage
     # (0.25 V steps) in extended frames interleaved about once a second. The
     # flight controller time-stamps the eRPM (PX4's ESC_STATUS has time_usec).
+    # The eRPM frame is the electrical period in microseconds, 9-bit mantissa
+    # and 3-bit exponent, decoded to eRPM / 100 and then to rpm as for BLHeli
+    # (libraries/AP_HAL_ChibiOS/RCOutput_bdshot.cpp).
     "edt": EscTelemetryModel(
         name="edt",
         esc_rate_hz=None,  # resolved to the record's rate
         round_robin=False,
         timestamps=True,
-        rpm_quantum=1.0,
+        rpm_encoding="dshot_period",
         current_quantum_a=1.0,
         voltage_quantum_v=0.25,
         current_rate_hz=1.0,
@@ -444,7 +479,7 @@ class EscTelemetryCore:
         self.rate_hz = float(rate_hz)
         self.n_escs = n
         self.round_robin = model.round_robin if round_robin is None else bool(round_robin)
-        self.rpm = _quantise(np.array(rpm0, dtype=float), model.rpm_quantum)
+        self.rpm = encode_rpm(np.array(rpm0, dtype=float), model)
         self.current_a = _quantise(np.array(current0_a, dtype=float), model.current_quantum_a)
         self.voltage_v = _quantise(np.array(voltage0_v, dtype=float), model.voltage_quantum_v)
         # Per-ESC bookkeeping in plain lists: poll() reads and writes it per ESC.
@@ -533,7 +568,7 @@ class EscTelemetryCore:
         else:
             i, escs = None, range(n)
         for e in escs:
-            self.rpm[0, e] = _quantise(float(rpm[e]), model.rpm_quantum)
+            self.rpm[0, e] = encode_rpm(float(rpm[e]), model)
             self._count[e] = (self._count[e] + 1) % 65536
             self._refresh_t_s[e] = t_s
             if model.current_rate_hz is not None:
@@ -612,7 +647,7 @@ class EscTelemetryCore:
         else:
             fresh = np.ones((p_n, n), dtype=bool)
         count = (np.array(self._count)[None, :] + np.cumsum(fresh, axis=0)) % 65536
-        rpm_p = _quantise(rpm[:, sample_index, :], model.rpm_quantum)
+        rpm_p = encode_rpm(rpm[:, sample_index, :], model)
         rpm_w = rpm_p if not self.round_robin else _hold(fresh, rpm_p, self.rpm)
         frames = np.zeros((p_n, n), dtype=bool)
         cur_f = np.empty_like(rpm_p)
@@ -712,6 +747,44 @@ def _hold(
 def _quantise(x: Any, q: float) -> Any:
     """``x`` (a float or an array) on the wire's grid ``q`` (0: as it is), half to even."""
     return x if q <= 0.0 else np.round(x / q) * q
+
+
+def encode_rpm(rpm: Any, model: EscTelemetryModel) -> Any:
+    """The speed [rpm] a float or an array reaches the receiver as, per ``model.rpm_encoding``.
+
+    Notes
+    -----
+    ``"erpm100"``: the ESC sends ``floor(eRPM / 100)`` (eRPM = rpm * poles / 2)
+    and the flight controller computes ``floor(erpm100 * 200 / poles)``
+    (AP_BLHeli.cpp, integer arithmetic). ``"dshot_period"``: the ESC sends its
+    electrical period ``floor(60e6 / eRPM)`` [us] as ``m << e`` with a 9-bit
+    ``m`` (the smallest ``e`` that fits, lower bits dropped); the flight
+    controller decodes ``erpm100 = (600000 + p / 2) // p`` and the rpm as
+    above (RCOutput_bdshot.cpp). Zero or negative speeds stay 0. Both grids
+    are coarser than the noise-free signal's 5 Hz swing only in the sense of
+    dithering: 14.3 rpm steps against a ~100 rpm response.
+    """
+    if model.rpm_encoding == "plain":
+        return _quantise(rpm, model.rpm_quantum)
+    scalar = isinstance(rpm, float | int)
+    x = np.asarray(rpm, dtype=float)
+    poles = float(model.motor_poles)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        erpm = np.where(x > 0.0, x * poles / 2.0, 0.0)
+        if model.rpm_encoding == "erpm100":
+            erpm100 = np.floor(erpm / 100.0)
+        else:
+            period = np.floor(np.where(erpm > 0.0, 60e6 / erpm, 0.0))
+            period = np.minimum(period, float(511 << 7))  # the frame's largest period
+            # The smallest exponent whose mantissa fits 9 bits (period >> e <= 511).
+            shift = np.maximum(np.ceil(np.log2((period + 1.0) / 512.0)), 0.0)
+            step = np.exp2(shift)
+            period_q = np.floor(period / step) * step
+            erpm100 = np.where(
+                period_q > 0.0, np.floor((600000.0 + np.floor(period_q / 2.0)) / period_q), 0.0
+            )
+        out = np.where(np.isfinite(x), np.floor(erpm100 * 200.0 / poles), x)
+    return float(out) if scalar else out
 
 
 def _reported_current(point: Any, clean: Any, q: Any, q_prev: Any, dt_s: Any) -> Any:

@@ -44,6 +44,7 @@ from companion.diagnosis.lockin import (
     POWER,
     SPEED,
     VOLTAGE,
+    WINDOW_PAST_DATA,
     WindowEstimates,
     WindowSums,
     accumulate_batch,
@@ -128,7 +129,9 @@ class SessionFeatures:
     n_rotors, pairs, excitation_freq_hz
         The layout and excitation this session was analysed with.
     windows_total
-        Windows that received any data (valid or not).
+        Windows inside the measuring interval (valid or not): the two at each
+        end, which the half overlap makes reach past the session's data, are
+        not counted.
     window_start_s
         Start time (vehicle time) of each valid window, ascending.
     amp_speed_rpm, amp_current_a, amp_power_w
@@ -646,8 +649,13 @@ def features_from_windows(
     """
     v = session
     reasons: dict[str, int] = {}
+    past_data = 0
     for why in estimates.reasons[v] if estimates.reasons else ():
-        if why is not None:
+        if why == WINDOW_PAST_DATA:
+            # The half-overlapping windows at the ends of the measuring interval
+            # were never covered: not a rejection, and not counted as a window.
+            past_data += 1
+        elif why is not None:
             reasons[why] = reasons.get(why, 0) + 1
     keep = np.flatnonzero(estimates.valid[v]) if estimates.valid.size else np.zeros(0, int)
     if keep.size:
@@ -689,7 +697,7 @@ def features_from_windows(
         n_rotors=r_n,
         pairs=tuple(config.pairs),
         excitation_freq_hz=config.excitation_freq_hz,
-        windows_total=int(estimates.index.size),
+        windows_total=int(estimates.index.size) - past_data,
         window_start_s=_tuple1(estimates.start_s[keep]),
         amp_speed_rpm=_tuple2(amp[:, :, SPEED]),
         amp_current_a=_tuple2(amp[:, :, CURRENT]),

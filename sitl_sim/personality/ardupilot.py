@@ -25,9 +25,11 @@ held.
 
 Its telemetry: ESC_TELEMETRY_1_TO_4 (AP_ESC_Telem::send_esc_telemetry_mavlink:
 integer rpm, cV, cA, degC, mAh and a count, no timestamp), each ESC refreshed
-round-robin at SERVO_BLH_TRATE Hz; SERVO_OUTPUT_RAW in PWM between MOT_PWM_MIN
-and MOT_PWM_MAX. ESC_STATUS, ESC_INFO and ACTUATOR_OUTPUT_STATUS are refused as
-GCS_MAVLINK::set_message_interval refuses any message without an ap_message
+round-robin at SERVO_BLH_TRATE Hz with the ``blheli32`` telemetry model (rpm in
+200 / 14 rpm steps: BLHeli serial telemetry's eRPM / 100); SERVO_OUTPUT_RAW in
+PWM between MOT_PWM_MIN and MOT_PWM_MAX. ESC_STATUS, ESC_INFO and
+ACTUATOR_OUTPUT_STATUS are refused as GCS_MAVLINK::set_message_interval refuses
+any message without an ap_message
 (libraries/GCS_MAVLink/GCS_Common.cpp): MAV_RESULT_DENIED and the STATUSTEXT
 "No ap_message for mavlink id (N)".
 """
@@ -39,6 +41,7 @@ from collections.abc import Sequence
 from typing import Any, Final
 
 from companion.mavlink.stacks import ARDUPILOT, MAV_AUTOPILOT_ARDUPILOTMEGA, ArduCopterMode
+from sitl_sim.esc_telemetry import telemetry_preset
 from sitl_sim.mavlink_fastframe import prepack
 from sitl_sim.mavlink_vehicle import (
     CMD_GET_MESSAGE_INTERVAL,
@@ -351,6 +354,11 @@ class ArduCopterFace(PersonalityFace):
         self._builders[MSG_EXTENDED_SYS_STATE] = self._extended_sys_state_mc
         self._commands[CMD_GET_MESSAGE_INTERVAL] = self._cmd_get_message_interval
         self._commands[CMD_NAV_TAKEOFF] = self._cmd_takeoff
+        # BLHeli_32 serial telemetry, as SERVO_BLH_TRATE implies: the speed comes
+        # as eRPM / 100 and AP_BLHeli turns it into rpm in 200 / SERVO_BLH_POLES
+        # steps (14.3 rpm with the default 14 poles; AP_BLHeli.cpp,
+        # read_telemetry_packet); current and voltage in cA and cV.
+        self.set_esc_telemetry_model(telemetry_preset("blheli32"))
 
     def _on_param_changed(self, name: str) -> None:
         if name == ESC_RATE_ALIAS:

@@ -13,6 +13,7 @@ from sitl_sim.esc_telemetry import (
     TELEMETRY_PRESETS,
     EscTelemetryCore,
     EscTelemetryModel,
+    encode_rpm,
     esc_telemetry,
     telemetry_preset,
 )
@@ -316,3 +317,42 @@ def test_core_runs_of_polls_split_anywhere_give_the_same_readings() -> None:
             axis = 0 if field in ("fresh", "count") else 1
             joined = np.concatenate([getattr(p, field) for p in parts if p is not None], axis=axis)
             assert np.array_equal(joined, getattr(whole, field)), field
+
+
+def _erpm100_rpm(rpm: float, poles: int) -> int:
+    # AP_BLHeli.cpp: the frame carries eRPM / 100; rpm = erpm100 * 200 / motor_poles.
+    return (int(rpm * poles / 2) // 100 * 200) // poles
+
+
+def _dshot_period_rpm(rpm: float, poles: int) -> int:
+    # RCOutput_bdshot.cpp: period [us] = mantissa (9 bits) << exponent (3 bits);
+    # erpm100 = (600000 + period / 2) / period; rpm = erpm100 * 200 / motor_poles.
+    period = int(60e6 / (rpm * poles / 2))
+    e = 0
+    while (period >> e) > 511:
+        e += 1
+    q = (period >> e) << e
+    return ((600000 + q // 2) // q * 200) // poles
+
+
+@pytest.mark.parametrize("poles", [12, 14])
+def test_erpm_encodings_follow_the_flight_controllers_integer_decoding(poles: int) -> None:
+    rpm = np.random.default_rng(poles).uniform(300.0, 15000.0, 5000)
+    for encoding, ref in (("erpm100", _erpm100_rpm), ("dshot_period", _dshot_period_rpm)):
+        model = EscTelemetryModel(rpm_encoding=encoding, motor_poles=poles)
+        got = encode_rpm(rpm, model)
+        assert np.array_equal(got, [ref(float(r), poles) for r in rpm]), encoding
+        assert encode_rpm(float(rpm[0]), model) == got[0]
+        if encoding == "erpm100":
+            # Steps of 200 / poles rpm (14.3 at 14 poles), truncated.
+            assert np.all((rpm - got >= 0.0) & (rpm - got < 200.0 / poles + 1.0))
+        else:
+            # The eRPM / 100 step (rounded) plus the period's dropped low bits
+            # (at most 2 us of 511-1022 us: 0.4 %).
+            assert np.all(np.abs(got - rpm) < 200.0 / poles + 0.004 * rpm + 1.0)
+    assert telemetry_preset("blheli32").rpm_encoding == "erpm100"
+    assert telemetry_preset("edt").rpm_encoding == "dshot_period"
+    zero = encode_rpm(np.array([0.0, -5.0, np.nan]), telemetry_preset("blheli32"))
+    assert zero[0] == 0.0 and zero[1] == 0.0 and np.isnan(zero[2])
+    with pytest.raises(ValueError, match="rpm_encoding"):
+        EscTelemetryModel(rpm_encoding="hall")

@@ -218,6 +218,10 @@ def test_esc_telemetry_in_integer_units() -> None:
         assert msg.current[i] == pytest.approx(sample.current_a[i] * 100, abs=15)  # cA
         assert msg.temperature[i] == round(sample.temperature_c[i])
         assert msg.count[i] > 0
+        # BLHeli serial telemetry: eRPM / 100 in the frame, rpm = erpm100 * 200 / 14
+        # in integers (AP_BLHeli.cpp): every value sits on that grid.
+        k = round(msg.rpm[i] * 14 / 200)
+        assert msg.rpm[i] in {(j * 200) // 14 for j in (k - 1, k, k + 1)}, msg.rpm[i]
     assert not hasattr(msg, "time_usec")
 
 
