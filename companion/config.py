@@ -29,7 +29,7 @@ Public API (what :mod:`companion.cli` and :mod:`companion.service` call)::
 
 Sections (see deploy/config.example.toml for a commented file):
 :class:`MavlinkConfig` ``[mavlink]``, :class:`MqttConfig` ``[mqtt]``,
-:class:`SessionConfig` ``[session]``, :class:`TriggerConfig` ``[trigger]``,
+:class:`SessionSection` ``[session]``, :class:`TriggerConfig` ``[trigger]``,
 :class:`StateConfig` ``[state]``, :class:`LogConfig` ``[log]`` and the
 free-form ``[diagnosis]`` pass-through (:class:`DiagnosisSection`).
 
@@ -72,7 +72,7 @@ __all__ = [
     "MavlinkConfig",
     "MqttConfig",
     "MqttEndpoint",
-    "SessionConfig",
+    "SessionSection",
     "StateConfig",
     "TriggerConfig",
     "VehicleSection",
@@ -255,7 +255,7 @@ class MqttConfig:
 
 
 @dataclass(frozen=True)
-class SessionConfig:
+class SessionSection:
     """``[session]``: the excitation, the gate before it and the abort limits.
 
     ``amplitude`` is the peak per-rotor offset in normalised motor-command
@@ -374,7 +374,7 @@ class Config:
 
     mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
     mqtt: MqttConfig = field(default_factory=MqttConfig)
-    session: SessionConfig = field(default_factory=SessionConfig)
+    session: SessionSection = field(default_factory=SessionSection)
     vehicle: VehicleSection = field(default_factory=VehicleSection)
     trigger: TriggerConfig = field(default_factory=TriggerConfig)
     state: StateConfig = field(default_factory=StateConfig)
@@ -494,7 +494,7 @@ class Config:
 _SECTIONS: dict[str, type] = {
     "mavlink": MavlinkConfig,
     "mqtt": MqttConfig,
-    "session": SessionConfig,
+    "session": SessionSection,
     "vehicle": VehicleSection,
     "trigger": TriggerConfig,
     "state": StateConfig,

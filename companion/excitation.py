@@ -137,7 +137,7 @@ class ExcitationConfig:
     """
 
     frequency_hz: float = 5.0
-    amplitude: float = 0.03
+    amplitude: float = 0.013
     ramp_s: float = 1.0
     pattern: tuple[float, ...] = (1.0, 1.0, -1.0, -1.0)
 

@@ -215,7 +215,7 @@ class SessionConfig:
     mode_confirm_timeout_s: float = 3.0
     mode_confirm_grace_s: float = 0.5
     restore_timeout_s: float = 5.0
-    offset_rate_hz: float = 100.0
+    offset_rate_hz: float = 60.0
     offboard: OffboardConfig = field(default_factory=OffboardConfig)
     min_frequency_hz: float = 2.0
 

@@ -251,3 +251,19 @@ def test_autopilot_flag_overrides_the_file() -> None:
         parse_config('[vehicle]\nautopilot = "px4"\n'), {"vehicle.autopilot": "generic"}
     )
     assert cfg.vehicle.autopilot == "generic"
+
+
+def test_an_empty_file_builds_exactly_the_cores_defaults() -> None:
+    # One vocabulary of defaults: a key left out of the TOML means the core's own
+    # default, never a second number written in this layer (offset_rate_hz was
+    # 60 here and 100 in the core; the excitation amplitude 0.013 and 0.03).
+    from companion.environment_model import HistoryConfig
+    from companion.mavlink.vehicle import VehicleConfig
+    from companion.session import SessionConfig
+    from companion.trigger import AutoTriggerConfig
+
+    cfg = parse_config("")
+    assert cfg.build_session_config() == SessionConfig()
+    assert cfg.build_trigger_config() == AutoTriggerConfig()
+    assert cfg.build_vehicle_config() == VehicleConfig()
+    assert cfg.build_history_config() == HistoryConfig()

@@ -513,7 +513,10 @@ def test_offsets_bounded_only_while_exciting_and_at_least_50_hz(rate: float) -> 
     _check_offsets(sim, cfg.amplitude)
     nonzero = [(loc, vt, so) for loc, vt, so, _ in sim.sent if any(so.offsets)]
     assert nonzero
-    assert max(max(abs(x) for x in so.offsets) for _, _, so in nonzero) > 0.99 * cfg.amplitude
+    # The sine sampled at the offset rate: its largest sample is at worst half a
+    # sample period from the crest (12 samples a period at 60 Hz and 5 Hz).
+    crest = math.cos(math.pi * cfg.frequency_hz / sim.session.config.offset_rate_hz)
+    assert max(max(abs(x) for x in so.offsets) for _, _, so in nonzero) > crest * cfg.amplitude
     # Every offset is the pattern times one scalar.
     for _, _, so in nonzero:
         k = so.offsets[0]
