@@ -58,9 +58,9 @@ class HistoryPlan:
     ramp_sessions
         Sessions over which the faults grow to full size (0: a step).
     temperature_c_mean, temperature_c_std
-        Air temperature per session [degC]: normal.
+        Air temperature per session [degC]: normal, truncated at 3 sigma.
     baro_alt_m_mean, baro_alt_m_std
-        Pressure altitude per session [m]: normal.
+        Pressure altitude per session [m]: normal, truncated at 3 sigma.
     payload_kg_max
         Declared payload per session [kg]: uniform on ``[0, payload_kg_max]``
         (declared, so the history test expects its hover-speed shift).
@@ -186,8 +186,13 @@ def run_history_campaign(
     t0 = time.perf_counter()
     for k in range(plan.sessions):
         env = np.random.default_rng([seed, 41, k])
-        temp = plan.temperature_c_mean + plan.temperature_c_std * env.standard_normal(n_v)
-        alt = plan.baro_alt_m_mean + plan.baro_alt_m_std * env.standard_normal(n_v)
+        # Normal draws truncated at 3 sigma: a hot day at a high field together
+        # beyond that asks more thrust than the altitude loop can trim
+        # (THRUST_DEMAND_RANGE), which no operator would fly a diagnosis in.
+        z_t = np.clip(env.standard_normal(n_v), -3.0, 3.0)
+        z_a = np.clip(env.standard_normal(n_v), -3.0, 3.0)
+        temp = plan.temperature_c_mean + plan.temperature_c_std * z_t
+        alt = plan.baro_alt_m_mean + plan.baro_alt_m_std * z_a
         payload = env.uniform(0.0, plan.payload_kg_max, n_v) if plan.payload_kg_max else None
         soc = env.uniform(plan.soc_min, 1.0, n_v)
         r = fault_scale(plan, k)
@@ -252,4 +257,3 @@ def run_history_campaign(
         "flown_s": round(flown_s, 1),
         "scenarios": [r.summary(plan) for r in results],
     }
-
