@@ -1,7 +1,8 @@
 """The emulator stands apart from the service (docs/ARCHITECTURE.md).
 
 ``sitl_sim`` imports of ``companion`` only the MAVLink dialect and stack tables
-and the diagnosis core (the campaign runs the product's own pipeline); the
+and the diagnosis core and history test (the campaign runs the product's own
+pipeline); the
 service never imports ``sitl_sim`` outside ``companion/demo.py``. Checked
 statically with :mod:`ast` over every file (no import side effects):
 ``import``, ``from ... import`` (relative ones resolved), anywhere in a file
@@ -26,6 +27,8 @@ SIM_MAY_IMPORT = (
     "companion.mavlink.dialect_gen",
     "companion.mavlink.stacks",
     "companion.diagnosis",
+    # The history test's pure model: the history campaign runs the service's own test.
+    "companion.environment_model",
 )
 
 #: What those modules may pull in, transitively: themselves, the packages
