@@ -766,7 +766,10 @@ def encode_rpm(rpm: Any, model: EscTelemetryModel) -> Any:
     """
     if model.rpm_encoding == "plain":
         return _quantise(rpm, model.rpm_quantum)
-    scalar = isinstance(rpm, float | int)
+    if isinstance(rpm, float | int):
+        # The live emulator's per-poll path: plain integer arithmetic, as the
+        # decoders do it, without building arrays for one number.
+        return _encode_rpm_float(float(rpm), model)
     x = np.asarray(rpm, dtype=float)
     poles = float(model.motor_poles)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
@@ -784,7 +787,25 @@ def encode_rpm(rpm: Any, model: EscTelemetryModel) -> Any:
                 period_q > 0.0, np.floor((600000.0 + np.floor(period_q / 2.0)) / period_q), 0.0
             )
         out = np.where(np.isfinite(x), np.floor(erpm100 * 200.0 / poles), x)
-    return float(out) if scalar else out
+    return out
+
+
+def _encode_rpm_float(rpm: float, model: EscTelemetryModel) -> float:
+    """:func:`encode_rpm` of one speed (the same numbers, element for element)."""
+    if not math.isfinite(rpm):
+        return rpm
+    if rpm <= 0.0:
+        return 0.0
+    poles = model.motor_poles
+    erpm = rpm * poles / 2.0
+    if model.rpm_encoding == "erpm100":
+        erpm100 = math.floor(erpm / 100.0)
+    else:
+        period = min(math.floor(60e6 / erpm), 511 << 7)
+        shift = max(period.bit_length() - 9, 0)  # smallest e with period >> e <= 511
+        period_q = (period >> shift) << shift
+        erpm100 = (600_000 + period_q // 2) // period_q if period_q > 0 else 0
+    return float(math.floor(erpm100 * 200.0 / poles))
 
 
 def _reported_current(point: Any, clean: Any, q: Any, q_prev: Any, dt_s: Any) -> Any:

@@ -264,8 +264,7 @@ def _decide(
     # pair names the one of its rotors whose own isolation moved most.
     duty = config.esc_mode == "duty"
     w_dev: dict[str, float | None] = {}
-    w_out: dict[str, bool] = {}
-    w_judged: list[str] = []
+    w_out: dict[str, bool] = {}  # judged statistic -> out of its band
     w_keys = [(f"w{i}{j}", f"s{i}{j}", config.pair_floor) for i, j in config.pairs] + [
         (f"w_iso_{m}", f"iso_{m}", config.isolation_floor) for m in range(1, config.n_rotors + 1)
     ]
@@ -275,11 +274,12 @@ def _decide(
             continue
         dev = stats[key] - base.centre[key]
         w_dev[key] = dev
-        band = _band(base, key, floor, config, own_se)
-        if not (duty and math.isfinite(band)) or current_key in judged:
+        if not duty or current_key in judged:
             continue
-        w_judged.append(key)
-        w_out[key] = abs(dev) > band
+        band = _band(base, key, floor, config, own_se)
+        if math.isfinite(band):
+            w_out[key] = abs(dev) > band
+    w_judged = list(w_out)
     w_named: set[int] = {m for m in range(1, config.n_rotors + 1) if w_out.get(f"w_iso_{m}", False)}
     for i, j in config.pairs:
         if w_out.get(f"w{i}{j}", False):
@@ -295,7 +295,7 @@ def _decide(
     details["speed_response_deviation"] = {
         k: None if v is None else _finite(v) for k, v in w_dev.items()
     }
-    details["speed_response_judged"] = list(w_judged)
+    details["speed_response_judged"] = w_judged
     judged.extend(w_judged)
 
     # --- common mode ---------------------------------------------------------------

@@ -116,7 +116,7 @@ class ScenarioHistory:
         onset = plan.sessions if self.healthy else plan.onset_session
         early = [a for a in self.alarm_session if 0 <= a < onset]
         # Sessions monitored before the onset (each vehicle until its first alarm).
-        exposure = sum(min(a, onset) if 0 <= a < onset else onset for a in self.alarm_session)
+        exposure = sum(a if 0 <= a < onset else onset for a in self.alarm_session)
         out: dict[str, Any] = {
             "name": self.name,
             "vehicles": n,

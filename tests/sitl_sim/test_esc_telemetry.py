@@ -342,7 +342,8 @@ def test_erpm_encodings_follow_the_flight_controllers_integer_decoding(poles: in
         model = EscTelemetryModel(rpm_encoding=encoding, motor_poles=poles)
         got = encode_rpm(rpm, model)
         assert np.array_equal(got, [ref(float(r), poles) for r in rpm]), encoding
-        assert encode_rpm(float(rpm[0]), model) == got[0]
+        # The live path's scalar form gives the same number for every speed.
+        assert [encode_rpm(float(r), model) for r in rpm] == got.tolist()
         if encoding == "erpm100":
             # Steps of 200 / poles rpm (14.3 at 14 poles), truncated.
             assert np.all((rpm - got >= 0.0) & (rpm - got < 200.0 / poles + 1.0))
