@@ -357,6 +357,9 @@ class RotorHealthService:
                 if pollable:
                     busy = self.session.active
                     vehicle.poll(next_poll_s=ACTIVE_TICK_S if busy else IDLE_TICK_S)
+                # Caught up with the link here: its silences are measured to this read,
+                # not to the tick below (a stall in between is ours, not the link's).
+                self.session.monitor.link_read(self._clock())
                 for rep in reports.take_all():
                     if isinstance(rep, CommandRequest):
                         self._on_command(vehicle, rep)

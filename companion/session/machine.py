@@ -898,6 +898,10 @@ class DiagnosticSession:
 
     def _loss(self, now_s: float) -> str | None:
         mon = self.monitor
+        # Nothing at all for the telemetry timeout: blind to excursions, whichever
+        # stream one would name (the per-stream checks need other reports to judge).
+        if mon.link_silent_s(now_s) > self.config.gate.telemetry_timeout_s:
+            return "vehicle link lost"
         if not mon.heartbeat_fresh(now_s):
             return "vehicle heartbeat lost"
         if not self._gated and not self._exciting:

@@ -97,6 +97,11 @@ class VehicleMonitor:
         self._esc_last: list[tuple[float, float, float] | None] = [None] * n_rotors
         self._esc_fresh_v: list[deque[float]] = [deque(maxlen=512) for _ in range(n_rotors)]
         self._esc_seen_s = [-math.inf] * n_rotors
+        #: Newest ``received_s`` of any report from the vehicle: the evidence that the
+        #: link delivered up to then (see :meth:`esc_problems`).
+        self._rx_s = -math.inf
+        #: When the consumer last read everything the link held (:meth:`link_read`).
+        self._read_s: float | None = None
         self._esc_valid_s = [-math.inf] * n_rotors
         self._att_ok_since: float | None = None
         self._pos_ok_since: float | None = None
@@ -107,6 +112,8 @@ class VehicleMonitor:
 
     def update(self, report: TelemetryReport) -> None:
         """Take one report."""
+        if report.received_s > self._rx_s:
+            self._rx_s = report.received_s
         if isinstance(report, EscReport):
             self._observe_time(report.received_s, report.time_s)
             self.last_fresh = self.fresh_mask(report, record=True)
@@ -221,15 +228,54 @@ class VehicleMonitor:
 
     # --- queries ----------------------------------------------------------------------------
 
+    # A stream is judged lost against the newest report of any kind, not against the
+    # clock: a report that came after the stream's last one shows the link delivered
+    # and the stream did not. Against ``now_s`` alone a companion that stalled (its
+    # event loop starved longer than a timeout, the backlog not read yet) or a link
+    # that paused as a whole would blame the ESCs or the attitude for its own gap.
+    # The whole link going silent is judged apart (:meth:`link_silent_s`), against the
+    # last time the consumer read the link, not against ``now_s``.
+
+    def link_read(self, read_s: float) -> None:
+        """The consumer has read everything the link held at local time ``read_s``.
+
+        The service calls this on every pass of its loop, right after reading the
+        socket; a silence is then measured up to that read, so a loop that stalls
+        between its read and its checks does not see a silence that is only its own.
+        Without calls, ``now_s`` of the queries is taken as read.
+        """
+        self._read_s = read_s
+
+    def link_silent_s(self, now_s: float) -> float:
+        """How long [local s] no report at all came from the vehicle, up to the last
+        read of the link (inf if none ever came)."""
+        read_s = now_s if self._read_s is None else min(now_s, self._read_s)
+        return max(0.0, read_s - self._rx_s)
+
     def heartbeat_fresh(self, now_s: float) -> bool:
-        """A vehicle HEARTBEAT arrived within the timeout."""
+        """A vehicle HEARTBEAT arrived within the timeout of the newest report, and
+        the link was not silent for longer than that."""
         hb = self.heartbeat
-        return hb is not None and now_s - hb.received_s <= self._cfg.heartbeat_timeout_s
+        timeout = self._cfg.heartbeat_timeout_s
+        return (
+            hb is not None
+            and self._rx_s - hb.received_s <= timeout
+            and self.link_silent_s(now_s) <= timeout
+        )
+
+    def _stale(self, seen_s: float, timeout_s: float) -> bool:
+        # Never seen is stale; otherwise other reports came more than the timeout after.
+        return seen_s == -math.inf or self._rx_s - seen_s > timeout_s
 
     def esc_problems(self, now_s: float, *, in_session: bool) -> list[str]:
-        """Readable ESC problems: lost / never seen / zero-rpm ESCs, named 1-based."""
+        """Readable ESC problems: lost / never seen / zero-rpm ESCs, named 1-based.
+
+        An ESC is lost when other reports from the vehicle arrived more than
+        ``esc_timeout_s`` after its last valid sample (``now_s`` is not used: a
+        silent link is :meth:`heartbeat_fresh`'s to report).
+        """
         timeout = self._cfg.esc_timeout_s
-        stale = [i + 1 for i in range(self._n) if now_s - self._esc_seen_s[i] > timeout]
+        stale = [i + 1 for i in range(self._n) if self._stale(self._esc_seen_s[i], timeout)]
         if len(stale) == self._n:
             never = all(s == -math.inf for s in self._esc_seen_s)
             return ["no ESC telemetry" if never and not in_session else "ESC telemetry lost"]
@@ -239,23 +285,24 @@ class VehicleMonitor:
         zero = [
             i + 1
             for i in range(self._n)
-            if (i + 1) not in stale and now_s - self._esc_valid_s[i] > timeout
+            if (i + 1) not in stale and self._stale(self._esc_valid_s[i], timeout)
         ]
         if zero:
             out.append(f"ESC {', '.join(map(str, zero))} reports 0 rpm")
         return out
 
     def telemetry_problems(self, now_s: float) -> list[str]:
-        """ATTITUDE / LOCAL_POSITION_NED missing or stale."""
+        """ATTITUDE / LOCAL_POSITION_NED missing or stale (against the newest report,
+        as in :meth:`esc_problems`)."""
         timeout = self._cfg.telemetry_timeout_s
         out: list[str] = []
         if self.attitude is None:
             out.append("no attitude telemetry")
-        elif now_s - self.attitude.received_s > timeout:
+        elif self._stale(self.attitude.received_s, timeout):
             out.append("attitude telemetry lost")
         if self.position is None:
             out.append("no position telemetry")
-        elif now_s - self.position.received_s > timeout:
+        elif self._stale(self.position.received_s, timeout):
             out.append("position telemetry lost")
         return out
 

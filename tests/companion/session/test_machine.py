@@ -15,7 +15,7 @@ import itertools
 import math
 import random
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pytest
@@ -129,6 +129,7 @@ class VehicleState:
     esc_alive: list[bool] = field(default_factory=lambda: [True] * 4)
     esc_zero: list[bool] = field(default_factory=lambda: [False] * 4)
     attitude_alive: bool = True
+    silent: bool = False  # the whole link: nothing at all arrives
     time_offset_s: float = 0.0  # a reboot sets it negative
 
 
@@ -150,6 +151,9 @@ class SimVehicle:
     tick_stall
         ``(n, extra_s)``: every n-th deadline-driven tick wakes ``extra_s`` later
         still (a loaded machine's occasional long wake-up); n = 0 never.
+    companion_stalls
+        ``(start_s, duration_s)`` local intervals in which the companion's loop does
+        not run (see :meth:`run_until`).
     deny_reason
         Refuse DIAG_HOVER with this STATUSTEXT.
     answer_modes
@@ -177,8 +181,11 @@ class SimVehicle:
         current_gain: Sequence[float] = (1.0, 1.0, 1.0, 1.0),
         vehicle_t0_s: float = 123.4,
         esc_hz: float = 250.0,
+        companion_stalls: Sequence[tuple[float, float]] = (),
     ) -> None:
         self.session = session
+        self.companion_stalls = list(companion_stalls)
+        self._read_s = 0.0
         self.rate = rate
         self.latency_s = latency_s
         self.jitter_s = jitter_s
@@ -255,6 +262,8 @@ class SimVehicle:
 
     def _make(self, name: str, gen_local: float) -> TelemetryReport | None:
         v = self.v
+        if v.silent:
+            return None
         t_v = self.vehicle_time(gen_local)
         rcv = gen_local + self._delay()
         if name == "esc":
@@ -348,7 +357,20 @@ class SimVehicle:
                 self.now_s = max(self.now_s, t)
                 hook(self)
             t, _, kind, payload = heapq.heappop(self._events)
+            stall_end = self._stalled_until(t) if kind in ("report", "tick") else None
+            if stall_end is not None:
+                # The companion's loop is not running: its next tick comes at the end
+                # of the stall, *before* it reads the backlog (the worst order), and
+                # every report waiting in the socket is stamped when it is read.
+                if kind == "tick":
+                    self._push(stall_end, "tick", self._read_s)
+                else:
+                    rep = replace(payload, received_s=stall_end + 1e-6)  # type: ignore[type-var]
+                    self._push(stall_end + 1e-6, "report", rep)
+                continue
             self.now_s = max(self.now_s, t)
+            if kind in ("report", "tick"):
+                self._read_s = self.now_s  # the companion's loop ran
             if kind == "gen":
                 assert isinstance(payload, tuple)
                 name, k = payload
@@ -362,6 +384,11 @@ class SimVehicle:
                 assert not isinstance(payload, (tuple, type(None), int, ModeOutcome))
                 self.execute(self.session.handle(payload))  # type: ignore[arg-type]
             elif kind == "tick":
+                # Reports are delivered as they arrive: read up to now, except for the
+                # tick that ends a stall (read up to the stall's start).
+                read_s = self.now_s if payload is None else payload
+                assert isinstance(read_s, float)
+                self.session.monitor.link_read(read_s)
                 self.execute(self.session.tick(self.now_s))
                 if self.tick_hz is not None:
                     nxt = self.now_s + 1.0 / self.tick_hz
@@ -383,6 +410,12 @@ class SimVehicle:
                 self.execute(self.session.mode_outcome(self.now_s, payload))
             if stop is not None and stop(self):
                 return
+
+    def _stalled_until(self, t: float) -> float | None:
+        for start, duration in self.companion_stalls:
+            if start <= t < start + duration:
+                return start + duration
+        return None
 
     def run_to_state(self, state: SessionState, t_max_s: float = 120.0) -> None:
         self.run_until(t_max_s, stop=lambda s: s.session.state is state)
@@ -793,6 +826,7 @@ ABORT_CASES: list[tuple[str, Callable[[SimVehicle], None], str, bool]] = [
     ("esc3", lambda s: s.v.esc_alive.__setitem__(2, False), "ESC 3 telemetry lost", True),
     ("esc-all", lambda s: setattr(s.v, "esc_alive", [False] * 4), "ESC telemetry lost", True),
     ("esc-zero", lambda s: s.v.esc_zero.__setitem__(0, True), "ESC 1 reports 0 rpm", True),
+    ("link-silent", lambda s: setattr(s.v, "silent", True), "vehicle link lost", True),
     ("attitude", lambda s: setattr(s.v, "attitude_alive", False), "attitude telemetry lost", True),
     ("attitude-nan", lambda s: setattr(s.v, "roll_rad", math.nan), "attitude telemetry lost", True),
     ("disarm", lambda s: setattr(s.v, "armed", False), "vehicle disarmed", True),
@@ -839,6 +873,39 @@ def test_each_abort_cause_stops_offsets_and_restores_poshold(
         assert new_requests == []
     # Detection latency: within the loss timeouts (local s) or at once.
     assert sim.now_s - t_cause <= 3.0 + 0.2 + sim.session.config.restore_timeout_s
+
+
+@pytest.mark.parametrize("stall_s", [0.8, 1.5, 2.5])
+def test_a_companion_stall_is_not_blamed_on_the_vehicle(stall_s: float) -> None:
+    # The companion's loop does not run for longer than the ESC (0.5 s) and telemetry
+    # (1 s) timeouts, then ticks before it has read the backlog: the datagrams are in
+    # its socket, the vehicle sent everything. Nothing was lost, so the session goes on.
+    sim, _ = started()
+    sim.run_to_state(S.MEASURING)
+    t0 = sim.now_s + 0.5
+    sim.companion_stalls.append((t0, stall_s))
+    sim.run_until(t0 + stall_s + 0.1)
+    assert sim.session.state is S.MEASURING, sim.transitions()
+    sim.run_to_state(S.FINISHED)
+    (rep,) = sim.reports()
+    assert rep.result.verdict is Verdict.HEALTHY, rep.result.reason
+
+
+def test_esc_loss_is_still_found_after_a_companion_stall() -> None:
+    # The ESCs stop during a stall; the backlog read after it shows the other streams
+    # went on without them: lost, within the timeout of the stall's end.
+    sim, _ = started(ramp_s=4.0)
+    sim.run_to_state(S.MEASURING)
+    t0 = sim.now_s + 0.5
+    sim.companion_stalls.append((t0, 1.5))
+    sim.hooks.append((t0 + 0.2, lambda s: setattr(s.v, "esc_alive", [False] * 4)))
+    sim.run_to_state(S.ABORTED, t_max_s=t0 + 10.0)
+    (rep,) = sim.reports()
+    assert rep.result.reason == "ESC telemetry lost"
+    (t_abort,) = [
+        t for t, _, a in sim.actions if isinstance(a, StateChanged) and a.new is S.ABORTING
+    ]
+    assert t_abort - (t0 + 1.5) <= sim.session.config.gate.esc_timeout_s + 0.05
 
 
 def test_abort_during_mode_request_restores_poshold() -> None:
