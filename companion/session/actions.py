@@ -217,6 +217,9 @@ class SessionMetadata:
     """Where :attr:`air_density_mean_kg_m3` came from: ``baro``, ``baro_isa_temperature``,
     ``altitude`` (no barometer: the standard atmosphere at the mean GLOBAL_POSITION_INT
     altitude), or empty (neither heard)."""
+    offsets_skipped: int = 0
+    """Sends of the offset grid skipped because the companion's own loop stalled longer
+    than the catch-up window (each stall is logged with its interval)."""
 
     @property
     def temperature_overall_mean_c(self) -> float:

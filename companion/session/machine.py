@@ -6,6 +6,7 @@ and the safety choices.
 
 from __future__ import annotations
 
+import logging
 import math
 from array import array
 from collections.abc import Sequence
@@ -75,6 +76,8 @@ from companion.telemetry import (
 __all__ = [
     "DiagnosticSession",
 ]
+
+_log = logging.getLogger(__name__)
 
 
 # ----------------------------------------------------------------------------- the session
@@ -167,6 +170,7 @@ class DiagnosticSession:
         self._send_due_local: float | None = None
         self._last_send_local: float | None = None
         self._offsets_sent = 0
+        self._offsets_skipped = 0
         self._esc_samples = 0
         self._act_samples = 0
         self._voltage = _Means(1)
@@ -877,6 +881,17 @@ class DiagnosticSession:
         # stall starts a new grid instead of a burst.
         period_local = self._send_period_local()
         due = self._send_due_local
+        if due is not None and now_s - due >= _CATCH_UP_PERIODS * period_local:
+            # Our own loop stalled (a starved machine): the sends it missed are skipped,
+            # not burst, and said so. The interval is in the session's local clock.
+            skipped = int((now_s - due) / period_local)
+            self._offsets_skipped += skipped
+            _log.warning(
+                "offset stream stalled from %.4f to %.4f s (local clock): %d send(s) skipped",
+                due,
+                now_s,
+                skipped,
+            )
         if due is None or not 0.0 <= now_s - due < _CATCH_UP_PERIODS * period_local:
             due = now_s  # first send, an early one, or a long stall: new grid
         self._send_due_local = due + period_local
@@ -1131,6 +1146,7 @@ class DiagnosticSession:
             esc_samples=self._esc_samples,
             actuator_samples=self._act_samples,
             offsets_sent=self._offsets_sent,
+            offsets_skipped=self._offsets_skipped,
             restore_confirmed=self._restore_confirmed,
             final_state=self._state,
             autopilot=self._stack.name,
