@@ -39,6 +39,8 @@ REPO = Path(__file__).resolve().parents[2]
 #: How long an emulator may take to speak after launch. Mostly imports (numpy, scipy,
 #: the generated dialect): a few seconds on an idle machine, far more on a loaded one.
 STARTUP_S = 60.0
+#: Receive buffer a :class:`MavClient` asks for (see its constructor).
+RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
 
 
 def free_udp_port() -> int:
@@ -56,6 +58,12 @@ class MavClient:
 
     def __init__(self, source: tuple[int, int] = (255, 190), *, key: bytes | None = None) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        # The default receive buffer (208 KiB) holds ~0.2 s of the emulator's telemetry
+        # at --speedup 2: a client starved for longer (a loaded machine) loses the
+        # overflow in the kernel (RcvbufErrors) and a test reads it as a low stream rate
+        # (measured: 0.4 s pauses gave 223 ESC_STATUS per simulated s, 348 datagrams
+        # dropped; with this buffer 250.0 and none). The kernel caps it at rmem_max.
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
         self.sock.bind(("127.0.0.1", 0))
         self.port = int(self.sock.getsockname()[1])
         self.mav = new_codec(*source)
