@@ -29,6 +29,7 @@ __all__ = [
     "COMPANION_COMPONENT_ID",
     "ESC_INFO_CRC_EXTRA",
     "ESC_STATUS_CRC_EXTRA",
+    "FORCE_DISARM_MAGIC",
     "MAVLINK_MSG_ID_ESC_INFO",
     "MAVLINK_MSG_ID_ESC_STATUS",
     "MAV_CMD_USER_1",
@@ -51,6 +52,9 @@ ESC_STATUS_CRC_EXTRA: Final = 10
 AUTOPILOT_COMPONENT_ID: Final = 1  # MAV_COMP_ID_AUTOPILOT1
 COMPANION_COMPONENT_ID: Final = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 MAV_CMD_USER_1: Final = 31010  # ground station -> companion: param1 1 start, 0 cancel
+#: MAV_CMD_COMPONENT_ARM_DISARM param2 that forces arming / disarming (disarm in flight),
+#: as in common.xml and as ArduPilot (AP_Arming) and PX4 (Commander) check it.
+FORCE_DISARM_MAGIC: Final = 21196
 
 #: HEARTBEAT.custom_mode values of the vehicle (docs/INTERFACES.md, "Modes").
 MODE_POSHOLD: Final = 16

@@ -48,6 +48,22 @@ def test_ardupilot_esc_telemetry_matches_ardupilotmega() -> None:
     assert ours.fieldnames == theirs.fieldnames
 
 
+def test_protocol_names_match_upstream_and_the_interface_document() -> None:
+    """The names the modules and tests use instead of raw numbers carry the right values."""
+    assert dialect.AUTOPILOT_COMPONENT_ID == pymavlink_common.MAV_COMP_ID_AUTOPILOT1
+    assert dialect.COMPANION_COMPONENT_ID == pymavlink_common.MAV_COMP_ID_ONBOARD_COMPUTER
+    assert dialect.MAV_CMD_USER_1 == pymavlink_common.MAV_CMD_USER_1
+    arm = pymavlink_common.enums["MAV_CMD"][pymavlink_common.MAV_CMD_COMPONENT_ARM_DISARM]
+    assert f"{dialect.FORCE_DISARM_MAGIC}: force arming/disarming" in arm.param[2]
+    doc = (Path(__file__).resolve().parents[3] / "docs" / "INTERFACES.md").read_text()
+    assert f"component {dialect.COMPANION_COMPONENT_ID}" in doc
+    assert f"MAV_CMD_USER_1 ({dialect.MAV_CMD_USER_1})" in doc
+    modes = [dialect.MODE_POSHOLD, dialect.MODE_LAND, dialect.MODE_DIAG_HOVER]
+    assert list(dialect.MODE_NAMES) == modes
+    for number, name in dialect.MODE_NAMES.items():  # the "Modes" table
+        assert f"| {number} | {name} |" in doc, name
+
+
 def test_bundled_pymavlink_common_still_lacks_them() -> None:
     # The reason this dialect exists; if pymavlink ever gains them the ids must agree.
     for msg_id in (290, 291):
