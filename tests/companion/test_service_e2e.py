@@ -23,7 +23,7 @@ from typing import Any
 
 import pytest
 
-from companion.mavlink.dialect import mavlink
+from companion.mavlink.dialect import COMPANION_COMPONENT_ID, MODE_DIAG_HOVER, MODE_POSHOLD, mavlink
 from sitl_sim.params import friction_for_fraction
 from tests.harness.flight import companion_cmd, run_companion, set_param
 from tests.sitl_sim.conftest import REPO, MavClient, free_udp_port
@@ -118,7 +118,7 @@ def test_healthy_vehicle_is_healthy_and_the_ground_station_sees_it(flight: Fligh
     flight.gcs.pump(1.0)
     texts = [
         m for m in flight.gcs.log[mark:]
-        if m.get_type() == "STATUSTEXT" and m.get_srcComponent() == 191
+        if m.get_type() == "STATUSTEXT" and m.get_srcComponent() == COMPANION_COMPONENT_ID
     ]  # fmt: skip
     assert any(m.text.startswith("RH: ") and m.severity == 6 for m in texts)
     verdicts = [
@@ -179,7 +179,9 @@ def test_sigterm_mid_session_restores_poshold(flight: Flight) -> None:
     )  # fmt: skip
     try:
         flight.gcs.wait_for(
-            "HEARTBEAT", 60.0, lambda m: m.get_srcComponent() == 1 and m.custom_mode == 25
+            "HEARTBEAT",
+            60.0,
+            lambda m: m.get_srcComponent() == 1 and m.custom_mode == MODE_DIAG_HOVER,
         )
         flight.gcs.pump(2.0)  # into the measurement
         proc.send_signal(signal.SIGTERM)
@@ -188,7 +190,7 @@ def test_sigterm_mid_session_restores_poshold(flight: Flight) -> None:
         flight.gcs.wait_for(
             "HEARTBEAT",
             5.0,
-            lambda m: m.get_srcComponent() == 1 and m.custom_mode == 16,
+            lambda m: m.get_srcComponent() == 1 and m.custom_mode == MODE_POSHOLD,
             since=mark,
         )
         back_s = time.monotonic() - t0

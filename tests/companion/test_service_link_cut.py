@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 
-from companion.mavlink.dialect import mavlink
+from companion.mavlink.dialect import MODE_DIAG_HOVER, mavlink
 from tests.harness.flight import RelayFlight
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
@@ -41,7 +41,7 @@ def test_link_cut_mid_session_aborts_and_the_vehicle_is_back_in_poshold(tmp_path
                     if (
                         msg.get_type() == "HEARTBEAT"
                         and msg.get_srcComponent() == 1
-                        and msg.custom_mode == 25
+                        and msg.custom_mode == MODE_DIAG_HOVER
                     ):
                         state["diag_wall"] = w
                         break

@@ -5,6 +5,12 @@ from __future__ import annotations
 import pytest
 
 from companion.errors import ConfigError
+from companion.mavlink.dialect import (
+    AUTOPILOT_COMPONENT_ID,
+    COMPANION_COMPONENT_ID,
+    MAV_CMD_USER_1,
+    mavlink,
+)
 from companion.session import (
     CUSTOM_MODE_POSHOLD,
     GateConfig,
@@ -123,10 +129,10 @@ def test_auto_trigger_with_a_monitor_fed_by_reports() -> None:
 
 
 def test_only_user_1_to_the_companion_is_ours() -> None:
-    assert is_diagnose_command(31010, 191)
-    assert not is_diagnose_command(31010, 0)
-    assert not is_diagnose_command(31010, 1)
-    assert not is_diagnose_command(31011, 191)
+    assert is_diagnose_command(MAV_CMD_USER_1, COMPANION_COMPONENT_ID)
+    assert not is_diagnose_command(MAV_CMD_USER_1, 0)  # broadcast
+    assert not is_diagnose_command(MAV_CMD_USER_1, AUTOPILOT_COMPONENT_ID)
+    assert not is_diagnose_command(mavlink.MAV_CMD_USER_2, COMPANION_COMPONENT_ID)
 
 
 def test_start_accepted_when_safe() -> None:

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from companion.mavlink.dialect import mavlink
+from companion.mavlink.dialect import COMPANION_COMPONENT_ID, MAV_CMD_USER_1, mavlink
 from tests.harness.relay import CLEAN, LinkProfile, LossyRelay
 from tests.sitl_sim.conftest import REPO, MavClient, free_udp_port
 
@@ -305,7 +305,7 @@ class ServiceProc:
         result = -1
         while time.monotonic() < end:
             try:
-                result = self.flight.gcs.command(31010, 1, target=191)
+                result = self.flight.gcs.command(MAV_CMD_USER_1, 1, target=COMPANION_COMPONENT_ID)
             except AssertionError:
                 continue  # the service is not up yet, or the link lost the ACK
             if result == 0:
@@ -320,7 +320,7 @@ class ServiceProc:
         st = gcs.wait_for(
             "STATUSTEXT",
             timeout_s,
-            lambda m: m.get_srcComponent() == 191 and m.text.startswith("RH: "),
+            lambda m: m.get_srcComponent() == COMPANION_COMPONENT_ID and m.text.startswith("RH: "),
             since=mark,
         )
         idx = gcs.log.index(st)

@@ -40,7 +40,12 @@ from collections import Counter
 from collections.abc import Callable, Iterator
 from typing import Any, Literal
 
-from companion.mavlink.dialect import mavlink, new_codec
+from companion.mavlink.dialect import (
+    AUTOPILOT_COMPONENT_ID,
+    COMPANION_COMPONENT_ID,
+    mavlink,
+    new_codec,
+)
 
 __all__ = ["KINDS", "MavFuzzer", "Target"]
 
@@ -88,7 +93,9 @@ class MavFuzzer:
         self._now_us = now_us
         self.target = target
         self.sysid = sysid
-        self._codec = new_codec(sysid, 1 if target == "companion" else 191)
+        self._codec = new_codec(
+            sysid, AUTOPILOT_COMPONENT_ID if target == "companion" else COMPANION_COMPONENT_ID
+        )
         w = weights or {}
         unknown = set(w) - set(KINDS)
         if unknown:

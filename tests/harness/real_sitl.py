@@ -258,7 +258,9 @@ class MavConn:
         self._last_hb_sent = 0.0
         #: our HEARTBEAT's type: a ground station, or the onboard computer (component 191).
         self.mav_type = (
-            mavlink.MAV_TYPE_ONBOARD_CONTROLLER if source_component == 191 else mavlink.MAV_TYPE_GCS
+            mavlink.MAV_TYPE_ONBOARD_CONTROLLER
+            if source_component == mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+            else mavlink.MAV_TYPE_GCS
         )
 
     def close(self) -> None:
@@ -490,7 +492,9 @@ class _Sitl:
         return self.gcs.target_system
 
     def connect_companion(
-        self, source_system: int | None = None, source_component: int = 191
+        self,
+        source_system: int | None = None,
+        source_component: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER,
     ) -> MavConn:
         """A pymavlink endpoint listening on the companion port (closed at stop); it sends
         as the onboard computer of the vehicle's system by default."""

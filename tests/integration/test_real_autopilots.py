@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from companion.mavlink.dialect import COMPANION_COMPONENT_ID
 from companion.mavlink.stacks import ArduCopterMode, Px4MainMode, Px4SubModeAuto, px4_custom_mode
 from tests.harness.real_sitl import MavConn, arducopter_sitl, px4_sitl
 
@@ -141,7 +142,7 @@ def test_companion_session_on_real_arducopter(tmp_path: Path) -> None:
             texts = [
                 m.text
                 for m in ac.gcs.of("STATUSTEXT", mark)
-                if m.get_srcComponent() == 191 and m.text.startswith("RH: ")
+                if m.get_srcComponent() == COMPANION_COMPONENT_ID and m.text.startswith("RH: ")
             ]
             assert texts, "no RH: STATUSTEXT on the ground-station link"
         print(

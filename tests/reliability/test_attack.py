@@ -20,7 +20,16 @@ from typing import Any
 
 import pytest
 
-from companion.mavlink.dialect import MODE_DIAG_HOVER, MODE_POSHOLD, mavlink, new_codec
+from companion.mavlink.dialect import (
+    ACTUATOR_GROUP_DIAG,
+    COMPANION_COMPONENT_ID,
+    FORCE_DISARM_MAGIC,
+    MODE_DIAG_HOVER,
+    MODE_LAND,
+    MODE_POSHOLD,
+    mavlink,
+    new_codec,
+)
 from tests.harness.flight import RelayFlight
 from tests.reliability.conftest import SPEEDUP
 
@@ -36,12 +45,20 @@ NULL = (1.0, 1.0, -1.0, -1.0)  # quad-X yaw pattern, motor order of docs/INTERFA
 def _attacks(codec: Any) -> list[bytes]:
     """Unsigned frames from 'the companion' that would change mode, parameters or offsets."""
     msgs = [
-        mavlink.MAVLink_command_long_message(1, 1, 176, 0, 1, MODE_DIAG_HOVER, 0, 0, 0, 0, 0),
-        mavlink.MAVLink_command_long_message(1, 1, 176, 0, 1, 9, 0, 0, 0, 0, 0),  # LAND
-        mavlink.MAVLink_command_long_message(1, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0),  # disarm
+        mavlink.MAVLink_command_long_message(
+            1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, MODE_DIAG_HOVER, 0, 0, 0, 0, 0
+        ),
+        mavlink.MAVLink_command_long_message(
+            1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, MODE_LAND, 0, 0, 0, 0, 0
+        ),
+        mavlink.MAVLink_command_long_message(  # disarm
+            1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, FORCE_DISARM_MAGIC, 0, 0, 0, 0, 0
+        ),
         mavlink.MAVLink_param_set_message(1, 1, b"SIM_M1_KT", 0.5, 9),
         mavlink.MAVLink_param_set_message(1, 1, b"DIAG_MAX_AMP", 1.0, 9),
-        mavlink.MAVLink_set_actuator_control_target_message(0, 3, 1, 1, [0.08, -0.08] * 4),
+        mavlink.MAVLink_set_actuator_control_target_message(
+            0, ACTUATOR_GROUP_DIAG, 1, 1, [0.08, -0.08] * 4
+        ),
     ]
     out = []
     for m in msgs:
@@ -66,7 +83,7 @@ def test_signing_blocks_an_unkeyed_attacker_while_the_keyed_companion_works(
     flight = RelayFlight(
         tmp_path, speedup=SPEEDUP, seed=5, extra_args=("--signing-key", str(key_file)), gcs_key=key
     )
-    attacker = new_codec(1, 191)  # impersonates the companion, no key
+    attacker = new_codec(1, COMPANION_COMPONENT_ID)  # impersonates the companion, no key
     try:
         flight.start_emulator()
         flight.take_off()
@@ -106,7 +123,7 @@ class _Companion:
 
     def __init__(self, flight: RelayFlight) -> None:
         self.flight = flight
-        self.codec = new_codec(1, 191)
+        self.codec = new_codec(1, COMPANION_COMPONENT_ID)
         self.next_beat = 0.0
 
     def send(self, msg: Any) -> None:
@@ -121,7 +138,9 @@ class _Companion:
 
     def offsets(self, values: Sequence[float]) -> None:
         vals = [*values, *([0.0] * (8 - len(values)))]
-        self.send(mavlink.MAVLink_set_actuator_control_target_message(0, 3, 1, 1, vals))
+        self.send(
+            mavlink.MAVLink_set_actuator_control_target_message(0, ACTUATOR_GROUP_DIAG, 1, 1, vals)
+        )
 
     def drive(
         self, duration_s: float, rate_hz: float, gen: Callable[[float], Sequence[float]]
@@ -162,11 +181,15 @@ def diag_companion(flight: RelayFlight) -> Iterator[_Companion]:
     mark = len(flight.gcs.log)
     for _ in range(10):
         comp.send(
-            mavlink.MAVLink_command_long_message(1, 1, 176, 0, 1, MODE_DIAG_HOVER, 0, 0, 0, 0, 0)
+            mavlink.MAVLink_command_long_message(
+                1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, MODE_DIAG_HOVER, 0, 0, 0, 0, 0
+            )
         )
         comp.drive(0.5, 50.0, lambda t: [0.0] * 4)
         if any(
-            m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 and m.custom_mode == 25
+            m.get_type() == "HEARTBEAT"
+            and m.get_srcComponent() == 1
+            and m.custom_mode == MODE_DIAG_HOVER
             for m in flight.gcs.log[mark:]
         ):
             break
@@ -177,7 +200,7 @@ def diag_companion(flight: RelayFlight) -> Iterator[_Companion]:
     finally:
         # Silence: the vehicle falls back to POSHOLD by itself after 1 s (simulated).
         flight.gcs.wait_for(
-            "HEARTBEAT", 10.0, lambda m: m.get_srcComponent() == 1 and m.custom_mode == 16
+            "HEARTBEAT", 10.0, lambda m: m.get_srcComponent() == 1 and m.custom_mode == MODE_POSHOLD
         )
 
 

@@ -77,7 +77,9 @@ def test_reboot_during_and_between_sessions_service_recovers(
         assert svc.trigger() == 0
         mark = len(flight.gcs.log)
         flight.gcs.wait_for(
-            "HEARTBEAT", 60.0, lambda m: m.get_srcComponent() == 1 and m.custom_mode == 25
+            "HEARTBEAT",
+            60.0,
+            lambda m: m.get_srcComponent() == 1 and m.custom_mode == MODE_DIAG_HOVER,
         )
         flight.gcs.pump(2.0)
         # Reboot mid-session: power cut, new process, back in the air.

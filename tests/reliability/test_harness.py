@@ -12,7 +12,12 @@ import time
 
 import pytest
 
-from companion.mavlink.dialect import mavlink, new_codec
+from companion.mavlink.dialect import (
+    AUTOPILOT_COMPONENT_ID,
+    COMPANION_COMPONENT_ID,
+    mavlink,
+    new_codec,
+)
 from tests.harness.fuzz import KINDS, MavFuzzer
 from tests.harness.relay import CLEAN, LinkProfile, LossyRelay
 from tests.harness.rewrite import EscDropout
@@ -179,7 +184,7 @@ def test_fuzzer_is_seeded_and_its_kinds_are_what_they_claim(target: str) -> None
         if kind == "absurd":
             # Correct CRC: every one decodes, and carries the impersonated source.
             assert len(valid) == 200
-            comp = 1 if target == "companion" else 191
+            comp = AUTOPILOT_COMPONENT_ID if target == "companion" else COMPANION_COMPONENT_ID
             assert all(m.get_srcComponent() == comp for m in valid)  # type: ignore[attr-defined]
         elif kind in ("bitflip", "bad_crc", "truncated"):
             assert valid == [], kind

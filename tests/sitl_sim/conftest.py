@@ -141,7 +141,7 @@ class MavClient:
         raise AssertionError(f"command {cmd} not acknowledged")
 
     def set_rate(self, msg_id: int, rate_hz: float) -> None:
-        assert self.command(511, msg_id, 1e6 / rate_hz) == 0
+        assert self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / rate_hz) == 0
 
 
 @dataclass

@@ -7,6 +7,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from companion.mavlink.dialect import MODE_DIAG_HOVER, MODE_LAND, MODE_POSHOLD
+
 
 @dataclass(frozen=True)
 class Outcome:
@@ -36,7 +38,7 @@ class FakeVehicle:
 
     ticks: int = 0
     armed: bool = False
-    mode: int = 16
+    mode: int = MODE_POSHOLD
     altitude_m: float = 0.0
     offsets: list[tuple[float, ...]] = field(default_factory=list)
     companion_beats: int = 0
@@ -108,14 +110,14 @@ class FakeVehicle:
 
     def land(self) -> Outcome:
         self.calls.append("land")
-        self.mode = 9
+        self.mode = MODE_LAND
         return Outcome(True)
 
     def set_mode(self, custom_mode: int) -> Outcome:
         self.calls.append(f"mode:{custom_mode}")
-        if custom_mode == 25 and self.altitude_m <= 0:
+        if custom_mode == MODE_DIAG_HOVER and self.altitude_m <= 0:
             return Outcome(False, "DIAG_HOVER refused: not airborne", temporary=True)
-        if custom_mode not in (9, 16, 25):
+        if custom_mode not in (MODE_LAND, MODE_POSHOLD, MODE_DIAG_HOVER):
             return Outcome(False, f"unknown mode {custom_mode}")
         self.mode = custom_mode
         self.events.append(Event(6, f"mode {custom_mode}"))

@@ -19,7 +19,14 @@ from typing import Any
 import numpy as np
 import pytest
 
-from companion.mavlink.dialect import mavlink
+from companion.mavlink.dialect import (
+    ACTUATOR_GROUP_DIAG,
+    COMPANION_COMPONENT_ID,
+    MAVLINK_MSG_ID_ESC_STATUS,
+    MODE_DIAG_HOVER,
+    MODE_POSHOLD,
+    mavlink,
+)
 from tests.sitl_sim.conftest import Emulator, MavClient
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
@@ -100,7 +107,7 @@ def offset_message(t_s: float) -> Any:
     """SET_ACTUATOR_CONTROL_TARGET with the excitation offsets for vehicle time ``t_s``."""
     u = AMP * math.sin(2 * math.pi * F_EXC_HZ * t_s) * NULL
     return mavlink.MAVLink_set_actuator_control_target_message(
-        0, 3, 1, 1, [*u.tolist(), 0, 0, 0, 0]
+        0, ACTUATOR_GROUP_DIAG, 1, 1, [*u.tolist(), 0, 0, 0, 0]
     )
 
 
@@ -145,20 +152,23 @@ def test_flight_diag_hover_and_faults(
 ) -> None:
     emu, client = emulator_with_client("--speedup", str(SPEEDUP), "--noise", "realistic")
     # The test client is the companion: system 1, component 191.
-    client.mav.srcSystem, client.mav.srcComponent = 1, 191
+    client.mav.srcSystem, client.mav.srcComponent = 1, COMPANION_COMPONENT_ID
 
     # --- on the ground
     mark = len(client.log)
-    assert client.command(176, 1, 25) in (1, 2)  # DIAG_HOVER refused on the ground
+    # DIAG_HOVER refused on the ground
+    assert client.command(mavlink.MAV_CMD_DO_SET_MODE, 1, MODE_DIAG_HOVER) in (1, 2)
     client.wait_for("STATUSTEXT", 5, lambda m: "DIAG_HOVER refused" in m.text, since=mark)
 
-    client.set_rate(291, 250)  # ESC_STATUS
-    client.set_rate(375, 100)  # ACTUATOR_OUTPUT_STATUS (less parsing for a loaded test box)
+    client.set_rate(MAVLINK_MSG_ID_ESC_STATUS, 250)
+    # ACTUATOR_OUTPUT_STATUS at 100 Hz: less parsing for a loaded test box
+    client.set_rate(mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, 100)
 
     # --- arm, take off to 5 m, settle in POSHOLD
-    assert client.command(400, 1) == 0
-    assert client.command(22, 0, 0, 0, 0, 0, 0, 5.0) == 0
-    assert client.command(22, 0, 0, 0, 0, 0, 0, 5.0) == 0  # a retried copy is ACKed too
+    assert client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+    assert client.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0) == 0
+    # a retried copy is ACKed too
+    assert client.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0) == 0
 
     def steady_at_5m() -> bool:
         pos = [m for m in client.log[-400:] if m.get_type() == "LOCAL_POSITION_NED"]
@@ -167,7 +177,7 @@ def test_flight_diag_hover_and_faults(
     fly_until(client, steady_at_5m, 30)
     fly_until(client, lambda: latest_time_s(client) > 0, 5)
     beat = client.wait_for("HEARTBEAT", 5, lambda m: m.get_srcComponent() == 1)
-    assert beat.custom_mode == 16 and beat.base_mode & 128  # POSHOLD, armed
+    assert beat.custom_mode == MODE_POSHOLD and beat.base_mode & 128  # POSHOLD, armed
     assert (beat.type, beat.autopilot) == (2, 0)
 
     # heartbeats at 1 Hz in simulated time (counted against ESC_STATUS timestamps)
@@ -186,7 +196,9 @@ def test_flight_diag_hover_and_faults(
 
     # --- DIAG_HOVER accepted in steady POSHOLD (retry while the steady timer runs)
     end = time.monotonic() + 10
-    while (result := client.command(176, 1, 25)) != 0 and time.monotonic() < end:
+    while (
+        result := client.command(mavlink.MAV_CMD_DO_SET_MODE, 1, MODE_DIAG_HOVER)
+    ) != 0 and time.monotonic() < end:
         client.pump(0.2)
     assert result == 0
 
@@ -226,11 +238,15 @@ def test_flight_diag_hover_and_faults(
     else:
         raise AssertionError("the vehicle never answered the last offset's PARAM_REQUEST_READ")
     t_last_offset, t_after_offset = bracket(client, reply)
-    assert client.command(511, 0, 1e6 / 50) == 0  # heartbeats at 50 Hz to time the mode change
+    # heartbeats at 50 Hz to time the mode change
+    heartbeat = mavlink.MAVLINK_MSG_ID_HEARTBEAT
+    assert client.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, heartbeat, 1e6 / 50) == 0
     fly_until(
         client,
         lambda: any(
-            m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 and m.custom_mode == 16
+            m.get_type() == "HEARTBEAT"
+            and m.get_srcComponent() == 1
+            and m.custom_mode == MODE_POSHOLD
             for m in client.log[mark:]
         ),
         5,
@@ -278,7 +294,9 @@ def test_flight_diag_hover_and_faults(
         if msg.get_type() in ("ESC_STATUS", "ACTUATOR_OUTPUT_STATUS"):
             t_seen = msg.time_usec * 1e-6
         elif (
-            msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1 and msg.custom_mode == 16
+            msg.get_type() == "HEARTBEAT"
+            and msg.get_srcComponent() == 1
+            and msg.custom_mode == MODE_POSHOLD
         ):
             t_mode = t_seen
             break
@@ -310,5 +328,5 @@ def test_flight_diag_hover_and_faults(
     assert change[2] > np.max(np.abs(change[[0, 1, 3]])), change
 
     # --- land, and a clean stop on SIGINT
-    assert client.command(21) == 0
+    assert client.command(mavlink.MAV_CMD_NAV_LAND) == 0
     assert emu.stop() == 0

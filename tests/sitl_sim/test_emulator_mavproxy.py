@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.mavlink.dialect import mavlink
+from companion.mavlink.dialect import COMPANION_COMPONENT_ID, mavlink
 from tests.sitl_sim.conftest import STARTUP_S, Emulator, MavClient, free_udp_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
@@ -49,7 +49,7 @@ def test_mavproxy_receives_vehicle_and_companion_statustext(
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
     )
-    companion = MavClient((1, 191))
+    companion = MavClient((1, COMPANION_COMPONENT_ID))
     try:
         emu = start_emulator("--speedup", "2", outs=[gcs_port, companion.port])
         emu.clients.append(companion)
@@ -60,7 +60,9 @@ def test_mavproxy_receives_vehicle_and_companion_statustext(
             companion.send(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
             companion.pump(0.3)
         companion.send(mavlink.MAVLink_statustext_message(6, b"RH: healthy (test)"))
-        assert companion.command(400, 1) == 0  # the vehicle says "Armed"
+        assert (
+            companion.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+        )  # the vehicle says "Armed"
         companion.pump(2.0)
         assert emu.stop() == 0
     finally:

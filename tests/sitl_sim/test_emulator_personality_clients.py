@@ -16,7 +16,7 @@ from typing import IO, Any
 
 import pytest
 
-from companion.mavlink.dialect import mavlink
+from companion.mavlink.dialect import COMPANION_COMPONENT_ID, MAVLINK_MSG_ID_ESC_STATUS, mavlink
 from companion.mavlink.stacks import ArduCopterMode
 from tests.sitl_sim.conftest import STARTUP_S, Emulator, MavClient, free_udp_port
 
@@ -167,7 +167,7 @@ def test_mavproxy_names_the_ardupilot_personalitys_modes(
             companion.pump(0.2)
         return False
 
-    companion = MavClient((1, 191))
+    companion = MavClient((1, COMPANION_COMPONENT_ID))
     try:
         emu = start_emulator(
             "--autopilot", "ardupilot", "--speedup", "1", outs=[gcs_port, companion.port]
@@ -177,7 +177,7 @@ def test_mavproxy_names_the_ardupilot_personalitys_modes(
         assert printed("Detected vehicle 1:1", STARTUP_S), "".join(lines)
         assert printed("Mode STABILIZE", 30), "".join(lines)  # ArduCopter boots in STABILIZE
         for mode in (ArduCopterMode.GUIDED, ArduCopterMode.LOITER):
-            assert companion.command(176, 1, mode) == 0
+            assert companion.command(mavlink.MAV_CMD_DO_SET_MODE, 1, mode) == 0
             companion.wait_for("HEARTBEAT", 10, _beat_in(int(mode)))
             assert printed(f"Mode {mode.name}", 30), "".join(lines)
         assert emu.stop() == 0
@@ -202,12 +202,13 @@ def test_pymavlink_sees_the_personality_over_udp(
     value = client.wait_for("PARAM_VALUE", 10, lambda m: m.param_id == "SIM_ESC_RATE")
     assert value.param_value == 20.0
     if autopilot == "ardupilot":
-        assert client.command(511, 291, 10_000) == 2  # ESC_STATUS: DENIED
-        client.set_rate(11030, 100.0)
+        set_interval = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+        assert client.command(set_interval, MAVLINK_MSG_ID_ESC_STATUS, 10_000) == 2  # DENIED
+        client.set_rate(mavlink.MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4, 100.0)
         msg = client.wait_for("ESC_TELEMETRY_1_TO_4", 10)
         assert all(isinstance(v, int) for v in msg.voltage)
     else:
-        client.set_rate(291, 100.0)
+        client.set_rate(MAVLINK_MSG_ID_ESC_STATUS, 100.0)
         mark = len(client.log)
         client.wait_for("ESC_STATUS", 10)
 

@@ -13,7 +13,14 @@ from typing import Any
 import numpy as np
 import pytest
 
-from companion.mavlink.dialect import mavlink, new_codec
+from companion.mavlink.dialect import (
+    ACTUATOR_GROUP_DIAG,
+    FORCE_DISARM_MAGIC,
+    MAVLINK_MSG_ID_ESC_STATUS,
+    MODE_POSHOLD,
+    mavlink,
+    new_codec,
+)
 from companion.mavlink.signing import load_signing_key
 from tests.sitl_sim.conftest import STARTUP_S, Emulator, MavClient
 
@@ -54,7 +61,7 @@ def test_signing_keyed_client_works_unkeyed_client_is_rejected(
     # Unkeyed or wrongly keyed: commands, parameter writes and offsets have no effect.
     for other in (unkeyed, wrong):
         with pytest.raises(AssertionError, match="not acknowledged"):
-            other.command(400, 1, timeout_s=1.5)
+            other.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout_s=1.5)
         other.send(mavlink.MAVLink_param_set_message(1, 1, b"SIM_M1_KT", 0.5, 9))
     mark = len(keyed.log)
     keyed.pump(1.0)
@@ -64,7 +71,7 @@ def test_signing_keyed_client_works_unkeyed_client_is_rejected(
     assert value.param_value == pytest.approx(1.0)
 
     # Keyed: accepted.
-    assert keyed.command(400, 1) == 0
+    assert keyed.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
     mark = len(keyed.log)
     keyed.pump(0.6)
     assert _vehicle_beat(keyed, mark).base_mode & 128
@@ -82,10 +89,16 @@ def _fuzz_frames(rng: random.Random, n: int) -> list[bytes]:
     enc = new_codec(66, 1)
     templates = [
         mavlink.MAVLink_command_long_message(1, 1, 31999, 0, 1, 2, 3, 4, 5, 6, 7),
-        mavlink.MAVLink_command_long_message(1, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0),  # disarm!
-        mavlink.MAVLink_command_long_message(1, 1, 21, 0, 0, 0, 0, 0, 0, 0, 0),  # land!
+        mavlink.MAVLink_command_long_message(  # disarm!
+            1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, FORCE_DISARM_MAGIC, 0, 0, 0, 0, 0
+        ),
+        mavlink.MAVLink_command_long_message(  # land!
+            1, 1, mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0
+        ),
         mavlink.MAVLink_param_set_message(1, 1, b"SIM_M2_KT", 0.3, 9),
-        mavlink.MAVLink_set_actuator_control_target_message(0, 3, 1, 1, [0.5] * 8),
+        mavlink.MAVLink_set_actuator_control_target_message(
+            0, ACTUATOR_GROUP_DIAG, 1, 1, [0.5] * 8
+        ),
         mavlink.MAVLink_statustext_message(6, b"fuzz"),
         mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3),
         mavlink.MAVLink_param_request_list_message(1, 1),
@@ -110,8 +123,9 @@ def _fuzz_frames(rng: random.Random, n: int) -> list[bytes]:
             elif kind == 3:  # valid frames addressed to another vehicle
                 other = new_codec(66, 1)
                 msg2 = mavlink.MAVLink_command_long_message(
-                    rng.randrange(2, 255), 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0
-                )
+                    rng.randrange(2, 255), 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                    0, 0, FORCE_DISARM_MAGIC, 0, 0, 0, 0, 0,
+                )  # fmt: skip
                 data = bytearray(msg2.pack(other))
             else:  # a frame with an unknown message id and a random CRC, or glued frames
                 if rng.random() < 0.5:
@@ -143,9 +157,9 @@ def test_fuzz_10000_frames_keeps_flying_and_answering(
     # Built first: while the client is busy it does not read, and its socket overflows.
     frames = _fuzz_frames(random.Random(20261213), 10_000)
     emu, client = emulator_with_client("--speedup", str(speedup), "--noise", "none")
-    client.set_rate(291, 100)
-    assert client.command(400, 1) == 0
-    assert client.command(22, 0, 0, 0, 0, 0, 0, 3.0) == 0
+    client.set_rate(MAVLINK_MSG_ID_ESC_STATUS, 100)
+    assert client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+    assert client.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0) == 0
     client.wait_for("STATUSTEXT", 30, lambda m: "Takeoff complete" in m.text)
 
     client.pump(0.5)
@@ -168,7 +182,7 @@ def test_fuzz_10000_frames_keeps_flying_and_answering(
     pos = client.wait_for("LOCAL_POSITION_NED", 5, since=len(client.log))
     assert pos.z == pytest.approx(-3.0, abs=0.3)
     beat = _vehicle_beat(client, len(client.log))
-    assert beat.base_mode & 128 and beat.custom_mode == 16
+    assert beat.base_mode & 128 and beat.custom_mode == MODE_POSHOLD
     # ... and answering.
     assert client.command(31999) == 3  # UNSUPPORTED, but acknowledged
     client.send(mavlink.MAVLink_param_request_read_message(1, 1, b"SIM_M2_KT", -1))

@@ -9,13 +9,21 @@ from typing import Any
 
 import pytest
 
-from companion.mavlink.dialect import mavlink, new_codec
+from companion.mavlink.dialect import (
+    ACTUATOR_GROUP_DIAG,
+    COMPANION_COMPONENT_ID,
+    MAVLINK_MSG_ID_ESC_STATUS,
+    MODE_DIAG_HOVER,
+    MODE_POSHOLD,
+    mavlink,
+    new_codec,
+)
 from sitl_sim.mavlink_streams import StreamSchedule
 from sitl_sim.mavlink_vehicle import MavlinkVehicle
 from tests.sitl_sim.fake_vehicle import FakeVehicle
 
 GCS = (255, 190)
-COMPANION = (1, 191)
+COMPANION = (1, COMPANION_COMPONENT_ID)
 KEY = bytes(range(32))
 
 
@@ -60,6 +68,10 @@ def command(peer: Peer, cmd: int, *params: float, target: tuple[int, int] = (1, 
     peer.send(mavlink.MAVLink_command_long_message(target[0], target[1], cmd, 0, *p))
 
 
+def set_interval(peer: Peer, msg_id: int, interval_us: float) -> None:
+    command(peer, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
+
+
 @pytest.fixture
 def setup() -> tuple[MavlinkVehicle, FakeVehicle, Peer, Peer]:
     vehicle = FakeVehicle()
@@ -83,8 +95,8 @@ def test_heartbeat_at_1hz_in_simulated_time_on_every_link(setup: Any) -> None:
 
 def test_message_interval_sets_a_per_link_rate_with_exact_timestamps(setup: Any) -> None:
     core, vehicle, gcs, companion = setup
-    command(companion, 511, 291, 4000)  # ESC_STATUS at 250 Hz on the companion's link only
-    command(companion, 511, 375, 4000)
+    set_interval(companion, MAVLINK_MSG_ID_ESC_STATUS, 4000)  # 250 Hz on the companion's link only
+    set_interval(companion, mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, 4000)
     core.advance_to(2.0)
     deliver(core, gcs, companion)
     esc = companion.of_type("ESC_STATUS")
@@ -103,24 +115,24 @@ def test_message_interval_sets_a_per_link_rate_with_exact_timestamps(setup: Any)
 def test_every_command_copy_is_acked_and_the_vehicle_sees_each(setup: Any) -> None:
     core, vehicle, gcs, _ = setup
     for _ in range(3):  # MAVSDK retries with the same confirmation
-        command(gcs, 400, 1)
+        command(gcs, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     deliver(core, gcs)
     acks = gcs.of_type("COMMAND_ACK")
-    assert [(a.command, a.result) for a in acks] == [(400, 0)] * 3
+    assert [(a.command, a.result) for a in acks] == [(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)] * 3
     assert {(a.target_system, a.target_component) for a in acks} == {GCS}
     assert vehicle.calls == ["arm:True"] * 3
 
 
 def test_refused_command_is_acked_with_reason_in_statustext(setup: Any) -> None:
     core, vehicle, gcs, companion = setup
-    command(companion, 176, 1, 25)  # DIAG_HOVER on the ground
+    command(companion, mavlink.MAV_CMD_DO_SET_MODE, 1, MODE_DIAG_HOVER)  # DIAG_HOVER on the ground
     deliver(core, gcs, companion)
     (ack,) = companion.of_type("COMMAND_ACK")
-    assert (ack.command, ack.result) == (176, 1)  # TEMPORARILY_REJECTED
+    assert (ack.command, ack.result) == (mavlink.MAV_CMD_DO_SET_MODE, 1)  # TEMPORARILY_REJECTED
     assert not gcs.of_type("COMMAND_ACK")  # the ACK goes back where the command came from
     texts = [t.text for t in gcs.of_type("STATUSTEXT")]
     assert any("not airborne" in t for t in texts)
-    assert vehicle.mode == 16
+    assert vehicle.mode == MODE_POSHOLD
 
 
 def test_unknown_command_is_unsupported(setup: Any) -> None:
@@ -132,8 +144,8 @@ def test_unknown_command_is_unsupported(setup: Any) -> None:
 
 def test_request_message_answers_on_the_requesting_link(setup: Any) -> None:
     core, _, gcs, companion = setup
-    command(gcs, 512, 148)
-    command(gcs, 512, 242)
+    command(gcs, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    command(gcs, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
     deliver(core, gcs, companion)
     assert len(gcs.of_type("AUTOPILOT_VERSION")) == 1
     assert len(gcs.of_type("HOME_POSITION")) == 1
@@ -157,7 +169,7 @@ def test_message_for_the_companion_is_forwarded_not_acted_on(setup: Any) -> None
     core, vehicle, gcs, companion = setup
     companion.send(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
     assert vehicle.companion_beats == 1
-    command(gcs, 400, 1, target=COMPANION)
+    command(gcs, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, target=COMPANION)
     deliver(core, gcs, companion)
     (fwd,) = companion.of_type("COMMAND_LONG")
     assert (fwd.get_srcSystem(), fwd.get_srcComponent()) == GCS
@@ -167,7 +179,7 @@ def test_message_for_the_companion_is_forwarded_not_acted_on(setup: Any) -> None
 
 def test_message_for_another_system_is_not_acted_on(setup: Any) -> None:
     core, vehicle, gcs, _ = setup
-    command(gcs, 400, 1, target=(7, 1))
+    command(gcs, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, target=(7, 1))
     deliver(core, gcs)
     assert vehicle.calls == [] and not gcs.of_type("COMMAND_ACK")
 
@@ -175,10 +187,14 @@ def test_message_for_another_system_is_not_acted_on(setup: Any) -> None:
 def test_offsets_reach_the_vehicle_only_for_group_3_and_finite(setup: Any) -> None:
     _core, vehicle, _, companion = setup
     ctl = [0.01, 0.01, -0.01, -0.01, 0, 0, 0, 0]
-    companion.send(mavlink.MAVLink_set_actuator_control_target_message(0, 3, 1, 1, ctl))
+    companion.send(
+        mavlink.MAVLink_set_actuator_control_target_message(0, ACTUATOR_GROUP_DIAG, 1, 1, ctl)
+    )
     companion.send(mavlink.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, ctl))
     companion.send(
-        mavlink.MAVLink_set_actuator_control_target_message(0, 3, 1, 1, [float("nan")] * 8)
+        mavlink.MAVLink_set_actuator_control_target_message(
+            0, ACTUATOR_GROUP_DIAG, 1, 1, [float("nan")] * 8
+        )
     )
     assert vehicle.offsets == [pytest.approx((0.01, 0.01, -0.01, -0.01))]
 
@@ -229,7 +245,9 @@ def test_long_statustext_is_chunked() -> None:
 def test_garbage_is_counted_and_a_valid_frame_after_it_still_works(setup: Any) -> None:
     core, vehicle, gcs, _ = setup
     rng = random.Random(3)
-    good = mavlink.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(gcs.enc)
+    good = mavlink.MAVLink_command_long_message(
+        1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+    ).pack(gcs.enc)
     core.receive(0, bytes(rng.randrange(256) for _ in range(300)))
     core.receive(0, good[:-5])  # truncated
     corrupted = bytearray(good)
@@ -247,10 +265,14 @@ def test_signing_rejects_unsigned_commands_and_signs_everything_out() -> None:
     keyed = Peer(core, 0, GCS, key=KEY)
     unkeyed = Peer(core, 0, (250, 190))
     wrong = Peer(core, 0, (251, 190), key=bytes(32))
-    command(unkeyed, 400, 1)
-    command(wrong, 400, 1)
+    command(unkeyed, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    command(wrong, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     unkeyed.send(mavlink.MAVLink_param_set_message(1, 1, b"SIM_M1_KT", 0.5, 9))
-    unkeyed.send(mavlink.MAVLink_set_actuator_control_target_message(0, 3, 1, 1, [0.01] * 8))
+    unkeyed.send(
+        mavlink.MAVLink_set_actuator_control_target_message(
+            0, ACTUATOR_GROUP_DIAG, 1, 1, [0.01] * 8
+        )
+    )
     assert vehicle.calls == [] and vehicle.offsets == []
     assert vehicle.params["SIM_M1_KT"] == 1.0
     assert core.counters(0).rx_rejected_signature == 4
@@ -261,7 +283,7 @@ def test_signing_rejects_unsigned_commands_and_signs_everything_out() -> None:
     assert vehicle.companion_beats == 0
     Peer(core, 0, COMPANION, key=KEY).send(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
     assert vehicle.companion_beats == 1
-    command(keyed, 400, 1)
+    command(keyed, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert vehicle.calls == ["arm:True"]
     core.advance_to(1.0)
     frames = core.drain()
@@ -287,7 +309,7 @@ def test_frames_shared_between_links_carry_each_links_own_sequence_and_crc() -> 
     core = MavlinkVehicle(FakeVehicle(), n_links=3)
     peers = [Peer(core, link, GCS) for link in range(3)]
     for peer in peers[:2]:
-        command(peer, 511, 291, 4000)
+        set_interval(peer, MAVLINK_MSG_ID_ESC_STATUS, 4000)
     core.advance_to(0.5)
     frames = core.drain()
     for peer in peers:
@@ -306,8 +328,8 @@ def test_fast_framed_streams_equal_pymavlink_frames(signed: bool) -> None:
     core = MavlinkVehicle(FakeVehicle(), n_links=2, signing_key=key, signing_timestamp=10**12)
     peers = [Peer(core, link, GCS, key=key) for link in range(2)]
     for peer in peers:
-        command(peer, 511, 291, 4000)
-        command(peer, 511, 375, 4000)
+        set_interval(peer, MAVLINK_MSG_ID_ESC_STATUS, 4000)
+        set_interval(peer, mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, 4000)
     core.advance_to(0.2)
     frames = core.drain()
     checked = 0
@@ -331,7 +353,7 @@ def test_signing_clock_follows_the_wall_clock_and_rejects_old_new_streams() -> N
     core.set_signing_time(10**12 + hour)
     core.set_signing_time(10**12)  # never backwards
     stale = Peer(core, 0, (240, 190), key=KEY)  # a frame signed an hour before "now"
-    command(stale, 400, 1)
+    command(stale, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert vehicle.calls == [] and core.counters(0).rx_rejected_signature == 1
     core.advance_to(0.01)
     (_, frame), *_ = core.drain()

@@ -7,7 +7,7 @@ import pytest
 from companion.environment import air_density_kg_m3
 from companion.mavlink.dialect import mavlink
 from companion.mavlink.vehicle import scaled_pressure_report
-from sitl_sim.mavlink_vehicle import DEFAULT_HOME, MSG_SCALED_PRESSURE
+from sitl_sim.mavlink_vehicle import DEFAULT_HOME
 from sitl_sim.params import Environment, isa_pressure_pa
 from sitl_sim.personality.select import build_face
 from sitl_sim.vehicle import SimVehicle
@@ -38,10 +38,11 @@ def test_scaled_pressure_interval_is_settable() -> None:
     sim = SimVehicle(noise="none", seed=2)
     core = build_face("generic", sim, n_links=1, home=DEFAULT_HOME)
     gcs = Peer(core, 0, GCS)
-    command(gcs, 511, MSG_SCALED_PRESSURE, 1e5)  # 10 Hz
+    set_interval = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+    command(gcs, set_interval, mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE, 1e5)  # 10 Hz
     core.advance_to(2.0)
     deliver(core, gcs)
-    acks = [a for a in gcs.of_type("COMMAND_ACK") if a.command == 511]
+    acks = [a for a in gcs.of_type("COMMAND_ACK") if a.command == set_interval]
     assert acks and acks[0].result == mavlink.MAV_RESULT_ACCEPTED
     msgs = gcs.of_type("SCALED_PRESSURE")
     assert 20 <= len(msgs) <= 22

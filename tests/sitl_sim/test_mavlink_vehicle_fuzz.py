@@ -7,12 +7,43 @@ import math
 import random
 from typing import Any
 
-from companion.mavlink.dialect import mavlink, new_codec
+from companion.mavlink.dialect import (
+    COMPANION_COMPONENT_ID,
+    FORCE_DISARM_MAGIC,
+    mavlink,
+    new_codec,
+)
 from sitl_sim.mavlink_vehicle import MavlinkVehicle
 from sitl_sim.vehicle import SimVehicle
 
-NASTY_FLOATS = [math.nan, math.inf, -math.inf, 0.0, -0.0, 1.0, -1.0, 1e38, -1e38, 21196.0, 0.5]
-COMMANDS = [400, 22, 21, 176, 510, 511, 512, 520, 31999, 0, 65535]
+#: Hostile floats, and the force-arm/disarm magic (a param2 that must still do no harm).
+NASTY_FLOATS = [
+    math.nan,
+    math.inf,
+    -math.inf,
+    0.0,
+    -0.0,
+    1.0,
+    -1.0,
+    1e38,
+    -1e38,
+    float(FORCE_DISARM_MAGIC),
+    0.5,
+]
+#: Every command the core handles, then unknown ids (31999, 0, 65535).
+COMMANDS = [
+    mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+    mavlink.MAV_CMD_NAV_TAKEOFF,
+    mavlink.MAV_CMD_NAV_LAND,
+    mavlink.MAV_CMD_DO_SET_MODE,
+    mavlink.MAV_CMD_GET_MESSAGE_INTERVAL,
+    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+    mavlink.MAV_CMD_REQUEST_MESSAGE,
+    mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+    31999,
+    0,
+    65535,
+]
 
 
 def _float(rng: random.Random) -> float:
@@ -21,7 +52,7 @@ def _float(rng: random.Random) -> float:
 
 def _message(rng: random.Random) -> Any:
     target = rng.choice([1, 1, 1, 0, 2])
-    comp = rng.choice([1, 1, 0, 191, 7])
+    comp = rng.choice([1, 1, 0, COMPANION_COMPONENT_ID, 7])
     kind = rng.randrange(7)
     if kind == 0:
         return mavlink.MAVLink_command_long_message(
@@ -62,7 +93,7 @@ def test_hostile_field_values_never_break_a_handler() -> None:
     rng = random.Random(291)
     vehicle = SimVehicle(seed=2, noise="realistic")
     core = MavlinkVehicle(vehicle, n_links=2)
-    senders = [new_codec(255, 190), new_codec(1, 191)]
+    senders = [new_codec(255, 190), new_codec(1, COMPANION_COMPONENT_ID)]
     for i in range(3000):
         link = i % 2
         enc = senders[link]

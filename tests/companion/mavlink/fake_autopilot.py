@@ -14,7 +14,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from companion.mavlink.dialect import mavlink, new_codec
+from companion.mavlink.dialect import MODE_POSHOLD, mavlink, new_codec
 
 from .udp_peer import UdpPeer
 
@@ -33,7 +33,7 @@ class FakeAutopilot:
     sysid: int = 1
     autopilot: int = mavlink.MAV_AUTOPILOT_GENERIC
     heartbeat_period_s: float = 0.1
-    custom_mode: int = 16
+    custom_mode: int = MODE_POSHOLD
     armed: bool = True
     boot_at_s: float = field(default_factory=time.monotonic)
     intervals_s: dict[int, float] = field(default_factory=dict)

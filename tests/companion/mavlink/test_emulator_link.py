@@ -10,7 +10,7 @@ from typing import Any
 
 import pytest
 
-from companion.mavlink.dialect import MODE_DIAG_HOVER, mavlink
+from companion.mavlink.dialect import COMPANION_COMPONENT_ID, MODE_DIAG_HOVER, mavlink
 from companion.mavlink.link import UdpLink, open_link
 from companion.mavlink.signing import load_signing_key
 from companion.mavlink.vehicle import open_vehicle
@@ -80,7 +80,7 @@ def test_proxy_against_emulator() -> None:
                         nvf = None
                         while nvf is None or "".join(c.text for c in chunks) != text:
                             msg = await gcs.inbox.get()
-                            if msg.get_srcComponent() != 191:
+                            if msg.get_srcComponent() != COMPANION_COMPONENT_ID:
                                 continue
                             if msg.get_type() == "STATUSTEXT":
                                 chunks.append(msg)

@@ -14,7 +14,7 @@ import pytest
 from pymavlink.dialects.v20 import common as pymavlink_common
 
 from companion.errors import ConfigError, LinkError, SigningError
-from companion.mavlink.dialect import new_codec
+from companion.mavlink.dialect import COMPANION_COMPONENT_ID, mavlink, new_codec
 from companion.mavlink.link import ConnectUrl, Link, UdpLink, open_link, parse_connect_url
 from companion.mavlink.memory import memory_link_pair
 from companion.mavlink.signing import enable_signing, load_signing_key
@@ -91,10 +91,12 @@ def test_udpin_learns_peer_and_replies_to_pymavlink_common_peer() -> None:
             peer.send(heartbeat(peer.codec))
             msg = await asyncio.wait_for(link.recv(), 5)
             assert msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1
-            assert link.send_nowait(link.codec.command_ack_encode(511, 0, 0, 0, 1, 1))
+            assert link.send_nowait(
+                link.codec.command_ack_encode(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 0, 0, 1, 1)
+            )
             ack = await peer.expect("COMMAND_ACK")
-            assert ack.get_srcSystem() == 1 and ack.get_srcComponent() == 191
-            assert ack.command == 511
+            assert ack.get_srcSystem() == 1 and ack.get_srcComponent() == COMPANION_COMPONENT_ID
+            assert ack.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
             assert link.stats.received == 1 and link.stats.sent == 1
             assert link.stats.send_failed == 1
             peer.close()
@@ -406,7 +408,7 @@ def test_memory_link_pair_roundtrip_cut_and_signing() -> None:
         assert msg.get_type() == "ATTITUDE" and msg._signed
         assert (msg.get_srcSystem(), msg.get_srcComponent()) == (1, 1)
         us.send_nowait(heartbeat(us.codec))
-        assert (await vehicle.recv()).get_srcComponent() == 191
+        assert (await vehicle.recv()).get_srcComponent() == COMPANION_COMPONENT_ID
         us.cut()
         vehicle.send_nowait(heartbeat(vehicle.codec))
         assert us.recv_nowait() is None and vehicle.frames_lost == 1

@@ -14,7 +14,14 @@ from typing import Any, TypeVar
 import pytest
 
 from companion.errors import ConfigError, VehicleError
-from companion.mavlink.dialect import MAV_CMD_USER_1, MODE_DIAG_HOVER, mavlink, new_codec
+from companion.mavlink.dialect import (
+    COMPANION_COMPONENT_ID,
+    MAV_CMD_USER_1,
+    MODE_DIAG_HOVER,
+    MODE_POSHOLD,
+    mavlink,
+    new_codec,
+)
 from companion.mavlink.link import UdpLink, open_link
 from companion.mavlink.memory import memory_link_pair
 from companion.mavlink.vehicle import (
@@ -98,11 +105,11 @@ def test_detects_vehicle_adopts_sysid_and_heartbeats_as_companion() -> None:
             assert vehicle.link.source_system == 7
             await until(lambda: len(fake.of_type("HEARTBEAT")) >= 2)
             hb = fake.of_type("HEARTBEAT")[-1]
-            assert (hb.get_srcSystem(), hb.get_srcComponent()) == (7, 191)
+            assert (hb.get_srcSystem(), hb.get_srcComponent()) == (7, COMPANION_COMPONENT_ID)
             assert hb.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER
             assert hb.autopilot == mavlink.MAV_AUTOPILOT_INVALID
             assert vehicle.heartbeat is not None and vehicle.heartbeat.armed
-            assert vehicle.heartbeat.custom_mode == 16
+            assert vehicle.heartbeat.custom_mode == MODE_POSHOLD
             assert vehicle.connected
 
     run(main())
@@ -180,12 +187,15 @@ def test_rerequests_only_the_silent_stream() -> None:
             await asyncio.sleep(0.5)
             att_id = mavlink.MAVLINK_MSG_ID_ATTITUDE
             await until(lambda: att_id in fake.intervals_s)
-            n_att = sum(1 for c in fake.seen(511) if int(c.params[0]) == att_id)
-            n_esc = sum(1 for c in fake.seen(511) if int(c.params[0]) == esc_id)
+            set_interval = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+            n_att = sum(1 for c in fake.seen(set_interval) if int(c.params[0]) == att_id)
+            n_esc = sum(1 for c in fake.seen(set_interval) if int(c.params[0]) == esc_id)
             del fake.intervals_s[att_id]
             await until(lambda: att_id in fake.intervals_s)
-            assert sum(1 for c in fake.seen(511) if int(c.params[0]) == att_id) == n_att + 1
-            assert sum(1 for c in fake.seen(511) if int(c.params[0]) == esc_id) == n_esc
+            assert (
+                sum(1 for c in fake.seen(set_interval) if int(c.params[0]) == att_id) == n_att + 1
+            )
+            assert sum(1 for c in fake.seen(set_interval) if int(c.params[0]) == esc_id) == n_esc
 
     run(main())
 
@@ -247,7 +257,9 @@ def test_incoming_command_and_senders() -> None:
             gcs.target = ("127.0.0.1", vehicle.link.local_address[1])  # type: ignore[attr-defined]
             with vehicle.subscribe(kinds=(CommandRequest,)) as sub:
                 gcs.send(
-                    gcs.codec.command_long_encode(3, 191, MAV_CMD_USER_1, 0, 1, 0, 0, 0, 0, 0, 0)
+                    gcs.codec.command_long_encode(
+                        3, COMPANION_COMPONENT_ID, MAV_CMD_USER_1, 0, 1, 0, 0, 0, 0, 0, 0
+                    )
                 )
                 gcs.send(
                     gcs.codec.command_long_encode(3, 1, MAV_CMD_USER_1, 0, 1, 0, 0, 0, 0, 0, 0)
@@ -313,7 +325,7 @@ def test_statustext_chunking_round_trip_and_reassembly() -> None:
     async def main() -> None:
         autopilot, us = memory_link_pair()
         async with open_vehicle(us, FAST) as vehicle:
-            autopilot.send_nowait(autopilot.codec.heartbeat_encode(2, 0, 0, 16, 4))
+            autopilot.send_nowait(autopilot.codec.heartbeat_encode(2, 0, 0, MODE_POSHOLD, 4))
             await vehicle.wait_detected(2)
             for text, frames in (("RH: short", 1), ("x" * 100, 3), ("RH: " + "y" * 116, 3)):
                 n0 = autopilot._queue.qsize()
@@ -344,7 +356,7 @@ def test_slow_consumer_drops_old_telemetry_never_acks() -> None:
     async def main() -> None:
         autopilot, us = memory_link_pair()
         async with open_vehicle(us, FAST) as vehicle:
-            autopilot.send_nowait(autopilot.codec.heartbeat_encode(2, 0, 0, 16, 4))
+            autopilot.send_nowait(autopilot.codec.heartbeat_encode(2, 0, 0, MODE_POSHOLD, 4))
             await vehicle.wait_detected(2)
             with vehicle.subscribe(maxsize=50) as sub:
                 c = autopilot.codec
@@ -353,7 +365,11 @@ def test_slow_consumer_drops_old_telemetry_never_acks() -> None:
                         c.esc_status_encode(0, i * 5000, [i] * 4, [15.0] * 4, [9.0] * 4)
                     )
                     if i == 10:
-                        autopilot.send_nowait(c.command_ack_encode(176, 0, 0, 0, 1, 191))
+                        autopilot.send_nowait(
+                            c.command_ack_encode(
+                                mavlink.MAV_CMD_DO_SET_MODE, 0, 0, 0, 1, COMPANION_COMPONENT_ID
+                            )
+                        )
                     if i % 100 == 0:
                         await asyncio.sleep(0)
                 await until(
@@ -363,7 +379,10 @@ def test_slow_consumer_drops_old_telemetry_never_acks() -> None:
                 while (r := sub.get_nowait()) is not None:
                     items.append(r)
                 assert len(items) <= 50 and sub.dropped > 0
-                assert any(isinstance(r, CommandAckReport) and r.command == 176 for r in items)
+                assert any(
+                    isinstance(r, CommandAckReport) and r.command == mavlink.MAV_CMD_DO_SET_MODE
+                    for r in items
+                )
                 escs = [r for r in items if isinstance(r, EscReport)]
                 assert escs[-1].rpm[0] == 499.0  # the newest survived
                 assert [r.rpm[0] for r in escs] == sorted(r.rpm[0] for r in escs)
@@ -377,7 +396,7 @@ def test_ignores_other_systems_and_components() -> None:
         gimbal, _ = memory_link_pair(a_system=1, a_component=154)
         other, _ = memory_link_pair(a_system=9)
         async with open_vehicle(us, FAST) as vehicle:
-            autopilot.send_nowait(autopilot.codec.heartbeat_encode(2, 0, 0, 16, 4))
+            autopilot.send_nowait(autopilot.codec.heartbeat_encode(2, 0, 0, MODE_POSHOLD, 4))
             await vehicle.wait_detected(2)
             with vehicle.subscribe(kinds=(AttitudeReport, HeartbeatReport)) as sub:
                 for src in (gimbal, other):
@@ -410,7 +429,7 @@ def test_subscription_ends_when_link_closes() -> None:
         autopilot, us = memory_link_pair()
         async with open_vehicle(us, FAST) as vehicle:
             sub = vehicle.subscribe()
-            autopilot.send_nowait(autopilot.codec.heartbeat_encode(2, 0, 0, 16, 4))
+            autopilot.send_nowait(autopilot.codec.heartbeat_encode(2, 0, 0, MODE_POSHOLD, 4))
             await vehicle.wait_detected(2)
             us.close()
             return len([r async for r in sub])
@@ -429,7 +448,7 @@ def test_senders_after_link_closed_do_not_raise() -> None:
     async def main() -> None:
         autopilot, us = memory_link_pair()
         async with open_vehicle(us, FAST) as vehicle:
-            autopilot.send_nowait(autopilot.codec.heartbeat_encode(2, 0, 0, 16, 4))
+            autopilot.send_nowait(autopilot.codec.heartbeat_encode(2, 0, 0, MODE_POSHOLD, 4))
             await vehicle.wait_detected(2)
             assert vehicle.send_offsets([0.0] * 4)
             us.close()
@@ -448,14 +467,19 @@ def test_heartbeat_takes_the_detected_system_id() -> None:
         async with open_vehicle(us, FAST) as vehicle:
             # Announced before detection (routers wait to hear from us) ...
             first = await asyncio.wait_for(autopilot.recv(), 2)
-            assert first.get_type() == "HEARTBEAT" and first.get_srcComponent() == 191
-            autopilot.send_nowait(autopilot.codec.heartbeat_encode(2, 0, 0, 16, 4))
+            assert (
+                first.get_type() == "HEARTBEAT"
+                and first.get_srcComponent() == COMPANION_COMPONENT_ID
+            )
+            autopilot.send_nowait(autopilot.codec.heartbeat_encode(2, 0, 0, MODE_POSHOLD, 4))
             await vehicle.wait_detected(2)
             # ... and with the vehicle's system id from detection on.
             async with asyncio.timeout(2):
                 while (msg := await autopilot.recv()).get_srcSystem() != 5:
                     pass
-            assert msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 191
+            assert (
+                msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == COMPANION_COMPONENT_ID
+            )
 
     run(main())
 
@@ -489,7 +513,7 @@ def test_bare_payload_path_gives_the_same_reports_as_message_objects() -> None:
         autopilot, us = memory_link_pair()
         tick = itertools.count()
         async with open_vehicle(us, FAST, clock=lambda: float(next(tick))) as vehicle:
-            autopilot.send_nowait(autopilot.codec.heartbeat_encode(2, 0, 0, 16, 4))
+            autopilot.send_nowait(autopilot.codec.heartbeat_encode(2, 0, 0, MODE_POSHOLD, 4))
             await vehicle.wait_detected(2)
             with vehicle.subscribe(kinds=(EscReport, ActuatorReport)) as sub:
                 for f in frames:

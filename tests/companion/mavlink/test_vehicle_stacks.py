@@ -13,7 +13,7 @@ from typing import Any, TypeVar
 
 import pytest
 
-from companion.mavlink.dialect import mavlink, new_codec
+from companion.mavlink.dialect import COMPANION_COMPONENT_ID, mavlink, new_codec
 from companion.mavlink.memory import memory_link_pair
 from companion.mavlink.stacks import (
     MAV_AUTOPILOT_ARDUPILOTMEGA,
@@ -62,7 +62,9 @@ def test_px4_set_mode_splits_main_and_sub_mode() -> None:
             while cmd.command != mavlink.MAV_CMD_DO_SET_MODE:
                 cmd = await _recv(peer, "COMMAND_LONG")
             assert (cmd.param1, cmd.param2, cmd.param3) == (1.0, 4.0, 3.0)
-            peer.send_nowait(peer.codec.command_ack_encode(cmd.command, 0, 0, 0, 1, 191))
+            peer.send_nowait(
+                peer.codec.command_ack_encode(cmd.command, 0, 0, 0, 1, COMPANION_COMPONENT_ID)
+            )
             assert await task == 0
 
     run(main())
@@ -80,7 +82,11 @@ def test_ardupilot_set_mode_sends_the_mode_number_and_streams_its_messages() -> 
                     m = await _recv(peer, "COMMAND_LONG")
                     if m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
                         asked.add(int(m.param1))
-                        peer.send_nowait(peer.codec.command_ack_encode(m.command, 0, 0, 0, 1, 191))
+                        peer.send_nowait(
+                            peer.codec.command_ack_encode(
+                                m.command, 0, 0, 0, 1, COMPANION_COMPONENT_ID
+                            )
+                        )
             assert mavlink.MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4 in asked
             # ArduPilot DENIES these: never asked for.
             assert mavlink.MAVLINK_MSG_ID_ESC_STATUS not in asked
@@ -90,7 +96,9 @@ def test_ardupilot_set_mode_sends_the_mode_number_and_streams_its_messages() -> 
             while cmd.command != mavlink.MAV_CMD_DO_SET_MODE:
                 cmd = await _recv(peer, "COMMAND_LONG")
             assert (cmd.param1, cmd.param2) == (1.0, 4.0)
-            peer.send_nowait(peer.codec.command_ack_encode(cmd.command, 0, 0, 0, 1, 191))
+            peer.send_nowait(
+                peer.codec.command_ack_encode(cmd.command, 0, 0, 0, 1, COMPANION_COMPONENT_ID)
+            )
             assert await task == 0
 
     run(main())

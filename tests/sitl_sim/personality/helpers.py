@@ -67,8 +67,16 @@ class Rig:
         (echo,) = [m for m in self.gcs.of_type("PARAM_VALUE") if m.param_id == name][-1:]
         return float(echo.param_value)
 
+    def set_interval(self, msg_id: int, interval_us: float) -> int:
+        """MAV_CMD_SET_MESSAGE_INTERVAL; the ACK's result."""
+        return self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
+
+    def get_interval(self, msg_id: int) -> int:
+        """MAV_CMD_GET_MESSAGE_INTERVAL; the ACK's result (the answer is a MESSAGE_INTERVAL)."""
+        return self.command(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, msg_id)
+
     def set_rate(self, msg_id: int, hz: float) -> None:
-        assert self.command(511, msg_id, 1e6 / hz) == 0
+        assert self.set_interval(msg_id, 1e6 / hz) == 0
 
     def heartbeat(self) -> Any:
         self.run(1.0)

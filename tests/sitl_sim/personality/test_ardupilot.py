@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from companion.mavlink.dialect import mavlink
 from companion.mavlink.stacks import ArduCopterMode as M
 from tests.sitl_sim.personality.helpers import NULL, Rig, lockin, pattern_of
 
@@ -19,9 +20,9 @@ MASK_POS_ONLY = 0b0000_1101_1111_1000  # position used; velocity, accel, yaw, ya
 
 def guided_hover(alt_m: float = 5.0, **kw: object) -> Rig:
     rig = Rig("ardupilot", **kw)  # type: ignore[arg-type]
-    assert rig.command(176, 1, M.GUIDED) == 0
-    assert rig.command(400, 1) == 0
-    assert rig.command(22, 0, 0, 0, 0, 0, 0, alt_m) == 0
+    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, M.GUIDED) == 0
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+    assert rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m) == 0
     rig.run_until(lambda: rig.sim.landed_state == 2, 30)
     rig.run(2.0)
     return rig
@@ -36,35 +37,38 @@ def test_heartbeat_boots_disarmed_in_stabilize() -> None:
 def test_mode_table_and_refusals() -> None:
     rig = Rig("ardupilot")
     for mode in (M.LOITER, M.POSHOLD, M.ALT_HOLD, M.GUIDED, M.STABILIZE):
-        assert rig.command(176, 1, mode) == 0
+        assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, mode) == 0
         assert rig.heartbeat().custom_mode == mode
-    assert rig.command(176, 1, M.GUIDED) == 0
+    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, M.GUIDED) == 0
     assert rig.heartbeat().base_mode == 89  # + GUIDED_ENABLED, disarmed (real SITL: 89)
-    assert rig.command(400, 1) == 0
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
     hb = rig.heartbeat()
     assert (hb.base_mode, hb.system_status) == (217, 3)  # armed on the ground: STANDBY
     assert any(m.text == "Arming motors" for m in rig.gcs.of_type("STATUSTEXT"))
-    assert rig.command(400, 0) == 0
-    assert rig.command(176, 1, M.STABILIZE) == 0
-    assert rig.command(176, 1, 99) == 4  # MAV_RESULT_FAILED
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == 0
+    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, M.STABILIZE) == 0
+    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 99) == 4  # MAV_RESULT_FAILED
     assert any(m.text == "No such mode 99" for m in rig.gcs.of_type("STATUSTEXT"))
-    assert rig.command(176, 0, M.LOITER) == 2  # not a custom mode: DENIED
-    assert rig.command(176, 1, M.LAND) == 0
-    assert rig.command(400, 1) == 4  # LAND does not arm
+    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 0, M.LOITER) == 2  # not a custom mode: DENIED
+    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, M.LAND) == 0
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 4  # LAND does not arm
     assert any(m.text == "Arm: Mode not armable" for m in rig.gcs.of_type("STATUSTEXT"))
 
 
 def test_takeoff_only_armed_and_in_a_takeoff_mode() -> None:
     rig = Rig("ardupilot")
-    assert rig.command(176, 1, M.GUIDED) == 0
-    assert rig.command(22, 0, 0, 0, 0, 0, 0, 5.0) == 4  # disarmed
-    assert rig.command(176, 1, M.STABILIZE) == 0
-    assert rig.command(400, 1) == 0
-    assert rig.command(22, 0, 0, 0, 0, 0, 0, 5.0) == 4  # STABILIZE has no user takeoff
-    assert rig.command(176, 1, M.ALT_HOLD) == 0
-    assert rig.command(22, 0, 0, 0, 0, 0, 0, 5.0) == 4  # ALT_HOLD cannot navigate (param3 0)
+    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, M.GUIDED) == 0
+    assert rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0) == 4  # disarmed
+    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, M.STABILIZE) == 0
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+    # STABILIZE has no user takeoff
+    assert rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0) == 4
+    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, M.ALT_HOLD) == 0
+    # ALT_HOLD cannot navigate (param3 0)
+    assert rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0) == 4
     assert rig.sim.landed_state == 1
-    assert rig.command(22, 0, 0, 1, 0, 0, 0, 3.0) == 0  # param3 1: no navigation needed
+    # param3 1: no navigation needed
+    assert rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 1, 0, 0, 0, 3.0) == 0
     rig.run_until(lambda: rig.sim.position_ned_m[2] < -2.8, 20)
     assert rig.heartbeat().custom_mode == M.ALT_HOLD
 
@@ -95,7 +99,7 @@ def test_guided_takeoff_climbs_holding_position_then_loiter_holds() -> None:
     assert hb.custom_mode == M.GUIDED
     assert hb.base_mode == 81 | 8 | 128  # + GUIDED_ENABLED (position control) + SAFETY_ARMED
     assert hb.system_status == 4
-    assert rig.command(176, 1, M.LOITER) == 0
+    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, M.LOITER) == 0
     start = rig.sim.position_ned_m
     rig.run(5.0)
     end = rig.sim.position_ned_m
@@ -108,7 +112,7 @@ def test_guided_takes_position_setpoints_only_in_guided() -> None:
     rig.setpoint((2.0, 1.0, -6.0), mask=MASK_POS_ONLY)
     rig.run(8.0)
     assert rig.sim.position_ned_m == pytest.approx((2.0, 1.0, -6.0), abs=0.15)
-    assert rig.command(176, 1, M.LOITER) == 0
+    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, M.LOITER) == 0
     rig.setpoint((0.0, 0.0, -5.0), mask=MASK_POS_ONLY)
     rig.run(3.0)
     assert rig.sim.position_ned_m == pytest.approx((2.0, 1.0, -6.0), abs=0.15)  # ignored
@@ -131,7 +135,7 @@ def test_yaw_rate_excitation_is_the_null_space_pattern_with_position_held(
 ) -> None:
     rig = guided_hover(5.0)
     rig.set_param("ATC_ACCEL_Y_MAX", accel_max)
-    rig.set_rate(36, 250.0)
+    rig.set_rate(mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 250.0)
     hold = rig.sim.position_ned_m
     mark, t0, _ = rig.excite(amp_deg_s, 4.0)
     msgs = [m for m in rig.since(mark, "SERVO_OUTPUT_RAW") if m.time_usec * 1e-6 > t0 + 1.0]
@@ -152,7 +156,7 @@ def test_acceleration_limit_shapes_a_fast_yaw_rate() -> None:
     for accel in (27000.0, 0.0):
         rig = guided_hover(5.0)
         rig.set_param("ATC_ACCEL_Y_MAX", accel)
-        rig.set_rate(36, 250.0)
+        rig.set_rate(mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 250.0)
         mark, t0, _ = rig.excite(30.0, 3.0)
         msgs = [m for m in rig.since(mark, "SERVO_OUTPUT_RAW") if m.time_usec * 1e-6 > t0 + 1.0]
         t = np.array([m.time_usec * 1e-6 for m in msgs])
@@ -181,7 +185,7 @@ def test_guid_timeout_ends_the_yaw_rate() -> None:
 
 def test_esc_telemetry_refreshes_each_esc_round_robin_at_servo_blh_trate() -> None:
     rig = guided_hover(3.0, noise="realistic")
-    rig.set_rate(11030, 200.0)
+    rig.set_rate(mavlink.MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4, 200.0)
     for rate in (10.0, 25.0):
         assert rig.set_param("SERVO_BLH_TRATE", rate) == rate
         assert rig.face.autopilot_vehicle.get_param("SIM_ESC_RATE") == rate  # type: ignore[attr-defined]
@@ -206,7 +210,7 @@ def test_esc_telemetry_refreshes_each_esc_round_robin_at_servo_blh_trate() -> No
 
 def test_esc_telemetry_in_integer_units() -> None:
     rig = guided_hover(3.0)
-    rig.set_rate(11030, 50.0)
+    rig.set_rate(mavlink.MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4, 50.0)
     mark = len(rig.gcs.received)
     rig.run(1.0)
     msg = rig.since(mark, "ESC_TELEMETRY_1_TO_4")[-1]
@@ -227,11 +231,16 @@ def test_esc_telemetry_in_integer_units() -> None:
 
 def test_refused_streams_and_loop_rate_limit() -> None:
     rig = Rig("ardupilot")
-    for msg_id in (291, 290, 375):
-        assert rig.command(511, msg_id, 5000) == 2
+    for msg_id in (
+        mavlink.MAVLINK_MSG_ID_ESC_STATUS,
+        mavlink.MAVLINK_MSG_ID_ESC_INFO,
+        mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,
+    ):
+        assert rig.set_interval(msg_id, 5000) == 2
         assert rig.gcs.of_type("STATUSTEXT")[-1].text == f"No ap_message for mavlink id ({msg_id})"
-    assert rig.command(511, 36, 1e6 / 400) == 2  # faster than SCHED_LOOP_RATE
-    assert rig.command(511, 36, 1e6 / 333) == 0
+    servo = mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW
+    assert rig.set_interval(servo, 1e6 / 400) == 2  # faster than SCHED_LOOP_RATE
+    assert rig.set_interval(servo, 1e6 / 333) == 0
     mark = len(rig.gcs.received)
     rig.run(1.0)
     assert len(rig.since(mark, "SERVO_OUTPUT_RAW")) == pytest.approx(333, abs=2)
@@ -240,14 +249,14 @@ def test_refused_streams_and_loop_rate_limit() -> None:
 
 def test_servo_output_raw_is_motor_pwm() -> None:
     rig = Rig("ardupilot")
-    rig.set_rate(36, 50.0)
+    rig.set_rate(mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 50.0)
     rig.run(0.5)
     msg = rig.gcs.of_type("SERVO_OUTPUT_RAW")[-1]
     assert (msg.servo1_raw, msg.servo2_raw, msg.servo3_raw, msg.servo4_raw) == (1000,) * 4
     assert (msg.port, msg.servo5_raw) == (0, 0)
     rig = guided_hover(3.0)
     rig.set_param("MOT_PWM_MIN", 1100)
-    rig.set_rate(36, 50.0)
+    rig.set_rate(mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 50.0)
     rig.run(0.5)
     msg = rig.gcs.of_type("SERVO_OUTPUT_RAW")[-1]
     u = rig.sim.actuator_outputs()  # the state at the last sample is the state now (hover)
@@ -257,7 +266,7 @@ def test_servo_output_raw_is_motor_pwm() -> None:
 
 def test_land_and_rtl_bring_it_down_and_disarm() -> None:
     rig = guided_hover(5.0)
-    assert rig.command(176, 1, M.LAND) == 0
+    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, M.LAND) == 0
     rig.run_until(lambda: not rig.sim.armed, 20)
     assert rig.heartbeat().custom_mode == M.LAND
     rig = guided_hover(5.0)
@@ -265,7 +274,7 @@ def test_land_and_rtl_bring_it_down_and_disarm() -> None:
     rig.set_param("RTL_LOIT_TIME", 1000)
     rig.setpoint((6.0, 0.0, -5.0), mask=MASK_POS_ONLY)
     rig.run(8.0)
-    assert rig.command(20) == 0  # MAV_CMD_NAV_RETURN_TO_LAUNCH
+    assert rig.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH) == 0
     assert rig.heartbeat().custom_mode == M.RTL
     top = rig.run_until(lambda: rig.sim.position_ned_m[2] < -6.8, 10)
     assert math.hypot(*rig.sim.position_ned_m[:2]) > 4.0  # climbs before it returns
@@ -276,12 +285,13 @@ def test_land_and_rtl_bring_it_down_and_disarm() -> None:
 
 def test_get_message_interval_and_extended_sys_state_as_arducopter() -> None:
     rig = Rig("ardupilot")
-    rig.set_rate(36, 200.0)
-    assert rig.command(510, 36) == 0
+    servo, esc = mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, mavlink.MAVLINK_MSG_ID_ESC_STATUS
+    rig.set_rate(servo, 200.0)
+    assert rig.get_interval(servo) == 0
     assert rig.gcs.of_type("MESSAGE_INTERVAL")[-1].interval_us == 5000
-    assert rig.command(510, 291) == 4  # no ap_message: FAILED, interval 0 (real SITL)
+    assert rig.get_interval(esc) == 4  # no ap_message: FAILED, interval 0 (real SITL)
     last = rig.gcs.of_type("MESSAGE_INTERVAL")[-1]
-    assert (last.message_id, last.interval_us) == (291, 0)
+    assert (last.message_id, last.interval_us) == (esc, 0)
     rig.run(1.0)
     ess = rig.gcs.of_type("EXTENDED_SYS_STATE")[-1]
     assert (ess.vtol_state, ess.landed_state) == (3, 1)  # MAV_VTOL_STATE_MC, on ground

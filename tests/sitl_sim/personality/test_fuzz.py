@@ -19,7 +19,16 @@ from tests.sitl_sim.test_mavlink_vehicle_fuzz import _message as generic_message
 #: slow (``make test`` runs them, ``make check`` skips them).
 pytestmark = pytest.mark.slow
 
-COMMANDS = [400, 22, 21, 20, 176, 510, 511, 512]
+COMMANDS = [
+    mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+    mavlink.MAV_CMD_NAV_TAKEOFF,
+    mavlink.MAV_CMD_NAV_LAND,
+    mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    mavlink.MAV_CMD_DO_SET_MODE,
+    mavlink.MAV_CMD_GET_MESSAGE_INTERVAL,
+    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+    mavlink.MAV_CMD_REQUEST_MESSAGE,
+]
 
 
 def _float(rng: random.Random) -> float:

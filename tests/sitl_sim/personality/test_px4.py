@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from companion.mavlink.dialect import mavlink
 from companion.mavlink.stacks import px4_split
 from sitl_sim.personality.px4 import (
     AUTO_LAND,
@@ -28,15 +29,15 @@ HOME_AMSL_M = 488.0
 
 def set_mode(rig: Rig, custom_mode: int) -> int:
     main, sub = px4_split(custom_mode)
-    return rig.command(176, 1, main, sub)
+    return rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, main, sub)
 
 
 def hover(alt_m: float | None = None, **kw: object) -> Rig:
     rig = Rig("px4", **kw)  # type: ignore[arg-type]
     if alt_m is not None:
         rig.set_param("MIS_TAKEOFF_ALT", alt_m)
-    assert rig.command(400, 1) == 0
-    assert rig.command(22, 0, 0, 0, 0, math.nan, math.nan, math.nan) == 0
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+    assert rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, math.nan, math.nan, math.nan) == 0
     rig.run_until(lambda: rig.face.autopilot_vehicle.mode == AUTO_LOITER, 30)  # type: ignore[attr-defined]
     rig.run(2.0)
     return rig
@@ -59,8 +60,8 @@ def test_heartbeat_boots_disarmed_in_auto_loiter() -> None:
 
 def test_takeoff_nan_climbs_to_mis_takeoff_alt_then_loiter() -> None:
     rig = Rig("px4")
-    assert rig.command(400, 1) == 0
-    assert rig.command(22, 0, 0, 0, 0, math.nan, math.nan, math.nan) == 0
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+    assert rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, math.nan, math.nan, math.nan) == 0
     assert rig.heartbeat().custom_mode == AUTO_TAKEOFF
     rig.run_until(lambda: rig.face.autopilot_vehicle.mode == AUTO_LOITER, 30)  # type: ignore[attr-defined]
     rig.run(3.0)
@@ -74,15 +75,19 @@ def test_takeoff_nan_climbs_to_mis_takeoff_alt_then_loiter() -> None:
 def test_takeoff_param7_is_amsl_with_mis_takeoff_alt_as_the_floor() -> None:
     rig = Rig("px4")
     rig.set_param("MIS_TAKEOFF_ALT", 3.0)
-    assert rig.command(400, 1) == 0
-    assert rig.command(22, 0, 0, 0, 0, math.nan, math.nan, HOME_AMSL_M + 6.0) == 0
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+    assert (
+        rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, math.nan, math.nan, HOME_AMSL_M + 6.0)
+        == 0
+    )
     rig.run_until(lambda: rig.face.autopilot_vehicle.mode == AUTO_LOITER, 30)  # type: ignore[attr-defined]
     rig.run(3.0)
     assert rig.sim.position_ned_m[2] == pytest.approx(-6.0, abs=0.1)
     rig = Rig("px4")
     rig.set_param("MIS_TAKEOFF_ALT", 3.0)
-    assert rig.command(400, 1) == 0
-    assert rig.command(22, 0, 0, 0, 0, math.nan, math.nan, 1.0) == 0  # below home: the floor
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+    # below home: the floor
+    assert rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, math.nan, math.nan, 1.0) == 0
     rig.run_until(lambda: rig.face.autopilot_vehicle.mode == AUTO_LOITER, 30)  # type: ignore[attr-defined]
     rig.run(3.0)
     assert rig.sim.position_ned_m[2] == pytest.approx(-3.0, abs=0.1)
@@ -90,10 +95,10 @@ def test_takeoff_param7_is_amsl_with_mis_takeoff_alt_as_the_floor() -> None:
 
 def test_takeoff_while_disarmed_waits_for_arming() -> None:
     rig = Rig("px4")
-    assert rig.command(22, 0, 0, 0, 0, math.nan, math.nan, math.nan) == 0
+    assert rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, math.nan, math.nan, math.nan) == 0
     rig.run(2.0)
     assert rig.heartbeat().custom_mode == AUTO_TAKEOFF and rig.sim.landed_state == 1
-    assert rig.command(400, 1) == 0
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
     rig.run_until(lambda: rig.face.autopilot_vehicle.mode == AUTO_LOITER, 30)  # type: ignore[attr-defined]
 
 
@@ -133,7 +138,7 @@ def test_yaw_rate_excitation_is_the_null_space_pattern_with_position_held(
     amp_deg_s: float,
 ) -> None:
     rig = hover()
-    rig.set_rate(375, 250.0)
+    rig.set_rate(mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, 250.0)
     stream_hold(rig, 1.0)
     assert set_mode(rig, OFFBOARD) == 0
     hold = rig.sim.position_ned_m
@@ -189,15 +194,15 @@ def test_rtl_after_offboard_loss_returns_lands_and_disarms() -> None:
 
 def test_land_disarms_on_the_ground() -> None:
     rig = hover()
-    assert rig.command(21) == 0
+    assert rig.command(mavlink.MAV_CMD_NAV_LAND) == 0
     assert rig.heartbeat().custom_mode == AUTO_LAND
     rig.run_until(lambda: not rig.sim.armed, 20)
 
 
 def test_esc_status_refreshes_each_esc_round_robin_at_sim_esc_rate() -> None:
     rig = hover(noise="realistic")
-    rig.set_rate(291, 250.0)
-    rig.set_rate(290, 250.0)
+    rig.set_rate(mavlink.MAVLINK_MSG_ID_ESC_STATUS, 250.0)
+    rig.set_rate(mavlink.MAVLINK_MSG_ID_ESC_INFO, 250.0)
     for rate in (20.0, 50.0):
         assert rig.set_param("SIM_ESC_RATE", rate) == rate
         mark = len(rig.gcs.received)
@@ -241,14 +246,16 @@ def test_actuator_outputs_in_pwm_microseconds_as_pwm_out_sim() -> None:
 
 def test_output_streams_capped_at_the_publication_rate_and_intervals_as_px4() -> None:
     rig = Rig("px4")
-    assert rig.command(511, 375, 1e6 / 250) == 0
-    assert rig.command(510, 375) == 0
+    aos = mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS
+    esc_telemetry = mavlink.MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4
+    assert rig.set_interval(aos, 1e6 / 250) == 0
+    assert rig.get_interval(aos) == 0
     assert rig.gcs.of_type("MESSAGE_INTERVAL")[-1].interval_us == 4000  # as asked
     mark = len(rig.gcs.received)
     rig.run(2.0)
     assert len(rig.since(mark, "ACTUATOR_OUTPUT_STATUS")) == pytest.approx(250, abs=2)  # 125 Hz
-    assert rig.command(511, 11030, 5000) == 4  # ESC_TELEMETRY_1_TO_4: FAILED
-    assert rig.command(510, 11030) == 0
+    assert rig.set_interval(esc_telemetry, 5000) == 4  # FAILED
+    assert rig.get_interval(esc_telemetry) == 0
     assert rig.gcs.of_type("MESSAGE_INTERVAL")[-1].interval_us == -1
 
 
@@ -256,9 +263,9 @@ def test_mode_changes_while_disarmed_are_accepted_as_px4_does() -> None:
     rig = Rig("px4")
     assert set_mode(rig, OFFBOARD) == 0  # no setpoint ever sent (real SITL: accepted)
     assert rig.heartbeat().custom_mode == OFFBOARD
-    assert rig.command(400, 1) == 1  # but arming needs the signal
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 1  # but arming needs the signal
     assert not rig.sim.armed
     assert set_mode(rig, POSCTL) == 0
-    assert rig.command(176, 1, 99, 0) == 0  # unknown: ACCEPTED, ignored
+    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 99, 0) == 0  # unknown: ACCEPTED, ignored
     assert rig.heartbeat().custom_mode == POSCTL
     assert set_mode(rig, AUTO_LOITER) == 0
