@@ -89,7 +89,8 @@ def bench_welch(sessions: list[tuple[np.ndarray, ...]], seg_s: float) -> tuple[f
 
 
 def _sine(t: np.ndarray, a: float, f: float, phi: float, c: float) -> np.ndarray:
-    return a * np.sin(2 * np.pi * f * t + phi) + c
+    out: np.ndarray = a * np.sin(2 * np.pi * f * t + phi) + c
+    return out
 
 
 def bench_curve_fit(sessions: list[tuple[np.ndarray, ...]]) -> tuple[float, float]:

@@ -73,9 +73,10 @@ class ClosedSocketRaceFilter(logging.Filter):
     """
 
     def filter(self, record: logging.LogRecord) -> bool:
-        if record.name != "asyncio" or record.exc_info is None:
+        info = record.exc_info
+        if record.name != "asyncio" or not isinstance(info, tuple):
             return True
-        exc = record.exc_info[1]
+        exc = info[1]
         msg = str(record.msg)
         if not (
             isinstance(exc, OSError)

@@ -105,5 +105,5 @@ def project_offsets(
     x = np.clip(x, -max_amp, max_amp)
     n = np.asarray(alloc.null_basis, dtype=float)
     if n.size == 0:
-        return np.zeros_like(x)
+        return np.zeros(x.shape, dtype=np.float64)
     return np.asarray(n @ (n.T @ x), dtype=float)
