@@ -179,6 +179,10 @@ class HistorySession:
         Median over rotors of ``ln(P / w^3)`` (the features' ``steady_cm``).
     ln_cm
         ``ln`` of the lock-in common mode (the features' ``cm_rpm``).
+    ln_current_ac_dc
+        Median over rotors of ``ln(A_I / I)``: each rotor's lock-in current
+        amplitude over its own mean current (module Notes: a ratio within one
+        channel, so a slow calibration drift of the ESC's current sense cancels).
     air_density_kg_m3
         Mean air density of the session [kg/m^3].
     payload_kg
@@ -193,6 +197,7 @@ class HistorySession:
     ln_speed: float = math.nan
     ln_p_w3: float = math.nan
     ln_cm: float = math.nan
+    ln_current_ac_dc: float = math.nan
     air_density_kg_m3: float = math.nan
     payload_kg: float = math.nan
     bus_voltage_v: float = math.nan
@@ -221,11 +226,32 @@ class HistorySession:
             ln_speed=ln_speed,
             ln_p_w3=_num(summary.get("steady_cm")),
             ln_cm=math.log(cm) if math.isfinite(cm) and cm > 0.0 else math.nan,
+            ln_current_ac_dc=_current_ac_dc(feats),
             air_density_kg_m3=_num(air_density_kg_m3),
             payload_kg=_num(payload_kg),
             bus_voltage_v=_num(bus_voltage_v),
             temperature_c=_num(temperature_c),
         )
+
+
+def _current_ac_dc(feats: Mapping[str, Any]) -> float:
+    """Median over the rotors with a valid current channel of ``ln(A_I / I)``.
+
+    ``A_I`` is the rotor's median lock-in current amplitude over the session's
+    windows, ``I`` its mean current. NaN when no rotor has both.
+    """
+    amps = feats.get("amp_current_a") or ()
+    means = [_num(v) for v in feats.get("mean_current_a") or ()]
+    valid = list(feats.get("current_valid") or ())
+    out: list[float] = []
+    for r, mean_a in enumerate(means):
+        if r < len(valid) and not valid[r]:
+            continue
+        col = [_num(w[r]) for w in amps if isinstance(w, list | tuple) and len(w) > r]
+        good = sorted(a for a in col if math.isfinite(a) and a > 0.0)
+        if good and math.isfinite(mean_a) and mean_a > 0.0:
+            out.append(math.log(float(np.median(good)) / mean_a))
+    return float(np.median(out)) if out else math.nan
 
 
 def _num(x: object) -> float:
@@ -252,6 +278,7 @@ INDICATORS: tuple[IndicatorModel, ...] = (
     IndicatorModel("ln_speed", "hover speed", {"ln_density": -0.5, "ln_mass": 0.5}),
     IndicatorModel("ln_p_w3", "P/w^3", {"ln_density": 1.0, "ln_mass": 0.0}),
     IndicatorModel("ln_cm", "lock-in CM", {"ln_mass": 0.0}),
+    IndicatorModel("ln_current_ac_dc", "current AC/DC", {}),
 )
 
 
@@ -309,6 +336,16 @@ class HistoryConfig:
         Reference sessions before any free slope is fitted.
     min_spread
         Smallest spread (max - min) of a free covariate over the reference.
+    no_extrapolation
+        Free covariates an indicator is not predicted across unless their
+        slope is fitted: while it is not, a session is monitored for that
+        indicator only if the covariate spans less than ``min_spread`` over the
+        reference and the session together (it still enters the reference).
+        The declared payload: a new payload moves the current AC/DC ratio by
+        several per cent, which a model without the slope would call a change
+        (or, with the payload mixed into its reference, blur).
+    indicators
+        The indicators and their fixed physics.
     """
 
     false_alarms_per_session: float = 5e-4
@@ -325,6 +362,7 @@ class HistoryConfig:
             "temperature_c": 2.0,
         }
     )
+    no_extrapolation: tuple[str, ...] = ("ln_mass",)
     indicators: tuple[IndicatorModel, ...] = INDICATORS
 
     @property
@@ -455,6 +493,24 @@ def _covariates(s: HistorySession, m0: float) -> dict[str, float]:
     }
 
 
+def _beyond_reference(
+    ref_x: NDArray[np.float64],
+    x_t: NDArray[np.float64],
+    sel: NDArray[np.bool_],
+    free_names: Sequence[str],
+    config: HistoryConfig,
+) -> bool:
+    """Whether an unfitted covariate of ``no_extrapolation`` varies (NaN: unknown, ignored)."""
+    for j, c in enumerate(free_names):
+        if sel[j] or c not in config.no_extrapolation:
+            continue
+        col = np.append(ref_x[:, j], x_t[j])
+        col = col[np.isfinite(col)]
+        if col.size and np.ptp(col) >= config.min_spread.get(c, 0.0):
+            return True
+    return False
+
+
 def standardised_residuals(
     sessions: Sequence[HistorySession], model: IndicatorModel, config: HistoryConfig
 ) -> IndicatorTrace:
@@ -507,6 +563,8 @@ def standardised_residuals(
             # Keep at least 3 residual degrees of freedom.
             sel &= np.cumsum(sel) <= max(0, r - 4)
         used = tuple(c for c, on in zip(free_names, sel, strict=True) if on)
+        if _beyond_reference(xs[:r], xs[t], sel, free_names, config):
+            continue
         ref_free = xs[:r][:, sel]
         centre = ref_free.mean(axis=0)
         X = np.column_stack([np.ones(r), ref_free - centre])

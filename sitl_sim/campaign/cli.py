@@ -14,7 +14,12 @@ from pathlib import Path
 from typing import Any
 
 from companion.diagnosis import DiagnosisConfig
-from sitl_sim.campaign.scenarios import ESC_RATE_RANGE_HZ, ScenarioError, load_scenarios
+from sitl_sim.campaign.scenarios import (
+    ESC_RATE_RANGE_HZ,
+    CampaignSpec,
+    ScenarioError,
+    load_scenarios,
+)
 from sitl_sim.esc_telemetry import TELEMETRY_PRESETS
 from sitl_sim.params import ESC_MODES
 
@@ -26,8 +31,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--scenarios",
         default="paper",
-        metavar="paper|FILE",
-        help="the 17 scenarios of docs/METHOD.md, or a TOML scenario file (default paper)",
+        metavar="paper|history|FILE",
+        help="the 17 scenarios of docs/METHOD.md, the history set (faults on every rotor over"
+        " 40-session histories), or a TOML scenario file (default paper)",
     )
     parser.add_argument(
         "--realizations",
@@ -198,6 +204,51 @@ def _run_limits(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_history(spec: CampaignSpec, args: argparse.Namespace) -> int:
+    """A scenario file with ``[history]``: fly the histories, write the outputs."""
+    from tqdm import tqdm
+
+    from sitl_sim.campaign.history import run_history_campaign
+    from sitl_sim.campaign.history_report import write_history_outputs
+
+    if args.loss:
+        print(
+            "quad-sitl campaign: a history campaign has no --loss (sessions are analysed whole)",
+            file=sys.stderr,
+        )
+        return 2
+    assert spec.history is not None
+    bar = tqdm(total=spec.history.sessions, desc="history", unit="session", disable=None)
+
+    def progress(done: int, total: int) -> None:
+        bar.update(done - bar.n)
+
+    try:
+        data = run_history_campaign(
+            spec,
+            spec.history,
+            args.realizations,
+            seed=args.seed,
+            config=DiagnosisConfig(),
+            progress=progress,
+        )
+    finally:
+        bar.close()
+    files = write_history_outputs(data, args.out, figure=not args.no_figures)
+    print(
+        f"{len(spec.scenarios)} scenarios x {args.realizations} vehicles x"
+        f" {spec.history.sessions} sessions, noise {spec.noise}, {data['wall_s']:.0f} s wall"
+    )
+    for s in data["scenarios"]:
+        if "detected_fraction" in s:
+            what = f"detected within {s['within_sessions']} {100 * s['detected_fraction']:5.1f} %"
+        else:
+            what = f"false alarms {s['false_alarms']}"
+        print(f"  {s['name']:<18} {what}")
+    print(f"wrote {', '.join(str(f) for f in files)}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the campaign; 0 on success, 2 on bad arguments or scenario files."""
     if args.detection_limits:
@@ -245,6 +296,8 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         print(f"quad-sitl campaign: cannot create {out}: {exc.strerror}", file=sys.stderr)
         return 2
+    if spec.history is not None:
+        return _run_history(spec, args)
 
     from tqdm import tqdm
 

@@ -32,10 +32,17 @@ from typing import Any
 import numpy as np
 
 from companion.diagnosis import DiagnosisConfig, SessionFeatures
-from companion.environment_model import HistoryConfig, HistorySession, assess_history
+from companion.environment_model import (
+    HistoryAssessment,
+    HistoryConfig,
+    HistorySession,
+    assess_history,
+    cusum,
+    standardised_residuals,
+)
 from sitl_sim.batch import BatchSpec, run_hover_batch
 from sitl_sim.campaign.runner import RECORD_RATE_HZ, _features_all, _receive
-from sitl_sim.campaign.scenarios import CampaignSpec, Scenario
+from sitl_sim.campaign.scenarios import CampaignSpec, HistoryPlan, Scenario
 from sitl_sim.params import DEFAULT_PARAMS, VehicleParams, air_density_kg_m3, isa_pressure_pa
 from sitl_sim.telemetry import apply_noise
 
@@ -43,53 +50,6 @@ __all__ = ["HistoryPlan", "ScenarioHistory", "fault_scale", "run_history_campaig
 
 #: Sessions a day apart (only their order matters to the test).
 DAY_S = 86_400.0
-
-
-@dataclass(frozen=True)
-class HistoryPlan:
-    """How the histories are drawn.
-
-    Attributes
-    ----------
-    sessions
-        Sessions per vehicle.
-    onset_session
-        First session (0-based) with the scenario's faults.
-    ramp_sessions
-        Sessions over which the faults grow to full size (0: a step).
-    temperature_c_mean, temperature_c_std
-        Air temperature per session [degC]: normal, truncated at 3 sigma.
-    baro_alt_m_mean, baro_alt_m_std
-        Pressure altitude per session [m]: normal, truncated at 3 sigma.
-    payload_kg_max
-        Declared payload per session [kg]: uniform on ``[0, payload_kg_max]``
-        (declared, so the history test expects its hover-speed shift).
-    soc_min
-        Battery charge at the start of each session: uniform on ``[soc_min, 1]``.
-    within_sessions
-        A detection counts when it comes within this many sessions of the onset.
-    """
-
-    sessions: int = 40
-    onset_session: int = 20
-    ramp_sessions: int = 0
-    temperature_c_mean: float = 15.0
-    temperature_c_std: float = 8.0
-    baro_alt_m_mean: float = 200.0
-    baro_alt_m_std: float = 300.0
-    payload_kg_max: float = 0.0
-    soc_min: float = 0.7
-    within_sessions: int = 5
-
-    def __post_init__(self) -> None:
-        if self.sessions < 2:
-            raise ValueError("sessions must be >= 2")
-        if not 0 <= self.onset_session <= self.sessions:
-            raise ValueError("onset_session must be within 0..sessions")
-        if self.ramp_sessions < 0 or self.within_sessions < 1:
-            raise ValueError("ramp_sessions must be >= 0 and within_sessions >= 1")
-        if not 0.0 <= self.soc_min <= 1.0 or self.payload_kg_max < 0.0:
-            raise ValueError("soc_min must be in 0..1 and payload_kg_max >= 0")
 
 
 def fault_scale(plan: HistoryPlan, session: int) -> float:
@@ -110,8 +70,13 @@ class ScenarioHistory:
     alarm_session: tuple[int, ...]
     indicator: tuple[str, ...]
 
-    def summary(self, plan: HistoryPlan) -> dict[str, Any]:
-        """``detected_fraction``, ``median_delay_sessions``, ``false_alarms_per_session``."""
+    def summary(self, plan: HistoryPlan, within_sessions: int | None = None) -> dict[str, Any]:
+        """``detected_fraction``, ``median_delay_sessions``, ``false_alarms_per_session``.
+
+        ``within_sessions`` (default ``plan.within_sessions``): how soon after the
+        onset an alarm counts as a detection.
+        """
+        within = plan.within_sessions if within_sessions is None else within_sessions
         n = len(self.alarm_session)
         onset = plan.sessions if self.healthy else plan.onset_session
         early = [a for a in self.alarm_session if 0 <= a < onset]
@@ -124,11 +89,8 @@ class ScenarioHistory:
             "false_alarms_per_session": len(early) / exposure if exposure else math.nan,
         }
         if not self.healthy:
-            delays = [
-                a - onset
-                for a in self.alarm_session
-                if a >= onset and a - onset < plan.within_sessions
-            ]
+            delays = [a - onset for a in self.alarm_session if a >= onset and a - onset < within]
+            out["within_sessions"] = within
             out["detected_fraction"] = len(delays) / n if n else math.nan
             out["median_delay_sessions"] = float(np.median(delays)) if delays else math.nan
             late = [a - onset for a in self.alarm_session if a >= onset]
@@ -153,6 +115,7 @@ def run_history_campaign(
     settle_s: float = 3.0,
     scenarios: Sequence[Scenario] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    trace_vehicles: int = 3,
 ) -> dict[str, Any]:
     """Fly ``realizations`` histories per scenario and run the history test on each.
 
@@ -182,6 +145,9 @@ def run_history_campaign(
         fr_full[s * n_r : (s + 1) * n_r] = fr
     seeds = np.array([seed * 100_003 + r for r in range(n_r)] * len(scen), dtype=np.int64)
     model = spec.telemetry_model
+    # A declared payload step: from a session drawn once per vehicle (1..sessions-1) on.
+    step_kg = np.repeat([sc.payload_step_kg for sc in scen], n_r)
+    step_at = np.random.default_rng([seed, 44]).integers(1, plan.sessions, n_v)
     sessions: list[list[HistorySession]] = [[] for _ in range(n_v)]
     t0 = time.perf_counter()
     for k in range(plan.sessions):
@@ -193,7 +159,13 @@ def run_history_campaign(
         z_a = np.clip(env.standard_normal(n_v), -3.0, 3.0)
         temp = plan.temperature_c_mean + plan.temperature_c_std * z_t
         alt = plan.baro_alt_m_mean + plan.baro_alt_m_std * z_a
-        payload = env.uniform(0.0, plan.payload_kg_max, n_v) if plan.payload_kg_max else None
+        payload = np.where(k >= step_at, step_kg, 0.0)
+        if plan.payload_kg_max:
+            payload = payload + env.uniform(0.0, plan.payload_kg_max, n_v)
+        if plan.payload_kg_std:
+            payload = payload + plan.payload_kg_std * np.abs(
+                np.clip(env.standard_normal(n_v), -3.0, 3.0)
+            )
         soc = env.uniform(plan.soc_min, 1.0, n_v)
         r = fault_scale(plan, k)
         bspec = BatchSpec(
@@ -222,7 +194,7 @@ def run_history_campaign(
                     k * DAY_S,
                     f.to_dict(),
                     air_density_kg_m3=float(rho[v]),
-                    payload_kg=0.0 if payload is None else float(payload[v]),
+                    payload_kg=float(payload[v]),
                     bus_voltage_v=f.mean_bus_voltage_v,
                     temperature_c=(
                         math.nan if f.mean_temperature_c is None else f.mean_temperature_c
@@ -233,11 +205,14 @@ def run_history_campaign(
             progress(k + 1, plan.sessions)
     flown_s = time.perf_counter() - t0
     results = []
+    traces: list[dict[str, Any]] = []
     for s, sc in enumerate(scen):
         alarms: list[int] = []
         inds: list[str] = []
         for v in range(s * n_r, (s + 1) * n_r):
             test = assess_history(sessions[v], history_config)
+            if v - s * n_r < trace_vehicles:
+                traces.append(_trace(sc.name, v - s * n_r, sessions[v], test, history_config))
             if test.flagged and test.alarm_time_s is not None:
                 alarms.append(round(test.alarm_time_s / DAY_S))
                 inds.append(test.indicator or "")
@@ -245,6 +220,13 @@ def run_history_campaign(
                 alarms.append(-1)
                 inds.append("")
         results.append(ScenarioHistory(sc.name, sc.is_healthy, tuple(alarms), tuple(inds)))
+    summaries = []
+    for sc, res in zip(scen, results, strict=True):
+        row = res.summary(plan, sc.expect.within_sessions)
+        row["expect"] = sc.expect.to_dict()
+        if sc.payload_step_kg:
+            row["payload_step_kg"] = sc.payload_step_kg
+        summaries.append(row)
     return {
         "plan": plan.__dict__,
         "realizations": n_r,
@@ -255,5 +237,39 @@ def run_history_campaign(
         "esc_mode": spec.esc_mode,
         "wall_s": round(time.perf_counter() - t0, 1),
         "flown_s": round(flown_s, 1),
-        "scenarios": [r.summary(plan) for r in results],
+        "scenarios": summaries,
+        "traces": traces,
     }
+
+
+def _trace(
+    name: str,
+    vehicle: int,
+    sessions: Sequence[HistorySession],
+    test: HistoryAssessment,
+    config: HistoryConfig | None,
+) -> dict[str, Any]:
+    """One vehicle's indicators over its sessions, for the figure (JSON-ready)."""
+    cfg = config or HistoryConfig()
+    out: dict[str, Any] = {
+        "scenario": name,
+        "vehicle": vehicle,
+        "alarm_session": round(test.alarm_time_s / DAY_S) if test.flagged else None,
+        "onset_estimate_session": round(test.onset_time_s / DAY_S) if test.flagged else None,
+        "indicator": test.indicator or None,
+        "threshold_h": cfg.threshold_h,
+        "indicators": {},
+    }
+    for m in cfg.indicators:
+        tr = standardised_residuals(sessions, m, cfg)
+        run = cusum(tr.z, cfg.k_sigma, cfg.threshold_h)
+        out["indicators"][m.label] = {
+            "session": [round(sessions[i].time_s / DAY_S) for i in tr.index],
+            "residual_pct": [_pct(x) for x in tr.residual],
+            "cusum": [float(max(u, lo)) for u, lo in zip(run.upper, run.lower, strict=True)],
+        }
+    return out
+
+
+def _pct(x: float) -> float | None:
+    return round(100.0 * float(x), 4) if math.isfinite(x) else None

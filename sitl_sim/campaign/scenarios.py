@@ -16,6 +16,26 @@ File format (the acceptance checks use it; keep it)::
     name = "fric-M2"
     faults = [{ rotor = 2, friction_frac = 0.04 }]  # or friction = <N m s/rad>
     expect = { verdict = "localized", rotors = [2] }
+
+A file with a ``[history]`` table is a history campaign (docs/DIAGNOSIS.md,
+"Changes that hit every rotor"): every vehicle flies ``sessions`` sessions, the
+faults start at ``onset_session`` and the service's history test runs over them::
+
+    [history]
+    sessions = 40            # per vehicle
+    onset_session = 20       # first faulty session (0-based)
+    ramp_sessions = 0        # the fault grows linearly over this many sessions (0: a step)
+    temperature_c_std = 8    # optional: session-to-session spread of the air temperature [K]
+    baro_alt_m_std = 300     # optional: ... of the pressure altitude [m]
+    payload_kg_std = 0       # optional: ... of the declared payload [kg] (half-normal)
+    [[scenario]]
+    name = "fric5-all"
+    faults = [{ rotor = "all", friction_frac = 0.05 }]
+    expect = { verdict = "global", within_sessions = 5 }
+    [[scenario]]
+    name = "baseline-payload"
+    payload_step_kg = 0.127  # optional: a declared payload added from a random session on
+    expect = { verdict = "healthy" }
 """
 
 from __future__ import annotations
@@ -39,8 +59,10 @@ __all__ = [
     "CampaignSpec",
     "Expectation",
     "Fault",
+    "HistoryPlan",
     "Scenario",
     "ScenarioError",
+    "history_scenarios",
     "load_scenarios",
     "paper_scenarios",
     "parse_scenarios",
@@ -57,6 +79,15 @@ _TOP_KEYS = {
     "timestamps",
     "esc_mode",
     "scenario",
+    "history",
+}
+_HISTORY_KEYS = {
+    "sessions",
+    "onset_session",
+    "ramp_sessions",
+    "temperature_c_std",
+    "baro_alt_m_std",
+    "payload_kg_std",
 }
 
 
@@ -79,11 +110,70 @@ class Fault:
 
 
 @dataclass(frozen=True)
+class HistoryPlan:
+    """How a history campaign's histories are drawn (the ``[history]`` table).
+
+    Attributes
+    ----------
+    sessions
+        Sessions per vehicle.
+    onset_session
+        First session (0-based) with the scenario's faults.
+    ramp_sessions
+        Sessions over which the faults grow to full size (0: a step).
+    temperature_c_mean, temperature_c_std
+        Air temperature per session [degC]: normal, truncated at 3 sigma.
+    baro_alt_m_mean, baro_alt_m_std
+        Pressure altitude per session [m]: normal, truncated at 3 sigma.
+    payload_kg_std
+        Declared payload per session [kg]: half-normal (``|N(0, std)|``,
+        truncated at 3 sigma), declared to the history test as a user would.
+    payload_kg_max
+        Declared payload per session [kg]: uniform on ``[0, payload_kg_max]``
+        (added to the half-normal draw; 0: none).
+    soc_min
+        Battery charge at the start of each session: uniform on ``[soc_min, 1]``.
+    within_sessions
+        A detection counts when it comes within this many sessions of the onset
+        (a scenario's ``expect.within_sessions`` overrides it).
+    """
+
+    sessions: int = 40
+    onset_session: int = 20
+    ramp_sessions: int = 0
+    temperature_c_mean: float = 15.0
+    temperature_c_std: float = 8.0
+    baro_alt_m_mean: float = 200.0
+    baro_alt_m_std: float = 300.0
+    payload_kg_std: float = 0.0
+    payload_kg_max: float = 0.0
+    soc_min: float = 0.7
+    within_sessions: int = 5
+
+    def __post_init__(self) -> None:
+        if self.sessions < 2:
+            raise ValueError("sessions must be >= 2")
+        if not 0 <= self.onset_session <= self.sessions:
+            raise ValueError("onset_session must be within 0..sessions")
+        if self.ramp_sessions < 0 or self.within_sessions < 1:
+            raise ValueError("ramp_sessions must be >= 0 and within_sessions >= 1")
+        if not 0.0 <= self.soc_min <= 1.0 or self.payload_kg_max < 0.0:
+            raise ValueError("soc_min must be in 0..1 and payload_kg_max >= 0")
+        if min(self.temperature_c_std, self.baro_alt_m_std, self.payload_kg_std) < 0.0:
+            raise ValueError("the environment's spreads must be >= 0")
+
+
+@dataclass(frozen=True)
 class Expectation:
-    """What the diagnosis should conclude; ``rotors`` None means "any"."""
+    """What the diagnosis should conclude; ``rotors`` None means "any".
+
+    ``within_sessions`` (history campaigns, ``verdict = "global"``): the alarm
+    must come within this many sessions of the onset.
+    """
 
     verdict: Verdict
     rotors: tuple[int, ...] | None = None
+    within_sessions: int | None = None
 
     def matches(self, result: DiagnosisResult) -> bool:
         """Whether ``result`` is right: same verdict and, if given, same rotors."""
@@ -98,16 +188,23 @@ class Expectation:
         out: dict[str, Any] = {"verdict": self.verdict.label}
         if self.rotors is not None:
             out["rotors"] = list(self.rotors)
+        if self.within_sessions is not None:
+            out["within_sessions"] = self.within_sessions
         return out
 
 
 @dataclass(frozen=True)
 class Scenario:
-    """A named set of faults and the expected verdict."""
+    """A named set of faults and the expected verdict.
+
+    ``payload_step_kg`` (history campaigns): a declared payload added from a
+    random session of each vehicle's history on.
+    """
 
     name: str
     faults: tuple[Fault, ...]
     expect: Expectation
+    payload_step_kg: float = 0.0
 
     def fault_arrays(
         self, n_rotors: int, params: VehicleParams = DEFAULT_PARAMS
@@ -148,6 +245,7 @@ class CampaignSpec:
     esc_rate_hz: float | None = None
     timestamps: bool | None = None
     esc_mode: str = "speed"
+    history: HistoryPlan | None = None
 
     @property
     def telemetry_model(self) -> EscTelemetryModel:
@@ -213,8 +311,57 @@ def _parse_expect(d: Any, n_rotors: int, where: str) -> Expectation:
         raise ScenarioError(f"{where}: {exc}") from exc
     if verdict is Verdict.ABORTED:
         raise ScenarioError(f"{where}: 'aborted' is not a campaign verdict")
+    unknown = set(d) - {"verdict", "rotors", "within_sessions"}
+    if unknown:
+        raise ScenarioError(f"{where}: unknown expect key(s) {sorted(unknown)}")
     rotors = _rotors(d["rotors"], n_rotors, where) if "rotors" in d else None
-    return Expectation(verdict, tuple(sorted(rotors)) if rotors is not None else None)
+    within = _number(d, "within_sessions", where, 1, 10_000)
+    if within is not None and (verdict is not Verdict.GLOBAL or within != int(within)):
+        raise ScenarioError(f"{where}: within_sessions is a whole number, with verdict 'global'")
+    return Expectation(
+        verdict,
+        tuple(sorted(rotors)) if rotors is not None else None,
+        None if within is None else int(within),
+    )
+
+
+def _parse_history(d: Any) -> HistoryPlan:
+    where = "[history]"
+    if not isinstance(d, Mapping):
+        raise ScenarioError(f"{where} must be a table")
+    unknown = set(d) - _HISTORY_KEYS
+    if unknown:
+        raise ScenarioError(
+            f"{where}: unknown key(s) {sorted(unknown)}; known: {', '.join(sorted(_HISTORY_KEYS))}"
+        )
+    ints: dict[str, int] = {}
+    for key, lo, hi in (
+        ("sessions", 2, 10_000),
+        ("onset_session", 0, 10_000),
+        ("ramp_sessions", 0, 10_000),
+    ):
+        v = _number(d, key, where, lo, hi)
+        if v is not None:
+            if v != int(v):
+                raise ScenarioError(f"{where}: {key} must be a whole number, got {v}")
+            ints[key] = int(v)
+    floats: dict[str, float] = {}
+    for key, top in (
+        ("temperature_c_std", 30.0),
+        ("baro_alt_m_std", 2000.0),
+        ("payload_kg_std", 10.0),
+    ):
+        x = _number(d, key, where, 0.0, top)
+        if x is not None:
+            floats[key] = x
+    if "sessions" not in ints:
+        raise ScenarioError(f"{where}: missing sessions")
+    ints.setdefault("onset_session", ints["sessions"] // 2)
+    try:
+        kwargs: dict[str, Any] = {**ints, **floats}
+        return HistoryPlan(**kwargs)
+    except ValueError as exc:
+        raise ScenarioError(f"{where}: {exc}") from exc
 
 
 def parse_scenarios(data: Mapping[str, Any], n_rotors: int = 4) -> CampaignSpec:
@@ -261,7 +408,14 @@ def parse_scenarios(data: Mapping[str, Any], n_rotors: int = 4) -> CampaignSpec:
         if not isinstance(faults_raw, list):
             raise ScenarioError(f"{where}: faults must be a list of tables")
         faults = tuple(_parse_fault(f, n_rotors, where) for f in faults_raw)
-        scenarios.append(Scenario(name, faults, _parse_expect(s.get("expect"), n_rotors, where)))
+        unknown = set(s) - {"name", "faults", "expect", "payload_step_kg"}
+        if unknown:
+            raise ScenarioError(f"{where}: unknown key(s) {sorted(unknown)}")
+        step = _number(s, "payload_step_kg", where, 0.0, 10.0)
+        if step and "history" not in data:
+            raise ScenarioError(f"{where}: payload_step_kg needs a [history] table")
+        expect = _parse_expect(s.get("expect"), n_rotors, where)
+        scenarios.append(Scenario(name, faults, expect, payload_step_kg=step or 0.0))
     idx = next((i for i, s in enumerate(scenarios) if s.name == "baseline"), None)
     if idx is None:
         scenarios.insert(0, Scenario("baseline", (), Expectation(Verdict.HEALTHY)))
@@ -277,11 +431,12 @@ def parse_scenarios(data: Mapping[str, Any], n_rotors: int = 4) -> CampaignSpec:
         esc_rate_hz=esc_rate,
         timestamps=timestamps,
         esc_mode=esc_mode,
+        history=_parse_history(data["history"]) if "history" in data else None,
     )
 
 
 def load_scenarios(source: str | Path, n_rotors: int = 4) -> CampaignSpec:
-    """``"paper"`` (the bundled 17) or a TOML file path.
+    """``"paper"`` (the bundled 17), ``"history"`` (the bundled history set) or a TOML file.
 
     Raises
     ------
@@ -290,6 +445,8 @@ def load_scenarios(source: str | Path, n_rotors: int = 4) -> CampaignSpec:
     """
     if str(source) == "paper":
         return paper_scenarios(n_rotors)
+    if str(source) == "history":
+        return history_scenarios(n_rotors)
     path = Path(source)
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
@@ -303,6 +460,12 @@ def load_scenarios(source: str | Path, n_rotors: int = 4) -> CampaignSpec:
 def paper_scenarios(n_rotors: int = 4) -> CampaignSpec:
     """The 17 scenarios of docs/METHOD.md, "Test campaign"."""
     text = resources.files("sitl_sim.campaign").joinpath("paper.toml").read_text("utf-8")
+    return parse_scenarios(tomllib.loads(text), n_rotors)
+
+
+def history_scenarios(n_rotors: int = 4) -> CampaignSpec:
+    """The bundled history set (``history.toml``: the faults that hit every rotor)."""
+    text = resources.files("sitl_sim.campaign").joinpath("history.toml").read_text("utf-8")
     return parse_scenarios(tomllib.loads(text), n_rotors)
 
 

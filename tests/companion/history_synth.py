@@ -8,6 +8,11 @@ air's + 10 K + N(0, 3 K). The indicators follow the physics the model fixes
 plus the free slopes it has to fit (voltage, temperature) and a residual noise:
 0.4 % on the hover speed, 1 % on P/w^3 and on the lock-in CM by default. The
 noise levels are assumptions of this synthetic study, not measurements.
+
+With ``ac_dc=True`` the sessions also carry the current AC/DC ratio: +0.045 on
+ln rho (fitted on the emulator's healthy histories), -0.5 on ln total mass (an
+assumption: the mean current goes as the mass, the drag part of its lock-in
+amplitude as its square root), 0.4 % noise (the emulator's, realistic preset).
 """
 
 from __future__ import annotations
@@ -46,6 +51,9 @@ def history(
     speed_noise: float = 0.004,
     p_w3_noise: float = 0.01,
     cm_noise: float = 0.01,
+    ac_dc: bool = False,
+    ac_dc_step: float = 0.0,
+    ac_dc_noise: float = 0.004,
 ) -> list[HistorySession]:
     """One vehicle's ``n`` sessions, a day apart (steps from ``step_at`` on)."""
     temp = 15.0 + temp_std * rng.standard_normal(n)
@@ -62,15 +70,20 @@ def history(
     copper = 0.0015 * (t_esc - 25.0)
     ln_p_w3 = -20.0 + lr + copper + 0.05 * np.log(volt) + p_w3_noise * rng.standard_normal(n)
     ln_cm = math.log(300.0) + 0.02 * np.log(volt) + cm_noise * rng.standard_normal(n)
+    ln_ac = math.log(0.37) + 0.045 * lr - 0.5 * lm + ac_dc_noise * rng.standard_normal(n)
+    if not ac_dc:
+        ln_ac[:] = math.nan
     if step_at is not None:
         ln_speed[step_at:] += math.log1p(speed_step)
         ln_p_w3[step_at:] += math.log1p(p_w3_step)
+        ln_ac[step_at:] += math.log1p(ac_dc_step)
     return [
         HistorySession(
             time_s=T0_S + DAY_S * i,
             ln_speed=float(ln_speed[i]),
             ln_p_w3=float(ln_p_w3[i]),
             ln_cm=float(ln_cm[i]),
+            ln_current_ac_dc=float(ln_ac[i]),
             air_density_kg_m3=float(rho[i]),
             payload_kg=float(pay[i]) if declared else math.nan,
             bus_voltage_v=float(volt[i]),

@@ -38,8 +38,9 @@ def test_threshold_from_siegmunds_arl() -> None:
     # Tabulated one-sided ARL of k = 0.5, h = 5 is 930 (Siegmund's approximation: 938).
     assert siegmund_arl(0.5, 5.0) == pytest.approx(930.0, rel=0.02)
     assert siegmund_arl(0.5, 5.0, shift=1.0) == pytest.approx(10.4, rel=0.05)
-    assert CFG.one_sided_arl == pytest.approx(12000.0)
-    assert CFG.threshold_h == pytest.approx(7.54, abs=0.01)
+    # 0.5 false alarms per 1,000 sessions over 4 indicators x 2 sides.
+    assert CFG.one_sided_arl == pytest.approx(16000.0)
+    assert CFG.threshold_h == pytest.approx(7.82, abs=0.01)
     assert siegmund_arl(0.5, threshold_for_arl(3000.0, 0.5)) == pytest.approx(3000.0)
 
 
@@ -151,9 +152,13 @@ def test_in_control_assessment_and_its_json() -> None:
     assert a.status is HistoryStatus.IN_CONTROL
     d = a.to_dict()
     assert d["status"] == "in_control" and d["indicator"] is None and d["change"] is None
-    assert d["threshold_h"] == pytest.approx(7.54, abs=0.01)
-    assert [s["name"] for s in d["indicators"]] == ["ln_speed", "ln_p_w3", "ln_cm"]
-    assert all(s["n_monitored"] == 30 - CFG.min_reference for s in d["indicators"])
+    # Four indicators share 0.5 false alarms per 1,000 sessions: ARL 16,000 per side.
+    assert d["threshold_h"] == pytest.approx(7.82, abs=0.01)
+    names = [s["name"] for s in d["indicators"]]
+    assert names == ["ln_speed", "ln_p_w3", "ln_cm", "ln_current_ac_dc"]
+    assert all(s["n_monitored"] == 30 - CFG.min_reference for s in d["indicators"][:3])
+    # These synthetic sessions carry no current AC/DC ratio: never monitored.
+    assert d["indicators"][3]["n_monitored"] == 0
 
 
 def test_from_features_reads_what_session_features_store() -> None:
@@ -169,3 +174,73 @@ def test_from_features_reads_what_session_features_store() -> None:
     assert math.isnan(s.temperature_c) and math.isnan(s.payload_kg)
     empty = HistorySession.from_features(2.0, None)
     assert math.isnan(empty.ln_speed) and math.isnan(empty.ln_cm)
+
+
+def test_current_ac_dc_ratio_from_the_stored_lock_in_amplitudes() -> None:
+    feats = {
+        "amp_current_a": [
+            [0.40, 0.50, 9.0, 0.44],
+            [0.42, 0.50, 9.0, 0.46],
+            [0.38, 0.50, 9.0, 0.45],
+        ],
+        "mean_current_a": [1.0, 1.25, 1.0, 1.5],
+        "current_valid": [True, True, False, True],
+    }
+    s = HistorySession.from_features(1.0, feats)
+    # Rotor 3's current channel is refused: the median of rotors 1, 2, 4.
+    per_rotor = [math.log(0.40 / 1.0), math.log(0.50 / 1.25), math.log(0.45 / 1.5)]
+    assert s.ln_current_ac_dc == pytest.approx(median(per_rotor))
+    none_valid = HistorySession.from_features(1.0, {**feats, "current_valid": [False] * 4})
+    assert math.isnan(none_valid.ln_current_ac_dc)
+    assert math.isnan(HistorySession.from_features(1.0, {"mean_current_a": [1.0]}).ln_current_ac_dc)
+
+
+def test_a_drop_of_the_current_ac_dc_ratio_is_flagged_by_that_indicator() -> None:
+    # Friction of 5 % of hover torque on every rotor: -4.4 % on the ratio on the
+    # emulator, against its 0.4 % session-to-session spread.
+    rng = np.random.default_rng(11)
+    delays = []
+    for _ in range(40):
+        a = assess_history(history(rng, 40, step_at=20, ac_dc=True, ac_dc_step=-0.044))
+        assert a.flagged and a.indicator == "current AC/DC"
+        assert a.change == pytest.approx(-0.044, abs=0.01)
+        delays.append(_session_index(a.alarm_time_s) - 20)
+    assert min(delays) >= 0 and max(delays) < 5
+
+
+def test_healthy_histories_with_the_ac_dc_ratio_keep_the_stated_rate() -> None:
+    rng = np.random.default_rng(12)
+    flagged = sum(assess_history(history(rng, 40, ac_dc=True)).flagged for _ in range(300))
+    # 300 x 40 sessions at 0.5 per 1,000: about 5 expected (fewer in the first sessions).
+    assert flagged <= 12
+
+
+def test_a_declared_payload_beyond_the_reference_is_not_predicted_until_fitted() -> None:
+    rng = np.random.default_rng(13)
+    sessions = history(rng, 30, payload_at=15, declared=True, ac_dc=True)
+    ac = next(m for m in INDICATORS if m.name == "ln_current_ac_dc")
+    tr = standardised_residuals(sessions, ac, CFG)
+    # The first session with the payload lies beyond every reference session in
+    # ln(1 + m_p/m0) and the slope is unfitted: not monitored. From the next one
+    # the reference spans both masses and the slope is fitted.
+    assert np.all(np.isfinite(tr.z[CFG.min_reference : 15]))
+    assert math.isnan(tr.z[15])
+    assert np.all(np.isfinite(tr.z[16:])) and "ln_mass" in tr.free
+    # Without the rule the -4.7 % step would read as a change at once.
+    blind = HistoryConfig(no_extrapolation=())
+    assert abs(standardised_residuals(sessions, ac, blind).z[15]) > 5.0
+    assert not assess_history(sessions).flagged
+
+
+def test_a_payload_early_in_the_history_waits_for_its_fitted_slope() -> None:
+    rng = np.random.default_rng(14)
+    sessions = history(rng, 30, payload_at=3, declared=True, ac_dc=True)
+    ac = next(m for m in INDICATORS if m.name == "ln_current_ac_dc")
+    tr = standardised_residuals(sessions, ac, CFG)
+    # Sessions 6..11 have both masses in their reference but too few sessions to
+    # fit the slope: not monitored (a model without it would blur the payload
+    # into its spread). From session 12 the slope is fitted.
+    assert np.all(np.isnan(tr.z[: CFG.min_fit_sessions]))
+    assert np.all(np.isfinite(tr.z[CFG.min_fit_sessions :]))
+    speed = standardised_residuals(sessions, INDICATORS[0], CFG)
+    assert np.all(np.isfinite(speed.z[CFG.min_reference :]))  # its mass exponent is fixed

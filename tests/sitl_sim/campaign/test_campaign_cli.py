@@ -226,3 +226,30 @@ def test_duty_esc_mode_reaches_the_physics(tmp_path: Path) -> None:
     # ideal with the file's explicit 25 Hz / no-timestamp keys on top
     assert (res["telemetry"], res["esc_mode"], res["esc_rate_hz"]) == ("ideal", "duty", 25.0)
     assert sum(s["verdict_counts"]["inconclusive"] < 1 for s in res["scenarios"]) >= 1
+
+
+@pytest.mark.slow
+def test_a_history_scenario_file_runs_the_history_campaign(tmp_path: Path) -> None:
+    scen = tmp_path / "h.toml"
+    scen.write_text(
+        'noise = "paper"\nduration_s = 8\n[history]\nsessions = 9\nonset_session = 7\n'
+        '[[scenario]]\nname = "baseline"\nexpect = { verdict = "healthy" }\n'
+        '[[scenario]]\nname = "kt5-all"\nfaults = [{ rotor = "all", kt = 0.95 }]\n'
+        'expect = { verdict = "global", within_sessions = 2 }\n'
+    )
+    out = tmp_path / "out"
+    argv = ["campaign", "--scenarios", str(scen), "--realizations", "2", "--out", str(out)]
+    assert main(argv) == 0
+    data = json.loads((out / "results.json").read_text())
+    rows = {s["name"]: s for s in data["scenarios"]}
+    assert set(rows) == {"baseline", "kt5-all"}
+    assert rows["kt5-all"]["within_sessions"] == 2 and rows["kt5-all"]["vehicles"] == 2
+    assert 0.0 <= rows["kt5-all"]["detected_fraction"] <= 1.0
+    assert rows["baseline"]["false_alarms"] == 0 and "detected_fraction" not in rows["baseline"]
+    # Traces of every indicator for the figure, up to the history's last session.
+    trace = data["traces"][0]
+    assert "current AC/DC" in trace["indicators"]
+    assert max(trace["indicators"]["hover speed"]["session"]) == 8
+    assert (out / "history.png").stat().st_size > 10_000
+    assert "| kt5-all | global within 2 |" in (out / "report.md").read_text()
+    assert main([*argv, "--loss", "0.1"]) == 2

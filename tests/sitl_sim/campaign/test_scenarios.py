@@ -144,3 +144,81 @@ def test_bad_telemetry_keys_are_rejected_with_a_message(line: str, message: str)
     with pytest.raises(ScenarioError) as err:
         parse_scenarios(tomllib.loads(line + "\n" + EXAMPLE))
     assert message in str(err.value)
+
+
+HISTORY = """
+noise = "realistic"
+[history]
+sessions = 30
+onset_session = 12
+ramp_sessions = 3
+temperature_c_std = 5
+payload_kg_std = 0.05
+[[scenario]]
+name = "baseline-payload"
+payload_step_kg = 0.127
+expect = { verdict = "healthy" }
+[[scenario]]
+name = "fric5-all"
+faults = [{ rotor = "all", friction_frac = 0.05 }]
+expect = { verdict = "global", within_sessions = 4 }
+"""
+
+
+def test_a_history_table_makes_a_history_campaign() -> None:
+    spec = parse_scenarios(tomllib.loads(HISTORY))
+    h = spec.history
+    assert h is not None
+    assert (h.sessions, h.onset_session, h.ramp_sessions) == (30, 12, 3)
+    assert h.temperature_c_std == 5 and h.payload_kg_std == 0.05
+    assert h.baro_alt_m_std == 300.0  # the default spread when not given
+    names = [s.name for s in spec.scenarios]
+    assert names == ["baseline", "baseline-payload", "fric5-all"]
+    assert spec.scenarios[1].payload_step_kg == 0.127
+    fric = spec.scenarios[2]
+    assert fric.expect.verdict is Verdict.GLOBAL and fric.expect.within_sessions == 4
+    assert fric.expect.to_dict() == {"verdict": "global", "within_sessions": 4}
+    assert load_scenarios("paper").history is None
+
+
+def test_the_bundled_history_set() -> None:
+    spec = load_scenarios("history")
+    assert spec.history is not None and spec.noise == "realistic"
+    assert (spec.history.sessions, spec.history.onset_session) == (40, 20)
+    assert spec.history.temperature_c_std == 8 and spec.history.baro_alt_m_std == 300
+    by_name = {s.name: s for s in spec.scenarios}
+    assert set(by_name) == {"baseline", "baseline-payload", "fric5-all", "kt5-all"}
+    assert by_name["baseline-payload"].payload_step_kg == pytest.approx(0.127)
+    assert by_name["kt5-all"].expect.within_sessions == 5
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("[history]\nonset_session = 3", "missing sessions"),
+        ("[history]\nsessions = 10\nonset_session = 11", "onset_session"),
+        ("[history]\nsessions = 10\nwind = 3", "unknown key"),
+        ("[history]\nsessions = 10.5", "whole number"),
+        ("[history]\nsessions = 10\ntemperature_c_std = -1", "outside"),
+        ("history = 3", "must be a table"),
+    ],
+)
+def test_bad_history_tables_are_named(text: str, message: str) -> None:
+    data = tomllib.loads(text + '\n[[scenario]]\nname = "a"\nexpect = { verdict = "healthy" }\n')
+    with pytest.raises(ScenarioError, match=message):
+        parse_scenarios(data)
+
+
+@pytest.mark.parametrize(
+    ("scenario", "message"),
+    [
+        ('payload_step_kg = 0.1\nexpect = { verdict = "healthy" }', "needs a \\[history\\]"),
+        ('expect = { verdict = "healthy", within_sessions = 3 }', "with verdict 'global'"),
+        ('expect = { verdict = "localized", soon = 3 }', "unknown expect key"),
+        ('colour = "red"\nexpect = { verdict = "healthy" }', "unknown key"),
+    ],
+)
+def test_history_keys_outside_a_history_campaign_are_refused(scenario: str, message: str) -> None:
+    data = tomllib.loads(f'[[scenario]]\nname = "a"\n{scenario}\n')
+    with pytest.raises(ScenarioError, match=message):
+        parse_scenarios(data)
