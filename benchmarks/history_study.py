@@ -67,6 +67,14 @@ def _case(n: int, kw: dict[str, Any], *, step: bool, seed: int = 123) -> dict[st
     }
 
 
+EMULATOR_NOISE: dict[str, Any] = {
+    "speed_noise": 0.008,
+    "p_w3_noise": 0.028,
+    "cm_noise": 0.0085,
+    "ac_dc": True,
+    "ac_dc_noise": 0.004,
+}
+
 CASES: dict[str, tuple[int, dict[str, Any], bool]] = {
     "healthy": (300, {}, False),
     "declared +10% payload at a random session": (300, {"random_payload": True}, False),
@@ -83,6 +91,30 @@ CASES: dict[str, tuple[int, dict[str, Any], bool]] = {
         True,
     ),
     "+1% hover speed": (200, {"step_at": ONSET, "speed_step": 0.01}, True),
+    # The emulator's realistic-preset spreads (0.8 % speed, 2.8 % P/w^3, 0.85 % CM,
+    # 0.4 % current AC/DC) and the AC/DC ratio's shifts it measured.
+    "emulator noise, healthy": (300, {**EMULATOR_NOISE}, False),
+    "emulator noise, declared +10% payload at a random session": (
+        300,
+        {**EMULATOR_NOISE, "random_payload": True},
+        False,
+    ),
+    "emulator noise, kT x0.95 on all rotors": (
+        200,
+        {
+            **EMULATOR_NOISE,
+            "step_at": ONSET,
+            "speed_step": 0.025,
+            "p_w3_step": 0.001,
+            "ac_dc_step": -0.048,
+        },
+        True,
+    ),
+    "emulator noise, friction 5% on all rotors": (
+        200,
+        {**EMULATOR_NOISE, "step_at": ONSET, "p_w3_step": 0.05, "ac_dc_step": -0.044},
+        True,
+    ),
 }
 
 

@@ -12,14 +12,14 @@ stable) in the report's text.
 
 Public API (pure: no I/O, no clocks; :mod:`companion.history` builds the sessions)::
 
-    HistorySession(time_s, ln_speed=nan, ln_p_w3=nan, ln_cm=nan,
+    HistorySession(time_s, ln_speed=nan, ln_p_w3=nan, ln_cm=nan, ln_current_ac_dc=nan,
                    air_density_kg_m3=nan, payload_kg=nan, bus_voltage_v=nan,
                    temperature_c=nan)
     HistorySession.from_features(time_s, features: Mapping | None, *, air_density_kg_m3,
                                  payload_kg, bus_voltage_v, temperature_c) -> HistorySession
     HistoryConfig(false_alarms_per_session=5e-4, k_sigma=0.5, vehicle_mass_kg=1.27, ...)
         .threshold_h -> float                  # from Siegmund's ARL approximation
-    INDICATORS: tuple[IndicatorModel, ...]     # ln_speed, ln_p_w3, ln_cm with their physics
+    INDICATORS: tuple[IndicatorModel, ...]     # ln_speed, ln_p_w3, ln_cm, ln_current_ac_dc
     assess_history(sessions: Sequence[HistorySession], config=None) -> HistoryAssessment
     HistoryAssessment(status: HistoryStatus, explanation, n_sessions, indicator, change,
                       sessions_to_detect, ...).flagged / .to_dict()
@@ -34,7 +34,7 @@ Notes
 -----
 Model. Per indicator ``y`` (``ln`` of the rotors' mean hover speed, the median
 over rotors of ``ln(P / w^3)`` (``steady_cm``), ``ln`` of the lock-in common mode
-``cm_rpm``), on the covariates ``x = [ln(rho / rho0), ln(1 + m_p / m0),
+``cm_rpm``, the current AC/DC ratio), on the covariates ``x = [ln(rho / rho0), ln(1 + m_p / m0),
 ln(V_bus), T_esc]`` (rho0 = 1.225 kg/m^3, ``m_p`` the declared payload, ``m0``
 :attr:`HistoryConfig.vehicle_mass_kg`)::
 
@@ -48,7 +48,23 @@ The physics fixes (docs/METHOD.md, "Environment"):
   ``ln rho`` and 0 on the mass (the loss share the mass moves, +0.3 % at +10 %
   payload, is neglected);
 - lock-in CM: nothing fixed but 0 on the mass (a payload change is rarely in a
-  healthy history, so its slope could not be fitted).
+  healthy history, so its slope could not be fitted);
+- current AC/DC ratio (median over rotors of ``ln(A_I / I)``, each rotor's
+  lock-in current amplitude over its own mean current): nothing fixed. The
+  hover torque ``(kQ / kT) m g / n`` does not depend on the air, and the
+  ratio's density slope is small (+0.045 on the emulator); the payload moves
+  it by several per cent (mean current as the mass, the drag share of the
+  amplitude as its square root), so its payload slope is fitted and, until it
+  is, a session is not monitored across a payload change
+  (:attr:`HistoryConfig.no_extrapolation`). A ratio within one telemetry
+  channel: the slow multiplicative drift of an ESC's current sense cancels,
+  where the levels (hover speed, ``P / w^3``) carry the speed, current and
+  voltage senses' drifts whole (0.8 % and 2.8 % session-to-session on the
+  emulator's realistic preset, against 0.36 % for this ratio). Friction
+  raises ``I`` more than ``A_I`` (it adds ``b w`` to the torque but only ``b``
+  to its slope ``dQ/dw``); a thrust loss raises the hover speed and with it
+  ``I`` more than the inertia-dominated ``A_I``. An additive current-sense
+  offset would not cancel (it moves the ratio by ``-offset / I``).
 
 Everything else (voltage and temperature slopes, the lock-in CM's density slope)
 is fitted by ordinary least squares, and only once the reference holds at least
@@ -99,9 +115,9 @@ Threshold from Siegmund's approximation of the one-sided ARL for N(mu, 1) data
     ARL(mu) = (exp(-2 D b) + 2 D b - 1) / (2 D^2),   D = mu - k
 
 (``ARL = b^2`` at ``D = 0``). A two-sided scheme alarms at rate ``2 / ARL(0)``
-per session, and three indicators at three times that; the default stated
+per session, and four indicators at four times that; the default stated
 rate, 0.5 false alarms per 1,000 sessions over all indicators and sides, gives
-a one-sided ``ARL(0) = 12,000`` and, with ``k = 0.5``, ``h = 7.54``. The rate is
+a one-sided ``ARL(0) = 16,000`` and, with ``k = 0.5``, ``h = 7.82``. The rate is
 the stationary per-session rate; a history that starts at zero alarms a little
 less often in its first sessions.
 
@@ -273,7 +289,7 @@ class IndicatorModel:
     fixed: Mapping[str, float]
 
 
-#: The three indicators (module Notes for the physics).
+#: The four indicators (module Notes for the physics).
 INDICATORS: tuple[IndicatorModel, ...] = (
     IndicatorModel("ln_speed", "hover speed", {"ln_density": -0.5, "ln_mass": 0.5}),
     IndicatorModel("ln_p_w3", "P/w^3", {"ln_density": 1.0, "ln_mass": 0.0}),
