@@ -38,6 +38,7 @@ from companion.config import Config
 from companion.diagnosis import Baseline, DiagnosisConfig, SessionFeatures
 from companion.errors import BaselineError, LinkError, StateStoreError, VehicleError
 from companion.history import HistoryStore
+from companion.mavlink.dialect import COMPANION_COMPONENT_ID
 from companion.mavlink.link import open_link
 from companion.mavlink.signing import load_signing_key
 from companion.mavlink.vehicle import CommandRequest, Vehicle, open_vehicle
@@ -430,7 +431,7 @@ class RotorHealthService:
             self._start(TriggerSource.AUTO)
 
     def _on_command(self, vehicle: Vehicle, req: CommandRequest) -> None:
-        if not is_diagnose_command(req.command, 191):
+        if not is_diagnose_command(req.command, COMPANION_COMPONENT_ID):
             return
         now = self._clock()
         decision = command_decision(

@@ -35,8 +35,10 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from typing import Final
 
 from companion.errors import ConfigError
+from companion.mavlink.dialect import COMPANION_COMPONENT_ID, MAV_CMD_USER_1, mavlink
 from companion.session import GateStatus
 
 __all__ = [
@@ -53,11 +55,11 @@ __all__ = [
     "is_diagnose_command",
 ]
 
-MAV_CMD_USER_1 = 31010
-MAV_COMP_ID_ONBOARD_COMPUTER = 191
-MAV_RESULT_ACCEPTED = 0
-MAV_RESULT_TEMPORARILY_REJECTED = 1
-MAV_RESULT_DENIED = 2
+# The protocol numbers come from companion.mavlink.dialect (re-exported here).
+MAV_COMP_ID_ONBOARD_COMPUTER: Final[int] = COMPANION_COMPONENT_ID
+MAV_RESULT_ACCEPTED: Final[int] = mavlink.MAV_RESULT_ACCEPTED
+MAV_RESULT_TEMPORARILY_REJECTED: Final[int] = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+MAV_RESULT_DENIED: Final[int] = mavlink.MAV_RESULT_DENIED
 
 
 @dataclass(frozen=True)

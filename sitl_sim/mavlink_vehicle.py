@@ -35,6 +35,7 @@ from companion.mavlink.dialect import (
     ACTUATOR_GROUP_DIAG,
     AUTOPILOT_COMPONENT_ID,
     COMPANION_COMPONENT_ID,
+    FORCE_DISARM_MAGIC,
     UNSIGNED_ALLOWED_IDS,
     mavlink,
     new_codec,
@@ -58,74 +59,27 @@ log = logging.getLogger(__name__)
 
 ML: Any = mavlink  # the generated module is untyped; one alias keeps mypy quiet once
 
-# Message ids used below (common.xml).
-MSG_HEARTBEAT: Final = 0
-MSG_SYS_STATUS: Final = 1
-MSG_GPS_RAW_INT: Final = 24
-MSG_SCALED_PRESSURE: Final = 29
-MSG_ATTITUDE: Final = 30
-MSG_LOCAL_POSITION_NED: Final = 32
-MSG_GLOBAL_POSITION_INT: Final = 33
-MSG_BATTERY_STATUS: Final = 147
-MSG_AUTOPILOT_VERSION: Final = 148
-MSG_EXTENDED_SYS_STATE: Final = 245
-MSG_HOME_POSITION: Final = 242
-MSG_ACTUATOR_OUTPUT_STATUS: Final = 375
-MSG_ESC_INFO: Final = 290
-MSG_ESC_STATUS: Final = 291
-
 #: Default per-link stream rates [Hz, simulated time]. Modest: a ground station on
 #: a radio does not want more; the companion raises ESC_STATUS and
 #: ACTUATOR_OUTPUT_STATUS to 250 Hz on its own link.
 DEFAULT_RATES_HZ: Final[dict[int, float]] = {
-    MSG_HEARTBEAT: 1.0,
-    MSG_SYS_STATUS: 1.0,
-    MSG_GPS_RAW_INT: 2.0,
-    MSG_ATTITUDE: 20.0,
-    MSG_LOCAL_POSITION_NED: 10.0,
-    MSG_GLOBAL_POSITION_INT: 10.0,
-    MSG_EXTENDED_SYS_STATE: 2.0,
-    MSG_BATTERY_STATUS: 1.0,
-    MSG_ESC_STATUS: 10.0,
-    MSG_ESC_INFO: 1.0,
-    MSG_ACTUATOR_OUTPUT_STATUS: 10.0,
-    MSG_HOME_POSITION: 0.2,
+    ML.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    ML.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    ML.MAVLINK_MSG_ID_GPS_RAW_INT: 2.0,
+    ML.MAVLINK_MSG_ID_ATTITUDE: 20.0,
+    ML.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 10.0,
+    ML.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
+    ML.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
+    ML.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+    ML.MAVLINK_MSG_ID_ESC_STATUS: 10.0,
+    ML.MAVLINK_MSG_ID_ESC_INFO: 1.0,
+    ML.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: 10.0,
+    ML.MAVLINK_MSG_ID_HOME_POSITION: 0.2,
     # The barometer (ArduPilot's EXTRA3 / SENSOR group; PX4 streams it too).
-    MSG_SCALED_PRESSURE: 2.0,
+    ML.MAVLINK_MSG_ID_SCALED_PRESSURE: 2.0,
 }
 
-# MAV_RESULT
-RESULT_ACCEPTED: Final = 0
-RESULT_TEMPORARILY_REJECTED: Final = 1
-RESULT_DENIED: Final = 2
-RESULT_UNSUPPORTED: Final = 3
-RESULT_FAILED: Final = 4
-
-# MAV_CMD
-CMD_NAV_LAND: Final = 21
-CMD_NAV_TAKEOFF: Final = 22
-CMD_DO_SET_MODE: Final = 176
-CMD_COMPONENT_ARM_DISARM: Final = 400
-CMD_GET_MESSAGE_INTERVAL: Final = 510
-CMD_SET_MESSAGE_INTERVAL: Final = 511
-CMD_REQUEST_MESSAGE: Final = 512
-CMD_REQUEST_AUTOPILOT_CAPABILITIES: Final = 520
-ARM_FORCE_MAGIC: Final = 21196.0
-
-SEVERITY_WARNING: Final = 4
-SEVERITY_NOTICE: Final = 5
-SEVERITY_INFO: Final = 6
 STATUSTEXT_CHUNK_LEN: Final = 50
-
-MAV_TYPE_QUADROTOR: Final = 2
-MAV_AUTOPILOT_GENERIC: Final = 0
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED: Final = 1
-MAV_MODE_FLAG_GUIDED_ENABLED: Final = 8
-MAV_MODE_FLAG_STABILIZE_ENABLED: Final = 16
-MAV_MODE_FLAG_SAFETY_ARMED: Final = 128
-MAV_STATE_STANDBY: Final = 3
-MAV_STATE_ACTIVE: Final = 4
-MAV_PARAM_TYPE_REAL32: Final = 9
 
 # MAV_SYS_STATUS_SENSOR bits the emulator claims, all healthy: gyro, accel, mag,
 # baro, GPS, angular rate / attitude / position control, motor outputs, AHRS,
@@ -351,20 +305,20 @@ class MavlinkVehicle:
                 if rate > 0:
                     self._schedule.set_interval(link, msg_id, 1.0 / rate, now)
         self._builders: dict[int, Callable[[], Any]] = {
-            MSG_HEARTBEAT: self._heartbeat,
-            MSG_SYS_STATUS: self._sys_status,
-            MSG_GPS_RAW_INT: self._gps_raw_int,
-            MSG_ATTITUDE: self._attitude,
-            MSG_LOCAL_POSITION_NED: self._local_position_ned,
-            MSG_GLOBAL_POSITION_INT: self._global_position_int,
-            MSG_EXTENDED_SYS_STATE: self._extended_sys_state,
-            MSG_BATTERY_STATUS: self._battery_status,
-            MSG_ESC_STATUS: self._esc_status,
-            MSG_ESC_INFO: self._esc_info,
-            MSG_ACTUATOR_OUTPUT_STATUS: self._actuator_output_status,
-            MSG_HOME_POSITION: self._home_position,
-            MSG_AUTOPILOT_VERSION: self._autopilot_version,
-            MSG_SCALED_PRESSURE: self._scaled_pressure,
+            ML.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
+            ML.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
+            ML.MAVLINK_MSG_ID_GPS_RAW_INT: self._gps_raw_int,
+            ML.MAVLINK_MSG_ID_ATTITUDE: self._attitude,
+            ML.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self._local_position_ned,
+            ML.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._global_position_int,
+            ML.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._extended_sys_state,
+            ML.MAVLINK_MSG_ID_BATTERY_STATUS: self._battery_status,
+            ML.MAVLINK_MSG_ID_ESC_STATUS: self._esc_status,
+            ML.MAVLINK_MSG_ID_ESC_INFO: self._esc_info,
+            ML.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: self._actuator_output_status,
+            ML.MAVLINK_MSG_ID_HOME_POSITION: self._home_position,
+            ML.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version,
+            ML.MAVLINK_MSG_ID_SCALED_PRESSURE: self._scaled_pressure,
         }
         self._esc_cache: _EscSample | None = None
         self._esc_cache_time_s = math.nan
@@ -372,15 +326,15 @@ class MavlinkVehicle:
         self._statustext_id = 0
         self._log_counts: dict[tuple[int, str], int] = {}
         self._handlers: dict[int, Callable[[int, Any], None]] = {
-            0: self._on_heartbeat,
-            11: self._on_set_mode,
-            20: self._on_param_request_read,
-            21: self._on_param_request_list,
-            23: self._on_param_set,
-            75: self._on_command_int,
-            76: self._on_command_long,
-            111: self._on_timesync,
-            139: self._on_set_actuator_control_target,
+            ML.MAVLINK_MSG_ID_HEARTBEAT: self._on_heartbeat,
+            ML.MAVLINK_MSG_ID_SET_MODE: self._on_set_mode,
+            ML.MAVLINK_MSG_ID_PARAM_REQUEST_READ: self._on_param_request_read,
+            ML.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: self._on_param_request_list,
+            ML.MAVLINK_MSG_ID_PARAM_SET: self._on_param_set,
+            ML.MAVLINK_MSG_ID_COMMAND_INT: self._on_command_int,
+            ML.MAVLINK_MSG_ID_COMMAND_LONG: self._on_command_long,
+            ML.MAVLINK_MSG_ID_TIMESYNC: self._on_timesync,
+            ML.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET: self._on_set_actuator_control_target,
         }
         self._param_names = list(vehicle.param_names())
         self._internal: dict[int, Callable[[], None]] = {_ESC_POLL: self._esc_poll}
@@ -574,15 +528,15 @@ class MavlinkVehicle:
     def _heartbeat(self) -> Any:
         vehicle = self._vehicle
         base_mode = (
-            MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-            | MAV_MODE_FLAG_STABILIZE_ENABLED
-            | MAV_MODE_FLAG_GUIDED_ENABLED
+            ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            | ML.MAV_MODE_FLAG_STABILIZE_ENABLED
+            | ML.MAV_MODE_FLAG_GUIDED_ENABLED
         )
         if vehicle.armed:
-            base_mode |= MAV_MODE_FLAG_SAFETY_ARMED
-        status = MAV_STATE_ACTIVE if vehicle.armed else MAV_STATE_STANDBY
+            base_mode |= ML.MAV_MODE_FLAG_SAFETY_ARMED
+        status = ML.MAV_STATE_ACTIVE if vehicle.armed else ML.MAV_STATE_STANDBY
         return ML.MAVLink_heartbeat_message(
-            MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_GENERIC, base_mode, int(vehicle.mode), status, 3
+            ML.MAV_TYPE_QUADROTOR, ML.MAV_AUTOPILOT_GENERIC, base_mode, int(vehicle.mode), status, 3
         )
 
     def _sys_status(self) -> Any:
@@ -896,10 +850,12 @@ class MavlinkVehicle:
 
     def _on_set_mode(self, link: int, msg: Any) -> None:
         # Legacy SET_MODE (no ACK in the protocol): honoured for old ground stations.
-        if msg.base_mode & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        if msg.base_mode & ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             outcome = self._vehicle.set_mode(int(msg.custom_mode))
             if not outcome.accepted:
-                self.send_statustext(SEVERITY_WARNING, outcome.reason or "mode change refused")
+                self.send_statustext(
+                    ML.MAV_SEVERITY_WARNING, outcome.reason or "mode change refused"
+                )
 
     def _on_command_long(self, link: int, msg: Any) -> None:
         params = (
@@ -920,34 +876,34 @@ class MavlinkVehicle:
     def _command(self, link: int, msg: Any, command: int, p: Sequence[float]) -> None:
         """Execute one command copy and ACK it on the link it came from."""
         follow_up: Callable[[], None] | None = None
-        result = RESULT_ACCEPTED
+        result = ML.MAV_RESULT_ACCEPTED
         reason = ""
         vehicle = self._vehicle
         if command in self._commands:  # a personality's own (or its variant of ours)
             result, reason = self._commands[command](link, p)
-        elif command == CMD_COMPONENT_ARM_DISARM:
+        elif command == ML.MAV_CMD_COMPONENT_ARM_DISARM:
             if not _finite(p[0]) or p[0] not in (0.0, 1.0):
-                result, reason = RESULT_DENIED, "arm: param1 must be 0 or 1"
+                result, reason = ML.MAV_RESULT_DENIED, "arm: param1 must be 0 or 1"
             else:
                 result, reason = self._outcome(
-                    vehicle.arm(p[0] == 1.0, force=p[1] == ARM_FORCE_MAGIC)
+                    vehicle.arm(p[0] == 1.0, force=p[1] == FORCE_DISARM_MAGIC)
                 )
-        elif command == CMD_NAV_TAKEOFF:
+        elif command == ML.MAV_CMD_NAV_TAKEOFF:
             # param7 is the climb target above home in metres; NaN asks for the
             # vehicle's default altitude.
             result, reason = self._outcome(vehicle.takeoff(p[6]))
-        elif command == CMD_NAV_LAND:
+        elif command == ML.MAV_CMD_NAV_LAND:
             result, reason = self._outcome(vehicle.land())
-        elif command == CMD_DO_SET_MODE:
-            if not _finite(p[0], p[1]) or not int(p[0]) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-                result, reason = RESULT_DENIED, "set mode: only custom modes (param1=1)"
+        elif command == ML.MAV_CMD_DO_SET_MODE:
+            if not _finite(p[0], p[1]) or not int(p[0]) & ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                result, reason = ML.MAV_RESULT_DENIED, "set mode: only custom modes (param1=1)"
             else:
                 sub = p[2] if _finite(p[2]) else 0.0
                 mode = self.stack.mode_from_set_mode(p[1], sub)
                 result, reason = self._outcome(vehicle.set_mode(mode))
-        elif command == CMD_SET_MESSAGE_INTERVAL:
+        elif command == ML.MAV_CMD_SET_MESSAGE_INTERVAL:
             result, reason = self._set_interval(link, p[0], p[1])
-        elif command == CMD_GET_MESSAGE_INTERVAL:
+        elif command == ML.MAV_CMD_GET_MESSAGE_INTERVAL:
             if _finite(p[0]) and int(p[0]) in self._builders:
                 msg_id = int(p[0])
                 interval = self._schedule.interval_s(link, msg_id)
@@ -956,22 +912,22 @@ class MavlinkVehicle:
                 def follow_up() -> None:
                     self._send(link, ML.MAVLink_message_interval_message(msg_id, interval_us))
             else:
-                result = RESULT_DENIED
-        elif command in (CMD_REQUEST_MESSAGE, CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+                result = ML.MAV_RESULT_DENIED
+        elif command in (ML.MAV_CMD_REQUEST_MESSAGE, ML.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
             msg_id = (
-                MSG_AUTOPILOT_VERSION
-                if command == CMD_REQUEST_AUTOPILOT_CAPABILITIES
+                ML.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+                if command == ML.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES
                 else (int(p[0]) if _finite(p[0]) else -1)
             )
             builder = self._builders.get(msg_id)
             if builder is None:
-                result = RESULT_DENIED
+                result = ML.MAV_RESULT_DENIED
             else:
 
                 def follow_up() -> None:
                     self._send(link, builder())
         else:
-            result = RESULT_UNSUPPORTED
+            result = ML.MAV_RESULT_UNSUPPORTED
         self._send(
             link,
             ML.MAVLink_command_ack_message(
@@ -982,13 +938,13 @@ class MavlinkVehicle:
             follow_up()
         said = self._emit_events()
         if reason and reason not in said:  # the vehicle may have said why itself
-            self.send_statustext(SEVERITY_WARNING, reason)
+            self.send_statustext(ML.MAV_SEVERITY_WARNING, reason)
 
     @staticmethod
     def _outcome(outcome: _Outcome) -> tuple[int, str]:
         if outcome.accepted:
-            return RESULT_ACCEPTED, ""
-        result = RESULT_TEMPORARILY_REJECTED if outcome.temporary else RESULT_DENIED
+            return ML.MAV_RESULT_ACCEPTED, ""
+        result = ML.MAV_RESULT_TEMPORARILY_REJECTED if outcome.temporary else ML.MAV_RESULT_DENIED
         forced = getattr(outcome, "mav_result", None)  # a stack's own refusal code
         if forced is not None:
             result = int(forced)
@@ -996,7 +952,7 @@ class MavlinkVehicle:
 
     def _set_interval(self, link: int, p1: float, p2: float) -> tuple[int, str]:
         if not _finite(p1, p2):
-            return RESULT_DENIED, ""
+            return ML.MAV_RESULT_DENIED, ""
         msg_id = int(p1)
         if msg_id not in self._builders:
             return self._refuse_stream(msg_id)
@@ -1009,12 +965,12 @@ class MavlinkVehicle:
         elif p2 > 0.0:
             self._schedule.set_interval(link, msg_id, p2 * 1e-6, now)
         else:
-            return RESULT_DENIED, ""
-        return RESULT_ACCEPTED, ""
+            return ML.MAV_RESULT_DENIED, ""
+        return ML.MAV_RESULT_ACCEPTED, ""
 
     def _refuse_stream(self, msg_id: int) -> tuple[int, str]:
         """MAV_RESULT (and text) for SET_MESSAGE_INTERVAL of a message this face cannot stream."""
-        return RESULT_DENIED, ""
+        return ML.MAV_RESULT_DENIED, ""
 
     def _on_set_actuator_control_target(self, link: int, msg: Any) -> None:
         if msg.group_mlx != ACTUATOR_GROUP_DIAG:
@@ -1029,7 +985,7 @@ class MavlinkVehicle:
         return ML.MAVLink_param_value_message(
             name.encode("ascii"),
             float(self._vehicle.get_param(name)),
-            MAV_PARAM_TYPE_REAL32,
+            ML.MAV_PARAM_TYPE_REAL32,
             len(self._param_names),
             index,
         )
@@ -1054,12 +1010,14 @@ class MavlinkVehicle:
     def _on_param_set(self, link: int, msg: Any) -> None:
         name = _param_id(msg.param_id)
         if name not in self._param_names:
-            self.send_statustext(SEVERITY_WARNING, f"unknown parameter {name[:30]}")
+            self.send_statustext(ML.MAV_SEVERITY_WARNING, f"unknown parameter {name[:30]}")
             return
         try:
             self._vehicle.set_param(name, float(msg.param_value))
         except (ValueError, KeyError) as exc:
-            self.send_statustext(SEVERITY_WARNING, f"{name}: {exc}"[: STATUSTEXT_CHUNK_LEN * 2])
+            self.send_statustext(
+                ML.MAV_SEVERITY_WARNING, f"{name}: {exc}"[: STATUSTEXT_CHUNK_LEN * 2]
+            )
         else:
             self._on_param_changed(name)
         # Success or not, everyone learns the value now in force (the protocol's

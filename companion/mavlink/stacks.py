@@ -29,6 +29,8 @@ import enum
 from dataclasses import dataclass
 from typing import Final
 
+from companion.mavlink.dialect import MODE_DIAG_HOVER, MODE_LAND, MODE_NAMES, MODE_POSHOLD, mavlink
+
 __all__ = [
     "ARDUCOPTER_MODES",
     "ARDUPILOT",
@@ -47,10 +49,10 @@ __all__ = [
     "stack_named",
 ]
 
-MAV_AUTOPILOT_ARDUPILOTMEGA: Final = 3
-MAV_AUTOPILOT_PX4: Final = 12
+MAV_AUTOPILOT_ARDUPILOTMEGA: Final[int] = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+MAV_AUTOPILOT_PX4: Final[int] = mavlink.MAV_AUTOPILOT_PX4
 #: MAV_MODE_FLAG_CUSTOM_MODE_ENABLED: DO_SET_MODE param1, HEARTBEAT.base_mode bit.
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED: Final = 1
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED: Final[int] = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 
 
 class ArduCopterMode(enum.IntEnum):
@@ -195,16 +197,14 @@ class Stack:
         return " or ".join(self.mode_name(m) for m in sorted(self.hold_modes))
 
 
-_GENERIC_MODES: Final[dict[int, str]] = {16: "POSHOLD", 9: "LAND", 25: "DIAG_HOVER"}
-
 GENERIC: Final = Stack(
     name="generic",
-    autopilot=0,
-    hold_modes=frozenset({16}),
-    excite_mode=25,
-    land_modes=frozenset({9}),
+    autopilot=mavlink.MAV_AUTOPILOT_GENERIC,
+    hold_modes=frozenset({MODE_POSHOLD}),
+    excite_mode=MODE_DIAG_HOVER,
+    land_modes=frozenset({MODE_LAND}),
     offboard=False,
-    names=_GENERIC_MODES,
+    names=MODE_NAMES,
 )
 ARDUPILOT: Final = Stack(
     name="ardupilot",

@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass
 
 from companion.diagnosis import DiagnosisResult
+from companion.mavlink.dialect import MODE_DIAG_HOVER, MODE_LAND, MODE_NAMES, MODE_POSHOLD, mavlink
 
 __all__ = [
     "CUSTOM_MODE_DIAG_HOVER",
@@ -32,18 +33,15 @@ __all__ = [
 ]
 
 
-CUSTOM_MODE_POSHOLD = 16
-CUSTOM_MODE_LAND = 9
-CUSTOM_MODE_DIAG_HOVER = 25
-MAV_LANDED_STATE_IN_AIR = 2
+# The generic stack's mode numbers, by their names in companion.mavlink.dialect.
+CUSTOM_MODE_POSHOLD = MODE_POSHOLD
+CUSTOM_MODE_LAND = MODE_LAND
+CUSTOM_MODE_DIAG_HOVER = MODE_DIAG_HOVER
+MAV_LANDED_STATE_IN_AIR: int = mavlink.MAV_LANDED_STATE_IN_AIR
 #: Gain of the companion's slow heading hold in an offboard session [1/s].
 HEADING_GAIN_1_S = 0.5
 
-_MODE_NAMES = {
-    CUSTOM_MODE_POSHOLD: "POSHOLD",
-    CUSTOM_MODE_LAND: "LAND",
-    CUSTOM_MODE_DIAG_HOVER: "DIAG_HOVER",
-}
+_MODE_NAMES = MODE_NAMES
 _LANDED_NAMES = {0: "landed state unknown", 1: "on ground", 3: "taking off", 4: "landing"}
 
 

@@ -44,17 +44,8 @@ from companion.mavlink.stacks import ARDUPILOT, MAV_AUTOPILOT_ARDUPILOTMEGA, Ard
 from sitl_sim.esc_telemetry import telemetry_preset
 from sitl_sim.mavlink_fastframe import prepack
 from sitl_sim.mavlink_vehicle import (
-    CMD_GET_MESSAGE_INTERVAL,
-    CMD_NAV_TAKEOFF,
     ESC_RATE_PARAM,
     ML,
-    MSG_ACTUATOR_OUTPUT_STATUS,
-    MSG_ESC_INFO,
-    MSG_ESC_STATUS,
-    MSG_EXTENDED_SYS_STATE,
-    RESULT_ACCEPTED,
-    RESULT_DENIED,
-    SEVERITY_INFO,
     HomePosition,
 )
 from sitl_sim.personality.autopilot import (
@@ -69,10 +60,6 @@ from sitl_sim.personality.autopilot import (
 )
 from sitl_sim.personality.face import (
     BASE_RATES_HZ,
-    MAV_STATE_ACTIVE,
-    MAV_STATE_STANDBY,
-    MSG_ESC_TELEMETRY_1_TO_4,
-    MSG_SERVO_OUTPUT_RAW,
     PersonalityFace,
     pwm_us,
 )
@@ -127,13 +114,6 @@ _POSITION_MODES: Final = frozenset({M.GUIDED, M.LOITER, M.POSHOLD, M.RTL, M.LAND
 #: Modes with a user takeoff (Mode::has_user_takeoff; ALT_HOLD only without must_navigate).
 _TAKEOFF_MODES: Final = frozenset({M.GUIDED, M.LOITER, M.POSHOLD, M.ALT_HOLD})
 
-MAV_RESULT_FAILED: Final = 4
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED: Final = 1
-MAV_MODE_FLAG_GUIDED_ENABLED: Final = 8
-MAV_MODE_FLAG_STABILIZE_ENABLED: Final = 16
-MAV_MODE_FLAG_MANUAL_INPUT_ENABLED: Final = 64
-MAV_MODE_FLAG_SAFETY_ARMED: Final = 128
-
 
 class ArduCopterVehicle(AutopilotVehicle):
     """ArduCopter's mode logic around one simulated vehicle.
@@ -178,11 +158,11 @@ class ArduCopterVehicle(AutopilotVehicle):
         """Arm (in an armable mode, on the ground) or disarm (on the ground unless forced)."""
         if arm and not self.armed and not _ARMABLE.get(M(self._mode), False) and not force:
             self._say(SEV_INFO, "Arm: Mode not armable")
-            return Outcome(False, "Arm: Mode not armable", mav_result=MAV_RESULT_FAILED)
+            return Outcome(False, "Arm: Mode not armable", mav_result=ML.MAV_RESULT_FAILED)
         was_armed = self.armed
         out = self._arm(arm, force)
         if not out.accepted:
-            return Outcome(False, out.reason, mav_result=MAV_RESULT_FAILED)
+            return Outcome(False, out.reason, mav_result=ML.MAV_RESULT_FAILED)
         if arm and not was_armed:
             self._say(SEV_INFO, "Arming motors")  # AP_Arming::arm
         elif was_armed and not arm:
@@ -204,7 +184,7 @@ class ArduCopterVehicle(AutopilotVehicle):
         ``must_navigate`` is ``is_zero(param3)`` (GCS_MAVLINK_Copter): ALT_HOLD takes
         off only when the caller does not require horizontal navigation.
         """
-        refused = Outcome(False, "Takeoff refused", mav_result=MAV_RESULT_FAILED)
+        refused = Outcome(False, "Takeoff refused", mav_result=ML.MAV_RESULT_FAILED)
         if not (self.armed and self.landed_state == LANDED_ON_GROUND):
             return refused
         mode = M(self._mode)
@@ -232,14 +212,14 @@ class ArduCopterVehicle(AutopilotVehicle):
         if mode is None or mode not in _ARMABLE:
             # Copter::set_mode -> notify_no_such_mode for modes not built in.
             self._say(SEV_INFO, f"No such mode {int(custom_mode)}")
-            return Outcome(False, "No such mode", mav_result=MAV_RESULT_FAILED)
+            return Outcome(False, "No such mode", mav_result=ML.MAV_RESULT_FAILED)
         if mode == self._mode:
             return Outcome(True)
         if mode in (M.STABILIZE, M.ALT_HOLD) and self.flying:
             # Manual modes fly on the pilot's sticks; the emulator has no RC.
             text = f"Mode change to {mode.name} failed: no pilot input"
             self._say(SEV_INFO, text)
-            return Outcome(False, text, mav_result=MAV_RESULT_FAILED)
+            return Outcome(False, text, mav_result=ML.MAV_RESULT_FAILED)
         self._yaw_rate_mode = False
         self._mode = int(mode)
         if mode is M.LAND:
@@ -338,7 +318,11 @@ class ArduCopterFace(PersonalityFace):
         signing_timestamp: int = 0,
         home: HomePosition,
     ) -> None:
-        rates = {**BASE_RATES_HZ, MSG_ESC_TELEMETRY_1_TO_4: 10.0, MSG_SERVO_OUTPUT_RAW: 10.0}
+        rates = {
+            **BASE_RATES_HZ,
+            ML.MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4: 10.0,
+            ML.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 10.0,
+        }
         super().__init__(
             vehicle,
             n_links=n_links,
@@ -347,13 +331,17 @@ class ArduCopterFace(PersonalityFace):
             signing_timestamp=signing_timestamp,
             home=home,
             rates_hz=rates,
-            refused=(MSG_ESC_STATUS, MSG_ESC_INFO, MSG_ACTUATOR_OUTPUT_STATUS),
+            refused=(
+                ML.MAVLINK_MSG_ID_ESC_STATUS,
+                ML.MAVLINK_MSG_ID_ESC_INFO,
+                ML.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,
+            ),
         )
         self.copter = vehicle
-        self._builders[MSG_ESC_TELEMETRY_1_TO_4] = self._esc_telemetry_1_to_4
-        self._builders[MSG_EXTENDED_SYS_STATE] = self._extended_sys_state_mc
-        self._commands[CMD_GET_MESSAGE_INTERVAL] = self._cmd_get_message_interval
-        self._commands[CMD_NAV_TAKEOFF] = self._cmd_takeoff
+        self._builders[ML.MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4] = self._esc_telemetry_1_to_4
+        self._builders[ML.MAVLINK_MSG_ID_EXTENDED_SYS_STATE] = self._extended_sys_state_mc
+        self._commands[ML.MAV_CMD_GET_MESSAGE_INTERVAL] = self._cmd_get_message_interval
+        self._commands[ML.MAV_CMD_NAV_TAKEOFF] = self._cmd_takeoff
         # BLHeli_32 serial telemetry, as SERVO_BLH_TRATE implies: the speed comes
         # as eRPM / 100 and AP_BLHeli turns it into rpm in 200 / SERVO_BLH_POLES
         # steps (14.3 rpm with the default 14 poles; AP_BLHeli.cpp,
@@ -372,7 +360,7 @@ class ArduCopterFace(PersonalityFace):
         if math.isfinite(p2) and p2 > 0.0:
             interval_ms = int(p2 // 1000.0)
             if interval_ms * self.copter.get_param("SCHED_LOOP_RATE") < 1000.0:
-                return RESULT_DENIED, ""
+                return ML.MAV_RESULT_DENIED, ""
             p2 = interval_ms * 1000.0
         return super()._set_interval(link, p1, p2)
 
@@ -391,18 +379,18 @@ class ArduCopterFace(PersonalityFace):
         # (the real SITL: ESC_STATUS -> FAILED + MESSAGE_INTERVAL(interval_us 0)).
         msg_id = int(params[0]) if math.isfinite(params[0]) else -1
         if not 0 <= msg_id <= 0xFFFF:
-            return RESULT_DENIED, ""
+            return ML.MAV_RESULT_DENIED, ""
         if msg_id not in self._builders:
             self._send(link, ML.MAVLink_message_interval_message(msg_id, 0))
-            return MAV_RESULT_FAILED, ""
+            return ML.MAV_RESULT_FAILED, ""
         interval = self._schedule.interval_s(link, msg_id)
         interval_us = -1 if interval is None else round(interval * 1e6)
         self._send(link, ML.MAVLink_message_interval_message(msg_id, interval_us))
-        return RESULT_ACCEPTED, ""
+        return ML.MAV_RESULT_ACCEPTED, ""
 
     def _refuse_stream(self, msg_id: int) -> tuple[int, str]:
-        self.send_statustext(SEVERITY_INFO, f"No ap_message for mavlink id ({msg_id})")
-        return RESULT_DENIED, ""
+        self.send_statustext(ML.MAV_SEVERITY_INFO, f"No ap_message for mavlink id ({msg_id})")
+        return ML.MAV_RESULT_DENIED, ""
 
     def _heartbeat_fields(self) -> tuple[int, int, int]:
         # GCS_MAVLINK_Copter::base_mode (ArduCopter/GCS_Mavlink.cpp): STABILIZE and
@@ -410,19 +398,19 @@ class ArduCopterFace(PersonalityFace):
         # set it in GUIDED even disarmed: 89), SAFETY_ARMED when armed, CUSTOM_MODE always.
         v = self.copter
         base = (
-            MAV_MODE_FLAG_STABILIZE_ENABLED
-            | MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-            | MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            ML.MAV_MODE_FLAG_STABILIZE_ENABLED
+            | ML.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+            | ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         )
         if v.mode in _POSITION_MODES:
-            base |= MAV_MODE_FLAG_GUIDED_ENABLED
+            base |= ML.MAV_MODE_FLAG_GUIDED_ENABLED
         if v.armed:
-            base |= MAV_MODE_FLAG_SAFETY_ARMED
+            base |= ML.MAV_MODE_FLAG_SAFETY_ARMED
         # The real SITL: STANDBY disarmed and armed on the ground, ACTIVE in the air.
         status = (
-            MAV_STATE_ACTIVE
+            ML.MAV_STATE_ACTIVE
             if v.armed and v.landed_state != LANDED_ON_GROUND
-            else (MAV_STATE_STANDBY)
+            else (ML.MAV_STATE_STANDBY)
         )
         return MAV_AUTOPILOT_ARDUPILOTMEGA, base, status
 

@@ -17,9 +17,6 @@ from sitl_sim.mavlink_fastframe import prepack
 from sitl_sim.mavlink_vehicle import (
     DEFAULT_RATES_HZ,
     ML,
-    MSG_ACTUATOR_OUTPUT_STATUS,
-    MSG_ESC_INFO,
-    MSG_ESC_STATUS,
     HomePosition,
     MavlinkVehicle,
 )
@@ -27,29 +24,9 @@ from sitl_sim.personality.autopilot import AutopilotVehicle
 
 __all__ = [
     "BASE_RATES_HZ",
-    "CMD_NAV_RETURN_TO_LAUNCH",
-    "MAV_STATE_ACTIVE",
-    "MAV_STATE_STANDBY",
-    "MAV_TYPE_QUADROTOR",
-    "MSG_ESC_TELEMETRY_1_TO_4",
-    "MSG_ESC_TELEMETRY_5_TO_8",
-    "MSG_SERVO_OUTPUT_RAW",
-    "MSG_SET_POSITION_TARGET_LOCAL_NED",
-    "MSG_SYSTEM_TIME",
     "PersonalityFace",
     "pwm_us",
 ]
-
-MSG_SYSTEM_TIME: Final = 2
-MSG_SERVO_OUTPUT_RAW: Final = 36
-MSG_SET_POSITION_TARGET_LOCAL_NED: Final = 84
-MSG_ESC_TELEMETRY_1_TO_4: Final = 11030
-MSG_ESC_TELEMETRY_5_TO_8: Final = 11031
-CMD_NAV_RETURN_TO_LAUNCH: Final = 20
-
-MAV_TYPE_QUADROTOR: Final = 2
-MAV_STATE_STANDBY: Final = 3
-MAV_STATE_ACTIVE: Final = 4
 
 
 def pwm_us(command: float, pwm_min_us: float, pwm_max_us: float) -> int:
@@ -97,10 +74,12 @@ class PersonalityFace(MavlinkVehicle):
         self.autopilot_vehicle = vehicle
         for msg_id in refused:
             self._builders.pop(msg_id, None)
-        self._builders[MSG_SERVO_OUTPUT_RAW] = self._servo_output_raw
-        self._handlers[MSG_SET_POSITION_TARGET_LOCAL_NED] = self._on_set_position_target_local_ned
-        self._commands[CMD_NAV_RETURN_TO_LAUNCH] = self._cmd_rtl
-        self._builders[MSG_SYSTEM_TIME] = self._system_time
+        self._builders[ML.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW] = self._servo_output_raw
+        self._handlers[ML.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED] = (
+            self._on_set_position_target_local_ned
+        )
+        self._commands[ML.MAV_CMD_NAV_RETURN_TO_LAUNCH] = self._cmd_rtl
+        self._builders[ML.MAVLINK_MSG_ID_SYSTEM_TIME] = self._system_time
 
     # -------------------------------------------------------------- per stack
     def motor_pwm_us(self) -> list[int]:
@@ -115,7 +94,7 @@ class PersonalityFace(MavlinkVehicle):
     def _heartbeat(self) -> Any:
         autopilot, base_mode, status = self._heartbeat_fields()
         return ML.MAVLink_heartbeat_message(
-            MAV_TYPE_QUADROTOR, autopilot, base_mode, int(self.autopilot_vehicle.mode), status, 3
+            ML.MAV_TYPE_QUADROTOR, autopilot, base_mode, int(self.autopilot_vehicle.mode), status, 3
         )
 
     def _servo_output_raw(self) -> Any:
@@ -147,5 +126,10 @@ class PersonalityFace(MavlinkVehicle):
 BASE_RATES_HZ: Final[dict[int, float]] = {
     k: v
     for k, v in DEFAULT_RATES_HZ.items()
-    if k not in (MSG_ESC_STATUS, MSG_ESC_INFO, MSG_ACTUATOR_OUTPUT_STATUS)
+    if k
+    not in (
+        ML.MAVLINK_MSG_ID_ESC_STATUS,
+        ML.MAVLINK_MSG_ID_ESC_INFO,
+        ML.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,
+    )
 }

@@ -65,12 +65,7 @@ from companion.mavlink.stacks import (
 )
 from sitl_sim.mavlink_fastframe import prepack
 from sitl_sim.mavlink_vehicle import (
-    CMD_GET_MESSAGE_INTERVAL,
     ML,
-    MSG_ACTUATOR_OUTPUT_STATUS,
-    MSG_ESC_INFO,
-    MSG_ESC_STATUS,
-    RESULT_DENIED,
     HomePosition,
 )
 from sitl_sim.personality.autopilot import (
@@ -83,9 +78,6 @@ from sitl_sim.personality.autopilot import (
 )
 from sitl_sim.personality.face import (
     BASE_RATES_HZ,
-    MAV_STATE_ACTIVE,
-    MAV_STATE_STANDBY,
-    MSG_SERVO_OUTPUT_RAW,
     PersonalityFace,
     pwm_us,
 )
@@ -146,15 +138,6 @@ OUTPUT_PUBLISH_HZ: Final = 125.0
 #: SIM_ESC_RATE default of this personality [Hz].
 PX4_ESC_RATE_HZ: Final = 20.0
 
-MAV_RESULT_TEMPORARILY_REJECTED: Final = 1
-MAV_RESULT_FAILED: Final = 4
-MAV_STATE_CRITICAL: Final = 5
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED: Final = 1
-MAV_MODE_FLAG_AUTO_ENABLED: Final = 4
-MAV_MODE_FLAG_GUIDED_ENABLED: Final = 8
-MAV_MODE_FLAG_STABILIZE_ENABLED: Final = 16
-MAV_MODE_FLAG_MANUAL_INPUT_ENABLED: Final = 64
-MAV_MODE_FLAG_SAFETY_ARMED: Final = 128
 
 _NAMES: Final = {
     AUTO_TAKEOFF: "Takeoff",
@@ -202,20 +185,20 @@ class Px4Vehicle(AutopilotVehicle):
                 reason = "No offboard signal"
             if reason:
                 self._say(SEV_WARNING, f"Arming denied: {reason}")
-                return Outcome(False, reason, mav_result=MAV_RESULT_TEMPORARILY_REJECTED)
+                return Outcome(False, reason, mav_result=ML.MAV_RESULT_TEMPORARILY_REJECTED)
         out = self._arm(arm, force)
         if out.accepted and not arm:
             self._failsafe = False
         if out.accepted and arm and self._takeoff_pending:
             self._begin_takeoff()
         if not out.accepted:
-            return Outcome(False, out.reason, mav_result=MAV_RESULT_TEMPORARILY_REJECTED)
+            return Outcome(False, out.reason, mav_result=ML.MAV_RESULT_TEMPORARILY_REJECTED)
         return out
 
     def takeoff(self, altitude_m: float) -> Outcome:
         """MAV_CMD_NAV_TAKEOFF: AUTO.TAKEOFF to param7 AMSL (at least home + MIS_TAKEOFF_ALT)."""
         if self.flying and self.landed_state == LANDED_IN_AIR:
-            return Outcome(False, "Already flying", mav_result=MAV_RESULT_TEMPORARILY_REJECTED)
+            return Outcome(False, "Already flying", mav_result=ML.MAV_RESULT_TEMPORARILY_REJECTED)
         minimum_m = self.get_param("MIS_TAKEOFF_ALT")
         if math.isfinite(altitude_m):
             rel = altitude_m - self.home_amsl_m
@@ -263,11 +246,13 @@ class Px4Vehicle(AutopilotVehicle):
             # POSCTL needs manual control input (no RC here).
             text = "Switching to Position is currently not possible"
             self._say(SEV_WARNING, text)
-            return Outcome(False, text, mav_result=MAV_RESULT_TEMPORARILY_REJECTED)
+            return Outcome(False, text, mav_result=ML.MAV_RESULT_TEMPORARILY_REJECTED)
         if mode == OFFBOARD and not self.offboard_signal():
             self._say(SEV_WARNING, "Switching to Offboard is currently not possible")
             self._say(SEV_WARNING, "No offboard signal")  # modeCheck.cpp's reason
-            return Outcome(False, "No offboard signal", mav_result=MAV_RESULT_TEMPORARILY_REJECTED)
+            return Outcome(
+                False, "No offboard signal", mav_result=ML.MAV_RESULT_TEMPORARILY_REJECTED
+            )
         if mode == AUTO_TAKEOFF:
             return self.takeoff(math.nan)
         self._enter(mode)
@@ -407,10 +392,10 @@ class Px4Face(PersonalityFace):
     ) -> None:
         rates = {
             **BASE_RATES_HZ,
-            MSG_ESC_STATUS: 10.0,
-            MSG_ESC_INFO: 1.0,
-            MSG_ACTUATOR_OUTPUT_STATUS: 10.0,
-            MSG_SERVO_OUTPUT_RAW: 10.0,
+            ML.MAVLINK_MSG_ID_ESC_STATUS: 10.0,
+            ML.MAVLINK_MSG_ID_ESC_INFO: 1.0,
+            ML.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: 10.0,
+            ML.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 10.0,
         }
         super().__init__(
             vehicle,
@@ -423,25 +408,25 @@ class Px4Face(PersonalityFace):
         )
         self.px4 = vehicle
         self._requested: dict[tuple[int, int], float | None] = {}
-        self._builders[MSG_ACTUATOR_OUTPUT_STATUS] = self._actuator_output_status_pwm
-        self._commands[CMD_GET_MESSAGE_INTERVAL] = self._cmd_get_message_interval
+        self._builders[ML.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS] = self._actuator_output_status_pwm
+        self._commands[ML.MAV_CMD_GET_MESSAGE_INTERVAL] = self._cmd_get_message_interval
 
     def _heartbeat_fields(self) -> tuple[int, int, int]:
         v = self.px4
-        base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        base = ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if v.mode in _AUTO_MODES or v.mode == OFFBOARD:
             base |= (
-                MAV_MODE_FLAG_AUTO_ENABLED
-                | MAV_MODE_FLAG_GUIDED_ENABLED
-                | MAV_MODE_FLAG_STABILIZE_ENABLED
+                ML.MAV_MODE_FLAG_AUTO_ENABLED
+                | ML.MAV_MODE_FLAG_GUIDED_ENABLED
+                | ML.MAV_MODE_FLAG_STABILIZE_ENABLED
             )
         elif v.mode == POSCTL:
-            base |= MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED
+            base |= ML.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | ML.MAV_MODE_FLAG_STABILIZE_ENABLED
         if v.armed:
-            base |= MAV_MODE_FLAG_SAFETY_ARMED
-        status = MAV_STATE_ACTIVE if v.armed else MAV_STATE_STANDBY
+            base |= ML.MAV_MODE_FLAG_SAFETY_ARMED
+        status = ML.MAV_STATE_ACTIVE if v.armed else ML.MAV_STATE_STANDBY
         if v.failsafe:
-            status = MAV_STATE_CRITICAL
+            status = ML.MAV_STATE_CRITICAL
         return MAV_AUTOPILOT_PX4, base, status
 
     def motor_pwm_us(self) -> list[int]:
@@ -464,12 +449,15 @@ class Px4Face(PersonalityFace):
 
     def _refuse_stream(self, msg_id: int) -> tuple[int, str]:
         # The real SITL: ESC_TELEMETRY_1_TO_4 and unknown ids -> MAV_RESULT_FAILED.
-        return MAV_RESULT_FAILED, ""
+        return ML.MAV_RESULT_FAILED, ""
 
     def _set_interval(self, link: int, p1: float, p2: float) -> tuple[int, str]:
         result, reason = super()._set_interval(link, p1, p2)
         msg_id = int(p1) if math.isfinite(p1) else -1
-        if result == 0 and msg_id in (MSG_ACTUATOR_OUTPUT_STATUS, MSG_SERVO_OUTPUT_RAW):
+        if result == 0 and msg_id in (
+            ML.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,
+            ML.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
+        ):
             # Accepted as asked, sent no faster than the outputs are published.
             self._requested[(link, msg_id)] = self._schedule.interval_s(link, msg_id)
             interval = self._requested[(link, msg_id)]
@@ -482,7 +470,7 @@ class Px4Face(PersonalityFace):
         # ESC_STATUS), and ACCEPTED with -1 for a message it does not stream.
         msg_id = int(params[0]) if math.isfinite(params[0]) else -1
         if not 0 <= msg_id <= 0xFFFF:
-            return RESULT_DENIED, ""
+            return ML.MAV_RESULT_DENIED, ""
         interval = self._requested.get((link, msg_id), self._schedule.interval_s(link, msg_id))
         if msg_id not in self._builders:
             interval = None
