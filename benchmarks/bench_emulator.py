@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any, cast
 
 from companion.mavlink.dialect import mavlink, new_codec
-from sitl_sim.mavlink_vehicle import MavlinkVehicle, VehicleLike
+from sitl_sim.mavlink import MavlinkVehicle, VehicleLike
 from sitl_sim.vehicle import SimVehicle
 
 REPO = Path(__file__).resolve().parents[1]

@@ -1,6 +1,6 @@
 """``quad-sitl run``: the MAVLink quadrotor emulator (the adapter around the core).
 
-This module owns what :mod:`sitl_sim.mavlink_vehicle` must not: UDP sockets, the
+This module owns what :mod:`sitl_sim.mavlink` must not: UDP sockets, the
 wall clock, signals and the command line. The clock paces simulated time
 against one absolute start instant (``sim = sim0 + speedup * (wall - wall0)``),
 so scheduling jitter never accumulates into drift; physics runs in short
@@ -37,7 +37,7 @@ from companion.errors import SigningError
 from companion.mavlink.signing import load_signing_key, signing_timestamp
 from companion.mavlink.stacks import STACKS
 from sitl_sim.faults import parse_fault
-from sitl_sim.mavlink_vehicle import HomePosition, MavlinkVehicle
+from sitl_sim.mavlink import HomePosition, MavlinkVehicle
 from sitl_sim.params import DEFAULT_PARAMS, ESC_MODES
 
 __all__ = [

@@ -4,7 +4,7 @@ landing, flight modes, the DIAG_HOVER excitation intake with its safety
 envelope, fault parameters, and the ESC telemetry the noise preset makes.
 
 Pure: no sockets, no wall clock. Time is simulated time, advanced by
-:meth:`SimVehicle.advance`; the MAVLink face (:mod:`sitl_sim.mavlink_vehicle`)
+:meth:`SimVehicle.advance`; the MAVLink face (:mod:`sitl_sim.mavlink`)
 owns the pacing.
 
 Safety envelope of DIAG_HOVER (docs/INTERFACES.md): offsets are accepted only in

@@ -1,7 +1,7 @@
 """Autopilot personalities of the emulator: ``quad-sitl run --autopilot generic|ardupilot|px4``.
 
 ``generic`` is the emulator's own protocol (:mod:`sitl_sim.vehicle`,
-:mod:`sitl_sim.mavlink_vehicle`, unchanged). ``ardupilot`` and ``px4`` put an
+:mod:`sitl_sim.mavlink`, unchanged). ``ardupilot`` and ``px4`` put an
 autopilot's mode logic (:mod:`sitl_sim.personality.ardupilot`,
 :mod:`sitl_sim.personality.px4`, on the shared :mod:`sitl_sim.personality.autopilot`)
 around the same simulated vehicle and speak that stack's MAVLink: heartbeat,

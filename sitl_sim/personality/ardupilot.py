@@ -42,12 +42,10 @@ from typing import Any, Final
 
 from companion.mavlink.stacks import ARDUPILOT, MAV_AUTOPILOT_ARDUPILOTMEGA, ArduCopterMode
 from sitl_sim.esc_telemetry import telemetry_preset
-from sitl_sim.mavlink_fastframe import prepack
-from sitl_sim.mavlink_vehicle import (
-    ESC_RATE_PARAM,
-    ML,
-    HomePosition,
-)
+from sitl_sim.mavlink import HomePosition
+from sitl_sim.mavlink.core import ML
+from sitl_sim.mavlink.fastframe import prepack
+from sitl_sim.mavlink.telemetry import ESC_RATE_PARAM
 from sitl_sim.personality.autopilot import (
     MASK_ACC,
     MASK_FORCE,

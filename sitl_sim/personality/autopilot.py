@@ -1,7 +1,7 @@
 """What the ArduCopter and PX4 personalities share: a stack's mode logic around
 one :class:`sitl_sim.vehicle.SimVehicle`.
 
-:class:`AutopilotVehicle` is a :class:`sitl_sim.mavlink_vehicle.VehicleLike`:
+:class:`AutopilotVehicle` is a :class:`sitl_sim.mavlink.VehicleLike`:
 the MAVLink face drives it as it drives the generic vehicle. It steers the
 simulated vehicle only through the guidance setters (position target, heading
 target, yaw-rate feed-forward) and its arm / takeoff / land primitives, and it

@@ -1,6 +1,6 @@
 """The MAVLink face shared by the ArduCopter and PX4 personalities.
 
-A :class:`sitl_sim.mavlink_vehicle.MavlinkVehicle` with a stack's vocabulary:
+A :class:`sitl_sim.mavlink.MavlinkVehicle` with a stack's vocabulary:
 its HEARTBEAT, the stack's DO_SET_MODE encoding (:mod:`companion.mavlink.stacks`),
 SET_POSITION_TARGET_LOCAL_NED intake, MAV_CMD_NAV_RETURN_TO_LAUNCH, and motor
 outputs in PWM microseconds (SERVO_OUTPUT_RAW). Routing, signing, stream
@@ -13,13 +13,9 @@ import math
 from collections.abc import Sequence
 from typing import Any, Final
 
-from sitl_sim.mavlink_fastframe import prepack
-from sitl_sim.mavlink_vehicle import (
-    DEFAULT_RATES_HZ,
-    ML,
-    HomePosition,
-    MavlinkVehicle,
-)
+from sitl_sim.mavlink import DEFAULT_RATES_HZ, HomePosition, MavlinkVehicle
+from sitl_sim.mavlink.core import ML
+from sitl_sim.mavlink.fastframe import prepack
 from sitl_sim.personality.autopilot import AutopilotVehicle
 
 __all__ = [
@@ -43,7 +39,7 @@ class PersonalityFace(MavlinkVehicle):
     vehicle
         The personality's vehicle.
     n_links, system_id, signing_key, signing_timestamp, home
-        As :class:`sitl_sim.mavlink_vehicle.MavlinkVehicle`.
+        As :class:`sitl_sim.mavlink.MavlinkVehicle`.
     rates_hz
         The stack's default stream rates.
     refused

@@ -63,11 +63,9 @@ from companion.mavlink.stacks import (
     Px4SubModeAuto,
     px4_custom_mode,
 )
-from sitl_sim.mavlink_fastframe import prepack
-from sitl_sim.mavlink_vehicle import (
-    ML,
-    HomePosition,
-)
+from sitl_sim.mavlink import HomePosition
+from sitl_sim.mavlink.core import ML
+from sitl_sim.mavlink.fastframe import prepack
 from sitl_sim.personality.autopilot import (
     SEV_CRITICAL,
     SEV_INFO,

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Final
 
 from companion.mavlink.stacks import STACKS
-from sitl_sim.mavlink_vehicle import HomePosition, MavlinkVehicle
+from sitl_sim.mavlink import HomePosition, MavlinkVehicle
 from sitl_sim.vehicle import SimVehicle
 
 __all__ = ["AUTOPILOTS", "build_face"]
@@ -34,7 +34,7 @@ def build_face(
     sim
         The simulated vehicle.
     n_links, system_id, signing_key, signing_timestamp, home
-        As :class:`sitl_sim.mavlink_vehicle.MavlinkVehicle`.
+        As :class:`sitl_sim.mavlink.MavlinkVehicle`.
     esc_rate_hz
         SIM_ESC_RATE [Hz] (None: the personality's default: generic 0 = every
         sample, ardupilot 10, px4 20).

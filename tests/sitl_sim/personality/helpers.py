@@ -9,10 +9,10 @@ from typing import Any
 import numpy as np
 
 from companion.mavlink.dialect import mavlink
-from sitl_sim.mavlink_vehicle import HomePosition, MavlinkVehicle
+from sitl_sim.mavlink import HomePosition, MavlinkVehicle
 from sitl_sim.personality.select import build_face
 from sitl_sim.vehicle import SimVehicle
-from tests.sitl_sim.test_mavlink_vehicle import Peer, deliver
+from tests.sitl_sim.mavlink.test_vehicle import Peer, deliver
 
 GCS = (255, 190)
 F_EXC_HZ = 5.0

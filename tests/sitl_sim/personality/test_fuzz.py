@@ -9,11 +9,11 @@ from typing import Any
 import pytest
 
 from companion.mavlink.dialect import mavlink, new_codec
-from sitl_sim.mavlink_vehicle import HomePosition
+from sitl_sim.mavlink import HomePosition
 from sitl_sim.personality.select import build_face
 from sitl_sim.vehicle import SimVehicle
-from tests.sitl_sim.test_mavlink_vehicle_fuzz import NASTY_FLOATS
-from tests.sitl_sim.test_mavlink_vehicle_fuzz import _message as generic_message
+from tests.sitl_sim.mavlink.test_vehicle_fuzz import NASTY_FLOATS
+from tests.sitl_sim.mavlink.test_vehicle_fuzz import _message as generic_message
 
 #: Each test flies the personality's vehicle in-process for many simulated seconds:
 #: slow (``make test`` runs them, ``make check`` skips them).

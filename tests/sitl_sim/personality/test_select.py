@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sitl_sim.emulator import configure_parser
-from sitl_sim.mavlink_vehicle import MavlinkVehicle
+from sitl_sim.mavlink import MavlinkVehicle
 from sitl_sim.personality.ardupilot import ArduCopterFace
 from sitl_sim.personality.px4 import Px4Face
 from tests.sitl_sim.personality.helpers import Rig

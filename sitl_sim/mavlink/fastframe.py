@@ -18,7 +18,7 @@ from typing import Any, Final
 
 from companion.mavlink.dialect import mavlink
 
-__all__ = ["FAST_FRAMING", "Prepacked", "frame_v2", "prepack"]
+__all__ = ["FAST_FRAMING", "Prepacked", "frame_v2", "prepack", "with_seq"]
 
 _ML: Any = mavlink
 _CRC: Callable[[bytes, int], int] | None = getattr(_ML, "mcrf4xx", None)
@@ -28,6 +28,7 @@ FAST_FRAMING: Final = _CRC is not None
 
 _HEADER: Final = struct.Struct("<BBBBBBBHB")
 _CRC_FMT: Final = struct.Struct("<H")
+_SEQ_OFFSET: Final = 4  # MAVLink 2 header: magic, len, incompat, compat, seq, ...
 
 
 def frame_v2(
@@ -62,6 +63,18 @@ class Prepacked:
     def frame(self, seq: int, system_id: int, component_id: int) -> bytes:
         """The unsigned frame of this message."""
         return frame_v2(self.cls.id, self.cls.crc_extra, self.payload, seq, system_id, component_id)
+
+
+def with_seq(frame: bytes, seq: int, crc_extra: int) -> bytes:
+    """An unsigned MAVLink 2 ``frame`` with another sequence number (CRC recomputed)."""
+    assert _CRC is not None
+    out = bytearray(frame)
+    out[_SEQ_OFFSET] = seq
+    crc = _CRC(bytes(out[1:-2]), 0xFFFF)
+    crc = _CRC(bytes((crc_extra,)), crc)
+    out[-2] = crc & 0xFF
+    out[-1] = crc >> 8
+    return bytes(out)
 
 
 def prepack(cls: Any, *args: Any) -> Prepacked:

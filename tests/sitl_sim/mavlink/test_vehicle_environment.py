@@ -7,11 +7,11 @@ import pytest
 from companion.environment import air_density_kg_m3
 from companion.mavlink.dialect import mavlink
 from companion.mavlink.vehicle import scaled_pressure_report
-from sitl_sim.mavlink_vehicle import DEFAULT_HOME
+from sitl_sim.mavlink import DEFAULT_HOME
 from sitl_sim.params import Environment, isa_pressure_pa
 from sitl_sim.personality.select import build_face
 from sitl_sim.vehicle import SimVehicle
-from tests.sitl_sim.test_mavlink_vehicle import GCS, Peer, command, deliver
+from tests.sitl_sim.mavlink.test_vehicle import GCS, Peer, command, deliver
 
 ENV = Environment(temperature_c=27.0, baro_alt_m=650.0)
 

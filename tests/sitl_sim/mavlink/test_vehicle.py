@@ -18,8 +18,8 @@ from companion.mavlink.dialect import (
     mavlink,
     new_codec,
 )
-from sitl_sim.mavlink_streams import StreamSchedule
-from sitl_sim.mavlink_vehicle import MavlinkVehicle
+from sitl_sim.mavlink import MavlinkVehicle
+from sitl_sim.mavlink.streams import StreamSchedule
 from tests.sitl_sim.fake_vehicle import FakeVehicle
 
 GCS = (255, 190)

@@ -13,7 +13,7 @@ from companion.mavlink.dialect import (
     mavlink,
     new_codec,
 )
-from sitl_sim.mavlink_vehicle import MavlinkVehicle
+from sitl_sim.mavlink import MavlinkVehicle
 from sitl_sim.vehicle import SimVehicle
 
 #: Hostile floats, and the force-arm/disarm magic (a param2 that must still do no harm).
