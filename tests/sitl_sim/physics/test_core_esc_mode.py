@@ -19,12 +19,12 @@ import math
 import numpy as np
 import pytest
 
+from sitl_sim.control.cascade import mix
 from sitl_sim.params import DEFAULT_PARAMS, friction_for_fraction, hover_equilibrium
 from sitl_sim.physics.core import (
     CoreInputs,
     CoreState,
     Derived,
-    _mix,
     _rotor_block,
     derive,
     electrical,
@@ -81,7 +81,7 @@ def test_duty_trim_is_the_mixers_hover_command() -> None:
     s = initial_state(d, zeros=0.0, hover=True, altitude_m=5.0, soc=0.55)
     weight = d.mass_kg * 9.80665
     coef = d.alloc_rows[0]
-    u = _mix(coef, 0.0, 0.0, 0.0, weight, 0.0, 1.0, d, SCALAR_OPS)
+    u = mix(coef, 0.0, 0.0, 0.0, weight, 0.0, 1.0, d, SCALAR_OPS)
     assert s.u[0] == pytest.approx(u, rel=1e-9)
     assert s.u[0] == pytest.approx(DUTY.hover_command(), rel=1e-9)
     eq = hover_equilibrium(DUTY)
