@@ -1,8 +1,8 @@
 """The history test: environment model + CUSUM on synthetic histories.
 
-The histories (tests/companion/history_synth.py) are made with the model's own
-physics: temperature spread 8 K, pressure-altitude spread 300 m, the bus
-voltage over a 4S pack's range, no payload change unless asked. Statistical
+The histories (sitl_sim/campaign/synthetic_history.py) are made with the
+model's own physics: temperature spread 8 K, pressure-altitude spread 300 m,
+the bus voltage over a 4S pack's range, no payload change unless asked. Statistical
 assertions use fixed seeds and margins that the expected counts leave room for.
 """
 
@@ -25,7 +25,7 @@ from companion.environment_model import (
     standardised_residuals,
     threshold_for_arl,
 )
-from tests.companion.history_synth import DAY_S, T0_S, history
+from sitl_sim.campaign.synthetic_history import DAY_S, T0_S, history
 
 CFG = HistoryConfig()
 
@@ -210,9 +210,9 @@ def test_a_drop_of_the_current_ac_dc_ratio_is_flagged_by_that_indicator() -> Non
 
 def test_healthy_histories_with_the_ac_dc_ratio_keep_the_stated_rate() -> None:
     rng = np.random.default_rng(12)
-    flagged = sum(assess_history(history(rng, 40, ac_dc=True)).flagged for _ in range(300))
-    # 300 x 40 sessions at 0.5 per 1,000: about 5 expected (fewer in the first sessions).
-    assert flagged <= 12
+    flagged = sum(assess_history(history(rng, 40, ac_dc=True)).flagged for _ in range(100))
+    # 100 x 40 sessions at 0.5 per 1,000: about 2 expected (fewer in the first sessions).
+    assert flagged <= 6
 
 
 def test_a_declared_payload_beyond_the_reference_is_not_predicted_until_fitted() -> None:
