@@ -232,6 +232,9 @@ def _run_history(spec: CampaignSpec, args: argparse.Namespace) -> int:
             config=DiagnosisConfig(),
             progress=progress,
         )
+    except ValueError as exc:  # the telemetry supports no excitation at all
+        print(f"quad-sitl campaign: {exc}", file=sys.stderr)
+        return 2
     finally:
         bar.close()
     files = write_history_outputs(data, args.out, figure=not args.no_figures)

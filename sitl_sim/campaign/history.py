@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.diagnosis import DiagnosisConfig, SessionFeatures
+from companion.diagnosis import DiagnosisConfig, PlanRefusal, SessionFeatures
 from companion.environment_model import (
     HistoryAssessment,
     HistoryConfig,
@@ -41,7 +41,12 @@ from companion.environment_model import (
     standardised_residuals,
 )
 from sitl_sim.batch import BatchSpec, run_hover_batch
-from sitl_sim.campaign.runner import RECORD_RATE_HZ, _features_all, _receive
+from sitl_sim.campaign.runner import (
+    RECORD_RATE_HZ,
+    _features_all,
+    _receive,
+    planned_excitation,
+)
 from sitl_sim.campaign.scenarios import CampaignSpec, HistoryPlan, Scenario
 from sitl_sim.params import DEFAULT_PARAMS, VehicleParams, air_density_kg_m3, isa_pressure_pa
 from sitl_sim.telemetry import apply_noise
@@ -131,8 +136,13 @@ def run_history_campaign(
         ``plan``, per scenario its :meth:`ScenarioHistory.summary`, and the
         pooled healthy residual spread the test saw (``residual_std``).
     """
-    # The diagnosis is told the ESCs' control mode, as the campaign runner tells it.
+    # The diagnosis is told the ESCs' control mode, as the campaign runner tells it,
+    # and the excitation is the one the live gate would plan for this telemetry.
     cfg = replace(config or DiagnosisConfig(), esc_mode=spec.esc_mode)
+    excitation = planned_excitation(spec, cfg)
+    if isinstance(excitation, PlanRefusal):
+        raise ValueError(f"no excitation for this telemetry: {excitation.reason}")
+    cfg = excitation.apply(cfg)
     scen = list(scenarios if scenarios is not None else spec.scenarios)
     n_r = int(realizations)
     n_v = len(scen) * n_r
@@ -235,6 +245,7 @@ def run_history_campaign(
         "duration_s": spec.duration_s,
         "telemetry": model.describe(),
         "esc_mode": spec.esc_mode,
+        "excitation_freq_hz": cfg.excitation_freq_hz,
         "wall_s": round(time.perf_counter() - t0, 1),
         "flown_s": round(flown_s, 1),
         "scenarios": summaries,

@@ -253,3 +253,11 @@ def test_a_history_scenario_file_runs_the_history_campaign(tmp_path: Path) -> No
     assert (out / "history.png").stat().st_size > 10_000
     assert "| kt5-all | global within 2 |" in (out / "report.md").read_text()
     assert main([*argv, "--loss", "0.1"]) == 2
+
+
+def test_a_history_campaign_on_telemetry_too_slow_for_any_excitation_exits_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["campaign", "--scenarios", "history", "--telemetry", "blheli32", "--esc-rate", "1"]
+    assert main([*argv, "--realizations", "1", "--out", str(tmp_path)]) == 2
+    assert "no excitation for this telemetry" in capsys.readouterr().err
