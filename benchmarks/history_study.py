@@ -1,7 +1,7 @@
 """The synthetic study of docs/DIAGNOSIS.md, "Changes that hit every rotor: the history test".
 
-Histories from tests/companion/history_synth.py (the environment model's own
-physics, 40 sessions per vehicle, temperature spread 8 K, pressure altitude
+Histories from sitl_sim/campaign/synthetic_history.py (the environment model's
+own physics, 40 sessions per vehicle, temperature spread 8 K, pressure altitude
 300 m), a step at session 20; prints per case the vehicles flagged within 5
 sessions of onset, the median delay (onset and alarm sessions both counted),
 the median size, the alarming indicators and the false alarms per 1,000
@@ -25,7 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from companion.environment_model import HistoryConfig, assess_history
-from tests.companion.history_synth import DAY_S, T0_S, history
+from sitl_sim.campaign.synthetic_history import DAY_S, T0_S, history
 
 N_SESSIONS = 40
 ONSET = 20

@@ -2,7 +2,7 @@
 
 A vehicle's SQLite history gets 30 healthy sessions whose hover speed steps
 up 2.5 % on all rotors at session 20 (the synthetic physics of
-tests/companion/history_synth.py); the next session, healthy on its own,
+sitl_sim/campaign/synthetic_history.py); the next session, healthy on its own,
 must come out of the service as a global change: RH_VERDICT 2 in
 NAMED_VALUE_FLOAT, a NOTICE STATUSTEXT, ``verdict: "global"`` with the
 history test in the MQTT payload, and the same in ``rotor-health history``.
@@ -27,7 +27,7 @@ from companion.history import HistoryStore, read_history
 from companion.history_report import history_payload, render_history_text
 from companion.reports import SEVERITY_NOTICE, SessionReport
 from companion.service import RotorHealthService
-from tests.companion.history_synth import history
+from sitl_sim.campaign.synthetic_history import history
 
 N_ROTORS = 4
 

@@ -13,6 +13,9 @@ With ``ac_dc=True`` the sessions also carry the current AC/DC ratio: +0.045 on
 ln rho (fitted on the emulator's healthy histories), -0.5 on ln total mass (an
 assumption: the mean current goes as the mass, the drag part of its lock-in
 amplitude as its square root), 0.4 % noise (the emulator's, realistic preset).
+
+Used by the history test's unit tests and ``benchmarks/history_study.py``;
+imports of the service only ``companion.environment_model`` (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations
