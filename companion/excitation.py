@@ -4,7 +4,9 @@ Three pieces, all plain functions and small classes:
 
 - :func:`null_space_pattern` computes the per-rotor pattern ``n`` from the
   roll / pitch / thrust rows of a layout's allocation matrix (SVD), so the same
-  code serves quad-, hexa- and octocopters (docs/METHOD.md, "Null-space excitation").
+  code serves quad-, hexa- and octocopters (docs/METHOD.md, "Null-space excitation");
+  it lives in :mod:`companion.diagnosis.config`, shared with the diagnosis
+  default and the emulator's batch bench, and is re-exported here.
 - :class:`ExcitationConfig` and :func:`excitation_offsets` give the offsets
   ``u(t) = a * ramp(t) * sin(2 pi f_e (t - t0)) * n / max|n|`` at a *vehicle*
   time ``t``, with raised-cosine ramps at both ends.
@@ -30,9 +32,7 @@ from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import numpy as np
-import numpy.typing as npt
-
+from companion.diagnosis.config import null_space_pattern
 from companion.errors import ConfigError
 
 __all__ = [
@@ -52,71 +52,6 @@ QUAD_X_ROWS: tuple[tuple[float, ...], ...] = (
     (+1.0, -1.0, +1.0, -1.0),
     (1.0, 1.0, 1.0, 1.0),
 )
-
-
-def null_space_pattern(
-    rows: Sequence[Sequence[float]],
-    preferred: Sequence[float] | None = None,
-    rtol: float = 1e-9,
-) -> tuple[float, ...]:
-    """Per-rotor excitation pattern in the null space of the controlled rows.
-
-    Parameters
-    ----------
-    rows
-        The controlled outputs' rows of the allocation matrix, shape (k, n)
-        (roll, pitch, thrust for a yaw-released multirotor).
-    preferred
-        For layouts whose null space has more than one dimension (hexa, octo),
-        the pattern is the projection of this vector onto the null space; by
-        default the first null-space basis vector is used.
-    rtol
-        Singular values below ``rtol * max(singular value)`` count as zero.
-
-    Returns
-    -------
-    tuple of float
-        ``n / max|n|``, sign fixed so that its first non-zero entry is positive.
-
-    Raises
-    ------
-    ConfigError
-        If the rows leave no null space, or ``preferred`` is orthogonal to it.
-
-    Notes
-    -----
-    With ``M = U S V^T`` the right singular vectors whose singular values are
-    zero span the null space of ``M``; computing it numerically keeps the
-    pattern right for any layout and motor order (docs/METHOD.md, "Null-space excitation"). For the
-    quad-X in docs/INTERFACES.md order the result is ``[+1, +1, -1, -1]``: the rotors of
-    one spin direction up, the other down.
-    """
-    m = np.asarray(rows, dtype=float)
-    if m.ndim != 2 or m.shape[1] < 2:
-        raise ConfigError(f"allocation rows must be a (k, n) matrix, got shape {m.shape}")
-    _, s, vt = np.linalg.svd(m)
-    tol = rtol * (float(s.max()) if s.size else 1.0)
-    rank = int(np.sum(s > tol))
-    basis = vt[rank:]
-    if basis.shape[0] == 0:
-        raise ConfigError("the allocation rows leave no null space to excite")
-    if preferred is None:
-        v: npt.NDArray[np.float64] = basis[0]
-    else:
-        p = np.asarray(preferred, dtype=float)
-        if p.shape != (m.shape[1],):
-            raise ConfigError(f"preferred pattern must have {m.shape[1]} entries")
-        v = basis.T @ (basis @ p)
-    peak = float(np.max(np.abs(v)))
-    if peak <= tol:
-        raise ConfigError("preferred pattern is orthogonal to the null space")
-    v = v / peak
-    # Round away the SVD's ~1e-16 residue so the pattern is exactly reproducible.
-    v = np.round(v, 12)
-    first = next(x for x in v if x != 0.0)
-    if first < 0:
-        v = -v
-    return tuple(float(x) + 0.0 for x in v)
 
 
 @dataclass(frozen=True)

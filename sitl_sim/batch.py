@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.diagnosis.config import null_space_pattern
 from sitl_sim.params import (
     DEFAULT_PARAMS,
     ESC_MODES,
@@ -196,13 +197,13 @@ def excitation_pattern(d: Derived) -> NDArray[np.float64]:
     """The null-space direction scaled to max |n| = 1, first rotor positive.
 
     With a one-dimensional null space (quad-X) this is [+1, +1, -1, -1]; with a
-    larger one the first basis vector is used.
+    larger one the first basis vector is used. Computed by the diagnosis core's
+    :func:`~companion.diagnosis.config.null_space_pattern` on the vehicle's
+    roll, pitch and thrust rows, unrounded and at the mixer's tolerance (the
+    bench's excitation stays bit for bit what it was).
     """
-    n = np.asarray(d.alloc.null_basis, dtype=float)[:, 0]
-    n = n / np.max(np.abs(n))
-    if n[np.flatnonzero(np.abs(n) > 1e-12)[0]] < 0:
-        n = -n
-    return np.asarray(n, dtype=float)
+    rows = np.asarray(d.alloc.effectiveness, dtype=float)[[0, 1, 3], :]
+    return np.asarray(null_space_pattern(rows, rtol=1e-10, decimals=None), dtype=float)
 
 
 def manufacturing_spread(seed: int, n_rotors: int, spread_frac: float) -> NDArray[np.float64]:

@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+import numpy.typing as npt
 
 from companion.errors import ConfigError
 
@@ -38,30 +39,80 @@ def quad_x_mixer(arm_m: float = 1.0) -> np.ndarray:
     )
 
 
-def null_space_pattern(mixer: np.ndarray) -> tuple[float, ...]:
-    """The excitation pattern: the null space of ``mixer``, scaled to ``max|n| = 1``.
+def null_space_pattern(
+    rows: npt.ArrayLike,
+    preferred: npt.ArrayLike | None = None,
+    rtol: float = 1e-9,
+    decimals: int | None = 12,
+) -> tuple[float, ...]:
+    """Per-rotor excitation pattern in the null space of the controlled rows.
 
-    Computed by SVD rather than hard-coded so that the same code serves
-    larger airframes. The sign is fixed so that the first non-zero entry is
-    positive (for the quad-X this gives ``[+1, +1, -1, -1]``).
+    The one implementation: the service's excitation (``companion.excitation``
+    re-exports it), the diagnosis default (:func:`quad_x_mixer`) and the
+    emulator's batch bench (``sitl_sim.batch.excitation_pattern``) all call it.
+
+    Parameters
+    ----------
+    rows
+        The controlled outputs' rows of the allocation matrix, shape (k, n)
+        (roll, pitch, thrust for a yaw-released multirotor), e.g.
+        :func:`quad_x_mixer`.
+    preferred
+        For layouts whose null space has more than one dimension (hexa, octo),
+        the pattern is the projection of this vector onto the null space; by
+        default the first null-space basis vector is used.
+    rtol
+        Singular values below ``rtol * max(singular value)`` count as zero.
+    decimals
+        Round the pattern to this many decimals (default 12, which removes the
+        SVD's ~1e-16 residue so that the pattern is exactly reproducible);
+        ``None`` keeps the SVD's floats.
+
+    Returns
+    -------
+    tuple of float
+        ``n / max|n|``, sign fixed so that its first non-zero entry is positive.
 
     Raises
     ------
     ConfigError
-        If the null space is not one-dimensional (a larger null space needs a
-        choice of direction that the caller must make explicitly).
+        If the rows leave no null space, or ``preferred`` is orthogonal to it.
+
+    Notes
+    -----
+    With ``M = U S V^T`` the right singular vectors whose singular values are
+    zero span the null space of ``M``; computing it numerically keeps the
+    pattern right for any layout and motor order (docs/METHOD.md, "Null-space
+    excitation"). For the quad-X in docs/INTERFACES.md order the result is
+    ``[+1, +1, -1, -1]``: the rotors of one spin direction up, the other down.
     """
-    m = np.atleast_2d(np.asarray(mixer, dtype=float))
-    _, sv, vt = np.linalg.svd(m)
-    rank = int(np.sum(sv > 1e-9 * max(sv.max(initial=0.0), 1.0)))
-    null_dim = m.shape[1] - rank
-    if null_dim != 1:
-        raise ConfigError(f"mixer null space has dimension {null_dim}; give the pattern explicitly")
-    n = vt[-1]
-    n = n / np.max(np.abs(n))
-    first = n[np.flatnonzero(np.abs(n) > 1e-9)[0]]
-    n = n * np.sign(first)
-    return tuple(float(round(v, 12)) for v in n)
+    m = np.asarray(rows, dtype=float)
+    if m.ndim != 2 or m.shape[1] < 2:
+        raise ConfigError(f"allocation rows must be a (k, n) matrix, got shape {m.shape}")
+    _, s, vt = np.linalg.svd(m)
+    tol = rtol * (float(s.max()) if s.size else 1.0)
+    rank = int(np.sum(s > tol))
+    basis = vt[rank:]
+    if basis.shape[0] == 0:
+        raise ConfigError("the allocation rows leave no null space to excite")
+    if preferred is None:
+        v: npt.NDArray[np.float64] = basis[0]
+    else:
+        p = np.asarray(preferred, dtype=float)
+        if p.shape != (m.shape[1],):
+            raise ConfigError(f"preferred pattern must have {m.shape[1]} entries")
+        v = basis.T @ (basis @ p)
+    peak = float(np.max(np.abs(v)))
+    if peak <= tol:
+        raise ConfigError("preferred pattern is orthogonal to the null space")
+    v = v / peak
+    if decimals is not None:
+        v = np.round(v, decimals)
+    # First entry that is not zero (after rounding, or not the SVD's residue).
+    first = next(x for x in v if abs(x) > 5e-13)
+    if first < 0:
+        v = -v
+    return tuple(float(x) + 0.0 for x in v)
 
 
 def _default_pattern() -> tuple[float, ...]:

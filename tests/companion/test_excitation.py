@@ -56,6 +56,26 @@ def test_for_layout_builds_the_pattern() -> None:
     assert cfg.pattern == (1.0, 1.0, -1.0, -1.0) and cfg.amplitude == 0.02
 
 
+def test_one_null_space_pattern_for_the_service_the_diagnosis_and_the_bench() -> None:
+    """The excitation, the diagnosis default and the emulator's batch bench agree."""
+    from companion import diagnosis
+    from sitl_sim.batch import excitation_pattern
+    from sitl_sim.control.mixer import controlled_rows
+    from sitl_sim.params import DEFAULT_PARAMS
+    from sitl_sim.physics.core import derive
+
+    assert null_space_pattern is diagnosis.null_space_pattern
+    assert np.array_equal(np.asarray(QUAD_X_ROWS), diagnosis.quad_x_mixer())
+    quad = (1.0, 1.0, -1.0, -1.0)
+    assert ExcitationConfig().pattern == quad
+    assert diagnosis.DiagnosisConfig().excitation_pattern == quad
+    assert null_space_pattern(controlled_rows(DEFAULT_PARAMS)) == quad
+    bench = excitation_pattern(derive(DEFAULT_PARAMS))
+    np.testing.assert_allclose(bench, quad, atol=1e-12)
+    rows = controlled_rows(DEFAULT_PARAMS)
+    assert bench.tolist() == list(null_space_pattern(rows, rtol=1e-10, decimals=None))
+
+
 @pytest.mark.parametrize(
     "kwargs",
     [
