@@ -122,7 +122,7 @@ def main() -> None:
             cfg = Path(tmp) / "c.toml"
             cfg.write_text(
                 f'[mavlink]\nconnect = "udpin:127.0.0.1:{comp}"\nfast_rate_hz = 250.0\n'
-                f"[session]\nduration_s = {args.duration}\nsteady_for_s = 2.0\n"
+                f"[session]\nmeasure_s = {args.duration}\ngate_steady_time_s = 2.0\n"
                 f'[state]\ndir = "{tmp}"\n'
             )
             # Idle: the service running (no trigger) while the vehicle hovers and both

@@ -35,10 +35,11 @@ free-form ``[diagnosis]`` pass-through (:class:`DiagnosisSection`).
 
 Every error is a :class:`companion.errors.ConfigError` with one line naming
 the file, the key and what is wrong, e.g.
-``/etc/rotor-health/config.toml: [session] duration_s: must be > 0, got -3``.
+``/etc/rotor-health/config.toml: [session] measure_s: must be > 0, got -3``.
 Unknown sections and keys are errors too (a typo must not silently fall back
 to a default on a flying vehicle); ``[diagnosis]`` keys are checked by the
-diagnosis core's own config when built.
+diagnosis core's own config when built. A renamed key (:data:`DEPRECATED_KEYS`)
+still works under its old name, with a warning naming the new one.
 
 Relative paths in the file (``signing_key``, ``state.dir``) are taken relative
 to the file's directory; on the command line, relative to the working directory.
@@ -46,6 +47,8 @@ to the file's directory; on the command line, relative to the working directory.
 
 from __future__ import annotations
 
+import importlib
+import logging
 import math
 import tomllib
 import types
@@ -53,7 +56,7 @@ import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar, Union
+from typing import TYPE_CHECKING, Any, TypeVar, Union, cast
 from urllib.parse import unquote, urlsplit
 
 from companion.errors import ConfigError
@@ -66,6 +69,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DEFAULT_CONFIG_PATH",
+    "DEPRECATED_KEYS",
     "Config",
     "DiagnosisSection",
     "LogConfig",
@@ -83,6 +87,22 @@ __all__ = [
 ]
 
 DEFAULT_CONFIG_PATH = Path("/etc/rotor-health/config.toml")
+
+#: Renamed keys, per section: old name -> new name. An old name still works and
+#: logs a warning naming the new one. The new names are the core dataclass
+#: fields' (issue 13, item 7: one vocabulary from the TOML file to the cores).
+DEPRECATED_KEYS: dict[str, dict[str, str]] = {
+    "session": {
+        "duration_s": "measure_s",
+        "steady_for_s": "gate_steady_time_s",
+        "gate_max_velocity_m_s": "gate_max_horizontal_speed_m_s",
+        "gate_max_vertical_velocity_m_s": "gate_max_vertical_speed_m_s",
+        "gate_max_altitude_error_m": "gate_max_altitude_change_m",
+        "abort_max_excursion_m": "abort_max_horizontal_excursion_m",
+    },
+}
+
+log = logging.getLogger(__name__)
 
 T = TypeVar("T")
 
@@ -170,6 +190,59 @@ def _opt(default: Any, check: Check | None = None, doc: str = "") -> Any:
     return field(default=default, metadata={"check": check, "doc": doc})
 
 
+def _deg(rad: float) -> float:
+    """A core default in radians as the degrees people write (5.0, not 5.000000000000001)."""
+    return round(math.degrees(rad), 9)
+
+
+@dataclass(frozen=True)
+class _CoreDefault:
+    """Placeholder default: the default of the core dataclass field ``ref``.
+
+    ``ref`` is ``"module:Class.field"``. Read when a section is first built, so
+    that importing this module does not import the cores (numpy, the dialect).
+    """
+
+    ref: str
+    convert: Callable[[Any], Any] | None = None
+
+    def value(self) -> Any:
+        module, _, path = self.ref.partition(":")
+        cls_name, _, name = path.partition(".")
+        core = getattr(importlib.import_module(module), cls_name)
+        default = core.__dataclass_fields__[name].default
+        return default if self.convert is None else self.convert(default)
+
+
+def _core(ref: str, check: Check | None = None, convert: Callable[[Any], Any] | None = None) -> Any:
+    """A key that feeds the core field ``ref`` and takes its default from there.
+
+    The default is written once, in the core; ``convert`` maps it to this
+    layer's unit (:func:`_deg`).
+    """
+    return field(default=_CoreDefault(ref, convert), metadata={"check": check, "core": ref})
+
+
+class _Section:
+    """Base of the section dataclasses: resolves the :class:`_CoreDefault` placeholders."""
+
+    def __post_init__(self) -> None:
+        for f in fields(cast(Any, self)):
+            value = getattr(self, f.name)
+            if isinstance(value, _CoreDefault):
+                object.__setattr__(self, f.name, value.value())
+
+
+_VEHICLE = "companion.mavlink.vehicle.config:VehicleConfig"
+_SESSION = "companion.session.config:SessionConfig"
+_GATE = "companion.session.config:GateConfig"
+_ABORT = "companion.session.config:AbortLimits"
+_OFFBOARD = "companion.session.config:OffboardConfig"
+_EXCITATION = "companion.excitation:ExcitationConfig"
+_DIAGNOSIS = "companion.diagnosis.config:DiagnosisConfig"
+_TRIGGER = "companion.trigger:AutoTriggerConfig"
+
+
 @dataclass(frozen=True)
 class MqttEndpoint:
     """A parsed ``mqtt://[user:pass@]host[:port]`` (``mqtts://`` for TLS)."""
@@ -205,7 +278,7 @@ def parse_mqtt_url(url: str) -> MqttEndpoint:
 
 
 @dataclass(frozen=True)
-class MavlinkConfig:
+class MavlinkConfig(_Section):
     """``[mavlink]``: the link to the autopilot.
 
     Telemetry rates are what the companion requests with
@@ -216,18 +289,21 @@ class MavlinkConfig:
     layer's (``companion.mavlink.vehicle.VehicleConfig``). ``rx_batch_s``: on UDP
     links, read the socket at most this often while telemetry flows [s] (one
     wake-up per batch instead of per datagram; 0 reads every datagram at once).
+    ``sysid`` is the vehicle's system id, which the companion shares (the
+    proxy's ``target_system`` and the link's source system).
     """
 
     connect: str = _opt("udpin:0.0.0.0:14540", _connect_url)
-    sysid: int | None = _opt(None, _optional(_between(1, 255)))
+    sysid: int | None = _core(f"{_VEHICLE}.target_system", _optional(_between(1, 255)))
     signing_key: Path | None = field(default=None)
-    fast_rate_hz: float = _opt(200.0, _between(100, 1000))
-    slow_rate_hz: float = _opt(20.0, _between(1, 500))
-    esc_info_rate_hz: float = _opt(5.0, _between(0.1, 50))
+    fast_rate_hz: float = _core(f"{_VEHICLE}.fast_rate_hz", _between(100, 1000))
+    slow_rate_hz: float = _core(f"{_VEHICLE}.slow_rate_hz", _between(1, 500))
+    esc_info_rate_hz: float = _core(f"{_VEHICLE}.esc_info_rate_hz", _between(0.1, 50))
+    # The link's own default is 0 (every datagram at once); the service batches.
     rx_batch_s: float = _opt(0.01, _between(0, 0.05))
-    command_timeout_s: float = _opt(1.0, _positive)
-    command_retries: int = _opt(3, _between(0, 20))
-    vehicle_timeout_s: float = _opt(3.0, _positive)
+    command_timeout_s: float = _core(f"{_VEHICLE}.command_timeout_s", _positive)
+    command_retries: int = _core(f"{_VEHICLE}.command_retries", _between(0, 20))
+    vehicle_timeout_s: float = _core(f"{_VEHICLE}.vehicle_timeout_s", _positive)
 
 
 @dataclass(frozen=True)
@@ -255,7 +331,7 @@ class MqttConfig:
 
 
 @dataclass(frozen=True)
-class SessionSection:
+class SessionSection(_Section):
     """``[session]``: the excitation, the gate before it and the abort limits.
 
     ``amplitude`` is the peak per-rotor offset in normalised motor-command
@@ -268,34 +344,40 @@ class SessionSection:
     ESC telemetry measured before a session is too slow for it, the session
     plans a lower frequency, down to ``min_excitation_freq_hz`` (2 Hz; equal
     to ``excitation_freq_hz``: never); a calibrated vehicle keeps its baseline's.
+    ``measure_s`` is the measured part of a session, ramps excluded.
 
-    The gate and abort defaults are :mod:`companion.session`'s (see
-    ``GateConfig`` and ``AbortLimits`` there for their reasons); angles are in
-    degrees here because people write degrees.
+    Every default is the session core's (:mod:`companion.session`: see
+    ``SessionConfig``, ``GateConfig`` and ``AbortLimits`` there for their
+    reasons; the excitation's in :class:`companion.excitation.ExcitationConfig`).
+    The keys are the core fields' names, the gate's with ``gate_`` and the
+    abort limits' with ``abort_`` in front where the flat table needs it;
+    angles are in degrees here because people write degrees.
     """
 
-    amplitude: float = _opt(0.013, _between(1e-4, 0.2))
-    excitation_freq_hz: float = _opt(5.0, _between(0.5, 50))
-    min_excitation_freq_hz: float = _opt(2.0, _between(0.5, 50))
-    duration_s: float = _opt(20.0, _positive)
-    ramp_s: float = _opt(1.0, _non_negative)
-    offset_rate_hz: float = _opt(60.0, _between(50, 500))
-    gate_timeout_s: float = _opt(300.0, _positive)
-    gate_max_velocity_m_s: float = _opt(0.5, _positive)
-    gate_max_vertical_velocity_m_s: float = _opt(0.3, _positive)
-    gate_max_tilt_deg: float = _opt(5.0, _between(0.1, 45))
-    gate_max_altitude_error_m: float = _opt(0.5, _positive)
-    steady_for_s: float = _opt(5.0, _non_negative)
-    abort_max_tilt_deg: float = _opt(15.0, _between(1, 60))
-    abort_max_excursion_m: float = _opt(2.0, _positive)
-    abort_max_vertical_excursion_m: float = _opt(1.0, _positive)
-    heartbeat_timeout_s: float = _opt(3.0, _positive)
-    esc_timeout_s: float = _opt(0.5, _positive)
-    telemetry_timeout_s: float = _opt(1.0, _positive)
+    amplitude: float = _core(f"{_EXCITATION}.amplitude", _between(1e-4, 0.2))
+    excitation_freq_hz: float = _core(f"{_DIAGNOSIS}.excitation_freq_hz", _between(0.5, 50))
+    min_excitation_freq_hz: float = _core(f"{_SESSION}.min_excitation_freq_hz", _between(0.5, 50))
+    measure_s: float = _core(f"{_SESSION}.measure_s", _positive)
+    ramp_s: float = _core(f"{_EXCITATION}.ramp_s", _non_negative)
+    offset_rate_hz: float = _core(f"{_SESSION}.offset_rate_hz", _between(50, 500))
+    gate_timeout_s: float = _core(f"{_SESSION}.gate_timeout_s", _positive)
+    gate_max_horizontal_speed_m_s: float = _core(f"{_GATE}.max_horizontal_speed_m_s", _positive)
+    gate_max_vertical_speed_m_s: float = _core(f"{_GATE}.max_vertical_speed_m_s", _positive)
+    gate_max_tilt_deg: float = _core(f"{_GATE}.max_tilt_rad", _between(0.1, 45), _deg)
+    gate_max_altitude_change_m: float = _core(f"{_GATE}.max_altitude_change_m", _positive)
+    gate_steady_time_s: float = _core(f"{_GATE}.steady_time_s", _non_negative)
+    abort_max_tilt_deg: float = _core(f"{_ABORT}.max_tilt_rad", _between(1, 60), _deg)
+    abort_max_horizontal_excursion_m: float = _core(
+        f"{_ABORT}.max_horizontal_excursion_m", _positive
+    )
+    abort_max_vertical_excursion_m: float = _core(f"{_ABORT}.max_vertical_excursion_m", _positive)
+    heartbeat_timeout_s: float = _core(f"{_GATE}.heartbeat_timeout_s", _positive)
+    esc_timeout_s: float = _core(f"{_GATE}.esc_timeout_s", _positive)
+    telemetry_timeout_s: float = _core(f"{_GATE}.telemetry_timeout_s", _positive)
 
 
 @dataclass(frozen=True)
-class VehicleSection:
+class VehicleSection(_Section):
     """``[vehicle]``: which autopilot stack, and the excitation on real stacks.
 
     ``autopilot`` ``auto`` takes the stack from HEARTBEAT.autopilot (3 ArduPilot,
@@ -317,30 +399,31 @@ class VehicleSection:
     1.27 kg, so set it for a real vehicle that ever flies with a payload.
     """
 
-    autopilot: str = _opt("auto", _autopilot)
-    max_yaw_rate_deg_s: float = _opt(30.0, _between(0.5, 360))
-    abort_max_yaw_deg: float = _opt(20.0, _between(1, 180))
-    prestream_s: float = _opt(1.5, _between(1, 30))
-    settle_s: float = _opt(4.0, _between(0, 60))
+    autopilot: str = _core(f"{_VEHICLE}.autopilot", _autopilot)
+    max_yaw_rate_deg_s: float = _core(f"{_OFFBOARD}.max_yaw_rate_rad_s", _between(0.5, 360), _deg)
+    abort_max_yaw_deg: float = _core(f"{_OFFBOARD}.max_yaw_excursion_rad", _between(1, 180), _deg)
+    prestream_s: float = _core(f"{_OFFBOARD}.prestream_s", _between(1, 30))
+    settle_s: float = _core(f"{_OFFBOARD}.settle_s", _between(0, 60))
     payload_kg: float = _opt(0.0, _between(0, 100))
     mass_kg: float | None = _opt(None, _optional(_between(0.05, 500)))
 
 
 @dataclass(frozen=True)
-class TriggerConfig:
+class TriggerConfig(_Section):
     """``[trigger]``: when a session starts by itself.
 
     ``auto`` is off in code (a session moves the motors: nobody gets one
     without asking) and on in the shipped example config. ``steady_hover_s``
-    is longer than the gate's own ``steady_for_s`` so that a session never
+    is longer than the gate's own ``gate_steady_time_s`` so that a session never
     starts on the first calm seconds after a manoeuvre; ``retry_interval_s``
-    spaces attempts that ended inconclusive or aborted.
+    spaces attempts that ended inconclusive or aborted. Defaults:
+    :class:`companion.trigger.AutoTriggerConfig`'s (``auto`` is its ``enabled``).
     """
 
-    auto: bool = _opt(False)
-    steady_hover_s: float = _opt(30.0, _non_negative)
-    min_interval_s: float = _opt(3600.0, _non_negative)
-    retry_interval_s: float = _opt(300.0, _non_negative)
+    auto: bool = _core(f"{_TRIGGER}.enabled")
+    steady_hover_s: float = _core(f"{_TRIGGER}.steady_hover_s", _non_negative)
+    min_interval_s: float = _core(f"{_TRIGGER}.min_interval_s", _non_negative)
+    retry_interval_s: float = _core(f"{_TRIGGER}.retry_interval_s", _non_negative)
 
 
 @dataclass(frozen=True)
@@ -421,7 +504,7 @@ class Config:
 
     def build_session_config(self) -> SessionCoreConfig:
         """The session core's config (``companion.session.SessionConfig``) from ``[session]``."""
-        # Imported here: loading and checking a config must not pull numpy in.
+        # Imported here: importing this module must not pull numpy in.
         from companion.excitation import ExcitationConfig
         from companion.session import AbortLimits, GateConfig, OffboardConfig
         from companion.session import SessionConfig as CoreSessionConfig
@@ -442,26 +525,26 @@ class Config:
                 excitation=ExcitationConfig(
                     frequency_hz=s.excitation_freq_hz, amplitude=s.amplitude, ramp_s=s.ramp_s
                 ),
-                measure_s=s.duration_s,
+                measure_s=s.measure_s,
                 gate=GateConfig(
-                    steady_time_s=s.steady_for_s,
+                    steady_time_s=s.gate_steady_time_s,
                     max_tilt_rad=math.radians(s.gate_max_tilt_deg),
-                    max_horizontal_speed_m_s=s.gate_max_velocity_m_s,
-                    max_vertical_speed_m_s=s.gate_max_vertical_velocity_m_s,
-                    max_altitude_change_m=s.gate_max_altitude_error_m,
+                    max_horizontal_speed_m_s=s.gate_max_horizontal_speed_m_s,
+                    max_vertical_speed_m_s=s.gate_max_vertical_speed_m_s,
+                    max_altitude_change_m=s.gate_max_altitude_change_m,
                     heartbeat_timeout_s=s.heartbeat_timeout_s,
                     esc_timeout_s=s.esc_timeout_s,
                     telemetry_timeout_s=s.telemetry_timeout_s,
                 ),
                 limits=AbortLimits(
                     max_tilt_rad=math.radians(s.abort_max_tilt_deg),
-                    max_horizontal_excursion_m=s.abort_max_excursion_m,
+                    max_horizontal_excursion_m=s.abort_max_horizontal_excursion_m,
                     max_vertical_excursion_m=s.abort_max_vertical_excursion_m,
                 ),
                 gate_timeout_s=s.gate_timeout_s,
                 offset_rate_hz=s.offset_rate_hz,
                 offboard=offboard,
-                min_frequency_hz=min(s.min_excitation_freq_hz, s.excitation_freq_hz),
+                min_excitation_freq_hz=min(s.min_excitation_freq_hz, s.excitation_freq_hz),
             )
         except ConfigError as exc:
             raise ConfigError(f"{self.source}: [session] {exc}") from exc
@@ -474,7 +557,7 @@ class Config:
         try:
             return AutoTriggerConfig(
                 enabled=t.auto,
-                hover_time_s=t.steady_hover_s,
+                steady_hover_s=t.steady_hover_s,
                 min_interval_s=t.min_interval_s,
                 retry_interval_s=t.retry_interval_s,
             )
@@ -549,9 +632,26 @@ def _coerce(
     raise AssertionError(f"unsupported config type {typ!r}")  # pragma: no cover
 
 
+def _renamed(table: Mapping[str, Any], *, source: str, section: str) -> dict[str, Any]:
+    """``table`` with deprecated keys under their new names, each with a warning."""
+    renames = DEPRECATED_KEYS.get(section, {})
+    out: dict[str, Any] = {}
+    for key, value in table.items():
+        new = renames.get(key)
+        if new is None:
+            out[key] = value
+            continue
+        if new in table:
+            raise _fail(source, section, key, f"renamed {new}, which is set too: remove {key}")
+        log.warning("%s: [%s] %s is deprecated, use %s", source, section, key, new)
+        out[new] = value
+    return out
+
+
 def _build_section(
     cls: type[T], table: Mapping[str, Any], *, source: str, section: str, base_dir: Path | None
 ) -> T:
+    table = _renamed(table, source=source, section=section)
     hints = _field_types(cls)
     known = {f.name: f for f in fields(cls)}  # type: ignore[arg-type]
     values: dict[str, Any] = {}
@@ -579,13 +679,13 @@ def _cross_checks(cfg: Config) -> None:
             f"must be >= backoff_initial_s ({m.backoff_initial_s:g}), got {m.backoff_max_s:g}",
         )
     s = cfg.session
-    if 2 * s.ramp_s >= s.duration_s:
+    if 2 * s.ramp_s >= s.measure_s:
         raise _fail(
             cfg.source,
             "session",
             "ramp_s",
-            f"ramp-in plus ramp-out (2 x {s.ramp_s:g} s) must be shorter than duration_s "
-            f"({s.duration_s:g} s)",
+            f"ramp-in plus ramp-out (2 x {s.ramp_s:g} s) must be shorter than measure_s "
+            f"({s.measure_s:g} s)",
         )
     if s.abort_max_tilt_deg <= s.gate_max_tilt_deg:
         raise _fail(
@@ -722,7 +822,7 @@ def apply_overrides(
         current = getattr(cfg, section)
         # Re-validate the merged table so cross-field rules see the final values.
         merged = {f.name: getattr(current, f.name) for f in fields(current)}
-        merged.update(table)
+        merged.update(_renamed(table, source=source, section=section))
         merged = {k: v for k, v in merged.items() if v is not None}
         changes[section] = _build_section(
             cls, merged, source=source, section=section, base_dir=Path.cwd()

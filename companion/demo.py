@@ -138,8 +138,8 @@ async def run_demo(args: argparse.Namespace) -> int:
                     {
                         "mavlink.connect": f"udpin:127.0.0.1:{p_comp}",
                         "state.dir": Path(tmp),
-                        "session.duration_s": args.duration,
-                        "session.steady_for_s": 2.0,
+                        "session.measure_s": args.duration,
+                        "session.gate_steady_time_s": 2.0,
                     },
                 )
                 svc = RotorHealthService(cfg)

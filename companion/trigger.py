@@ -70,7 +70,7 @@ class AutoTriggerConfig:
     ----------
     enabled
         Off by default (the CLI's default); the shipped config turns it on.
-    hover_time_s
+    steady_hover_s
         The gate must have been steadily open this long [vehicle s]; longer
         than the gate's own steady time, so a session never starts on the
         first calm seconds after a manoeuvre.
@@ -82,12 +82,12 @@ class AutoTriggerConfig:
     """
 
     enabled: bool = False
-    hover_time_s: float = 30.0
+    steady_hover_s: float = 30.0
     min_interval_s: float = 3600.0
     retry_interval_s: float = 300.0
 
     def __post_init__(self) -> None:
-        for name in ("hover_time_s", "min_interval_s", "retry_interval_s"):
+        for name in ("steady_hover_s", "min_interval_s", "retry_interval_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ConfigError(f"auto trigger {name} must be >= 0, got {v}")
@@ -111,7 +111,7 @@ def auto_trigger_due(
         :meth:`DiagnosticSession.gate` now. ``steady_for_s`` counts from the
         moment every gate condition held; a gate failing only because its own
         steady time has not elapsed still counts, the policy's longer
-        ``hover_time_s`` covers it.
+        ``steady_hover_s`` covers it.
     session_active
         A session is running (never start a second one).
     since_last_verdict_s, since_last_attempt_s
@@ -121,7 +121,7 @@ def auto_trigger_due(
     """
     if not config.enabled or session_active or gate.blocking:
         return False
-    if gate.steady_for_s < config.hover_time_s:
+    if gate.steady_for_s < config.steady_hover_s:
         return False
     if since_last_verdict_s is not None and since_last_verdict_s < config.min_interval_s:
         return False

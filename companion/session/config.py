@@ -196,10 +196,10 @@ class SessionConfig:
         [per vehicle s]; both protocols need >= 50.
     offboard
         The excitation through an offboard mode (ardupilot, px4 stacks).
-    min_frequency_hz
+    min_excitation_freq_hz
         Lowest excitation frequency [Hz] the gate may plan when the measured
         ESC telemetry is too slow for ``excitation.frequency_hz`` (the band is
-        ``[min_frequency_hz, excitation.frequency_hz]``; equal: never lower).
+        ``[min_excitation_freq_hz, excitation.frequency_hz]``; equal: never lower).
         2 Hz: the yaw swing of the null-space excitation grows as 1/f^2
         (6x that of 5 Hz) and below it approaches the attitude loops' band.
     """
@@ -217,14 +217,14 @@ class SessionConfig:
     restore_timeout_s: float = 5.0
     offset_rate_hz: float = 60.0
     offboard: OffboardConfig = field(default_factory=OffboardConfig)
-    min_frequency_hz: float = 2.0
+    min_excitation_freq_hz: float = 2.0
 
     def __post_init__(self) -> None:
         problems: list[str] = []
-        f_min = self.min_frequency_hz
+        f_min = self.min_excitation_freq_hz
         if not (math.isfinite(f_min) and 0.0 < f_min <= self.excitation.frequency_hz):
             problems.append(
-                f"min_frequency_hz must be in (0, {self.excitation.frequency_hz:g}] Hz"
+                f"min_excitation_freq_hz must be in (0, {self.excitation.frequency_hz:g}] Hz"
                 f" (the excitation frequency), got {f_min}"
             )
         if self.n_rotors < 2:

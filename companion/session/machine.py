@@ -612,7 +612,7 @@ class DiagnosticSession:
     def _plan_excitation(self, rates_hz: Sequence[float]) -> str | None:
         """Plan the excitation for the measured per-ESC rates; why not, or None.
 
-        Without a baseline the band is ``[min_frequency_hz, frequency_hz]``
+        Without a baseline the band is ``[min_excitation_freq_hz, frequency_hz]``
         and the configured frequency is preferred; a baseline pins the
         frequency it was made at (its statistics hold only there).
         """
@@ -623,7 +623,7 @@ class DiagnosticSession:
             raw = getattr(self._baseline, "excitation_freq_hz", None)
         f_base = float(raw) if isinstance(raw, float) and math.isfinite(raw) and raw > 0 else None
         pinned = f_base is not None
-        band = (f_base, f_base) if f_base is not None else (cfg.min_frequency_hz, f_cfg)
+        band = (f_base, f_base) if f_base is not None else (cfg.min_excitation_freq_hz, f_cfg)
         plan = self._backend.plan(
             rates_hz, band, preferred_hz=band[1] if pinned else f_cfg, measure_s=cfg.measure_s
         )

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import math
 from pathlib import Path
 
@@ -10,6 +12,7 @@ import pytest
 from companion import config as config_mod
 from companion.config import (
     Config,
+    MqttConfig,
     apply_overrides,
     load_config,
     parse_config,
@@ -54,8 +57,8 @@ def test_shipped_example_parses_and_turns_auto_trigger_on() -> None:
 @pytest.mark.parametrize(
     ("text", "pattern"),
     [
-        ("[session]\nduration_s = -3\n", r"cfg\.toml: \[session\] duration_s: must be > 0"),
-        ("[session]\nduration_s = 'long'\n", r"\[session\] duration_s: must be a number"),
+        ("[session]\nmeasure_s = -3\n", r"cfg\.toml: \[session\] measure_s: must be > 0"),
+        ("[session]\nmeasure_s = 'long'\n", r"\[session\] measure_s: must be a number"),
         ("[trigger]\nauto = 1\n", r"\[trigger\] auto: must be true or false"),
         ("[mavlink]\nsysid = 300\n", r"\[mavlink\] sysid: must be between 1 and 255"),
         ("[mavlink]\nsysid = 1.5\n", r"\[mavlink\] sysid: must be an integer"),
@@ -176,7 +179,7 @@ def test_session_and_trigger_configs_build_the_core_types() -> None:
     trigger_mod = pytest.importorskip("companion.trigger")
     cfg = parse_config(
         "[session]\namplitude = 0.02\ngate_max_tilt_deg = 4.0\nabort_max_tilt_deg = 12.0\n"
-        "duration_s = 18.0\n[trigger]\nauto = true\nsteady_hover_s = 12.0\n"
+        "measure_s = 18.0\n[trigger]\nauto = true\nsteady_hover_s = 12.0\n"
     )
     core = cfg.build_session_config()
     assert isinstance(core, session_mod.SessionConfig)
@@ -188,7 +191,7 @@ def test_session_and_trigger_configs_build_the_core_types() -> None:
     assert core.offset_rate_hz >= 50.0
     trig = cfg.build_trigger_config()
     assert isinstance(trig, trigger_mod.AutoTriggerConfig)
-    assert trig.enabled and trig.hover_time_s == pytest.approx(12.0)
+    assert trig.enabled and trig.steady_hover_s == pytest.approx(12.0)
     # The shipped example builds too.
     load_config(EXAMPLE).build_session_config()
     assert load_config(EXAMPLE).build_trigger_config().enabled
@@ -257,6 +260,7 @@ def test_an_empty_file_builds_exactly_the_cores_defaults() -> None:
     # One vocabulary of defaults: a key left out of the TOML means the core's own
     # default, never a second number written in this layer (offset_rate_hz was
     # 60 here and 100 in the core; the excitation amplitude 0.013 and 0.03).
+    from companion.diagnosis.config import DiagnosisConfig
     from companion.environment_model import HistoryConfig
     from companion.mavlink.vehicle import VehicleConfig
     from companion.session import SessionConfig
@@ -267,3 +271,166 @@ def test_an_empty_file_builds_exactly_the_cores_defaults() -> None:
     assert cfg.build_trigger_config() == AutoTriggerConfig()
     assert cfg.build_vehicle_config() == VehicleConfig()
     assert cfg.build_history_config() == HistoryConfig()
+    assert cfg.build_diagnosis_config(DiagnosisConfig) == DiagnosisConfig()
+    assert cfg.mqtt == MqttConfig()  # [mqtt] is itself the reporter's config
+    # Every key that feeds a core field takes its default from there: no
+    # number for it is written in companion/config.py.
+    for section, cls in config_mod._SECTIONS.items():
+        for f in dataclasses.fields(cls):
+            if "core" in f.metadata:
+                assert isinstance(f.default, config_mod._CoreDefault), (section, f.name)
+                assert not isinstance(
+                    getattr(getattr(cfg, section), f.name), config_mod._CoreDefault
+                )
+
+
+# The [section] keys and the core dataclass fields they feed (``core`` in the
+# field's metadata, "module:Class.field"). A key is its core field's name; a
+# nested config's field may carry its prefix in the flat [session] table, and
+# angles are degrees here where the cores hold radians.
+_PREFIX = {"GateConfig": "gate_", "AbortLimits": "abort_"}
+
+# Keys whose name is not their core field's, and why.
+_NAME_EXCEPTIONS = {
+    ("mavlink", "sysid"): "one id, two roles: VehicleConfig.target_system and the link's"
+    " source system (the companion shares the vehicle's system id)",
+    ("trigger", "auto"): "AutoTriggerConfig.enabled: the class name says auto; in [trigger]"
+    " 'enabled' would read as if the ground-station trigger could be switched off",
+    ("vehicle", "abort_max_yaw_deg"): "contract key (docs/INTERFACES.md); the core's"
+    " OffboardConfig.max_yaw_excursion_rad is in radians",
+}
+
+# Keys that feed no core dataclass field (so there is no core default to take).
+_NO_CORE_FIELD = {
+    ("mavlink", "connect"): "open_link's URL argument",
+    ("mavlink", "signing_key"): "a key file, loaded into open_link's signing_key bytes",
+    ("mavlink", "rx_batch_s"): "open_link's keyword of the same name; its default 0 (every"
+    " datagram at once) is the link's own, 0.01 s the service's choice",
+    ("vehicle", "payload_kg"): "declared per session (diagnose --payload-kg) and recorded with it",
+    ("vehicle", "mass_kg"): "contract key (docs/INTERFACES.md); HistoryConfig.vehicle_mass_kg"
+    " when set, that core's own default when unset",
+    ("state", "dir"): "the HistoryStore's directory",
+    ("log", "level"): "setup_logging's argument",
+}
+
+# Sections that are themselves the core's config.
+_SECTION_IS_CORE = {"mqtt": "MqttReporter takes MqttConfig as it is"}
+
+
+def _split(ref: str) -> tuple[str, str]:
+    cls_name, _, leaf = ref.partition(":")[2].partition(".")
+    return cls_name, leaf
+
+
+def test_every_toml_key_is_its_core_fields_name() -> None:
+    every = set()
+    for section, cls in config_mod._SECTIONS.items():
+        for f in dataclasses.fields(cls):
+            key = (section, f.name)
+            every.add(key)
+            ref = f.metadata.get("core")
+            if section in _SECTION_IS_CORE or key in _NO_CORE_FIELD:
+                assert ref is None, key
+                continue
+            assert ref is not None, f"[{section}] {f.name} names no core field: add it, or say why"
+            cls_name, leaf = _split(ref)
+            names = {leaf, _PREFIX.get(cls_name, "") + leaf}
+            names |= {n.replace("_rad", "_deg") for n in names}
+            if key in _NAME_EXCEPTIONS:
+                assert f.name not in names, f"stale exception {key}"
+            else:
+                assert f.name in names, f"[{section}] {f.name} feeds {ref}"
+    assert set(_NAME_EXCEPTIONS) | set(_NO_CORE_FIELD) <= every
+    # The renamed keys' new names exist, the old ones are gone.
+    for section, renames in config_mod.DEPRECATED_KEYS.items():
+        names = {f.name for f in dataclasses.fields(config_mod._SECTIONS[section])}
+        assert set(renames.values()) <= names and not set(renames) & names
+
+
+def _changed(value: object) -> object:
+    if value is None:
+        return 7
+    if isinstance(value, bool):
+        return not value
+    if isinstance(value, int):
+        return value + 1
+    if isinstance(value, float):
+        return round(value * 1.1, 6)
+    return "px4"  # [vehicle] autopilot, the only string that feeds a core
+
+
+def test_each_key_reaches_the_core_field_it_names() -> None:
+    from companion.diagnosis.config import DiagnosisConfig
+
+    defaults = Config()
+    for section, cls in config_mod._SECTIONS.items():
+        for f in dataclasses.fields(cls):
+            ref = f.metadata.get("core")
+            if ref is None:
+                continue
+            value = _changed(getattr(getattr(defaults, section), f.name))
+            cfg = apply_overrides(defaults, {f"{section}.{f.name}": value})
+            session = cfg.build_session_config()
+            cores = {
+                "VehicleConfig": cfg.build_vehicle_config(),
+                "SessionConfig": session,
+                "GateConfig": session.gate,
+                "AbortLimits": session.limits,
+                "OffboardConfig": session.offboard,
+                "ExcitationConfig": session.excitation,
+                "DiagnosisConfig": cfg.build_diagnosis_config(DiagnosisConfig),
+                "AutoTriggerConfig": cfg.build_trigger_config(),
+            }
+            cls_name, leaf = _split(ref)
+            got = getattr(cores[cls_name], leaf)
+            want = math.radians(value) if leaf.endswith(("_rad", "_rad_s")) else value  # type: ignore[arg-type]
+            assert got == pytest.approx(want), (section, f.name, ref)
+
+
+@pytest.mark.parametrize(
+    ("section", "old", "new"),
+    [
+        (s, old, new)
+        for s, renames in config_mod.DEPRECATED_KEYS.items()
+        for old, new in renames.items()
+    ],
+)
+def test_a_renamed_key_still_works_and_warns(
+    section: str, old: str, new: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    value = _changed(getattr(getattr(Config(), section), new))
+    with caplog.at_level(logging.WARNING, logger="companion.config"):
+        cfg = parse_config(f"[{section}]\n{old} = {value}\n", "old.toml")
+    assert getattr(getattr(cfg, section), new) == value
+    assert f"old.toml: [{section}] {old} is deprecated, use {new}" in caplog.text
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="companion.config"):
+        over = apply_overrides(Config(), {f"{section}.{old}": value})
+    assert getattr(getattr(over, section), new) == value
+    assert f"[{section}] {old} is deprecated, use {new}" in caplog.text
+    with pytest.raises(ConfigError, match=rf"\[{section}\] {old}: renamed {new}, which is set too"):
+        parse_config(f"[{section}]\n{old} = {value}\n{new} = {value}\n")
+
+
+def test_the_old_session_length_key_builds_the_same_session() -> None:
+    old = parse_config("[session]\nduration_s = 12.0\nsteady_for_s = 2.0\n")
+    new = parse_config("[session]\nmeasure_s = 12.0\ngate_steady_time_s = 2.0\n")
+    assert old.build_session_config() == new.build_session_config()
+    assert old.build_session_config().measure_s == 12.0
+
+
+def test_the_shipped_example_uses_no_renamed_key(caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level(logging.WARNING, logger="companion.config"):
+        load_config(EXAMPLE)
+    assert "deprecated" not in caplog.text
+
+
+def test_an_unknown_key_is_still_refused_naming_the_known_ones() -> None:
+    with pytest.raises(
+        ConfigError, match=r"\[session\] duration: unknown key \(known: .*measure_s"
+    ):
+        parse_config("[session]\nduration = 20\n")
+    with pytest.raises(ConfigError, match=r"\[trigger\] enabled: unknown key"):
+        parse_config("[trigger]\nenabled = true\n")
+    with pytest.raises(ConfigError, match=r"command line: \[session\] steady_for: unknown key"):
+        apply_overrides(Config(), {"session.steady_for": 2.0})

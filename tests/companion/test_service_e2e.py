@@ -238,7 +238,7 @@ def test_diag_refused_on_the_ground_is_inconclusive_with_the_reason(tmp_path: Pa
 
 def test_bad_config_is_one_line_and_exit_2(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
-    bad.write_text("[session]\nduration_s = -3\n")
+    bad.write_text("[session]\nmeasure_s = -3\n")
     r = subprocess.run(
         companion_cmd("diagnose", "--config", str(bad)),
         cwd=REPO,
@@ -248,7 +248,7 @@ def test_bad_config_is_one_line_and_exit_2(tmp_path: Path) -> None:
     )
     assert r.returncode == 2
     lines = r.stderr.decode().strip().splitlines()
-    assert len(lines) == 1 and "duration_s" in lines[0], r.stderr
+    assert len(lines) == 1 and "measure_s" in lines[0], r.stderr
 
 
 def test_no_vehicle_is_a_connection_error(tmp_path: Path) -> None:

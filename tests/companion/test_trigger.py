@@ -46,7 +46,9 @@ ON_GROUND = GateStatus(
     steady_for_s=0,
 )
 
-ON = AutoTriggerConfig(enabled=True, hover_time_s=30.0, min_interval_s=3600.0, retry_interval_s=300)
+ON = AutoTriggerConfig(
+    enabled=True, steady_hover_s=30.0, min_interval_s=3600.0, retry_interval_s=300
+)
 
 
 def _due(cfg: AutoTriggerConfig = ON, **kw: object) -> bool:
@@ -95,13 +97,13 @@ def test_auto_trigger_counts_a_not_yet_steady_gate_by_its_steady_time() -> None:
 
 
 def test_auto_trigger_config_validation() -> None:
-    with pytest.raises(ConfigError, match="hover_time_s"):
-        AutoTriggerConfig(hover_time_s=-1.0)
+    with pytest.raises(ConfigError, match="steady_hover_s"):
+        AutoTriggerConfig(steady_hover_s=-1.0)
 
 
 def test_auto_trigger_with_a_monitor_fed_by_reports() -> None:
     mon = VehicleMonitor(4, GateConfig(steady_time_s=2.0))
-    cfg = AutoTriggerConfig(enabled=True, hover_time_s=10.0)
+    cfg = AutoTriggerConfig(enabled=True, steady_hover_s=10.0)
     due_at = None
     t = 0.0
     while t < 20.0:

@@ -23,7 +23,7 @@ SPEEDUP = 2.0
 #: Session length for the tests that exercise the session's life cycle (dropout,
 #: reboot, fuzz, signing) rather than its detection power: 10 s of excitation instead
 #: of 20. Tests that judge a verdict's correctness use the default length.
-SHORT_SESSION_TOML = "[session]\nduration_s = 10.0\n"
+SHORT_SESSION_TOML = "[session]\nmeasure_s = 10.0\n"
 
 
 @pytest.fixture(scope="session")

@@ -2,7 +2,7 @@
 
 docs/DIAGNOSIS.md: the lock-in wants about seven fresh samples per excitation
 period from every ESC; telemetry slower than the configured 5 Hz allows gets
-a lower frequency (down to ``min_frequency_hz``), a calibrated vehicle keeps
+a lower frequency (down to ``min_excitation_freq_hz``), a calibrated vehicle keeps
 its baseline's frequency, and telemetry too slow for any gets a reasoned
 inconclusive result before the vehicle is touched.
 """
@@ -121,7 +121,7 @@ def test_too_slow_for_any_allowed_frequency_is_refused_before_the_vehicle_moves(
 
 
 def test_a_lower_allowed_band_admits_10_hz_telemetry() -> None:
-    sim, backend = _fly(10.0, min_frequency_hz=1.0, measure_s=30.0)
+    sim, backend = _fly(10.0, min_excitation_freq_hz=1.0, measure_s=30.0)
     (plan,) = backend.plans
     assert plan is not None and plan.frequency_hz == pytest.approx(_expected_hz(10.0), rel=0.05)
     assert sim.reports()[0].result.verdict is Verdict.HEALTHY
@@ -146,10 +146,10 @@ def test_telemetry_too_slow_for_the_baselines_frequency_asks_for_recalibration()
 
 
 def test_min_frequency_must_lie_below_the_excitation_frequency() -> None:
-    with pytest.raises(ConfigError, match="min_frequency_hz"):
-        SessionConfig(min_frequency_hz=6.0)
-    with pytest.raises(ConfigError, match="min_frequency_hz"):
-        SessionConfig(min_frequency_hz=math.nan)
+    with pytest.raises(ConfigError, match="min_excitation_freq_hz"):
+        SessionConfig(min_excitation_freq_hz=6.0)
+    with pytest.raises(ConfigError, match="min_excitation_freq_hz"):
+        SessionConfig(min_excitation_freq_hz=math.nan)
 
 
 def _core_plan(rates: Sequence[float], measure_s: float) -> ExcitationPlan | PlanRefusal:
