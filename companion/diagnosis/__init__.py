@@ -1,10 +1,13 @@
 """Pure diagnosis core: lock-in, sensitivities, scores, common mode, decision.
 
-No sockets, clocks or files in this package. The service feeds
-:class:`SessionAccumulator` sample by sample; the campaign calls
-:func:`analyse_session` on arrays; both run the same estimator, and
-:func:`decide` turns the resulting :class:`SessionFeatures` and the vehicle's
-:class:`Baseline` into a :class:`DiagnosisResult`.
+No sockets, clocks or files in this package. The service keeps its measuring
+interval's samples (``companion.session.BufferedAccumulator``) and calls
+:func:`analyse_session` once at the end; the campaign calls it on arrays.
+:class:`SessionAccumulator` is the streaming form of the same estimator
+(bounded memory, features at any time), the service's option
+``CoreDiagnosis(streaming=True)``. :func:`decide` turns the resulting
+:class:`SessionFeatures` and the vehicle's :class:`Baseline` into a
+:class:`DiagnosisResult`.
 """
 
 from companion.diagnosis.baseline import Baseline, session_statistics

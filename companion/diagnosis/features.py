@@ -1,10 +1,11 @@
 """Session features: what one diagnostic session measured, and how it is computed.
 
-:class:`SessionAccumulator` (streaming, one call per MAVLink message) and
-:func:`analyse_session` (arrays, for the campaign and for tests) feed the same
-lock-in sums (:mod:`companion.diagnosis.lockin`) and finish through the same
-:func:`features_from_windows`, so the service and the campaign run one
-estimator.
+:class:`SessionAccumulator` (streaming, one call per MAVLink message; the
+service's option ``CoreDiagnosis(streaming=True)``) and :func:`analyse_session`
+(arrays: the service's buffered session by default, the campaign, tests) feed
+the same lock-in sums (:mod:`companion.diagnosis.lockin`) and finish through
+the same :func:`features_from_windows`, so the service and the campaign run
+one estimator.
 
 Scores (docs/METHOD.md, "Sensitivities and pair scores" to "Common mode"), per valid window:
 
