@@ -596,11 +596,6 @@ class SimVehicle:
         inp = self._inp
         return (float(inp.x_sp_m), float(inp.y_sp_m), float(inp.z_sp_m))
 
-    @property
-    def heading_target_rad(self) -> float:
-        """The attitude controller's heading setpoint [rad]."""
-        return float(self._inp.yaw_sp_rad)
-
     def set_position_target(self, north_m: float, east_m: float, down_m: float) -> None:
         """Steer the position controller to (north, east, down) from home [m]."""
         self._inp.x_sp_m = float(north_m)

@@ -219,12 +219,6 @@ class SessionMetadata:
     """Sends of the offset grid skipped because the companion's own loop stalled longer
     than the catch-up window (each stall is logged with its interval)."""
 
-    @property
-    def temperature_overall_mean_c(self) -> float:
-        """Mean over rotors of :attr:`temperature_mean_c` (NaN if none)."""
-        vals = [t for t in self.temperature_mean_c if math.isfinite(t)]
-        return sum(vals) / len(vals) if vals else math.nan
-
 
 @dataclass(frozen=True)
 class Report:

@@ -45,7 +45,7 @@ from companion.diagnosis import (
     session_statistics,
 )
 from sitl_sim.batch import BatchRecord, BatchSpec, run_hover_batch
-from sitl_sim.campaign.scenarios import CampaignSpec, Scenario
+from sitl_sim.campaign.scenarios import CampaignSpec
 from sitl_sim.esc_telemetry import EscTelemetryModel, esc_telemetry
 from sitl_sim.params import DEFAULT_PARAMS, VehicleParams
 from sitl_sim.telemetry import apply_noise
@@ -724,8 +724,3 @@ def _refused_campaign(
         loss=loss,
         plan=refusal,
     )
-
-
-def scenario_of(spec: CampaignSpec, name: str) -> Scenario:
-    """The scenario called ``name``."""
-    return next(s for s in spec.scenarios if s.name == name)

@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -467,8 +467,3 @@ def history_scenarios(n_rotors: int = 4) -> CampaignSpec:
     """The bundled history set (``history.toml``: the faults that hit every rotor)."""
     text = resources.files("sitl_sim.campaign").joinpath("history.toml").read_text("utf-8")
     return parse_scenarios(tomllib.loads(text), n_rotors)
-
-
-def scenario_names(spec: CampaignSpec) -> Sequence[str]:
-    """Names in report order."""
-    return [s.name for s in spec.scenarios]

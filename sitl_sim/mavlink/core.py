@@ -120,10 +120,6 @@ class _FaceCore:
         """Traffic counters of ``link`` (live object)."""
         return self._links[link].counters
 
-    def stream_interval_s(self, link: int, msg_id: int) -> float | None:
-        """The current stream interval of ``msg_id`` on ``link`` (None when off)."""
-        return self._schedule.interval_s(link, msg_id)
-
     def set_signing_time(self, timestamp: int) -> None:
         """Bring the signing clock up to ``timestamp`` (10 us since 2015, from the wall clock).
 

@@ -267,11 +267,6 @@ class AutopilotVehicle:
         return self.sim.home_lat_lon_alt[2]
 
     @property
-    def yaw_rate_target_rad_s(self) -> float:
-        """The shaped yaw rate fed forward to the rate loop now [rad/s]."""
-        return self._yaw_rate_rad_s
-
-    @property
     def flying(self) -> bool:
         """Armed and off the ground (taking off, in the air or landing)."""
         return self.sim.armed and self.sim.landed_state != LANDED_ON_GROUND
@@ -465,11 +460,6 @@ class AutopilotVehicle:
         self.sim.hold_position()
         self.sim.set_position_target(north, east, -self._rtl_alt_m)
         self._set_heading(self.sim.attitude_rad[2])
-
-    @property
-    def rtl_phase(self) -> RtlPhase | None:
-        """Where a return-to-launch is (None: none running)."""
-        return self._rtl
 
     def _update_rtl(self) -> None:
         phase = self._rtl

@@ -367,11 +367,6 @@ class Px4Vehicle(AutopilotVehicle):
     def _on_landed(self) -> None:
         self._failsafe = False
 
-    @property
-    def takeoff_pending(self) -> bool:
-        """AUTO.TAKEOFF asked for while disarmed: climbs once armed."""
-        return self._takeoff_pending
-
 
 class Px4Face(PersonalityFace):
     """The MAVLink face of the ``px4`` personality."""
