@@ -222,6 +222,23 @@ class Baseline:
         BaselineError
             If no usable session is given, the layouts disagree, or the
             sessions were excited at different frequencies.
+
+        Examples
+        --------
+        Five healthy sessions of one vehicle (here the same noise-free one):
+
+        >>> import numpy as np
+        >>> from companion.diagnosis import Baseline, DiagnosisConfig, analyse_session
+        >>> cfg = DiagnosisConfig()  # 5 Hz excitation, windows of 10 periods
+        >>> t = np.arange(0.0, 6.0, 1 / 250)  # 6 s of ESC samples at 250 Hz
+        >>> u = 0.5 + 0.02 * np.outer(np.sin(2 * np.pi * 5.0 * t), cfg.excitation_pattern)
+        >>> rpm, volt = 4500 + 2000 * (u - 0.5), np.full_like(u, 15.8)
+        >>> f = analyse_session(t, rpm, volt, 5 + 20 * (u - 0.5), t, u, cfg)
+        >>> baseline = Baseline.from_sessions([f] * 5, cfg)
+        >>> baseline.n_sessions, baseline.centre["s12"]
+        (5, 0.0)
+        >>> Baseline.from_json(baseline.to_json()).n_sessions
+        5
         """
         usable = [s for s in sessions if s.windows_used >= config.min_windows]
         if not usable:
@@ -293,6 +310,13 @@ class Baseline:
         wide: only a gross fault is named without a calibration.
         The common-mode and steady-state statistics need the vehicle's own
         reference and are left out, so the result's ``cm`` is ``None``.
+
+        Examples
+        --------
+        >>> from companion.diagnosis import Baseline, DiagnosisConfig
+        >>> baseline = Baseline.default(DiagnosisConfig())
+        >>> baseline.source, baseline.n_sessions, sorted(baseline.centre)[:2]
+        ('default', 0, ['iso_1', 'iso_2'])
         """
         centre: dict[str, float] = {}
         spread: dict[str, float] = {}

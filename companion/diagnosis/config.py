@@ -29,6 +29,12 @@ def quad_x_mixer(arm_m: float = 1.0) -> np.ndarray:
     Rows are roll torque, pitch torque and total thrust per unit rotor thrust;
     columns are the rotors in the MAVLink autopilot order (1 front-right CCW,
     2 rear-left CCW, 3 front-left CW, 4 rear-right CW). docs/METHOD.md, "Null-space excitation".
+
+    Examples
+    --------
+    >>> from companion.diagnosis import quad_x_mixer
+    >>> quad_x_mixer().shape
+    (3, 4)
     """
     return np.array(
         [
@@ -85,6 +91,20 @@ def null_space_pattern(
     pattern right for any layout and motor order (docs/METHOD.md, "Null-space
     excitation"). For the quad-X in docs/INTERFACES.md order the result is
     ``[+1, +1, -1, -1]``: the rotors of one spin direction up, the other down.
+
+    Examples
+    --------
+    >>> from companion.diagnosis import null_space_pattern, quad_x_mixer
+    >>> null_space_pattern(quad_x_mixer())
+    (1.0, 1.0, -1.0, -1.0)
+
+    A hexa-X has a three-dimensional null space; ask for the alternating spins:
+
+    >>> import numpy as np
+    >>> ang = np.radians(30.0 + 60.0 * np.arange(6))
+    >>> rows = np.vstack([np.sin(ang), np.cos(ang), np.ones(6)])
+    >>> null_space_pattern(rows, preferred=[1, -1, 1, -1, 1, -1])
+    (1.0, -1.0, 1.0, -1.0, 1.0, -1.0)
     """
     m = np.asarray(rows, dtype=float)
     if m.ndim != 2 or m.shape[1] < 2:

@@ -125,6 +125,22 @@ def decide(
         (pairwise and isolation scores only, ``cm`` is ``None``).
     config
         Diagnosis configuration (bands, validity limits).
+
+    Examples
+    --------
+    Rotor 3 draws 10 % more current per unit speed than its pair partner:
+
+    >>> import numpy as np
+    >>> from companion.diagnosis import DiagnosisConfig, analyse_session, decide
+    >>> cfg = DiagnosisConfig()  # 5 Hz excitation, windows of 10 periods
+    >>> t = np.arange(0.0, 6.0, 1 / 250)  # 6 s of ESC samples at 250 Hz
+    >>> u = 0.5 + 0.02 * np.outer(np.sin(2 * np.pi * 5.0 * t), cfg.excitation_pattern)
+    >>> rpm, volt = 4500 + 2000 * (u - 0.5), np.full_like(u, 15.8)
+    >>> amps = 5 + np.array([20.0, 20.0, 22.0, 20.0]) * (u - 0.5)
+    >>> f = analyse_session(t, rpm, volt, amps, t, u, cfg)
+    >>> result = decide(f, None, cfg)  # never calibrated: Baseline.default
+    >>> result.verdict.name, result.rotors, round(result.s34, 3)
+    ('LOCALIZED', (3,), 0.095)
     """
     try:
         return _decide(features, baseline, config)

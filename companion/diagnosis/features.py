@@ -770,6 +770,22 @@ def analyse_session(
     DiagnosisError
         Only for arrays of inconsistent shape (a programming error); bad
         values never raise, they invalidate windows.
+
+    Examples
+    --------
+    A matched vehicle, noise-free, commands reported at the ESC rate:
+
+    >>> import numpy as np
+    >>> from companion.diagnosis import DiagnosisConfig, analyse_session
+    >>> cfg = DiagnosisConfig()  # 5 Hz excitation, windows of 10 periods
+    >>> t = np.arange(0.0, 6.0, 1 / 250)  # 6 s of ESC samples at 250 Hz
+    >>> u = 0.5 + 0.02 * np.outer(np.sin(2 * np.pi * 5.0 * t), cfg.excitation_pattern)
+    >>> rpm, volt = 4500 + 2000 * (u - 0.5), np.full_like(u, 15.8)
+    >>> f = analyse_session(t, rpm, volt, 5 + 20 * (u - 0.5), t, u, cfg)
+    >>> f.windows_used, f.windows_total
+    (5, 5)
+    >>> f.s12, f.s34
+    (0.0, 0.0)
     """
     notes: list[str] = []
     r_n = config.n_rotors
@@ -821,6 +837,22 @@ def analyse_sessions(
     ``rpm``, ``voltage_v``, ``current_a`` (V, K, R) and ``command`` (V, L, R),
     NaN allowed (a rotor-sample or actuator sample with NaN is ignored);
     ``temperature_c`` (V, ...) optional.
+
+    Examples
+    --------
+    Two vehicles on one grid, the second with rotor 3 drawing 10 % more current:
+
+    >>> import numpy as np
+    >>> from companion.diagnosis import DiagnosisConfig, analyse_sessions
+    >>> cfg = DiagnosisConfig()  # 5 Hz excitation, windows of 10 periods
+    >>> t = np.arange(0.0, 6.0, 1 / 250)  # 6 s of ESC samples at 250 Hz
+    >>> u = 0.5 + 0.02 * np.outer(np.sin(2 * np.pi * 5.0 * t), cfg.excitation_pattern)
+    >>> rpm, volt = 4500 + 2000 * (u - 0.5), np.full_like(u, 15.8)
+    >>> gain = np.array([[20.0, 20.0, 20.0, 20.0], [20.0, 20.0, 22.0, 20.0]])
+    >>> amps = 5 + gain[:, None, :] * (u - 0.5)
+    >>> fs = analyse_sessions(t, [rpm, rpm], [volt, volt], amps, t, [u, u], cfg)
+    >>> [round(f.s34, 3) for f in fs]
+    [0.0, 0.095]
     """
     t = np.asarray(t_s, dtype=float)
     ta = np.asarray(act_t_s, dtype=float)
@@ -885,6 +917,25 @@ class SessionAccumulator:
     Samples should arrive in vehicle-time order per stream; a reordered
     sample is still used, only the gap check may then differ slightly from
     the batch form's (which sorts the whole session).
+
+    Examples
+    --------
+    One ESC_STATUS and one ACTUATOR_OUTPUT_STATUS per sample, 6 s at 100 Hz:
+
+    >>> import math
+    >>> from companion.diagnosis import DiagnosisConfig, SessionAccumulator
+    >>> cfg = DiagnosisConfig()
+    >>> acc = SessionAccumulator(cfg)
+    >>> for k in range(600):
+    ...     t = k / 100
+    ...     e = 0.02 * math.sin(2 * math.pi * 5.0 * t)
+    ...     u = [0.5 + e * n for n in cfg.excitation_pattern]
+    ...     acc.add_actuator(t, u)
+    ...     acc.add_esc(t, [4500 + 2000 * (x - 0.5) for x in u], [15.8] * 4,
+    ...                 [5 + 20 * (x - 0.5) for x in u])
+    >>> f = acc.features()
+    >>> f.windows_used, round(f.s12, 6), round(f.s34, 6)
+    (5, 0.0, 0.0)
     """
 
     def __init__(self, config: DiagnosisConfig) -> None:

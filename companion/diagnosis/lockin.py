@@ -760,6 +760,18 @@ def lockin_fit(
 
     ``x ~ A sin(w_e (t - centre_s) + phi) + trend``; samples may be non-uniform.
     Raises ``numpy.linalg.LinAlgError`` when the samples cannot support the fit.
+
+    Examples
+    --------
+    A 30 rpm response at 5 Hz on 400 randomly timed samples of a 2 s window:
+
+    >>> import numpy as np
+    >>> from companion.diagnosis import DiagnosisConfig
+    >>> t = np.sort(np.random.default_rng(0).uniform(0.0, 2.0, 400))
+    >>> x = 4500 + 30 * np.sin(2 * np.pi * 5.0 * (t - 1.0) + 0.5)
+    >>> fit = lockin_fit(t, x, DiagnosisConfig(), centre_s=1.0)
+    >>> round(fit.amplitude, 6), round(fit.phase_rad, 6), round(fit.offset, 6), fit.n
+    (30.0, 0.5, 4500.0, 400)
     """
     t = np.asarray(t_s, dtype=float)
     xv = np.asarray(x, dtype=float)
