@@ -311,6 +311,25 @@ def _mean_finite(values: Iterable[float]) -> float | None:
     return sum(vals) / len(vals) if vals else None
 
 
+def _history_session(row: Mapping[str, Any]) -> HistorySession:
+    """A ``sessions`` row (``SELECT *``) as the history test sees it.
+
+    An older file (read-only, not migrated) lacks the environment columns: NaN.
+    """
+    try:
+        features = json.loads(row["features"]) if row.get("features") else None
+    except ValueError:
+        features = None
+    return HistorySession.from_features(
+        float(row["finished_s"]),
+        features if isinstance(features, Mapping) else None,
+        air_density_kg_m3=_nan(row.get("air_density_kg_m3")),
+        payload_kg=_nan(row.get("payload_kg")),
+        bus_voltage_v=_nan(row.get("bus_voltage_v")),
+        temperature_c=_nan(row.get("temperature_c")),
+    )
+
+
 class HistoryStore:
     """The SQLite history of one companion (all vehicles it has seen).
 
@@ -712,26 +731,13 @@ class HistoryStore:
                     (vehicle, since_s, *_TREND_VERDICTS),
                 )
                 cols = [d[0] for d in cur.description]
-                rows = [dict(zip(cols, values, strict=True)) for values in cur.fetchall()]
+                # One row at a time: the test scans every session since the baseline
+                # (each with its features JSON, ~10 kB), and a list of them all made
+                # the service's peak memory, hence its RSS, grow with every session
+                # (docs/RELIABILITY.md, Soak). A HistorySession is ~0.3 kB.
+                out = [_history_session(dict(zip(cols, values, strict=True))) for values in cur]
         except sqlite3.Error as exc:
             raise self._fail("read the history", exc) from exc
-        out = []
-        # An older file (read-only, not migrated) lacks the environment columns: NaN.
-        for row in rows:
-            try:
-                features = json.loads(row["features"]) if row.get("features") else None
-            except ValueError:
-                features = None
-            out.append(
-                HistorySession.from_features(
-                    float(row["finished_s"]),
-                    features if isinstance(features, Mapping) else None,
-                    air_density_kg_m3=_nan(row.get("air_density_kg_m3")),
-                    payload_kg=_nan(row.get("payload_kg")),
-                    bus_voltage_v=_nan(row.get("bus_voltage_v")),
-                    temperature_c=_nan(row.get("temperature_c")),
-                )
-            )
         return out
 
     def history_test(self, vehicle: str, config: HistoryConfig | None = None) -> HistoryAssessment:

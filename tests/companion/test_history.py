@@ -7,6 +7,7 @@ import json
 import math
 import sqlite3
 import threading
+import tracemalloc
 from dataclasses import replace
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
@@ -175,6 +176,36 @@ def test_trend_from_a_degrading_history(tmp_path: Path) -> None:
             wobble = 0.004 * (-1) ** k
             store.record_session(_report(k, cm=-0.006 * k + wobble, voltage=15.0 + (k % 3) * 0.5))
         assert store.trend("sys1").kind is TrendKind.DEGRADATION
+
+
+def test_history_scan_memory_does_not_grow_with_the_history(tmp_path: Path) -> None:
+    """The history test reads every session since the baseline, each with its features
+    (~10 kB of JSON in a flight): one row at a time, so the scan's peak memory grows by
+    a HistorySession (~0.3 kB) per stored session, not by the rows (docs/RELIABILITY.md,
+    Soak: before, the service's RSS grew with every session)."""
+
+    def record(store: HistoryStore, ks: range) -> None:
+        for k in ks:
+            blob = [math.sin(0.1 * i + k) for i in range(450)]
+            store.record_session(replace(_report(k), features={"version": 1, "blob": blob}))
+
+    def scan_peak(store: HistoryStore) -> int:
+        tracemalloc.start()
+        try:
+            before = tracemalloc.get_traced_memory()[0]
+            tracemalloc.reset_peak()
+            assert store.history_sessions("sys1")
+            return tracemalloc.get_traced_memory()[1] - before
+        finally:
+            tracemalloc.stop()
+
+    with HistoryStore(tmp_path) as store:
+        record(store, range(20))
+        small = scan_peak(store)
+        record(store, range(20, 220))
+        large = scan_peak(store)
+    # Before: +2.2 MB for the 200 more sessions (their rows held at once); now +33 kB.
+    assert large - small < 200 * 1_000, (small, large)
 
 
 def test_thread_safe_under_concurrent_writers(tmp_path: Path) -> None:
