@@ -194,11 +194,13 @@ class HistorySession:
     ln_p_w3
         Median over rotors of ``ln(P / w^3)`` (the features' ``steady_cm``).
     ln_cm
-        ``ln`` of the lock-in common mode (the features' ``cm_rpm``).
+        ``ln`` of the lock-in common mode (the features' ``cm_rpm``) per unit
+        of the applied excitation (``ref_amplitude``).
     ln_current_ac_dc
         Median over rotors of ``ln(A_I / I)``: each rotor's lock-in current
         amplitude over its own mean current (module Notes: a ratio within one
-        channel, so a slow calibration drift of the ESC's current sense cancels).
+        channel, so a slow calibration drift of the ESC's current sense
+        cancels), per unit of the applied excitation.
     air_density_kg_m3
         Mean air density of the session [kg/m^3].
     payload_kg
@@ -237,12 +239,17 @@ class HistorySession:
         good = [v for v in speeds if math.isfinite(v) and v > 0.0]
         ln_speed = math.log(sum(good) / len(good)) if good else math.nan
         cm = _num(summary.get("cm_rpm"))
+        # The lock-in responses scale with the excitation the vehicle applied,
+        # which an offboard session's amplitude loop sets anew each time (and a
+        # stalled offset stream lowers): they are compared per unit of it.
+        ref = _num(feats.get("ref_amplitude"))
+        ln_ref = math.log(ref) if math.isfinite(ref) and ref > 0.0 else math.nan
         return cls(
             time_s=float(time_s),
             ln_speed=ln_speed,
             ln_p_w3=_num(summary.get("steady_cm")),
-            ln_cm=math.log(cm) if math.isfinite(cm) and cm > 0.0 else math.nan,
-            ln_current_ac_dc=_current_ac_dc(feats),
+            ln_cm=math.log(cm) - ln_ref if math.isfinite(cm) and cm > 0.0 else math.nan,
+            ln_current_ac_dc=_current_ac_dc(feats) - ln_ref,
             air_density_kg_m3=_num(air_density_kg_m3),
             payload_kg=_num(payload_kg),
             bus_voltage_v=_num(bus_voltage_v),

@@ -165,12 +165,16 @@ def test_from_features_reads_what_session_features_store() -> None:
     feats = {
         "mean_speed_rpm": [4500.0, 4600.0, None, 4550.0],
         "summary": {"steady_cm": -20.1, "cm_rpm": 310.0},
+        "ref_amplitude": 0.02,
     }
     s = HistorySession.from_features(
         1.0, feats, air_density_kg_m3=1.2, payload_kg=math.nan, bus_voltage_v=15.5
     )
     assert s.ln_speed == pytest.approx(math.log(4550.0))
-    assert s.ln_p_w3 == -20.1 and s.ln_cm == pytest.approx(math.log(310.0))
+    # The lock-in CM per unit of the applied excitation.
+    assert s.ln_p_w3 == -20.1 and s.ln_cm == pytest.approx(math.log(310.0 / 0.02))
+    no_ref = HistorySession.from_features(1.0, {**feats, "ref_amplitude": None})
+    assert math.isnan(no_ref.ln_cm) and no_ref.ln_p_w3 == -20.1
     assert math.isnan(s.temperature_c) and math.isnan(s.payload_kg)
     empty = HistorySession.from_features(2.0, None)
     assert math.isnan(empty.ln_speed) and math.isnan(empty.ln_cm)
@@ -185,13 +189,19 @@ def test_current_ac_dc_ratio_from_the_stored_lock_in_amplitudes() -> None:
         ],
         "mean_current_a": [1.0, 1.25, 1.0, 1.5],
         "current_valid": [True, True, False, True],
+        "ref_amplitude": 0.01,
     }
     s = HistorySession.from_features(1.0, feats)
-    # Rotor 3's current channel is refused: the median of rotors 1, 2, 4.
+    # Rotor 3's current channel is refused: the median of rotors 1, 2, 4, per
+    # unit of the applied excitation.
     per_rotor = [math.log(0.40 / 1.0), math.log(0.50 / 1.25), math.log(0.45 / 1.5)]
-    assert s.ln_current_ac_dc == pytest.approx(median(per_rotor))
+    assert s.ln_current_ac_dc == pytest.approx(median(per_rotor) - math.log(0.01))
+    twice = HistorySession.from_features(1.0, {**feats, "ref_amplitude": 0.02})
+    assert twice.ln_current_ac_dc == pytest.approx(s.ln_current_ac_dc - math.log(2.0))
     none_valid = HistorySession.from_features(1.0, {**feats, "current_valid": [False] * 4})
     assert math.isnan(none_valid.ln_current_ac_dc)
+    bare = {"mean_current_a": [1.0], "amp_current_a": [[0.4]], "ref_amplitude": 0.01}
+    assert math.isfinite(HistorySession.from_features(1.0, bare).ln_current_ac_dc)
     assert math.isnan(HistorySession.from_features(1.0, {"mean_current_a": [1.0]}).ln_current_ac_dc)
 
 

@@ -38,6 +38,7 @@ def _features(s: HistorySession) -> dict[str, Any]:
         "version": 1,
         "mean_speed_rpm": [speed] * N_ROTORS,
         "summary": {"steady_cm": s.ln_p_w3, "cm_rpm": math.exp(s.ln_cm)},
+        "ref_amplitude": 1.0,
     }
 
 
