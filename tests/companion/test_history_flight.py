@@ -58,7 +58,7 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(240
 SPEEDUP = 2.0
 #: Short sessions (10 s of excitation instead of 20), for the baseline and the service
 #: alike: the baseline's spreads are then those of the sessions it judges.
-SESSION_TOML = "[session]\nduration_s = 20.0\n"
+SESSION_TOML = "[session]\nmeasure_s = 20.0\n"
 REPORT = "fleet/sys1/rotor_health"
 #: Healthy service sessions (flights) before the fault: the history test monitors from
 #: the 7th session of its history, the baseline's two included, so the last 4 of these
@@ -66,8 +66,11 @@ REPORT = "fleet/sys1/rotor_health"
 HEALTHY = 8
 #: Monitored healthy sessions (history ``in_control``) required before the fault.
 MONITORED_HEALTHY = 2
-#: Sessions with friction on all rotors at most before the test gives up.
-MAX_FAULTY = 6
+#: Sessions with friction on all rotors at most before the test gives up. Measured
+#: on this emulator: the alarm (by P/w^3) came after 4, 4, 6, 5 and 5 faulty flights;
+#: the flight-to-flight scatter of the live AC/DC ratio (0.9-1.7 %, against 0.36 % in
+#: the batch histories) keeps that indicator from catching it first.
+MAX_FAULTY = 10
 #: Wall seconds one session may take on a loaded machine (about 10 s when idle).
 SESSION_TIMEOUT_S = 240.0
 #: Wall seconds for the service to notice a reboot (its log says so).
