@@ -209,9 +209,11 @@ def test_flight_diag_hover_and_faults(
     mark_diag = len(client.log)
     last_hb = 0.0
     next_offset_s = t_diag0
+    sent_at: list[float] = []  # vehicle time of each offset, as the client knew it
     while (t_now := vehicle_now(client)) < t_diag0 + 4.0:
         if t_now >= next_offset_s:
             client.send(offset_message(t_now))
+            sent_at.append(t_now)
             next_offset_s = max(next_offset_s + 1.0 / OFFSET_RATE_HZ, t_now)
         if time.monotonic() - last_hb > 0.2:
             client.send(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
@@ -257,12 +259,28 @@ def test_flight_diag_hover_and_faults(
 
     # offsets show up in ACTUATOR_OUTPUT_STATUS: 5 Hz, amplitude AMP, null-space pattern
     t_act, u_act = series(client.log, "ACTUATOR_OUTPUT_STATUS", "actuator")
-    tw, uw = window(t_act, u_act, t_diag0 + 1.0, t_last_offset - 0.2)
+    # The amplitude is judged where this client kept sending: a starved client leaves
+    # gaps in which the vehicle fades the offsets out (DIAG_TIMEOUT), which is the
+    # vehicle doing its job, not a lost excitation. The longest stretch without a gap
+    # of more than 3 send periods is used; under 1 s (5 periods) is no measurement.
+    sends = np.asarray(sent_at)
+    cuts = np.flatnonzero(np.diff(sends) > 3.0 / OFFSET_RATE_HZ)
+    starts = np.concatenate([[0], cuts + 1])
+    ends = np.concatenate([cuts, [sends.size - 1]])
+    best = int(np.argmax(sends[ends] - sends[starts]))
+    a_s = max(float(sends[starts[best]]), t_diag0 + 1.0)
+    b_s = min(float(sends[ends[best]]), t_last_offset - 0.2)
+    if b_s - a_s < 1.0:
+        pytest.skip(
+            f"the client was starved: {cuts.size} send gap(s), longest clean stretch "
+            f"{b_s - a_s:.2f} s of vehicle time"
+        )
+    tw, uw = window(t_act, u_act, a_s, b_s)
     amp_phase = [lockin(tw, uw[:, m], F_EXC_HZ) for m in range(4)]
     for amp, _ in amp_phase:
-        # Not more than sent; less only where a starved test client let the offsets
-        # fade (DIAG_TIMEOUT) between two sends.
-        assert 0.7 * AMP < amp < 1.1 * AMP, amp_phase
+        # Not more than sent (the vehicle clips at DIAG_MAX_AMP), and all of it where the
+        # offsets kept coming.
+        assert 0.85 * AMP < amp < 1.1 * AMP, (amp_phase, cuts.size, a_s, b_s)
     ph = [p for _, p in amp_phase]
 
     def same(a: float, b: float) -> bool:
