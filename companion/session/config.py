@@ -44,14 +44,19 @@ class GateConfig:
     max_altitude_change_m
         Largest altitude excursion within the steady interval.
     heartbeat_timeout_s
-        No vehicle HEARTBEAT for this long [local s] = link lost (3 missed
-        1 Hz beats, the usual MAVLink convention).
+        No vehicle HEARTBEAT for this long [local s] while its other reports
+        keep arriving = the heartbeat is lost (3 missed 1 Hz beats, the usual
+        MAVLink convention).
     esc_timeout_s
-        No valid sample from an ESC for this long [local s] = that ESC's
-        telemetry is lost (at >= 100 Hz, 0.5 s is 50 lost messages).
+        No valid sample from an ESC for this long [local s] while the
+        vehicle's other reports keep arriving = that ESC's telemetry is lost
+        (at >= 100 Hz, 0.5 s is 50 lost messages).
     telemetry_timeout_s
         Same for ATTITUDE and LOCAL_POSITION_NED [local s], without which
-        excursions cannot be watched.
+        excursions cannot be watched; and no report of any kind for this long,
+        up to the service's last read of its socket, = "vehicle link lost".
+        Each stream is judged against newer reports, not the clock, so the
+        companion's own stalls (a starved event loop) blame no stream.
     """
 
     steady_time_s: float = 5.0
