@@ -1,5 +1,7 @@
-"""The batch engine: the one model of :mod:`sitl_sim.physics.core`, run on the
-array back-end over N vehicles at once, each with its own faults and seed.
+"""The batch engine: the one model of :mod:`sitl_sim.physics.core` over N
+vehicles at once, each with its own faults and seed (a parallel loop over
+vehicles of the same compiled step the live emulator runs,
+:func:`sitl_sim.physics.kernel.hover_batch`).
 
 It flies every vehicle in yaw-released diagnostic hover (DIAG_HOVER) with the
 null-space excitation applied from the start, lets the loops settle for
@@ -7,12 +9,13 @@ null-space excitation applied from the start, lets the loops settle for
 ``sample_rate_hz`` for ``duration_s``. Noise is applied afterwards with
 :func:`sitl_sim.telemetry.apply_noise`, as the paper did.
 
-The live emulator runs the same model code on Python floats; a test checks that
-both paths give the same trajectories for the same inputs.
+The live emulator calls the same step for one vehicle; a test checks that both
+give the same trajectories for the same inputs.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -31,17 +34,14 @@ from sitl_sim.params import (
     air_density_kg_m3,
     isa_pressure_pa,
 )
+from sitl_sim.physics import kernel
 from sitl_sim.physics.core import (
     CoreInputs,
     CoreState,
     Derived,
     derive,
-    electrical,
-    for_arrays,
     initial_state,
-    step,
 )
-from sitl_sim.physics.ops import ARRAY_OPS
 
 __all__ = [
     "BatchRecord",
@@ -216,13 +216,18 @@ def run_hover_batch(
     spec: BatchSpec,
     params: VehicleParams = DEFAULT_PARAMS,
     progress: Callable[[float], None] | None = None,
+    *,
+    threads: bool = True,
 ) -> BatchRecord:
     """Fly N vehicles in excited, yaw-released hover and record their telemetry.
+
+    ``threads``: spread the vehicles over the compiler's threads (one per core);
+    a caller that already runs one process per core passes False.
 
     The ESCs run in ``spec.esc_mode`` whatever ``params.propulsion.esc_mode`` says.
     """
     params = params.with_esc_mode(spec.esc_mode)
-    d = for_arrays(derive(params))
+    d = derive(params)
     n_veh = spec.n_vehicles
     n_rot = d.n
     kt = np.asarray(spec.kt_scale, dtype=float).reshape(n_veh, n_rot)
@@ -270,35 +275,36 @@ def run_hover_batch(
     settle_steps = round(spec.settle_s / d.dt_s)
     n_samples = round(spec.duration_s * spec.sample_rate_hz)
     total_steps = settle_steps + n_samples * every
-    omega = np.empty((n_veh, n_samples, n_rot))
-    cur = np.empty_like(omega)
-    volt = np.empty_like(omega)
-    cmd = np.empty_like(omega)
-    temp = np.empty_like(omega)
-    t_rec = np.empty(n_samples)
     amp = spec.excitation_amplitude
     w_e = 2.0 * math.pi * spec.excitation_freq_hz
-    k_sample = 0
-    report_every = max(1, total_steps // 100)
-    for k in range(total_steps):
-        # The offset for the step that starts at t_s (the same time base as SimVehicle).
-        e = amp * math.sin(w_e * state.t_s)
-        for i in range(n_rot):
-            inp.offsets[i] = e * pattern[i]
-        step(state, inp, d, ARRAY_OPS, 1)
-        if k >= settle_steps and (k + 1 - settle_steps) % every == 0:
-            j = k_sample
-            t_rec[j] = state.t_s
-            i_dc = electrical(state, d, ARRAY_OPS)
-            for i in range(n_rot):
-                omega[:, j, i] = state.w[i]
-                cur[:, j, i] = i_dc[i]
-                volt[:, j, i] = state.v_bus
-                cmd[:, j, i] = state.u[i]
-                temp[:, j, i] = state.temp_c[i]
-            k_sample += 1
-        if progress is not None and (k + 1) % report_every == 0:
-            progress((k + 1) / total_steps)
+    xs = state.values
+    us = inp.broadcast(n_veh).copy()
+    pattern = np.asarray(pattern, dtype=float)
+    rec = np.empty((n_veh, n_samples, 5, n_rot))
+    # In slices, so a long batch reports its progress; the state carries over.
+    n_slices = 1 if progress is None else min(50, max(1, total_steps // 1000))
+    bounds = np.linspace(0, total_steps, n_slices + 1).round().astype(int)
+    for k0, k1 in itertools.pairwise(bounds):
+        kernel.hover_batch(
+            xs,
+            us,
+            d.consts,
+            d.rotor_table,
+            pattern,
+            amp,
+            w_e,
+            int(k0),
+            int(k1),
+            settle_steps,
+            every,
+            rec,
+            parallel=threads,
+        )
+        if progress is not None:
+            progress(int(k1) / total_steps)
+    # The sample instants: the same for every vehicle, the state's t_s after the step.
+    t_rec = np.asarray((settle_steps + every * np.arange(1, n_samples + 1)) * d.dt_s, dtype=float)
+    omega, cur, volt, cmd, temp = (np.ascontiguousarray(rec[:, :, f, :]) for f in range(5))
     return BatchRecord(
         t_s=t_rec,
         omega_rad_s=omega,

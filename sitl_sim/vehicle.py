@@ -33,7 +33,8 @@ from sitl_sim.params import (
     isa_pressure_pa,
 )
 from sitl_sim.physics.core import CoreInputs, CoreState, derive, electrical, initial_state, step
-from sitl_sim.physics.ops import SCALAR_OPS
+from sitl_sim.physics.kernel import steady_now, step_kernel
+from sitl_sim.physics.layout import COMPILED, PZ, T_S
 from sitl_sim.telemetry import LiveEscNoise
 
 __all__ = [
@@ -143,7 +144,7 @@ GENERIC_ESC_RATE_HZ = 0.0
 
 
 class SimVehicle:
-    """A live simulated quadrotor (scalar path of the one model).
+    """A live simulated quadrotor (one vehicle of the one model, :mod:`sitl_sim.physics.kernel`).
 
     Parameters
     ----------
@@ -260,7 +261,7 @@ class SimVehicle:
     @property
     def time_s(self) -> float:
         """Simulated seconds since boot."""
-        return self._state.t_s
+        return float(self._state.values[T_S])
 
     @property
     def esc_mode(self) -> str:
@@ -277,11 +278,18 @@ class SimVehicle:
         if not duration_s > 0.0:
             return
         dt = self._d.dt_s
-        target_steps = self._state.step_count + int(duration_s / dt + 1e-9)
+        done = self._state.step_count
+        target_steps = done + int(duration_s / dt + 1e-9)
         chunk = max(1, round(SUPERVISOR_DT_S / dt))
-        while self._state.step_count < target_steps:
-            k = min(chunk, target_steps - self._state.step_count)
-            step(self._state, self._inp, self._d, SCALAR_OPS, k)
+        x, u, c, g = self._state.values, self._inp.values, self._d.consts, self._d.rotor_table
+        # The compiled step straight on the vectors; core.step when interpreted.
+        while done < target_steps:
+            k = min(chunk, target_steps - done)
+            if COMPILED:
+                step_kernel(x, u, c, g, k)
+            else:
+                step(self._state, self._inp, self._d, k)
+            done += k
             self._supervise()
 
     # ----------------------------------------------------------------- state
@@ -342,7 +350,7 @@ class SimVehicle:
     @property
     def battery_current_a(self) -> float:
         """Total battery current [A]."""
-        return float(sum(electrical(self._state, self._d, SCALAR_OPS)))
+        return float(sum(electrical(self._state, self._d)))
 
     @property
     def battery_remaining(self) -> float:
@@ -392,16 +400,16 @@ class SimVehicle:
         """ESC telemetry now, with the noise preset applied (draws noise)."""
         s = self._state
         k = 60.0 / (2.0 * math.pi)
-        rpm = [w * k for w in s.w]
-        volt = [float(s.v_bus)] * len(s.w)
-        cur = electrical(s, self._d, SCALAR_OPS)
+        rpm = [w * k for w in s.w.tolist()]
+        volt = [s.v_bus] * len(rpm)
+        cur = electrical(s, self._d)
         rpm_n, volt_n, cur_n = self._noise.apply_floats(s.t_s, rpm, volt, cur)
         return EscSample(
             time_s=s.t_s,
             rpm=tuple(rpm_n),
             voltage_v=tuple(volt_n),
             current_a=tuple(cur_n),
-            temperature_c=tuple(s.temp_c),
+            temperature_c=tuple(s.temp_c.tolist()),
         )
 
     def esc_current_average(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
@@ -411,7 +419,7 @@ class SimVehicle:
         the charge difference; the noise of :meth:`esc_sample` rides on top.
         """
         s = self._state
-        now = electrical(s, self._d, SCALAR_OPS)
+        now = electrical(s, self._d)
         return tuple(float(q) for q in s.q_dc_as), tuple(float(i) for i in now)
 
     def applied_offsets(self) -> tuple[float, ...]:
@@ -430,23 +438,17 @@ class SimVehicle:
         )
 
     def _instant_steady(self) -> bool:
-        s = self._state
         if not (self._armed and self._landed_state == LANDED_IN_AIR):
             return False
-        speed = math.sqrt(s.vx * s.vx + s.vy * s.vy + s.vz * s.vz)
-        roll, pitch, _ = self.attitude_rad
-        rate = math.sqrt(s.p * s.p + s.q * s.q)
-        perr = math.sqrt(
-            (s.px - self._inp.x_sp_m) ** 2
-            + (s.py - self._inp.y_sp_m) ** 2
-            + (s.pz - self._inp.z_sp_m) ** 2
-        )
-        return (
-            speed < STEADY_SPEED_M_S
-            and abs(roll) < STEADY_TILT_RAD
-            and abs(pitch) < STEADY_TILT_RAD
-            and rate < STEADY_RATE_RAD_S
-            and perr < STEADY_POS_ERR_M
+        return bool(
+            steady_now(
+                self._state.values,
+                self._inp.values,
+                STEADY_SPEED_M_S,
+                STEADY_TILT_RAD,
+                STEADY_RATE_RAD_S,
+                STEADY_POS_ERR_M,
+            )
         )
 
     # -------------------------------------------------------------- commands
@@ -698,8 +700,9 @@ class SimVehicle:
         self._set_offsets_zero()
 
     def _supervise(self) -> None:
-        t = self.time_s
-        s = self._state
+        x = self._state.values
+        t = float(x[T_S])
+        pz = float(x[PZ])
         # Steady-hover timer.
         if self._instant_steady():
             if self._steady_since_s is None:
@@ -707,11 +710,11 @@ class SimVehicle:
         else:
             self._steady_since_s = None
         # Takeoff complete.
-        if self._landed_state == LANDED_TAKEOFF and abs(s.pz - self._inp.z_sp_m) < 0.3:
+        if self._landed_state == LANDED_TAKEOFF and abs(pz - self._inp.z_sp_m) < 0.3:
             self._landed_state = LANDED_IN_AIR
             self._say(_SEV_INFO, "Takeoff complete, POSHOLD")
         # Touchdown and auto-disarm after landing.
-        on_ground = s.pz >= -1e-6
+        on_ground = pz >= -1e-6
         if self._mode is FlightMode.LAND and on_ground:
             if self._ground_since_s is None:
                 self._ground_since_s = t

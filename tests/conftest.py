@@ -23,6 +23,10 @@ mqtt_subscribed``)
     (up to ``timeout_s``) until a predicate over ``sub.messages`` holds;
     ``sub.of(topic)`` lists the payloads of one topic; ``sub.ready`` is set
     while subscribed.
+
+At the start of the session the compiled physics model is built (or loaded
+from its cache) once, here, so the emulator processes the tests start find the
+cache filled instead of each compiling it, side by side, on a fresh machine.
 """
 
 from __future__ import annotations
@@ -48,6 +52,13 @@ __all__ = [
     "mqtt_subscribed",
     "pick_free_tcp_port",
 ]
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """Compile the physics model once before any test starts an emulator."""
+    from sitl_sim.physics.kernel import warm_up
+
+    warm_up()
 
 
 def pick_free_tcp_port(host: str = "127.0.0.1") -> int:

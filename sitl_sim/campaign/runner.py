@@ -310,6 +310,8 @@ class _ChunkTask:
     params: VehicleParams
     telemetry: EscTelemetryModel = field(default_factory=EscTelemetryModel)
     esc_mode: str = "speed"
+    #: Spread the physics over threads (False in a pool of one process per core).
+    threads: bool = True
 
 
 @dataclass
@@ -355,7 +357,7 @@ def _run_chunk(task: _ChunkTask, progress: Callable[[float], None] | None = None
         esc_mode=task.esc_mode,
     )
     t0 = time.perf_counter()
-    clean = run_hover_batch(bspec, task.params, progress=progress)
+    clean = run_hover_batch(bspec, task.params, progress=progress, threads=task.threads)
     physics_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     model = task.telemetry
@@ -528,6 +530,8 @@ def run_campaign(
                 esc_mode=spec.esc_mode,
             )
         )
+    if jobs > 1 and len(tasks) > 1:
+        tasks = [replace(t, threads=False) for t in tasks]
     total = float(len(all_jobs))
     done = [0.0]
 

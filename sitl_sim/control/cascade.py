@@ -13,141 +13,231 @@ hover bus voltage, ``u = (Ke w + R20 (kQ w^2 + b0 w) / Ke) / V_h`` (battery sag
 and winding heating are left to the altitude loop, as an autopilot without
 voltage compensation does). The excitation offset is added after that.
 
-The functions read and write the controller's part of
-:class:`sitl_sim.physics.core.CoreState` (integrators, setpoints, the Euler
-attitude, ``u_cmd``) with the gains of :class:`sitl_sim.physics.core.Derived`,
-written once in element-wise arithmetic like the plant (floats on the live path,
-``(N,)`` arrays on the batch path, :mod:`sitl_sim.physics.ops`);
-:func:`sitl_sim.physics.core.step` calls them every ``position_every``,
+The functions read and write the controller's part of the state vector
+(integrators, setpoints, the Euler attitude, ``u_cmd``; layout in
+:mod:`sitl_sim.physics.layout`) with the gains of the constants vector, in the
+scalar arithmetic of the plant, compiled with it or interpreted with it;
+:func:`sitl_sim.physics.kernel.step_kernel` calls them every ``position_every``,
 ``attitude_every`` and ``rate_every`` physics steps.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+import math
+from typing import Any
 
-from sitl_sim.params import GRAVITY_M_S2
-from sitl_sim.physics.ops import Ops
-
-if TYPE_CHECKING:
-    from sitl_sim.physics.core import CoreInputs, CoreState, Derived
+from sitl_sim.physics.layout import (
+    ATT_PITCH,
+    ATT_ROLL,
+    ATT_YAW,
+    C_ATT_KP_X,
+    C_ATT_KP_Y,
+    C_ATT_KP_Z,
+    C_DT,
+    C_DUTY_C1,
+    C_DUTY_C2,
+    C_ESC_DUTY,
+    C_G,
+    C_IDLE,
+    C_IXX,
+    C_IYY,
+    C_IZZ,
+    C_KT_NOM,
+    C_MASS,
+    C_MAX_TILT,
+    C_POS_EVERY,
+    C_POS_KP_XY,
+    C_POS_KP_Z,
+    C_RATE_EVERY,
+    C_RATE_KD_X,
+    C_RATE_KD_Y,
+    C_RATE_KI_X,
+    C_RATE_KI_Y,
+    C_RATE_KI_Z,
+    C_RATE_KP_X,
+    C_RATE_KP_Y,
+    C_RATE_KP_Z,
+    C_VEL_KI_XY,
+    C_VEL_KI_Z,
+    C_VEL_KP_XY,
+    C_VEL_KP_Z,
+    C_VMAX_DOWN,
+    C_VMAX_UP,
+    C_VMAX_XY,
+    C_W_MAX,
+    F_U_CMD,
+    FLYING,
+    G_A0,
+    G_A1,
+    G_A2,
+    G_A3,
+    G_R0,
+    G_R1,
+    G_R2,
+    INT_P,
+    INT_Q,
+    INT_R,
+    INT_VX,
+    INT_VY,
+    INT_VZ,
+    NG,
+    NS,
+    PITCH_SP,
+    PREV_P,
+    PREV_Q,
+    PREV_R,
+    PX,
+    PY,
+    PZ,
+    QW,
+    QX,
+    QY,
+    QZ,
+    RATE_SP_P,
+    RATE_SP_Q,
+    RATE_SP_R,
+    ROLL_SP,
+    THRUST_SP,
+    VX,
+    VY,
+    VZ,
+    X_SP,
+    Y_SP,
+    YAW_RATE_FF,
+    YAW_RELEASE,
+    YAW_SP,
+    Z_SP,
+    P,
+    Q,
+    R,
+    clip,
+    jit,
+)
 
 __all__ = ["attitude_loop", "mix", "position_loop", "rate_loop_and_mixer"]
 
-Num = Any  # float, or np.ndarray of shape (N,)
 
-
-def position_loop(s: CoreState, inp: CoreInputs, d: Derived, ops: Ops) -> None:
+@jit
+def position_loop(x: Any, u: Any, c: Any) -> None:
     """Position P -> velocity PI -> thrust vector -> roll/pitch setpoints and thrust."""
-    dt = d.dt_s * d.position_every
-    vsx = d.pos_kp_xy * (inp.x_sp_m - s.px)
-    vsy = d.pos_kp_xy * (inp.y_sp_m - s.py)
-    vn = ops.sqrt(vsx * vsx + vsy * vsy)
-    scale = ops.minimum(1.0, d.vmax_xy / ops.maximum(vn, 1e-9))
+    dt = c[C_DT] * c[C_POS_EVERY]
+    g = c[C_G]
+    vsx = c[C_POS_KP_XY] * (u[X_SP] - x[PX])
+    vsy = c[C_POS_KP_XY] * (u[Y_SP] - x[PY])
+    vn = math.sqrt(vsx * vsx + vsy * vsy)
+    vn_floor = vn if vn > 1e-9 else 1e-9
+    ratio = c[C_VMAX_XY] / vn_floor
+    scale = 1.0 if ratio > 1.0 else ratio
     vsx = vsx * scale
     vsy = vsy * scale
-    vsz = ops.clip(d.pos_kp_z * (inp.z_sp_m - s.pz), -d.vmax_up, d.vmax_down)
-    evx = vsx - s.vx
-    evy = vsy - s.vy
-    evz = vsz - s.vz
-    fly = inp.flying
+    vsz = clip(c[C_POS_KP_Z] * (u[Z_SP] - x[PZ]), -c[C_VMAX_UP], c[C_VMAX_DOWN])
+    evx = vsx - x[VX]
+    evy = vsy - x[VY]
+    evz = vsz - x[VZ]
+    fly = u[FLYING]
     # Integrators bounded (anti-windup) and held at zero on the ground.
-    s.int_vx = ops.clip(s.int_vx + evx * dt, -2.0, 2.0) * fly
-    s.int_vy = ops.clip(s.int_vy + evy * dt, -2.0, 2.0) * fly
-    s.int_vz = ops.clip(s.int_vz + evz * dt, -2.0, 2.0) * fly
-    ax = d.vel_kp_xy * evx + d.vel_ki_xy * s.int_vx
-    ay = d.vel_kp_xy * evy + d.vel_ki_xy * s.int_vy
-    az = d.vel_kp_z * evz + d.vel_ki_z * s.int_vz
-    # Specific force demanded from the rotors (NED): f = a - g; keep it pointing up
+    x[INT_VX] = clip(x[INT_VX] + evx * dt, -2.0, 2.0) * fly
+    x[INT_VY] = clip(x[INT_VY] + evy * dt, -2.0, 2.0) * fly
+    x[INT_VZ] = clip(x[INT_VZ] + evz * dt, -2.0, 2.0) * fly
+    ax = c[C_VEL_KP_XY] * evx + c[C_VEL_KI_XY] * x[INT_VX]
+    ay = c[C_VEL_KP_XY] * evy + c[C_VEL_KI_XY] * x[INT_VY]
+    az = c[C_VEL_KP_Z] * evz + c[C_VEL_KI_Z] * x[INT_VZ]
+    # Specific force demanded from the rotors (NED): f = a - g, kept pointing up
     # with at least 30 % of gravity so the attitude stays defined.
     fx = ax
     fy = ay
-    fz = ops.minimum(az - GRAVITY_M_S2, -0.3 * GRAVITY_M_S2)
-    cy = ops.cos(s.att_yaw)
-    sy = ops.sin(s.att_yaw)
+    fz_raw = az - g
+    fz_cap = -0.3 * g
+    fz = fz_raw if fz_raw < fz_cap else fz_cap
+    cy = math.cos(x[ATT_YAW])
+    sy = math.sin(x[ATT_YAW])
     f_fwd = cy * fx + sy * fy
     f_right = -sy * fx + cy * fy
-    s.pitch_sp = ops.clip(ops.atan2(-f_fwd, -fz), -d.max_tilt, d.max_tilt) * fly
-    s.roll_sp = (
-        ops.clip(ops.atan2(f_right, ops.sqrt(f_fwd * f_fwd + fz * fz)), -d.max_tilt, d.max_tilt)
-        * fly
-    )
-    s.thrust_sp = d.mass_kg * ops.sqrt(fx * fx + fy * fy + fz * fz)
+    tilt = c[C_MAX_TILT]
+    x[PITCH_SP] = clip(math.atan2(-f_fwd, -fz), -tilt, tilt) * fly
+    x[ROLL_SP] = clip(math.atan2(f_right, math.sqrt(f_fwd * f_fwd + fz * fz)), -tilt, tilt) * fly
+    x[THRUST_SP] = c[C_MASS] * math.sqrt(fx * fx + fy * fy + fz * fz)
 
 
-def attitude_loop(s: CoreState, inp: CoreInputs, d: Derived, ops: Ops) -> None:
+@jit
+def attitude_loop(x: Any, u: Any, c: Any) -> None:
     """Euler attitude from the quaternion, P control to body-rate setpoints."""
-    qw, qx, qy, qz = s.qw, s.qx, s.qy, s.qz
-    roll = ops.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
-    sp = ops.clip(2.0 * (qw * qy - qz * qx), -1.0, 1.0)
-    pitch = ops.atan2(sp, ops.sqrt(1.0 - sp * sp))
-    yaw = ops.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-    s.att_roll = roll
-    s.att_pitch = pitch
-    s.att_yaw = yaw
-    ey = inp.yaw_sp_rad - yaw
-    ey = ops.atan2(ops.sin(ey), ops.cos(ey))
-    s.rate_sp_p = ops.clip(d.att_kp[0] * (s.roll_sp - roll), -3.0, 3.0)
-    s.rate_sp_q = ops.clip(d.att_kp[1] * (s.pitch_sp - pitch), -3.0, 3.0)
-    # The feed-forward is 0 unless a personality commands a yaw rate (x + 0.0 == x:
-    # the generic vehicle and the batch are unchanged to the bit).
-    s.rate_sp_r = ops.clip(d.att_kp[2] * ey + inp.yaw_rate_ff_rad_s, -1.5, 1.5)
+    qw = x[QW]
+    qx = x[QX]
+    qy = x[QY]
+    qz = x[QZ]
+    roll = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
+    sp = clip(2.0 * (qw * qy - qz * qx), -1.0, 1.0)
+    pitch = math.atan2(sp, math.sqrt(1.0 - sp * sp))
+    yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    x[ATT_ROLL] = roll
+    x[ATT_PITCH] = pitch
+    x[ATT_YAW] = yaw
+    ey = u[YAW_SP] - yaw
+    ey = math.atan2(math.sin(ey), math.cos(ey))
+    x[RATE_SP_P] = clip(c[C_ATT_KP_X] * (x[ROLL_SP] - roll), -3.0, 3.0)
+    x[RATE_SP_Q] = clip(c[C_ATT_KP_Y] * (x[PITCH_SP] - pitch), -3.0, 3.0)
+    # The feed-forward is 0 unless a personality commands a yaw rate.
+    x[RATE_SP_R] = clip(c[C_ATT_KP_Z] * ey + u[YAW_RATE_FF], -1.5, 1.5)
 
 
-def rate_loop_and_mixer(s: CoreState, inp: CoreInputs, d: Derived, ops: Ops) -> None:
+@jit
+def rate_loop_and_mixer(x: Any, u: Any, c: Any, g: Any, n: int) -> None:
     """Rate PID -> torques -> allocation -> normalised motor commands."""
-    dt = d.dt_s * d.rate_every
-    fly = inp.flying
-    keep_yaw = 1.0 - inp.yaw_release
-    ep = s.rate_sp_p - s.p
-    eq = s.rate_sp_q - s.q
-    er = s.rate_sp_r - s.r
-    s.int_p = ops.clip(s.int_p + ep * dt, -0.5, 0.5) * fly
-    s.int_q = ops.clip(s.int_q + eq * dt, -0.5, 0.5) * fly
-    s.int_r = ops.clip(s.int_r + er * dt, -0.5, 0.5) * (fly * keep_yaw)
+    dt = c[C_DT] * c[C_RATE_EVERY]
+    fly = u[FLYING]
+    keep_yaw = 1.0 - u[YAW_RELEASE]
+    p = x[P]
+    q = x[Q]
+    r = x[R]
+    ep = x[RATE_SP_P] - p
+    eq = x[RATE_SP_Q] - q
+    er = x[RATE_SP_R] - r
+    x[INT_P] = clip(x[INT_P] + ep * dt, -0.5, 0.5) * fly
+    x[INT_Q] = clip(x[INT_Q] + eq * dt, -0.5, 0.5) * fly
+    x[INT_R] = clip(x[INT_R] + er * dt, -0.5, 0.5) * (fly * keep_yaw)
     # Derivative on the measurement (no setpoint kick).
-    dp = (s.prev_p - s.p) / dt
-    dq = (s.prev_q - s.q) / dt
-    s.prev_p = s.p
-    s.prev_q = s.q
-    s.prev_r = s.r
-    tx = d.ixx * (d.rate_kp[0] * ep + d.rate_ki[0] * s.int_p + d.rate_kd[0] * dp) * fly
-    ty = d.iyy * (d.rate_kp[1] * eq + d.rate_ki[1] * s.int_q + d.rate_kd[1] * dq) * fly
-    tz = d.izz * (d.rate_kp[2] * er + d.rate_ki[2] * s.int_r) * (fly * keep_yaw)
-    thrust = s.thrust_sp * fly
-    rel = inp.yaw_release
-    if ops.stacked:
-        s.u_cmd = mix(d.alloc_cols, tx, ty, tz, thrust, rel, fly, d, ops)
-    else:
-        for i in range(d.n):
-            s.u_cmd[i] = mix(d.alloc_rows[i], tx, ty, tz, thrust, rel, fly, d, ops)
+    dp = (x[PREV_P] - p) / dt
+    dq = (x[PREV_Q] - q) / dt
+    x[PREV_P] = p
+    x[PREV_Q] = q
+    x[PREV_R] = r
+    tx = c[C_IXX] * (c[C_RATE_KP_X] * ep + c[C_RATE_KI_X] * x[INT_P] + c[C_RATE_KD_X] * dp) * fly
+    ty = c[C_IYY] * (c[C_RATE_KP_Y] * eq + c[C_RATE_KI_Y] * x[INT_Q] + c[C_RATE_KD_Y] * dq) * fly
+    tz = c[C_IZZ] * (c[C_RATE_KP_Z] * er + c[C_RATE_KI_Z] * x[INT_R]) * (fly * keep_yaw)
+    thrust = x[THRUST_SP] * fly
+    rel = u[YAW_RELEASE]
+    for i in range(n):
+        x[NS + F_U_CMD * n + i] = mix(g, i * NG, tx, ty, tz, thrust, rel, fly, c)
 
 
+@jit
 def mix(
-    coef: tuple[Num, ...],
-    tx: Num,
-    ty: Num,
-    tz: Num,
-    thrust: Num,
-    rel: Num,
-    fly: Num,
-    d: Derived,
-    ops: Ops,
-) -> Num:
-    """Allocate torques and thrust to one rotor (scalar coefficients) or all ((n, 1) columns).
+    g: Any,
+    o: int,
+    tx: float,
+    ty: float,
+    tz: float,
+    thrust: float,
+    rel: float,
+    fly: float,
+    c: Any,
+) -> float:
+    """Allocate torques [N m] and thrust [N] to one rotor: its normalised command.
 
-    ``coef`` = the rotor's row of the full allocation (roll, pitch, yaw, thrust)
-    followed by its row of the yaw-released one (roll, pitch, thrust).
+    ``g[o:]`` is the rotor's row of the per-rotor table: the full allocation
+    (roll, pitch, yaw, thrust) and the yaw-released one (roll, pitch, thrust),
+    blended by ``rel`` (1 in DIAG_HOVER).
     """
-    a0, a1, a2, a3, b0, b1, b2 = coef
-    f_full = a0 * tx + a1 * ty + a2 * tz + a3 * thrust
-    f_red = b0 * tx + b1 * ty + b2 * thrust
+    f_full = g[o + G_A0] * tx + g[o + G_A1] * ty + g[o + G_A2] * tz + g[o + G_A3] * thrust
+    f_red = g[o + G_R0] * tx + g[o + G_R1] * ty + g[o + G_R2] * thrust
     f = f_full + rel * (f_red - f_full)
     # The autopilot's thrust curve is the nominal one: it knows nothing of faults.
-    if d.esc_duty:
-        w = ops.sqrt(ops.maximum(f, 0.0) * (1.0 / d.kt_nom))
-        c1, c2 = d.duty_curve
-        u = w * (c1 + c2 * w)
+    f_pos = f if f > 0.0 else 0.0
+    if c[C_ESC_DUTY] > 0.5:
+        w = math.sqrt(f_pos * (1.0 / c[C_KT_NOM]))
+        cmd = w * (c[C_DUTY_C1] + c[C_DUTY_C2] * w)
     else:
-        u = ops.sqrt(ops.maximum(f, 0.0) * (1.0 / d.kt_nom)) * (1.0 / d.w_max)
-    return ops.clip(u, d.idle, 1.0) * fly + d.idle * (1.0 - fly)
+        cmd = math.sqrt(f_pos * (1.0 / c[C_KT_NOM])) * (1.0 / c[C_W_MAX])
+    idle = c[C_IDLE]
+    return float(clip(cmd, idle, 1.0) * fly + idle * (1.0 - fly))

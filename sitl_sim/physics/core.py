@@ -1,10 +1,13 @@
 """The one model of the quadrotor: plant (rigid body, motors, ESCs, battery,
 thermal) and the cascaded flight controller with its mixer.
 
-Written once in element-wise arithmetic over per-quantity variables, so that
-the same function integrates one vehicle with Python floats (the live
-emulator) or N vehicles with ``(N,)`` numpy arrays (the Monte Carlo batch);
-see :mod:`sitl_sim.physics.ops`.
+This module is the model's Python face: its constants (:class:`Derived`), its
+state and inputs (:class:`CoreState`, :class:`CoreInputs`: named views on flat
+float vectors), the hover trim (:func:`initial_state`) and the step
+(:func:`step`), which runs :func:`sitl_sim.physics.kernel.step_kernel`, the one
+implementation of the equations below, compiled by numba when it is installed
+(one vehicle for the live emulator, a parallel loop over N vehicles for the
+Monte Carlo batch) and interpreted otherwise.
 
 Model
 -----
@@ -63,29 +66,42 @@ Ground: a unilateral contact at z = 0 (NED): on contact the vehicle cannot sink,
 horizontal motion and body rates stop and the attitude levels (yaw kept).
 
 Controller: the PX4-like cascade (position, velocity, attitude, rate, mixer)
-is :mod:`sitl_sim.control.cascade`; :func:`step` runs it at its fixed rates on
-this state, in the same arithmetic, so both paths stay one model.
+is :mod:`sitl_sim.control.cascade`; the step runs it at its fixed rates on this
+state, in the same arithmetic and under the same compiler.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
-from sitl_sim.control.cascade import attitude_loop, position_loop, rate_loop_and_mixer
 from sitl_sim.control.mixer import Allocation, allocation
 from sitl_sim.params import GRAVITY_M_S2, VehicleParams, hover_equilibrium
-from sitl_sim.physics.ops import Ops
+from sitl_sim.physics import kernel
+from sitl_sim.physics.layout import (
+    COMPILED,
+    CONSTANTS,
+    INPUT_ROTOR_FIELDS,
+    INPUT_SCALARS,
+    NS,
+    NU,
+    ROTOR_CONSTANTS,
+    ROTOR_FIELDS,
+    STATE_SCALARS,
+    input_size,
+    state_size,
+)
 
 __all__ = [
     "CoreInputs",
     "CoreState",
     "Derived",
     "derive",
-    "for_arrays",
+    "electrical",
     "initial_state",
     "step",
 ]
@@ -142,7 +158,6 @@ class Derived:
     capacity_as: float
     alloc: Allocation
     alloc_rows: tuple[tuple[float, ...], ...]
-    alloc_cols: tuple[Any, ...]
     #: (Kp, Ki dt, Ke, kQ, w_max, dt / J) of the ESC + rotor step.
     rotor_consts: tuple[float, float, float, float, float, float]
     #: Open-loop (duty) ESCs: the command is the duty cycle (else a speed reference).
@@ -150,10 +165,8 @@ class Derived:
     #: The mixer's duty curve ``u = w (c1 + c2 w)`` of a duty ESC [s/rad, s^2/rad^2]:
     #: c1 = (Ke + R20 b0 / Ke) / V_h, c2 = R20 kQ / (Ke V_h), V_h the nominal hover bus voltage.
     duty_curve: tuple[float, float]
-    #: Per rotor: -y, x, spin, -spin J (lists, scalar path) ...
+    #: Per rotor: -y, x, spin, -spin J.
     rotor_geom: tuple[tuple[float, ...], ...]
-    #: ... and the same as (n, 1) columns (array path).
-    rotor_cols: tuple[Any, ...]
     # control gains
     rate_kp: tuple[float, float, float]
     rate_ki: tuple[float, float, float]
@@ -169,6 +182,51 @@ class Derived:
     vmax_xy: float
     vmax_up: float
     vmax_down: float
+    #: The scalar constants as the kernel reads them (:data:`~sitl_sim.physics.layout.CONSTANTS`).
+    consts: NDArray[np.float64] = field(
+        default_factory=lambda: np.empty(0), compare=False, repr=False
+    )
+    #: The per-rotor table, rotor-major (:data:`~sitl_sim.physics.layout.ROTOR_CONSTANTS`).
+    rotor_table: NDArray[np.float64] = field(
+        default_factory=lambda: np.empty(0), compare=False, repr=False
+    )
+
+
+def _kernel_constants(d: Derived) -> NDArray[np.float64]:
+    special = {
+        "n": float(d.n),
+        "slow_every": float(d.slow_every),
+        "rate_every": float(d.rate_every),
+        "attitude_every": float(d.attitude_every),
+        "position_every": float(d.position_every),
+        "c_rot_x": d.c_rot[0],
+        "c_rot_y": d.c_rot[1],
+        "c_rot_z": d.c_rot[2],
+        "esc_ki_dt": d.rotor_consts[1],
+        "dt_j": d.rotor_consts[5],
+        "ocv0": d.ocv[0],
+        "ocv1": d.ocv[1],
+        "ocv2": d.ocv[2],
+        "ocv3": d.ocv[3],
+        "esc_duty": 1.0 if d.esc_duty else 0.0,
+        "duty_c1": d.duty_curve[0],
+        "duty_c2": d.duty_curve[1],
+        "gravity": GRAVITY_M_S2,
+    }
+    for axis, k in (("x", 0), ("y", 1), ("z", 2)):
+        for gain in ("rate_kp", "rate_ki", "rate_kd", "att_kp"):
+            special[f"{gain}_{axis}"] = getattr(d, gain)[k]
+    return np.array(
+        [float(special[name]) if name in special else float(getattr(d, name)) for name in CONSTANTS]
+    )
+
+
+def _kernel_rotor_table(d: Derived) -> NDArray[np.float64]:
+    neg_y, rx, spin, neg_sj = d.rotor_geom
+    rows = [(neg_y[i], rx[i], spin[i], neg_sj[i], *d.alloc_rows[i]) for i in range(d.n)]
+    table = np.array(rows, dtype=float)
+    assert table.shape == (d.n, len(ROTOR_CONSTANTS))
+    return table.reshape(-1)
 
 
 def derive(params: VehicleParams) -> Derived:
@@ -212,7 +270,7 @@ def derive(params: VehicleParams) -> Derived:
         (ke + r20 * pp.intrinsic_friction_nm_s_rad / ke) / v_h,
         r20 * pp.k_torque_nm_per_rad2_s2 / (ke * v_h),
     )
-    return Derived(
+    d = Derived(
         n=params.n_rotors,
         dt_s=dt,
         slow_every=every(0.005),
@@ -258,7 +316,6 @@ def derive(params: VehicleParams) -> Derived:
         capacity_as=bp.capacity_ah * 3600.0,
         alloc=alloc,
         alloc_rows=rows,
-        alloc_cols=tuple(np.array([r[j] for r in rows]).reshape(-1, 1) for j in range(7)),
         rotor_consts=(
             esc_kp,
             a * esc_kp * dt,
@@ -270,7 +327,6 @@ def derive(params: VehicleParams) -> Derived:
         esc_duty=pp.esc_mode == "duty",
         duty_curve=duty_curve,
         rotor_geom=geom,
-        rotor_cols=tuple(np.array(g, dtype=float).reshape(-1, 1) for g in geom),
         rate_kp=cp.rate_kp,
         rate_ki=cp.rate_ki,
         rate_kd=cp.rate_kd,
@@ -286,87 +342,76 @@ def derive(params: VehicleParams) -> Derived:
         vmax_up=cp.max_climb_m_s,
         vmax_down=cp.max_descent_m_s,
     )
+    return replace(d, consts=_kernel_constants(d), rotor_table=_kernel_rotor_table(d))
 
 
-def for_arrays(d: Derived) -> Derived:
-    """The same constants as 0-d numpy arrays, for the array back-end.
+def _scalar_field(index: int, doc: str) -> property:
+    # A float for one vehicle, a copy for a batch: a value read stays what it was.
+    def get(self: Any) -> Any:
+        v = self._v
+        return float(v[index]) if v.ndim == 1 else v[:, index].copy()
 
-    numpy multiplies an array by a 0-d array about 25 % faster than by a Python
-    float (no scalar conversion per call), and a physics step is hundreds of such
-    calls; the values, and so the results, are identical.
+    def set_(self: Any, value: Any) -> None:
+        self._v[..., index] = value
+
+    return property(get, set_, doc=doc)
+
+
+def _rotor_field(block: int, base: int, doc: str) -> property:
+    def get(self: Any) -> Any:
+        n = self._n
+        lo = base + block * n
+        if self._v.ndim == 1:
+            return self._v[lo : lo + n]
+        return self._v[:, lo : lo + n].T
+
+    def set_(self: Any, value: Any) -> None:
+        n = self._n
+        lo = base + block * n
+        if self._v.ndim == 1:
+            self._v[lo : lo + n] = value
+        else:
+            self._v[:, lo : lo + n] = np.asarray(value, dtype=float).T
+
+    return property(get, set_, doc=doc)
+
+
+class _FlatView:
+    """Named views on a flat float vector (one vehicle) or its rows ``(N, size)``."""
+
+    __slots__ = ("_n", "_v")
+
+    def __init__(self, values: NDArray[np.float64], n_rotors: int) -> None:
+        self._v = values
+        self._n = n_rotors
+
+    @property
+    def values(self) -> NDArray[np.float64]:
+        """The vector (or ``(N, size)`` rows) the kernel works on, not a copy."""
+        return self._v
+
+    @property
+    def n_vehicles(self) -> int | None:
+        """Rows of a batch, or None for one vehicle."""
+        return None if self._v.ndim == 1 else int(self._v.shape[0])
+
+
+class CoreState(_FlatView):
+    """Mutable state of the model: named views on the kernel's state vector.
+
+    Each scalar attribute (``px``, ``v_bus``, ...) reads as a float for one vehicle
+    or an ``(N,)`` copy for a batch; each per-rotor attribute (``w``, ``temp_c``,
+    ...) as an ``(n,)`` view, or ``(n, N)`` for a batch (index 0 = rotor 1): copy
+    it to keep a value across a step. Assigning to an attribute, or to an
+    element of a per-rotor view, writes the vector.
+    ``q_dc_as`` is each ESC's DC input charge since boot [A s], integrated with
+    the slow states: an ESC that reports the mean current since its last report
+    (current sensing averages; a point sample would alias the command's
+    high-frequency content) reads it as a charge difference.
     """
 
-    def conv(v: Any) -> Any:
-        if isinstance(v, float):
-            return np.asarray(v)
-        if isinstance(v, tuple) and v and all(isinstance(x, float) for x in v):
-            return tuple(np.asarray(x) for x in v)
-        return v
-
-    changes = {
-        f.name: conv(getattr(d, f.name))
-        for f in fields(d)
-        if f.name not in ("dt_s", "rotor_geom", "alloc_rows", "rotor_x", "rotor_y", "spin")
-    }
-    return replace(d, **changes)
-
-
-class CoreState:
-    """Mutable state of the model; each attribute is a float or an ``(N,)`` array.
-
-    Per-rotor quantities are lists indexed by rotor (index 0 = rotor 1).
-    """
-
-    __slots__ = (
-        "att_pitch",
-        "att_roll",
-        "att_yaw",
-        "b",
-        "esc_int",
-        "esc_on",
-        "i_dc",
-        "i_ph",
-        "int_p",
-        "int_q",
-        "int_r",
-        "int_vx",
-        "int_vy",
-        "int_vz",
-        "inv_rw",
-        "kt",
-        "p",
-        "pitch_sp",
-        "prev_p",
-        "prev_q",
-        "prev_r",
-        "px",
-        "py",
-        "pz",
-        "q",
-        "q_dc_as",
-        "qw",
-        "qx",
-        "qy",
-        "qz",
-        "r",
-        "rate_sp_p",
-        "rate_sp_q",
-        "rate_sp_r",
-        "roll_sp",
-        "soc",
-        "step_count",
-        "t_s",
-        "temp_c",
-        "thrust_sp",
-        "u",
-        "u_cmd",
-        "v_bus",
-        "vx",
-        "vy",
-        "vz",
-        "w",
-    )
-
+    __slots__ = ()
+    # The views, made below from the layout (here for the type checker).
     px: Num
     py: Num
     pz: Num
@@ -380,22 +425,7 @@ class CoreState:
     p: Num
     q: Num
     r: Num
-    w: list[Num]
-    esc_int: list[Num]
     esc_on: Num
-    i_ph: list[Num]
-    i_dc: list[Num]
-    q_dc_as: list[Num]
-    """Each ESC's DC input charge since boot [A s], integrated with the slow states:
-    an ESC that reports the mean current since its last report (current sensing
-    averages; a point sample would alias the command's high-frequency content)
-    reads it as a charge difference."""
-    temp_c: list[Num]
-    inv_rw: list[Num]
-    kt: list[Num]
-    b: list[Num]
-    u: list[Num]
-    u_cmd: list[Num]
     soc: Num
     v_bus: Num
     int_vx: Num
@@ -416,39 +446,53 @@ class CoreState:
     att_roll: Num
     att_pitch: Num
     att_yaw: Num
-    step_count: int
-    t_s: float
+    w: Any
+    esc_int: Any
+    i_ph: Any
+    i_dc: Any
+    q_dc_as: Any
+    temp_c: Any
+    inv_rw: Any
+    kt: Any
+    b: Any
+    u: Any
+    u_cmd: Any
+
+    @property
+    def step_count(self) -> int:
+        """Physics steps since the start."""
+        return int(self._v[..., STEP_INDEX].flat[0])
+
+    @property
+    def t_s(self) -> float:
+        """Simulated time [s] (``step_count dt``)."""
+        return float(self._v[..., T_S_INDEX].flat[0])
 
     def copy(self) -> CoreState:
-        """A deep copy (arrays copied, lists new)."""
-        out = CoreState.__new__(CoreState)
-        for name in self.__slots__:
-            v = getattr(self, name)
-            if isinstance(v, list):
-                v = [x.copy() if isinstance(x, np.ndarray) else x for x in v]
-            elif isinstance(v, np.ndarray):
-                v = v.copy()
-            setattr(out, name, v)
-        return out
+        """A deep copy."""
+        return CoreState(self._v.copy(), self._n)
+
+    @classmethod
+    def stack(cls, states: list[CoreState]) -> CoreState:
+        """One batch state from the states of several vehicles (copied)."""
+        return cls(np.stack([s.values for s in states]), states[0]._n)
+
+    def row(self, j: int) -> CoreState:
+        """Vehicle ``j`` of a batch, as a view."""
+        return CoreState(self._v[j], self._n)
 
 
-_ROTOR_FIELDS = (
-    "w",
-    "esc_int",
-    "i_ph",
-    "i_dc",
-    "q_dc_as",
-    "temp_c",
-    "inv_rw",
-    "kt",
-    "b",
-    "u",
-    "u_cmd",
-)
+STEP_INDEX = STATE_SCALARS.index("step_count")
+T_S_INDEX = STATE_SCALARS.index("t_s")
+for _i, _name in enumerate(STATE_SCALARS):
+    if _name not in ("step_count", "t_s"):
+        setattr(CoreState, _name, _scalar_field(_i, f"State ``{_name}``."))
+for _k, _name in enumerate(ROTOR_FIELDS):
+    setattr(CoreState, _name, _rotor_field(_k, NS, f"Per-rotor state ``{_name}``."))
 
 
-class CoreInputs:
-    """Per-vehicle inputs of a step; each attribute is a float or an ``(N,)`` array.
+class CoreInputs(_FlatView):
+    """Per-vehicle inputs of a step: named views on the kernel's input vector.
 
     Attributes
     ----------
@@ -481,24 +525,28 @@ class CoreInputs:
     ambient_offset_k
         Air temperature over the ISA default [K] (default 0): shifts the
         thermal model's ambient.
+
+    Each is a float (one vehicle, or the same for every vehicle of a batch) or
+    an ``(N,)`` array (a batch); the per-rotor ones are sequences of ``n`` of
+    those. The inputs are a batch when any value is an array.
     """
 
-    __slots__ = (
-        "ambient_offset_k",
-        "armed",
-        "density_ratio",
-        "flying",
-        "friction_nms_rad",
-        "kt_scale",
-        "offsets",
-        "payload_kg",
-        "x_sp_m",
-        "y_sp_m",
-        "yaw_rate_ff_rad_s",
-        "yaw_release",
-        "yaw_sp_rad",
-        "z_sp_m",
-    )
+    __slots__ = ()
+    # The views, made below from the layout (here for the type checker).
+    armed: Num
+    flying: Num
+    x_sp_m: Num
+    y_sp_m: Num
+    z_sp_m: Num
+    yaw_sp_rad: Num
+    yaw_release: Num
+    yaw_rate_ff_rad_s: Num
+    density_ratio: Num
+    payload_kg: Num
+    ambient_offset_k: Num
+    offsets: Any
+    kt_scale: Any
+    friction_nms_rad: Any
 
     def __init__(
         self,
@@ -510,28 +558,66 @@ class CoreInputs:
         z_sp_m: Num,
         yaw_sp_rad: Num,
         yaw_release: Num,
-        offsets: list[Num],
-        kt_scale: list[Num],
-        friction_nms_rad: list[Num],
+        offsets: Any,
+        kt_scale: Any,
+        friction_nms_rad: Any,
         yaw_rate_ff_rad_s: Num = 0.0,
         density_ratio: Num = 1.0,
         payload_kg: Num = 0.0,
         ambient_offset_k: Num = 0.0,
     ) -> None:
-        self.armed = armed
-        self.flying = flying
-        self.x_sp_m = x_sp_m
-        self.y_sp_m = y_sp_m
-        self.z_sp_m = z_sp_m
-        self.yaw_sp_rad = yaw_sp_rad
-        self.yaw_release = yaw_release
-        self.offsets = offsets
-        self.kt_scale = kt_scale
-        self.friction_nms_rad = friction_nms_rad
-        self.yaw_rate_ff_rad_s = yaw_rate_ff_rad_s
-        self.density_ratio = density_ratio
-        self.payload_kg = payload_kg
-        self.ambient_offset_k = ambient_offset_k
+        scalars = {
+            "armed": armed,
+            "flying": flying,
+            "x_sp_m": x_sp_m,
+            "y_sp_m": y_sp_m,
+            "z_sp_m": z_sp_m,
+            "yaw_sp_rad": yaw_sp_rad,
+            "yaw_release": yaw_release,
+            "yaw_rate_ff_rad_s": yaw_rate_ff_rad_s,
+            "density_ratio": density_ratio,
+            "payload_kg": payload_kg,
+            "ambient_offset_k": ambient_offset_k,
+        }
+        rotors = {"offsets": offsets, "kt_scale": kt_scale, "friction_nms_rad": friction_nms_rad}
+        n = len(offsets)
+        sizes = {np.size(v) for v in scalars.values()}
+        sizes |= {np.size(x) for v in rotors.values() for x in v}
+        n_veh = max(sizes)
+        shape = (input_size(n),) if n_veh == 1 and not _any_array(scalars, rotors) else None
+        values = np.zeros(shape if shape is not None else (n_veh, input_size(n)))
+        super().__init__(values, n)
+        for name, v in scalars.items():
+            setattr(self, name, v)
+        for name, seq in rotors.items():
+            if len(seq) != n:
+                raise ValueError(f"{name}: {len(seq)} values for {n} rotors")
+            view = getattr(self, name)
+            for i, x in enumerate(seq):
+                view[i] = x
+
+    def broadcast(self, n_vehicles: int) -> NDArray[np.float64]:
+        """The input rows for ``n_vehicles`` vehicles (one vehicle's inputs repeated)."""
+        if self._v.ndim == 2:
+            if self._v.shape[0] != n_vehicles:
+                raise ValueError(f"inputs for {self._v.shape[0]} vehicles, state for {n_vehicles}")
+            return self._v
+        return np.ascontiguousarray(np.broadcast_to(self._v, (n_vehicles, self._v.shape[0])))
+
+
+def _any_array(*groups: dict[str, Any]) -> bool:
+    for group in groups:
+        for v in group.values():
+            items = v if isinstance(v, list | tuple) else [v]
+            if any(isinstance(x, np.ndarray) and x.ndim > 0 for x in items):
+                return True
+    return False
+
+
+for _i, _name in enumerate(INPUT_SCALARS):
+    setattr(CoreInputs, _name, _scalar_field(_i, f"Input ``{_name}``."))
+for _k, _name in enumerate(INPUT_ROTOR_FIELDS):
+    setattr(CoreInputs, _name, _rotor_field(_k, NU, f"Per-rotor input ``{_name}``."))
 
 
 def initial_state(
@@ -548,19 +634,20 @@ def initial_state(
 ) -> CoreState:
     """A state at rest on the ground (``hover=False``) or trimmed in hover.
 
-    ``zeros`` is ``0.0`` for the scalar path or ``np.zeros(N)`` for a batch: it
-    fixes the shape of every attribute. The hover trim is the analytic nominal
-    equilibrium in the environment (``density_ratio``, ``payload_kg``,
-    ``ambient_offset_k``, floats or ``(N,)`` arrays, as :class:`CoreInputs`):
+    ``zeros`` is ``0.0`` for one vehicle or ``np.zeros(N)`` for a batch of N.
+    The hover trim is the analytic nominal equilibrium in the environment
+    (``density_ratio``, ``payload_kg``, ``ambient_offset_k``, floats or ``(N,)``
+    arrays, as :class:`CoreInputs`):
     speeds, currents, ESC integrators, the commands (the speed reference of a
     speed ESC, the duty of a duty ESC) and the altitude loop's integrator at
     the value that makes the nominal thrust curve carry the real weight. The
     closed loop settles the residual (spread, faults; for a duty ESC the
     thrust curve's density mismatch) within a couple of seconds.
     """
-    s = CoreState()
     z = zeros
     ops_array = isinstance(zeros, np.ndarray)
+    shape = (len(zeros), state_size(d.n)) if ops_array else (state_size(d.n),)
+    s = CoreState(np.zeros(shape), d.n)
     sqrt = np.sqrt if ops_array else math.sqrt
     s.px = z + 0.0
     s.py = z + 0.0
@@ -638,243 +725,47 @@ def initial_state(
     s.inv_rw = [z + 1.0 / (d.r20 * (1.0 + d.tempco * (t_amb - 20.0))) for _ in range(d.n)]
     s.kt = [z + d.kt_nom for _ in range(d.n)]
     s.b = [z + d.b0 for _ in range(d.n)]
-    s.step_count = 0
-    s.t_s = 0.0
-    if isinstance(zeros, np.ndarray):
-        # The array path keeps per-rotor quantities as (n, N) arrays.
-        for name in _ROTOR_FIELDS:
-            setattr(s, name, np.stack(getattr(s, name)))
     return s
 
 
-def electrical(s: CoreState, d: Derived, ops: Ops) -> list[Num]:
+def electrical(s: CoreState, d: Derived) -> list[Num]:
     """Each ESC's DC input current [A] at the present state (what telemetry reports).
 
-    ``I_dc = ((Ke w + R i) i + P_q + R_esc i^2 + k_sw V |i|) / V``.
+    ``I_dc = ((Ke w + R i) i + P_q + R_esc i^2 + k_sw V |i|) / V``: floats for one
+    vehicle, ``(N,)`` arrays for a batch.
     """
-    v = s.v_bus
-    inv_v = 1.0 / v
-    out = []
-    for i in range(d.n):
-        i_ph = s.i_ph[i]
-        r_w = d.r20 * (1.0 + d.tempco * (s.temp_c[i] - 20.0))
-        p_in = (d.ke * s.w[i] + (r_w + d.esc_r) * i_ph) * i_ph
-        p_in = p_in + s.esc_on * d.esc_q_w + d.esc_ksw * v * ops.abs(i_ph)
-        out.append(p_in * inv_v)
-    return out
+    x = s.values
+    if x.ndim == 1:
+        out = np.empty(d.n)
+        if COMPILED:
+            kernel.electrical_kernel(x, d.consts, out)
+            return out.tolist()  # type: ignore[no-any-return]
+        cur = [0.0] * d.n
+        kernel.electrical_kernel(x.tolist(), d.consts.tolist(), cur)
+        return cur
+    rows = np.empty((x.shape[0], d.n))
+    for j in range(x.shape[0]):
+        kernel.electrical_kernel(x[j], d.consts, rows[j])
+    return list(rows.T)
 
 
-def _slow_update(s: CoreState, inp: CoreInputs, d: Derived, ops: Ops, dt: float) -> None:
-    """Battery, bus voltage, temperatures and per-rotor coefficients (every ``slow_every`` steps).
+def step(s: CoreState, inp: CoreInputs, d: Derived, n_steps: int = 1) -> None:
+    """Advance the model by ``n_steps`` physics steps of ``d.dt_s``, in place.
 
-    These states have time constants of seconds to minutes (battery charge,
-    thermal) or are driven by them (winding resistance); updating them at
-    200 Hz resolves the 5 Hz excitation in the bus voltage and cuts the cost of
-    a physics step by a third. The DC currents are recomputed exactly for
-    telemetry by :func:`electrical` whenever a sample is taken.
+    One vehicle, or every vehicle of a batch state (the inputs one vehicle's,
+    shared, or a batch of the same size).
     """
-    s.esc_on = inp.armed
-    i_dc = electrical(s, d, ops)
-    i_total = 0.0 * s.v_bus
-    t_amb = d.t_amb + inp.ambient_offset_k
-    rho_ratio = inp.density_ratio
-    for i in range(d.n):
-        i_ph = s.i_ph[i]
-        temp = s.temp_c[i]
-        r_w = d.r20 * (1.0 + d.tempco * (temp - 20.0))
-        p_loss = (r_w + d.esc_r) * i_ph * i_ph + s.esc_on * d.esc_q_w
-        p_loss = p_loss + d.esc_ksw * s.v_bus * ops.abs(i_ph)
-        s.temp_c[i] = temp + (p_loss - (temp - t_amb) / d.r_th) * (dt / d.c_th)
-        s.inv_rw[i] = 1.0 / (d.r20 * (1.0 + d.tempco * (s.temp_c[i] - 20.0)))
-        s.kt[i] = d.kt_nom * inp.kt_scale[i] * rho_ratio
-        s.b[i] = d.b0 + inp.friction_nms_rad[i]
-        i_total = i_total + i_dc[i]
-        s.q_dc_as[i] = s.q_dc_as[i] + i_dc[i] * dt
-    s.i_dc = i_dc
-    c0, c1, c2, c3 = d.ocv
-    soc = s.soc - i_total * (dt / d.capacity_as)
-    s.soc = soc
-    s.v_bus = d.cells * (c0 + soc * (c1 + soc * (c2 + soc * c3))) - d.r_int * i_total
-
-
-def _rotor_block(
-    w: Num,
-    u_cmd: Num,
-    off: Num,
-    integ: Num,
-    inv_rw: Num,
-    kt: Num,
-    b: Num,
-    armed: Num,
-    fly: Num,
-    v: Num,
-    neg_sj: Num,
-    rc: tuple[Num, Num, Num, Num, Num, Num],
-    open_loop: bool,
-    ops: Ops,
-) -> tuple[Num, Num, Num, Num, Num, Num, Num]:
-    """One physics step of motor + ESC for one rotor (scalars) or all rotors ((n, N) arrays).
-
-    ``open_loop``: a duty ESC (the command is the duty cycle), else a speed ESC.
-
-    Returns the new speed, ESC integrator, applied command, phase current, and
-    the rotor's thrust, yaw reaction torque and spin angular momentum (z, FRD,
-    without the spin sign for the torque: the caller applies it).
-    """
-    kp, ki_dt, ke, kq, w_max, dt_j = rc
-    u = ops.clip(u_cmd + off * fly, 0.0, 1.0) * armed
-    if open_loop:
-        duty = u
-        # The speed loop's integrator at this duty and speed (bumpless switch back).
-        integ = ops.clip(duty - w * (ke / v), -0.5, 0.5) * armed
-    else:
-        w_ref = u * w_max
-        e = w_ref - w
-        duty = ops.clip(w_ref * (ke / v) + kp * e + integ, 0.0, 1.0)
-        # Integrator clamping (anti-windup) and reset while disarmed.
-        integ = ops.clip(integ + ki_dt * e, -0.5, 0.5) * armed
-    # A disarmed ESC leaves the phases floating: no current.
-    i_ph = (duty * v - ke * w) * inv_rw * armed
-    tau_em = ke * i_ph
-    t_fric = b * w
-    w_new = ops.maximum(w + (tau_em - kq * w * w - t_fric) * dt_j, 0.0)
-    f = kt * w * w
-    return w_new, integ, u, i_ph, f, tau_em - t_fric, neg_sj * w
-
-
-def step(s: CoreState, inp: CoreInputs, d: Derived, ops: Ops, n_steps: int = 1) -> None:
-    """Advance the model by ``n_steps`` physics steps of ``d.dt_s``, in place."""
-    n = d.n
-    dt = d.dt_s
-    g = GRAVITY_M_S2
-    rng_n = range(n)
-    kp, ki_dt, ke, kq, w_max, dt_j = d.rotor_consts
-    # Rotor drag torque scales with the air density, as the thrust does (s.kt).
-    rc = (kp, ki_dt, ke, kq * inp.density_ratio, w_max, dt_j)
-    open_loop = d.esc_duty
-    neg_y, rx, spin, neg_sj = d.rotor_geom
-    c_neg_y, c_rx, c_spin, c_neg_sj = d.rotor_cols
-    inv_m_dt = dt / (d.mass_kg + inp.payload_kg)
-    for _ in range(n_steps):
-        k = s.step_count
-        if k % d.slow_every == 0:
-            _slow_update(s, inp, d, ops, dt * d.slow_every)
-        if k % d.position_every == 0:
-            position_loop(s, inp, d, ops)
-        if k % d.attitude_every == 0:
-            attitude_loop(s, inp, d, ops)
-        if k % d.rate_every == 0:
-            rate_loop_and_mixer(s, inp, d, ops)
-
-        armed = inp.armed
-        fly = inp.flying
-        v = s.v_bus
-        if ops.stacked:
-            # Array path: all rotors at once on (n, N) arrays, constants as (n, 1).
-            off = np.asarray(inp.offsets, dtype=float).reshape(-1, 1)
-            if off.shape[0] != n:
-                off = np.stack([np.broadcast_to(o, v.shape) for o in inp.offsets])
-            w_new, integ, u, i_ph, f, t_yaw, hz = _rotor_block(
-                s.w,
-                s.u_cmd,
-                off,
-                s.esc_int,
-                s.inv_rw,
-                s.kt,
-                s.b,
-                armed,
-                fly,
-                v,
-                c_neg_sj,
-                rc,
-                open_loop,
-                ops,
-            )
-            s.w, s.esc_int, s.u, s.i_ph = w_new, integ, u, i_ph
-            thrust_total = f.sum(axis=0)
-            tau_x = (c_neg_y * f).sum(axis=0)
-            tau_y = (c_rx * f).sum(axis=0)
-            tau_z = (c_spin * t_yaw).sum(axis=0)
-            h_z = hz.sum(axis=0)
+    x = s.values
+    if x.ndim == 1:
+        if inp.values.ndim != 1:
+            raise ValueError("batch inputs for a single-vehicle state")
+        if COMPILED:
+            kernel.step_kernel(x, inp.values, d.consts, d.rotor_table, n_steps)
         else:
-            thrust_total = 0.0
-            tau_x = 0.0
-            tau_y = 0.0
-            tau_z = 0.0
-            h_z = 0.0
-            for i in rng_n:
-                w_new, integ, u, i_ph, f, t_yaw, hz = _rotor_block(
-                    s.w[i],
-                    s.u_cmd[i],
-                    inp.offsets[i],
-                    s.esc_int[i],
-                    s.inv_rw[i],
-                    s.kt[i],
-                    s.b[i],
-                    armed,
-                    fly,
-                    v,
-                    neg_sj[i],
-                    rc,
-                    open_loop,
-                    ops,
-                )
-                s.w[i] = w_new
-                s.esc_int[i] = integ
-                s.u[i] = u
-                s.i_ph[i] = i_ph
-                thrust_total = thrust_total + f
-                tau_x = tau_x + neg_y[i] * f
-                tau_y = tau_y + rx[i] * f
-                tau_z = tau_z + spin[i] * t_yaw
-                h_z = h_z + hz
-
-        # Rotational dynamics (body frame), then attitude with the new rates.
-        p, q, r = s.p, s.q, s.r
-        p = p + (tau_x - q * r * d.izz_m_iyy - q * h_z - d.c_rot[0] * p) * d.dt_ixx
-        q = q + (tau_y - r * p * d.ixx_m_izz + p * h_z - d.c_rot[1] * q) * d.dt_iyy
-        r = r + (tau_z - p * q * d.iyy_m_ixx - d.c_rot[2] * r) * d.dt_izz
-        qw, qx, qy, qz = s.qw, s.qx, s.qy, s.qz
-        hdt = 0.5 * dt
-        nqw = qw - hdt * (qx * p + qy * q + qz * r)
-        nqx = qx + hdt * (qw * p + qy * r - qz * q)
-        nqy = qy + hdt * (qw * q - qx * r + qz * p)
-        nqz = qz + hdt * (qw * r + qx * q - qy * p)
-
-        # Translational dynamics (NED).
-        vx, vy, vz = s.vx, s.vy, s.vz
-        drag = d.c_lin + d.c_quad * ops.sqrt(vx * vx + vy * vy + vz * vz)
-        # Third column of R(q): the body z axis in the world frame.
-        r13 = 2.0 * (qx * qz + qw * qy)
-        r23 = 2.0 * (qy * qz - qw * qx)
-        r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
-        vx = vx - (r13 * thrust_total + drag * vx) * inv_m_dt
-        vy = vy - (r23 * thrust_total + drag * vy) * inv_m_dt
-        vz = vz + g * dt - (r33 * thrust_total + drag * vz) * inv_m_dt
-        px = s.px + vx * dt
-        py = s.py + vy * dt
-        pz = s.pz + vz * dt
-
-        # Ground contact (unilateral): no sinking, no sliding, no tipping.
-        contact = pz >= 0.0
-        if ops.any(contact):
-            free = 1.0 - contact * 1.0
-            pz = pz * free
-            vz = ops.where(contact, ops.minimum(vz, 0.0), vz)
-            vx = vx * free
-            vy = vy * free
-            p = p * free
-            q = q * free
-            r = r * free
-            nqx = nqx * free
-            nqy = nqy * free
-        norm = 1.0 / ops.sqrt(nqw * nqw + nqx * nqx + nqy * nqy + nqz * nqz)
-        s.qw = nqw * norm
-        s.qx = nqx * norm
-        s.qy = nqy * norm
-        s.qz = nqz * norm
-        s.p, s.q, s.r = p, q, r
-        s.vx, s.vy, s.vz = vx, vy, vz
-        s.px, s.py, s.pz = px, py, pz
-        s.step_count = k + 1
-        s.t_s = (k + 1) * dt
+            row = x.tolist()
+            kernel.step_kernel(
+                row, inp.values.tolist(), d.consts.tolist(), d.rotor_table.tolist(), n_steps
+            )
+            x[:] = row
+        return
+    kernel.step_batch(x, inp.broadcast(x.shape[0]), d.consts, d.rotor_table, n_steps)

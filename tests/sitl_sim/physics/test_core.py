@@ -16,7 +16,6 @@ from sitl_sim.physics.core import (
     initial_state,
     step,
 )
-from sitl_sim.physics.ops import ARRAY_OPS, SCALAR_OPS
 
 
 def _inputs(n: int, kt: list[float], fr: list[float], release: float) -> CoreInputs:
@@ -35,17 +34,8 @@ def _inputs(n: int, kt: list[float], fr: list[float], release: float) -> CoreInp
 
 
 def _stack(states: list[CoreState]) -> CoreState:
-    """Stack scalar states of several vehicles into one array-path state."""
-    out = CoreState.__new__(CoreState)
-    for name in CoreState.__slots__:
-        vals = [getattr(s, name) for s in states]
-        if name in ("step_count", "t_s"):
-            setattr(out, name, vals[0])
-        elif isinstance(vals[0], list):
-            setattr(out, name, np.array([[v[i] for v in vals] for i in range(len(vals[0]))]))
-        else:
-            setattr(out, name, np.array(vals, dtype=float))
-    return out
+    """Stack the states of several vehicles into one batch state."""
+    return CoreState.stack(states)
 
 
 @pytest.mark.slow
@@ -84,8 +74,8 @@ def test_scalar_and_array_paths_agree() -> None:
             inp.offsets = [e * p for p in pattern]
         binp.offsets = [e * p for p in pattern]
         for s, inp in zip(scalars, inputs, strict=True):
-            step(s, inp, d, SCALAR_OPS, 1)
-        step(batch, binp, d, ARRAY_OPS, 1)
+            step(s, inp, d, 1)
+        step(batch, binp, d, 1)
     for j, s in enumerate(scalars):
         for name in ("px", "pz", "vz", "qw", "qz", "p", "r", "v_bus", "soc"):
             assert math.isclose(
@@ -94,8 +84,8 @@ def test_scalar_and_array_paths_agree() -> None:
         for i in range(4):
             assert math.isclose(s.w[i], float(batch.w[i][j]), rel_tol=1e-12)
             assert math.isclose(s.temp_c[i], float(batch.temp_c[i][j]), rel_tol=1e-12)
-        cur_s = electrical(s, d, SCALAR_OPS)
-        cur_b = electrical(batch, d, ARRAY_OPS)
+        cur_s = electrical(s, d)
+        cur_b = electrical(batch, d)
         for i in range(4):
             assert math.isclose(cur_s[i], float(cur_b[i][j]), rel_tol=1e-9)
     # The cases differ, so agreement is not trivial.
@@ -109,9 +99,9 @@ def test_electrical_power_exceeds_shaft_power_on_every_rotor() -> None:
     for k in range(3000):
         e = 0.013 * math.sin(2 * math.pi * 5.0 * s.t_s)
         inp.offsets = [e, e, -e, -e]
-        step(s, inp, d, SCALAR_OPS, 1)
+        step(s, inp, d, 1)
         if k % 7 == 0:
-            cur = electrical(s, d, SCALAR_OPS)
+            cur = electrical(s, d)
             for i in range(4):
                 p_el = s.v_bus * cur[i]
                 p_shaft = d.ke * s.i_ph[i] * s.w[i]
@@ -124,7 +114,7 @@ def test_ground_contact_holds_a_disarmed_vehicle() -> None:
     inp = _inputs(4, [1.0] * 4, [0.0] * 4, 0.0)
     inp.armed = 0.0
     inp.flying = 0.0
-    step(s, inp, d, SCALAR_OPS, 2000)
+    step(s, inp, d, 2000)
     assert s.pz == 0.0 and s.vz == 0.0
     assert all(w == 0.0 for w in s.w)
     assert all(abs(c) < 1e-12 for c in s.i_ph)

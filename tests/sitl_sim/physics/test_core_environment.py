@@ -9,7 +9,6 @@ import pytest
 
 from sitl_sim.params import DEFAULT_PARAMS, Environment
 from sitl_sim.physics.core import CoreInputs, CoreState, derive, initial_state, step
-from sitl_sim.physics.ops import ARRAY_OPS, SCALAR_OPS
 from tests.sitl_sim.physics.test_core import _stack
 
 ENVS = (
@@ -93,8 +92,8 @@ def test_scalar_and_array_paths_agree_in_an_environment() -> None:
             inp.offsets = [e * p for p in pattern]
         binp.offsets = [e * p for p in pattern]
         for s, inp in zip(scalars, inputs, strict=True):
-            step(s, inp, d, SCALAR_OPS, 1)
-        step(batch, binp, d, ARRAY_OPS, 1)
+            step(s, inp, d, 1)
+        step(batch, binp, d, 1)
     for j, s in enumerate(scalars):
         for name in ("pz", "vz", "v_bus", "soc", "int_vz"):
             assert math.isclose(
@@ -113,7 +112,7 @@ def test_a_vehicle_starts_trimmed_in_its_environment(env: Environment) -> None:
     w0 = DEFAULT_PARAMS.hover_omega_rad_s(env)
     assert s.w[0] == pytest.approx(w0, rel=1e-12)
     inp = _inputs(env)
-    step(s, inp, d, SCALAR_OPS, 2000)
+    step(s, inp, d, 2000)
     # Neither a drop nor a climb: the altitude loop's integrator started where it settles.
     assert s.pz == pytest.approx(-5.0, abs=2e-3)
     assert sum(s.w) / 4 == pytest.approx(w0, rel=1e-4)

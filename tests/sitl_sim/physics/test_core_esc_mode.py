@@ -25,13 +25,12 @@ from sitl_sim.physics.core import (
     CoreInputs,
     CoreState,
     Derived,
-    _rotor_block,
     derive,
     electrical,
     initial_state,
     step,
 )
-from sitl_sim.physics.ops import ARRAY_OPS, SCALAR_OPS
+from sitl_sim.physics.kernel import rotor_step
 
 DUTY = DEFAULT_PARAMS.with_esc_mode("duty")
 
@@ -52,16 +51,8 @@ def _inputs(kt: list[float], fr: list[float], release: float) -> CoreInputs:
 
 
 def _stack(states: list[CoreState]) -> CoreState:
-    out = CoreState.__new__(CoreState)
-    for name in CoreState.__slots__:
-        vals = [getattr(s, name) for s in states]
-        if name in ("step_count", "t_s"):
-            setattr(out, name, vals[0])
-        elif isinstance(vals[0], list):
-            setattr(out, name, np.array([[v[i] for v in vals] for i in range(len(vals[0]))]))
-        else:
-            setattr(out, name, np.array(vals, dtype=float))
-    return out
+    """Stack the states of several vehicles into one batch state."""
+    return CoreState.stack(states)
 
 
 def test_esc_mode_is_validated_and_duty_hover_command_is_the_duty() -> None:
@@ -80,8 +71,7 @@ def test_duty_trim_is_the_mixers_hover_command() -> None:
     d = derive(DUTY)
     s = initial_state(d, zeros=0.0, hover=True, altitude_m=5.0, soc=0.55)
     weight = d.mass_kg * 9.80665
-    coef = d.alloc_rows[0]
-    u = mix(coef, 0.0, 0.0, 0.0, weight, 0.0, 1.0, d, SCALAR_OPS)
+    u = mix(d.rotor_table, 0, 0.0, 0.0, 0.0, weight, 0.0, 1.0, d.consts)
     assert s.u[0] == pytest.approx(u, rel=1e-9)
     assert s.u[0] == pytest.approx(DUTY.hover_command(), rel=1e-9)
     eq = hover_equilibrium(DUTY)
@@ -97,7 +87,7 @@ def test_trimmed_hover_does_not_drop_at_start(mode: str) -> None:
     inp = _inputs([1.0] * 4, [0.0] * 4, 0.0)
     worst = 0.0
     for _ in range(20):
-        step(s, inp, d, SCALAR_OPS, 50)
+        step(s, inp, d, 50)
         worst = max(worst, abs(s.pz + 5.0))
     # Two seconds: within a millimetre of the altitude, the speed within 0.1 %.
     assert worst < 1e-3
@@ -136,8 +126,8 @@ def test_duty_mode_scalar_and_array_paths_agree() -> None:
             inp.offsets = [e * p for p in pattern]
         binp.offsets = [e * p for p in pattern]
         for s, inp in zip(scalars, inputs, strict=True):
-            step(s, inp, d, SCALAR_OPS, 1)
-        step(batch, binp, da, ARRAY_OPS, 1)
+            step(s, inp, d, 1)
+        step(batch, binp, da, 1)
     for j, s in enumerate(scalars):
         for name in ("px", "pz", "vz", "qw", "qz", "p", "r", "v_bus", "soc"):
             assert math.isclose(
@@ -147,8 +137,8 @@ def test_duty_mode_scalar_and_array_paths_agree() -> None:
             assert math.isclose(s.w[i], float(batch.w[i][j]), rel_tol=1e-12)
             assert math.isclose(s.u[i], float(batch.u[i][j]), rel_tol=1e-12)
             assert math.isclose(s.esc_int[i], float(batch.esc_int[i][j]), rel_tol=1e-12)
-        cur_s = electrical(s, d, SCALAR_OPS)
-        cur_b = electrical(batch, da, ARRAY_OPS)
+        cur_s = electrical(s, d)
+        cur_b = electrical(batch, da)
         for i in range(4):
             assert math.isclose(cur_s[i], float(cur_b[i][j]), rel_tol=1e-9)
     # The applied command of an open-loop ESC is the duty: it carries the excitation.
@@ -157,12 +147,12 @@ def test_duty_mode_scalar_and_array_paths_agree() -> None:
 
 def _settle_rotor(d: Derived, u: float, kt_scale: float, b_add: float) -> tuple[float, float]:
     """One rotor at a fixed command and bus voltage after 3 s: (speed, phase current)."""
-    rc = d.rotor_consts
+    kp, ki_dt, ke, kq, w_max, dt_j = d.rotor_consts
     v = hover_equilibrium(DEFAULT_PARAMS).bus_voltage_v
     inv_rw = 1.0 / d.r20
     w, integ, i_ph = 470.0, 0.0, 0.0
     for _ in range(3000):
-        w, integ, _, i_ph, _, _, _ = _rotor_block(
+        w, integ, _, i_ph, _, _ = rotor_step(
             w,
             u,
             0.0,
@@ -173,10 +163,13 @@ def _settle_rotor(d: Derived, u: float, kt_scale: float, b_add: float) -> tuple[
             1.0,
             1.0,
             v,
-            0.0,
-            rc,
+            kp,
+            ki_dt,
+            ke,
+            kq,
+            w_max,
+            dt_j,
             d.esc_duty,
-            SCALAR_OPS,
         )
     return w, i_ph
 

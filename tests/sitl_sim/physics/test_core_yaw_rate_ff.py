@@ -10,7 +10,6 @@ import pytest
 
 from sitl_sim.params import DEFAULT_PARAMS
 from sitl_sim.physics.core import CoreInputs, derive, initial_state, step
-from sitl_sim.physics.ops import ARRAY_OPS, SCALAR_OPS
 
 
 def _inputs(ff: float | np.ndarray, yaw: float | np.ndarray) -> CoreInputs:
@@ -41,8 +40,8 @@ def test_scalar_and_array_paths_agree_with_a_yaw_rate_feed_forward() -> None:
         ff = [a * math.sin(2 * math.pi * 5.0 * t) for a in amps]
         yaw = [y + f * d.dt_s for y, f in zip(yaw, ff, strict=True)]
         for s, f, y in zip(scalars, ff, yaw, strict=True):
-            step(s, _inputs(f, y), d, SCALAR_OPS, 1)
-        step(batch, _inputs(np.array(ff), np.array(yaw)), d, ARRAY_OPS, 1)
+            step(s, _inputs(f, y), d, 1)
+        step(batch, _inputs(np.array(ff), np.array(yaw)), d, 1)
     for j, s in enumerate(scalars):
         for name in ("r", "qz", "pz", "px"):
             assert math.isclose(
@@ -62,7 +61,7 @@ def test_feed_forward_moves_the_motors_in_the_null_space_pattern() -> None:
     for _ in range(3000):
         ff = math.radians(20.0) * math.sin(2 * math.pi * 5.0 * s.t_s)
         yaw += ff * d.dt_s
-        step(s, _inputs(ff, yaw), d, SCALAR_OPS, 1)
+        step(s, _inputs(ff, yaw), d, 1)
         if s.t_s > 1.0:
             t_log.append(s.t_s)
             u_log.append(list(s.u))
