@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 from typing import Any, cast
 
-from companion.mavlink.dialect import mavlink, new_codec
+from rotorlink.dialect import mavlink, new_codec
 from sitl_sim.mavlink import MavlinkVehicle, VehicleLike
 from sitl_sim.vehicle import SimVehicle
 

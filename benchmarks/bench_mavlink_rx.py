@@ -23,7 +23,6 @@ import sys
 import time
 from typing import Any
 
-from companion.mavlink.dialect import new_codec
 from companion.mavlink.link import UdpLink, open_link
 from companion.mavlink.memory import memory_link_pair
 from companion.mavlink.vehicle import (
@@ -33,6 +32,7 @@ from companion.mavlink.vehicle import (
     VehicleConfig,
     open_vehicle,
 )
+from rotorlink.dialect import new_codec
 
 RATE_HZ = 250.0
 

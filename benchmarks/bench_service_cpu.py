@@ -26,7 +26,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from companion.mavlink.dialect import mavlink  # noqa: E402
+from rotorlink.dialect import mavlink  # noqa: E402
 from tests.sitl_sim.conftest import MavClient, free_udp_port  # noqa: E402
 
 TICKS = os.sysconf("SC_CLK_TCK")
@@ -60,7 +60,7 @@ def wakeups(pid: int) -> int:
 
 def bare_parse_share(rate_hz: float, seconds: float) -> float:
     """CPU share that merely parsing 2 streams at ``rate_hz`` costs (pymavlink, this process)."""
-    from companion.mavlink.dialect import new_codec
+    from rotorlink.dialect import new_codec
 
     enc = new_codec(1, 1)
     frames = []

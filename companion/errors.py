@@ -38,7 +38,11 @@ class LinkError(RotorHealthError):
 
 
 class SigningError(LinkError):
-    """A MAVLink 2 signing key could not be read or is malformed."""
+    """A MAVLink 2 signing key could not be read or is malformed.
+
+    The key file format is the protocol's (:mod:`rotorlink.signing`, shared with the
+    emulator); ``companion.mavlink.signing`` re-raises its ``SigningKeyError`` as this.
+    """
 
 
 class VehicleError(RotorHealthError):

@@ -43,7 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.mavlink.stacks import Stack
+from rotorlink.stacks import Stack
 
 __all__ = [
     "ARDUPILOT_PARAMS",
@@ -99,7 +99,7 @@ def plan_yaw_rate(
 
     Examples
     --------
-    >>> from companion.mavlink.stacks import ARDUPILOT
+    >>> from rotorlink.stacks import ARDUPILOT
     >>> p = plan_yaw_rate(ARDUPILOT, {"ATC_ACCEL_Y_MAX": 27000.0}, 5.0, math.radians(30))
     >>> round(math.degrees(p.cap_rad_s), 1), p.bound_by.split()[0]
     (8.6, 'ATC_ACCEL_Y_MAX')

@@ -38,7 +38,6 @@ from companion.config import Config
 from companion.diagnosis import Baseline, DiagnosisConfig, SessionFeatures
 from companion.errors import BaselineError, LinkError, StateStoreError, VehicleError
 from companion.history import HistoryStore
-from companion.mavlink.dialect import COMPANION_COMPONENT_ID
 from companion.mavlink.link import open_link
 from companion.mavlink.signing import load_signing_key
 from companion.mavlink.vehicle import CommandRequest, Vehicle, open_vehicle
@@ -70,6 +69,7 @@ from companion.session import (
 )
 from companion.telemetry import StatusTextReport
 from companion.trigger import CommandAction, auto_trigger_due, command_decision, is_diagnose_command
+from rotorlink.dialect import COMPANION_COMPONENT_ID
 
 __all__ = ["RotorHealthService"]
 

@@ -38,8 +38,8 @@ from dataclasses import dataclass
 from typing import Final
 
 from companion.errors import ConfigError
-from companion.mavlink.dialect import COMPANION_COMPONENT_ID, MAV_CMD_USER_1, mavlink
 from companion.session import GateStatus
+from rotorlink.dialect import COMPANION_COMPONENT_ID, MAV_CMD_USER_1, mavlink
 
 __all__ = [
     "MAV_CMD_USER_1",
@@ -55,7 +55,7 @@ __all__ = [
     "is_diagnose_command",
 ]
 
-# The protocol numbers come from companion.mavlink.dialect (re-exported here).
+# The protocol numbers come from rotorlink.dialect (re-exported here).
 MAV_COMP_ID_ONBOARD_COMPUTER: Final[int] = COMPANION_COMPONENT_ID
 MAV_RESULT_ACCEPTED: Final[int] = mavlink.MAV_RESULT_ACCEPTED
 MAV_RESULT_TEMPORARILY_REJECTED: Final[int] = mavlink.MAV_RESULT_TEMPORARILY_REJECTED

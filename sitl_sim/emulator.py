@@ -33,9 +33,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Final, cast
 
-from companion.errors import SigningError
-from companion.mavlink.signing import load_signing_key, signing_timestamp
-from companion.mavlink.stacks import STACKS
+from rotorlink.signing import SigningKeyError, load_signing_key, signing_timestamp
+from rotorlink.stacks import STACKS
 from sitl_sim.faults import parse_fault
 from sitl_sim.mavlink import HomePosition, MavlinkVehicle
 from sitl_sim.params import DEFAULT_PARAMS, ESC_MODES
@@ -171,7 +170,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--autopilot",
-        choices=tuple(STACKS),  # generic, ardupilot, px4 (companion.mavlink.stacks)
+        choices=tuple(STACKS),  # generic, ardupilot, px4 (rotorlink.stacks)
         default="generic",
         help="MAVLink personality: the emulator's own protocol (default), ArduCopter or PX4",
     )
@@ -408,7 +407,7 @@ def run(args: argparse.Namespace) -> int:
     if args.signing_key is not None:
         try:
             key = load_signing_key(args.signing_key)
-        except SigningError as exc:
+        except SigningKeyError as exc:
             print(f"quad-sitl run: {exc}", file=sys.stderr)
             return 2
     from sitl_sim.personality.select import build_face  # the slow imports: after the cheap checks

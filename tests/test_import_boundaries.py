@@ -1,10 +1,12 @@
 """The emulator stands apart from the service (docs/ARCHITECTURE.md).
 
-``sitl_sim`` imports of ``companion`` only the MAVLink dialect and stack tables
-and the diagnosis core and history test (the campaign runs the product's own
-pipeline); the
-service never imports ``sitl_sim`` outside ``companion/demo.py``. Checked
-statically with :mod:`ast` over every file (no import side effects):
+Both programs speak the protocol of :mod:`rotorlink` (dialect, constants, stack
+tables, signing key format and clock), which imports neither of them. ``sitl_sim``
+imports of ``companion`` only the diagnosis core and the history test's pure
+model (the campaign runs the product's own pipeline), and those reach no more of
+the service than the exceptions they raise; the service never imports
+``sitl_sim`` outside ``companion/demo.py``.
+Checked statically with :mod:`ast` over every file (no import side effects):
 ``import``, ``from ... import`` (relative ones resolved), anywhere in a file
 (inside functions and ``TYPE_CHECKING`` blocks too), and
 ``importlib.import_module`` / ``__import__`` with a literal name.
@@ -21,35 +23,26 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: What sitl_sim may import of companion (each name and its submodules).
+#: The protocol package both programs import; it imports neither.
+SHARED_PROTOCOL = "rotorlink"
+
+#: What sitl_sim may import of companion (each name and its submodules): the
+#: diagnosis core and the history test's pure model (the history campaign runs the
+#: service's own test).
 SIM_MAY_IMPORT = (
-    "companion.mavlink.dialect",
-    "companion.mavlink.dialect_gen",
-    "companion.mavlink.stacks",
     "companion.diagnosis",
-    # The history test's pure model: the history campaign runs the service's own test.
     "companion.environment_model",
 )
 
-#: What those modules may pull in, transitively: themselves, the packages
-#: around them (their ``__init__`` runs) and the diagnosis core's exceptions.
+#: What those modules may pull in, transitively: themselves, the package around
+#: them (its ``__init__`` runs) and the exceptions they raise.
 CORE_MAY_REACH = (*SIM_MAY_IMPORT, "companion.errors")
-PACKAGES_ON_THE_WAY = ("companion", "companion.mavlink")
+PACKAGES_ON_THE_WAY = ("companion",)
 
-#: Imports that break the rule today, each with why it is still there and
-#: what would remove it. An entry that is no longer needed fails the test
-#: below, so this list only shrinks.
-KNOWN_EXCEPTIONS: dict[tuple[str, str], str] = {
-    ("sitl_sim/emulator.py", "companion.errors"): (
-        "catches SigningError from load_signing_key (see the next entry)."
-    ),
-    ("sitl_sim/emulator.py", "companion.mavlink.signing"): (
-        "load_signing_key and signing_timestamp: the emulator must read --signing-key "
-        "exactly as the companion does (32 raw bytes, or a passphrase hashed as MAVProxy "
-        "does). Fix: move the key format and the signing clock into a table module "
-        "both sides may import (beside dialect / stacks), not a one-line change."
-    ),
-}
+#: Imports that break the rule, each with why it is still there and what would
+#: remove it. An entry that is no longer needed fails the test below, so this
+#: list only shrinks. (Empty since the protocol moved into rotorlink.)
+KNOWN_EXCEPTIONS: dict[tuple[str, str], str] = {}
 
 #: The one companion module that may import sitl_sim (it starts the bundled emulator).
 COMPANION_MAY_IMPORT_SIM = ("companion/demo.py",)
@@ -100,7 +93,7 @@ def imported_modules(path: Path, source: str | None = None) -> Iterator[tuple[in
 
 
 def imports_of(path: Path, package: str, source: str | None = None) -> list[tuple[int, str]]:
-    """:func:`imported_modules` of ``path`` within ``package``.
+    """:func:`imported_modules` of ``path`` within ``package`` (a dotted name).
 
     A file with no line that could import ``package`` (``import package``,
     ``from package``, a relative import, ``import_module(`` / ``__import__(``)
@@ -108,7 +101,8 @@ def imports_of(path: Path, package: str, source: str | None = None) -> list[tupl
     """
     text = path.read_text() if source is None else source
     could = re.compile(
-        rf"^\s*(?:from|import)\s+(?:{re.escape(package)}\b|\.)|import_module\(|__import__\(",
+        rf"^\s*(?:from|import)\s+(?:{re.escape(package.split('.')[0])}\b|\.)"
+        r"|import_module\(|__import__\(",
         re.MULTILINE,
     )
     if not could.search(text):
@@ -145,7 +139,7 @@ def _sim_files() -> list[Path]:
     return files
 
 
-def test_sitl_sim_imports_only_the_dialect_stacks_and_diagnosis() -> None:
+def test_sitl_sim_imports_of_companion_only_the_diagnosis_core() -> None:
     bad = [v for v in sim_violations(_sim_files()) if (v[0], v[2]) not in KNOWN_EXCEPTIONS]
     assert not bad, "sitl_sim imports the service (docs/ARCHITECTURE.md):\n" + "\n".join(
         f"{file}:{line}: imports {module}" for file, line, module in bad
@@ -201,6 +195,25 @@ def test_companion_never_imports_sitl_sim_outside_its_demo() -> None:
     assert not bad, "the service imports the emulator:\n" + "\n".join(bad)
 
 
+def test_the_shared_protocol_imports_neither_program() -> None:
+    files = sorted((ROOT / SHARED_PROTOCOL).rglob("*.py"))
+    assert len(files) >= 5, f"{SHARED_PROTOCOL} not found where this test expects it"
+    bad = [
+        f"{_rel(path)}:{line}: imports {module}"
+        for path in files
+        for package in ("companion", "sitl_sim")
+        for line, module in imports_of(path, package)
+    ]
+    assert not bad, f"{SHARED_PROTOCOL} imports a program:\n" + "\n".join(bad)
+
+
+def test_sitl_sim_speaks_the_shared_protocol() -> None:
+    """The emulator takes the dialect, stacks and signing from rotorlink (not a copy)."""
+    used = {module for path in _sim_files() for _, module in imports_of(path, SHARED_PROTOCOL)}
+    for module in ("rotorlink.dialect", "rotorlink.stacks", "rotorlink.signing"):
+        assert module in used
+
+
 @pytest.mark.parametrize(
     ("source", "module"),
     [
@@ -216,7 +229,7 @@ def test_companion_never_imports_sitl_sim_outside_its_demo() -> None:
 )
 def test_the_check_sees_every_form_of_import(source: str, module: str) -> None:
     # A file two packages below companion/, so that "..." means companion.
-    where = ROOT / "companion" / "mavlink" / "dialect_gen" / "probe.py"
+    where = ROOT / "companion" / "mavlink" / "link" / "probe.py"
     found = [m for _, m in imports_of(where, "companion", source)]
     assert module in found
     assert forbidden_for_sim(module)
@@ -225,17 +238,18 @@ def test_the_check_sees_every_form_of_import(source: str, module: str) -> None:
 def test_allowed_imports_pass_the_check() -> None:
     where = ROOT / "sitl_sim" / "probe.py"
     source = (
-        "from companion.mavlink.dialect import mavlink\n"
-        "from companion.mavlink import stacks\n"
+        "from rotorlink.dialect import mavlink\n"
+        "from rotorlink import stacks\n"
         "from companion.diagnosis.result import Verdict\n"
         "import numpy\n"
     )
     found = sorted(m for _, m in imported_modules(where, source))
-    assert sorted(m for _, m in imports_of(where, "companion", source)) == found[:3]
+    assert sorted(m for _, m in imports_of(where, "companion", source)) == found[:1]
+    assert sorted(m for _, m in imports_of(where, SHARED_PROTOCOL, source)) == found[2:4]
     assert found == [
         "companion.diagnosis.result",
-        "companion.mavlink.dialect",
-        "companion.mavlink.stacks",
         "numpy",
+        "rotorlink.dialect",
+        "rotorlink.stacks",
     ]
     assert not any(forbidden_for_sim(m) for m in found)

@@ -1,10 +1,10 @@
-"""The companion's MAVLink layer: dialect, asyncio link, vehicle proxy.
+"""The companion's MAVLink layer: signing set-up, asyncio link, vehicle proxy.
 
 Import the submodules directly (this package imports nothing eagerly)::
 
     from companion.mavlink.link import open_link
     from companion.mavlink.vehicle import VehicleConfig, open_vehicle
-    from companion.mavlink.dialect import MODE_DIAG_HOVER, MODE_POSHOLD, MAV_CMD_USER_1, mavlink
+    from rotorlink.dialect import MODE_DIAG_HOVER, MODE_POSHOLD, MAV_CMD_USER_1, mavlink
 
     async with open_link(cfg.connect, source_system=1, signing_key=key) as link:
         async with open_vehicle(link, VehicleConfig()) as vehicle:
@@ -13,23 +13,14 @@ Import the submodules directly (this package imports nothing eagerly)::
                 async for report in reports:
                     ...
 
-``companion.mavlink.dialect``
-    ``mavlink``: the generated MAVLink 2 dialect module (common + ESC_INFO 290 +
-    ESC_STATUS 291 + ArduPilot's ESC_TELEMETRY_1_TO_4 11030); use it like
-    ``pymavlink.dialects.v20.common``.
-    ``new_codec(source_system, source_component) -> MAVLink``: a robust codec.
-    Constants: ``MODE_POSHOLD`` (16), ``MODE_LAND`` (9), ``MODE_DIAG_HOVER`` (25),
-    ``MODE_NAMES``, ``AUTOPILOT_COMPONENT_ID`` (1), ``COMPANION_COMPONENT_ID`` (191),
-    ``MAV_CMD_USER_1`` (31010), ``ACTUATOR_GROUP_DIAG`` (3),
-    ``MAVLINK_MSG_ID_ESC_INFO`` / ``_ESC_STATUS``, ``ESC_INFO_CRC_EXTRA`` (251),
-    ``ESC_STATUS_CRC_EXTRA`` (10), ``UNSIGNED_ALLOWED_IDS``.
-``companion.mavlink.gen_dialect``
-    ``python -m companion.mavlink.gen_dialect`` regenerates ``dialect_gen/rotorhealth.py``
-    from ``rotorhealth.xml`` plus the installed pymavlink's common.xml.
+The protocol itself (dialect, constants, stack tables, the signing key format and
+clock) is :mod:`rotorlink`, shared with the emulator.
+
 ``companion.mavlink.signing``
     ``load_signing_key(path) -> bytes`` (32 raw bytes, or a passphrase -> SHA-256 as
-    MAVProxy), ``key_from_passphrase(text) -> bytes``, ``signing_timestamp(unix_s)``,
-    ``enable_signing(codec, key)``. Raise :class:`~companion.errors.SigningError`.
+    MAVProxy), ``key_from_passphrase(text) -> bytes`` (both :mod:`rotorlink.signing`'s,
+    raising :class:`~companion.errors.SigningError`), ``signing_timestamp(unix_s)``,
+    ``enable_signing(codec, key)`` (SigningError on a key that is not 32 bytes).
 ``companion.mavlink.link``
     ``parse_connect_url(url) -> ConnectUrl`` (ConfigError on a bad URL);
     ``DEFAULT_CONNECT = "udpin:0.0.0.0:14540"``.

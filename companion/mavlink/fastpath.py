@@ -19,7 +19,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any, Final
 
-from companion.mavlink.dialect import mavlink
+from rotorlink.dialect import mavlink
 
 __all__ = ["FrameDecoder", "wire_layout"]
 

@@ -18,8 +18,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from companion.mavlink.dialect import AUTOPILOT_COMPONENT_ID, COMPANION_COMPONENT_ID
 from companion.mavlink.link import DEFAULT_QUEUE_SIZE, Link
+from rotorlink.dialect import AUTOPILOT_COMPONENT_ID, COMPANION_COMPONENT_ID
 
 __all__ = ["MemoryLink", "memory_link_pair"]
 

@@ -1,19 +1,20 @@
-"""MAVLink 2 signing: key files, timestamps, and the codec set-up the link uses.
+"""MAVLink 2 signing in the companion: key files, timestamps, and the codec set-up the link uses.
 
-A key file holds either exactly 32 raw bytes (the key itself) or a passphrase,
-hashed with SHA-256 the way MAVProxy's ``signing setup`` does, so one file keys the
-emulator, the companion and a MAVProxy ground station.
+The key file format and the signing clock are the protocol's (:mod:`rotorlink.signing`,
+shared with the emulator); this adapter raises the service's
+:class:`~companion.errors.SigningError` for them and sets a codec up for signing.
 """
 
 from __future__ import annotations
 
-import hashlib
 import time
 from pathlib import Path
-from typing import Any, Final
+from typing import Any
 
 from companion.errors import SigningError
-from companion.mavlink.dialect import UNSIGNED_ALLOWED_IDS
+from rotorlink import signing as _protocol
+from rotorlink.dialect import UNSIGNED_ALLOWED_IDS
+from rotorlink.signing import KEY_LEN_BYTES, SIGNING_EPOCH_UNIX_S, signing_timestamp
 
 __all__ = [
     "KEY_LEN_BYTES",
@@ -24,32 +25,23 @@ __all__ = [
     "signing_timestamp",
 ]
 
-KEY_LEN_BYTES: Final = 32
-#: MAVLink 2 signing timestamps count 10 us units since 2015-01-01 00:00:00 UTC.
-SIGNING_EPOCH_UNIX_S: Final = 1_420_070_400
-
 
 def key_from_passphrase(passphrase: str | bytes) -> bytes:
-    """SHA-256 of a passphrase (MAVProxy's ``signing setup PASSPHRASE``)."""
-    raw = passphrase.encode("utf-8") if isinstance(passphrase, str) else passphrase
-    if not raw:
-        raise SigningError("empty signing passphrase")
-    return hashlib.sha256(raw).digest()
+    """SHA-256 of a passphrase (MAVProxy's ``signing setup PASSPHRASE``).
+
+    Raises
+    ------
+    SigningError
+        The passphrase is empty.
+    """
+    try:
+        return _protocol.key_from_passphrase(passphrase)
+    except _protocol.SigningKeyError as exc:
+        raise SigningError(str(exc)) from exc
 
 
 def load_signing_key(path: str | Path) -> bytes:
-    """Read a signing key file.
-
-    Parameters
-    ----------
-    path
-        A file of exactly 32 bytes (the raw key) or a text passphrase (leading and
-        trailing whitespace ignored), hashed with SHA-256.
-
-    Returns
-    -------
-    bytes
-        The 32-byte secret key.
+    """Read a signing key file (:func:`rotorlink.signing.load_signing_key`).
 
     Raises
     ------
@@ -57,20 +49,9 @@ def load_signing_key(path: str | Path) -> bytes:
         The file cannot be read, or holds an empty passphrase.
     """
     try:
-        raw = Path(path).read_bytes()
-    except OSError as exc:
-        raise SigningError(f"cannot read signing key {path}: {exc.strerror or exc}") from exc
-    if len(raw) == KEY_LEN_BYTES:
-        return raw
-    passphrase = raw.strip()
-    if not passphrase:
-        raise SigningError(f"signing key file {path} is empty")
-    return key_from_passphrase(passphrase)
-
-
-def signing_timestamp(unix_time_s: float) -> int:
-    """The MAVLink 2 signing timestamp (10 us units since 2015) of a Unix time."""
-    return max(0, int((unix_time_s - SIGNING_EPOCH_UNIX_S) * 100_000))
+        return _protocol.load_signing_key(path)
+    except _protocol.SigningKeyError as exc:
+        raise SigningError(str(exc)) from exc
 
 
 def _allow_unsigned(_mav: Any, msg_id: int) -> bool:

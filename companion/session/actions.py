@@ -10,7 +10,7 @@ import math
 from dataclasses import dataclass
 
 from companion.diagnosis import DiagnosisResult
-from companion.mavlink.dialect import MODE_DIAG_HOVER, MODE_LAND, MODE_NAMES, MODE_POSHOLD, mavlink
+from rotorlink.dialect import MODE_DIAG_HOVER, MODE_LAND, MODE_NAMES, MODE_POSHOLD, mavlink
 
 __all__ = [
     "CUSTOM_MODE_DIAG_HOVER",
@@ -33,7 +33,7 @@ __all__ = [
 ]
 
 
-# The generic stack's mode numbers, by their names in companion.mavlink.dialect.
+# The generic stack's mode numbers, by their names in rotorlink.dialect.
 CUSTOM_MODE_POSHOLD = MODE_POSHOLD
 CUSTOM_MODE_LAND = MODE_LAND
 CUSTOM_MODE_DIAG_HOVER = MODE_DIAG_HOVER

@@ -20,7 +20,6 @@ from companion.diagnosis import (
 )
 from companion.environment import session_air_density_kg_m3
 from companion.excitation import excitation_offsets, ramp_gain
-from companion.mavlink.stacks import GENERIC, Stack
 from companion.offboard import (
     NullSpaceAmplitude,
     YawRatePlan,
@@ -72,6 +71,7 @@ from companion.telemetry import (
     PositionReport,
     TelemetryReport,
 )
+from rotorlink.stacks import GENERIC, Stack
 
 __all__ = [
     "DiagnosticSession",

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.excitation import VehicleClock
-from companion.mavlink.stacks import GENERIC, Stack
 from companion.session.actions import (
     _LANDED_NAMES,
     MAV_LANDED_STATE_IN_AIR,
@@ -29,6 +28,7 @@ from companion.telemetry import (
     StatusTextReport,
     TelemetryReport,
 )
+from rotorlink.stacks import GENERIC, Stack
 
 __all__ = [
     "GateStatus",

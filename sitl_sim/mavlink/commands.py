@@ -1,7 +1,7 @@
 """The MAVLink face's commands: COMMAND_LONG / COMMAND_INT and legacy SET_MODE.
 
 The commands of docs/INTERFACES.md: arm / disarm (forced with
-:data:`companion.mavlink.dialect.FORCE_DISARM_MAGIC`), takeoff, land, DO_SET_MODE
+:data:`rotorlink.dialect.FORCE_DISARM_MAGIC`), takeoff, land, DO_SET_MODE
 in the stack's encoding, message intervals and requests. Every copy is ACKed on
 the link it came from (the vehicle acts idempotently); a personality adds or
 replaces commands in ``_commands``.
@@ -12,8 +12,8 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from companion.mavlink.dialect import FORCE_DISARM_MAGIC
-from companion.mavlink.stacks import GENERIC, Stack
+from rotorlink.dialect import FORCE_DISARM_MAGIC
+from rotorlink.stacks import GENERIC, Stack
 from sitl_sim.mavlink.core import ML, _finite
 from sitl_sim.mavlink.interface import _Outcome
 from sitl_sim.mavlink.params import _Params

@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Final
 
-from companion.mavlink.dialect import UNSIGNED_ALLOWED_IDS, mavlink
+from rotorlink.dialect import UNSIGNED_ALLOWED_IDS, mavlink
 from sitl_sim.esc_telemetry import EscTelemetryModel
 from sitl_sim.mavlink.fastframe import FAST_FRAMING, Prepacked, with_seq
 from sitl_sim.mavlink.interface import HomePosition, LinkCounters, VehicleLike, _EscSample

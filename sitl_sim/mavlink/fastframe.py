@@ -16,7 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Final
 
-from companion.mavlink.dialect import mavlink
+from rotorlink.dialect import mavlink
 
 __all__ = ["FAST_FRAMING", "Prepacked", "frame_v2", "prepack", "with_seq"]
 

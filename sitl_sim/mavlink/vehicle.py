@@ -13,7 +13,7 @@ import logging
 import math
 from typing import Any
 
-from companion.mavlink.dialect import (
+from rotorlink.dialect import (
     ACTUATOR_GROUP_DIAG,
     AUTOPILOT_COMPONENT_ID,
     COMPANION_COMPONENT_ID,

@@ -5,6 +5,6 @@
 autopilot's mode logic (:mod:`sitl_sim.personality.ardupilot`,
 :mod:`sitl_sim.personality.px4`, on the shared :mod:`sitl_sim.personality.autopilot`)
 around the same simulated vehicle and speak that stack's MAVLink: heartbeat,
-mode numbers (:mod:`companion.mavlink.stacks`), takeoff, setpoints, ESC
+mode numbers (:mod:`rotorlink.stacks`), takeoff, setpoints, ESC
 telemetry (:mod:`sitl_sim.personality.esc`), outputs in PWM. All sans-I/O.
 """

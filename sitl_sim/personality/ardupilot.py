@@ -1,6 +1,6 @@
 """The ``ardupilot`` personality: the emulator as ArduCopter 4.x looks over MAVLink.
 
-Modes are ArduCopter's numbers (:class:`companion.mavlink.stacks.ArduCopterMode`,
+Modes are ArduCopter's numbers (:class:`rotorlink.stacks.ArduCopterMode`,
 ArduCopter/mode.h); the vehicle boots disarmed in STABILIZE. It is flown as
 ArduCopter is: DO_SET_MODE GUIDED, arm, MAV_CMD_NAV_TAKEOFF (param7 = altitude
 above home [m]), then LOITER / POSHOLD hold position and heading; LAND and RTL
@@ -40,7 +40,7 @@ import math
 from collections.abc import Sequence
 from typing import Any, Final
 
-from companion.mavlink.stacks import ARDUPILOT, MAV_AUTOPILOT_ARDUPILOTMEGA, ArduCopterMode
+from rotorlink.stacks import ARDUPILOT, MAV_AUTOPILOT_ARDUPILOTMEGA, ArduCopterMode
 from sitl_sim.esc_telemetry import telemetry_preset
 from sitl_sim.mavlink import HomePosition
 from sitl_sim.mavlink.core import ML

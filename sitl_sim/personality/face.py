@@ -1,7 +1,7 @@
 """The MAVLink face shared by the ArduCopter and PX4 personalities.
 
 A :class:`sitl_sim.mavlink.MavlinkVehicle` with a stack's vocabulary:
-its HEARTBEAT, the stack's DO_SET_MODE encoding (:mod:`companion.mavlink.stacks`),
+its HEARTBEAT, the stack's DO_SET_MODE encoding (:mod:`rotorlink.stacks`),
 SET_POSITION_TARGET_LOCAL_NED intake, MAV_CMD_NAV_RETURN_TO_LAUNCH, and motor
 outputs in PWM microseconds (SERVO_OUTPUT_RAW). Routing, signing, stream
 scheduling, parameters and the rest are the generic face's, unchanged.

@@ -1,7 +1,7 @@
 """The ``px4`` personality: the emulator as PX4 (main) looks over MAVLink.
 
 HEARTBEAT.autopilot 12; custom_mode = ``main << 16 | sub << 24``
-(:func:`companion.mavlink.stacks.px4_custom_mode`, src/modules/commander/px4_custom_mode.h);
+(:func:`rotorlink.stacks.px4_custom_mode`, src/modules/commander/px4_custom_mode.h);
 base_mode as get_mavlink_navigation_mode (src/modules/mavlink/mavlink_main.cpp)
 sets it: CUSTOM_MODE_ENABLED always, SAFETY_ARMED when armed, AUTO | GUIDED |
 STABILIZE for the AUTO modes and OFFBOARD, MANUAL_INPUT | STABILIZE for POSCTL.
@@ -56,7 +56,7 @@ import math
 from collections.abc import Sequence
 from typing import Any, Final
 
-from companion.mavlink.stacks import (
+from rotorlink.stacks import (
     MAV_AUTOPILOT_PX4,
     PX4,
     Px4MainMode,

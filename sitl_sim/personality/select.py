@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Final
 
-from companion.mavlink.stacks import STACKS
+from rotorlink.stacks import STACKS
 from sitl_sim.mavlink import HomePosition, MavlinkVehicle
 from sitl_sim.vehicle import SimVehicle
 

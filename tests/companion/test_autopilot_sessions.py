@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from companion.mavlink.dialect import mavlink, new_codec
-from companion.mavlink.stacks import (
+from rotorlink.dialect import mavlink, new_codec
+from rotorlink.stacks import (
     ARDUPILOT,
     PX4,
     ArduCopterMode,

@@ -44,8 +44,8 @@ import pytest
 
 from companion.environment_model import INDICATORS, HistoryConfig, standardised_residuals
 from companion.history import HistoryStore
-from companion.mavlink.dialect import COMPANION_COMPONENT_ID
 from companion.reports import SEVERITY_NOTICE
+from rotorlink.dialect import COMPANION_COMPONENT_ID
 from sitl_sim.params import friction_for_fraction
 from tests.conftest import MqttBroker
 from tests.harness.flight import RelayFlight, ServiceProc, Verdicts, run_companion

@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 
-from companion.mavlink.dialect import MODE_DIAG_HOVER, mavlink
+from rotorlink.dialect import MODE_DIAG_HOVER, mavlink
 from tests.harness.flight import RelayFlight
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]

@@ -5,12 +5,6 @@ from __future__ import annotations
 import pytest
 
 from companion.errors import ConfigError
-from companion.mavlink.dialect import (
-    AUTOPILOT_COMPONENT_ID,
-    COMPANION_COMPONENT_ID,
-    MAV_CMD_USER_1,
-    mavlink,
-)
 from companion.session import (
     CUSTOM_MODE_POSHOLD,
     GateConfig,
@@ -33,6 +27,12 @@ from companion.trigger import (
     auto_trigger_due,
     command_decision,
     is_diagnose_command,
+)
+from rotorlink.dialect import (
+    AUTOPILOT_COMPONENT_ID,
+    COMPANION_COMPONENT_ID,
+    MAV_CMD_USER_1,
+    mavlink,
 )
 
 READY = GateStatus(ok=True, missing=(), blocking=(), steady_for_s=100.0)

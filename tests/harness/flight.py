@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from companion.mavlink.dialect import COMPANION_COMPONENT_ID, MAV_CMD_USER_1, mavlink
+from rotorlink.dialect import COMPANION_COMPONENT_ID, MAV_CMD_USER_1, mavlink
 from tests.harness.relay import CLEAN, LinkProfile, LossyRelay
 from tests.sitl_sim.conftest import REPO, MavClient, free_udp_port
 

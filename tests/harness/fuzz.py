@@ -28,7 +28,7 @@ never builds a valid command that would change the vehicle's mode, arming or
 parameters: the tests measure robustness to bad input, not obedience to a
 valid order.
 
-Frames are built with the project's own dialect (:mod:`companion.mavlink.dialect`),
+Frames are built with the project's own dialect (:mod:`rotorlink.dialect`),
 so CRC_EXTRA and field layout match what the endpoints parse.
 """
 
@@ -40,7 +40,7 @@ from collections import Counter
 from collections.abc import Callable, Iterator
 from typing import Any, Literal
 
-from companion.mavlink.dialect import (
+from rotorlink.dialect import (
     AUTOPILOT_COMPONENT_ID,
     COMPANION_COMPONENT_ID,
     mavlink,

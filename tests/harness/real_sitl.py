@@ -68,7 +68,7 @@ os.environ.setdefault("MAVLINK20", "1")
 import pytest
 from pymavlink import mavutil
 
-from companion.mavlink.stacks import (
+from rotorlink.stacks import (
     MAV_AUTOPILOT_PX4,
     PX4,
     ArduCopterMode,
@@ -98,7 +98,7 @@ REPO = Path(__file__).resolve().parents[2]
 SHARED = REPO.parent / "shared"
 
 #: pymavlink's ardupilotmega dialect (what MavConn parses with). It lacks ESC_INFO /
-#: ESC_STATUS (290 / 291): take those ids from ``companion.mavlink.dialect``.
+#: ESC_STATUS (290 / 291): take those ids from ``rotorlink.dialect``.
 mavlink: Any = importlib.import_module("pymavlink.dialects.v20.ardupilotmega")
 
 #: How long a SITL may take to send its first heartbeat (a loaded 2-core machine).

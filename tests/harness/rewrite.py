@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import time
 
-from companion.mavlink.dialect import MAVLINK_MSG_ID_ESC_STATUS, mavlink, new_codec
+from rotorlink.dialect import MAVLINK_MSG_ID_ESC_STATUS, mavlink, new_codec
 
 __all__ = ["EscDropout", "MsgTap"]
 

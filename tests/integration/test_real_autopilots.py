@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from companion.mavlink.dialect import COMPANION_COMPONENT_ID
-from companion.mavlink.stacks import ArduCopterMode, Px4MainMode, Px4SubModeAuto, px4_custom_mode
+from rotorlink.dialect import COMPANION_COMPONENT_ID
+from rotorlink.stacks import ArduCopterMode, Px4MainMode, Px4SubModeAuto, px4_custom_mode
 from tests.harness.real_sitl import MavConn, arducopter_sitl, px4_sitl
 
 pytestmark = pytest.mark.integration

@@ -11,8 +11,8 @@ import math
 
 import pytest
 
-from companion.mavlink.dialect import MAVLINK_MSG_ID_ESC_STATUS
-from companion.mavlink.stacks import (
+from rotorlink.dialect import MAVLINK_MSG_ID_ESC_STATUS
+from rotorlink.stacks import (
     MAV_AUTOPILOT_ARDUPILOTMEGA,
     MAV_AUTOPILOT_PX4,
     ArduCopterMode,

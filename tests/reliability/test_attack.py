@@ -20,7 +20,7 @@ from typing import Any
 
 import pytest
 
-from companion.mavlink.dialect import (
+from rotorlink.dialect import (
     ACTUATOR_GROUP_DIAG,
     COMPANION_COMPONENT_ID,
     FORCE_DISARM_MAGIC,

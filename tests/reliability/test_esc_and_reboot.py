@@ -16,7 +16,7 @@ import subprocess
 
 import pytest
 
-from companion.mavlink.dialect import MODE_DIAG_HOVER, MODE_POSHOLD
+from rotorlink.dialect import MODE_DIAG_HOVER, MODE_POSHOLD
 from tests.harness.flight import RelayFlight, ServiceProc
 from tests.harness.rewrite import EscDropout, MsgTap
 from tests.reliability.test_link_quality import diagnose_through_bad_radio

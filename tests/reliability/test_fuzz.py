@@ -12,7 +12,7 @@ from typing import Any
 
 import pytest
 
-from companion.mavlink.dialect import MODE_DIAG_HOVER, MODE_POSHOLD
+from rotorlink.dialect import MODE_DIAG_HOVER, MODE_POSHOLD
 from tests.harness.flight import RelayFlight
 from tests.harness.fuzz import KINDS, MavFuzzer
 

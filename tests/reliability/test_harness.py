@@ -12,7 +12,7 @@ import time
 
 import pytest
 
-from companion.mavlink.dialect import (
+from rotorlink.dialect import (
     AUTOPILOT_COMPONENT_ID,
     COMPANION_COMPONENT_ID,
     mavlink,

@@ -26,7 +26,7 @@ import time
 import numpy as np
 import pytest
 
-from companion.mavlink.dialect import mavlink
+from rotorlink.dialect import mavlink
 from tests.harness.flight import RelayFlight
 
 from .conftest import SPEEDUP

@@ -33,7 +33,7 @@ from typing import Any
 
 import pytest
 
-from companion.mavlink.dialect import mavlink, new_codec
+from rotorlink.dialect import mavlink, new_codec
 
 REPO = Path(__file__).resolve().parents[2]
 #: How long an emulator may take to speak after launch. Mostly imports (numpy, scipy,

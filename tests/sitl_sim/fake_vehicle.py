@@ -7,7 +7,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from companion.mavlink.dialect import MODE_DIAG_HOVER, MODE_LAND, MODE_POSHOLD
+from rotorlink.dialect import MODE_DIAG_HOVER, MODE_LAND, MODE_POSHOLD
 
 
 @dataclass(frozen=True)

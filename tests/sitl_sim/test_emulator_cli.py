@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.mavlink.dialect import mavlink
+from rotorlink.dialect import mavlink
 from sitl_sim.emulator import LinkSpec, main, parse_link
 from tests.sitl_sim.conftest import Emulator, MavClient
 

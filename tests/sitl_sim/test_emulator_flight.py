@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from companion.mavlink.dialect import (
+from rotorlink.dialect import (
     ACTUATOR_GROUP_DIAG,
     COMPANION_COMPONENT_ID,
     MAVLINK_MSG_ID_ESC_STATUS,

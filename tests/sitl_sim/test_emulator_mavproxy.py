@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.mavlink.dialect import COMPANION_COMPONENT_ID, mavlink
+from rotorlink.dialect import COMPANION_COMPONENT_ID, mavlink
 from tests.sitl_sim.conftest import STARTUP_S, Emulator, MavClient, free_udp_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]

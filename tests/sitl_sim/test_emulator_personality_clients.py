@@ -16,8 +16,8 @@ from typing import IO, Any
 
 import pytest
 
-from companion.mavlink.dialect import COMPANION_COMPONENT_ID, MAVLINK_MSG_ID_ESC_STATUS, mavlink
-from companion.mavlink.stacks import ArduCopterMode
+from rotorlink.dialect import COMPANION_COMPONENT_ID, MAVLINK_MSG_ID_ESC_STATUS, mavlink
+from rotorlink.stacks import ArduCopterMode
 from tests.sitl_sim.conftest import STARTUP_S, Emulator, MavClient, free_udp_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from companion.mavlink.dialect import (
+from rotorlink.dialect import (
     ACTUATOR_GROUP_DIAG,
     FORCE_DISARM_MAGIC,
     MAVLINK_MSG_ID_ESC_STATUS,
@@ -21,7 +21,7 @@ from companion.mavlink.dialect import (
     mavlink,
     new_codec,
 )
-from companion.mavlink.signing import load_signing_key
+from rotorlink.signing import load_signing_key
 from tests.sitl_sim.conftest import STARTUP_S, Emulator, MavClient
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]

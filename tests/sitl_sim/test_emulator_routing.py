@@ -7,7 +7,7 @@ from collections.abc import Callable
 
 import pytest
 
-from companion.mavlink.dialect import COMPANION_COMPONENT_ID, MAV_CMD_USER_1, mavlink
+from rotorlink.dialect import COMPANION_COMPONENT_ID, MAV_CMD_USER_1, mavlink
 from tests.sitl_sim.conftest import STARTUP_S, Emulator, MavClient
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]

@@ -11,9 +11,9 @@ from dataclasses import dataclass
 from typing import Any, Final
 
 from companion.errors import LinkError
-from companion.mavlink.dialect import COMPANION_COMPONENT_ID, mavlink, new_codec
 from companion.mavlink.fastpath import FrameDecoder
 from companion.mavlink.signing import enable_signing, signing_timestamp
+from rotorlink.dialect import COMPANION_COMPONENT_ID, mavlink, new_codec
 
 __all__ = ["DEFAULT_QUEUE_SIZE", "Link", "LinkStats", "ValuesReceiver"]
 

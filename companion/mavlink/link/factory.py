@@ -7,12 +7,12 @@ import contextlib
 from collections.abc import AsyncIterator
 from typing import Any
 
-from companion.mavlink.dialect import COMPANION_COMPONENT_ID
 from companion.mavlink.link.core import DEFAULT_QUEUE_SIZE, Link
 from companion.mavlink.link.serial import SerialLink
 from companion.mavlink.link.tcp import TcpLink
 from companion.mavlink.link.udp import UdpLink
 from companion.mavlink.link.url import DEFAULT_CONNECT, ConnectUrl, parse_connect_url
+from rotorlink.dialect import COMPANION_COMPONENT_ID
 
 __all__ = ["open_link"]
 

@@ -13,7 +13,6 @@ from collections.abc import Sequence
 from typing import Any, Final
 
 from companion.errors import LinkError, VehicleError
-from companion.mavlink.dialect import AUTOPILOT_COMPONENT_ID, mavlink
 from companion.mavlink.vehicle.send import _Senders
 from companion.mavlink.vehicle.state import (
     ID_ACTUATOR_OUTPUT_STATUS,
@@ -28,6 +27,7 @@ from companion.mavlink.vehicle.state import (
     _PendingCommand,
     _Stream,
 )
+from rotorlink.dialect import AUTOPILOT_COMPONENT_ID, mavlink
 
 _log = logging.getLogger("companion.mavlink.vehicle")
 

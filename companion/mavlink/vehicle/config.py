@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from companion.errors import ConfigError
-from companion.mavlink.stacks import STACKS
+from rotorlink.stacks import STACKS
 
 __all__ = ["VehicleConfig"]
 

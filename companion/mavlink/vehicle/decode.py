@@ -32,7 +32,6 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any, Final
 
-from companion.mavlink.dialect import AUTOPILOT_COMPONENT_ID, mavlink
 from companion.mavlink.fastpath import wire_layout
 from companion.mavlink.link import Link
 from companion.mavlink.vehicle.commands import _Commands
@@ -64,6 +63,7 @@ from companion.telemetry import (
     PositionReport,
     StatusTextReport,
 )
+from rotorlink.dialect import AUTOPILOT_COMPONENT_ID, mavlink
 
 __all__ = ["scaled_pressure_report"]
 

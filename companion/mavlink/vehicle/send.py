@@ -6,8 +6,8 @@ from collections.abc import Sequence
 from typing import Any, Final
 
 from companion.errors import LinkError
-from companion.mavlink.dialect import ACTUATOR_GROUP_DIAG, AUTOPILOT_COMPONENT_ID, mavlink
 from companion.mavlink.vehicle.state import _STATUSTEXT_CHUNK, _VehicleState
+from rotorlink.dialect import ACTUATOR_GROUP_DIAG, AUTOPILOT_COMPONENT_ID, mavlink
 
 #: SET_POSITION_TARGET_LOCAL_NED.type_mask: position and yaw rate used, the rest ignored.
 POSITION_YAW_RATE_TYPE_MASK: Final = 1528

@@ -16,12 +16,12 @@ from dataclasses import dataclass, field
 from typing import Final, TypeVar
 
 from companion.errors import VehicleError
-from companion.mavlink.dialect import mavlink
 from companion.mavlink.link import Link
-from companion.mavlink.stacks import GENERIC, STACKS, Stack, stack_for_autopilot
 from companion.mavlink.vehicle.config import VehicleConfig
 from companion.mavlink.vehicle.subscriptions import Subscription, VehicleReport
 from companion.telemetry import HeartbeatReport
+from rotorlink.dialect import mavlink
+from rotorlink.stacks import GENERIC, STACKS, Stack, stack_for_autopilot
 
 _log = logging.getLogger("companion.mavlink.vehicle")
 _R = TypeVar("_R")

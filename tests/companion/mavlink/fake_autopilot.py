@@ -14,7 +14,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from companion.mavlink.dialect import MODE_POSHOLD, mavlink, new_codec
+from rotorlink.dialect import MODE_POSHOLD, mavlink, new_codec
 
 from .udp_peer import UdpPeer
 

@@ -8,9 +8,9 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as pymavlink_common
 
-from companion.mavlink import dialect
-from companion.mavlink.dialect import mavlink, new_codec
-from companion.mavlink.gen_dialect import (
+from rotorlink import dialect
+from rotorlink.dialect import mavlink, new_codec
+from rotorlink.gen_dialect import (
     DEFAULT_OUTPUT,
     generate_source,
     installed_pymavlink_version,
@@ -26,7 +26,7 @@ def test_committed_module_matches_regeneration_from_xml() -> None:
             f"module generated with pymavlink {recorded}, {installed_pymavlink_version()} installed"
         )
     assert generate_source() == Path(DEFAULT_OUTPUT).read_text(encoding="utf-8"), (
-        "dialect_gen/rotorhealth.py is stale: run python -m companion.mavlink.gen_dialect"
+        "dialect_gen/rotorhealth.py is stale: run python -m rotorlink.gen_dialect"
     )
 
 

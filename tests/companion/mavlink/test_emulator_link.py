@@ -10,11 +10,11 @@ from typing import Any
 
 import pytest
 
-from companion.mavlink.dialect import COMPANION_COMPONENT_ID, MODE_DIAG_HOVER, mavlink
 from companion.mavlink.link import UdpLink, open_link
 from companion.mavlink.signing import load_signing_key
 from companion.mavlink.vehicle import open_vehicle
 from companion.telemetry import ActuatorReport, EscReport, StatusTextReport
+from rotorlink.dialect import COMPANION_COMPONENT_ID, MODE_DIAG_HOVER, mavlink
 
 from .udp_peer import UdpPeer
 

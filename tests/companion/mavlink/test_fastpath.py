@@ -7,9 +7,9 @@ from typing import Any
 
 import pytest
 
-from companion.mavlink.dialect import mavlink, new_codec
 from companion.mavlink.fastpath import FrameDecoder
 from companion.mavlink.signing import enable_signing
+from rotorlink.dialect import mavlink, new_codec
 
 
 def _args(cls: Any, salt: int, zero: bool) -> list[Any]:

@@ -14,10 +14,10 @@ import pytest
 from pymavlink.dialects.v20 import common as pymavlink_common
 
 from companion.errors import ConfigError, LinkError, SigningError
-from companion.mavlink.dialect import COMPANION_COMPONENT_ID, mavlink, new_codec
 from companion.mavlink.link import ConnectUrl, Link, UdpLink, open_link, parse_connect_url
 from companion.mavlink.memory import memory_link_pair
 from companion.mavlink.signing import enable_signing, load_signing_key
+from rotorlink.dialect import COMPANION_COMPONENT_ID, mavlink, new_codec
 
 from .udp_peer import UdpPeer
 

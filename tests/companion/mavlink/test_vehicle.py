@@ -14,14 +14,6 @@ from typing import Any, TypeVar
 import pytest
 
 from companion.errors import ConfigError, VehicleError
-from companion.mavlink.dialect import (
-    COMPANION_COMPONENT_ID,
-    MAV_CMD_USER_1,
-    MODE_DIAG_HOVER,
-    MODE_POSHOLD,
-    mavlink,
-    new_codec,
-)
 from companion.mavlink.link import UdpLink, open_link
 from companion.mavlink.memory import memory_link_pair
 from companion.mavlink.vehicle import (
@@ -41,6 +33,14 @@ from companion.telemetry import (
     HeartbeatReport,
     PositionReport,
     StatusTextReport,
+)
+from rotorlink.dialect import (
+    COMPANION_COMPONENT_ID,
+    MAV_CMD_USER_1,
+    MODE_DIAG_HOVER,
+    MODE_POSHOLD,
+    mavlink,
+    new_codec,
 )
 
 from .fake_autopilot import FakeAutopilot

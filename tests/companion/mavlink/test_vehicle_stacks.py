@@ -13,9 +13,11 @@ from typing import Any, TypeVar
 
 import pytest
 
-from companion.mavlink.dialect import COMPANION_COMPONENT_ID, mavlink, new_codec
 from companion.mavlink.memory import memory_link_pair
-from companion.mavlink.stacks import (
+from companion.mavlink.vehicle import POSITION_YAW_RATE_TYPE_MASK, VehicleConfig, open_vehicle
+from companion.telemetry import ActuatorReport, EscReport
+from rotorlink.dialect import COMPANION_COMPONENT_ID, mavlink, new_codec
+from rotorlink.stacks import (
     MAV_AUTOPILOT_ARDUPILOTMEGA,
     MAV_AUTOPILOT_PX4,
     ArduCopterMode,
@@ -23,8 +25,6 @@ from companion.mavlink.stacks import (
     Px4SubModeAuto,
     px4_custom_mode,
 )
-from companion.mavlink.vehicle import POSITION_YAW_RATE_TYPE_MASK, VehicleConfig, open_vehicle
-from companion.telemetry import ActuatorReport, EscReport
 
 T = TypeVar("T")
 FAST = VehicleConfig(heartbeat_period_s=0.1, command_timeout_s=0.1, command_retries=1)

@@ -10,7 +10,7 @@ import asyncio
 import socket
 from typing import Any, cast
 
-from companion.mavlink.dialect import new_codec
+from rotorlink.dialect import new_codec
 
 
 class UdpPeer(asyncio.DatagramProtocol):

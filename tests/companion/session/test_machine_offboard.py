@@ -21,15 +21,6 @@ import pytest
 from companion.diagnosis.plan import ExcitationPlan, PlanRefusal, plan_excitation
 from companion.diagnosis.result import DiagnosisResult, Verdict
 from companion.excitation import ExcitationConfig
-from companion.mavlink.stacks import (
-    ARDUPILOT,
-    PX4,
-    ArduCopterMode,
-    Px4MainMode,
-    Px4SubModeAuto,
-    Stack,
-    px4_custom_mode,
-)
 from companion.session import (
     Action,
     DiagnosticSession,
@@ -53,6 +44,15 @@ from companion.telemetry import (
     HeartbeatReport,
     PositionReport,
     TelemetryReport,
+)
+from rotorlink.stacks import (
+    ARDUPILOT,
+    PX4,
+    ArduCopterMode,
+    Px4MainMode,
+    Px4SubModeAuto,
+    Stack,
+    px4_custom_mode,
 )
 
 PATTERN = (1.0, 1.0, -1.0, -1.0)

@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 
-from companion.mavlink.dialect import (
+from rotorlink.dialect import (
     ACTUATOR_GROUP_DIAG,
     COMPANION_COMPONENT_ID,
     MAVLINK_MSG_ID_ESC_STATUS,

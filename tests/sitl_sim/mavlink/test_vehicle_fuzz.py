@@ -7,7 +7,7 @@ import math
 import random
 from typing import Any
 
-from companion.mavlink.dialect import (
+from rotorlink.dialect import (
     COMPANION_COMPONENT_ID,
     FORCE_DISARM_MAGIC,
     mavlink,

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.mavlink.dialect import mavlink
+from rotorlink.dialect import mavlink
 from sitl_sim.mavlink import HomePosition, MavlinkVehicle
 from sitl_sim.personality.select import build_face
 from sitl_sim.vehicle import SimVehicle

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from companion.mavlink.dialect import mavlink
-from companion.mavlink.stacks import ArduCopterMode as M
+from rotorlink.dialect import mavlink
+from rotorlink.stacks import ArduCopterMode as M
 from tests.sitl_sim.personality.helpers import NULL, Rig, lockin, pattern_of
 
 #: Each test flies the personality's vehicle in-process for many simulated seconds:

@@ -8,7 +8,7 @@ from typing import Any
 
 import pytest
 
-from companion.mavlink.dialect import mavlink, new_codec
+from rotorlink.dialect import mavlink, new_codec
 from sitl_sim.mavlink import HomePosition
 from sitl_sim.personality.select import build_face
 from sitl_sim.vehicle import SimVehicle

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from companion.mavlink.dialect import mavlink
-from companion.mavlink.stacks import px4_split
+from rotorlink.dialect import mavlink
+from rotorlink.stacks import px4_split
 from sitl_sim.personality.px4 import (
     AUTO_LAND,
     AUTO_LOITER,

@@ -3,11 +3,11 @@
 Also carries ArduPilot's ESC_TELEMETRY_1_TO_4 (11030, as in ardupilotmega.xml) so the
 companion understands a real ArduPilot's ESC telemetry.
 
-``mavlink`` is the mavgen-generated module (``companion/mavlink/dialect_gen/rotorhealth.py``,
-built from ``rotorhealth.xml`` by :mod:`companion.mavlink.gen_dialect`). Use it exactly
+``mavlink`` is the mavgen-generated module (``rotorlink/dialect_gen/rotorhealth.py``,
+built from ``rotorhealth.xml`` by :mod:`rotorlink.gen_dialect`). Use it exactly
 like ``pymavlink.dialects.v20.common``::
 
-    from companion.mavlink.dialect import mavlink, new_codec
+    from rotorlink.dialect import mavlink, new_codec
 
     mav = new_codec(source_system=1, source_component=1)
     frame = mav.esc_status_encode(0, time_usec, rpm, voltage, current).pack(mav)
@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from typing import Any, Final
 
-from companion.mavlink.dialect_gen import rotorhealth as mavlink
+from rotorlink.dialect_gen import rotorhealth as mavlink
 
 __all__ = [
     "ACTUATOR_GROUP_DIAG",

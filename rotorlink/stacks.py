@@ -29,7 +29,7 @@ import enum
 from dataclasses import dataclass
 from typing import Final
 
-from companion.mavlink.dialect import MODE_DIAG_HOVER, MODE_LAND, MODE_NAMES, MODE_POSHOLD, mavlink
+from rotorlink.dialect import MODE_DIAG_HOVER, MODE_LAND, MODE_NAMES, MODE_POSHOLD, mavlink
 
 __all__ = [
     "ARDUCOPTER_MODES",

@@ -8,7 +8,7 @@
     the CRC_EXTRA values (ESC_INFO 251, ESC_STATUS 10) interoperate with PX4,
     QGroundControl and MAVSDK.
 
-    common.xml is not committed here: companion/mavlink/gen_dialect.py places
+    common.xml is not committed here: rotorlink/gen_dialect.py places
     the installed pymavlink's common.xml (and its includes) next to a copy of
     this file before running mavgen.
   -->

@@ -1,8 +1,8 @@
 """Regenerate the rotor-health MAVLink dialect module with pymavlink's mavgen.
 
-Run ``python -m companion.mavlink.gen_dialect`` after changing
-``companion/mavlink/rotorhealth.xml`` (or after upgrading pymavlink) and commit
-``companion/mavlink/dialect_gen/rotorhealth.py``. A test regenerates the module and
+Run ``python -m rotorlink.gen_dialect`` after changing
+``rotorlink/rotorhealth.xml`` (or after upgrading pymavlink) and commit
+``rotorlink/dialect_gen/rotorhealth.py``. A test regenerates the module and
 checks it is identical to the committed one.
 
 Notes

@@ -1,1 +1,0 @@
-"""Generated code (mavgen); do not edit. Regenerate with ``python -m companion.mavlink.gen_dialect``."""
