@@ -23,9 +23,9 @@ import sys
 import time
 from typing import Any
 
-from companion.mavlink.link import UdpLink, open_link
-from companion.mavlink.memory import memory_link_pair
-from companion.mavlink.vehicle import (
+from companion.adapters.mavlink.link import UdpLink, open_link
+from companion.adapters.mavlink.memory import memory_link_pair
+from companion.adapters.mavlink.vehicle import (
     ID_ACTUATOR_OUTPUT_STATUS,
     ID_ESC_STATUS,
     Vehicle,

@@ -26,10 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
+from companion.adapters.history import HistoryStore
+from companion.adapters.mqtt import MqttReporter
 from companion.config import MqttConfig
 from companion.diagnosis.result import DiagnosisResult, Verdict
-from companion.history import HistoryStore
-from companion.mqtt import MqttReporter
 from companion.reports import SessionReport, session_finished_event
 from companion.trend import TrendPoint, assess_trend
 

@@ -28,7 +28,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from companion.mavlink.fastpath import FrameDecoder  # noqa: E402
+from companion.adapters.mavlink.fastpath import FrameDecoder  # noqa: E402
 from rotorlink.dialect import mavlink, new_codec  # noqa: E402
 
 RATE_HZ = 250.0

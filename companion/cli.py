@@ -22,10 +22,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from companion.adapters.logsetup import setup_logging
 from companion.config import DEFAULT_CONFIG_PATH, Config, apply_overrides, load_config
 from companion.diagnosis.result import Verdict
 from companion.errors import ConfigError, RotorHealthError
-from companion.logsetup import setup_logging
 
 __all__ = ["EXIT_ERROR", "EXIT_INCONCLUSIVE", "EXIT_OK", "main", "main_entry"]
 
@@ -168,7 +168,7 @@ def _positive_int(text: str) -> int:
 
 
 def _history(args: argparse.Namespace) -> int:
-    from companion.history import read_history
+    from companion.adapters.history import read_history
     from companion.history_report import history_payload, render_history_text
 
     # The config gives the state directory and the vehicle's mass (the history

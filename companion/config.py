@@ -22,7 +22,7 @@ Public API (what :mod:`companion.cli` and :mod:`companion.service` call)::
         # [session] mapped onto the session core's GateConfig / AbortLimits /
         # ExcitationConfig (degrees -> radians)
     cfg.build_trigger_config() -> companion.trigger.AutoTriggerConfig
-    cfg.build_vehicle_config() -> companion.mavlink.vehicle.VehicleConfig
+    cfg.build_vehicle_config() -> companion.adapters.mavlink.vehicle.VehicleConfig
     cfg.build_history_config() -> companion.environment_model.HistoryConfig
         # [vehicle] mass_kg for the history test's payload covariate
     parse_mqtt_url(url: str) -> MqttEndpoint         # host, port, username, password, tls
@@ -62,8 +62,8 @@ from urllib.parse import unquote, urlsplit
 from companion.errors import ConfigError
 
 if TYPE_CHECKING:
+    from companion.adapters.mavlink.vehicle import VehicleConfig as VehicleCoreConfig
     from companion.environment_model import HistoryConfig as HistoryCoreConfig
-    from companion.mavlink.vehicle import VehicleConfig as VehicleCoreConfig
     from companion.session import SessionConfig as SessionCoreConfig
     from companion.trigger import AutoTriggerConfig as AutoTriggerCoreConfig
 
@@ -141,7 +141,7 @@ def _optional(check: Check) -> Check:
 
 def _connect_url(v: Any) -> str | None:
     # The MAVLink layer's own parser is the one truth about --connect syntax.
-    from companion.mavlink.link import parse_connect_url
+    from companion.adapters.mavlink.link import parse_connect_url
 
     try:
         parse_connect_url(str(v))
@@ -233,7 +233,7 @@ class _Section:
                 object.__setattr__(self, f.name, value.value())
 
 
-_VEHICLE = "companion.mavlink.vehicle.config:VehicleConfig"
+_VEHICLE = "companion.adapters.mavlink.vehicle.config:VehicleConfig"
 _SESSION = "companion.session.config:SessionConfig"
 _GATE = "companion.session.config:GateConfig"
 _ABORT = "companion.session.config:AbortLimits"
@@ -286,7 +286,7 @@ class MavlinkConfig(_Section):
     ACTUATOR_OUTPUT_STATUS (>= 100 Hz, i.e. >= 20 samples per 5 Hz excitation
     period, 4x the diagnosis' minimum), ``slow_rate_hz`` for ATTITUDE,
     LOCAL_POSITION_NED and EXTENDED_SYS_STATE. Defaults are the MAVLink
-    layer's (``companion.mavlink.vehicle.VehicleConfig``). ``rx_batch_s``: on UDP
+    layer's (``companion.adapters.mavlink.vehicle.VehicleConfig``). ``rx_batch_s``: on UDP
     links, read the socket at most this often while telemetry flows [s] (one
     wake-up per batch instead of per datagram; 0 reads every datagram at once).
     ``sysid`` is the vehicle's system id, which the companion shares (the
@@ -476,8 +476,8 @@ class Config:
         return kwargs
 
     def build_vehicle_config(self) -> VehicleCoreConfig:
-        """The MAVLink proxy's config (``companion.mavlink.vehicle.VehicleConfig``)."""
-        from companion.mavlink.vehicle import VehicleConfig
+        """The MAVLink proxy's config (``companion.adapters.mavlink.vehicle.VehicleConfig``)."""
+        from companion.adapters.mavlink.vehicle import VehicleConfig
 
         m = self.mavlink
         try:

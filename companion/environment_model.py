@@ -10,7 +10,7 @@ place that decides "global change" over the history; :mod:`companion.trend`
 stays as the description of the lock-in common mode (environment, degradation,
 stable) in the report's text.
 
-Public API (pure: no I/O, no clocks; :mod:`companion.history` builds the sessions)::
+Public API (pure: no I/O, no clocks; :mod:`companion.adapters.history` builds the sessions)::
 
     HistorySession(time_s, ln_speed=nan, ln_p_w3=nan, ln_cm=nan, ln_current_ac_dc=nan,
                    air_density_kg_m3=nan, payload_kg=nan, bus_voltage_v=nan,

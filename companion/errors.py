@@ -41,7 +41,7 @@ class SigningError(LinkError):
     """A MAVLink 2 signing key could not be read or is malformed.
 
     The key file format is the protocol's (:mod:`rotorlink.signing`, shared with the
-    emulator); ``companion.mavlink.signing`` re-raises its ``SigningKeyError`` as this.
+    emulator); ``companion.adapters.mavlink.signing`` re-raises its ``SigningKeyError`` as this.
     """
 
 

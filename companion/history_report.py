@@ -1,6 +1,6 @@
 """What ``rotor-health history`` prints: the stored sessions, baseline, trend and history test.
 
-Public API (pure; :func:`companion.history.read_history` does the reading)::
+Public API (pure; :func:`companion.adapters.history.read_history` does the reading)::
 
     session_report(record: SessionRecord) -> SessionReport
         # the stored session as the report the service sent (no trend)
@@ -29,7 +29,7 @@ from datetime import UTC, datetime
 from typing import Any
 
 from companion.diagnosis.result import DiagnosisResult
-from companion.history import HistoryView, SessionRecord, StoredBaseline, VehicleHistory
+from companion.history_records import HistoryView, SessionRecord, StoredBaseline, VehicleHistory
 from companion.reports import VERDICT_TABLE, SessionReport, iso_utc, json_safe
 
 __all__ = [

@@ -34,14 +34,15 @@ from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
 
+from companion.adapters.history import HistoryStore
+from companion.adapters.mavlink.link import open_link
+from companion.adapters.mavlink.signing import load_signing_key
+from companion.adapters.mavlink.vehicle import CommandRequest, Vehicle, open_vehicle
+from companion.adapters.mqtt import MqttReporter
+from companion.adapters.sdnotify import SdNotifier, run_watchdog
 from companion.config import Config
 from companion.diagnosis import Baseline, DiagnosisConfig, SessionFeatures
 from companion.errors import BaselineError, LinkError, StateStoreError, VehicleError
-from companion.history import HistoryStore
-from companion.mavlink.link import open_link
-from companion.mavlink.signing import load_signing_key
-from companion.mavlink.vehicle import CommandRequest, Vehicle, open_vehicle
-from companion.mqtt import MqttReporter
 from companion.offboard import ARDUPILOT_PARAMS, PX4_PARAMS
 from companion.reports import (
     SessionReport,
@@ -51,7 +52,6 @@ from companion.reports import (
     session_started_event,
     session_state_event,
 )
-from companion.sdnotify import SdNotifier, run_watchdog
 from companion.session import (
     Action,
     CoreDiagnosis,

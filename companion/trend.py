@@ -12,7 +12,7 @@ change on every rotor, the "global change" with its indicator, size and
 delay, is decided in one place, :func:`companion.environment_model.assess_history`
 (the environment model and the CUSUM across sessions).
 
-Public API (pure functions, no I/O; :mod:`companion.history` builds the points)::
+Public API (pure functions, no I/O; :mod:`companion.adapters.history` builds the points)::
 
     TrendPoint(time_s, cm, bus_voltage_v=nan, temperature_c=nan)
     TrendConfig(min_sessions=6, alpha=0.05, min_change=0.02, ...)

@@ -34,5 +34,5 @@ Import the submodules directly (this package imports nothing eagerly):
     bytes`` (32 raw bytes, or a passphrase -> SHA-256 as MAVProxy),
     ``key_from_passphrase(text)``, ``signing_timestamp(unix_s)``; they raise
     :class:`~rotorlink.signing.SigningKeyError`. The companion's link adapter
-    (``companion.mavlink.signing``) builds its codec set-up on them.
+    (``companion.adapters.mavlink.signing``) builds its codec set-up on them.
 """

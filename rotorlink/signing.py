@@ -3,7 +3,7 @@
 A key file holds either exactly 32 raw bytes (the key itself) or a passphrase,
 hashed with SHA-256 the way MAVProxy's ``signing setup`` does, so one file keys the
 emulator, the companion and a MAVProxy ground station. The companion's link adapter
-(``companion.mavlink.signing``) adds the codec set-up and turns
+(``companion.adapters.mavlink.signing``) adds the codec set-up and turns
 :class:`SigningKeyError` into its own ``SigningError``.
 """
 

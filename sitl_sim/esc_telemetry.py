@@ -224,7 +224,7 @@ class EscTelemetryModel:
 # for the message's stream slot and the receiver's read. Uniform, not a heavy
 # tail: the companion stamps an untimestamped ESC message with the vehicle time
 # of the timestamped message just before it in the stream
-# (companion/mavlink/vehicle/decode.py), which bounds the error by about one stream
+# (companion/adapters/mavlink/vehicle/decode.py), which bounds the error by about one stream
 # period instead of letting the receiver's own scheduling delays through.
 _LATENCY_S = 0.002
 _JITTER_S = 0.005

@@ -47,6 +47,55 @@ KNOWN_EXCEPTIONS: dict[tuple[str, str], str] = {}
 #: The one companion module that may import sitl_sim (it starts the bundled emulator).
 COMPANION_MAY_IMPORT_SIM = ("companion/demo.py",)
 
+#: The companion's pure cores, at the top of ``companion/`` (each name and its
+#: submodules): no sockets, no event loop, no database, no files.
+CORES = (
+    "companion.diagnosis",
+    "companion.session",
+    "companion.environment",
+    "companion.environment_model",
+    "companion.errors",
+    "companion.excitation",
+    "companion.history_records",
+    "companion.history_report",
+    "companion.offboard",
+    "companion.reports",
+    "companion.telemetry",
+    "companion.trend",
+    "companion.trigger",
+)
+#: The I/O adapters: everything that touches the outside (MAVLink link and vehicle
+#: proxy, MQTT, the SQLite store, systemd notify, logging set-up).
+ADAPTERS = "companion.adapters"
+#: Entry points and wiring, also at the top: they import cores and adapters alike
+#: (``config`` builds the adapters' configs, ``demo`` starts the bundled emulator).
+WIRING = (
+    "companion",
+    "companion.__main__",
+    "companion.cli",
+    "companion.config",
+    "companion.demo",
+    "companion.service",
+)
+#: What no core may import, not even through another module: the I/O libraries.
+#: (The protocol comes through :data:`SHARED_PROTOCOL`, not pymavlink.)
+IO_MODULES = (
+    "socket",
+    "selectors",
+    "ssl",
+    "asyncio",
+    "threading",
+    "subprocess",
+    "sqlite3",
+    "aiomqtt",
+    "serial",
+    "pymavlink",
+    "mavsdk",
+)
+#: Cores that need one of :data:`IO_MODULES` or an adapter anyway, each with why
+#: (``(file, module)`` -> reason). None does today; this list only shrinks.
+CORE_EXCEPTIONS: dict[tuple[str, str], str] = {}
+
 
 def _module_file(module: str) -> Path | None:
     base = ROOT.joinpath(*module.split("."))
@@ -185,7 +234,7 @@ def test_what_sitl_sim_may_import_stays_within_the_core() -> None:
 
 
 def test_companion_never_imports_sitl_sim_outside_its_demo() -> None:
-    files = sorted((ROOT / "companion").rglob("*.py"))
+    files = _companion_files()
     bad = [
         f"{_rel(path)}:{line}: imports {module}"
         for path in files
@@ -214,13 +263,105 @@ def test_sitl_sim_speaks_the_shared_protocol() -> None:
         assert module in used
 
 
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _companion_files() -> list[Path]:
+    files = sorted((ROOT / "companion").rglob("*.py"))
+    assert len(files) > 40, "companion not found where this test expects it"
+    return files
+
+
+def test_every_companion_module_is_a_core_an_adapter_or_wiring() -> None:
+    unplaced = [
+        _rel(path)
+        for path in _companion_files()
+        if not _within(_module_name(path), (*CORES, ADAPTERS)) and _module_name(path) not in WIRING
+    ]
+    assert not unplaced, (
+        "say whether each is a pure core (CORES), an I/O adapter (companion/adapters/) "
+        "or wiring (WIRING):\n" + "\n".join(unplaced)
+    )
+
+
+def _first_party_and_io(path: Path) -> list[tuple[int, str]]:
+    """The imports of ``path`` that the core rule looks at (one regex per name first:
+    the generated dialect is megabytes and imports none of them)."""
+    found: list[tuple[int, str]] = []
+    for package in ("companion", SHARED_PROTOCOL, "sitl_sim", *IO_MODULES):
+        found += imports_of(path, package)
+    return sorted(set(found))
+
+
+def core_violations() -> tuple[list[tuple[str, int, str]], set[str]]:
+    """``(file, line, module)`` of every adapter, wiring, emulator or I/O module a
+    core reaches (through the cores and the shared protocol), and what was seen."""
+    todo = [path for path in _companion_files() if _within(_module_name(path), CORES)]
+    seen = {_module_name(path) for path in todo}
+    bad: list[tuple[str, int, str]] = []
+    while todo:
+        path = todo.pop()
+        for line, dep in _first_party_and_io(path):
+            if _within(dep, IO_MODULES) or not _within(dep, (*CORES, SHARED_PROTOCOL)):
+                if dep != "companion":  # the package's __init__ (it imports nothing)
+                    bad.append((_rel(path), line, dep))
+                continue
+            parts = dep.split(".")
+            for k in range(1, len(parts) + 1):
+                name = ".".join(parts[:k])
+                file = _module_file(name)
+                if name not in seen and file is not None:
+                    seen.add(name)
+                    todo.append(file)
+    return bad, seen
+
+
+def test_cores_import_no_adapter_and_no_io() -> None:
+    bad, seen = core_violations()
+    assert "companion.diagnosis.decision" in seen  # the walk does follow imports
+    assert "rotorlink.stacks" in seen  # and into the shared protocol
+    bad = [v for v in bad if (v[0], v[2]) not in CORE_EXCEPTIONS]
+    assert not bad, "a pure core reaches I/O or the service's edge:\n" + "\n".join(
+        f"{file}:{line}: imports {module}" for file, line, module in bad
+    )
+
+
+def test_core_exceptions_are_still_needed() -> None:
+    seen = {(file, module) for file, _, module in core_violations()[0]}
+    stale = sorted(set(CORE_EXCEPTIONS) - seen)
+    assert not stale, f"fixed, remove from CORE_EXCEPTIONS: {stale}"
+
+
+@pytest.mark.parametrize(
+    "source",
+    [
+        "import asyncio",
+        "from companion.adapters.mqtt import MqttReporter",
+        "from companion.adapters import history",
+        "import sqlite3",
+        "from pymavlink import mavutil",
+        "from companion.service import RotorHealthService",
+        "def f():\n    import socket",
+    ],
+)
+def test_the_core_check_sees_io_and_adapters(source: str) -> None:
+    where = ROOT / "companion" / "probe.py"
+    found = [
+        m for package in ("companion", *IO_MODULES) for _, m in imports_of(where, package, source)
+    ]
+    assert found
+    assert all(_within(m, IO_MODULES) or not _within(m, CORES) for m in found)
+
+
 @pytest.mark.parametrize(
     ("source", "module"),
     [
         ("from companion.session import DiagnosticSession", "companion.session"),
-        ("import companion.mqtt as m", "companion.mqtt"),
-        ("from companion import history", "companion.history"),
-        ("from companion.mavlink import signing", "companion.mavlink.signing"),
+        ("import companion.adapters.mqtt as m", "companion.adapters.mqtt"),
+        ("from companion.adapters import history", "companion.adapters.history"),
+        ("from companion.adapters.mavlink import signing", "companion.adapters.mavlink.signing"),
         ("from ... import config", "companion.config"),
         ("def f():\n    from companion.errors import LinkError", "companion.errors"),
         ("import importlib\nimportlib.import_module('companion.service')", "companion.service"),
@@ -229,7 +370,7 @@ def test_sitl_sim_speaks_the_shared_protocol() -> None:
 )
 def test_the_check_sees_every_form_of_import(source: str, module: str) -> None:
     # A file two packages below companion/, so that "..." means companion.
-    where = ROOT / "companion" / "mavlink" / "link" / "probe.py"
+    where = ROOT / "companion" / "adapters" / "mavlink" / "probe.py"
     found = [m for _, m in imports_of(where, "companion", source)]
     assert module in found
     assert forbidden_for_sim(module)

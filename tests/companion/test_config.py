@@ -166,7 +166,7 @@ def test_diagnosis_passthrough_builds_with_a_factory() -> None:
 
 
 def test_vehicle_config_builds_the_mavlink_type() -> None:
-    vehicle_mod = pytest.importorskip("companion.mavlink.vehicle")
+    vehicle_mod = pytest.importorskip("companion.adapters.mavlink.vehicle")
     cfg = parse_config("[mavlink]\nsysid = 7\nfast_rate_hz = 250\n")
     vc = cfg.build_vehicle_config()
     assert isinstance(vc, vehicle_mod.VehicleConfig)
@@ -260,9 +260,9 @@ def test_an_empty_file_builds_exactly_the_cores_defaults() -> None:
     # One vocabulary of defaults: a key left out of the TOML means the core's own
     # default, never a second number written in this layer (offset_rate_hz was
     # 60 here and 100 in the core; the excitation amplitude 0.013 and 0.03).
+    from companion.adapters.mavlink.vehicle import VehicleConfig
     from companion.diagnosis.config import DiagnosisConfig
     from companion.environment_model import HistoryConfig
-    from companion.mavlink.vehicle import VehicleConfig
     from companion.session import SessionConfig
     from companion.trigger import AutoTriggerConfig
 

@@ -12,10 +12,10 @@ from typing import Any
 
 import pytest
 
-import companion.history
+import companion.adapters.history
+from companion.adapters.history import DB_FILENAME, HistoryStore
 from companion.cli import EXIT_ERROR, EXIT_OK, main
 from companion.diagnosis.result import DiagnosisResult, Verdict
-from companion.history import DB_FILENAME, HistoryStore
 from companion.reports import SessionReport
 
 T0 = datetime(2026, 12, 1, 12, 0, tzinfo=UTC)
@@ -266,7 +266,7 @@ def test_reading_beside_an_open_write_transaction(
         code, out, err = _run(capsys, "--state-dir", str(tmp_path), "--json")
         elapsed_s = time.monotonic() - t0
         assert (code, err) == (EXIT_OK, "")
-        assert elapsed_s < companion.history.DEFAULT_BUSY_TIMEOUT_S / 2
+        assert elapsed_s < companion.adapters.history.DEFAULT_BUSY_TIMEOUT_S / 2
         assert _no_nan(out)["vehicles"][0]["n_sessions"] == 4  # the committed ones
         writer._conn.execute("COMMIT")  # the reader held no lock that stops it
         writer.record_session(_report(6, Verdict.HEALTHY, cm=0.002))
@@ -281,7 +281,7 @@ def test_a_database_locked_for_too_long_is_exit_2_with_one_line(
 ) -> None:
     """Rollback journal (WAL refused, e.g. a network mount) and a writer that keeps the lock."""
     _fill(tmp_path)
-    monkeypatch.setattr(companion.history, "DEFAULT_BUSY_TIMEOUT_S", 0.2)
+    monkeypatch.setattr(companion.adapters.history, "DEFAULT_BUSY_TIMEOUT_S", 0.2)
     raw = sqlite3.connect(tmp_path / DB_FILENAME, isolation_level=None)
     try:
         assert raw.execute("PRAGMA journal_mode=DELETE").fetchone()[0] == "delete"

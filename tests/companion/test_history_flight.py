@@ -42,8 +42,8 @@ from typing import Any
 
 import pytest
 
+from companion.adapters.history import HistoryStore
 from companion.environment_model import INDICATORS, HistoryConfig, standardised_residuals
-from companion.history import HistoryStore
 from companion.reports import SEVERITY_NOTICE
 from rotorlink.dialect import COMPANION_COMPONENT_ID
 from sitl_sim.params import friction_for_fraction

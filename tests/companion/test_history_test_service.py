@@ -20,10 +20,10 @@ from typing import Any, cast
 import numpy as np
 
 from companion import session
+from companion.adapters.history import HistoryStore, read_history
 from companion.config import parse_config
 from companion.diagnosis.result import DiagnosisResult, Verdict
 from companion.environment_model import HistorySession, HistoryStatus
-from companion.history import HistoryStore, read_history
 from companion.history_report import history_payload, render_history_text
 from companion.reports import SEVERITY_NOTICE, SessionReport
 from companion.service import RotorHealthService

@@ -7,8 +7,8 @@ from typing import Any
 
 import pytest
 
+from companion.adapters.mavlink.vehicle import scaled_pressure_report
 from companion.environment import air_density_kg_m3
-from companion.mavlink.vehicle import scaled_pressure_report
 from rotorlink.dialect import mavlink
 from sitl_sim.params import Environment
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
+from companion.adapters.mavlink.vehicle import scaled_pressure_report
 from companion.environment import air_density_kg_m3
-from companion.mavlink.vehicle import scaled_pressure_report
 from rotorlink.dialect import mavlink
 from sitl_sim.mavlink import DEFAULT_HOME
 from sitl_sim.params import Environment, isa_pressure_pa
