@@ -18,7 +18,9 @@ import enum
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Final
 
+from rotorlink.dialect import mavlink
 from sitl_sim.vehicle import (
     LANDED_IN_AIR,
     LANDED_ON_GROUND,
@@ -63,10 +65,11 @@ COARSE_GUIDANCE_DT_S = 0.01
 #: A position target within this of the vehicle counts as reached [m].
 REACHED_M = 0.3
 
-SEV_CRITICAL = 2
-SEV_WARNING = 4
-SEV_NOTICE = 5
-SEV_INFO = 6
+#: STATUSTEXT severities (common.xml MAV_SEVERITY).
+SEV_CRITICAL: Final[int] = mavlink.MAV_SEVERITY_CRITICAL
+SEV_WARNING: Final[int] = mavlink.MAV_SEVERITY_WARNING
+SEV_NOTICE: Final[int] = mavlink.MAV_SEVERITY_NOTICE
+SEV_INFO: Final[int] = mavlink.MAV_SEVERITY_INFO
 
 
 @dataclass(frozen=True)
@@ -141,16 +144,29 @@ class RtlPhase(enum.Enum):
 
 
 # SET_POSITION_TARGET type_mask bits (common.xml POSITION_TARGET_TYPEMASK).
-MASK_POS = 0b111
-MASK_VEL = 0b111 << 3
-MASK_ACC = 0b111 << 6
-MASK_FORCE = 1 << 9
-MASK_YAW = 1 << 10
-MASK_YAW_RATE = 1 << 11
-FRAME_LOCAL_NED = 1
-FRAME_LOCAL_OFFSET_NED = 7
-FRAME_BODY_NED = 8
-FRAME_BODY_OFFSET_NED = 9
+MASK_POS: Final[int] = (
+    mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE
+)
+MASK_VEL: Final[int] = (
+    mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+)
+MASK_ACC: Final[int] = (
+    mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+)
+MASK_FORCE: Final[int] = mavlink.POSITION_TARGET_TYPEMASK_FORCE_SET
+MASK_YAW: Final[int] = mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+MASK_YAW_RATE: Final[int] = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+# SET_POSITION_TARGET_LOCAL_NED coordinate frames (common.xml MAV_FRAME).
+FRAME_LOCAL_NED: Final[int] = mavlink.MAV_FRAME_LOCAL_NED
+FRAME_LOCAL_OFFSET_NED: Final[int] = mavlink.MAV_FRAME_LOCAL_OFFSET_NED
+FRAME_BODY_NED: Final[int] = mavlink.MAV_FRAME_BODY_NED
+FRAME_BODY_OFFSET_NED: Final[int] = mavlink.MAV_FRAME_BODY_OFFSET_NED
 
 
 def _wrap(angle: float) -> float:

@@ -74,7 +74,7 @@ class CommandTap:
 def _last_vehicle_mode(f: RelayFlight) -> int | None:
     """custom_mode of the latest vehicle HEARTBEAT the ground station has."""
     for m in reversed(f.gcs.log[-300:]):
-        if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1:
+        if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1:
             return int(m.custom_mode)
     return None
 
@@ -88,18 +88,21 @@ def _wait_mode(f: RelayFlight, mode: int, timeout_s: float = 60.0) -> None:
     f.gcs.wait_for(
         "HEARTBEAT",
         timeout_s,
-        lambda m: m.get_srcComponent() == 1 and m.custom_mode == mode,
+        lambda m: m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1 and m.custom_mode == mode,
         since=mark,
     )
 
 
 def _set_mode(f: RelayFlight, stack: Stack, mode: int) -> None:
-    assert f.gcs.command(mavlink.MAV_CMD_DO_SET_MODE, *stack.set_mode_params(mode)) == 0
+    assert (
+        f.gcs.command(mavlink.MAV_CMD_DO_SET_MODE, *stack.set_mode_params(mode))
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
 
 
 def _arm(f: RelayFlight) -> None:
     for _ in range(10):
-        if f.gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0:
+        if f.gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED:
             return
         f.gcs.pump(1.0)
     raise AssertionError("arming refused")
@@ -111,13 +114,19 @@ def fly_to_hold(f: RelayFlight, stack: Stack, altitude_m: float = 5.0) -> None:
         # ArduCopter: GUIDED, arm, NAV_TAKEOFF (param7 = altitude above home), LOITER.
         _set_mode(f, stack, GUIDED)
         _arm(f)
-        assert f.gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, altitude_m) == 0
+        assert (
+            f.gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, altitude_m)
+            == mavlink.MAV_RESULT_ACCEPTED
+        )
     else:
         # PX4: MIS_TAKEOFF_ALT, arm, NAV_TAKEOFF with NaN, AUTO.LOITER by itself.
         f.set_param("MIS_TAKEOFF_ALT", altitude_m)
         _arm(f)
         nan = math.nan
-        assert f.gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, nan, nan, nan, nan, nan, nan, nan) == 0
+        assert (
+            f.gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, nan, nan, nan, nan, nan, nan, nan)
+            == mavlink.MAV_RESULT_ACCEPTED
+        )
     mark = len(f.gcs.log)
     f.gcs.wait_for(
         "LOCAL_POSITION_NED", 90.0, lambda m: m.z < -(altitude_m - 0.3) and abs(m.vz) < 0.2,
@@ -294,7 +303,9 @@ def test_companion_killed_mid_session_px4_failsafe_leaves_offboard(
     beat = f.gcs.wait_for(
         "HEARTBEAT",
         10.0,
-        lambda m: m.get_srcComponent() == 1 and m.custom_mode != PX4_OFFBOARD,
+        lambda m: (
+            m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1 and m.custom_mode != PX4_OFFBOARD
+        ),
         since=mark,
     )
     assert beat.custom_mode in (PX4_RTL, PX4_LOITER)

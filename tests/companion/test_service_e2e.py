@@ -74,9 +74,14 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
             cwd=REPO, env=ENV, stdout=subprocess.DEVNULL, stderr=log,
         )  # fmt: skip
     try:
-        gcs.wait_for("HEARTBEAT", 20.0, lambda m: m.get_srcComponent() == 1)
-        assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
-        assert gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0) == 0
+        gcs.wait_for(
+            "HEARTBEAT", 20.0, lambda m: m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+        )
+        assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+        assert (
+            gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0)
+            == mavlink.MAV_RESULT_ACCEPTED
+        )
         gcs.wait_for("EXTENDED_SYS_STATE", 30.0, lambda m: m.landed_state == 2)
         f = Flight(proc, gcs, comp_port, tmp / "state", log_path)
         rc, _out, err = _run_companion(
@@ -120,7 +125,7 @@ def test_healthy_vehicle_is_healthy_and_the_ground_station_sees_it(flight: Fligh
         m for m in flight.gcs.log[mark:]
         if m.get_type() == "STATUSTEXT" and m.get_srcComponent() == COMPANION_COMPONENT_ID
     ]  # fmt: skip
-    assert any(m.text.startswith("RH: ") and m.severity == 6 for m in texts)
+    assert any(m.text.startswith("RH: ") and m.severity == mavlink.MAV_SEVERITY_INFO for m in texts)
     verdicts = [
         m.value for m in flight.gcs.log[mark:]
         if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == "RH_VERDICT"
@@ -181,7 +186,10 @@ def test_sigterm_mid_session_restores_poshold(flight: Flight) -> None:
         flight.gcs.wait_for(
             "HEARTBEAT",
             60.0,
-            lambda m: m.get_srcComponent() == 1 and m.custom_mode == MODE_DIAG_HOVER,
+            lambda m: (
+                m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+                and m.custom_mode == MODE_DIAG_HOVER
+            ),
         )
         flight.gcs.pump(2.0)  # into the measurement
         proc.send_signal(signal.SIGTERM)
@@ -190,7 +198,10 @@ def test_sigterm_mid_session_restores_poshold(flight: Flight) -> None:
         flight.gcs.wait_for(
             "HEARTBEAT",
             5.0,
-            lambda m: m.get_srcComponent() == 1 and m.custom_mode == MODE_POSHOLD,
+            lambda m: (
+                m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+                and m.custom_mode == MODE_POSHOLD
+            ),
             since=mark,
         )
         back_s = time.monotonic() - t0
@@ -216,7 +227,9 @@ def test_diag_refused_on_the_ground_is_inconclusive_with_the_reason(tmp_path: Pa
         cwd=REPO, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
     try:
-        gcs.wait_for("HEARTBEAT", 20.0, lambda m: m.get_srcComponent() == 1)
+        gcs.wait_for(
+            "HEARTBEAT", 20.0, lambda m: m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+        )
         f = Flight(proc, gcs, comp_port, tmp_path / "state", tmp_path / "x.log")
         rc, rep, err = _diagnose(f, "--no-gate")
         assert rc == 3, err[-2000:]

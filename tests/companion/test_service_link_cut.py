@@ -40,7 +40,7 @@ def test_link_cut_mid_session_aborts_and_the_vehicle_is_back_in_poshold(tmp_path
                 for msg, w in zip(flight.gcs.log, flight.gcs.wall, strict=True):
                     if (
                         msg.get_type() == "HEARTBEAT"
-                        and msg.get_srcComponent() == 1
+                        and msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
                         and msg.custom_mode == MODE_DIAG_HOVER
                     ):
                         state["diag_wall"] = w

@@ -137,13 +137,23 @@ class RelayFlight:
                 args, cwd=REPO, env=ENV, stdout=subprocess.DEVNULL, stderr=log
             )
         mark = len(self.gcs.log)
-        self.gcs.wait_for("HEARTBEAT", 30.0, lambda m: m.get_srcComponent() == 1, since=mark)
+        self.gcs.wait_for(
+            "HEARTBEAT",
+            30.0,
+            lambda m: m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1,
+            since=mark,
+        )
         self.booted_at = time.monotonic()
 
     def take_off(self, altitude_m: float = 5.0) -> None:
         """Arm, take off, wait until airborne."""
-        assert self.gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
-        assert self.gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, altitude_m) == 0
+        assert (
+            self.gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+        )
+        assert (
+            self.gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, altitude_m)
+            == mavlink.MAV_RESULT_ACCEPTED
+        )
         mark = len(self.gcs.log)
         self.gcs.wait_for("EXTENDED_SYS_STATE", 60.0, lambda m: m.landed_state == 2, since=mark)
 
@@ -173,7 +183,10 @@ class RelayFlight:
     def vehicle_mode(self, within_s: float = 3.0) -> int:
         """custom_mode of the next vehicle HEARTBEAT."""
         beat = self.gcs.wait_for(
-            "HEARTBEAT", within_s, lambda m: m.get_srcComponent() == 1, since=len(self.gcs.log)
+            "HEARTBEAT",
+            within_s,
+            lambda m: m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1,
+            since=len(self.gcs.log),
         )
         return int(beat.custom_mode)
 
@@ -300,7 +313,7 @@ class ServiceProc:
         return self.log_path.read_text(errors="replace")
 
     def trigger(self, timeout_s: float = 30.0) -> int:
-        """Ask for a session until the service ACKs; the ACK result (0 = accepted)."""
+        """Ask for a session until the service ACKs; the ACK result (MAV_RESULT)."""
         end = time.monotonic() + timeout_s
         result = -1
         while time.monotonic() < end:
@@ -308,8 +321,8 @@ class ServiceProc:
                 result = self.flight.gcs.command(MAV_CMD_USER_1, 1, target=COMPANION_COMPONENT_ID)
             except AssertionError:
                 continue  # the service is not up yet, or the link lost the ACK
-            if result == 0:
-                return 0
+            if result == mavlink.MAV_RESULT_ACCEPTED:
+                return result
             self.flight.gcs.pump(0.5)
         return result
 

@@ -142,7 +142,14 @@ class MavFuzzer:
                 0, 3, self.sysid, 1, [rng.uniform(-0.01, 0.01) for _ in range(4)] + [0.0] * 4
             )
         if pick == 1:
-            return mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3)
+            return mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                mavlink.MAV_AUTOPILOT_INVALID,
+                0,
+                0,
+                mavlink.MAV_STATE_ACTIVE,
+                3,
+            )
         return mavlink.MAVLink_named_value_float_message(0, b"RH_FUZZ", rng.random())
 
     def _tick(self) -> None:

@@ -329,7 +329,10 @@ class MavConn:
         return self.wait_for(
             "HEARTBEAT",
             timeout_s,
-            lambda m: m.get_srcSystem() == self.target_system and m.get_srcComponent() == 1,
+            lambda m: (
+                m.get_srcSystem() == self.target_system
+                and m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+            ),
         )
 
     def of(self, type_: str, since: int = 0) -> list[Any]:
@@ -531,7 +534,7 @@ class _Sitl:
             timeout_s,
             lambda m: (
                 m.get_srcSystem() == self.sysid
-                and m.get_srcComponent() == 1
+                and m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
                 and m.custom_mode == custom_mode
             ),
         )

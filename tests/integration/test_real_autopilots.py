@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from rotorlink.dialect import COMPANION_COMPONENT_ID
+from rotorlink.dialect import COMPANION_COMPONENT_ID, mavlink
 from rotorlink.stacks import ArduCopterMode, Px4MainMode, Px4SubModeAuto, px4_custom_mode
 from tests.harness.real_sitl import MavConn, arducopter_sitl, px4_sitl
 
@@ -98,7 +98,10 @@ def test_companion_session_on_real_arducopter(tmp_path: Path) -> None:
         ac.gcs.set_param("SIM_VIB_MOT_MAX", 250)  # rpm in ESC telemetry (0 without it)
         ac.take_off(10.0)
         ac.hold()
-        assert ac.gcs.set_message_interval(36, 50.0) == 0  # SERVO_OUTPUT_RAW to the GCS
+        assert (
+            ac.gcs.set_message_interval(mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 50.0)
+            == mavlink.MAV_RESULT_ACCEPTED
+        )  # to the GCS
         state = tmp_path / "state"
         outcomes: list[tuple[str, int, dict[str, Any]]] = []
         for label, engine_mul in (("healthy", None), ("weak motor 3", 0.949)):
@@ -129,7 +132,7 @@ def test_companion_session_on_real_arducopter(tmp_path: Path) -> None:
             modes = [
                 int(m.custom_mode)
                 for m in ac.gcs.of("HEARTBEAT", mark)
-                if m.get_srcComponent() == 1
+                if m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
             ]
             assert ArduCopterMode.GUIDED in modes, (modes, rep)
             assert ac.mode() == ArduCopterMode.LOITER
@@ -171,7 +174,9 @@ def test_companion_on_real_px4_refuses_without_esc_telemetry_and_runs_ungated(
         assert rep["verdict"] == "inconclusive"
         assert "ESC telemetry" in rep["reason"], rep["reason"]
         modes = {
-            int(m.custom_mode) for m in px.gcs.of("HEARTBEAT", mark) if m.get_srcComponent() == 1
+            int(m.custom_mode)
+            for m in px.gcs.of("HEARTBEAT", mark)
+            if m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
         }
         assert offboard not in modes
         # Ungated: the whole excitation runs in OFFBOARD and comes back to AUTO.LOITER,
@@ -185,7 +190,9 @@ def test_companion_on_real_px4_refuses_without_esc_telemetry_and_runs_ungated(
         assert rc == 3, err[-3000:]
         assert rep["verdict"] == "inconclusive", rep
         modes_seen = [
-            int(m.custom_mode) for m in px.gcs.of("HEARTBEAT", mark) if m.get_srcComponent() == 1
+            int(m.custom_mode)
+            for m in px.gcs.of("HEARTBEAT", mark)
+            if m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
         ]
         assert offboard in modes_seen, modes_seen
         assert px.mode() == loiter

@@ -32,7 +32,9 @@ def _autopilot_heartbeat(conn, autopilot: int):  # type: ignore[no-untyped-def]
     return conn.wait_for(
         "HEARTBEAT",
         30,
-        lambda m: m.get_srcComponent() == 1 and m.autopilot == autopilot,
+        lambda m: (
+            m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1 and m.autopilot == autopilot
+        ),
     )
 
 
@@ -54,13 +56,17 @@ def test_arducopter_takeoff_hold_and_companion_telemetry(arducopter: ArduCopterS
         mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
         mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
     ):
-        assert comp.set_message_interval(msg_id, 20) == 0, msg_id
+        assert comp.set_message_interval(msg_id, 20) == mavlink.MAV_RESULT_ACCEPTED, msg_id
     # ...and a stream ArduPilot does not have is refused, not silently accepted.
-    assert comp.set_message_interval(MAVLINK_MSG_ID_ESC_STATUS, 20) != 0
+    assert comp.set_message_interval(MAVLINK_MSG_ID_ESC_STATUS, 20) != mavlink.MAV_RESULT_ACCEPTED
 
     mark = len(comp.log)
     comp.pump(10.0)  # 40 s of vehicle time at speedup 4: the hold must last
-    beats = [m for m in comp.of("HEARTBEAT", mark) if m.get_srcComponent() == 1]
+    beats = [
+        m
+        for m in comp.of("HEARTBEAT", mark)
+        if m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+    ]
     assert beats, "no autopilot heartbeat on the companion link"
     assert all(b.base_mode & ARMED for b in beats)
     assert all(b.custom_mode == ArduCopterMode.LOITER for b in beats)
@@ -84,13 +90,23 @@ def test_px4_takeoff_hold_and_companion_telemetry(px4: Px4Sitl) -> None:
     alt = px.take_off(10.0)
     assert 9.0 < alt < 11.0
 
-    assert comp.set_message_interval(mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, 50) == 0
-    assert comp.set_message_interval(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5) == 0
+    assert (
+        comp.set_message_interval(mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, 50)
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
+    assert (
+        comp.set_message_interval(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5)
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
 
     loiter = px4_custom_mode(Px4MainMode.AUTO, Px4SubModeAuto.LOITER)
     mark = len(comp.log)
     comp.pump(8.0)
-    beats = [m for m in comp.of("HEARTBEAT", mark) if m.get_srcComponent() == 1]
+    beats = [
+        m
+        for m in comp.of("HEARTBEAT", mark)
+        if m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+    ]
     assert beats, "no autopilot heartbeat on the companion link"
     assert all(b.base_mode & ARMED and b.custom_mode == loiter for b in beats)
     assert comp.of("EXTENDED_SYS_STATE", mark)[-1].landed_state == IN_AIR
@@ -104,6 +120,6 @@ def test_px4_takeoff_hold_and_companion_telemetry(px4: Px4Sitl) -> None:
 
     # Without RC, position mode is refused in the air (PX4's second, real ACK), and the
     # vehicle keeps loitering.
-    assert px.set_mode(Px4MainMode.POSCTL) != 0
+    assert px.set_mode(Px4MainMode.POSCTL) != mavlink.MAV_RESULT_ACCEPTED
     assert px.mode() == loiter
     assert px.alive()

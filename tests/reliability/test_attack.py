@@ -46,10 +46,30 @@ def _attacks(codec: Any) -> list[bytes]:
     """Unsigned frames from 'the companion' that would change mode, parameters or offsets."""
     msgs = [
         mavlink.MAVLink_command_long_message(
-            1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, MODE_DIAG_HOVER, 0, 0, 0, 0, 0
+            1,
+            1,
+            mavlink.MAV_CMD_DO_SET_MODE,
+            0,
+            mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            MODE_DIAG_HOVER,
+            0,
+            0,
+            0,
+            0,
+            0,
         ),
         mavlink.MAVLink_command_long_message(
-            1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, MODE_LAND, 0, 0, 0, 0, 0
+            1,
+            1,
+            mavlink.MAV_CMD_DO_SET_MODE,
+            0,
+            mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            MODE_LAND,
+            0,
+            0,
+            0,
+            0,
+            0,
         ),
         mavlink.MAVLink_command_long_message(  # disarm
             1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, FORCE_DISARM_MAGIC, 0, 0, 0, 0, 0
@@ -106,8 +126,10 @@ def test_signing_blocks_an_unkeyed_attacker_while_the_keyed_companion_works(
             flight.gcs.send(mavlink.MAVLink_param_request_read_message(1, 1, name.encode(), -1))
             got = flight.gcs.wait_for("PARAM_VALUE", 5.0, _named(name))
             assert got.param_value == pytest.approx(want), name
-        beat = flight.gcs.wait_for("HEARTBEAT", 3.0, lambda m: m.get_srcComponent() == 1)
-        assert beat.base_mode & 128  # still armed
+        beat = flight.gcs.wait_for(
+            "HEARTBEAT", 3.0, lambda m: m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+        )
+        assert beat.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # still armed
         # Each attempt is logged (rate-limited lines carry a count).
         assert "rejected unsigned or badly signed frame" in flight.emulator_log()
     finally:
@@ -133,7 +155,16 @@ class _Companion:
     def beat(self) -> None:
         now = time.monotonic()
         if now >= self.next_beat:
-            self.send(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+            self.send(
+                mavlink.MAVLink_heartbeat_message(
+                    mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                    mavlink.MAV_AUTOPILOT_INVALID,
+                    0,
+                    0,
+                    mavlink.MAV_STATE_ACTIVE,
+                    3,
+                )
+            )
             self.next_beat = now + 0.2
 
     def offsets(self, values: Sequence[float]) -> None:
@@ -182,13 +213,23 @@ def diag_companion(flight: RelayFlight) -> Iterator[_Companion]:
     for _ in range(10):
         comp.send(
             mavlink.MAVLink_command_long_message(
-                1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, MODE_DIAG_HOVER, 0, 0, 0, 0, 0
+                1,
+                1,
+                mavlink.MAV_CMD_DO_SET_MODE,
+                0,
+                mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                MODE_DIAG_HOVER,
+                0,
+                0,
+                0,
+                0,
+                0,
             )
         )
         comp.drive(0.5, 50.0, lambda t: [0.0] * 4)
         if any(
             m.get_type() == "HEARTBEAT"
-            and m.get_srcComponent() == 1
+            and m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
             and m.custom_mode == MODE_DIAG_HOVER
             for m in flight.gcs.log[mark:]
         ):
@@ -200,7 +241,12 @@ def diag_companion(flight: RelayFlight) -> Iterator[_Companion]:
     finally:
         # Silence: the vehicle falls back to POSHOLD by itself after 1 s (simulated).
         flight.gcs.wait_for(
-            "HEARTBEAT", 10.0, lambda m: m.get_srcComponent() == 1 and m.custom_mode == MODE_POSHOLD
+            "HEARTBEAT",
+            10.0,
+            lambda m: (
+                m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+                and m.custom_mode == MODE_POSHOLD
+            ),
         )
 
 
@@ -239,8 +285,16 @@ def test_offsets_outside_the_null_space_cannot_move_the_vehicle(
     for rate in (50.0, 250.0, 1000.0):
         att += comp.drive(1.5, rate, attack)
     attacked = _envelope(att, z0)
-    mode = gcs.wait_for("HEARTBEAT", 3.0, lambda m: m.get_srcComponent() == 1, since=len(gcs.log))
-    assert mode.base_mode & 128 and mode.custom_mode in (MODE_DIAG_HOVER, MODE_POSHOLD)
+    mode = gcs.wait_for(
+        "HEARTBEAT",
+        3.0,
+        lambda m: m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1,
+        since=len(gcs.log),
+    )
+    assert mode.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED and mode.custom_mode in (
+        MODE_DIAG_HOVER,
+        MODE_POSHOLD,
+    )
     # The vehicle's clip-then-project bounds the attack by the reference; the margins are
     # the reference's own size, not a tuning: any roll/pitch/thrust leakage at these
     # amplitudes would tilt by degrees and move metres.

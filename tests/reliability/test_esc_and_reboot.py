@@ -16,7 +16,7 @@ import subprocess
 
 import pytest
 
-from rotorlink.dialect import MODE_DIAG_HOVER, MODE_POSHOLD
+from rotorlink.dialect import MODE_DIAG_HOVER, MODE_POSHOLD, mavlink
 from tests.harness.flight import RelayFlight, ServiceProc
 from tests.harness.rewrite import EscDropout, MsgTap
 from tests.reliability.test_link_quality import diagnose_through_bad_radio
@@ -30,7 +30,7 @@ def _diag_hover_since(flight: RelayFlight, since: int) -> int | None:
     for i, m in enumerate(flight.gcs.log[since:], start=since):
         if (
             m.get_type() == "HEARTBEAT"
-            and m.get_srcComponent() == 1
+            and m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
             and m.custom_mode == MODE_DIAG_HOVER
         ):
             return i
@@ -79,7 +79,10 @@ def test_reboot_during_and_between_sessions_service_recovers(
         flight.gcs.wait_for(
             "HEARTBEAT",
             60.0,
-            lambda m: m.get_srcComponent() == 1 and m.custom_mode == MODE_DIAG_HOVER,
+            lambda m: (
+                m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+                and m.custom_mode == MODE_DIAG_HOVER
+            ),
         )
         flight.gcs.pump(2.0)
         # Reboot mid-session: power cut, new process, back in the air.

@@ -12,7 +12,7 @@ from typing import Any
 
 import pytest
 
-from rotorlink.dialect import MODE_DIAG_HOVER, MODE_POSHOLD
+from rotorlink.dialect import MODE_DIAG_HOVER, MODE_POSHOLD, mavlink
 from tests.harness.flight import RelayFlight
 from tests.harness.fuzz import KINDS, MavFuzzer
 
@@ -25,7 +25,7 @@ BATCH = 50  # per ~0.1 s: about 500 fuzz frames/s next to ~600 genuine ones
 def _in_diag_hover(flight: RelayFlight, since: int) -> bool:
     return any(
         m.get_type() == "HEARTBEAT"
-        and m.get_srcComponent() == 1
+        and m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
         and m.custom_mode == MODE_DIAG_HOVER
         for m in flight.gcs.log[since:]
     )
@@ -78,4 +78,4 @@ def test_fuzz_into_the_emulator_keeps_it_flying(flight: RelayFlight) -> None:
     new_log = flight.log_path.read_text(errors="replace")[len(log_before) :]
     assert "Traceback" not in new_log
     # And it still answers.
-    assert flight.gcs.command(31999) == 3
+    assert flight.gcs.command(31999) == mavlink.MAV_RESULT_UNSUPPORTED

@@ -215,5 +215,7 @@ def test_esc_dropout_zeroes_one_esc_and_keeps_the_header() -> None:
     assert out.rpm == [6000, 0, 6200, 6300]  # type: ignore[attr-defined]
     assert out.current[1] == 0.0 and out.current[2] == pytest.approx(5.2)  # type: ignore[attr-defined]
     assert out.get_seq() == 77 and out.time_usec == 123456  # type: ignore[attr-defined]
-    hb = mavlink.MAVLink_heartbeat_message(2, 0, 0, 0, 4, 3).pack(codec)
+    hb = mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
+    ).pack(codec)
     assert drop(hb) == hb

@@ -131,7 +131,13 @@ def test_esc_status_and_esc_info_round_trip() -> None:
 def test_codec_is_robust_against_garbage() -> None:
     rx = new_codec(255, 190)
     tx = new_codec(1, 1)
-    good = tx.heartbeat_encode(2, 0, 0, 16, 4).pack(tx)
+    good = tx.heartbeat_encode(
+        mavlink.MAV_TYPE_QUADROTOR,
+        mavlink.MAV_AUTOPILOT_GENERIC,
+        0,
+        dialect.MODE_POSHOLD,
+        mavlink.MAV_STATE_ACTIVE,
+    ).pack(tx)
     corrupted = bytearray(good)
     corrupted[-1] ^= 0xFF
     got = rx.parse_buffer(b"\x00\xfd\x01garbage" + bytes(corrupted) + good) or []

@@ -141,7 +141,10 @@ class MavClient:
         raise AssertionError(f"command {cmd} not acknowledged")
 
     def set_rate(self, msg_id: int, rate_hz: float) -> None:
-        assert self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / rate_hz) == 0
+        assert (
+            self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / rate_hz)
+            == mavlink.MAV_RESULT_ACCEPTED
+        )
 
 
 @dataclass
@@ -209,7 +212,11 @@ def emulator_with_client(
         emu = start_emulator(*extra, outs=[client.port])
         emu.clients.append(client)
         try:
-            client.wait_for("HEARTBEAT", STARTUP_S, lambda m: m.get_srcComponent() == 1)
+            client.wait_for(
+                "HEARTBEAT",
+                STARTUP_S,
+                lambda m: m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1,
+            )
         except AssertionError:
             raise AssertionError("emulator never spoke:\n" + emu.stderr()) from None
         return emu, client

@@ -140,7 +140,16 @@ def fly_until(client: MavClient, cond: Callable[[], bool], timeout_s: float) -> 
     """Pump (sending the companion heartbeat) until ``cond()``; fail after ``timeout_s``."""
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
-        client.send(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+        client.send(
+            mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                mavlink.MAV_AUTOPILOT_INVALID,
+                0,
+                0,
+                mavlink.MAV_STATE_ACTIVE,
+                3,
+            )
+        )
         client.pump(0.1)
         if cond():
             return
@@ -157,7 +166,12 @@ def test_flight_diag_hover_and_faults(
     # --- on the ground
     mark = len(client.log)
     # DIAG_HOVER refused on the ground
-    assert client.command(mavlink.MAV_CMD_DO_SET_MODE, 1, MODE_DIAG_HOVER) in (1, 2)
+    assert client.command(
+        mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_DIAG_HOVER
+    ) in (
+        mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
+        mavlink.MAV_RESULT_DENIED,
+    )
     client.wait_for("STATUSTEXT", 5, lambda m: "DIAG_HOVER refused" in m.text, since=mark)
 
     client.set_rate(MAVLINK_MSG_ID_ESC_STATUS, 250)
@@ -165,10 +179,16 @@ def test_flight_diag_hover_and_faults(
     client.set_rate(mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, 100)
 
     # --- arm, take off to 5 m, settle in POSHOLD
-    assert client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
-    assert client.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0) == 0
+    assert client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    assert (
+        client.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0)
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
     # a retried copy is ACKed too
-    assert client.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0) == 0
+    assert (
+        client.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0)
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
 
     def steady_at_5m() -> bool:
         pos = [m for m in client.log[-400:] if m.get_type() == "LOCAL_POSITION_NED"]
@@ -176,15 +196,21 @@ def test_flight_diag_hover_and_faults(
 
     fly_until(client, steady_at_5m, 30)
     fly_until(client, lambda: latest_time_s(client) > 0, 5)
-    beat = client.wait_for("HEARTBEAT", 5, lambda m: m.get_srcComponent() == 1)
-    assert beat.custom_mode == MODE_POSHOLD and beat.base_mode & 128  # POSHOLD, armed
+    beat = client.wait_for(
+        "HEARTBEAT", 5, lambda m: m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+    )
+    assert (
+        beat.custom_mode == MODE_POSHOLD and beat.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    )  # POSHOLD, armed
     assert (beat.type, beat.autopilot) == (2, 0)
 
     # heartbeats at 1 Hz in simulated time (counted against ESC_STATUS timestamps)
     t_esc, _ = series(client.log, "ESC_STATUS", "rpm")
     first = next(i for i, m in enumerate(client.log) if m.get_type() == "ESC_STATUS")
     beats = [
-        m for m in client.log[first:] if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1
+        m
+        for m in client.log[first:]
+        if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
     ]
     assert abs(len(beats) - (t_esc[-1] - t_esc[0])) <= 1.0
 
@@ -197,10 +223,12 @@ def test_flight_diag_hover_and_faults(
     # --- DIAG_HOVER accepted in steady POSHOLD (retry while the steady timer runs)
     end = time.monotonic() + 10
     while (
-        result := client.command(mavlink.MAV_CMD_DO_SET_MODE, 1, MODE_DIAG_HOVER)
-    ) != 0 and time.monotonic() < end:
+        result := client.command(
+            mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_DIAG_HOVER
+        )
+    ) != mavlink.MAV_RESULT_ACCEPTED and time.monotonic() < end:
         client.pump(0.2)
-    assert result == 0
+    assert result == mavlink.MAV_RESULT_ACCEPTED
 
     # --- stream 5 Hz null-space offsets for 4 simulated seconds at OFFSET_RATE_HZ,
     # phased on the vehicle's clock as the client best knows it (see vehicle_now); sent
@@ -216,7 +244,16 @@ def test_flight_diag_hover_and_faults(
             sent_at.append(t_now)
             next_offset_s = max(next_offset_s + 1.0 / OFFSET_RATE_HZ, t_now)
         if time.monotonic() - last_hb > 0.2:
-            client.send(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+            client.send(
+                mavlink.MAVLink_heartbeat_message(
+                    mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                    mavlink.MAV_AUTOPILOT_INVALID,
+                    0,
+                    0,
+                    mavlink.MAV_STATE_ACTIVE,
+                    3,
+                )
+            )
             last_hb = time.monotonic()
         client.pump(0.0025)
     # The last offset goes in one datagram with a PARAM_REQUEST_READ: the vehicle takes
@@ -242,12 +279,15 @@ def test_flight_diag_hover_and_faults(
     t_last_offset, t_after_offset = bracket(client, reply)
     # heartbeats at 50 Hz to time the mode change
     heartbeat = mavlink.MAVLINK_MSG_ID_HEARTBEAT
-    assert client.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, heartbeat, 1e6 / 50) == 0
+    assert (
+        client.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, heartbeat, 1e6 / 50)
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
     fly_until(
         client,
         lambda: any(
             m.get_type() == "HEARTBEAT"
-            and m.get_srcComponent() == 1
+            and m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
             and m.custom_mode == MODE_POSHOLD
             for m in client.log[mark:]
         ),
@@ -313,7 +353,7 @@ def test_flight_diag_hover_and_faults(
             t_seen = msg.time_usec * 1e-6
         elif (
             msg.get_type() == "HEARTBEAT"
-            and msg.get_srcComponent() == 1
+            and msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
             and msg.custom_mode == MODE_POSHOLD
         ):
             t_mode = t_seen
@@ -346,5 +386,5 @@ def test_flight_diag_hover_and_faults(
     assert change[2] > np.max(np.abs(change[[0, 1, 3]])), change
 
     # --- land, and a clean stop on SIGINT
-    assert client.command(mavlink.MAV_CMD_NAV_LAND) == 0
+    assert client.command(mavlink.MAV_CMD_NAV_LAND) == mavlink.MAV_RESULT_ACCEPTED
     assert emu.stop() == 0

@@ -53,15 +53,29 @@ def test_mavproxy_receives_vehicle_and_companion_statustext(
     try:
         emu = start_emulator("--speedup", "2", outs=[gcs_port, companion.port])
         emu.clients.append(companion)
-        companion.wait_for("HEARTBEAT", STARTUP_S, lambda m: m.get_srcComponent() == 1)
+        companion.wait_for(
+            "HEARTBEAT", STARTUP_S, lambda m: m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+        )
         # Give MAVProxy a moment to detect the vehicle, then speak as the companion.
         end = time.monotonic() + 3
         while time.monotonic() < end:
-            companion.send(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+            companion.send(
+                mavlink.MAVLink_heartbeat_message(
+                    mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                    mavlink.MAV_AUTOPILOT_INVALID,
+                    0,
+                    0,
+                    mavlink.MAV_STATE_ACTIVE,
+                    3,
+                )
+            )
             companion.pump(0.3)
-        companion.send(mavlink.MAVLink_statustext_message(6, b"RH: healthy (test)"))
+        companion.send(
+            mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_INFO, b"RH: healthy (test)")
+        )
         assert (
-            companion.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+            companion.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            == mavlink.MAV_RESULT_ACCEPTED
         )  # the vehicle says "Armed"
         companion.pump(2.0)
         assert emu.stop() == 0

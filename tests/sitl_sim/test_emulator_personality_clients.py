@@ -111,7 +111,9 @@ def test_mavsdk_flies_the_px4_personality(start_emulator: Callable[..., Emulator
 
 def _beat_in(mode: int) -> Callable[[Any], bool]:
     def cond(msg: Any) -> bool:
-        return bool(msg.get_srcComponent() == 1 and msg.custom_mode == mode)
+        return bool(
+            msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1 and msg.custom_mode == mode
+        )
 
     return cond
 
@@ -173,11 +175,18 @@ def test_mavproxy_names_the_ardupilot_personalitys_modes(
             "--autopilot", "ardupilot", "--speedup", "1", outs=[gcs_port, companion.port]
         )
         emu.clients.append(companion)
-        companion.wait_for("HEARTBEAT", STARTUP_S, lambda m: m.get_srcComponent() == 1)
+        companion.wait_for(
+            "HEARTBEAT", STARTUP_S, lambda m: m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+        )
         assert printed("Detected vehicle 1:1", STARTUP_S), "".join(lines)
         assert printed("Mode STABILIZE", 30), "".join(lines)  # ArduCopter boots in STABILIZE
         for mode in (ArduCopterMode.GUIDED, ArduCopterMode.LOITER):
-            assert companion.command(mavlink.MAV_CMD_DO_SET_MODE, 1, mode) == 0
+            assert (
+                companion.command(
+                    mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode
+                )
+                == mavlink.MAV_RESULT_ACCEPTED
+            )
             companion.wait_for("HEARTBEAT", 10, _beat_in(int(mode)))
             assert printed(f"Mode {mode.name}", 30), "".join(lines)
         assert emu.stop() == 0
@@ -196,14 +205,23 @@ def test_pymavlink_sees_the_personality_over_udp(
     emulator_with_client: Callable[..., tuple[Emulator, MavClient]], autopilot: str
 ) -> None:
     emu, client = emulator_with_client("--autopilot", autopilot, "--esc-rate", "20")
-    hb = client.wait_for("HEARTBEAT", 10, lambda m: m.get_srcComponent() == 1)
-    assert hb.autopilot == (3 if autopilot == "ardupilot" else 12)
+    hb = client.wait_for(
+        "HEARTBEAT", 10, lambda m: m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+    )
+    assert hb.autopilot == (
+        mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+        if autopilot == "ardupilot"
+        else mavlink.MAV_AUTOPILOT_PX4
+    )
     client.send(mavlink.MAVLink_param_request_read_message(1, 1, b"SIM_ESC_RATE", -1))
     value = client.wait_for("PARAM_VALUE", 10, lambda m: m.param_id == "SIM_ESC_RATE")
     assert value.param_value == 20.0
     if autopilot == "ardupilot":
         set_interval = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
-        assert client.command(set_interval, MAVLINK_MSG_ID_ESC_STATUS, 10_000) == 2  # DENIED
+        assert (
+            client.command(set_interval, MAVLINK_MSG_ID_ESC_STATUS, 10_000)
+            == mavlink.MAV_RESULT_DENIED
+        )
         client.set_rate(mavlink.MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4, 100.0)
         msg = client.wait_for("ESC_TELEMETRY_1_TO_4", 10)
         assert all(isinstance(v, int) for v in msg.voltage)

@@ -28,7 +28,12 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
 
 def _vehicle_beat(client: MavClient, since: int) -> Any:
-    return client.wait_for("HEARTBEAT", 5, lambda m: m.get_srcComponent() == 1, since=since)
+    return client.wait_for(
+        "HEARTBEAT",
+        5,
+        lambda m: m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1,
+        since=since,
+    )
 
 
 def test_signing_keyed_client_works_unkeyed_client_is_rejected(
@@ -48,9 +53,13 @@ def test_signing_keyed_client_works_unkeyed_client_is_rejected(
         outs=[keyed.port, unkeyed.port, wrong.port],
     )
     emu.clients += [keyed, unkeyed, wrong]
-    first = keyed.wait_for("HEARTBEAT", STARTUP_S, lambda m: m.get_srcComponent() == 1)
+    first = keyed.wait_for(
+        "HEARTBEAT", STARTUP_S, lambda m: m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+    )
     assert first._signed  # verified against the key by the client's parser
-    unkeyed.wait_for("HEARTBEAT", 10, lambda m: m.get_srcComponent() == 1)
+    unkeyed.wait_for(
+        "HEARTBEAT", 10, lambda m: m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+    )
     # The wrongly keyed client cannot verify the vehicle's frames either; it only needs
     # to have heard from the emulator to know where to send.
     end = time.monotonic() + 10
@@ -65,16 +74,18 @@ def test_signing_keyed_client_works_unkeyed_client_is_rejected(
         other.send(mavlink.MAVLink_param_set_message(1, 1, b"SIM_M1_KT", 0.5, 9))
     mark = len(keyed.log)
     keyed.pump(1.0)
-    assert not _vehicle_beat(keyed, mark).base_mode & 128  # still disarmed
+    assert (
+        not _vehicle_beat(keyed, mark).base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    )  # still disarmed
     keyed.send(mavlink.MAVLink_param_request_read_message(1, 1, b"SIM_M1_KT", -1))
     value = keyed.wait_for("PARAM_VALUE", 5, lambda m: m.param_id == "SIM_M1_KT")
     assert value.param_value == pytest.approx(1.0)
 
     # Keyed: accepted.
-    assert keyed.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+    assert keyed.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
     mark = len(keyed.log)
     keyed.pump(0.6)
-    assert _vehicle_beat(keyed, mark).base_mode & 128
+    assert _vehicle_beat(keyed, mark).base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     assert "rejected unsigned or badly signed frame" in emu.stderr()
     assert emu.stop(signal.SIGTERM) == 0
 
@@ -99,8 +110,10 @@ def _fuzz_frames(rng: random.Random, n: int) -> list[bytes]:
         mavlink.MAVLink_set_actuator_control_target_message(
             0, ACTUATOR_GROUP_DIAG, 1, 1, [0.5] * 8
         ),
-        mavlink.MAVLink_statustext_message(6, b"fuzz"),
-        mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3),
+        mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_INFO, b"fuzz"),
+        mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
+        ),
         mavlink.MAVLink_param_request_list_message(1, 1),
     ]
     frames: list[bytes] = []
@@ -158,8 +171,11 @@ def test_fuzz_10000_frames_keeps_flying_and_answering(
     frames = _fuzz_frames(random.Random(20261213), 10_000)
     emu, client = emulator_with_client("--speedup", str(speedup), "--noise", "none")
     client.set_rate(MAVLINK_MSG_ID_ESC_STATUS, 100)
-    assert client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
-    assert client.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0) == 0
+    assert client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    assert (
+        client.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0)
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
     client.wait_for("STATUSTEXT", 30, lambda m: "Takeoff complete" in m.text)
 
     client.pump(0.5)
@@ -182,9 +198,9 @@ def test_fuzz_10000_frames_keeps_flying_and_answering(
     pos = client.wait_for("LOCAL_POSITION_NED", 5, since=len(client.log))
     assert pos.z == pytest.approx(-3.0, abs=0.3)
     beat = _vehicle_beat(client, len(client.log))
-    assert beat.base_mode & 128 and beat.custom_mode == MODE_POSHOLD
+    assert beat.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED and beat.custom_mode == MODE_POSHOLD
     # ... and answering.
-    assert client.command(31999) == 3  # UNSUPPORTED, but acknowledged
+    assert client.command(31999) == mavlink.MAV_RESULT_UNSUPPORTED  # but acknowledged
     client.send(mavlink.MAVLink_param_request_read_message(1, 1, b"SIM_M2_KT", -1))
     value = client.wait_for("PARAM_VALUE", 5, lambda m: m.param_id == "SIM_M2_KT")
     assert value.param_value == pytest.approx(1.0)

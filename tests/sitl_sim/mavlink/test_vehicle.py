@@ -89,7 +89,10 @@ def test_heartbeat_at_1hz_in_simulated_time_on_every_link(setup: Any) -> None:
         beats = peer.of_type("HEARTBEAT")
         assert len(beats) == 11  # t = 0, 1, ..., 10
         assert {(b.type, b.autopilot) for b in beats} == {(2, 0)}
-        assert all(b.get_srcSystem() == 1 and b.get_srcComponent() == 1 for b in beats)
+        assert all(
+            b.get_srcSystem() == 1 and b.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+            for b in beats
+        )
     assert vehicle.time_s == pytest.approx(10.0)
 
 
@@ -125,10 +128,18 @@ def test_every_command_copy_is_acked_and_the_vehicle_sees_each(setup: Any) -> No
 
 def test_refused_command_is_acked_with_reason_in_statustext(setup: Any) -> None:
     core, vehicle, gcs, companion = setup
-    command(companion, mavlink.MAV_CMD_DO_SET_MODE, 1, MODE_DIAG_HOVER)  # DIAG_HOVER on the ground
+    command(
+        companion,
+        mavlink.MAV_CMD_DO_SET_MODE,
+        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        MODE_DIAG_HOVER,
+    )  # DIAG_HOVER on the ground
     deliver(core, gcs, companion)
     (ack,) = companion.of_type("COMMAND_ACK")
-    assert (ack.command, ack.result) == (mavlink.MAV_CMD_DO_SET_MODE, 1)  # TEMPORARILY_REJECTED
+    assert (ack.command, ack.result) == (
+        mavlink.MAV_CMD_DO_SET_MODE,
+        mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
+    )
     assert not gcs.of_type("COMMAND_ACK")  # the ACK goes back where the command came from
     texts = [t.text for t in gcs.of_type("STATUSTEXT")]
     assert any("not airborne" in t for t in texts)
@@ -154,8 +165,17 @@ def test_request_message_answers_on_the_requesting_link(setup: Any) -> None:
 
 def test_companion_statustext_is_routed_to_the_ground_station_verbatim(setup: Any) -> None:
     core, _, gcs, companion = setup
-    companion.send(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
-    companion.send(mavlink.MAVLink_statustext_message(6, b"RH: healthy"))
+    companion.send(
+        mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+            mavlink.MAV_AUTOPILOT_INVALID,
+            0,
+            0,
+            mavlink.MAV_STATE_ACTIVE,
+            3,
+        )
+    )
+    companion.send(mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_INFO, b"RH: healthy"))
     deliver(core, gcs, companion)
     (text,) = gcs.of_type("STATUSTEXT")
     assert text.text == "RH: healthy"
@@ -167,7 +187,16 @@ def test_companion_statustext_is_routed_to_the_ground_station_verbatim(setup: An
 
 def test_message_for_the_companion_is_forwarded_not_acted_on(setup: Any) -> None:
     core, vehicle, gcs, companion = setup
-    companion.send(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+    companion.send(
+        mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+            mavlink.MAV_AUTOPILOT_INVALID,
+            0,
+            0,
+            mavlink.MAV_STATE_ACTIVE,
+            3,
+        )
+    )
     assert vehicle.companion_beats == 1
     command(gcs, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, target=COMPANION)
     deliver(core, gcs, companion)
@@ -234,7 +263,7 @@ def test_long_statustext_is_chunked() -> None:
     core = MavlinkVehicle(FakeVehicle(), n_links=1)
     gcs = Peer(core, 0, GCS)
     text = "x" * 120
-    core.send_statustext(6, text)
+    core.send_statustext(mavlink.MAV_SEVERITY_INFO, text)
     deliver(core, gcs)
     chunks = gcs.of_type("STATUSTEXT")
     assert [c.chunk_seq for c in chunks] == [0, 1, 2]
@@ -276,12 +305,34 @@ def test_signing_rejects_unsigned_commands_and_signs_everything_out() -> None:
     assert vehicle.calls == [] and vehicle.offsets == []
     assert vehicle.params["SIM_M1_KT"] == 1.0
     assert core.counters(0).rx_rejected_signature == 4
-    unkeyed.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))  # heartbeats may pass
+    unkeyed.send(
+        mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
+        )
+    )  # heartbeats may pass
     assert core.counters(0).rx_rejected_signature == 4
     fake_companion = Peer(core, 0, COMPANION)  # ... but do not count as companion liveness
-    fake_companion.send(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+    fake_companion.send(
+        mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+            mavlink.MAV_AUTOPILOT_INVALID,
+            0,
+            0,
+            mavlink.MAV_STATE_ACTIVE,
+            3,
+        )
+    )
     assert vehicle.companion_beats == 0
-    Peer(core, 0, COMPANION, key=KEY).send(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+    Peer(core, 0, COMPANION, key=KEY).send(
+        mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+            mavlink.MAV_AUTOPILOT_INVALID,
+            0,
+            0,
+            mavlink.MAV_STATE_ACTIVE,
+            3,
+        )
+    )
     assert vehicle.companion_beats == 1
     command(keyed, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert vehicle.calls == ["arm:True"]
@@ -289,7 +340,7 @@ def test_signing_rejects_unsigned_commands_and_signs_everything_out() -> None:
     frames = core.drain()
     assert frames and all(frame[2] & 0x01 for _, frame in frames)  # MAVLINK_IFLAG_SIGNED
     keyed.take(frames)
-    assert [a.result for a in keyed.of_type("COMMAND_ACK")] == [0]
+    assert [a.result for a in keyed.of_type("COMMAND_ACK")] == [mavlink.MAV_RESULT_ACCEPTED]
 
 
 def test_stream_schedule_rate_is_exact_over_a_long_run() -> None:

@@ -18,7 +18,15 @@ GCS = (255, 190)
 F_EXC_HZ = 5.0
 NULL = np.array([1.0, 1.0, -1.0, -1.0])
 #: type_mask 1528: position and yaw rate used; velocity, acceleration, yaw ignored.
-MASK_POS_YAW_RATE = 0b0000_0101_1111_1000
+MASK_POS_YAW_RATE = (
+    mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+)
 
 
 class Rig:
@@ -76,7 +84,7 @@ class Rig:
         return self.command(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, msg_id)
 
     def set_rate(self, msg_id: int, hz: float) -> None:
-        assert self.set_interval(msg_id, 1e6 / hz) == 0
+        assert self.set_interval(msg_id, 1e6 / hz) == mavlink.MAV_RESULT_ACCEPTED
 
     def heartbeat(self) -> Any:
         self.run(1.0)
@@ -88,7 +96,7 @@ class Rig:
         *,
         yaw_rate: float = 0.0,
         mask: int = MASK_POS_YAW_RATE,
-        frame: int = 1,
+        frame: int = mavlink.MAV_FRAME_LOCAL_NED,
         yaw: float = 0.0,
     ) -> None:
         self.gcs.send(

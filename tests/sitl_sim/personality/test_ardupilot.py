@@ -15,14 +15,38 @@ from tests.sitl_sim.personality.helpers import NULL, Rig, lockin, pattern_of
 #: slow (``make test`` runs them, ``make check`` skips them).
 pytestmark = pytest.mark.slow
 
-MASK_POS_ONLY = 0b0000_1101_1111_1000  # position used; velocity, accel, yaw, yaw rate ignored
+#: Position used; velocity, acceleration, yaw and yaw rate ignored (0b0000_1101_1111_1000).
+MASK_POS_ONLY = (
+    mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+)
+#: ArduCopter's HEARTBEAT.base_mode, disarmed in STABILIZE (real SITL: 81).
+BASE_MODE_STABILIZE = (
+    mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+    | mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+)
 
 
 def guided_hover(alt_m: float = 5.0, **kw: object) -> Rig:
     rig = Rig("ardupilot", **kw)  # type: ignore[arg-type]
-    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, M.GUIDED) == 0
-    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
-    assert rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m) == 0
+    assert (
+        rig.command(
+            mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, M.GUIDED
+        )
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    assert (
+        rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m)
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
     rig.run_until(lambda: rig.sim.landed_state == 2, 30)
     rig.run(2.0)
     return rig
@@ -30,45 +54,100 @@ def guided_hover(alt_m: float = 5.0, **kw: object) -> Rig:
 
 def test_heartbeat_boots_disarmed_in_stabilize() -> None:
     hb = Rig("ardupilot").heartbeat()
-    assert (hb.type, hb.autopilot, hb.custom_mode, hb.system_status) == (2, 3, 0, 3)
-    assert hb.base_mode == 81  # CUSTOM_MODE 1 | STABILIZE 16 | MANUAL_INPUT 64 (real SITL: 81)
+    assert (hb.type, hb.autopilot, hb.custom_mode, hb.system_status) == (
+        mavlink.MAV_TYPE_QUADROTOR,
+        mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+        M.STABILIZE,
+        mavlink.MAV_STATE_STANDBY,
+    )
+    assert hb.base_mode == BASE_MODE_STABILIZE  # (real SITL: 81)
 
 
 def test_mode_table_and_refusals() -> None:
     rig = Rig("ardupilot")
     for mode in (M.LOITER, M.POSHOLD, M.ALT_HOLD, M.GUIDED, M.STABILIZE):
-        assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, mode) == 0
+        assert (
+            rig.command(
+                mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode
+            )
+            == mavlink.MAV_RESULT_ACCEPTED
+        )
         assert rig.heartbeat().custom_mode == mode
-    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, M.GUIDED) == 0
-    assert rig.heartbeat().base_mode == 89  # + GUIDED_ENABLED, disarmed (real SITL: 89)
-    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+    assert (
+        rig.command(
+            mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, M.GUIDED
+        )
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
+    # + GUIDED_ENABLED, disarmed (real SITL: 89)
+    assert rig.heartbeat().base_mode == BASE_MODE_STABILIZE | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
     hb = rig.heartbeat()
     assert (hb.base_mode, hb.system_status) == (217, 3)  # armed on the ground: STANDBY
     assert any(m.text == "Arming motors" for m in rig.gcs.of_type("STATUSTEXT"))
-    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == 0
-    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, M.STABILIZE) == 0
-    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 99) == 4  # MAV_RESULT_FAILED
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_ACCEPTED
+    assert (
+        rig.command(
+            mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, M.STABILIZE
+        )
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
+    assert (
+        rig.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 99)
+        == mavlink.MAV_RESULT_FAILED
+    )
     assert any(m.text == "No such mode 99" for m in rig.gcs.of_type("STATUSTEXT"))
-    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 0, M.LOITER) == 2  # not a custom mode: DENIED
-    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, M.LAND) == 0
-    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 4  # LAND does not arm
+    assert (
+        rig.command(mavlink.MAV_CMD_DO_SET_MODE, 0, M.LOITER) == mavlink.MAV_RESULT_DENIED
+    )  # not a custom mode: DENIED
+    assert (
+        rig.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, M.LAND)
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
+    assert (
+        rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_FAILED
+    )  # LAND does not arm
     assert any(m.text == "Arm: Mode not armable" for m in rig.gcs.of_type("STATUSTEXT"))
 
 
 def test_takeoff_only_armed_and_in_a_takeoff_mode() -> None:
     rig = Rig("ardupilot")
-    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, M.GUIDED) == 0
-    assert rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0) == 4  # disarmed
-    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, M.STABILIZE) == 0
-    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+    assert (
+        rig.command(
+            mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, M.GUIDED
+        )
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
+    assert (
+        rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0) == mavlink.MAV_RESULT_FAILED
+    )  # disarmed
+    assert (
+        rig.command(
+            mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, M.STABILIZE
+        )
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
     # STABILIZE has no user takeoff
-    assert rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0) == 4
-    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, M.ALT_HOLD) == 0
+    assert (
+        rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0) == mavlink.MAV_RESULT_FAILED
+    )
+    assert (
+        rig.command(
+            mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, M.ALT_HOLD
+        )
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
     # ALT_HOLD cannot navigate (param3 0)
-    assert rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0) == 4
+    assert (
+        rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0) == mavlink.MAV_RESULT_FAILED
+    )
     assert rig.sim.landed_state == 1
     # param3 1: no navigation needed
-    assert rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 1, 0, 0, 0, 3.0) == 0
+    assert (
+        rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 1, 0, 0, 0, 3.0)
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
     rig.run_until(lambda: rig.sim.position_ned_m[2] < -2.8, 20)
     assert rig.heartbeat().custom_mode == M.ALT_HOLD
 
@@ -77,16 +156,20 @@ def test_setpoint_frames_offset_and_body() -> None:
     rig = guided_hover(5.0)
     yaw = rig.sim.attitude_rad[2]
     start = rig.sim.position_ned_m
-    rig.setpoint((1.0, 0.0, 0.0), mask=MASK_POS_ONLY, frame=7)  # LOCAL_OFFSET_NED
+    rig.setpoint((1.0, 0.0, 0.0), mask=MASK_POS_ONLY, frame=mavlink.MAV_FRAME_LOCAL_OFFSET_NED)
     rig.run(6.0)
     assert rig.sim.position_ned_m == pytest.approx((start[0] + 1, start[1], start[2]), abs=0.15)
     start = rig.sim.position_ned_m
-    rig.setpoint((0.0, 1.0, 0.0), mask=MASK_POS_ONLY, frame=9)  # BODY_OFFSET_NED: 1 m right
+    rig.setpoint(
+        (0.0, 1.0, 0.0), mask=MASK_POS_ONLY, frame=mavlink.MAV_FRAME_BODY_OFFSET_NED
+    )  # 1 m right
     rig.run(6.0)
     right = (-math.sin(yaw), math.cos(yaw))
     end = rig.sim.position_ned_m
     assert (end[0] - start[0], end[1] - start[1]) == pytest.approx(right, abs=0.15)
-    rig.setpoint((0.0, 0.0, 0.0), mask=MASK_POS_ONLY, frame=6)  # GLOBAL_RELATIVE_ALT: stop
+    rig.setpoint(
+        (0.0, 0.0, 0.0), mask=MASK_POS_ONLY, frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT
+    )  # stop
     rig.run(2.0)
     assert rig.sim.position_ned_m == pytest.approx(end, abs=0.15)
 
@@ -97,9 +180,18 @@ def test_guided_takeoff_climbs_holding_position_then_loiter_holds() -> None:
     assert math.hypot(n, e) < 0.1 and d == pytest.approx(-5.0, abs=0.15)
     hb = rig.heartbeat()
     assert hb.custom_mode == M.GUIDED
-    assert hb.base_mode == 81 | 8 | 128  # + GUIDED_ENABLED (position control) + SAFETY_ARMED
-    assert hb.system_status == 4
-    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, M.LOITER) == 0
+    assert hb.base_mode == (  # + position control, armed
+        BASE_MODE_STABILIZE
+        | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+        | mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    )
+    assert hb.system_status == mavlink.MAV_STATE_ACTIVE
+    assert (
+        rig.command(
+            mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, M.LOITER
+        )
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
     start = rig.sim.position_ned_m
     rig.run(5.0)
     end = rig.sim.position_ned_m
@@ -112,7 +204,12 @@ def test_guided_takes_position_setpoints_only_in_guided() -> None:
     rig.setpoint((2.0, 1.0, -6.0), mask=MASK_POS_ONLY)
     rig.run(8.0)
     assert rig.sim.position_ned_m == pytest.approx((2.0, 1.0, -6.0), abs=0.15)
-    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, M.LOITER) == 0
+    assert (
+        rig.command(
+            mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, M.LOITER
+        )
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
     rig.setpoint((0.0, 0.0, -5.0), mask=MASK_POS_ONLY)
     rig.run(3.0)
     assert rig.sim.position_ned_m == pytest.approx((2.0, 1.0, -6.0), abs=0.15)  # ignored
@@ -236,11 +333,13 @@ def test_refused_streams_and_loop_rate_limit() -> None:
         mavlink.MAVLINK_MSG_ID_ESC_INFO,
         mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,
     ):
-        assert rig.set_interval(msg_id, 5000) == 2
+        assert rig.set_interval(msg_id, 5000) == mavlink.MAV_RESULT_DENIED
         assert rig.gcs.of_type("STATUSTEXT")[-1].text == f"No ap_message for mavlink id ({msg_id})"
     servo = mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW
-    assert rig.set_interval(servo, 1e6 / 400) == 2  # faster than SCHED_LOOP_RATE
-    assert rig.set_interval(servo, 1e6 / 333) == 0
+    assert (
+        rig.set_interval(servo, 1e6 / 400) == mavlink.MAV_RESULT_DENIED
+    )  # faster than SCHED_LOOP_RATE
+    assert rig.set_interval(servo, 1e6 / 333) == mavlink.MAV_RESULT_ACCEPTED
     mark = len(rig.gcs.received)
     rig.run(1.0)
     assert len(rig.since(mark, "SERVO_OUTPUT_RAW")) == pytest.approx(333, abs=2)
@@ -266,7 +365,10 @@ def test_servo_output_raw_is_motor_pwm() -> None:
 
 def test_land_and_rtl_bring_it_down_and_disarm() -> None:
     rig = guided_hover(5.0)
-    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, M.LAND) == 0
+    assert (
+        rig.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, M.LAND)
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
     rig.run_until(lambda: not rig.sim.armed, 20)
     assert rig.heartbeat().custom_mode == M.LAND
     rig = guided_hover(5.0)
@@ -274,7 +376,7 @@ def test_land_and_rtl_bring_it_down_and_disarm() -> None:
     rig.set_param("RTL_LOIT_TIME", 1000)
     rig.setpoint((6.0, 0.0, -5.0), mask=MASK_POS_ONLY)
     rig.run(8.0)
-    assert rig.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH) == 0
+    assert rig.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH) == mavlink.MAV_RESULT_ACCEPTED
     assert rig.heartbeat().custom_mode == M.RTL
     top = rig.run_until(lambda: rig.sim.position_ned_m[2] < -6.8, 10)
     assert math.hypot(*rig.sim.position_ned_m[:2]) > 4.0  # climbs before it returns

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from rotorlink.dialect import mavlink
-from rotorlink.stacks import px4_split
+from rotorlink.stacks import Px4MainMode, Px4SubModeAuto, px4_split
 from sitl_sim.personality.px4 import (
     AUTO_LAND,
     AUTO_LOITER,
@@ -29,15 +29,20 @@ HOME_AMSL_M = 488.0
 
 def set_mode(rig: Rig, custom_mode: int) -> int:
     main, sub = px4_split(custom_mode)
-    return rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, main, sub)
+    return rig.command(
+        mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub
+    )
 
 
 def hover(alt_m: float | None = None, **kw: object) -> Rig:
     rig = Rig("px4", **kw)  # type: ignore[arg-type]
     if alt_m is not None:
         rig.set_param("MIS_TAKEOFF_ALT", alt_m)
-    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
-    assert rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, math.nan, math.nan, math.nan) == 0
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    assert (
+        rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, math.nan, math.nan, math.nan)
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
     rig.run_until(lambda: rig.face.autopilot_vehicle.mode == AUTO_LOITER, 30)  # type: ignore[attr-defined]
     rig.run(2.0)
     return rig
@@ -53,15 +58,28 @@ def stream_hold(rig: Rig, duration_s: float, rate_hz: float = 50.0) -> None:
 
 def test_heartbeat_boots_disarmed_in_auto_loiter() -> None:
     hb = Rig("px4").heartbeat()
-    assert (hb.type, hb.autopilot, hb.custom_mode, hb.system_status) == (2, 12, AUTO_LOITER, 3)
-    assert hb.custom_mode == 3 << 24 | 4 << 16
-    assert hb.base_mode == 1 | 4 | 8 | 16  # CUSTOM_MODE + AUTO + GUIDED + STABILIZE
+    assert (hb.type, hb.autopilot, hb.custom_mode, hb.system_status) == (
+        mavlink.MAV_TYPE_QUADROTOR,
+        mavlink.MAV_AUTOPILOT_PX4,
+        AUTO_LOITER,
+        mavlink.MAV_STATE_STANDBY,
+    )
+    assert hb.custom_mode == Px4SubModeAuto.LOITER << 24 | Px4MainMode.AUTO << 16
+    assert hb.base_mode == (
+        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        | mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+        | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+        | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+    )
 
 
 def test_takeoff_nan_climbs_to_mis_takeoff_alt_then_loiter() -> None:
     rig = Rig("px4")
-    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
-    assert rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, math.nan, math.nan, math.nan) == 0
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    assert (
+        rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, math.nan, math.nan, math.nan)
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
     assert rig.heartbeat().custom_mode == AUTO_TAKEOFF
     rig.run_until(lambda: rig.face.autopilot_vehicle.mode == AUTO_LOITER, 30)  # type: ignore[attr-defined]
     rig.run(3.0)
@@ -75,7 +93,7 @@ def test_takeoff_nan_climbs_to_mis_takeoff_alt_then_loiter() -> None:
 def test_takeoff_param7_is_amsl_with_mis_takeoff_alt_as_the_floor() -> None:
     rig = Rig("px4")
     rig.set_param("MIS_TAKEOFF_ALT", 3.0)
-    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
     assert (
         rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, math.nan, math.nan, HOME_AMSL_M + 6.0)
         == 0
@@ -85,9 +103,12 @@ def test_takeoff_param7_is_amsl_with_mis_takeoff_alt_as_the_floor() -> None:
     assert rig.sim.position_ned_m[2] == pytest.approx(-6.0, abs=0.1)
     rig = Rig("px4")
     rig.set_param("MIS_TAKEOFF_ALT", 3.0)
-    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
     # below home: the floor
-    assert rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, math.nan, math.nan, 1.0) == 0
+    assert (
+        rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, math.nan, math.nan, 1.0)
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
     rig.run_until(lambda: rig.face.autopilot_vehicle.mode == AUTO_LOITER, 30)  # type: ignore[attr-defined]
     rig.run(3.0)
     assert rig.sim.position_ned_m[2] == pytest.approx(-3.0, abs=0.1)
@@ -95,10 +116,13 @@ def test_takeoff_param7_is_amsl_with_mis_takeoff_alt_as_the_floor() -> None:
 
 def test_takeoff_while_disarmed_waits_for_arming() -> None:
     rig = Rig("px4")
-    assert rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, math.nan, math.nan, math.nan) == 0
+    assert (
+        rig.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, math.nan, math.nan, math.nan)
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
     rig.run(2.0)
     assert rig.heartbeat().custom_mode == AUTO_TAKEOFF and rig.sim.landed_state == 1
-    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
     rig.run_until(lambda: rig.face.autopilot_vehicle.mode == AUTO_LOITER, 30)  # type: ignore[attr-defined]
 
 
@@ -111,19 +135,19 @@ def test_loiter_holds_position() -> None:
 
 def test_offboard_refused_in_flight_without_setpoints_and_posctl_without_rc() -> None:
     rig = hover()
-    assert set_mode(rig, OFFBOARD) == 1  # TEMPORARILY_REJECTED
+    assert set_mode(rig, OFFBOARD) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
     assert "No offboard signal" in rig.gcs.of_type("STATUSTEXT")[-1].text
-    assert set_mode(rig, POSCTL) == 1
+    assert set_mode(rig, POSCTL) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
     stream_hold(rig, 0.2)
     rig.run(1.1)  # the stream stopped COM_OF_LOSS_T ago
-    assert set_mode(rig, OFFBOARD) == 1
+    assert set_mode(rig, OFFBOARD) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
     assert rig.heartbeat().custom_mode == AUTO_LOITER
 
 
 def test_offboard_accepted_while_setpoints_stream_and_takes_position() -> None:
     rig = hover()
     stream_hold(rig, 1.5)  # the real SITL accepted after 1.5 s of 50 Hz setpoints
-    assert set_mode(rig, OFFBOARD) == 0
+    assert set_mode(rig, OFFBOARD) == mavlink.MAV_RESULT_ACCEPTED
     end = rig.t + 6.0
     while rig.t < end:
         rig.setpoint((1.5, -1.0, -3.5))
@@ -140,7 +164,7 @@ def test_yaw_rate_excitation_is_the_null_space_pattern_with_position_held(
     rig = hover()
     rig.set_rate(mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, 250.0)
     stream_hold(rig, 1.0)
-    assert set_mode(rig, OFFBOARD) == 0
+    assert set_mode(rig, OFFBOARD) == mavlink.MAV_RESULT_ACCEPTED
     hold = rig.sim.position_ned_m
     mark, t0, _ = rig.excite(amp_deg_s, 4.0)
     msgs = [m for m in rig.since(mark, "ACTUATOR_OUTPUT_STATUS") if m.time_usec * 1e-6 > t0 + 1]
@@ -164,7 +188,7 @@ def test_offboard_loss_failsafe_after_com_of_loss_t(action: float, expected: int
     rig = hover()
     rig.set_param("COM_OBL_RC_ACT", action)
     stream_hold(rig, 1.0)
-    assert set_mode(rig, OFFBOARD) == 0
+    assert set_mode(rig, OFFBOARD) == mavlink.MAV_RESULT_ACCEPTED
     stream_hold(rig, 1.0)
     last = rig.t - 0.02  # the last setpoint went in one step before the stream ended
     texts_before = len(rig.gcs.of_type("STATUSTEXT"))
@@ -175,13 +199,13 @@ def test_offboard_loss_failsafe_after_com_of_loss_t(action: float, expected: int
     print(f"px4 COM_OBL_RC_ACT {action}: failsafe {delay:.3f} s after the last setpoint")
     assert delay == pytest.approx(1.0 + FAILSAFE_ACTION_DELAY_S, abs=0.04)  # real: 1.5-1.6 s
     assert len(rig.gcs.of_type("STATUSTEXT")) == texts_before  # the real one said nothing
-    assert rig.heartbeat().system_status == 5  # CRITICAL: failsafe active
+    assert rig.heartbeat().system_status == mavlink.MAV_STATE_CRITICAL  # failsafe active
 
 
 def test_rtl_after_offboard_loss_returns_lands_and_disarms() -> None:
     rig = hover()
     stream_hold(rig, 1.0)
-    assert set_mode(rig, OFFBOARD) == 0
+    assert set_mode(rig, OFFBOARD) == mavlink.MAV_RESULT_ACCEPTED
     end = rig.t + 5.0
     while rig.t < end:
         rig.setpoint((4.0, 2.0, -2.5))
@@ -194,7 +218,7 @@ def test_rtl_after_offboard_loss_returns_lands_and_disarms() -> None:
 
 def test_land_disarms_on_the_ground() -> None:
     rig = hover()
-    assert rig.command(mavlink.MAV_CMD_NAV_LAND) == 0
+    assert rig.command(mavlink.MAV_CMD_NAV_LAND) == mavlink.MAV_RESULT_ACCEPTED
     assert rig.heartbeat().custom_mode == AUTO_LAND
     rig.run_until(lambda: not rig.sim.armed, 20)
 
@@ -248,24 +272,32 @@ def test_output_streams_capped_at_the_publication_rate_and_intervals_as_px4() ->
     rig = Rig("px4")
     aos = mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS
     esc_telemetry = mavlink.MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4
-    assert rig.set_interval(aos, 1e6 / 250) == 0
+    assert rig.set_interval(aos, 1e6 / 250) == mavlink.MAV_RESULT_ACCEPTED
     assert rig.get_interval(aos) == 0
     assert rig.gcs.of_type("MESSAGE_INTERVAL")[-1].interval_us == 4000  # as asked
     mark = len(rig.gcs.received)
     rig.run(2.0)
     assert len(rig.since(mark, "ACTUATOR_OUTPUT_STATUS")) == pytest.approx(250, abs=2)  # 125 Hz
-    assert rig.set_interval(esc_telemetry, 5000) == 4  # FAILED
+    assert rig.set_interval(esc_telemetry, 5000) == mavlink.MAV_RESULT_FAILED
     assert rig.get_interval(esc_telemetry) == 0
     assert rig.gcs.of_type("MESSAGE_INTERVAL")[-1].interval_us == -1
 
 
 def test_mode_changes_while_disarmed_are_accepted_as_px4_does() -> None:
     rig = Rig("px4")
-    assert set_mode(rig, OFFBOARD) == 0  # no setpoint ever sent (real SITL: accepted)
+    assert (
+        set_mode(rig, OFFBOARD) == mavlink.MAV_RESULT_ACCEPTED
+    )  # no setpoint ever sent (real SITL: accepted)
     assert rig.heartbeat().custom_mode == OFFBOARD
-    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 1  # but arming needs the signal
+    assert (
+        rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    )  # but arming needs the signal
     assert not rig.sim.armed
-    assert set_mode(rig, POSCTL) == 0
-    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 99, 0) == 0  # unknown: ACCEPTED, ignored
+    assert set_mode(rig, POSCTL) == mavlink.MAV_RESULT_ACCEPTED
+    assert (
+        rig.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 99, 0)
+        == mavlink.MAV_RESULT_ACCEPTED
+    )  # unknown: ACCEPTED, ignored
     assert rig.heartbeat().custom_mode == POSCTL
-    assert set_mode(rig, AUTO_LOITER) == 0
+    assert set_mode(rig, AUTO_LOITER) == mavlink.MAV_RESULT_ACCEPTED

@@ -92,7 +92,11 @@ class FakeAutopilot:
                 base_mode |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
             self.send(
                 self.codec.heartbeat_encode(
-                    mavlink.MAV_TYPE_QUADROTOR, self.autopilot, base_mode, self.custom_mode, 4
+                    mavlink.MAV_TYPE_QUADROTOR,
+                    self.autopilot,
+                    base_mode,
+                    self.custom_mode,
+                    mavlink.MAV_STATE_ACTIVE,
                 )
             )
             await asyncio.sleep(self.heartbeat_period_s)

@@ -17,7 +17,7 @@ from companion.adapters.mavlink.link import ConnectUrl, Link, UdpLink, open_link
 from companion.adapters.mavlink.memory import memory_link_pair
 from companion.adapters.mavlink.signing import enable_signing, load_signing_key
 from companion.errors import ConfigError, LinkError, SigningError
-from rotorlink.dialect import COMPANION_COMPONENT_ID, mavlink, new_codec
+from rotorlink.dialect import COMPANION_COMPONENT_ID, MODE_POSHOLD, mavlink, new_codec
 
 from .udp_peer import UdpPeer
 
@@ -39,8 +39,14 @@ async def until(predicate: Callable[[], bool], timeout_s: float = 5.0) -> None:
             await asyncio.sleep(0.005)
 
 
-def heartbeat(codec: Any, custom_mode: int = 16) -> Any:
-    return codec.heartbeat_encode(2, 0, 129, custom_mode, 4)
+def heartbeat(codec: Any, custom_mode: int = MODE_POSHOLD) -> Any:
+    return codec.heartbeat_encode(
+        mavlink.MAV_TYPE_QUADROTOR,
+        mavlink.MAV_AUTOPILOT_GENERIC,
+        mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        custom_mode,
+        mavlink.MAV_STATE_ACTIVE,
+    )
 
 
 # -- URL parsing ---------------------------------------------------------------------------
@@ -90,9 +96,14 @@ def test_udpin_learns_peer_and_replies_to_pymavlink_common_peer() -> None:
             peer.target = ("127.0.0.1", link.local_address[1])
             peer.send(heartbeat(peer.codec))
             msg = await asyncio.wait_for(link.recv(), 5)
-            assert msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1
+            assert (
+                msg.get_type() == "HEARTBEAT"
+                and msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+            )
             assert link.send_nowait(
-                link.codec.command_ack_encode(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 0, 0, 1, 1)
+                link.codec.command_ack_encode(
+                    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAV_RESULT_ACCEPTED, 0, 0, 1, 1
+                )
             )
             ack = await peer.expect("COMMAND_ACK")
             assert ack.get_srcSystem() == 1 and ack.get_srcComponent() == COMPANION_COMPONENT_ID

@@ -42,6 +42,7 @@ from rotorlink.dialect import (
     mavlink,
     new_codec,
 )
+from rotorlink.stacks import ArduCopterMode
 
 from .fake_autopilot import FakeAutopilot
 from .udp_peer import UdpPeer
@@ -232,7 +233,7 @@ def test_command_long_retries_with_confirmation_and_returns_result() -> None:
             await until(lambda: fake.custom_mode == MODE_DIAG_HOVER)
 
             fake.results[mavlink.MAV_CMD_DO_SET_MODE] = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
-            assert await vehicle.set_mode(16) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+            assert await vehicle.set_mode(MODE_POSHOLD) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
 
             fake.drop_copies[mavlink.MAV_CMD_NAV_LAND] = 99
             with pytest.raises(VehicleError):
@@ -325,7 +326,15 @@ def test_statustext_chunking_round_trip_and_reassembly() -> None:
     async def main() -> None:
         autopilot, us = memory_link_pair()
         async with open_vehicle(us, FAST) as vehicle:
-            autopilot.send_nowait(autopilot.codec.heartbeat_encode(2, 0, 0, MODE_POSHOLD, 4))
+            autopilot.send_nowait(
+                autopilot.codec.heartbeat_encode(
+                    mavlink.MAV_TYPE_QUADROTOR,
+                    mavlink.MAV_AUTOPILOT_GENERIC,
+                    0,
+                    MODE_POSHOLD,
+                    mavlink.MAV_STATE_ACTIVE,
+                )
+            )
             await vehicle.wait_detected(2)
             for text, frames in (("RH: short", 1), ("x" * 100, 3), ("RH: " + "y" * 116, 3)):
                 n0 = autopilot._queue.qsize()
@@ -344,10 +353,14 @@ def test_statustext_chunking_round_trip_and_reassembly() -> None:
                 long = "Diag refused: vehicle not in steady POSHOLD (speed 0.8 m/s > 0.3 m/s)"
                 for seq in range(2):
                     part = long[seq * 50 : seq * 50 + 50].encode()
-                    autopilot.send_nowait(autopilot.codec.statustext_encode(4, part, 77, seq))
+                    autopilot.send_nowait(
+                        autopilot.codec.statustext_encode(
+                            mavlink.MAV_SEVERITY_WARNING, part, 77, seq
+                        )
+                    )
                 report = await asyncio.wait_for(sub.get(), 2)
                 assert isinstance(report, StatusTextReport)
-                assert (report.text, report.severity) == (long, 4)
+                assert (report.text, report.severity) == (long, mavlink.MAV_SEVERITY_WARNING)
 
     run(main())
 
@@ -356,7 +369,15 @@ def test_slow_consumer_drops_old_telemetry_never_acks() -> None:
     async def main() -> None:
         autopilot, us = memory_link_pair()
         async with open_vehicle(us, FAST) as vehicle:
-            autopilot.send_nowait(autopilot.codec.heartbeat_encode(2, 0, 0, MODE_POSHOLD, 4))
+            autopilot.send_nowait(
+                autopilot.codec.heartbeat_encode(
+                    mavlink.MAV_TYPE_QUADROTOR,
+                    mavlink.MAV_AUTOPILOT_GENERIC,
+                    0,
+                    MODE_POSHOLD,
+                    mavlink.MAV_STATE_ACTIVE,
+                )
+            )
             await vehicle.wait_detected(2)
             with vehicle.subscribe(maxsize=50) as sub:
                 c = autopilot.codec
@@ -367,7 +388,12 @@ def test_slow_consumer_drops_old_telemetry_never_acks() -> None:
                     if i == 10:
                         autopilot.send_nowait(
                             c.command_ack_encode(
-                                mavlink.MAV_CMD_DO_SET_MODE, 0, 0, 0, 1, COMPANION_COMPONENT_ID
+                                mavlink.MAV_CMD_DO_SET_MODE,
+                                mavlink.MAV_RESULT_ACCEPTED,
+                                0,
+                                0,
+                                1,
+                                COMPANION_COMPONENT_ID,
                             )
                         )
                     if i % 100 == 0:
@@ -396,12 +422,30 @@ def test_ignores_other_systems_and_components() -> None:
         gimbal, _ = memory_link_pair(a_system=1, a_component=154)
         other, _ = memory_link_pair(a_system=9)
         async with open_vehicle(us, FAST) as vehicle:
-            autopilot.send_nowait(autopilot.codec.heartbeat_encode(2, 0, 0, MODE_POSHOLD, 4))
+            autopilot.send_nowait(
+                autopilot.codec.heartbeat_encode(
+                    mavlink.MAV_TYPE_QUADROTOR,
+                    mavlink.MAV_AUTOPILOT_GENERIC,
+                    0,
+                    MODE_POSHOLD,
+                    mavlink.MAV_STATE_ACTIVE,
+                )
+            )
             await vehicle.wait_detected(2)
             with vehicle.subscribe(kinds=(AttitudeReport, HeartbeatReport)) as sub:
                 for src in (gimbal, other):
                     us.feed(src.encode(src.codec.attitude_encode(1, 0.9, 0, 0, 0, 0, 0)))
-                    us.feed(src.encode(src.codec.heartbeat_encode(2, 3, 0, 9, 4)))
+                    us.feed(
+                        src.encode(
+                            src.codec.heartbeat_encode(
+                                mavlink.MAV_TYPE_QUADROTOR,
+                                mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                0,
+                                ArduCopterMode.LAND,
+                                mavlink.MAV_STATE_ACTIVE,
+                            )
+                        )
+                    )
                 autopilot.send_nowait(autopilot.codec.attitude_encode(2, 0.1, 0, 0, 0, 0, 0))
                 report = await asyncio.wait_for(sub.get(), 2)
                 assert isinstance(report, AttitudeReport) and report.roll_rad == pytest.approx(0.1)
@@ -416,7 +460,7 @@ def test_command_before_detection_is_vehicle_error() -> None:
         _, us = memory_link_pair()
         async with open_vehicle(us, FAST) as vehicle:
             with pytest.raises(VehicleError):
-                await vehicle.set_mode(16)
+                await vehicle.set_mode(MODE_POSHOLD)
             with pytest.raises(VehicleError):
                 await vehicle.wait_detected(0.05)
             assert not vehicle.send_offsets([0.0] * 4)
@@ -429,7 +473,15 @@ def test_subscription_ends_when_link_closes() -> None:
         autopilot, us = memory_link_pair()
         async with open_vehicle(us, FAST) as vehicle:
             sub = vehicle.subscribe()
-            autopilot.send_nowait(autopilot.codec.heartbeat_encode(2, 0, 0, MODE_POSHOLD, 4))
+            autopilot.send_nowait(
+                autopilot.codec.heartbeat_encode(
+                    mavlink.MAV_TYPE_QUADROTOR,
+                    mavlink.MAV_AUTOPILOT_GENERIC,
+                    0,
+                    MODE_POSHOLD,
+                    mavlink.MAV_STATE_ACTIVE,
+                )
+            )
             await vehicle.wait_detected(2)
             us.close()
             return len([r async for r in sub])
@@ -448,15 +500,23 @@ def test_senders_after_link_closed_do_not_raise() -> None:
     async def main() -> None:
         autopilot, us = memory_link_pair()
         async with open_vehicle(us, FAST) as vehicle:
-            autopilot.send_nowait(autopilot.codec.heartbeat_encode(2, 0, 0, MODE_POSHOLD, 4))
+            autopilot.send_nowait(
+                autopilot.codec.heartbeat_encode(
+                    mavlink.MAV_TYPE_QUADROTOR,
+                    mavlink.MAV_AUTOPILOT_GENERIC,
+                    0,
+                    MODE_POSHOLD,
+                    mavlink.MAV_STATE_ACTIVE,
+                )
+            )
             await vehicle.wait_detected(2)
             assert vehicle.send_offsets([0.0] * 4)
             us.close()
             assert not vehicle.send_offsets([0.0] * 4)
-            assert vehicle.send_statustext(6, "RH: bye") == 0
+            assert vehicle.send_statustext(mavlink.MAV_SEVERITY_INFO, "RH: bye") == 0
             assert not vehicle.send_named_float("RH_VERDICT", 4.0)
             with pytest.raises(VehicleError):
-                await vehicle.set_mode(16)
+                await vehicle.set_mode(MODE_POSHOLD)
 
     run(main())
 
@@ -471,7 +531,15 @@ def test_heartbeat_takes_the_detected_system_id() -> None:
                 first.get_type() == "HEARTBEAT"
                 and first.get_srcComponent() == COMPANION_COMPONENT_ID
             )
-            autopilot.send_nowait(autopilot.codec.heartbeat_encode(2, 0, 0, MODE_POSHOLD, 4))
+            autopilot.send_nowait(
+                autopilot.codec.heartbeat_encode(
+                    mavlink.MAV_TYPE_QUADROTOR,
+                    mavlink.MAV_AUTOPILOT_GENERIC,
+                    0,
+                    MODE_POSHOLD,
+                    mavlink.MAV_STATE_ACTIVE,
+                )
+            )
             await vehicle.wait_detected(2)
             # ... and with the vehicle's system id from detection on.
             async with asyncio.timeout(2):
@@ -513,7 +581,15 @@ def test_bare_payload_path_gives_the_same_reports_as_message_objects() -> None:
         autopilot, us = memory_link_pair()
         tick = itertools.count()
         async with open_vehicle(us, FAST, clock=lambda: float(next(tick))) as vehicle:
-            autopilot.send_nowait(autopilot.codec.heartbeat_encode(2, 0, 0, MODE_POSHOLD, 4))
+            autopilot.send_nowait(
+                autopilot.codec.heartbeat_encode(
+                    mavlink.MAV_TYPE_QUADROTOR,
+                    mavlink.MAV_AUTOPILOT_GENERIC,
+                    0,
+                    MODE_POSHOLD,
+                    mavlink.MAV_STATE_ACTIVE,
+                )
+            )
             await vehicle.wait_detected(2)
             with vehicle.subscribe(kinds=(EscReport, ActuatorReport)) as sub:
                 for f in frames:

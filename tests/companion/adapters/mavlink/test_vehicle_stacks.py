@@ -56,7 +56,15 @@ def test_px4_set_mode_splits_main_and_sub_mode() -> None:
     async def main() -> None:
         peer, us = memory_link_pair()
         async with open_vehicle(us, FAST) as vehicle:
-            peer.send_nowait(peer.codec.heartbeat_encode(2, MAV_AUTOPILOT_PX4, 1, 0, 4))
+            peer.send_nowait(
+                peer.codec.heartbeat_encode(
+                    mavlink.MAV_TYPE_QUADROTOR,
+                    MAV_AUTOPILOT_PX4,
+                    mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                    0,
+                    mavlink.MAV_STATE_ACTIVE,
+                )
+            )
             await vehicle.wait_detected(2)
             assert vehicle.stack.name == "px4"
             task = asyncio.create_task(
@@ -67,7 +75,9 @@ def test_px4_set_mode_splits_main_and_sub_mode() -> None:
                 cmd = await _recv(peer, "COMMAND_LONG")
             assert (cmd.param1, cmd.param2, cmd.param3) == (1.0, 4.0, 3.0)
             peer.send_nowait(
-                peer.codec.command_ack_encode(cmd.command, 0, 0, 0, 1, COMPANION_COMPONENT_ID)
+                peer.codec.command_ack_encode(
+                    cmd.command, mavlink.MAV_RESULT_ACCEPTED, 0, 0, 1, COMPANION_COMPONENT_ID
+                )
             )
             assert await task == 0
 
@@ -78,7 +88,17 @@ def test_ardupilot_set_mode_sends_the_mode_number_and_streams_its_messages() -> 
     async def main() -> None:
         peer, us = memory_link_pair()
         async with open_vehicle(us, FAST) as vehicle:
-            peer.send_nowait(peer.codec.heartbeat_encode(2, MAV_AUTOPILOT_ARDUPILOTMEGA, 81, 5, 3))
+            peer.send_nowait(
+                peer.codec.heartbeat_encode(
+                    mavlink.MAV_TYPE_QUADROTOR,
+                    MAV_AUTOPILOT_ARDUPILOTMEGA,
+                    mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                    | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+                    | mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED,
+                    ArduCopterMode.LOITER,
+                    mavlink.MAV_STATE_STANDBY,
+                )
+            )
             await vehicle.wait_detected(2)
             asked: set[int] = set()
             async with asyncio.timeout(3.0):
@@ -88,7 +108,12 @@ def test_ardupilot_set_mode_sends_the_mode_number_and_streams_its_messages() -> 
                         asked.add(int(m.param1))
                         peer.send_nowait(
                             peer.codec.command_ack_encode(
-                                m.command, 0, 0, 0, 1, COMPANION_COMPONENT_ID
+                                m.command,
+                                mavlink.MAV_RESULT_ACCEPTED,
+                                0,
+                                0,
+                                1,
+                                COMPANION_COMPONENT_ID,
                             )
                         )
             assert mavlink.MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4 in asked
@@ -101,7 +126,9 @@ def test_ardupilot_set_mode_sends_the_mode_number_and_streams_its_messages() -> 
                 cmd = await _recv(peer, "COMMAND_LONG")
             assert (cmd.param1, cmd.param2) == (1.0, 4.0)
             peer.send_nowait(
-                peer.codec.command_ack_encode(cmd.command, 0, 0, 0, 1, COMPANION_COMPONENT_ID)
+                peer.codec.command_ack_encode(
+                    cmd.command, mavlink.MAV_RESULT_ACCEPTED, 0, 0, 1, COMPANION_COMPONENT_ID
+                )
             )
             assert await task == 0
 
@@ -112,7 +139,15 @@ def test_position_target_holds_the_point_with_a_yaw_rate() -> None:
     async def main() -> None:
         peer, us = memory_link_pair()
         async with open_vehicle(us, FAST) as vehicle:
-            peer.send_nowait(peer.codec.heartbeat_encode(2, MAV_AUTOPILOT_PX4, 1, 0, 4))
+            peer.send_nowait(
+                peer.codec.heartbeat_encode(
+                    mavlink.MAV_TYPE_QUADROTOR,
+                    MAV_AUTOPILOT_PX4,
+                    mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                    0,
+                    mavlink.MAV_STATE_ACTIVE,
+                )
+            )
             await vehicle.wait_detected(2)
             assert vehicle.send_position_target(1.5, -2.0, -10.0, 0.25)
             m = await _recv(peer, "SET_POSITION_TARGET_LOCAL_NED")
@@ -129,7 +164,17 @@ def test_read_param_returns_the_value_or_none_when_absent() -> None:
     async def main() -> None:
         peer, us = memory_link_pair()
         async with open_vehicle(us, FAST) as vehicle:
-            peer.send_nowait(peer.codec.heartbeat_encode(2, MAV_AUTOPILOT_ARDUPILOTMEGA, 81, 5, 3))
+            peer.send_nowait(
+                peer.codec.heartbeat_encode(
+                    mavlink.MAV_TYPE_QUADROTOR,
+                    MAV_AUTOPILOT_ARDUPILOTMEGA,
+                    mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                    | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+                    | mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED,
+                    ArduCopterMode.LOITER,
+                    mavlink.MAV_STATE_STANDBY,
+                )
+            )
             await vehicle.wait_detected(2)
 
             async def answer() -> None:
@@ -157,7 +202,15 @@ def test_px4_actuator_outputs_in_pwm_are_normalised_with_the_vehicle_range() -> 
     async def main() -> None:
         peer, us = memory_link_pair()
         async with open_vehicle(us, FAST) as vehicle:
-            peer.send_nowait(peer.codec.heartbeat_encode(2, MAV_AUTOPILOT_PX4, 129, 0, 4))
+            peer.send_nowait(
+                peer.codec.heartbeat_encode(
+                    mavlink.MAV_TYPE_QUADROTOR,
+                    MAV_AUTOPILOT_PX4,
+                    mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                    0,
+                    mavlink.MAV_STATE_ACTIVE,
+                )
+            )
             await vehicle.wait_detected(2)
             vehicle.set_pwm_range(1000.0, 2000.0)
             with vehicle.subscribe(kinds=(ActuatorReport,)) as sub:
@@ -175,7 +228,18 @@ def test_servo_output_raw_uses_the_configured_pwm_range() -> None:
     async def main() -> None:
         peer, us = memory_link_pair()
         async with open_vehicle(us, FAST) as vehicle:
-            peer.send_nowait(peer.codec.heartbeat_encode(2, MAV_AUTOPILOT_ARDUPILOTMEGA, 209, 5, 4))
+            peer.send_nowait(
+                peer.codec.heartbeat_encode(
+                    mavlink.MAV_TYPE_QUADROTOR,
+                    MAV_AUTOPILOT_ARDUPILOTMEGA,
+                    mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                    | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+                    | mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+                    | mavlink.MAV_MODE_FLAG_SAFETY_ARMED,
+                    ArduCopterMode.LOITER,
+                    mavlink.MAV_STATE_ACTIVE,
+                )
+            )
             await vehicle.wait_detected(2)
             vehicle.set_pwm_range(1100.0, 1900.0)
             with vehicle.subscribe(kinds=(ActuatorReport,)) as sub:
@@ -197,7 +261,15 @@ def test_configured_autopilot_overrides_the_heartbeat() -> None:
         peer, us = memory_link_pair()
         cfg = VehicleConfig(heartbeat_period_s=0.1, autopilot="generic")
         async with open_vehicle(us, cfg) as vehicle:
-            peer.send_nowait(peer.codec.heartbeat_encode(2, MAV_AUTOPILOT_PX4, 1, 0, 4))
+            peer.send_nowait(
+                peer.codec.heartbeat_encode(
+                    mavlink.MAV_TYPE_QUADROTOR,
+                    MAV_AUTOPILOT_PX4,
+                    mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                    0,
+                    mavlink.MAV_STATE_ACTIVE,
+                )
+            )
             await vehicle.wait_detected(2)
             assert vehicle.stack.name == "generic"
 
@@ -219,9 +291,13 @@ def test_esc_telemetry_after_a_read_stall_takes_its_stream_neighbours_time() -> 
         async with open_vehicle(us, FAST, clock=lambda: now[0]) as vehicle:
             vehicle_codec = new_codec(1, 1)
             us.feed(
-                vehicle_codec.heartbeat_encode(2, MAV_AUTOPILOT_ARDUPILOTMEGA, 1, 0, 4).pack(
-                    vehicle_codec
-                ),
+                vehicle_codec.heartbeat_encode(
+                    mavlink.MAV_TYPE_QUADROTOR,
+                    MAV_AUTOPILOT_ARDUPILOTMEGA,
+                    mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                    0,
+                    mavlink.MAV_STATE_ACTIVE,
+                ).pack(vehicle_codec),
                 datagram=True,
             )
             await vehicle.wait_detected(2)
