@@ -23,16 +23,16 @@ import sys
 import time
 from typing import Any
 
-from companion.mavlink.dialect import new_codec
-from companion.mavlink.link import UdpLink, open_link
-from companion.mavlink.memory import memory_link_pair
-from companion.mavlink.vehicle import (
+from companion.adapters.mavlink.link import UdpLink, open_link
+from companion.adapters.mavlink.memory import memory_link_pair
+from companion.adapters.mavlink.vehicle import (
     ID_ACTUATOR_OUTPUT_STATUS,
     ID_ESC_STATUS,
     Vehicle,
     VehicleConfig,
     open_vehicle,
 )
+from rotorlink.dialect import new_codec
 
 RATE_HZ = 250.0
 

@@ -28,7 +28,7 @@ never builds a valid command that would change the vehicle's mode, arming or
 parameters: the tests measure robustness to bad input, not obedience to a
 valid order.
 
-Frames are built with the project's own dialect (:mod:`companion.mavlink.dialect`),
+Frames are built with the project's own dialect (:mod:`rotorlink.dialect`),
 so CRC_EXTRA and field layout match what the endpoints parse.
 """
 
@@ -40,7 +40,7 @@ from collections import Counter
 from collections.abc import Callable, Iterator
 from typing import Any, Literal
 
-from companion.mavlink.dialect import (
+from rotorlink.dialect import (
     AUTOPILOT_COMPONENT_ID,
     COMPANION_COMPONENT_ID,
     mavlink,
@@ -142,7 +142,14 @@ class MavFuzzer:
                 0, 3, self.sysid, 1, [rng.uniform(-0.01, 0.01) for _ in range(4)] + [0.0] * 4
             )
         if pick == 1:
-            return mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3)
+            return mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                mavlink.MAV_AUTOPILOT_INVALID,
+                0,
+                0,
+                mavlink.MAV_STATE_ACTIVE,
+                3,
+            )
         return mavlink.MAVLink_named_value_float_message(0, b"RH_FUZZ", rng.random())
 
     def _tick(self) -> None:

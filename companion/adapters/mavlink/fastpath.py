@@ -1,0 +1,214 @@
+"""A fast decoder for the common case: one whole, unsigned MAVLink 2 frame per datagram.
+
+pymavlink's ``parse_buffer`` is general (byte streams, MAVLink 1, signing, resync)
+and costs about 20-30 us per message in CPython; at the 500+ messages per second
+the diagnosis needs, that alone is several per cent of a small companion's core.
+A UDP datagram from an autopilot or a router normally holds exactly one complete
+frame, so :class:`FrameDecoder` decodes that case directly into the *same* pymavlink
+message objects (same classes, fields, header, ``_msgbuf``), and returns None for
+anything else so the caller falls back to pymavlink's parser: signed or MAVLink 1
+frames, several frames in one datagram, truncated frames, unknown ids, bad CRCs.
+
+Notes
+-----
+Equivalence with pymavlink's ``decode`` is tested for every message of the dialect.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, Final
+
+from rotorlink.dialect import mavlink
+
+__all__ = ["FrameDecoder", "wire_layout"]
+
+_new: Final = object.__new__
+
+
+def _crc16_python(data: bytes, crc: int) -> int:
+    acc = mavlink.x25crc()
+    acc.crc = crc
+    acc.accumulate(data)
+    return int(acc.crc)
+
+
+#: CRC-16/MCRF4XX (MAVLink's X.25 checksum): the C implementation pymavlink itself
+#: uses when it is installed, else pymavlink's Python one.
+_crc16: Final[Callable[[bytes, int], int]] = mavlink.mcrf4xx or _crc16_python
+
+_MAGIC_V2: Final = 0xFD
+_HEADER_LEN: Final = 10
+_CRC_LEN: Final = 2
+
+
+class _Plan:
+    """How to turn one message type's unpacked tuple into a message object."""
+
+    __slots__ = (
+        "build",
+        "cls",
+        "crc_extra",
+        "names",
+        "simple_order",
+        "size",
+        "slices",
+        "strings",
+        "template",
+        "unpack",
+    )
+
+    def __init__(self, cls: Any) -> None:
+        self.cls = cls
+        self.names: tuple[str, ...] = tuple(cls.fieldnames)
+        self.strings = any(t == "char" for t in cls.fieldtypes)
+        # What the generated constructor sets besides the fields (type name, field
+        # list, instance field, flags) is the same for every message of the class:
+        # taken once from a throw-away instance and copied per message, which skips
+        # the constructor chain (about a third of the decode). Messages with text
+        # fields keep the constructor: it also decodes the text.
+        self.template: dict[str, Any] | None = None
+        if not self.strings:
+            sample = cls(*([None] * len(self.names)))
+            skip = {*self.names, "_header", "_msgbuf", "_payload", "_crc"}
+            self.template = {k: v for k, v in vars(sample).items() if k not in skip}
+        self.crc_extra = bytes([cls.crc_extra])
+        self.unpack = cls.unpacker.unpack
+        self.size = cls.unpacker.size
+        orders: list[int] = list(cls.orders)
+        lengths: list[int] = list(cls.lengths)
+        # ``lengths`` is in wire order; ``orders[i]`` is the wire position of the
+        # i-th declared field (as pymavlink's decode uses them).
+        starts = [sum(lengths[:k]) for k in range(len(lengths))]
+        self.slices: list[tuple[int, int]] = [(starts[o], lengths[o]) for o in orders]
+        self.simple_order: list[int] | None = (
+            [starts[o] for o in orders] if all(n == 1 for n in lengths) else None
+        )
+        self.build: Callable[[tuple[Any, ...]], dict[str, Any]] | None = None
+        if self.template is not None:
+            self.build = _compile_builder(self.names, self.slices)
+
+
+def _compile_builder(
+    names: tuple[str, ...], slices: list[tuple[int, int]]
+) -> Callable[[tuple[Any, ...]], dict[str, Any]]:
+    """A function from the unpacked tuple to the message's field dict, written out.
+
+    One dict display with constant indices instead of a loop over the fields with a
+    type test and a slice per field: generated once per message type, as
+    :func:`collections.namedtuple` does, because per message it halves this step.
+    """
+    items = []
+    for name, (start, length) in zip(names, slices, strict=True):
+        if not name.isidentifier():
+            raise ValueError(f"unexpected field name {name!r}")
+        value = f"v[{start}]" if length == 1 else f"[*v[{start}:{start + length}]]"
+        items.append(f"{name!r}: {value}")
+    namespace: dict[str, Any] = {}
+    exec(f"def build(v):\n    return {{{', '.join(items)}}}\n", namespace)
+    builder: Callable[[tuple[Any, ...]], dict[str, Any]] = namespace["build"]
+    return builder
+
+
+def wire_layout(msg_id: int) -> dict[str, slice | int]:
+    """Where each field of message ``msg_id`` sits in :meth:`FrameDecoder.decode_values`'
+    ``values``: an index for a scalar, a slice for an array.
+
+    Raises
+    ------
+    KeyError
+        The dialect has no message ``msg_id``.
+    """
+    plan = _Plan(mavlink.mavlink_map[msg_id])
+    return {
+        name: start if length == 1 else slice(start, start + length)
+        for name, (start, length) in zip(plan.names, plan.slices, strict=True)
+    }
+
+
+def _constructor_args(plan: _Plan, values: tuple[Any, ...]) -> list[Any]:
+    """The generated constructor's arguments (declared order, arrays as lists)."""
+    if plan.simple_order is not None:
+        args: list[Any] = [values[i] for i in plan.simple_order]
+    else:
+        args = []
+        for start, length in plan.slices:
+            field = values[start]
+            if length == 1 or isinstance(field, bytes):
+                args.append(field)
+            else:
+                args.append(list(values[start : start + length]))
+    return [a.rstrip(b"\x00") if isinstance(a, bytes) else a for a in args]
+
+
+class FrameDecoder:
+    """Decode single unsigned MAVLink 2 frames into pymavlink message objects."""
+
+    def __init__(self) -> None:
+        self._plans: dict[int, _Plan] = {}
+        self._crc16: Callable[[bytes, int], int] = _crc16
+        self._header = mavlink.MAVLink_header
+
+    def _new_plan(self, msg_id: int) -> _Plan | None:
+        cls = mavlink.mavlink_map.get(msg_id)
+        if cls is None:
+            return None
+        plan = self._plans[msg_id] = _Plan(cls)
+        return plan
+
+    def _checked(self, data: bytes) -> tuple[_Plan, int, int, tuple[Any, ...]] | None:
+        """(plan, msg_id, crc, unpacked payload in wire order) of one plain frame, else None."""
+        n = len(data)
+        if n < _HEADER_LEN + _CRC_LEN + 1 or data[0] != _MAGIC_V2 or data[2] != 0:
+            return None
+        if n != _HEADER_LEN + data[1] + _CRC_LEN:
+            return None
+        msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
+        plan = self._plans.get(msg_id) or self._new_plan(msg_id)
+        if plan is None:
+            return None
+        crc = data[-2] | (data[-1] << 8)
+        if self._crc16(data[1:-2] + plan.crc_extra, 0xFFFF) != crc:
+            return None
+        payload = data[_HEADER_LEN:-_CRC_LEN]
+        if len(payload) < plan.size:
+            # MAVLink 2 drops trailing zero bytes of the payload.
+            payload = payload + bytes(plan.size - len(payload))
+        elif len(payload) > plan.size:
+            payload = payload[: plan.size]
+        return plan, msg_id, crc, plan.unpack(payload)
+
+    def decode_values(self, data: bytes) -> tuple[int, int, int, tuple[Any, ...]] | None:
+        """``(msg_id, src_system, src_component, values)`` of one plain frame, else None.
+
+        ``values`` is the payload unpacked in wire order (see :func:`wire_layout`),
+        with no message object built: for a receiver that turns its few hot message
+        types into its own records directly. Declines exactly what :meth:`decode`
+        declines.
+        """
+        checked = self._checked(data)
+        if checked is None:
+            return None
+        return checked[1], data[5], data[6], checked[3]
+
+    def decode(self, data: bytes) -> Any | None:
+        """The message in ``data``, or None when ``data`` is not exactly one plain frame."""
+        checked = self._checked(data)
+        if checked is None:
+            return None
+        plan, msg_id, crc, values = checked
+        build, template = plan.build, plan.template
+        if build is not None and template is not None:
+            msg = _new(plan.cls)
+            fields = msg.__dict__
+            fields.update(template)
+            fields.update(build(values))
+        else:  # text fields: the constructor also decodes them
+            msg = plan.cls(*_constructor_args(plan, values))
+            fields = msg.__dict__
+            fields["_signed"] = False
+        fields["_msgbuf"] = bytearray(data)
+        fields["_payload"] = data[6:-_CRC_LEN]
+        fields["_crc"] = crc
+        fields["_header"] = self._header(msg_id, 0, data[3], data[1], data[4], data[5], data[6])
+        return msg
