@@ -246,6 +246,26 @@ def rotor_step(
 def step_kernel(x: Any, u: Any, c: Any, g: Any, n_steps: int) -> None:
     """Advance one vehicle's state ``x`` by ``n_steps`` physics steps, in place.
 
+    The inputs ``u`` are held for the span (the live vehicle changes them between
+    calls); see :func:`_advance` for the parameters and the method.
+    """
+    _advance(x, u, c, g, n_steps, False, 0.0, 0.0, g)
+
+
+@jit
+def _advance(
+    x: Any,
+    u: Any,
+    c: Any,
+    g: Any,
+    n_steps: int,
+    excite: bool,
+    amp: float,
+    w_e: float,
+    pattern: Any,
+) -> None:
+    """Advance one vehicle's state ``x`` by ``n_steps`` physics steps, in place.
+
     Parameters
     ----------
     x
@@ -256,6 +276,10 @@ def step_kernel(x: Any, u: Any, c: Any, g: Any, n_steps: int) -> None:
         Constants and the per-rotor table of :class:`~sitl_sim.physics.core.Derived`.
     n_steps
         Whole steps of ``c[C_DT]`` seconds.
+    excite, amp, w_e, pattern
+        With ``excite``, each step starts by setting the offsets to
+        ``amp sin(w_e t_s) pattern`` (the campaign's excitation, on the step's
+        own time base); else ``u``'s offsets are held.
 
     Notes
     -----
@@ -289,16 +313,30 @@ def step_kernel(x: Any, u: Any, c: Any, g: Any, n_steps: int) -> None:
     iu = NS + F_U * n
     iuc = NS + F_U_CMD * n
     ioff = NU + I_OFF * n
+    k = int(x[STEP_COUNT])
+    # Each loop's phase, counted rather than taken modulo at every step (an
+    # integer division per loop and step was a third of the step's cost).
+    ph_slow = k % slow_every
+    ph_pos = k % pos_every
+    ph_att = k % att_every
+    ph_rate = k % rate_every
     for _ in range(n_steps):
-        k = int(x[STEP_COUNT])
-        if k % slow_every == 0:
+        if excite:
+            e = amp * math.sin(w_e * x[T_S])
+            for i in range(n):
+                u[ioff + i] = e * pattern[i]
+        if ph_slow == 0:
             _slow_update(x, u, c, n, dt * slow_every)
-        if k % pos_every == 0:
+        if ph_pos == 0:
             position_loop(x, u, c)
-        if k % att_every == 0:
+        if ph_att == 0:
             attitude_loop(x, u, c)
-        if k % rate_every == 0:
+        if ph_rate == 0:
             rate_loop_and_mixer(x, u, c, g, n)
+        ph_slow = 0 if ph_slow + 1 == slow_every else ph_slow + 1
+        ph_pos = 0 if ph_pos + 1 == pos_every else ph_pos + 1
+        ph_att = 0 if ph_att + 1 == att_every else ph_att + 1
+        ph_rate = 0 if ph_rate + 1 == rate_every else ph_rate + 1
 
         armed = u[ARMED]
         fly = u[FLYING]
@@ -398,8 +436,9 @@ def step_kernel(x: Any, u: Any, c: Any, g: Any, n_steps: int) -> None:
         x[PX] = px
         x[PY] = py
         x[PZ] = pz
-        x[STEP_COUNT] = k + 1.0
-        x[T_S] = (k + 1) * dt
+        k += 1
+        x[STEP_COUNT] = float(k)
+        x[T_S] = k * dt
 
 
 @jit
@@ -477,15 +516,19 @@ def _hover_one(
     [A], bus voltage [V], applied command, temperature [degC].
     """
     n = int(c[C_N])
-    ioff = NU + I_OFF * n
     cur = np.empty(n)
-    for k in range(k0, k1):
-        e = amp * math.sin(w_e * x[T_S])
-        for i in range(n):
-            u[ioff + i] = e * pattern[i]
-        step_kernel(x, u, c, g, 1)
-        if k >= settle_steps and (k + 1 - settle_steps) % every == 0:
-            j = (k + 1 - settle_steps) // every - 1
+    k = k0
+    while k < k1:
+        # Run to the next sample instant (or the end of the slice) in one call.
+        if k < settle_steps + every:
+            m_next = settle_steps + every
+        else:
+            m_next = settle_steps + ((k - settle_steps) // every + 1) * every
+        stop = m_next if m_next < k1 else k1
+        _advance(x, u, c, g, stop - k, True, amp, w_e, pattern)
+        k = stop
+        if k == m_next:
+            j = (m_next - settle_steps) // every - 1
             _electrical(x, c, n, cur, 0)
             for i in range(n):
                 rec[j, 0, i] = x[NS + F_W * n + i]

@@ -390,8 +390,8 @@ try:  # The compiler is a dependency of the emulator's extra, not of the service
     #: True when the model's functions are compiled by numba.
     COMPILED = True
     # A dispatcher is called like the function it compiles (numba's stubs say Dispatcher).
-    jit = cast(_Decorator, _numba.njit(cache=True, nogil=True))
-    pjit = cast(_Decorator, _numba.njit(cache=True, nogil=True, parallel=True))
+    jit = cast(_Decorator, _numba.njit(cache=True, nogil=True, error_model="numpy"))
+    pjit = cast(_Decorator, _numba.njit(cache=True, nogil=True, parallel=True, error_model="numpy"))
     prange = _numba.prange
 except ImportError:
     COMPILED = False
