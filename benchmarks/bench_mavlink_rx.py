@@ -55,9 +55,10 @@ def _frames(n: int) -> list[bytes]:
     return out
 
 
-def micro(n: int) -> tuple[float, float]:
-    """(ours, bare) CPU microseconds per message."""
+def micro(n: int, per_datagram: int = 1) -> tuple[float, float]:
+    """(ours, bare) CPU microseconds per message, ``per_datagram`` whole frames per datagram."""
     frames = _frames(n)
+    datagrams = [b"".join(frames[i : i + per_datagram]) for i in range(0, n, per_datagram)]
     bare = new_codec(255, 190)
     t0 = time.process_time()
     for f in frames:
@@ -75,9 +76,10 @@ def micro(n: int) -> tuple[float, float]:
     us.set_values_receiver(ID_ESC_STATUS, vehicle._esc_status_values)
     us.set_values_receiver(ID_ACTUATOR_OUTPUT_STATUS, vehicle._actuator_output_values)
     t0 = time.process_time()
-    for f in frames:
-        us.feed(f, datagram=True)
-        sub.get_nowait()
+    for d in datagrams:
+        us.feed(d, datagram=True)
+        for _ in range(per_datagram):
+            sub.get_nowait()
     ours_us = (time.process_time() - t0) / n * 1e6
     return ours_us, bare_us
 
@@ -168,6 +170,12 @@ def main() -> None:
     print(
         f"micro: receive path {ours_us:.1f} us/msg, bare pymavlink parse {bare_us:.1f} us/msg, "
         f"ratio {ours_us / bare_us:.2f}"
+    )
+    # The emulator's batched links (--datagrams batched): several whole frames a datagram.
+    batched_us, _ = micro(args.messages, per_datagram=4)
+    print(
+        f"micro: 4 frames per datagram {batched_us:.1f} us/msg, ratio to 1 per datagram"
+        f" {batched_us / ours_us:.2f}"
     )
     implied = ours_us * 2 * RATE_HZ / 1e4
     print(f"micro: implied CPU at 2 x {RATE_HZ:.0f} Hz: {implied:.2f} % of one core")

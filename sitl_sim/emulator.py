@@ -15,6 +15,10 @@ Links:
     the companion on 127.0.0.1:14540.
 ``udpin:HOST:PORT``
     a socket bound to HOST:PORT that answers whoever last sent to it.
+
+Either may end in ``,batched`` or ``,single``: several whole frames per UDP
+datagram (the default, ``--datagrams``) or exactly one (for a client that needs
+it); see :data:`DATAGRAM_MAX_BYTES`.
 """
 
 from __future__ import annotations
@@ -66,29 +70,65 @@ MAX_SPEEDUP: Final = 1000.0
 MAX_LAG_WALL_S: Final = 0.25
 #: Most datagrams one link takes per event-loop turn (asyncio alone gives one).
 DRAIN_MAX_DATAGRAMS: Final = 64
+#: Largest datagram a batched link sends: whole frames queued since the last flush
+#: (one physics slice, or one pacing tick) go out together up to this size, never a
+#: frame split. 1500-byte Ethernet MTU minus the IPv4 and UDP headers, so a batch is
+#: never IP-fragmented on a real network (PX4 reports 1500 bytes, "max length of one
+#: packet", as a UDP link's free space: Mavlink::get_free_tx_buf,
+#: src/modules/mavlink/mavlink_main.cpp).
+#:
+#: Neither autopilot batches: PX4 frames every message between send_start and
+#: send_finish, one sendto() each, from a buffer that "holds exactly one
+#: maximum-length frame" (Mavlink::send_bytes / send_finish, mavlink_main.cpp), and
+#: ArduPilot's SITL UDP ports send "just 1 packet at a time (so MAVLink packets are
+#: aligned on UDP boundaries)" (mavlink_packetise, libraries/AP_HAL/utility/
+#: packetise.cpp, used by AP_HAL_SITL/UARTDriver.cpp). Batching is this emulator's
+#: own economy: at high --speedup one sendto() per link per slice instead of one per
+#: frame. MAVLink over UDP is a byte stream cut into datagrams at frame boundaries;
+#: pymavlink, MAVSDK and the companion parse every frame of such a datagram (tested
+#: against the real process: tests/sitl_sim/test_emulator_datagrams.py). ``,single``
+#: on a link, or ``--datagrams single``, gives the autopilots' one frame per datagram.
+DATAGRAM_MAX_BYTES: Final = 1500 - 20 - 8
+DATAGRAM_MODES: Final = ("batched", "single")
 
 
 @dataclass(frozen=True)
 class LinkSpec:
-    """One ``--out`` link: ``udp`` sends to (host, port); ``udpin`` binds to it."""
+    """One ``--out`` link: ``udp`` sends to (host, port); ``udpin`` binds to it.
+
+    ``datagrams``: ``batched`` (several frames per datagram), ``single`` (one), or
+    None for the emulator's ``--datagrams`` default.
+    """
 
     kind: str
     host: str
     port: int
+    datagrams: str | None = None
 
     def __str__(self) -> str:
-        return f"{self.kind}:{self.host}:{self.port}"
+        tail = "" if self.datagrams is None else f",{self.datagrams}"
+        return f"{self.kind}:{self.host}:{self.port}{tail}"
 
 
 def parse_link(text: str) -> LinkSpec:
-    """Parse ``udp:HOST:PORT`` / ``udpin:HOST:PORT`` (argparse type).
+    """Parse ``udp:HOST:PORT`` / ``udpin:HOST:PORT``, optionally ``,batched`` / ``,single``.
+
+    (argparse type.)
 
     Raises
     ------
     argparse.ArgumentTypeError
         On any other form, or a port outside 1..65535 (0 too, for ``udp``).
     """
-    kind, sep, rest = text.partition(":")
+    datagrams: str | None = None
+    address, comma, option = text.partition(",")
+    if comma:
+        if option not in DATAGRAM_MODES:
+            raise argparse.ArgumentTypeError(
+                f"link option must be one of {', '.join(DATAGRAM_MODES)}, got {option!r}"
+            )
+        datagrams = option
+    kind, sep, rest = address.partition(":")
     host, sep2, port_text = rest.rpartition(":")
     if not (sep and sep2) or kind not in ("udp", "udpin") or not host:
         raise argparse.ArgumentTypeError(f"expected udp:HOST:PORT or udpin:HOST:PORT, got {text!r}")
@@ -100,7 +140,7 @@ def parse_link(text: str) -> LinkSpec:
     low = 1 if kind == "udp" else 0
     if not low <= port <= 65535:
         raise argparse.ArgumentTypeError(f"port out of range in {text!r}")
-    return LinkSpec(kind, host, port)
+    return LinkSpec(kind, host, port, datagrams)
 
 
 def _speedup(text: str) -> float:
@@ -142,7 +182,24 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         metavar="udp:HOST:PORT",
         help="a MAVLink link (repeatable; default: "
         + " and ".join(DEFAULT_OUTS)
-        + "); udpin:HOST:PORT listens instead",
+        + "); udpin:HOST:PORT listens instead; a ',single' or ',batched' suffix"
+        " overrides --datagrams for that link",
+    )
+    parser.add_argument(
+        "--datagrams",
+        choices=DATAGRAM_MODES,
+        default="batched",
+        help="batched: several whole frames per UDP datagram, up to"
+        f" {DATAGRAM_MAX_BYTES} bytes (default); single: one frame per datagram,"
+        " as PX4 and ArduPilot send",
+    )
+    parser.add_argument(
+        "--framing",
+        choices=("fast", "pymavlink"),
+        default="fast",
+        help="fast: the emulator's own framing of pre-packed payloads (default);"
+        " pymavlink: every frame packed by pymavlink (the same bytes, slower: the"
+        " benchmark's reference)",
     )
     parser.add_argument(
         "--speedup", type=_speedup, default=1.0, help="simulated seconds per wall second"
@@ -201,10 +258,18 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 class _LinkProtocol(asyncio.DatagramProtocol):
     """One link's socket: hands datagrams to the core, learns the peer address."""
 
-    def __init__(self, emulator: _Emulator, index: int, peer: tuple[Any, ...] | None) -> None:
+    def __init__(
+        self,
+        emulator: _Emulator,
+        index: int,
+        peer: tuple[Any, ...] | None,
+        batched: bool = True,
+    ) -> None:
         self._emulator = emulator
         self._index = index
         self.peer = peer
+        #: Several frames per datagram (see DATAGRAM_MAX_BYTES), else one each.
+        self.batched = batched
         self.transport: asyncio.DatagramTransport | None = None
         self._sock: socket.socket | None = None
 
@@ -243,6 +308,24 @@ class _LinkProtocol(asyncio.DatagramProtocol):
             self._take(data, addr)
             sock = self._sock
 
+    def send_frames(self, frames: list[bytes]) -> None:
+        """Send ``frames`` in order: as few datagrams as fit (batched), else one each."""
+        transport, peer = self.transport, self.peer
+        if transport is None or peer is None:
+            return
+        if not self.batched:
+            for frame in frames:
+                transport.sendto(frame, peer)
+            return
+        start, size = 0, 0
+        for i, frame in enumerate(frames):
+            n = len(frame)
+            if size + n > DATAGRAM_MAX_BYTES and size:
+                transport.sendto(b"".join(frames[start:i]), peer)
+                start, size = i, 0
+            size += n
+        transport.sendto(b"".join(frames[start:]), peer)
+
     def _take(self, data: bytes, addr: tuple[Any, ...]) -> None:
         if self.peer != addr:
             if self.peer is not None:
@@ -270,11 +353,20 @@ class _Emulator:
         self.flush()
 
     def flush(self) -> None:
+        """Send what the core queued: per link in order, batched links in few datagrams."""
+        out = self.core.drain()
+        if not out:
+            return
         protocols = self.protocols
-        for index, frame in self.core.drain():
-            proto = protocols[index]
-            if proto.transport is not None and proto.peer is not None:
-                proto.transport.sendto(frame, proto.peer)
+        if len(protocols) == 1:
+            protocols[0].send_frames([frame for _, frame in out])
+            return
+        per_link: list[list[bytes]] = [[] for _ in protocols]
+        for index, frame in out:
+            per_link[index].append(frame)
+        for proto, frames in zip(protocols, per_link, strict=True):
+            if frames:
+                proto.send_frames(frames)
 
     async def pace(self, stop: asyncio.Event) -> None:
         """Run simulated time at ``speedup`` x wall time until ``stop`` is set.
@@ -320,7 +412,9 @@ class _Emulator:
             await asyncio.sleep(TICK_WALL_S)
 
 
-async def _open_link(emulator: _Emulator, index: int, spec: LinkSpec) -> asyncio.DatagramTransport:
+async def _open_link(
+    emulator: _Emulator, index: int, spec: LinkSpec, datagrams: str = "batched"
+) -> asyncio.DatagramTransport:
     loop = asyncio.get_running_loop()
     try:
         infos = await loop.getaddrinfo(spec.host, spec.port, type=socket.SOCK_DGRAM)
@@ -332,7 +426,8 @@ async def _open_link(emulator: _Emulator, index: int, spec: LinkSpec) -> asyncio
         peer: tuple[Any, ...] | None = sockaddr
     else:
         local, peer = sockaddr, None
-    proto = _LinkProtocol(emulator, index, peer)
+    mode = spec.datagrams or datagrams
+    proto = _LinkProtocol(emulator, index, peer, batched=mode == "batched")
     try:
         transport, _ = await loop.create_datagram_endpoint(
             lambda: proto, local_addr=local, family=family
@@ -341,7 +436,13 @@ async def _open_link(emulator: _Emulator, index: int, spec: LinkSpec) -> asyncio
         raise OSError(f"cannot open {spec}: {exc.strerror or exc}") from exc
     emulator.protocols.append(proto)
     sockname = transport.get_extra_info("sockname")
-    log.info("link %d: %s (local port %s)", index, spec, sockname[1] if sockname else "?")
+    log.info(
+        "link %d: %s (local port %s, %s datagrams)",
+        index,
+        spec,
+        sockname[1] if sockname else "?",
+        mode,
+    )
     return transport
 
 
@@ -350,8 +451,13 @@ async def serve(
     links: Sequence[LinkSpec],
     speedup: float,
     stop: asyncio.Event | None = None,
+    *,
+    datagrams: str = "batched",
 ) -> None:
     """Run the emulator until ``stop`` is set, or SIGINT / SIGTERM.
+
+    ``datagrams``: the links' default, ``batched`` or ``single`` (a link's own
+    :attr:`LinkSpec.datagrams` wins).
 
     Raises
     ------
@@ -367,7 +473,7 @@ async def serve(
     installed: list[signal.Signals] = []
     try:
         for index, spec in enumerate(links):
-            transports.append(await _open_link(emulator, index, spec))
+            transports.append(await _open_link(emulator, index, spec, datagrams))
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
                 loop.add_signal_handler(sig, stop.set)
@@ -435,8 +541,11 @@ def run(args: argparse.Namespace) -> int:
         home=HomePosition(lat_deg, lon_deg, alt_m),
         esc_rate_hz=getattr(args, "esc_rate", None),
     )
+    core.set_fast_framing(getattr(args, "framing", "fast") == "fast")
     try:
-        asyncio.run(serve(core, links, args.speedup))
+        asyncio.run(
+            serve(core, links, args.speedup, datagrams=getattr(args, "datagrams", "batched"))
+        )
     except OSError as exc:
         print(f"quad-sitl run: {exc}", file=sys.stderr)
         return 2

@@ -1,13 +1,15 @@
-"""A fast decoder for the common case: one whole, unsigned MAVLink 2 frame per datagram.
+"""A fast decoder for the common case: whole, unsigned MAVLink 2 frames in a datagram.
 
 pymavlink's ``parse_buffer`` is general (byte streams, MAVLink 1, signing, resync)
 and costs about 20-30 us per message in CPython; at the 500+ messages per second
 the diagnosis needs, that alone is several per cent of a small companion's core.
-A UDP datagram from an autopilot or a router normally holds exactly one complete
-frame, so :class:`FrameDecoder` decodes that case directly into the *same* pymavlink
-message objects (same classes, fields, header, ``_msgbuf``), and returns None for
-anything else so the caller falls back to pymavlink's parser: signed or MAVLink 1
-frames, several frames in one datagram, truncated frames, unknown ids, bad CRCs.
+A UDP datagram from an autopilot normally holds exactly one complete frame, from
+some senders (the emulator's batched links, radios and bridges) several whole
+frames back to back: :func:`split_frames` cuts the latter into frames, and
+:class:`FrameDecoder` decodes one frame directly into the *same* pymavlink message
+objects (same classes, fields, header, ``_msgbuf``), and returns None for anything
+else so the caller falls back to pymavlink's parser: signed or MAVLink 1 frames,
+truncated frames, unknown ids, bad CRCs.
 
 Notes
 -----
@@ -21,7 +23,7 @@ from typing import Any, Final
 
 from companion.mavlink.dialect import mavlink
 
-__all__ = ["FrameDecoder", "wire_layout"]
+__all__ = ["FrameDecoder", "split_frames", "wire_layout"]
 
 _new: Final = object.__new__
 
@@ -40,6 +42,28 @@ _crc16: Final[Callable[[bytes, int], int]] = mavlink.mcrf4xx or _crc16_python
 _MAGIC_V2: Final = 0xFD
 _HEADER_LEN: Final = 10
 _CRC_LEN: Final = 2
+
+
+def split_frames(data: bytes) -> list[bytes] | None:
+    """The frames of ``data`` when it is whole unsigned MAVLink 2 frames back to back.
+
+    None when anything else is in it: a MAVLink 1 or signed frame, a truncated
+    frame, bytes between frames (the caller then parses the whole datagram as a
+    byte stream). Only the length bytes are looked at: each frame's CRC is checked
+    when it is decoded.
+    """
+    n = len(data)
+    frames: list[bytes] = []
+    start = 0
+    while start < n:
+        if n - start < _HEADER_LEN + _CRC_LEN or data[start] != _MAGIC_V2 or data[start + 2]:
+            return None
+        end = start + _HEADER_LEN + data[start + 1] + _CRC_LEN
+        if end > n:
+            return None
+        frames.append(data[start:end])
+        start = end
+    return frames
 
 
 class _Plan:

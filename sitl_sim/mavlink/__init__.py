@@ -26,8 +26,9 @@ The package, one job a module: :mod:`.vehicle` (:class:`MavlinkVehicle`, intake
 and simulated time), :mod:`.commands`, :mod:`.params`, :mod:`.telemetry`
 (streams, builders, ESC poll), :mod:`.core` (links, sending), :mod:`.interface`
 (:class:`VehicleLike`, :class:`HomePosition`, :class:`LinkCounters`),
-:mod:`.streams` (the stream schedule) and :mod:`.fastframe` (fast framing of the
-250 Hz streams). ``from sitl_sim.mavlink import ...`` gives the public names.
+:mod:`.streams` (the stream schedule) and :mod:`.fastframe` (framing of
+pre-packed payloads, signed or not, byte-identical to pymavlink's).
+``from sitl_sim.mavlink import ...`` gives the public names.
 """
 
 from __future__ import annotations

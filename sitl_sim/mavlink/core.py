@@ -17,7 +17,8 @@ from typing import Any, Final
 
 from companion.mavlink.dialect import UNSIGNED_ALLOWED_IDS, mavlink
 from sitl_sim.esc_telemetry import EscTelemetryModel
-from sitl_sim.mavlink.fastframe import FAST_FRAMING, Prepacked, with_seq
+from sitl_sim.mavlink.fastframe import FAST_FRAMING, Prepacked, body_of
+from sitl_sim.mavlink.fastframe import frame as fast_frame
 from sitl_sim.mavlink.interface import HomePosition, LinkCounters, VehicleLike, _EscSample
 from sitl_sim.mavlink.streams import StreamSchedule
 from sitl_sim.personality.esc import EscRoundRobin
@@ -100,6 +101,7 @@ class _FaceCore:
     _commands: dict[int, Callable[[int, Sequence[float]], tuple[int, str]]]
     _esc_rr: EscRoundRobin | None
     _esc_model: EscTelemetryModel | None
+    _fast_framing: bool
 
     @property
     def n_links(self) -> int:
@@ -155,37 +157,66 @@ class _FaceCore:
                 ML.MAVLink_statustext_message(severity, chunk, self._statustext_id, seq)
             )
 
-    def _send(self, link: int, msg: Any, packed: dict[int, bytes] | None = None) -> None:
+    def set_fast_framing(self, on: bool) -> None:
+        """Frame with :mod:`sitl_sim.mavlink.fastframe` (default) or, off, with pymavlink.
+
+        Off is the reference path: every frame of every link packed by pymavlink's
+        ``msg.pack`` (the same bytes, slower; the benchmark's baseline). Without
+        pymavlink's C CRC the fast path is unavailable and this stays off.
+        """
+        self._fast_framing = bool(on) and FAST_FRAMING
+
+    def _send(
+        self, link: int, msg: Any, packed: dict[int, tuple[bytes, int]] | None = None
+    ) -> None:
         """Queue ``msg`` for ``link`` with that link's sequence number (and signature).
 
-        ``packed`` caches the frame of each message id for this instant: when the
-        same message goes to several links, only the first pays for pymavlink's
-        pack; the others get a copy with their own sequence number and CRC.
+        ``packed`` caches the wire body of each message id for this instant: when the
+        same message goes to several links, it is packed once, and each link pays
+        only for its own header, CRC and signature (:func:`fastframe.frame`). A
+        :class:`Prepacked` message comes packed already.
         """
-        state = self._links[link]
-        encoder = state.encoder
+        encoder = self._links[link].encoder
         seq = encoder.seq
-        frame: bytes | None = None
-        if isinstance(msg, Prepacked):
-            if self._signing_key is None and FAST_FRAMING:
-                frame = msg.frame(seq, self.system_id, self.component_id)
+        if self._fast_framing:
+            if type(msg) is Prepacked:
+                frame = fast_frame(
+                    msg.msg_id,
+                    msg.crc_extra,
+                    msg.body,
+                    seq,
+                    self.system_id,
+                    self.component_id,
+                    encoder.signing,
+                )
             else:
+                # (``msg.id`` would be wrong: BATTERY_STATUS and STATUSTEXT have an ``id`` field)
+                msg_id = msg.get_msgId()
+                first = None if packed is None else packed.get(msg_id)
+                if first is None:
+                    frame = msg.pack(encoder)
+                    if packed is not None:
+                        packed[msg_id] = (body_of(frame), msg.crc_extra)
+                else:
+                    frame = fast_frame(
+                        msg_id,
+                        first[1],
+                        first[0],
+                        seq,
+                        self.system_id,
+                        self.component_id,
+                        encoder.signing,
+                    )
+        else:
+            if type(msg) is Prepacked:
                 msg = msg.message()
-        if frame is None and packed is not None and self._signing_key is None and FAST_FRAMING:
-            # (``msg.id`` would be wrong: BATTERY_STATUS and STATUSTEXT have an ``id`` field)
-            first = packed.get(msg.get_msgId())
-            if first is not None:
-                frame = with_seq(first, seq, msg.crc_extra)
-        if frame is None:
             frame = msg.pack(encoder)
-            if packed is not None:
-                packed[msg.get_msgId()] = frame
         encoder.seq = (seq + 1) % 256
-        state.counters.tx_messages += 1
+        self._links[link].counters.tx_messages += 1
         self._outbox.append((link, frame))
 
     def _broadcast(self, msg: Any) -> None:
-        packed: dict[int, bytes] = {}
+        packed: dict[int, tuple[bytes, int]] = {}
         for link in range(len(self._links)):
             self._send(link, msg, packed)
 

@@ -1,24 +1,30 @@
-"""Unsigned MAVLink 2 framing for the emulator's high-rate streams.
+"""MAVLink 2 framing for the emulator's high-rate streams, signed or not.
 
 pymavlink builds a message object and frames it in pure Python (about 10-25 us a
-frame); at 250 Hz on two links that is a third of the emulator's budget. This
+frame); at 250 Hz on two links that was a third of the emulator's budget. This
 module frames a payload that the *dialect's own* ``struct`` layout packed, with
-the dialect's CRC_EXTRA and pymavlink's C CRC, in a few microseconds, and
-produces the same bytes as ``msg.pack(mav)`` (a test holds it to that, byte for
-byte). Nothing here defines a message: layouts and CRC extras come from the
-generated dialect module. Signed links keep using pymavlink's packer.
+the dialect's CRC_EXTRA, pymavlink's C CRC (``x25crc``'s ``mcrf4xx``), the
+link's sequence number and, on a signed link, pymavlink's signature (SHA-256 of
+key + frame + link id + timestamp, the link's timestamp then bumped) in a few
+microseconds, and produces the same bytes as ``msg.pack(mav)`` (tests hold it to
+that, byte for byte, signed and unsigned). Nothing here defines a message:
+layouts and CRC extras come from the generated dialect module.
+
+A message that several links get at one instant is packed once
+(:class:`Prepacked`, or the body of the first link's frame); each link then pays
+only for its header, CRC and signature (:func:`frame`).
 """
 
 from __future__ import annotations
 
-import struct
+import hashlib
+import inspect
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any, Final
 
 from companion.mavlink.dialect import mavlink
 
-__all__ = ["FAST_FRAMING", "Prepacked", "frame_v2", "prepack", "with_seq"]
+__all__ = ["FAST_FRAMING", "Prepacked", "body_of", "frame", "frame_v2", "prepack"]
 
 _ML: Any = mavlink
 _CRC: Callable[[bytes, int], int] | None = getattr(_ML, "mcrf4xx", None)
@@ -26,55 +32,96 @@ _CRC: Callable[[bytes, int], int] | None = getattr(_ML, "mcrf4xx", None)
 #: pymavlink, slower but identical.
 FAST_FRAMING: Final = _CRC is not None
 
-_HEADER: Final = struct.Struct("<BBBBBBBHB")
-_CRC_FMT: Final = struct.Struct("<H")
-_SEQ_OFFSET: Final = 4  # MAVLink 2 header: magic, len, incompat, compat, seq, ...
+_HEADER_LEN: Final = 10
+_IFLAG_SIGNED: Final = 0x01  # MAVLINK_IFLAG_SIGNED
+_TIMESTAMP_MASK: Final = (1 << 48) - 1
+_sha256: Final = hashlib.sha256
+
+
+def frame(
+    msg_id: int,
+    crc_extra: int,
+    body: bytes,
+    seq: int,
+    system_id: int,
+    component_id: int,
+    signing: Any = None,
+) -> bytes:
+    """One MAVLink 2 frame of ``body`` (the payload with trailing zeros trimmed).
+
+    ``signing``: pymavlink's ``MAVLink.signing`` state of the sending link, or None.
+    When it signs outgoing frames, the frame is signed with its key, link id and
+    timestamp, and the timestamp advances by one, as ``msg.pack(mav)`` does.
+    """
+    assert _CRC is not None, "fast framing needs fastcrc"
+    signed = signing is not None and signing.sign_outgoing
+    header = bytes(
+        (
+            0xFD,
+            len(body),
+            _IFLAG_SIGNED if signed else 0,
+            0,
+            seq,
+            system_id,
+            component_id,
+            msg_id & 0xFF,
+            (msg_id >> 8) & 0xFF,
+            msg_id >> 16,
+        )
+    )
+    crc = _CRC(body + bytes((crc_extra,)), _CRC(header[1:], 0xFFFF))
+    out = header + body + crc.to_bytes(2, "little")
+    if not signed:
+        return out
+    timestamp: int = signing.timestamp
+    key: bytes = signing.secret_key
+    out += bytes((signing.link_id,)) + (timestamp & _TIMESTAMP_MASK).to_bytes(6, "little")
+    signing.timestamp = timestamp + 1
+    return out + _sha256(key + out).digest()[:6]
 
 
 def frame_v2(
     msg_id: int, crc_extra: int, payload: bytes, seq: int, system_id: int, component_id: int
 ) -> bytes:
     """One unsigned MAVLink 2 frame around ``payload`` (trailing zeros trimmed, as pymavlink)."""
-    assert _CRC is not None, "fast framing needs fastcrc"
-    body = payload.rstrip(b"\x00") or payload[:1]
-    header = _HEADER.pack(
-        0xFD, len(body), 0, 0, seq, system_id, component_id, msg_id & 0xFFFF, msg_id >> 16
-    )
-    crc = _CRC(header[1:] + body + bytes((crc_extra,)), 0xFFFF)
-    return header + body + _CRC_FMT.pack(crc)
+    return frame(msg_id, crc_extra, _trim(payload), seq, system_id, component_id)
 
 
-@dataclass(frozen=True, slots=True)
+def body_of(packed_frame: bytes) -> bytes:
+    """The (trimmed) payload of a MAVLink 2 frame, signed or not."""
+    return packed_frame[_HEADER_LEN : _HEADER_LEN + packed_frame[1]]
+
+
+def _trim(payload: bytes) -> bytes:
+    # MAVLink 2 drops trailing zero bytes, but keeps at least one (pymavlink's _pack).
+    return payload.rstrip(b"\x00") or payload[:1]
+
+
 class Prepacked:
     """A message as its dialect class, packed payload and constructor arguments.
 
     ``args`` (in the class's constructor order) rebuild the pymavlink message when
-    a link needs what only pymavlink does (signing).
+    a link needs what only pymavlink does (no fastcrc, or the reference path).
+    ``body`` is the payload as it goes on the wire (trailing zeros trimmed).
     """
 
-    cls: Any
-    payload: bytes
-    args: tuple[Any, ...]
+    __slots__ = ("args", "body", "cls", "crc_extra", "msg_id", "payload")
+
+    def __init__(self, cls: Any, payload: bytes, args: tuple[Any, ...]) -> None:
+        self.cls = cls
+        self.payload = payload
+        self.args = args
+        self.body = payload.rstrip(b"\x00") or payload[:1]
+        self.msg_id: int = cls.id
+        self.crc_extra: int = cls.crc_extra
 
     def message(self) -> Any:
         """The equivalent pymavlink message object."""
         return self.cls(*self.args)
 
-    def frame(self, seq: int, system_id: int, component_id: int) -> bytes:
-        """The unsigned frame of this message."""
-        return frame_v2(self.cls.id, self.cls.crc_extra, self.payload, seq, system_id, component_id)
-
-
-def with_seq(frame: bytes, seq: int, crc_extra: int) -> bytes:
-    """An unsigned MAVLink 2 ``frame`` with another sequence number (CRC recomputed)."""
-    assert _CRC is not None
-    out = bytearray(frame)
-    out[_SEQ_OFFSET] = seq
-    crc = _CRC(bytes(out[1:-2]), 0xFFFF)
-    crc = _CRC(bytes((crc_extra,)), crc)
-    out[-2] = crc & 0xFF
-    out[-1] = crc >> 8
-    return bytes(out)
+    def frame(self, seq: int, system_id: int, component_id: int, signing: Any = None) -> bytes:
+        """The frame of this message (signed when ``signing`` says so)."""
+        return frame(self.msg_id, self.crc_extra, self.body, seq, system_id, component_id, signing)
 
 
 def prepack(cls: Any, *args: Any) -> Prepacked:
@@ -82,32 +129,57 @@ def prepack(cls: Any, *args: Any) -> Prepacked:
 
     ``args`` follow the class's ``fieldnames`` (constructor order); array fields are
     sequences of the declared length.
+
+    Raises
+    ------
+    ValueError
+        An array field of the wrong length.
     """
-    flat: list[Any] = []
-    for index, length in _plan(cls):
-        value = args[index]
-        if length:
-            if len(value) != length:
-                raise ValueError(f"{cls.msgname}: array field needs {length} values")
-            flat.extend(value)
+    packer = _PACKERS.get(cls)
+    if packer is None:
+        packer = _PACKERS[cls] = _compile_packer(cls)
+    return Prepacked(cls, packer(*args), args)
+
+
+_PACKERS: dict[Any, Callable[..., bytes]] = {}
+
+
+def _compile_packer(cls: Any) -> Callable[..., bytes]:
+    """``pack(*constructor_args) -> payload`` for ``cls``, written out once per class.
+
+    The dialect's ``unpacker`` takes the fields in wire order with arrays flattened;
+    a generated function with constant positions does that reordering several times
+    faster than a loop over the fields (as :func:`collections.namedtuple` does).
+    """
+    position = {name: i for i, name in enumerate(cls.fieldnames)}
+    types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+    # The constructor's defaults (the extension fields') are the packer's too.
+    signature = inspect.signature(cls.__init__)
+    namespace: dict[str, Any] = {"_pack": cls.unpacker.pack}
+    params: list[str] = []
+    for i, name in enumerate(cls.fieldnames):
+        default = signature.parameters[name].default
+        if default is inspect.Parameter.empty:
+            params.append(f"a{i}")
         else:
-            flat.append(value)
-    return Prepacked(cls, cls.unpacker.pack(*flat), args)
-
-
-_PLANS: dict[Any, tuple[tuple[int, int], ...]] = {}
-
-
-def _plan(cls: Any) -> tuple[tuple[int, int], ...]:
-    """(constructor argument index, array length or 0) in wire order, once per class."""
-    plan = _PLANS.get(cls)
-    if plan is None:
-        position = {name: i for i, name in enumerate(cls.fieldnames)}
-        types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
-        plan = tuple(
-            # char[n] packs as one bytes value, other arrays element by element
-            (position[name], 0 if types[name] == "char" else length)
-            for name, length in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True)
-        )
-        _PLANS[cls] = plan
-    return plan
+            namespace[f"_d{i}"] = default
+            params.append(f"a{i}=_d{i}")
+    items: list[str] = []
+    checks: list[str] = []
+    for name, length in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True):
+        arg = f"a{position[name]}"
+        if length and types[name] != "char":  # char[n] packs as one bytes value
+            items.append(f"*{arg}")
+            checks.append(f"len({arg}) != {int(length)}")
+        else:
+            items.append(arg)
+    lines = [f"def pack({', '.join(params)}):"]
+    if checks:
+        lines += [
+            f"    if {' or '.join(checks)}:",
+            f"        raise ValueError({cls.msgname + ': an array field has the wrong length'!r})",
+        ]
+    lines.append(f"    return _pack({', '.join(items)})")
+    exec("\n".join(lines) + "\n", namespace)
+    packer: Callable[..., bytes] = namespace["pack"]
+    return packer

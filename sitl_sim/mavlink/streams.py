@@ -79,20 +79,29 @@ class StreamSchedule:
         A stream that fell behind by several periods sends once and skips ahead
         (a real autopilot does not burst stale telemetry either).
         """
+        # Called at every stream instant (1000+ times per simulated second with two
+        # links at 250 Hz): stale entries are dropped inline and a due entry is
+        # rescheduled in place (heapreplace), one heap operation per send.
         due: list[tuple[int, int]] = []
-        eps = 1e-9
-        while True:
-            self._drop_stale()
-            if not self._heap or self._heap[0][0] > now_s + eps:
+        limit = now_s + 1e-9
+        heap = self._heap
+        streams = self._streams
+        while heap:
+            due_s, link, msg_id, generation = heap[0]
+            stream = streams.get((link, msg_id))
+            if stream is None or stream.generation != generation:
+                heapq.heappop(heap)
+                continue
+            if due_s > limit:
                 return due
-            _, link, msg_id, _ = heapq.heappop(self._heap)
-            stream = self._streams[(link, msg_id)]
             due.append((link, msg_id))
-            stream.k = max(
-                stream.k + 1, math.floor((now_s + eps - stream.anchor_s) / stream.interval_s) + 1
+            stream.k = k = max(
+                stream.k + 1, math.floor((limit - stream.anchor_s) / stream.interval_s) + 1
             )
-            next_s = stream.anchor_s + stream.k * stream.interval_s
-            heapq.heappush(self._heap, (next_s, link, msg_id, stream.generation))
+            heapq.heapreplace(
+                heap, (stream.anchor_s + k * stream.interval_s, link, msg_id, generation)
+            )
+        return due
 
     def _drop_stale(self) -> None:
         heap = self._heap

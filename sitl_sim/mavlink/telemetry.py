@@ -81,7 +81,7 @@ class _Telemetry(_FaceCore):
         if not due:
             return
         built: dict[int, Any] = {}
-        packed: dict[int, bytes] = {}
+        packed: dict[int, tuple[bytes, int]] = {}
         for link, msg_id in due:
             if link == INTERNAL_LINK:
                 self._internal[msg_id]()
@@ -141,13 +141,20 @@ class _Telemetry(_FaceCore):
         if vehicle.armed:
             base_mode |= ML.MAV_MODE_FLAG_SAFETY_ARMED
         status = ML.MAV_STATE_ACTIVE if vehicle.armed else ML.MAV_STATE_STANDBY
-        return ML.MAVLink_heartbeat_message(
-            ML.MAV_TYPE_QUADROTOR, ML.MAV_AUTOPILOT_GENERIC, base_mode, int(vehicle.mode), status, 3
+        return prepack(
+            ML.MAVLink_heartbeat_message,
+            ML.MAV_TYPE_QUADROTOR,
+            ML.MAV_AUTOPILOT_GENERIC,
+            base_mode,
+            int(vehicle.mode),
+            status,
+            3,
         )
 
     def _sys_status(self) -> Any:
         vehicle = self._vehicle
-        return ML.MAVLink_sys_status_message(
+        return prepack(
+            ML.MAVLink_sys_status_message,
             _SENSORS,
             _SENSORS,
             _SENSORS,
@@ -168,7 +175,8 @@ class _Telemetry(_FaceCore):
         vn, ve, _ = self._vehicle.velocity_ned_m_s
         speed = math.hypot(vn, ve)
         cog = math.degrees(math.atan2(ve, vn)) % 360.0 if speed > 0.2 else 0.0
-        return ML.MAVLink_gps_raw_int_message(
+        return prepack(
+            ML.MAVLink_gps_raw_int_message,
             self._boot_us(),
             3,  # GPS_FIX_TYPE_3D_FIX
             lat,
@@ -184,19 +192,20 @@ class _Telemetry(_FaceCore):
     def _attitude(self) -> Any:
         roll, pitch, yaw = self._vehicle.attitude_rad
         p, q, r = self._vehicle.body_rates_rad_s
-        return ML.MAVLink_attitude_message(self._boot_ms(), roll, pitch, yaw, p, q, r)
+        return prepack(ML.MAVLink_attitude_message, self._boot_ms(), roll, pitch, yaw, p, q, r)
 
     def _local_position_ned(self) -> Any:
         x, y, z = self._vehicle.position_ned_m
         vx, vy, vz = self._vehicle.velocity_ned_m_s
-        return ML.MAVLink_local_position_ned_message(self._boot_ms(), x, y, z, vx, vy, vz)
+        return prepack(ML.MAVLink_local_position_ned_message, self._boot_ms(), x, y, z, vx, vy, vz)
 
     def _global_position_int(self) -> Any:
         lat, lon, alt, rel = self._geodetic()
         vx, vy, vz = self._vehicle.velocity_ned_m_s
         yaw_deg = math.degrees(self._vehicle.attitude_rad[2]) % 360.0
         lim = _INT16_MAX
-        return ML.MAVLink_global_position_int_message(
+        return prepack(
+            ML.MAVLink_global_position_int_message,
             self._boot_ms(),
             lat,
             lon,
@@ -210,13 +219,14 @@ class _Telemetry(_FaceCore):
 
     def _extended_sys_state(self) -> Any:
         # vtol_state 0 = MAV_VTOL_STATE_UNDEFINED (not a VTOL).
-        return ML.MAVLink_extended_sys_state_message(0, int(self._vehicle.landed_state))
+        return prepack(ML.MAVLink_extended_sys_state_message, 0, int(self._vehicle.landed_state))
 
     def _battery_status(self) -> Any:
         vehicle = self._vehicle
         voltages = [_clamp_int(vehicle.battery_voltage_v * 1000.0, 0, _UINT16_MAX - 1)]
         voltages += [_UINT16_MAX] * 9
-        return ML.MAVLink_battery_status_message(
+        return prepack(
+            ML.MAVLink_battery_status_message,
             0,
             1,  # MAV_BATTERY_FUNCTION_ALL
             1,  # MAV_BATTERY_TYPE_LIPO
@@ -305,7 +315,8 @@ class _Telemetry(_FaceCore):
             else tuple(r.temperature_c for r in self._esc_rr.readings)
         )
         self._esc_info_counter = (self._esc_info_counter + 1) % (_UINT16_MAX + 1)
-        return ML.MAVLink_esc_info_message(
+        return prepack(
+            ML.MAVLink_esc_info_message,
             0,
             self._boot_us(),
             self._esc_info_counter,
@@ -330,7 +341,8 @@ class _Telemetry(_FaceCore):
         # press_abs [hPa], press_diff [hPa] (no airspeed sensor: 0), temperature
         # [cdegC], temperature_press_diff (extension, 0: not available).
         pressure_pa, temperature_c = self._vehicle.baro_sample()
-        return ML.MAVLink_scaled_pressure_message(
+        return prepack(
+            ML.MAVLink_scaled_pressure_message,
             self._boot_ms(),
             pressure_pa * 0.01,
             0.0,
@@ -340,7 +352,8 @@ class _Telemetry(_FaceCore):
 
     def _home_position(self) -> Any:
         home = self._home
-        return ML.MAVLink_home_position_message(
+        return prepack(
+            ML.MAVLink_home_position_message,
             round(home.lat_deg * 1e7),
             round(home.lon_deg * 1e7),
             round(home.alt_amsl_m * 1000.0),
@@ -355,7 +368,8 @@ class _Telemetry(_FaceCore):
         )
 
     def _autopilot_version(self) -> Any:
-        return ML.MAVLink_autopilot_version_message(
+        return prepack(
+            ML.MAVLink_autopilot_version_message,
             _CAPABILITIES,
             0x00010000 | 0xFF,  # 0.1.0, FIRMWARE_VERSION_TYPE_OFFICIAL
             0,

@@ -21,6 +21,7 @@ from companion.mavlink.dialect import (
 )
 from sitl_sim.mavlink.commands import _Commands
 from sitl_sim.mavlink.core import ML, _allow_unsigned, _finite, _Link, _reset_parser
+from sitl_sim.mavlink.fastframe import FAST_FRAMING
 from sitl_sim.mavlink.interface import DEFAULT_HOME, HomePosition, VehicleLike
 from sitl_sim.mavlink.streams import StreamSchedule
 from sitl_sim.mavlink.telemetry import _ESC_POLL, DEFAULT_RATES_HZ
@@ -79,6 +80,7 @@ class MavlinkVehicle(_Commands):
         self.component_id = AUTOPILOT_COMPONENT_ID
         self._home = home
         self._signing_key = signing_key
+        self._fast_framing = FAST_FRAMING
         self._links = []
         for index in range(n_links):
             parser = new_codec(system_id, self.component_id)

@@ -369,7 +369,7 @@ class ArduCopterFace(PersonalityFace):
 
     def _extended_sys_state_mc(self) -> Any:
         # ArduCopter reports vtol_state MAV_VTOL_STATE_MC (3) (the real SITL did).
-        return ML.MAVLink_extended_sys_state_message(3, int(self.copter.landed_state))
+        return prepack(ML.MAVLink_extended_sys_state_message, 3, int(self.copter.landed_state))
 
     def _cmd_get_message_interval(self, link: int, params: Sequence[float]) -> tuple[int, str]:
         # GCS_MAVLINK::handle_command_get_message_interval: MESSAGE_INTERVAL first, then

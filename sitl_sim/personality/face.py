@@ -89,8 +89,14 @@ class PersonalityFace(MavlinkVehicle):
     # ------------------------------------------------------------------ shared
     def _heartbeat(self) -> Any:
         autopilot, base_mode, status = self._heartbeat_fields()
-        return ML.MAVLink_heartbeat_message(
-            ML.MAV_TYPE_QUADROTOR, autopilot, base_mode, int(self.autopilot_vehicle.mode), status, 3
+        return prepack(
+            ML.MAVLink_heartbeat_message,
+            ML.MAV_TYPE_QUADROTOR,
+            autopilot,
+            base_mode,
+            int(self.autopilot_vehicle.mode),
+            status,
+            3,
         )
 
     def _servo_output_raw(self) -> Any:
@@ -102,7 +108,7 @@ class PersonalityFace(MavlinkVehicle):
     def _system_time(self) -> Any:
         # Both stacks stream SYSTEM_TIME on request. This core has no wall clock:
         # time_unix_usec 0 is the message's "unknown".
-        return ML.MAVLink_system_time_message(0, self._boot_ms())
+        return prepack(ML.MAVLink_system_time_message, 0, self._boot_ms())
 
     def _on_set_position_target_local_ned(self, link: int, msg: Any) -> None:
         self.autopilot_vehicle.submit_position_target(

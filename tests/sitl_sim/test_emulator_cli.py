@@ -18,7 +18,20 @@ def test_parse_link() -> None:
     assert parse_link("udp:127.0.0.1:14550") == LinkSpec("udp", "127.0.0.1", 14550)
     assert parse_link("udpin:0.0.0.0:0") == LinkSpec("udpin", "0.0.0.0", 0)
     assert parse_link("udp:[::1]:5") == LinkSpec("udp", "::1", 5)
-    for bad in ("tcp:1.2.3.4:5", "udp:1.2.3.4", "udp::5", "udp:h:0", "udp:h:70000", "udp:h:x"):
+    assert parse_link("udp:127.0.0.1:9,single") == LinkSpec("udp", "127.0.0.1", 9, "single")
+    assert parse_link("udpin:[::1]:9,batched") == LinkSpec("udpin", "::1", 9, "batched")
+    assert str(parse_link("udp:h:9,single")) == "udp:h:9,single"
+    assert str(parse_link("udp:h:9")) == "udp:h:9"
+    for bad in (
+        "tcp:1.2.3.4:5",
+        "udp:1.2.3.4",
+        "udp::5",
+        "udp:h:0",
+        "udp:h:70000",
+        "udp:h:x",
+        "udp:h:5,",
+        "udp:h:5,many",
+    ):
         with pytest.raises(argparse.ArgumentTypeError):
             parse_link(bad)
 
@@ -35,6 +48,8 @@ def test_parse_link() -> None:
         ["--fault", "all:drag=1"],
         ["--noise", "loud"],
         ["--esc-mode", "torque"],
+        ["--datagrams", "many"],
+        ["--framing", "slow"],
     ],
 )
 def test_bad_arguments_exit_2_with_a_message(

@@ -12,7 +12,7 @@ from typing import Any, Final
 
 from companion.errors import LinkError
 from companion.mavlink.dialect import COMPANION_COMPONENT_ID, mavlink, new_codec
-from companion.mavlink.fastpath import FrameDecoder
+from companion.mavlink.fastpath import FrameDecoder, split_frames
 from companion.mavlink.signing import enable_signing, signing_timestamp
 
 __all__ = ["DEFAULT_QUEUE_SIZE", "Link", "LinkStats", "ValuesReceiver"]
@@ -24,6 +24,8 @@ DEFAULT_QUEUE_SIZE: Final = 4096
 #: Output buffered per transport before frames are dropped (bounded memory when
 #: the peer or the kernel stops taking data: the link must never stall the service).
 _MAX_WRITE_BUFFER_BYTES: Final = 64 * 1024
+#: An unsigned MAVLink 2 frame with an empty payload: header 10 + CRC 2 bytes.
+_MIN_FRAME_BYTES: Final = 12
 
 
 @dataclass(slots=True)
@@ -171,29 +173,45 @@ class Link:
         """Parse received bytes; deliver the valid messages; return how many there were.
 
         ``datagram``: ``data`` is one whole datagram (UDP, in-memory), so the fast
-        single-frame decoder may be tried first (see :mod:`companion.mavlink.fastpath`).
+        frame decoder may be tried first (see :mod:`companion.mavlink.fastpath`), on
+        each frame when the datagram holds several whole frames.
         """
+        self.stats.bytes_received += len(data)
+        if not datagram or self._signed:
+            return self._parse(data)
+        n = len(data)
+        if n > _MIN_FRAME_BYTES and n != _MIN_FRAME_BYTES + data[1]:
+            frames = split_frames(data)  # several frames back to back (None: not that)
+            if frames is not None:
+                got = 0
+                for frame in frames:
+                    got += self._feed_frame(frame)
+                return got
+        return self._feed_frame(data)
+
+    def _feed_frame(self, data: bytes) -> int:
+        """One whole frame (or what should be one): the fast decoder, else pymavlink."""
+        if self._values_receivers and len(data) > 10:
+            values_receiver = self._values_receivers.get(data[7] | (data[8] << 8) | (data[9] << 16))
+            if values_receiver is not None:
+                got = self._fast.decode_values(data)
+                if got is not None:
+                    self.stats.received += 1
+                    try:
+                        values_receiver(got[1], got[2], got[3])
+                    except Exception:  # the receiver's bug must not kill the transport
+                        _log.exception("%s: values receiver failed on id %d", self.name, got[0])
+                    return 1
+        msg = self._fast.decode(data)
+        if msg is not None:
+            self.stats.received += 1
+            self._deliver(msg)
+            return 1
+        return self._parse(data)
+
+    def _parse(self, data: bytes) -> int:
+        """pymavlink's parser over ``data`` (any transport, any frame)."""
         stats = self.stats
-        stats.bytes_received += len(data)
-        if datagram and not self._signed:
-            if self._values_receivers and len(data) > 10:
-                values_receiver = self._values_receivers.get(
-                    data[7] | (data[8] << 8) | (data[9] << 16)
-                )
-                if values_receiver is not None:
-                    got = self._fast.decode_values(data)
-                    if got is not None:
-                        stats.received += 1
-                        try:
-                            values_receiver(got[1], got[2], got[3])
-                        except Exception:  # the receiver's bug must not kill the transport
-                            _log.exception("%s: values receiver failed on id %d", self.name, got[0])
-                        return 1
-            msg = self._fast.decode(data)
-            if msg is not None:
-                stats.received += 1
-                self._deliver(msg)
-                return 1
         try:
             msgs = self._codec.parse_buffer(data)
         except Exception as exc:  # a parser bug must not kill the link
@@ -294,8 +312,8 @@ class Link:
         ``values`` is the payload unpacked in wire order
         (:meth:`~companion.mavlink.fastpath.FrameDecoder.decode_values`); no pymavlink
         object is built, which is most of a message's receive cost. Only whole
-        unsigned MAVLink 2 frames, one per datagram, take this path; everything else
-        (stream transports, signed links, MAVLink 1, several frames per datagram)
+        unsigned MAVLink 2 frames of a datagram (one, or several back to back) take
+        this path; everything else (stream transports, signed links, MAVLink 1)
         still reaches :meth:`set_receiver`'s receiver or the queue as a message
         object, so the receiver must handle ``msg_id`` both ways. ``None`` removes it.
         """

@@ -1,4 +1,5 @@
-"""The single-frame fast decoder gives exactly what pymavlink's parser gives, or declines."""
+"""The fast frame decoder gives exactly what pymavlink's parser gives, or declines; a datagram
+of several whole frames is cut into them and each takes the fast path."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from typing import Any
 import pytest
 
 from companion.mavlink.dialect import mavlink, new_codec
-from companion.mavlink.fastpath import FrameDecoder
+from companion.mavlink.fastpath import FrameDecoder, split_frames
 from companion.mavlink.signing import enable_signing
 
 
@@ -76,3 +77,62 @@ def test_declines_what_it_does_not_handle() -> None:
     v1 = tx.attitude_encode(5, 0.1, 0.2, 0.3, 0, 0, 0).pack(tx, force_mavlink1=True)
     for data in (bytes(bad_crc), bytes(unknown), signed, v1, good + good, good[:-1], b"", b"\xfd"):
         assert dec.decode(data) is None
+
+
+def _frames(n: int) -> list[bytes]:
+    tx = new_codec(1, 1)
+    out = []
+    for k in range(n):
+        if k % 2:
+            msg = tx.esc_status_encode(0, 1000 + k, [k, 2, 3, 4], [15.0] * 4, [1.0] * 4)
+        else:
+            msg = tx.attitude_encode(k, 0.1, 0.2, 0.3, 0, 0, 0)
+        out.append(msg.pack(tx))
+        tx.seq = (tx.seq + 1) % 256
+    return out
+
+
+def test_split_frames_cuts_whole_unsigned_frames_and_declines_the_rest() -> None:
+    frames = _frames(5)
+    assert split_frames(b"".join(frames)) == frames
+    assert split_frames(frames[0]) == frames[:1]
+    signer = new_codec(1, 1)
+    enable_signing(signer, hashlib.sha256(b"k").digest())
+    signed = signer.attitude_encode(5, 0.1, 0.2, 0.3, 0, 0, 0).pack(signer)
+    tx = new_codec(1, 1)
+    v1 = tx.attitude_encode(5, 0.1, 0.2, 0.3, 0, 0, 0).pack(tx, force_mavlink1=True)
+    good = b"".join(frames)
+    for data in (good[:-1], good + b"\x00", frames[0] + signed, v1 + frames[0], b"\xfd" * 20):
+        assert split_frames(data) is None
+
+
+def test_link_feed_decodes_every_frame_of_a_multi_frame_datagram_on_the_fast_path() -> None:
+    from companion.mavlink.link.core import Link
+
+    link = Link(source_system=255)
+    values: list[tuple[Any, ...]] = []
+    msgs: list[Any] = []
+    link.set_values_receiver(mavlink.MAVLINK_MSG_ID_ESC_STATUS, lambda s, c, v: values.append(v))
+    link.set_receiver(msgs.append)
+    frames = _frames(8)
+    bad = bytearray(frames[3])
+    bad[-1] ^= 0xFF  # one ESC_STATUS with a bad CRC in the middle: dropped, counted
+    parse_buffer = link.codec.parse_buffer
+    calls: list[bytes] = []
+
+    def counting(data: bytes) -> Any:
+        calls.append(data)
+        return parse_buffer(data)
+
+    link.codec.parse_buffer = counting
+    datagram = b"".join([*frames[:3], bytes(bad), *frames[4:]])
+    assert link.feed(datagram, datagram=True) == 7
+    assert [v[0] for v in values] == [1001, 1005, 1007]  # time_usec of ESC_STATUS 1, 5, 7
+    assert [m.time_boot_ms for m in msgs] == [0, 2, 4, 6]
+    assert link.stats.received == 7 and link.stats.bad == 1
+    assert calls == [bytes(bad)]  # only the bad frame went to pymavlink's parser
+    # A byte stream that is not whole frames still goes to pymavlink as a whole.
+    tx = new_codec(1, 1)
+    v1 = tx.attitude_encode(9, 0.1, 0.2, 0.3, 0, 0, 0).pack(tx, force_mavlink1=True)
+    assert link.feed(v1 + frames[0], datagram=True) == 2
+    assert calls[-1] == v1 + frames[0]

@@ -22,6 +22,7 @@ from companion.mavlink.dialect import (
     mavlink,
     new_codec,
 )
+from companion.mavlink.fastpath import split_frames
 from companion.mavlink.link import UdpLink, open_link
 from companion.mavlink.memory import memory_link_pair
 from companion.mavlink.vehicle import (
@@ -509,27 +510,53 @@ def test_bare_payload_path_gives_the_same_reports_as_message_objects() -> None:
         frames.append(msg.pack(codec))
         codec.seq = (codec.seq + 1) % 256
 
-    async def reports(datagrams: bool) -> tuple[list[Any], dict[int, float]]:
+    # Several whole frames per datagram (the emulator's batched links): 1 to 7 each.
+    batches: list[bytes] = []
+    k = 0
+    while k < len(frames):
+        n = rng.randint(1, 7)
+        batches.append(b"".join(frames[k : k + n]))
+        k += n
+
+    async def reports(mode: str) -> tuple[list[Any], dict[int, float]]:
         autopilot, us = memory_link_pair()
         tick = itertools.count()
         async with open_vehicle(us, FAST, clock=lambda: float(next(tick))) as vehicle:
             autopilot.send_nowait(autopilot.codec.heartbeat_encode(2, 0, 0, MODE_POSHOLD, 4))
             await vehicle.wait_detected(2)
+            parsed = 0
+            parse_buffer = us.codec.parse_buffer
+
+            def counting(data: bytes) -> Any:
+                nonlocal parsed
+                parsed += 1
+                return parse_buffer(data)
+
+            us.codec.parse_buffer = counting
             with vehicle.subscribe(kinds=(EscReport, ActuatorReport)) as sub:
-                for f in frames:
-                    if datagrams:
+                if mode == "datagrams":
+                    for f in frames:
                         us.feed(f, datagram=True)
-                    else:
+                elif mode == "batched":
+                    for b in batches:
+                        us.feed(b, datagram=True)
+                else:
+                    for f in frames:
                         us.feed(f)  # a byte stream: pymavlink's parser and objects
                 got = sub.take_all()
+            us.codec.parse_buffer = parse_buffer
             seen = {k: v for k, v in vehicle._last_seen_s.items() if k in (291, 375)}
         assert us.stats.received >= len(frames)
+        # Whole frames, one or several per datagram, never reach pymavlink's parser.
+        assert (parsed == 0) == (mode != "stream")
         return got, seen
 
-    bare, bare_seen = run(reports(datagrams=True))
-    objects, objects_seen = run(reports(datagrams=False))
-    assert len(bare) > 200
+    bare, bare_seen = run(reports("datagrams"))
+    batched, batched_seen = run(reports("batched"))
+    objects, objects_seen = run(reports("stream"))
+    assert len(bare) > 200 and max(len(split_frames(b) or []) for b in batches) > 1
     assert repr(bare) == repr(objects)  # repr: NaN == NaN, and field types shown
+    assert repr(batched) == repr(objects) and batched_seen == objects_seen
     assert [type(x) for r in bare if isinstance(r, EscReport) for x in r.rpm] == [
         float for r in objects if isinstance(r, EscReport) for _ in r.rpm
     ]
