@@ -7,7 +7,8 @@ an asyncio loop that at 50 Hz
   1. only sleeps (the cost of the wake-ups themselves: timer, epoll, scheduler);
   2. also drains the socket the real emulator streams ESC_STATUS and
      ACTUATOR_OUTPUT_STATUS into at 250 Hz each (``recvfrom`` per datagram);
-  3. also decodes every datagram with the link's ``FrameDecoder``;
+  3. also decodes every frame with the link's ``FrameDecoder`` (the emulator's
+     batched datagrams cut with ``split_frames``, as ``Link.feed`` does);
 
 so the service's own figure (``bench_service_cpu.py``) can be read against the floor
 under it. The reference for the ratios is stage 1, run in the same process.
@@ -29,7 +30,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from companion.mavlink.dialect import mavlink, new_codec  # noqa: E402
-from companion.mavlink.fastpath import FrameDecoder  # noqa: E402
+from companion.mavlink.fastpath import FrameDecoder, split_frames  # noqa: E402
 
 RATE_HZ = 250.0
 TICK_S = 0.02
@@ -45,7 +46,8 @@ async def _stage(sock: socket.socket, seconds: float, *, drain: bool, decode: bo
             except BlockingIOError:
                 return
             if decode:
-                dec.decode(data)
+                for frame in split_frames(data) or [data]:
+                    dec.decode(frame)
 
     read_all()
     cpu0, wall0 = time.process_time(), time.perf_counter()

@@ -128,7 +128,10 @@ class RelayFlight:
         args = [
             sys.executable, "-m", "sitl_sim", "run",
             "--out", f"udp:127.0.0.1:{self.gcs.port}",
-            "--out", f"udp:127.0.0.1:{self.relay.vehicle_port}",
+            # One frame per datagram on the relayed link, as PX4 and ArduPilot send:
+            # the relay models a radio datagram by datagram (loss, duplicates,
+            # reordering) and its transforms look at one frame per datagram.
+            "--out", f"udp:127.0.0.1:{self.relay.vehicle_port},single",
             "--speedup", str(self.speedup), "--seed", str(self.seed), "--noise", self.noise,
             *self.extra_args,
         ]  # fmt: skip
