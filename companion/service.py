@@ -38,7 +38,7 @@ from companion.config import Config
 from companion.diagnosis import Baseline, DiagnosisConfig, SessionFeatures
 from companion.errors import BaselineError, LinkError, StateStoreError, VehicleError
 from companion.history import HistoryStore
-from companion.mavlink.dialect import COMPANION_COMPONENT_ID
+from companion.mavlink.dialect import COMPANION_COMPONENT_ID, mavlink
 from companion.mavlink.link import open_link
 from companion.mavlink.signing import load_signing_key
 from companion.mavlink.vehicle import CommandRequest, Vehicle, open_vehicle
@@ -491,7 +491,17 @@ class RotorHealthService:
                 reason = None
                 if self._last_text is not None and self._last_text[0] >= asked_s - 0.1:
                     reason = self._last_text[1]
-                outcome = ModeOutcome(custom_mode, ModeRequestStatus.DENIED, reason)
+                temporary = result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+                log.info(
+                    "mode %s refused by the vehicle (MAV_RESULT %d%s)%s",
+                    self.session.stack.mode_name(custom_mode),
+                    result,
+                    ", temporarily" if temporary else "",
+                    f": {reason}" if reason else "",
+                )
+                outcome = ModeOutcome(
+                    custom_mode, ModeRequestStatus.DENIED, reason, temporary=temporary
+                )
         self._execute(self.session.mode_outcome(self._clock(), outcome))
 
     def _on_state(self, a: StateChanged) -> None:

@@ -106,12 +106,14 @@ class ModeOutcome:
     """Fed back by the adapter after executing a :class:`RequestMode`.
 
     ``reason`` is the vehicle's explanation for a refusal (its STATUSTEXT),
-    if it gave one.
+    if it gave one. ``temporary`` marks a DENIED that was MAV_RESULT_TEMPORARILY_REJECTED
+    ("retrying later should work": PX4's OFFBOARD while it sees no recent setpoint).
     """
 
     custom_mode: int
     status: ModeRequestStatus
     reason: str | None = None
+    temporary: bool = False
 
 
 @dataclass(frozen=True, slots=True)

@@ -86,6 +86,14 @@ _log = logging.getLogger(__name__)
 # How many periods late a send-grid wake-up may be and still be made up (see
 # DiagnosisSession._advance_send_grid).
 _CATCH_UP_PERIODS = 4.0
+#: After a TEMPORARILY_REJECTED offboard mode request, ask again this much vehicle time
+#: later (the hold setpoints keep streaming meanwhile), within mode_request_timeout_s.
+#: PX4 refuses OFFBOARD while OffboardChecks (src/modules/commander/
+#: HealthAndArmingChecks/checks/offboardCheck.cpp) finds no setpoint within
+#: COM_OF_LOSS_T of its last check (Commander runs the checks at about 10 Hz): a
+#: companion starved past COM_OF_LOSS_T just before its request (a loaded board)
+#: meets exactly that, and the stream that resumed makes the next request pass.
+_MODE_RETRY_S = 0.5
 
 
 class _Means:
@@ -185,6 +193,8 @@ class DiagnosticSession:
         self._restore_to = CUSTOM_MODE_POSHOLD
         self._prestream_until_v: float | None = None
         self._mode_request_sent = not self._stack.offboard
+        self._mode_retry_at_v: float | None = None
+        self._mode_attempts = 0
         self._yaw_plan: YawRatePlan | None = None
         self._yaw_amp = 0.0
         self._amp_est: NullSpaceAmplitude | None = None
@@ -437,6 +447,8 @@ class DiagnosticSession:
         if st is SessionState.REQUESTING_MODE and outcome.custom_mode == excite:
             if outcome.status is ModeRequestStatus.ACCEPTED:
                 self._begin_excitation(now_s, actions)
+            elif self._retry_mode_request(now_s, outcome):
+                pass  # asked again from tick, the hold setpoints streaming meanwhile
             elif outcome.status is ModeRequestStatus.DENIED:
                 # Refused: the mode never changed, nothing to restore.
                 self._may_own_mode = False
@@ -717,8 +729,14 @@ class DiagnosticSession:
                 self._mode_request_sent = True
                 self._mode_requested_s = now_s
                 self._mode_requested_v = v_now
+                self._mode_attempts = 1
                 actions.append(RequestMode(self._stack.excite_mode))
             return
+        retry_at = self._mode_retry_at_v
+        if retry_at is not None and v_now is not None and v_now >= retry_at:
+            self._mode_retry_at_v = None
+            self._mode_attempts += 1
+            actions.append(RequestMode(self._stack.excite_mode))
         if now_s - self._mode_requested_s > cfg.mode_request_timeout_s:
             self._restore(
                 now_s,
@@ -727,6 +745,31 @@ class DiagnosticSession:
                 ),
                 actions,
             )
+
+    def _retry_mode_request(self, now_s: float, outcome: ModeOutcome) -> bool:
+        """Schedule another request after a TEMPORARILY_REJECTED offboard switch; False
+        when it is not one, or the request's time (mode_request_timeout_s) is up."""
+        if not (
+            outcome.status is ModeRequestStatus.DENIED
+            and outcome.temporary
+            and self._stack.offboard
+            and self._mode_request_sent
+        ):
+            return False
+        v_now = self.monitor.clock.now(now_s)
+        left_s = self.config.mode_request_timeout_s - (now_s - self._mode_requested_s)
+        if v_now is None or left_s <= _MODE_RETRY_S:
+            return False
+        self._mode_retry_at_v = v_now + _MODE_RETRY_S
+        _log.info(
+            "%s temporarily rejected (attempt %d%s): asking again in %.1f s, hold setpoints "
+            "streaming",
+            self._mode_name(outcome.custom_mode),
+            self._mode_attempts,
+            f": {outcome.reason}" if outcome.reason else "",
+            _MODE_RETRY_S,
+        )
+        return True
 
     def _amplitude_step(self, v_now: float) -> None:
         """Once a second: measure the null-space amplitude; adjust the yaw rate while settling."""
@@ -780,7 +823,8 @@ class DiagnosticSession:
             if st is not None and st.received_s >= self._mode_requested_s - 0.5:
                 reason = st.text
         name = self._mode_name(self._stack.excite_mode)
-        return f"{name} refused by the vehicle: {reason or 'no reason given'}"
+        tries = f" ({self._mode_attempts} requests)" if self._mode_attempts > 1 else ""
+        return f"{name} refused by the vehicle{tries}: {reason or 'no reason given'}"
 
     def _begin_excitation(self, now_s: float, actions: list[Action]) -> None:
         mon = self.monitor

@@ -32,6 +32,16 @@ from companion.mavlink.vehicle.state import (
 _log = logging.getLogger("companion.mavlink.vehicle")
 
 _SUPERVISOR_PERIOD_S: Final = 0.2
+#: How long [s] to wait, after PX4's first final ACK of MAV_CMD_DO_SET_MODE, for its
+#: verdict. PX4 answers a mode change twice: an ACCEPTED first, then the result of
+#: Commander::handle_command (src/modules/commander/Commander.cpp: DO_SET_MODE is
+#: ACCEPTED if ``_user_mode_intention.change()`` allows the mode, else
+#: TEMPORARILY_REJECTED, e.g. OFFBOARD while OffboardChecks
+#: (HealthAndArmingChecks/checks/offboardCheck.cpp) finds no setpoint within
+#: COM_OF_LOSS_T). Measured on PX4 main SITL (SIH): both ACKs 0.1-12 ms apart,
+#: "0 then 1" for an OFFBOARD request without setpoints, "0 then 0" with them. The
+#: first one alone would read a refusal as a switch.
+PX4_MODE_VERDICT_S: Final = 0.3
 
 
 class _Commands(_Senders):
@@ -115,6 +125,7 @@ class _Commands(_Senders):
         target_component: int = AUTOPILOT_COMPONENT_ID,
         retries: int | None = None,
         timeout_s: float | None = None,
+        verdict_s: float = 0.0,
     ) -> int:
         """Send COMMAND_LONG to the vehicle and return the final MAV_RESULT.
 
@@ -125,7 +136,10 @@ class _Commands(_Senders):
         retransmissions and waits up to (remaining retries, at least 1) x
         ``timeout_s`` after each progress report; commands with the same id go out
         one at a time. Any other result (ACCEPTED, DENIED, TEMPORARILY_REJECTED,
-        UNSUPPORTED, FAILED, ...) is returned.
+        UNSUPPORTED, FAILED, ...) is returned. With ``verdict_s`` > 0 the vehicle
+        may answer twice (PX4's DO_SET_MODE: see :data:`PX4_MODE_VERDICT_S`): after
+        the first final ACK a second one is awaited up to ``verdict_s`` and, if it
+        comes, is the result.
 
         Raises
         ------
@@ -144,9 +158,22 @@ class _Commands(_Senders):
             pending = _PendingCommand(target_component)
             self._pending[command] = pending
             try:
-                return await self._exchange(
+                first = await self._exchange(
                     command, values, pending, target_component, retries, timeout_s
                 )
+                if verdict_s <= 0:
+                    return first
+                pending.result = None
+                if not await self._wait_ack(pending, verdict_s) or pending.result is None:
+                    return first
+                if pending.result != first:
+                    _log.info(
+                        "command %d: first ACK MAV_RESULT %d, then the verdict %d",
+                        command,
+                        first,
+                        pending.result,
+                    )
+                return pending.result
             finally:
                 del self._pending[command]
 
@@ -198,10 +225,13 @@ class _Commands(_Senders):
         """MAV_CMD_DO_SET_MODE for HEARTBEAT.custom_mode ``custom_mode``, as the stack takes it.
 
         generic and ArduPilot: param1 = custom mode enabled, param2 = the mode;
-        PX4: param2 = main mode, param3 = sub mode (Commander splits them).
+        PX4: param2 = main mode, param3 = sub mode (Commander splits them), and the
+        result is PX4's second ACK, its verdict (:data:`PX4_MODE_VERDICT_S`).
         """
         return await self.command_long(
-            mavlink.MAV_CMD_DO_SET_MODE, *self.stack.set_mode_params(custom_mode)
+            mavlink.MAV_CMD_DO_SET_MODE,
+            *self.stack.set_mode_params(custom_mode),
+            verdict_s=PX4_MODE_VERDICT_S if self.stack.name == "px4" else 0.0,
         )
 
     async def read_param(self, name: str, timeout_s: float = 1.0, retries: int = 2) -> float | None:

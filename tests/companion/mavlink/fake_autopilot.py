@@ -2,9 +2,9 @@
 
 It speaks like the emulator (docs/INTERFACES.md): system ``sysid``, component 1, HEARTBEAT,
 streams set by MAV_CMD_SET_MESSAGE_INTERVAL, every COMMAND_LONG copy ACKed, and it
-can be told to lose command copies, refuse commands, answer IN_PROGRESS first, or
-reboot. It is independent of :mod:`companion.mavlink.link` (plain asyncio datagram
-endpoint + the dialect codec).
+can be told to lose command copies, refuse commands, answer IN_PROGRESS first, answer
+ACCEPTED before the result (as PX4 does DO_SET_MODE), or reboot. It is independent of
+:mod:`companion.mavlink.link` (plain asyncio datagram endpoint + the dialect codec).
 """
 
 from __future__ import annotations
@@ -42,6 +42,10 @@ class FakeAutopilot:
     drop_copies: dict[int, int] = field(default_factory=dict)
     results: dict[int, int] = field(default_factory=dict)
     in_progress_s: dict[int, float] = field(default_factory=dict)
+    #: Commands first answered ACCEPTED, then with their result ``provisional_s`` later
+    #: (PX4's DO_SET_MODE; measured 0.1-12 ms apart on the SITL).
+    provisional: set[int] = field(default_factory=set)
+    provisional_s: float = 0.05
     received: list[Any] = field(default_factory=list)
     silent: bool = False
     tasks: set[asyncio.Task[None]] = field(default_factory=set)
@@ -185,17 +189,24 @@ class FakeAutopilot:
         delay_s = self.in_progress_s.get(msg.command)
         ack = self.codec.command_ack_encode
         who = (msg.get_srcSystem(), msg.get_srcComponent())
-        if delay_s is None:
+        if delay_s is None and msg.command not in self.provisional:
             self.send(ack(msg.command, result, 0, 0, *who))
             return
-        self.send(ack(msg.command, mavlink.MAV_RESULT_IN_PROGRESS, 10, 0, *who))
 
         async def finish() -> None:
+            if delay_s is None:  # provisional
+                await asyncio.sleep(self.provisional_s)
+                self.send(ack(msg.command, result, 0, 0, *who))
+                return
             await asyncio.sleep(delay_s)
             self.send(ack(msg.command, mavlink.MAV_RESULT_IN_PROGRESS, 60, 0, *who))
             await asyncio.sleep(delay_s)
             self.send(ack(msg.command, result, 100, 0, *who))
 
+        if delay_s is None:
+            self.send(ack(msg.command, mavlink.MAV_RESULT_ACCEPTED, 0, 0, *who))
+        else:
+            self.send(ack(msg.command, mavlink.MAV_RESULT_IN_PROGRESS, 10, 0, *who))
         task = asyncio.get_running_loop().create_task(finish())
         self.tasks.add(task)
         task.add_done_callback(self.tasks.discard)

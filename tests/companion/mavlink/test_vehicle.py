@@ -24,6 +24,7 @@ from companion.mavlink.dialect import (
 )
 from companion.mavlink.link import UdpLink, open_link
 from companion.mavlink.memory import memory_link_pair
+from companion.mavlink.stacks import Px4MainMode, px4_custom_mode
 from companion.mavlink.vehicle import (
     CommandRequest,
     Vehicle,
@@ -244,6 +245,30 @@ def test_command_long_retries_with_confirmation_and_returns_result() -> None:
             result = await vehicle.command_long(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0)
             assert result == mavlink.MAV_RESULT_ACCEPTED
             assert len(fake.seen(mavlink.MAV_CMD_NAV_TAKEOFF)) == 1
+
+    run(main())
+
+
+@pytest.mark.integration
+def test_px4_set_mode_takes_the_verdict_after_the_provisional_accept() -> None:
+    # PX4 answers DO_SET_MODE with ACCEPTED and then its verdict (measured on the SIH
+    # SITL: "0 then 1" for OFFBOARD without setpoints); the verdict is the result.
+    async def main() -> None:
+        cfg = dataclasses.replace(FAST, request_streams=False)
+        async with flying(config=cfg, autopilot=mavlink.MAV_AUTOPILOT_PX4) as (vehicle, fake):
+            await vehicle.wait_detected(5)
+            await until(lambda: vehicle.stack.name == "px4")
+            fake.provisional.add(mavlink.MAV_CMD_DO_SET_MODE)
+            offboard = px4_custom_mode(Px4MainMode.OFFBOARD)
+            fake.results[mavlink.MAV_CMD_DO_SET_MODE] = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+            assert await vehicle.set_mode(offboard) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+            fake.results[mavlink.MAV_CMD_DO_SET_MODE] = mavlink.MAV_RESULT_ACCEPTED
+            assert await vehicle.set_mode(offboard) == mavlink.MAV_RESULT_ACCEPTED
+            # One ACK only (the emulator): its result, after the verdict window.
+            fake.provisional.clear()
+            fake.results[mavlink.MAV_CMD_DO_SET_MODE] = mavlink.MAV_RESULT_DENIED
+            assert await vehicle.set_mode(offboard) == mavlink.MAV_RESULT_DENIED
+            assert len(fake.seen(mavlink.MAV_CMD_DO_SET_MODE)) == 3
 
     run(main())
 

@@ -132,6 +132,8 @@ class OffboardVehicle:
     reports: list[Report] = field(default_factory=list)
     setpoint_times: list[float] = field(default_factory=list)
     yaw_cmd_rad_s: float = 0.0
+    #: OFFBOARD requests answered TEMPORARILY_REJECTED first (PX4 after a setpoint gap).
+    temp_rejects: int = 0
 
     def __post_init__(self) -> None:
         self.mode = LOITER if self.stack is ARDUPILOT else PX4_LOITER
@@ -163,15 +165,21 @@ class OffboardVehicle:
                     self.yaw_cmd_rad_s = a.yaw_rate_rad_s
             elif isinstance(a, RequestMode):
                 ok = True
+                temporary = False
                 if a.custom_mode == PX4_OFFBOARD and not self._streaming():
                     ok = False
+                if a.custom_mode == PX4_OFFBOARD and self.temp_rejects > 0:
+                    self.temp_rejects -= 1
+                    ok, temporary = False, True
                 if ok:
                     self.mode = a.custom_mode
                     if a.custom_mode != self.stack.excite_mode:
                         self.yaw_cmd_rad_s = 0.0
                 status = ModeRequestStatus.ACCEPTED if ok else ModeRequestStatus.DENIED
                 self._execute(
-                    self.session.mode_outcome(self.now_s, ModeOutcome(a.custom_mode, status))
+                    self.session.mode_outcome(
+                        self.now_s, ModeOutcome(a.custom_mode, status, temporary=temporary)
+                    )
                 )
                 self._next["hb"] = self.now_s  # the stacks beat on a mode change
             elif isinstance(a, Report):
@@ -341,6 +349,42 @@ def test_px4_offboard_is_requested_after_streaming_and_comes_back_to_loiter() ->
     assert rep.metadata.final_state is SessionState.FINISHED
     assert [m for _, m in v.requests()] == [PX4_OFFBOARD, PX4_LOITER]
     assert rep.metadata.excitation_amplitude == pytest.approx(0.013, rel=0.1)
+
+
+def test_px4_offboard_temporarily_rejected_is_asked_again_while_streaming() -> None:
+    # PX4 answers TEMPORARILY_REJECTED while it saw no setpoint within COM_OF_LOSS_T
+    # (a companion starved just before its request): the session keeps the hold
+    # setpoints going and asks again, and the excitation runs.
+    v = OffboardVehicle(PX4, temp_rejects=2)
+    rep = _run_session(v)
+    assert rep.metadata.final_state is SessionState.FINISHED
+    reqs = v.requests()
+    assert [m for _, m in reqs] == [PX4_OFFBOARD] * 3 + [PX4_LOITER]
+    assert [round(b[0] - a[0], 2) for a, b in itertools.pairwise(reqs[:3])] == [0.5, 0.5]
+    # The hold setpoints never paused between the requests.
+    times = [t for t, a in v.actions if isinstance(a, SendSetpoint) and t <= reqs[2][0]]
+    assert max(b - a for a, b in itertools.pairwise(times)) < 1.0 / 50.0 + 0.003
+
+
+def test_px4_offboard_rejected_for_good_or_for_too_long_is_refused() -> None:
+    v = OffboardVehicle(PX4, temp_rejects=10**6)
+    rep = _run_session(v)
+    assert rep.result.verdict is Verdict.INCONCLUSIVE
+    reason = rep.result.reason or ""
+    assert "OFFBOARD refused by the vehicle (" in reason and "requests)" in reason, reason
+    reqs = v.requests()
+    assert all(m == PX4_OFFBOARD for _, m in reqs)
+    assert reqs[-1][0] - reqs[0][0] <= v.session.config.mode_request_timeout_s
+    # A plain refusal (not temporary) is not asked again.
+    v = OffboardVehicle(PX4)
+    v.run(1.0)
+    v.start()
+    v.setpoint_times.clear()
+    v._streaming = lambda: False  # type: ignore[method-assign]
+    while not v.reports:
+        v.run(0.5)
+    assert [m for _, m in v.requests()] == [PX4_OFFBOARD]
+    assert "refused by the vehicle: " in (v.reports[-1].result.reason or "")
 
 
 def test_yaw_excursion_aborts_and_restores_the_hold_mode() -> None:
