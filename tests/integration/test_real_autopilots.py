@@ -187,7 +187,9 @@ def test_companion_on_real_px4_refuses_without_esc_telemetry_and_runs_ungated(
         modes_seen = [
             int(m.custom_mode) for m in px.gcs.of("HEARTBEAT", mark) if m.get_srcComponent() == 1
         ]
-        assert offboard in modes_seen, modes_seen
+        # On failure, say which way the session went (its reason and the companion's
+        # log: mode requests, PX4's verdicts, stream stalls), not only the modes.
+        assert offboard in modes_seen, (modes_seen, rep.get("reason"), err[-3000:])
         assert px.mode() == loiter
         exc = rep["excitation"]
         assert exc["amplitude"] > 0.003, exc
