@@ -484,13 +484,16 @@ class DiagnosticSession:
                 and now_s - self._started_local_s > self._gate_timeout_s
             ):
                 gate = mon.gate(now_s)
+                if not self._gated:
+                    why = (
+                        f"no {self._hold_missing(now_s)} to hold within {self._gate_timeout_s:g} s"
+                    )
+                else:
+                    why = f"vehicle not in steady hover within {self._gate_timeout_s:g} s: "
+                    why += gate.reason
                 self._finish(
                     now_s,
-                    DiagnosisResult.inconclusive(
-                        f"vehicle not in steady hover within {self._gate_timeout_s:g} s: "
-                        f"{gate.reason}",
-                        details={"missing": list(gate.missing)},
-                    ),
+                    DiagnosisResult.inconclusive(why, details={"missing": list(gate.missing)}),
                     actions,
                 )
             return actions
@@ -578,6 +581,13 @@ class DiagnosticSession:
         mon = self.monitor
         if not self._gated:
             if not mon.heartbeat_fresh(now_s):
+                return
+            if self._stack.offboard and self._hold_missing(now_s):
+                # The hold point needs a position, a heading and vehicle time. A session
+                # starts as the service starts reading the link, whose first report may
+                # well be the heartbeat (seen on a loaded machine against PX4 SITL: the
+                # session then gave up, "no position, attitude or heartbeat to hold",
+                # before the position arrived): wait for them, within the gate timeout.
                 return
             reason = "gate skipped: the vehicle decides"
         else:
@@ -674,6 +684,21 @@ class DiagnosticSession:
         else:
             hint = "enable ESC telemetry (PX4 publishes ESC_STATUS only from ESCs that report it)"
         return f"cannot diagnose: {what}; {hint}"
+
+    def _hold_missing(self, now_s: float) -> str:
+        """What an offboard hold point still lacks ("" when nothing): a readable list."""
+        mon = self.monitor
+        missing = [
+            name
+            for name, value in (
+                ("position", mon.position),
+                ("attitude", mon.attitude),
+                ("heartbeat", mon.heartbeat),
+                ("vehicle time", mon.clock.now(now_s)),
+            )
+            if value is None
+        ]
+        return ", ".join(missing)
 
     def _begin_offboard_request(self, now_s: float, reason: str, actions: list[Action]) -> None:
         mon = self.monitor

@@ -351,6 +351,38 @@ def test_px4_offboard_is_requested_after_streaming_and_comes_back_to_loiter() ->
     assert rep.metadata.excitation_amplitude == pytest.approx(0.013, rel=0.1)
 
 
+def test_px4_ungated_session_waits_for_the_hold_point_when_the_heartbeat_comes_first() -> None:
+    # `diagnose --no-gate` starts the session as the service starts reading the link;
+    # its first report may be the heartbeat, the position and attitude a moment later
+    # (the real-PX4 test failed so on a loaded machine: "no position, attitude or
+    # heartbeat to hold", OFFBOARD never requested).
+    v = OffboardVehicle(PX4)
+    v._execute(v.session.start(v.now_s, require_gate=False))
+    v._feed(HeartbeatReport(v.now_s, True, v.mode, 4))
+    v._execute(v.session.tick(v.now_s))
+    assert v.session.state is SessionState.WAITING_FOR_HOVER
+    assert not v.reports
+    waited = 0.0
+    while not v.reports and waited < 60.0:
+        v.run(0.5)
+        waited += 0.5
+    assert [m for _, m in v.requests()] == [PX4_OFFBOARD, PX4_LOITER]
+    assert v.reports[-1].metadata.final_state is SessionState.FINISHED
+
+
+def test_px4_ungated_session_without_position_says_so_at_the_timeout() -> None:
+    v = OffboardVehicle(PX4)
+    v._execute(v.session.start(v.now_s, gate_timeout_s=3.0, require_gate=False))
+    for _ in range(5):  # heartbeats only
+        v.now_s += 1.0
+        v._feed(HeartbeatReport(v.now_s, True, v.mode, 4))
+        v._execute(v.session.tick(v.now_s))
+    assert v.reports, v.session.state
+    reason = v.reports[-1].result.reason or ""
+    assert reason.startswith("no position, attitude, vehicle time to hold within 3 s"), reason
+    assert v.requests() == []
+
+
 def test_px4_offboard_temporarily_rejected_is_asked_again_while_streaming() -> None:
     # PX4 answers TEMPORARILY_REJECTED while it saw no setpoint within COM_OF_LOSS_T
     # (a companion starved just before its request): the session keeps the hold
