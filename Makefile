@@ -27,24 +27,24 @@ demo: $(STAMP)
 # keeps its assertion-rewritten test modules (gitignored __pycache__), which saves
 # about 6 s of every run's collection.
 check: $(STAMP)
-	$(BIN)/ruff check companion rotorlink sitl_sim tests benchmarks
-	$(BIN)/ruff format --check companion rotorlink sitl_sim tests benchmarks
-	$(BIN)/mypy companion rotorlink sitl_sim tests benchmarks
+	$(BIN)/ruff check companion rotorlink sitl_sim harness tests benchmarks
+	$(BIN)/ruff format --check companion rotorlink sitl_sim harness tests benchmarks
+	$(BIN)/mypy companion rotorlink sitl_sim harness tests benchmarks
 	env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest -q -m "not integration and not slow"
 
 # The whole suite: what CI runs (.ci/run).
 test: $(STAMP)
-	$(BIN)/ruff check companion rotorlink sitl_sim tests benchmarks
-	$(BIN)/ruff format --check companion rotorlink sitl_sim tests benchmarks
-	$(BIN)/mypy companion rotorlink sitl_sim tests benchmarks
+	$(BIN)/ruff check companion rotorlink sitl_sim harness tests benchmarks
+	$(BIN)/ruff format --check companion rotorlink sitl_sim harness tests benchmarks
+	$(BIN)/mypy companion rotorlink sitl_sim harness tests benchmarks
 	$(BIN)/python -m pytest
 
 lint: $(STAMP)
-	$(BIN)/ruff check companion rotorlink sitl_sim tests benchmarks
-	$(BIN)/ruff format --check companion rotorlink sitl_sim tests benchmarks
+	$(BIN)/ruff check companion rotorlink sitl_sim harness tests benchmarks
+	$(BIN)/ruff format --check companion rotorlink sitl_sim harness tests benchmarks
 
 typecheck: $(STAMP)
-	$(BIN)/mypy companion rotorlink sitl_sim tests benchmarks
+	$(BIN)/mypy companion rotorlink sitl_sim harness tests benchmarks
 
 bench: $(STAMP)
 	for b in benchmarks/bench_*.py; do $(BIN)/python $$b || exit 1; done

@@ -6,7 +6,7 @@ Usage::
     python benchmarks/bench_fuzz.py --quick    # 10,000 each way
 
 One emulator flies (``--speedup 2``, realistic noise) with the companion's link
-through :class:`tests.harness.relay.LossyRelay` (clean profile); the fuzz enters
+through :class:`harness.relay.LossyRelay` (clean profile); the fuzz enters
 through the relay from the socket each endpoint trusts as its peer.
 
 Companion: ``rotor-health diagnose`` sessions run back to back while fuzz
@@ -34,8 +34,8 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tests.harness.flight import RelayFlight
-from tests.harness.fuzz import MavFuzzer
+from harness.flight import RelayFlight
+from harness.fuzz import MavFuzzer
 
 FALSE_FAULTS = ("localized", "global")
 

@@ -21,7 +21,7 @@ reference ratio: no slowdown over the run).
 Link: one emulator at ``--speedup 2``, calibrated (2 sessions) on a clean
 link; the reference verdict of each case (healthy, kT x 0.9 on rotor 3,
 friction 5 % on rotor 2) is measured on the clean link, then each case runs
-``--runs`` times through :data:`tests.harness.relay.RADIO_BAD` with relay seeds
+``--runs`` times through :data:`harness.relay.RADIO_BAD` with relay seeds
 0..runs-1. Figure: runs whose verdict and rotors equal the clean link's.
 """
 
@@ -38,9 +38,9 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from harness.flight import RelayFlight, ServiceProc
+from harness.relay import CLEAN, RADIO_BAD
 from sitl_sim.params import friction_for_fraction
-from tests.harness.flight import RelayFlight, ServiceProc
-from tests.harness.relay import CLEAN, RADIO_BAD
 
 VERDICT_NAMES = {0: "healthy", 1: "localized", 2: "global", 3: "inconclusive", 4: "aborted"}
 

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from harness.flight import RelayFlight
 from rotorlink.dialect import mavlink, new_codec
 from rotorlink.stacks import (
     ARDUPILOT,
@@ -29,7 +30,6 @@ from rotorlink.stacks import (
     px4_custom_mode,
 )
 from sitl_sim.params import friction_for_fraction
-from tests.harness.flight import RelayFlight
 
 pytestmark = pytest.mark.integration
 

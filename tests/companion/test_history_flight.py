@@ -45,11 +45,11 @@ import pytest
 from companion.adapters.history import HistoryStore
 from companion.environment_model import INDICATORS, HistoryConfig, standardised_residuals
 from companion.reports import SEVERITY_NOTICE
+from harness.flight import RelayFlight, ServiceProc, Verdicts, run_companion
+from harness.mqtt_tap import MqttTap
 from rotorlink.dialect import COMPANION_COMPONENT_ID
 from sitl_sim.params import friction_for_fraction
 from tests.conftest import MqttBroker
-from tests.harness.flight import RelayFlight, ServiceProc, Verdicts, run_companion
-from tests.harness.mqtt_tap import MqttTap
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(2400)]
 

@@ -23,9 +23,9 @@ from typing import Any
 
 import pytest
 
+from harness.flight import companion_cmd, run_companion, set_param
 from rotorlink.dialect import COMPANION_COMPONENT_ID, MODE_DIAG_HOVER, MODE_POSHOLD, mavlink
 from sitl_sim.params import friction_for_fraction
-from tests.harness.flight import companion_cmd, run_companion, set_param
 from tests.sitl_sim.conftest import REPO, MavClient, free_udp_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]

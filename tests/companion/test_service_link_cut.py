@@ -1,7 +1,7 @@
 """The companion's radio link dies mid-session: the session aborts, the vehicle holds.
 
 Real emulator, real ``rotor-health diagnose``, the companion link through the
-seeded relay of tests/harness (cut on command); the ground-station link stays up
+seeded relay of harness/ (cut on command); the ground-station link stays up
 and watches the vehicle.
 """
 
@@ -13,8 +13,8 @@ from typing import Any
 
 import pytest
 
+from harness.flight import RelayFlight
 from rotorlink.dialect import MODE_DIAG_HOVER, mavlink
-from tests.harness.flight import RelayFlight
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from companion.diagnosis.plan import samples_needed
-from tests.harness.flight import RelayFlight
+from harness.flight import RelayFlight
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]
 

@@ -1,6 +1,6 @@
 """The companion against real autopilots: ArduCopter SITL and PX4 SITL (SIH).
 
-Skipped when the SITL builds are absent (see :mod:`tests.harness.real_sitl`).
+Skipped when the SITL builds are absent (see :mod:`harness.real_sitl`).
 ArduCopter's SITL fakes ESC current and voltage (constants) and derives rpm from
 the motor command (with SIM_VIB_MOT_MAX set), and PX4's SIH publishes no ESC
 telemetry at all: these tests check interfaces and flight behaviour, not fault
@@ -21,9 +21,9 @@ from typing import Any
 import numpy as np
 import pytest
 
+from harness.real_sitl import MavConn, arducopter_sitl, px4_sitl
 from rotorlink.dialect import COMPANION_COMPONENT_ID, mavlink
 from rotorlink.stacks import ArduCopterMode, Px4MainMode, Px4SubModeAuto, px4_custom_mode
-from tests.harness.real_sitl import MavConn, arducopter_sitl, px4_sitl
 
 pytestmark = pytest.mark.integration
 

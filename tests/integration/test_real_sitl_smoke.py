@@ -1,5 +1,5 @@
 """Smoke tests against the real autopilots: take off, hold, and the companion link carries
-telemetry. Skipped when the SITL builds are not installed (see tests/harness/real_sitl.py).
+telemetry. Skipped when the SITL builds are not installed (see harness/real_sitl.py).
 
 Each test flies one SITL; assertions are on the vehicle's behaviour (mode, armed,
 altitude, landed state, motor outputs), never on wall-clock timing.
@@ -11,6 +11,7 @@ import math
 
 import pytest
 
+from harness.real_sitl import ArduCopterSitl, Px4Sitl, mavlink
 from rotorlink.dialect import MAVLINK_MSG_ID_ESC_STATUS
 from rotorlink.stacks import (
     MAV_AUTOPILOT_ARDUPILOTMEGA,
@@ -20,7 +21,6 @@ from rotorlink.stacks import (
     Px4SubModeAuto,
     px4_custom_mode,
 )
-from tests.harness.real_sitl import ArduCopterSitl, Px4Sitl, mavlink
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(900)]
 

@@ -12,8 +12,8 @@ from collections.abc import Iterator
 
 import pytest
 
-from tests.harness.flight import RelayFlight
-from tests.harness.relay import CLEAN
+from harness.flight import RelayFlight
+from harness.relay import CLEAN
 
 #: Simulated seconds per wall second: 2 is reliable on a loaded 2-core machine; 3 is
 #: not (measured: the emulator slipped its clock by ~1 s several times per session,

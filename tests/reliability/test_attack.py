@@ -20,6 +20,7 @@ from typing import Any
 
 import pytest
 
+from harness.flight import RelayFlight
 from rotorlink.dialect import (
     ACTUATOR_GROUP_DIAG,
     COMPANION_COMPONENT_ID,
@@ -30,7 +31,6 @@ from rotorlink.dialect import (
     mavlink,
     new_codec,
 )
-from tests.harness.flight import RelayFlight
 from tests.reliability.conftest import SPEEDUP
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]

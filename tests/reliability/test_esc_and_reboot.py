@@ -16,9 +16,9 @@ import subprocess
 
 import pytest
 
+from harness.flight import RelayFlight, ServiceProc
+from harness.rewrite import EscDropout, MsgTap
 from rotorlink.dialect import MODE_DIAG_HOVER, MODE_POSHOLD, mavlink
-from tests.harness.flight import RelayFlight, ServiceProc
-from tests.harness.rewrite import EscDropout, MsgTap
 from tests.reliability.test_link_quality import diagnose_through_bad_radio
 
 SET_ACTUATOR_CONTROL_TARGET = 139

@@ -12,9 +12,9 @@ from typing import Any
 
 import pytest
 
+from harness.flight import RelayFlight
+from harness.fuzz import KINDS, MavFuzzer
 from rotorlink.dialect import MODE_DIAG_HOVER, MODE_POSHOLD, mavlink
-from tests.harness.flight import RelayFlight
-from tests.harness.fuzz import KINDS, MavFuzzer
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 

@@ -12,15 +12,15 @@ import time
 
 import pytest
 
+from harness.fuzz import KINDS, MavFuzzer
+from harness.relay import CLEAN, LinkProfile, LossyRelay
+from harness.rewrite import EscDropout
 from rotorlink.dialect import (
     AUTOPILOT_COMPONENT_ID,
     COMPANION_COMPONENT_ID,
     mavlink,
     new_codec,
 )
-from tests.harness.fuzz import KINDS, MavFuzzer
-from tests.harness.relay import CLEAN, LinkProfile, LossyRelay
-from tests.harness.rewrite import EscDropout
 
 pytestmark = pytest.mark.integration  # real sockets
 

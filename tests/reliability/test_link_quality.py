@@ -14,9 +14,9 @@ from typing import Any
 
 import pytest
 
+from harness.flight import RelayFlight
+from harness.relay import RADIO_BAD
 from sitl_sim.params import friction_for_fraction
-from tests.harness.flight import RelayFlight
-from tests.harness.relay import RADIO_BAD
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
 

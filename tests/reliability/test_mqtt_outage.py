@@ -16,8 +16,8 @@ from typing import Any
 
 import pytest
 
-from tests.harness.flight import RelayFlight, ServiceProc
-from tests.harness.mqtt_tap import MqttTap
+from harness.flight import RelayFlight, ServiceProc
+from harness.mqtt_tap import MqttTap
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 

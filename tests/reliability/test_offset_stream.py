@@ -26,8 +26,8 @@ import time
 import numpy as np
 import pytest
 
+from harness.flight import RelayFlight
 from rotorlink.dialect import mavlink
-from tests.harness.flight import RelayFlight
 
 from .conftest import SPEEDUP
 

@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from harness.relay import CLEAN, LinkProfile, LossyRelay
 from rotorlink.dialect import COMPANION_COMPONENT_ID, MAV_CMD_USER_1, mavlink
-from tests.harness.relay import CLEAN, LinkProfile, LossyRelay
 from tests.sitl_sim.conftest import REPO, MavClient, free_udp_port
 
 __all__ = [

@@ -93,7 +93,7 @@ __all__ = [
     "require_px4",
 ]
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[1]
 #: The folder beside the repository that holds the SITL builds by default.
 SHARED = REPO.parent / "shared"
 

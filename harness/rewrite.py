@@ -1,4 +1,4 @@
-"""Datagram rewrites for :class:`tests.harness.relay.LossyRelay` transforms.
+"""Datagram rewrites for :class:`harness.relay.LossyRelay` transforms.
 
 :class:`EscDropout` makes one ESC fall silent inside ESC_STATUS: its rpm, voltage
 and current read 0, which is what an autopilot reports for an ESC whose

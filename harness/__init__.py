@@ -1,9 +1,9 @@
 """Reusable reliability tools for tests and benchmarks.
 
-- :mod:`tests.harness.relay`: :class:`~tests.harness.relay.LossyRelay`, a seeded lossy UDP
+- :mod:`harness.relay`: :class:`~harness.relay.LossyRelay`, a seeded lossy UDP
   relay (loss, bursts, duplication, reordering, latency, jitter, cut/restore, rewrites).
-- :mod:`tests.harness.fuzz`: :class:`~tests.harness.fuzz.MavFuzzer`, seeded MAVLink fuzz
+- :mod:`harness.fuzz`: :class:`~harness.fuzz.MavFuzzer`, seeded MAVLink fuzz
   (garbage, broken frames, valid frames with absurd values) for either endpoint.
-- :mod:`tests.harness.flight`: the real emulator and the real companion CLI as subprocesses,
+- :mod:`harness.flight`: the real emulator and the real companion CLI as subprocesses,
   wired through a relay, with a pymavlink ground station.
 """
