@@ -26,8 +26,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from harness.mavclient import MavClient, free_udp_port  # noqa: E402
 from rotorlink.dialect import mavlink  # noqa: E402
-from tests.sitl_sim.conftest import MavClient, free_udp_port  # noqa: E402
 
 TICKS = os.sysconf("SC_CLK_TCK")
 

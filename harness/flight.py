@@ -25,9 +25,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from harness.mavclient import REPO, MavClient, free_udp_port
 from harness.relay import CLEAN, LinkProfile, LossyRelay
 from rotorlink.dialect import COMPANION_COMPONENT_ID, MAV_CMD_USER_1, mavlink
-from tests.sitl_sim.conftest import REPO, MavClient, free_udp_port
 
 __all__ = [
     "ENV",

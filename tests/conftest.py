@@ -14,15 +14,8 @@
 ``free_tcp_port``
     A TCP port on 127.0.0.1 that was free a moment ago.
 
-``mqtt_subscribed(host, port, topic)`` (import it: ``from tests.conftest import
-mqtt_subscribed``)
-    An async context manager yielding an :class:`MqttSubscriber`: a plain
-    aiomqtt client subscribed to ``topic`` (wildcards allowed) that records
-    ``(topic, payload, retained)`` and reconnects by itself when the broker
-    is restarted under it. ``await sub.wait_for(lambda: ..., "what")`` waits
-    (up to ``timeout_s``) until a predicate over ``sub.messages`` holds;
-    ``sub.of(topic)`` lists the payloads of one topic; ``sub.ready`` is set
-    while subscribed.
+The recording subscriber that reads such a broker, ``mqtt_subscribed`` (async)
+and ``MqttTap`` (on its own thread), is in :mod:`harness.mqtt_tap`.
 
 At the start of the session the compiled physics model is built (or loaded
 from its cache) once, here, so the emulator processes the tests start find the
@@ -31,7 +24,6 @@ cache filled instead of each compiling it, side by side, on a fresh machine.
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
 import os
 import shutil
@@ -39,17 +31,19 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import AsyncIterator, Callable, Iterator
-from dataclasses import dataclass, field
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
+# The harness lives outside tests/, where pytest rewrites no asserts by itself; the
+# ground station's asserts (harness/mavclient.py, once in tests/sitl_sim/conftest.py)
+# keep their detailed failure messages.
+pytest.register_assert_rewrite("harness.mavclient")
+
 __all__ = [
     "MqttBroker",
-    "MqttSubscriber",
     "find_mosquitto",
-    "mqtt_subscribed",
     "pick_free_tcp_port",
 ]
 
@@ -194,62 +188,3 @@ def mqtt_broker(tmp_path_factory: pytest.TempPathFactory) -> Iterator[MqttBroker
 def free_tcp_port() -> int:
     """A localhost TCP port that was free a moment ago."""
     return pick_free_tcp_port()
-
-
-@dataclass
-class MqttSubscriber:
-    """What :func:`mqtt_subscribed` yields (see the module docstring)."""
-
-    timeout_s: float = 15.0
-    messages: list[tuple[str, bytes, bool]] = field(default_factory=list)
-    changed: asyncio.Event = field(default_factory=asyncio.Event)
-    ready: asyncio.Event = field(default_factory=asyncio.Event)
-
-    def of(self, topic: str) -> list[bytes]:
-        """Payloads received on exactly ``topic``, in arrival order."""
-        return [p for t, p, _ in self.messages if t == topic]
-
-    async def wait_for(self, pred: Callable[[], bool], what: str) -> None:
-        """Wait until ``pred()`` holds; TimeoutError naming ``what`` after ``timeout_s``."""
-        try:
-            async with asyncio.timeout(self.timeout_s):
-                while not pred():
-                    self.changed.clear()
-                    await self.changed.wait()
-        except TimeoutError:
-            raise TimeoutError(
-                f"waited {self.timeout_s} s for {what}; got {self.messages!r}"
-            ) from None
-
-
-@contextlib.asynccontextmanager
-async def mqtt_subscribed(
-    host: str, port: int, topic: str, *, timeout_s: float = 15.0
-) -> AsyncIterator[MqttSubscriber]:
-    """A recording subscriber on a real broker (see the module docstring)."""
-    import aiomqtt  # only tests that use MQTT pay for the import
-
-    sub = MqttSubscriber(timeout_s=timeout_s)
-
-    async def loop() -> None:
-        while True:
-            try:
-                async with aiomqtt.Client(host, port, timeout=3) as client:
-                    await client.subscribe(topic, qos=1)
-                    sub.ready.set()
-                    async for m in client.messages:
-                        payload = m.payload if isinstance(m.payload, bytes) else b""
-                        sub.messages.append((str(m.topic), payload, bool(m.retain)))
-                        sub.changed.set()
-            except aiomqtt.MqttError:
-                sub.ready.clear()
-                await asyncio.sleep(0.05)
-
-    async with asyncio.TaskGroup() as tg:
-        task = tg.create_task(loop())
-        try:
-            async with asyncio.timeout(timeout_s):
-                await sub.ready.wait()
-            yield sub
-        finally:
-            task.cancel()

@@ -6,6 +6,10 @@ imports of ``companion`` only the diagnosis core and the history test's pure
 model (the campaign runs the product's own pipeline), and those reach no more of
 the service than the exceptions they raise; the service never imports
 ``sitl_sim`` outside ``companion/demo.py``.
+The development code stands outside the product: the product (``companion``,
+``sitl_sim``, ``rotorlink``) imports nothing of ``harness``, ``tests`` or
+``benchmarks``; ``harness`` (the tools tests and benchmarks share) imports nothing
+of ``tests`` or ``benchmarks``; ``benchmarks`` imports nothing of ``tests``.
 Checked statically with :mod:`ast` over every file (no import side effects):
 ``import``, ``from ... import`` (relative ones resolved), anywhere in a file
 (inside functions and ``TYPE_CHECKING`` blocks too), and
@@ -43,6 +47,18 @@ PACKAGES_ON_THE_WAY = ("companion",)
 #: remove it. An entry that is no longer needed fails the test below, so this
 #: list only shrinks. (Empty since the protocol moved into rotorlink.)
 KNOWN_EXCEPTIONS: dict[tuple[str, str], str] = {}
+
+#: The installed product: what ``pyproject.toml`` packages.
+PRODUCT = ("companion", "sitl_sim", SHARED_PROTOCOL)
+#: The development code beside it, each with what it may not import (beyond the rule
+#: that the product imports none of them): the shared test-and-bench tools, the
+#: benchmarks and the tests.
+HARNESS = "harness"
+DEVELOPMENT = (HARNESS, "tests", "benchmarks")
+DEVELOPMENT_MAY_NOT_IMPORT = {
+    HARNESS: ("tests", "benchmarks"),
+    "benchmarks": ("tests",),
+}
 
 #: The one companion module that may import sitl_sim (it starts the bundled emulator).
 COMPANION_MAY_IMPORT_SIM = ("companion/demo.py",)
@@ -261,6 +277,79 @@ def test_sitl_sim_speaks_the_shared_protocol() -> None:
     used = {module for path in _sim_files() for _, module in imports_of(path, SHARED_PROTOCOL)}
     for module in ("rotorlink.dialect", "rotorlink.stacks", "rotorlink.signing"):
         assert module in used
+
+
+def development_violations(
+    files: list[Path], forbidden: tuple[str, ...]
+) -> list[tuple[str, int, str]]:
+    """``(file, line, module)`` of every import in ``files`` of a package in ``forbidden``."""
+    return [
+        (_rel(path), line, module)
+        for path in files
+        for package in forbidden
+        for line, module in imports_of(path, package)
+    ]
+
+
+def _files_of(folder: str, at_least: int) -> list[Path]:
+    files = sorted((ROOT / folder).rglob("*.py"))
+    assert len(files) >= at_least, f"{folder} not found where this test expects it"
+    return files
+
+
+def test_the_product_imports_no_development_code() -> None:
+    files = [path for package in PRODUCT for path in _files_of(package, 5)]
+    bad = development_violations(files, DEVELOPMENT)
+    assert not bad, "the product imports the harness, tests or benchmarks:\n" + "\n".join(
+        f"{file}:{line}: imports {module}" for file, line, module in bad
+    )
+
+
+def test_benchmarks_import_nothing_from_tests() -> None:
+    bad = development_violations(
+        _files_of("benchmarks", 5), DEVELOPMENT_MAY_NOT_IMPORT["benchmarks"]
+    )
+    assert not bad, f"a benchmark imports the tests (shared tools go in {HARNESS}/):\n" + "\n".join(
+        f"{file}:{line}: imports {module}" for file, line, module in bad
+    )
+
+
+def test_the_harness_imports_neither_tests_nor_benchmarks() -> None:
+    bad = development_violations(_files_of(HARNESS, 5), DEVELOPMENT_MAY_NOT_IMPORT[HARNESS])
+    assert not bad, f"{HARNESS} imports the tests or the benchmarks:\n" + "\n".join(
+        f"{file}:{line}: imports {module}" for file, line, module in bad
+    )
+
+
+def test_the_benchmarks_and_the_tests_do_use_the_harness() -> None:
+    """The rules above look at the right files: both sides import the shared tools."""
+    for folder in ("benchmarks", "tests"):
+        used = {m for path in _files_of(folder, 5) for _, m in imports_of(path, HARNESS)}
+        assert f"{HARNESS}.flight" in used, folder
+
+
+@pytest.mark.parametrize(
+    ("where", "source", "forbidden"),
+    [
+        ("benchmarks/probe.py", "from tests.sitl_sim.conftest import Emulator", ("tests",)),
+        ("benchmarks/probe.py", "def f():\n    import tests.conftest", ("tests",)),
+        ("harness/probe.py", "from tests.conftest import MqttBroker", ("tests",)),
+        (
+            "harness/probe.py",
+            "import importlib\nimportlib.import_module('benchmarks')",
+            ("benchmarks",),
+        ),
+        ("companion/adapters/probe.py", "from harness.flight import RelayFlight", DEVELOPMENT),
+        ("sitl_sim/probe.py", "import tests.conftest", DEVELOPMENT),
+        ("rotorlink/probe.py", "from benchmarks import bench_soak", DEVELOPMENT),
+    ],
+)
+def test_the_development_check_sees_a_forbidden_import(
+    where: str, source: str, forbidden: tuple[str, ...]
+) -> None:
+    path = ROOT / where
+    found = [m for package in forbidden for _, m in imports_of(path, package, source)]
+    assert found and all(_within(m, forbidden) for m in found)
 
 
 def _module_name(path: Path) -> str:

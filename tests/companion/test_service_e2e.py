@@ -24,9 +24,9 @@ from typing import Any
 import pytest
 
 from harness.flight import companion_cmd, run_companion, set_param
+from harness.mavclient import REPO, MavClient, free_udp_port
 from rotorlink.dialect import COMPANION_COMPONENT_ID, MODE_DIAG_HOVER, MODE_POSHOLD, mavlink
 from sitl_sim.params import friction_for_fraction
-from tests.sitl_sim.conftest import REPO, MavClient, free_udp_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
@@ -284,7 +284,7 @@ def test_no_vehicle_is_a_connection_error(tmp_path: Path) -> None:
 def test_mqtt_report_arrives_although_the_broker_dies_mid_flight(
     flight: Flight, mqtt_broker: Any
 ) -> None:
-    from tests.conftest import mqtt_subscribed
+    from harness.mqtt_tap import mqtt_subscribed
 
     EVENTS = "fleet/sys1/event"
 

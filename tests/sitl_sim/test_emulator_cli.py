@@ -9,9 +9,10 @@ from pathlib import Path
 
 import pytest
 
+from harness.mavclient import MavClient
 from rotorlink.dialect import mavlink
 from sitl_sim.emulator import LinkSpec, main, parse_link
-from tests.sitl_sim.conftest import Emulator, MavClient
+from tests.sitl_sim.conftest import Emulator
 
 
 def test_parse_link() -> None:

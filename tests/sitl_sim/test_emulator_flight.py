@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from harness.mavclient import MavClient
 from rotorlink.dialect import (
     ACTUATOR_GROUP_DIAG,
     COMPANION_COMPONENT_ID,
@@ -27,7 +28,7 @@ from rotorlink.dialect import (
     MODE_POSHOLD,
     mavlink,
 )
-from tests.sitl_sim.conftest import Emulator, MavClient
+from tests.sitl_sim.conftest import Emulator
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 

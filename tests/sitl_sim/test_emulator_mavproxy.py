@@ -12,8 +12,9 @@ from pathlib import Path
 
 import pytest
 
+from harness.mavclient import MavClient, free_udp_port
 from rotorlink.dialect import COMPANION_COMPONENT_ID, mavlink
-from tests.sitl_sim.conftest import STARTUP_S, Emulator, MavClient, free_udp_port
+from tests.sitl_sim.conftest import STARTUP_S, Emulator
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 

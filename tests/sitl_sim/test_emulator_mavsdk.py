@@ -9,7 +9,8 @@ from typing import Any
 
 import pytest
 
-from tests.sitl_sim.conftest import STARTUP_S, Emulator, free_udp_port
+from harness.mavclient import free_udp_port
+from tests.sitl_sim.conftest import STARTUP_S, Emulator
 
 mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio", reason="mavsdk >= 4 not installed")
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]

@@ -16,9 +16,10 @@ from typing import IO, Any
 
 import pytest
 
+from harness.mavclient import MavClient, free_udp_port
 from rotorlink.dialect import COMPANION_COMPONENT_ID, MAVLINK_MSG_ID_ESC_STATUS, mavlink
 from rotorlink.stacks import ArduCopterMode
-from tests.sitl_sim.conftest import STARTUP_S, Emulator, MavClient, free_udp_port
+from tests.sitl_sim.conftest import STARTUP_S, Emulator
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 

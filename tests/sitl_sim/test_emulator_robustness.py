@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from harness.mavclient import MavClient
 from rotorlink.dialect import (
     ACTUATOR_GROUP_DIAG,
     FORCE_DISARM_MAGIC,
@@ -22,7 +23,7 @@ from rotorlink.dialect import (
     new_codec,
 )
 from rotorlink.signing import load_signing_key
-from tests.sitl_sim.conftest import STARTUP_S, Emulator, MavClient
+from tests.sitl_sim.conftest import STARTUP_S, Emulator
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 

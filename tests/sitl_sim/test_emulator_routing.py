@@ -7,8 +7,9 @@ from collections.abc import Callable
 
 import pytest
 
+from harness.mavclient import MavClient
 from rotorlink.dialect import COMPANION_COMPONENT_ID, MAV_CMD_USER_1, mavlink
-from tests.sitl_sim.conftest import STARTUP_S, Emulator, MavClient
+from tests.sitl_sim.conftest import STARTUP_S, Emulator
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 

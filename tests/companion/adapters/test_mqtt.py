@@ -21,8 +21,8 @@ from companion.adapters.mqtt import MqttReporter, topics_for
 from companion.config import MqttConfig
 from companion.diagnosis.result import DiagnosisResult, Verdict
 from companion.reports import SessionReport, session_started_event
-from tests.conftest import MqttSubscriber
-from tests.conftest import mqtt_subscribed as subscribed
+from harness.mqtt_tap import MqttSubscriber
+from harness.mqtt_tap import mqtt_subscribed as subscribed
 
 T0 = datetime(2026, 12, 13, 13, 0, tzinfo=UTC)
 TIMEOUT_S = 15.0
