@@ -76,7 +76,7 @@ def step_factor(sim_s: float) -> float:
     )
     n = round(sim_s / d.dt_s)
     try:  # the reference's interpreted model takes its arithmetic back-end
-        from sitl_sim.physics.ops import SCALAR_OPS  # type: ignore[import-not-found]
+        from sitl_sim.physics.ops import SCALAR_OPS  # type: ignore[import-not-found, import-untyped, unused-ignore]
 
         args: tuple[object, ...] = (SCALAR_OPS, n)
     except ImportError:

@@ -31,8 +31,9 @@ from typing import Any
 import pytest
 
 from companion.adapters.mavlink.fastpath import split_frames, wire_layout
+from harness.mavclient import RECEIVE_BUFFER_BYTES, free_udp_port
 from rotorlink.dialect import mavlink, new_codec
-from tests.sitl_sim.conftest import RECEIVE_BUFFER_BYTES, STARTUP_S, Emulator, free_udp_port
+from tests.sitl_sim.conftest import STARTUP_S, Emulator
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
