@@ -91,16 +91,29 @@ def _check_preset(preset: str) -> None:
 def drift_series(
     shape: tuple[int, ...], fs_hz: float, rng: np.random.Generator, cutoff_hz: float
 ) -> NDArray[np.float64]:
-    """Unit-std drift processes along the last axis of ``shape`` (stationary from the start)."""
-    from scipy.signal import lfilter  # only the batch path needs it (emulator start-up)
+    """Unit-std drift processes along the last axis of ``shape`` (stationary from the start).
 
+    Notes
+    -----
+    The recursion ``d[k] = g e[k] + alpha d[k-1]`` runs over time with every
+    process at once (one vector operation per sample): the same arithmetic, in
+    the same order, as ``scipy.signal.lfilter([g], [1, -alpha], ...)`` (direct
+    form II transposed), so the draws are bit-identical to the filter's, without
+    importing scipy.signal (over a second of CPU in every campaign worker).
+    """
     alpha = math.exp(-2.0 * math.pi * cutoff_hz / fs_hz)
     e = rng.standard_normal(shape)
     gain = math.sqrt(1.0 - alpha * alpha)
-    # Start in the stationary distribution: d[0] ~ N(0, 1).
-    zi = alpha * e[..., :1]
-    out = lfilter([gain], [1.0, -alpha], e[..., 1:], axis=-1, zi=zi)[0]
-    return np.concatenate([e[..., :1], out], axis=-1)
+    if e.size == 0:
+        return e
+    lanes = e.reshape(-1, shape[-1]).T  # (time, processes) view
+    x = lanes * gain
+    out = np.empty(x.shape)
+    out[0] = lanes[0]  # start in the stationary distribution: d[0] ~ N(0, 1)
+    for k in range(1, x.shape[0]):
+        np.multiply(out[k - 1], alpha, out=out[k])
+        np.add(x[k], out[k], out=out[k])
+    return np.ascontiguousarray(out.T).reshape(shape)
 
 
 def apply_noise(
