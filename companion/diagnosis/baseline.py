@@ -71,7 +71,15 @@ _COMMON_KEYS = frozenset({"ln_cm", "steady_cm", "speed_cm"})
 
 
 def session_statistics(features: SessionFeatures) -> dict[str, float]:
-    """The per-session values that the baseline and the decision compare."""
+    """The per-session values that the baseline and the decision compare.
+
+    Computed once per features object (they are immutable) and returned as a
+    new dict each call.
+    """
+    return dict(features._memoised("session_statistics", lambda: _statistics(features)))
+
+
+def _statistics(features: SessionFeatures) -> dict[str, float]:
     stats: dict[str, float] = dict(features.pair_medians())
     iso = features.isolation_medians()
     ss = features.steady_isolation()
@@ -107,24 +115,30 @@ def within_session_se(features: SessionFeatures, config: DiagnosisConfig) -> dic
     # square root of the overlap for other steps.
     overlap = config.window_periods / config.window_step_periods
     k = _SE_FACTOR * math.sqrt(overlap / 2.0) / math.sqrt(n)
+    stds = features._memoised("window_stds", lambda: _window_stds(features))
+    return {name: std * k for name, std in stds.items()}
+
+
+def _window_stds(features: SessionFeatures) -> dict[str, float]:
+    """Window-to-window standard deviation of every statistic that has one."""
     out: dict[str, float] = {}
     scores = features.pair_scores()
     for p, name in enumerate(features.pair_names):
-        out[name] = float(np.std(scores[:, p], ddof=1)) * k
+        out[name] = float(np.std(scores[:, p], ddof=1))
     iso = features.isolation_scores()
     for m in range(features.n_rotors):
-        out[f"iso_{m + 1}"] = float(np.std(iso[:, m], ddof=1)) * k
+        out[f"iso_{m + 1}"] = float(np.std(iso[:, m], ddof=1))
     w_pairs = features.speed_response_pair_scores()
     for p, name in enumerate(features.speed_response_names):
-        out[name] = float(np.std(w_pairs[:, p], ddof=1)) * k
+        out[name] = float(np.std(w_pairs[:, p], ddof=1))
     w_iso = features.speed_response_isolation_scores()
     for m in range(features.n_rotors):
-        out[f"w_iso_{m + 1}"] = float(np.std(w_iso[:, m], ddof=1)) * k
+        out[f"w_iso_{m + 1}"] = float(np.std(w_iso[:, m], ddof=1))
     ss, sp = features.window_steady_isolation()
     if ss.shape[0] >= 2:
         for m in range(features.n_rotors):
-            out[f"ss_iso_{m + 1}"] = float(np.std(ss[:, m], ddof=1)) * k
-            out[f"speed_iso_{m + 1}"] = float(np.std(sp[:, m], ddof=1)) * k
+            out[f"ss_iso_{m + 1}"] = float(np.std(ss[:, m], ddof=1))
+            out[f"speed_iso_{m + 1}"] = float(np.std(sp[:, m], ddof=1))
     # No within-session figure for the common-mode statistics: their healthy
     # scatter is set by drift and environment between sessions, which a single
     # session cannot show; they need _MIN_BETWEEN_COMMON healthy sessions (else unused).

@@ -27,10 +27,11 @@ raises and friction does not: the basis of the fault-type hint).
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -69,6 +70,7 @@ __all__ = [
 ]
 
 FloatArray = npt.NDArray[np.float64]
+_T = TypeVar("_T")
 
 _RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 
@@ -83,14 +85,27 @@ def adaptive_select(a: FloatArray, b: FloatArray) -> FloatArray:
     return np.where(pick_a, a, b)
 
 
+@functools.lru_cache(maxsize=16)
+def _others(n: int) -> npt.NDArray[np.intp]:
+    """(n, n - 1) indices of the other rotors of each rotor (read-only)."""
+    others = np.array([[k for k in range(n) if k != m] for m in range(n)], dtype=np.intp)
+    others.setflags(write=False)
+    return others
+
+
 def isolation(values: FloatArray) -> FloatArray:
     """``v_m - median_{k != m} v_k`` along the last axis (rotors)."""
     v = np.asarray(values, dtype=float)
     n = v.shape[-1]
     if n < 2:
         return np.full_like(v, np.nan)
-    others = np.array([[k for k in range(n) if k != m] for m in range(n)])
-    return np.asarray(v - np.median(v[..., others], axis=-1), dtype=float)
+    return np.asarray(v - np.median(v[..., _others(n)], axis=-1), dtype=float)
+
+
+def _frozen(a: FloatArray) -> FloatArray:
+    """``a``, made read-only (a memoised value handed out only as a copy)."""
+    a.setflags(write=False)
+    return a
 
 
 def _nan_to_none(value: Any) -> Any:
@@ -193,6 +208,35 @@ class SessionFeatures:
     channel_reasons: tuple[str, ...] = ()
     esc_rate_hz: tuple[float, ...] = ()
 
+    # ----- memo of derived values ----------------------------------------------------
+    @functools.cached_property
+    def _memo(self) -> dict[str, Any]:
+        """Derived values computed so far (the fields are immutable, so each is computed once).
+
+        ``functools.cached_property`` stores this dict in the instance's
+        ``__dict__`` directly, which a frozen dataclass without slots allows; it
+        is not a field (no part of equality, ``repr`` or :meth:`to_dict`) and is
+        left out of pickles and copies (:meth:`__getstate__`).
+        """
+        return {}
+
+    def _memoised(self, key: str, compute: Callable[[], _T]) -> _T:
+        """``compute()``, evaluated once per instance under ``key``.
+
+        A memoised array is read-only; public methods hand out copies of it.
+        """
+        memo = self._memo
+        if key not in memo:
+            memo[key] = compute()
+        value: _T = memo[key]
+        return value
+
+    def __getstate__(self) -> dict[str, Any]:
+        """The fields only: the memo is rebuilt on demand (smaller pickles to and from workers)."""
+        state = dict(self.__dict__)
+        state.pop("_memo", None)
+        return state
+
     # ----- channel validity ---------------------------------------------------------
     def channels_used(self) -> dict[str, tuple[int, ...]]:
         """1-based rotors whose ``speed`` / ``current`` / ``power`` channel entered the scores."""
@@ -213,33 +257,59 @@ class SessionFeatures:
         return len(self.window_start_s)
 
     def _amps(self) -> tuple[FloatArray, FloatArray, FloatArray]:
-        shape = (self.windows_used, self.n_rotors)
-        return (
-            np.asarray(self.amp_speed_rpm, dtype=float).reshape(shape),
-            np.asarray(self.amp_current_a, dtype=float).reshape(shape),
-            np.asarray(self.amp_power_w, dtype=float).reshape(shape),
-        )
+        """``(A_w, A_I, A_P)`` as read-only ``(windows, rotors)`` arrays (memoised)."""
+
+        def compute() -> tuple[FloatArray, FloatArray, FloatArray]:
+            shape = (self.windows_used, self.n_rotors)
+            return (
+                _frozen(np.asarray(self.amp_speed_rpm, dtype=float).reshape(shape)),
+                _frozen(np.asarray(self.amp_current_a, dtype=float).reshape(shape)),
+                _frozen(np.asarray(self.amp_power_w, dtype=float).reshape(shape)),
+            )
+
+        return self._memoised("amps", compute)
+
+    def _log_sensitivities(self) -> tuple[FloatArray, FloatArray]:
+        def compute() -> tuple[FloatArray, FloatArray]:
+            a_w, a_i, a_p = self._amps()
+            with np.errstate(divide="ignore", invalid="ignore"):
+                return _frozen(np.log(a_i / a_w)), _frozen(np.log(a_p / a_w))
+
+        return self._memoised("log_sensitivities", compute)
 
     def log_sensitivities(self) -> tuple[FloatArray, FloatArray]:
         """``(ln S_I, ln S_P)``, each ``(windows, rotors)``."""
-        a_w, a_i, a_p = self._amps()
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return np.log(a_i / a_w), np.log(a_p / a_w)
+        ls_i, ls_p = self._log_sensitivities()
+        return ls_i.copy(), ls_p.copy()
+
+    def _pair_scores(self) -> FloatArray:
+        def compute() -> FloatArray:
+            ls_i, ls_p = self._log_sensitivities()
+            cols = []
+            for i, j in self.pairs:
+                cols.append(
+                    adaptive_select(
+                        ls_i[:, i - 1] - ls_i[:, j - 1], ls_p[:, i - 1] - ls_p[:, j - 1]
+                    )
+                )
+            return _frozen(np.stack(cols, axis=-1) if cols else np.zeros((self.windows_used, 0)))
+
+        return self._memoised("pair_scores", compute)
 
     def pair_scores(self) -> FloatArray:
         """``(windows, pairs)`` adaptive pairwise scores ``s_ij`` per window."""
-        ls_i, ls_p = self.log_sensitivities()
-        cols = []
-        for i, j in self.pairs:
-            cols.append(
-                adaptive_select(ls_i[:, i - 1] - ls_i[:, j - 1], ls_p[:, i - 1] - ls_p[:, j - 1])
-            )
-        return np.stack(cols, axis=-1) if cols else np.zeros((self.windows_used, 0))
+        return self._pair_scores().copy()
+
+    def _isolation_scores(self) -> FloatArray:
+        def compute() -> FloatArray:
+            ls_i, ls_p = self._log_sensitivities()
+            return _frozen(adaptive_select(isolation(ls_i), isolation(ls_p)))
+
+        return self._memoised("isolation_scores", compute)
 
     def isolation_scores(self) -> FloatArray:
         """``(windows, rotors)`` adaptive per-rotor isolation scores per window."""
-        ls_i, ls_p = self.log_sensitivities()
-        return adaptive_select(isolation(ls_i), isolation(ls_p))
+        return self._isolation_scores().copy()
 
     @property
     def pair_names(self) -> tuple[str, ...]:
@@ -248,15 +318,19 @@ class SessionFeatures:
 
     def pair_medians(self) -> dict[str, float]:
         """Time-median of each pairwise score over the valid windows."""
-        s = self.pair_scores()
-        return {
-            name: float(np.median(s[:, p])) if s.shape[0] else math.nan
-            for p, name in enumerate(self.pair_names)
-        }
+
+        def compute() -> dict[str, float]:
+            s = self._pair_scores()
+            return {
+                name: float(np.median(s[:, p])) if s.shape[0] else math.nan
+                for p, name in enumerate(self.pair_names)
+            }
+
+        return dict(self._memoised("pair_medians", compute))
 
     def pair_spreads(self) -> dict[str, float]:
         """Standard deviation of each pairwise score over the valid windows."""
-        s = self.pair_scores()
+        s = self._pair_scores()
         return {
             name: float(np.std(s[:, p], ddof=1)) if s.shape[0] > 1 else math.nan
             for p, name in enumerate(self.pair_names)
@@ -275,8 +349,14 @@ class SessionFeatures:
 
     def isolation_medians(self) -> FloatArray:
         """Per-rotor time-median of the isolation scores."""
-        iso = self.isolation_scores()
-        return np.median(iso, axis=0) if iso.shape[0] else np.full(self.n_rotors, math.nan)
+
+        def compute() -> FloatArray:
+            iso = self._isolation_scores()
+            return _frozen(
+                np.median(iso, axis=0) if iso.shape[0] else np.full(self.n_rotors, math.nan)
+            )
+
+        return self._memoised("isolation_medians", compute).copy()
 
     # ----- derived: speed response per unit command (open-loop ESCs) ---------------
     def speed_response_pair_scores(self) -> FloatArray:
@@ -295,17 +375,34 @@ class SessionFeatures:
         (duty) ESCs"). These are the only lock-in scores left when a rotor's
         current channel is refused.
         """
-        a_w, _, _ = self._amps()
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ln_w = np.log(a_w)
-        cols = [ln_w[:, i - 1] - ln_w[:, j - 1] for i, j in self.pairs]
-        return np.stack(cols, axis=-1) if cols else np.zeros((self.windows_used, 0))
+        return self._speed_response_pair_scores().copy()
+
+    def _ln_speed_amplitude(self) -> FloatArray:
+        def compute() -> FloatArray:
+            a_w, _, _ = self._amps()
+            with np.errstate(divide="ignore", invalid="ignore"):
+                return _frozen(np.log(a_w))
+
+        return self._memoised("ln_speed_amplitude", compute)
+
+    def _speed_response_pair_scores(self) -> FloatArray:
+        def compute() -> FloatArray:
+            ln_w = self._ln_speed_amplitude()
+            cols = [ln_w[:, i - 1] - ln_w[:, j - 1] for i, j in self.pairs]
+            return _frozen(np.stack(cols, axis=-1) if cols else np.zeros((self.windows_used, 0)))
+
+        return self._memoised("speed_response_pair_scores", compute)
+
+    def _speed_response_isolation_scores(self) -> FloatArray:
+        def compute() -> FloatArray:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                return _frozen(isolation(self._ln_speed_amplitude()))
+
+        return self._memoised("speed_response_isolation_scores", compute)
 
     def speed_response_isolation_scores(self) -> FloatArray:
         """``(windows, rotors)`` ``ln A_w,m - median_{k != m} ln A_w,k`` per window."""
-        a_w, _, _ = self._amps()
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return isolation(np.log(a_w))
+        return self._speed_response_isolation_scores().copy()
 
     @property
     def speed_response_names(self) -> tuple[str, ...]:
@@ -314,26 +411,40 @@ class SessionFeatures:
 
     def speed_response_medians(self) -> dict[str, float]:
         """Time-medians of the speed-response pair (``w12``) and isolation (``w_iso_m``) scores."""
-        s = self.speed_response_pair_scores()
-        iso = self.speed_response_isolation_scores()
-        out = {
-            name: float(np.median(s[:, p])) if s.shape[0] else math.nan
-            for p, name in enumerate(self.speed_response_names)
-        }
-        for m in range(self.n_rotors):
-            out[f"w_iso_{m + 1}"] = float(np.median(iso[:, m])) if iso.shape[0] else math.nan
-        return out
+
+        def compute() -> dict[str, float]:
+            s = self._speed_response_pair_scores()
+            iso = self._speed_response_isolation_scores()
+            out = {
+                name: float(np.median(s[:, p])) if s.shape[0] else math.nan
+                for p, name in enumerate(self.speed_response_names)
+            }
+            for m in range(self.n_rotors):
+                out[f"w_iso_{m + 1}"] = float(np.median(iso[:, m])) if iso.shape[0] else math.nan
+            return out
+
+        return dict(self._memoised("speed_response_medians", compute))
+
+    def _cm_windows_rpm(self) -> FloatArray:
+        def compute() -> FloatArray:
+            a_w, _, _ = self._amps()
+            return _frozen(np.median(a_w, axis=1) if a_w.shape[0] else np.zeros(0))
+
+        return self._memoised("cm_windows_rpm", compute)
 
     def cm_windows_rpm(self) -> FloatArray:
         """Per-window common-mode indicator ``median_m A_w,m`` [rpm]."""
-        a_w, _, _ = self._amps()
-        return np.median(a_w, axis=1) if a_w.shape[0] else np.zeros(0)
+        return self._cm_windows_rpm().copy()
 
     @property
     def cm_rpm(self) -> float:
         """Session CM: time-median of the per-window ``median_m A_w,m`` [rpm]."""
-        cm = self.cm_windows_rpm()
-        return float(np.median(cm)) if cm.size else math.nan
+
+        def compute() -> float:
+            cm = self._cm_windows_rpm()
+            return float(np.median(cm)) if cm.size else math.nan
+
+        return self._memoised("cm_rpm", compute)
 
     # ----- derived: steady state ---------------------------------------------------
     def ln_power_per_speed3(self) -> FloatArray:
