@@ -119,26 +119,41 @@ def within_session_se(features: SessionFeatures, config: DiagnosisConfig) -> dic
     return {name: std * k for name, std in stds.items()}
 
 
+def _column_stds(columns: Sequence[np.ndarray]) -> list[float]:
+    """``np.std(c[:, j], ddof=1)`` of every column ``j`` of every ``(windows, k)`` array ``c``.
+
+    One reduction along the rows of the transposed (contiguous) stack: each row
+    is summed as a column alone would be, so the values are the same.
+    """
+    rows = np.ascontiguousarray(np.concatenate(columns, axis=1).T)
+    stds: list[float] = np.std(rows, axis=1, ddof=1).tolist()
+    return stds
+
+
 def _window_stds(features: SessionFeatures) -> dict[str, float]:
     """Window-to-window standard deviation of every statistic that has one."""
-    out: dict[str, float] = {}
-    scores = features.pair_scores()
-    for p, name in enumerate(features.pair_names):
-        out[name] = float(np.std(scores[:, p], ddof=1))
-    iso = features.isolation_scores()
-    for m in range(features.n_rotors):
-        out[f"iso_{m + 1}"] = float(np.std(iso[:, m], ddof=1))
-    w_pairs = features.speed_response_pair_scores()
-    for p, name in enumerate(features.speed_response_names):
-        out[name] = float(np.std(w_pairs[:, p], ddof=1))
-    w_iso = features.speed_response_isolation_scores()
-    for m in range(features.n_rotors):
-        out[f"w_iso_{m + 1}"] = float(np.std(w_iso[:, m], ddof=1))
+    r_n = features.n_rotors
+    names = [
+        *features.pair_names,
+        *(f"iso_{m + 1}" for m in range(r_n)),
+        *features.speed_response_names,
+        *(f"w_iso_{m + 1}" for m in range(r_n)),
+    ]
+    stds = _column_stds(
+        [
+            features.pair_scores(),
+            features.isolation_scores(),
+            features.speed_response_pair_scores(),
+            features.speed_response_isolation_scores(),
+        ]
+    )
+    out: dict[str, float] = dict(zip(names, stds, strict=True))
     ss, sp = features.window_steady_isolation()
     if ss.shape[0] >= 2:
-        for m in range(features.n_rotors):
-            out[f"ss_iso_{m + 1}"] = float(np.std(ss[:, m], ddof=1))
-            out[f"speed_iso_{m + 1}"] = float(np.std(sp[:, m], ddof=1))
+        ss_std = _column_stds([ss, sp])
+        for m in range(r_n):
+            out[f"ss_iso_{m + 1}"] = ss_std[m]
+            out[f"speed_iso_{m + 1}"] = ss_std[r_n + m]
     # No within-session figure for the common-mode statistics: their healthy
     # scatter is set by drift and environment between sessions, which a single
     # session cannot show; they need _MIN_BETWEEN_COMMON healthy sessions (else unused).

@@ -99,7 +99,27 @@ def isolation(values: FloatArray) -> FloatArray:
     n = v.shape[-1]
     if n < 2:
         return np.full_like(v, np.nan)
-    return np.asarray(v - np.median(v[..., _others(n)], axis=-1), dtype=float)
+    others = v[..., _others(n)]
+    if n % 2 == 0:
+        # An odd number of others: the median is the middle one, NaN if any is
+        # NaN (sorted last), as np.median gives it, without its overhead.
+        ranked = np.sort(others, axis=-1)
+        med = np.where(np.isnan(ranked[..., -1]), np.nan, ranked[..., (n - 1) // 2])
+    else:
+        med = np.median(others, axis=-1)
+    return np.asarray(v - med, dtype=float)
+
+
+def _column_medians(a: FloatArray) -> list[float]:
+    """Median of each column of ``(windows, k)`` ``a`` (NaN for no window).
+
+    One ``np.median(a, axis=0)``: the same selection per column as a median
+    of each column alone, so the same values.
+    """
+    if a.shape[0] == 0:
+        return [math.nan] * a.shape[1]
+    med: list[float] = np.median(a, axis=0).tolist()
+    return med
 
 
 def _frozen(a: FloatArray) -> FloatArray:
@@ -125,11 +145,14 @@ def _none_to_nan(value: Any) -> Any:
 
 
 def _tuple1(a: FloatArray) -> tuple[float, ...]:
-    return tuple(float(v) for v in np.asarray(a, dtype=float).ravel())
+    # tolist() gives the same Python floats as float() of each element, in one call.
+    values: list[float] = np.asarray(a, dtype=float).ravel().tolist()
+    return tuple(values)
 
 
 def _tuple2(a: FloatArray) -> tuple[tuple[float, ...], ...]:
-    return tuple(tuple(float(v) for v in row) for row in np.asarray(a, dtype=float))
+    rows: list[list[float]] = np.asarray(a, dtype=float).tolist()
+    return tuple(map(tuple, rows))
 
 
 @dataclass(frozen=True)
@@ -320,11 +343,8 @@ class SessionFeatures:
         """Time-median of each pairwise score over the valid windows."""
 
         def compute() -> dict[str, float]:
-            s = self._pair_scores()
-            return {
-                name: float(np.median(s[:, p])) if s.shape[0] else math.nan
-                for p, name in enumerate(self.pair_names)
-            }
+            med = _column_medians(self._pair_scores())
+            return dict(zip(self.pair_names, med, strict=True))
 
         return dict(self._memoised("pair_medians", compute))
 
@@ -413,14 +433,11 @@ class SessionFeatures:
         """Time-medians of the speed-response pair (``w12``) and isolation (``w_iso_m``) scores."""
 
         def compute() -> dict[str, float]:
-            s = self._speed_response_pair_scores()
-            iso = self._speed_response_isolation_scores()
-            out = {
-                name: float(np.median(s[:, p])) if s.shape[0] else math.nan
-                for p, name in enumerate(self.speed_response_names)
-            }
+            s = _column_medians(self._speed_response_pair_scores())
+            iso = _column_medians(self._speed_response_isolation_scores())
+            out = dict(zip(self.speed_response_names, s, strict=True))
             for m in range(self.n_rotors):
-                out[f"w_iso_{m + 1}"] = float(np.median(iso[:, m])) if iso.shape[0] else math.nan
+                out[f"w_iso_{m + 1}"] = iso[m]
             return out
 
         return dict(self._memoised("speed_response_medians", compute))
@@ -736,6 +753,10 @@ def esc_rates_hz(estimates: WindowEstimates, session: int = 0) -> FloatArray:
     span = estimates.last_s[session] - estimates.first_s[session]
     with np.errstate(divide="ignore", invalid="ignore"):
         rate = np.where((n >= 2) & (span > 0), (n - 1) / span, np.nan)
+    if rate.shape[0] and np.isfinite(rate).all():
+        # Every window measured every rotor: one median per column at once.
+        all_rates: FloatArray = np.median(rate, axis=0)
+        return all_rates
     out = np.full(rate.shape[1], np.nan)
     for m in range(rate.shape[1]):
         col = rate[:, m]

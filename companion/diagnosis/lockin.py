@@ -410,6 +410,8 @@ def _levels_and_steps(
     Consecutive means consecutive *valid* samples of that rotor.
     """
     v_n, n, r_n, c_n = xz.shape
+    if n and vw.all():
+        return _levels_and_steps_all_valid(xz)
     m = vw[..., None]
     lo = np.where(m, xz, np.inf).min(axis=1) if n else np.full((v_n, r_n, c_n), np.inf)
     hi = np.where(m, xz, -np.inf).max(axis=1) if n else np.full((v_n, r_n, c_n), -np.inf)
@@ -433,6 +435,29 @@ def _levels_and_steps(
     x_first = np.where(any_valid[..., None], x_first, np.nan)
     x_last = np.where(any_valid[..., None], x_last, np.nan)
     return lo, hi, step, x_first, x_last
+
+
+def _levels_and_steps_all_valid(
+    xz: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """:func:`_levels_and_steps` when every sample is valid (the campaign's common case).
+
+    Consecutive valid samples are then consecutive samples: the same values,
+    without the masks and the gather of each sample's predecessor.
+    """
+    v_n, n, r_n, c_n = xz.shape
+    lo = xz.min(axis=1)
+    hi = xz.max(axis=1)
+    if n > 1:
+        cur, prev = xz[:, 1:], xz[:, :-1]
+        with np.errstate(invalid="ignore"):
+            d = np.abs(cur - prev)
+            mag = np.abs(xz)
+            tol = _STEP_RTOL * np.maximum(mag[:, 1:], mag[:, :-1])
+            step = np.where(d > tol, d, np.inf).min(axis=1)
+    else:
+        step = np.full((v_n, r_n, c_n), np.inf)
+    return lo, hi, step, xz[:, 0].copy(), xz[:, -1].copy()
 
 
 def _span_and_gaps(
