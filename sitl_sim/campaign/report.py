@@ -188,7 +188,8 @@ def render_report(results: dict[str, Any]) -> str:
         f" healthy spreads pooled over the fleet; bands = {results['band_sigma']:g} x spread",
         f"- wall time {results['wall_s']:.1f} s with {results.get('jobs', 1)} worker(s)"
         + "".join(
-            f", {k.removesuffix('_s')} {v:.1f} s (summed over workers)"
+            f", {k.removesuffix('_s')} {v:.1f} s"
+            + ("" if k.startswith("decision") else " (summed over workers)")
             for k, v in results.get("timings_s", {}).items()
         ),
         "",

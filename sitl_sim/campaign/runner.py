@@ -322,6 +322,8 @@ class _ChunkOut:
     chain: SignalChain | None
     physics_s: float
     analysis_s: float
+    #: CPU seconds of this worker by stage: physics, noise and telemetry model, features.
+    cpu_s: dict[str, float] = field(default_factory=dict)
 
 
 def _drop_samples(rx: _Received, loss: float, rng: np.random.Generator) -> _Received:
@@ -356,9 +358,18 @@ def _run_chunk(task: _ChunkTask, progress: Callable[[float], None] | None = None
         sample_rate_hz=RECORD_RATE_HZ,
         esc_mode=task.esc_mode,
     )
+    cpu = {"physics": 0.0, "noise": 0.0, "features": 0.0}
+
+    def lap(stage: str, since: float) -> float:
+        now = time.process_time()
+        cpu[stage] += now - since
+        return now
+
     t0 = time.perf_counter()
+    c0 = time.process_time()
     clean = run_hover_batch(bspec, task.params, progress=progress, threads=task.threads)
     physics_s = time.perf_counter() - t0
+    c0 = lap("physics", c0)
     t0 = time.perf_counter()
     model = task.telemetry
     noisy = apply_noise(clean, task.noise, np.random.default_rng([task.seed, task.index, 1]))
@@ -366,6 +377,7 @@ def _run_chunk(task: _ChunkTask, progress: Callable[[float], None] | None = None
     # what it drew before the model existed.
     rx = _receive(noisy, clean, model, np.random.default_rng([task.seed, task.index, 3]))
     rx = _drop_samples(rx, task.loss, np.random.default_rng([task.seed, task.index, 2]))
+    c0 = lap("noise", c0)
     calibration: list[list[SessionFeatures]] | None = None
     if task.calibration_sessions:
         base_idx = [k for k, (s, _) in enumerate(task.jobs) if s == 0]
@@ -376,9 +388,12 @@ def _run_chunk(task: _ChunkTask, progress: Callable[[float], None] | None = None
             noisy_c = apply_noise(healthy, task.noise, rng)
             rx_c = _receive(noisy_c, healthy, model, np.random.default_rng([task.seed, 999, c, 3]))
             draw = _drop_samples(rx_c, task.loss, rng)
+            c0 = lap("noise", c0)
             for r, f in enumerate(_features_all(draw, task.config)):
                 calibration[r].append(f)
+            c0 = lap("features", c0)
     features = _features_all(rx, task.config)
+    lap("features", c0)
     chain = None
     if task.jobs and task.jobs[0] == (0, 0):
         held_lost = np.isnan(rx.rpm[0]).all(axis=-1, keepdims=True)  # lost messages stay NaN
@@ -388,7 +403,9 @@ def _run_chunk(task: _ChunkTask, progress: Callable[[float], None] | None = None
             current_a=np.where(held_lost, np.nan, rx.held_current_a[0]),
             features=features[0],
         )
-    return _ChunkOut(task.index, features, calibration, chain, physics_s, time.perf_counter() - t0)
+    return _ChunkOut(
+        task.index, features, calibration, chain, physics_s, time.perf_counter() - t0, cpu
+    )
 
 
 def _run_chunk_queued(task: _ChunkTask, queue: Any) -> _ChunkOut:
@@ -578,6 +595,7 @@ def run_campaign(
                     seen_frac[task.index] = 1.0
     results.sort(key=lambda o: o.index)
 
+    c_decision = time.process_time()
     cal = results[0].calibration
     if cal is None:  # pragma: no cover - chunk 0 always calibrates
         raise RuntimeError("no calibration sessions")
@@ -626,6 +644,7 @@ def run_campaign(
                     reason=result.reason,
                 )
             )
+    decision_cpu_s = time.process_time() - c_decision
     return CampaignResult(
         spec=spec,
         realizations=n_r,
@@ -643,6 +662,12 @@ def run_campaign(
         timings_s={
             "physics_s": sum(o.physics_s for o in results),
             "analysis_s": sum(o.analysis_s for o in results),
+            # CPU seconds summed over the workers (the decision: this process).
+            **{
+                f"{stage}_cpu_s": sum(o.cpu_s.get(stage, 0.0) for o in results)
+                for stage in ("physics", "noise", "features")
+            },
+            "decision_cpu_s": decision_cpu_s,
         },
     )
 
