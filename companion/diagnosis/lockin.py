@@ -497,6 +497,23 @@ def _esc_block(
     xty (V, R, P, C), xtx (V, R, C), count, first, last, max gap (V, R),
     then min, max, step, first and last value (V, R, C) (:func:`_levels_and_steps`).
     """
+    sums = _esc_sums(tw, xz, mf, vw, centre_s, config)
+    return (*sums, *_levels_and_steps(xz, vw))
+
+
+def _esc_sums(
+    tw: FloatArray,
+    xz: FloatArray,
+    mf: FloatArray,
+    vw: npt.NDArray[np.bool_],
+    centre_s: float,
+    config: DiagnosisConfig,
+    xsq: FloatArray | None = None,
+) -> tuple[FloatArray, ...]:
+    """The first seven results of :func:`_esc_block` (the sums, counts and spans).
+
+    ``xsq``: ``xz * xz`` when the caller has it (the same products).
+    """
     v_n, n, r_n, c_n = xz.shape
     p_n = _n_regressors(config)
     phi = _regressors(tw - centre_s, config)
@@ -505,10 +522,51 @@ def _esc_block(
     gram = (np.swapaxes(mf, 1, 2) @ pp).reshape(v_n, r_n, p_n, p_n)
     xr = xz.reshape(v_n, n, r_n * c_n)
     xty = (phi.T @ xr).reshape(v_n, p_n, r_n, c_n).transpose(0, 2, 1, 3)
-    xtx = np.sum(xr * xr, axis=1).reshape(v_n, r_n, c_n)
+    sq = xr * xr if xsq is None else xsq.reshape(v_n, n, r_n * c_n)
+    xtx = np.sum(sq, axis=1).reshape(v_n, r_n, c_n)
     first, last, gaps = _span_and_gaps(tw, vw)
-    levels = _levels_and_steps(xz, vw)
-    return (gram, xty, xtx, vw.sum(axis=1), first, last, gaps, *levels)
+    return (gram, xty, xtx, vw.sum(axis=1), first, last, gaps)
+
+
+def _window_levels_all_valid(
+    xz: FloatArray, ranges: Sequence[tuple[int, int]]
+) -> list[tuple[FloatArray, FloatArray, FloatArray]]:
+    """Min, max and step (:func:`_levels_and_steps`) of ``xz[:, i0:i1]`` for every range.
+
+    For a session whose samples are all valid, from reductions over the
+    segments between consecutive range ends, computed once: the windows
+    overlap by half, so each sample is reduced once instead of twice. A
+    minimum over a union of segments is the minimum over its samples, and each
+    consecutive difference is the one the window would compute, so the values
+    are the same.
+    """
+    v_n, k_n, r_n, c_n = xz.shape
+    cuts = np.unique(np.array([i for r in ranges for i in r if i < k_n], dtype=np.intp))
+    seg_lo = np.minimum.reduceat(xz, cuts, axis=1)
+    seg_hi = np.maximum.reduceat(xz, cuts, axis=1)
+    # diff[:, i]: the step between samples i and i + 1 (inf where below rounding, and
+    # after the last sample).
+    diff = np.full((v_n, k_n, r_n, c_n), np.inf)
+    if k_n > 1:
+        cur, prev = xz[:, 1:], xz[:, :-1]
+        with np.errstate(invalid="ignore"):
+            d = np.abs(cur - prev)
+            mag = np.abs(xz)
+            tol = _STEP_RTOL * np.maximum(mag[:, 1:], mag[:, :-1])
+            diff[:, :-1] = np.where(d > tol, d, np.inf)
+    # Steps inside each segment: its pairs less the one across its end.
+    inner = diff.copy()
+    inner[:, cuts[1:] - 1] = np.inf
+    seg_step = np.minimum.reduceat(inner, cuts, axis=1)
+    pos = {int(c): j for j, c in enumerate(cuts)}
+    out: list[tuple[FloatArray, FloatArray, FloatArray]] = []
+    for i0, i1 in ranges:
+        ja, jb = pos[i0], pos.get(i1, cuts.size)
+        step = seg_step[:, ja:jb].min(axis=1)
+        if jb - ja > 1:  # the pairs across the segments' joints inside the range
+            step = np.minimum(step, diff[:, cuts[ja + 1 : jb] - 1].min(axis=1))
+        out.append((seg_lo[:, ja:jb].min(axis=1), seg_hi[:, ja:jb].max(axis=1), step))
+    return out
 
 
 def _ref_block(
@@ -608,11 +666,41 @@ def accumulate_batch(
     r_last = np.full((v_n, w_n), -np.inf)
     r_gaps = np.zeros((v_n, w_n))
     starts = np.array([k * config.step_s for k in ks], dtype=float)
+    esc_ranges = [
+        (int(i0), int(i1))
+        for i0, i1 in (np.searchsorted(t_s, [lo, lo + config.window_s]) for lo in starts)
+    ]
+    # Every sample valid (the campaign's common case): the levels and steps from
+    # per-segment reductions shared by overlapping windows, the squares once.
+    all_valid = bool(valid.all())
+    shared = all_valid and t_s.size > 0
+    covered = [r for r in esc_ranges if r[1] > r[0]]
+    levels = iter(_window_levels_all_valid(xz, covered) if shared and covered else ())
+    xsq = xz * xz if shared else None
     for w in range(w_n):
         lo = starts[w]
         centre = lo + 0.5 * config.window_s
-        i0, i1 = np.searchsorted(t_s, [lo, lo + config.window_s])
-        if i1 > i0:
+        i0, i1 = esc_ranges[w]
+        if i1 > i0 and shared:
+            (
+                gram[:, w],
+                xty[:, w],
+                xtx[:, w],
+                count[:, w],
+                first[:, w],
+                last[:, w],
+                gaps[:, w],
+            ) = _esc_sums(
+                t_s[i0:i1],
+                xz[:, i0:i1],
+                mf[:, i0:i1],
+                valid[:, i0:i1],
+                centre,
+                config,
+                None if xsq is None else xsq[:, i0:i1],
+            )
+            x_lo[:, w], x_hi[:, w], x_step[:, w] = next(levels)
+        elif i1 > i0:
             (
                 gram[:, w],
                 xty[:, w],
