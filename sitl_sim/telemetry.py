@@ -107,7 +107,7 @@ def drift_series(
     if e.size == 0:
         return e
     lanes = e.reshape(-1, shape[-1]).T  # (time, processes) view
-    x = lanes * gain
+    x = np.multiply(lanes, gain, order="C")  # time-major rows: each step reads one contiguous row
     out = np.empty(x.shape)
     out[0] = lanes[0]  # start in the stationary distribution: d[0] ~ N(0, 1)
     for k in range(1, x.shape[0]):
@@ -144,29 +144,39 @@ def apply_noise(
     rpm = record.omega_rad_s * (60.0 / (2.0 * math.pi))
     cur = record.current_a
     volt = record.voltage_v
-    shape = rpm.shape
     if preset == "paper":
         # 2 % of each signal's own std, per vehicle and rotor, over the record.
-        rpm_n = rpm * fw + PAPER_NOISE_FRAC * rpm.std(axis=1, keepdims=True) * rng.standard_normal(
-            shape
-        )
-        cur_n = cur * fi + PAPER_NOISE_FRAC * cur.std(axis=1, keepdims=True) * rng.standard_normal(
-            shape
-        )
-        volt_n = volt * fv + PAPER_NOISE_FRAC * volt.std(
-            axis=1, keepdims=True
-        ) * rng.standard_normal(shape)
+        rpm_n = _noisy(rpm, fw, PAPER_NOISE_FRAC * rpm.std(axis=1, keepdims=True), rng)
+        cur_n = _noisy(cur, fi, PAPER_NOISE_FRAC * cur.std(axis=1, keepdims=True), rng)
+        volt_n = _noisy(volt, fv, PAPER_NOISE_FRAC * volt.std(axis=1, keepdims=True), rng)
     else:
-        rpm_n = rpm * fw + realistic.rpm_std * rng.standard_normal(shape)
-        rpm_n = np.round(rpm_n / realistic.rpm_quantum) * realistic.rpm_quantum
-        cur_n = cur * fi + realistic.current_std_a * rng.standard_normal(shape)
-        volt_n = volt * fv + realistic.voltage_std_v * rng.standard_normal(shape)
-    return replace(
-        record,
-        omega_rad_s=rpm_n * (2.0 * math.pi / 60.0),
-        current_a=cur_n,
-        voltage_v=volt_n,
-    )
+        rpm_n = _noisy(rpm, fw, realistic.rpm_std, rng)
+        # round(rpm / q) * q, in place
+        np.divide(rpm_n, realistic.rpm_quantum, out=rpm_n)
+        np.round(rpm_n, out=rpm_n)
+        rpm_n *= realistic.rpm_quantum
+        cur_n = _noisy(cur, fi, realistic.current_std_a, rng)
+        volt_n = _noisy(volt, fv, realistic.voltage_std_v, rng)
+    rpm_n *= 2.0 * math.pi / 60.0  # back to rad/s
+    return replace(record, omega_rad_s=rpm_n, current_a=cur_n, voltage_v=volt_n)
+
+
+def _noisy(
+    x: NDArray[np.float64],
+    factor: NDArray[np.float64],
+    scale: NDArray[np.float64] | float,
+    rng: np.random.Generator,
+) -> NDArray[np.float64]:
+    """``x * factor + scale * z``, ``z`` fresh standard normal draws of ``x``'s shape.
+
+    The same products and sum as the expression, in place (no temporaries the
+    size of the record beyond the result and the draws).
+    """
+    z = rng.standard_normal(x.shape)
+    z *= scale
+    out: NDArray[np.float64] = x * factor
+    out += z
+    return out
 
 
 class LiveEscNoise:
