@@ -238,8 +238,10 @@ class SessionFeatures:
 
         ``functools.cached_property`` stores this dict in the instance's
         ``__dict__`` directly, which a frozen dataclass without slots allows; it
-        is not a field (no part of equality, ``repr`` or :meth:`to_dict`) and is
-        left out of pickles and copies (:meth:`__getstate__`).
+        is not a field (no part of equality, ``repr`` or :meth:`to_dict`).
+        ``dataclasses.replace`` starts a new one; a pickle or copy keeps it
+        (the same fields, so the same values: a process that computed them
+        hands them on).
         """
         return {}
 
@@ -253,12 +255,6 @@ class SessionFeatures:
             memo[key] = compute()
         value: _T = memo[key]
         return value
-
-    def __getstate__(self) -> dict[str, Any]:
-        """The fields only: the memo is rebuilt on demand (smaller pickles to and from workers)."""
-        state = dict(self.__dict__)
-        state.pop("_memo", None)
-        return state
 
     # ----- channel validity ---------------------------------------------------------
     def channels_used(self) -> dict[str, tuple[int, ...]]:

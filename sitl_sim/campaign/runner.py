@@ -44,6 +44,7 @@ from companion.diagnosis import (
     plan_for_session,
     session_statistics,
 )
+from companion.diagnosis.baseline import within_session_se
 from sitl_sim.batch import BatchRecord, BatchSpec, run_hover_batch
 from sitl_sim.campaign.scenarios import CampaignSpec
 from sitl_sim.esc_telemetry import EscTelemetryModel, esc_telemetry
@@ -393,6 +394,11 @@ def _run_chunk(task: _ChunkTask, progress: Callable[[float], None] | None = None
                 calibration[r].append(f)
             c0 = lap("features", c0)
     features = _features_all(rx, task.config)
+    # The per-session statistics the decision compares, computed here in the worker
+    # (each features object memoises them and they travel with it).
+    for f in features + [f for sessions in calibration or () for f in sessions]:
+        session_statistics(f)
+        within_session_se(f, task.config)
     lap("features", c0)
     chain = None
     if task.jobs and task.jobs[0] == (0, 0):
