@@ -52,12 +52,17 @@ def measure(out: Path, argv: list[str]) -> dict[str, Any]:
     fig_cpu = [0.0, 0.0]
     write = figures.write_figures
 
-    def timed(result: Any, out_dir: Path) -> list[Path]:
-        c0, w0 = time.process_time(), time.perf_counter()
+    def children_cpu() -> float:
+        ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return ru.ru_utime + ru.ru_stime
+
+    def timed(result: Any, out_dir: Path, **kwargs: Any) -> list[Path]:
+        c0, w0, k0 = time.process_time(), time.perf_counter(), children_cpu()
         try:
-            return write(result, out_dir)
-        finally:
-            fig_cpu[0] += time.process_time() - c0
+            paths: list[Path] = write(result, out_dir, **kwargs)
+            return paths
+        finally:  # this process and the figure workers it forked, if any
+            fig_cpu[0] += time.process_time() - c0 + children_cpu() - k0
             fig_cpu[1] += time.perf_counter() - w0
 
     figures.write_figures = timed  # cli.run imports it from the module when it runs
@@ -118,6 +123,7 @@ def split(got: dict[str, Any]) -> dict[str, float]:
     else:  # the reference records wall time per chunk only (noise and features together)
         out = {"physics (wall)": t["physics_s"], "analysis (wall)": t["analysis_s"]}
     out["figures"] = got["figures_cpu_s"]
+    out["figures (wall)"] = got["figures_wall_s"]
     return out
 
 

@@ -337,7 +337,7 @@ def run(args: argparse.Namespace) -> int:
     results = results_dict(result)
     (out / "results.json").write_text(json.dumps(results, indent=2, allow_nan=False) + "\n")
     (out / "report.md").write_text(render_report(results))
-    figures = [] if args.no_figures else write_figures(result, out)
+    figures = [] if args.no_figures else write_figures(result, out, jobs=result.jobs)
     print(
         f"{len(spec.scenarios)} scenarios x {result.realizations} realisations,"
         f" noise {spec.noise}, telemetry {results['telemetry']}"

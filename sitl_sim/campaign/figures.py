@@ -6,6 +6,7 @@ Agg canvas, so the campaign runs headless and leaves no global state behind.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -152,14 +153,46 @@ def _common_mode(result: CampaignResult, path: Path) -> Path:
     return _save(fig, path)
 
 
-def write_figures(result: CampaignResult, out_dir: Path) -> list[Path]:
-    """Write every figure into ``out_dir``; return the paths written."""
+#: Every figure: its file name and what draws it, in the order written.
+_FIGURES: tuple[tuple[str, Callable[[CampaignResult, Path], Path | None]], ...] = (
+    ("signal_chain.png", _signal_chain),
+    ("classification_plane.png", _plane),
+    ("pair_clouds.png", _pair_clouds),
+    ("median_scores.png", _median_scores),
+    ("common_mode.png", _common_mode),
+)
+
+#: The result the forked figure workers draw from (inherited, never pickled).
+_FORKED: list[tuple[CampaignResult, Path]] = []
+
+
+def _draw_forked(k: int) -> Path | None:
+    result, out_dir = _FORKED[0]
+    name, draw = _FIGURES[k]
+    return draw(result, out_dir / name)
+
+
+def write_figures(result: CampaignResult, out_dir: Path, *, jobs: int = 1) -> list[Path]:
+    """Write every figure into ``out_dir``; return the paths written.
+
+    With ``jobs`` > 1 (and the ``fork`` start method) the figures are drawn by
+    that many forked processes, which inherit the result instead of receiving
+    a copy; each figure is the same Agg rendering either way.
+    """
     out_dir.mkdir(parents=True, exist_ok=True)
-    paths = [
-        _signal_chain(result, out_dir / "signal_chain.png"),
-        _plane(result, out_dir / "classification_plane.png"),
-        _pair_clouds(result, out_dir / "pair_clouds.png"),
-        _median_scores(result, out_dir / "median_scores.png"),
-        _common_mode(result, out_dir / "common_mode.png"),
-    ]
+    import multiprocessing as mp
+
+    if jobs > 1 and "fork" in mp.get_all_start_methods():
+        from concurrent.futures import ProcessPoolExecutor
+
+        _FORKED[:] = [(result, out_dir)]
+        try:
+            with ProcessPoolExecutor(
+                min(jobs, len(_FIGURES)), mp_context=mp.get_context("fork")
+            ) as pool:
+                paths = list(pool.map(_draw_forked, range(len(_FIGURES))))
+        finally:
+            _FORKED.clear()
+    else:
+        paths = [draw(result, out_dir / name) for name, draw in _FIGURES]
     return [p for p in paths if p is not None]
