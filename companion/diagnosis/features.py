@@ -762,12 +762,29 @@ def esc_rates_hz(estimates: WindowEstimates, session: int = 0) -> FloatArray:
     return out
 
 
+def _esc_rates_all(estimates: WindowEstimates) -> FloatArray | None:
+    """(V, R) :func:`esc_rates_hz` of every session at once, when every window measured
+    every rotor of every session (one median per lane: the same values); else None."""
+    if estimates.count.size == 0 or estimates.count.shape[1] == 0:
+        return None
+    n = estimates.count.astype(float)  # (V, W, R)
+    span = estimates.last_s - estimates.first_s
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rate = np.where((n >= 2) & (span > 0), (n - 1) / span, np.nan)
+    if not np.isfinite(rate).all():
+        return None
+    rates: FloatArray = np.median(rate, axis=1)
+    return rates
+
+
 def features_from_windows(
     estimates: WindowEstimates,
     config: DiagnosisConfig,
     session: int = 0,
     temperature_c: float | None = None,
     notes: Sequence[str] = (),
+    *,
+    esc_rate_hz: FloatArray | None = None,
 ) -> SessionFeatures:
     """Session features from solved windows (the common tail of both feeds).
 
@@ -775,6 +792,8 @@ def features_from_windows(
     Adds the one validity check that needs the whole session: a window whose
     mean rotor speeds stray from the session median by more than
     ``max_speed_spread_frac`` was not flown in the same steady hover.
+    ``esc_rate_hz``: this session's :func:`esc_rates_hz`, when the caller
+    computed every session's at once (:func:`_esc_rates_all`).
     """
     v = session
     reasons: dict[str, int] = {}
@@ -846,7 +865,7 @@ def features_from_windows(
         current_valid=cur_ok,
         power_valid=pow_ok,
         channel_reasons=refused,
-        esc_rate_hz=_tuple1(esc_rates_hz(estimates, v)),
+        esc_rate_hz=_tuple1(esc_rates_hz(estimates, v) if esc_rate_hz is None else esc_rate_hz),
     )
 
 
@@ -1009,7 +1028,13 @@ def analyse_sessions(
         fin = np.isfinite(tc)
         for k in range(w.shape[0]):
             temps[k] = float(np.mean(tc[k][fin[k]])) if fin[k].any() else None
-    return [features_from_windows(estimates, config, k, temps[k]) for k in range(w.shape[0])]
+    rates = _esc_rates_all(estimates)
+    return [
+        features_from_windows(
+            estimates, config, k, temps[k], esc_rate_hz=None if rates is None else rates[k]
+        )
+        for k in range(w.shape[0])
+    ]
 
 
 def _padded(values: Sequence[float], n: int) -> FloatArray:
