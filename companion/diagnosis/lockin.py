@@ -546,18 +546,23 @@ def _window_levels_all_valid(
     seg_hi = np.maximum.reduceat(xz, cuts, axis=1)
     # diff[:, i]: the step between samples i and i + 1 (inf where below rounding, and
     # after the last sample).
-    diff = np.full((v_n, k_n, r_n, c_n), np.inf)
+    diff = np.empty((v_n, k_n, r_n, c_n))
+    diff[:, -1] = np.inf
     if k_n > 1:
-        cur, prev = xz[:, 1:], xz[:, :-1]
+        d = diff[:, :-1]
         with np.errstate(invalid="ignore"):
-            d = np.abs(cur - prev)
+            np.subtract(xz[:, 1:], xz[:, :-1], out=d)
+            np.abs(d, out=d)
             mag = np.abs(xz)
-            tol = _STEP_RTOL * np.maximum(mag[:, 1:], mag[:, :-1])
-            diff[:, :-1] = np.where(d > tol, d, np.inf)
+            tol = np.maximum(mag[:, 1:], mag[:, :-1], out=mag[:, 1:])
+            tol *= _STEP_RTOL
+            d[~(d > tol)] = np.inf
     # Steps inside each segment: its pairs less the one across its end.
-    inner = diff.copy()
-    inner[:, cuts[1:] - 1] = np.inf
-    seg_step = np.minimum.reduceat(inner, cuts, axis=1)
+    joints = cuts[1:] - 1
+    across = diff[:, joints].copy()
+    diff[:, joints] = np.inf
+    seg_step = np.minimum.reduceat(diff, cuts, axis=1)
+    diff[:, joints] = across
     pos = {int(c): j for j, c in enumerate(cuts)}
     out: list[tuple[FloatArray, FloatArray, FloatArray]] = []
     for i0, i1 in ranges:
@@ -644,7 +649,9 @@ def accumulate_batch(
             if i1 > i0 or j1 > j0:
                 ks.append(k)
     w_n = len(ks)
-    xz = np.where(valid[..., None], x, 0.0)
+    all_valid = bool(valid.all())
+    # Nothing to zero when every sample is valid (x itself, not a copy of it).
+    xz = x if all_valid else np.where(valid[..., None], x, 0.0)
     mf = valid.astype(float)
     rz = np.where(ref_valid, reference, 0.0)
     rm = ref_valid.astype(float)
@@ -672,7 +679,6 @@ def accumulate_batch(
     ]
     # Every sample valid (the campaign's common case): the levels and steps from
     # per-segment reductions shared by overlapping windows, the squares once.
-    all_valid = bool(valid.all())
     shared = all_valid and t_s.size > 0
     covered = [r for r in esc_ranges if r[1] > r[0]]
     levels = iter(_window_levels_all_valid(xz, covered) if shared and covered else ())
