@@ -763,17 +763,23 @@ def esc_rates_hz(estimates: WindowEstimates, session: int = 0) -> FloatArray:
 
 
 def _esc_rates_all(estimates: WindowEstimates) -> FloatArray | None:
-    """(V, R) :func:`esc_rates_hz` of every session at once, when every window measured
-    every rotor of every session (one median per lane: the same values); else None."""
+    """(V, R) :func:`esc_rates_hz` of every session at once, when the windows that
+    measured a rate are the same for every rotor of every session (the ones at the
+    ends of the measuring interval often measure none): one median per lane over
+    those windows, the same values; else None."""
     if estimates.count.size == 0 or estimates.count.shape[1] == 0:
         return None
     n = estimates.count.astype(float)  # (V, W, R)
     span = estimates.last_s - estimates.first_s
     with np.errstate(divide="ignore", invalid="ignore"):
         rate = np.where((n >= 2) & (span > 0), (n - 1) / span, np.nan)
-    if not np.isfinite(rate).all():
+    finite = np.isfinite(rate)
+    windows = np.asarray(finite.all(axis=(0, 2)), dtype=bool)
+    if not windows.any() or not np.array_equal(
+        finite, np.broadcast_to(windows[None, :, None], finite.shape)
+    ):
         return None
-    rates: FloatArray = np.median(rate, axis=1)
+    rates: FloatArray = np.median(rate[:, windows], axis=1)
     return rates
 
 
