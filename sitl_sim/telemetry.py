@@ -91,16 +91,29 @@ def _check_preset(preset: str) -> None:
 def drift_series(
     shape: tuple[int, ...], fs_hz: float, rng: np.random.Generator, cutoff_hz: float
 ) -> NDArray[np.float64]:
-    """Unit-std drift processes along the last axis of ``shape`` (stationary from the start)."""
-    from scipy.signal import lfilter  # only the batch path needs it (emulator start-up)
+    """Unit-std drift processes along the last axis of ``shape`` (stationary from the start).
 
+    Notes
+    -----
+    The recursion ``d[k] = g e[k] + alpha d[k-1]`` runs over time with every
+    process at once (one vector operation per sample): the same arithmetic, in
+    the same order, as ``scipy.signal.lfilter([g], [1, -alpha], ...)`` (direct
+    form II transposed), so the draws are bit-identical to the filter's, without
+    importing scipy.signal (over a second of CPU in every campaign worker).
+    """
     alpha = math.exp(-2.0 * math.pi * cutoff_hz / fs_hz)
     e = rng.standard_normal(shape)
     gain = math.sqrt(1.0 - alpha * alpha)
-    # Start in the stationary distribution: d[0] ~ N(0, 1).
-    zi = alpha * e[..., :1]
-    out = lfilter([gain], [1.0, -alpha], e[..., 1:], axis=-1, zi=zi)[0]
-    return np.concatenate([e[..., :1], out], axis=-1)
+    if e.size == 0:
+        return e
+    lanes = e.reshape(-1, shape[-1]).T  # (time, processes) view
+    x = np.multiply(lanes, gain, order="C")  # time-major rows: each step reads one contiguous row
+    out = np.empty(x.shape)
+    out[0] = lanes[0]  # start in the stationary distribution: d[0] ~ N(0, 1)
+    for k in range(1, x.shape[0]):
+        np.multiply(out[k - 1], alpha, out=out[k])
+        np.add(x[k], out[k], out=out[k])
+    return np.ascontiguousarray(out.T).reshape(shape)
 
 
 def apply_noise(
@@ -131,29 +144,39 @@ def apply_noise(
     rpm = record.omega_rad_s * (60.0 / (2.0 * math.pi))
     cur = record.current_a
     volt = record.voltage_v
-    shape = rpm.shape
     if preset == "paper":
         # 2 % of each signal's own std, per vehicle and rotor, over the record.
-        rpm_n = rpm * fw + PAPER_NOISE_FRAC * rpm.std(axis=1, keepdims=True) * rng.standard_normal(
-            shape
-        )
-        cur_n = cur * fi + PAPER_NOISE_FRAC * cur.std(axis=1, keepdims=True) * rng.standard_normal(
-            shape
-        )
-        volt_n = volt * fv + PAPER_NOISE_FRAC * volt.std(
-            axis=1, keepdims=True
-        ) * rng.standard_normal(shape)
+        rpm_n = _noisy(rpm, fw, PAPER_NOISE_FRAC * rpm.std(axis=1, keepdims=True), rng)
+        cur_n = _noisy(cur, fi, PAPER_NOISE_FRAC * cur.std(axis=1, keepdims=True), rng)
+        volt_n = _noisy(volt, fv, PAPER_NOISE_FRAC * volt.std(axis=1, keepdims=True), rng)
     else:
-        rpm_n = rpm * fw + realistic.rpm_std * rng.standard_normal(shape)
-        rpm_n = np.round(rpm_n / realistic.rpm_quantum) * realistic.rpm_quantum
-        cur_n = cur * fi + realistic.current_std_a * rng.standard_normal(shape)
-        volt_n = volt * fv + realistic.voltage_std_v * rng.standard_normal(shape)
-    return replace(
-        record,
-        omega_rad_s=rpm_n * (2.0 * math.pi / 60.0),
-        current_a=cur_n,
-        voltage_v=volt_n,
-    )
+        rpm_n = _noisy(rpm, fw, realistic.rpm_std, rng)
+        # round(rpm / q) * q, in place
+        np.divide(rpm_n, realistic.rpm_quantum, out=rpm_n)
+        np.round(rpm_n, out=rpm_n)
+        rpm_n *= realistic.rpm_quantum
+        cur_n = _noisy(cur, fi, realistic.current_std_a, rng)
+        volt_n = _noisy(volt, fv, realistic.voltage_std_v, rng)
+    rpm_n *= 2.0 * math.pi / 60.0  # back to rad/s
+    return replace(record, omega_rad_s=rpm_n, current_a=cur_n, voltage_v=volt_n)
+
+
+def _noisy(
+    x: NDArray[np.float64],
+    factor: NDArray[np.float64],
+    scale: NDArray[np.float64] | float,
+    rng: np.random.Generator,
+) -> NDArray[np.float64]:
+    """``x * factor + scale * z``, ``z`` fresh standard normal draws of ``x``'s shape.
+
+    The same products and sum as the expression, in place (no temporaries the
+    size of the record beyond the result and the draws).
+    """
+    z = rng.standard_normal(x.shape)
+    z *= scale
+    out: NDArray[np.float64] = x * factor
+    out += z
+    return out
 
 
 class LiveEscNoise:

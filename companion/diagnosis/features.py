@@ -27,10 +27,11 @@ raises and friction does not: the basis of the fault-type hint).
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -69,6 +70,7 @@ __all__ = [
 ]
 
 FloatArray = npt.NDArray[np.float64]
+_T = TypeVar("_T")
 
 _RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 
@@ -83,14 +85,47 @@ def adaptive_select(a: FloatArray, b: FloatArray) -> FloatArray:
     return np.where(pick_a, a, b)
 
 
+@functools.lru_cache(maxsize=16)
+def _others(n: int) -> npt.NDArray[np.intp]:
+    """(n, n - 1) indices of the other rotors of each rotor (read-only)."""
+    others = np.array([[k for k in range(n) if k != m] for m in range(n)], dtype=np.intp)
+    others.setflags(write=False)
+    return others
+
+
 def isolation(values: FloatArray) -> FloatArray:
     """``v_m - median_{k != m} v_k`` along the last axis (rotors)."""
     v = np.asarray(values, dtype=float)
     n = v.shape[-1]
     if n < 2:
         return np.full_like(v, np.nan)
-    others = np.array([[k for k in range(n) if k != m] for m in range(n)])
-    return np.asarray(v - np.median(v[..., others], axis=-1), dtype=float)
+    others = v[..., _others(n)]
+    if n % 2 == 0:
+        # An odd number of others: the median is the middle one, NaN if any is
+        # NaN (sorted last), as np.median gives it, without its overhead.
+        ranked = np.sort(others, axis=-1)
+        med = np.where(np.isnan(ranked[..., -1]), np.nan, ranked[..., (n - 1) // 2])
+    else:
+        med = np.median(others, axis=-1)
+    return np.asarray(v - med, dtype=float)
+
+
+def _column_medians(a: FloatArray) -> list[float]:
+    """Median of each column of ``(windows, k)`` ``a`` (NaN for no window).
+
+    One ``np.median(a, axis=0)``: the same selection per column as a median
+    of each column alone, so the same values.
+    """
+    if a.shape[0] == 0:
+        return [math.nan] * a.shape[1]
+    med: list[float] = np.median(a, axis=0).tolist()
+    return med
+
+
+def _frozen(a: FloatArray) -> FloatArray:
+    """``a``, made read-only (a memoised value handed out only as a copy)."""
+    a.setflags(write=False)
+    return a
 
 
 def _nan_to_none(value: Any) -> Any:
@@ -110,11 +145,14 @@ def _none_to_nan(value: Any) -> Any:
 
 
 def _tuple1(a: FloatArray) -> tuple[float, ...]:
-    return tuple(float(v) for v in np.asarray(a, dtype=float).ravel())
+    # tolist() gives the same Python floats as float() of each element, in one call.
+    values: list[float] = np.asarray(a, dtype=float).ravel().tolist()
+    return tuple(values)
 
 
 def _tuple2(a: FloatArray) -> tuple[tuple[float, ...], ...]:
-    return tuple(tuple(float(v) for v in row) for row in np.asarray(a, dtype=float))
+    rows: list[list[float]] = np.asarray(a, dtype=float).tolist()
+    return tuple(map(tuple, rows))
 
 
 @dataclass(frozen=True)
@@ -193,6 +231,31 @@ class SessionFeatures:
     channel_reasons: tuple[str, ...] = ()
     esc_rate_hz: tuple[float, ...] = ()
 
+    # ----- memo of derived values ----------------------------------------------------
+    @functools.cached_property
+    def _memo(self) -> dict[str, Any]:
+        """Derived values computed so far (the fields are immutable, so each is computed once).
+
+        ``functools.cached_property`` stores this dict in the instance's
+        ``__dict__`` directly, which a frozen dataclass without slots allows; it
+        is not a field (no part of equality, ``repr`` or :meth:`to_dict`).
+        ``dataclasses.replace`` starts a new one; a pickle or copy keeps it
+        (the same fields, so the same values: a process that computed them
+        hands them on).
+        """
+        return {}
+
+    def _memoised(self, key: str, compute: Callable[[], _T]) -> _T:
+        """``compute()``, evaluated once per instance under ``key``.
+
+        A memoised array is read-only; public methods hand out copies of it.
+        """
+        memo = self._memo
+        if key not in memo:
+            memo[key] = compute()
+        value: _T = memo[key]
+        return value
+
     # ----- channel validity ---------------------------------------------------------
     def channels_used(self) -> dict[str, tuple[int, ...]]:
         """1-based rotors whose ``speed`` / ``current`` / ``power`` channel entered the scores."""
@@ -213,33 +276,59 @@ class SessionFeatures:
         return len(self.window_start_s)
 
     def _amps(self) -> tuple[FloatArray, FloatArray, FloatArray]:
-        shape = (self.windows_used, self.n_rotors)
-        return (
-            np.asarray(self.amp_speed_rpm, dtype=float).reshape(shape),
-            np.asarray(self.amp_current_a, dtype=float).reshape(shape),
-            np.asarray(self.amp_power_w, dtype=float).reshape(shape),
-        )
+        """``(A_w, A_I, A_P)`` as read-only ``(windows, rotors)`` arrays (memoised)."""
+
+        def compute() -> tuple[FloatArray, FloatArray, FloatArray]:
+            shape = (self.windows_used, self.n_rotors)
+            return (
+                _frozen(np.asarray(self.amp_speed_rpm, dtype=float).reshape(shape)),
+                _frozen(np.asarray(self.amp_current_a, dtype=float).reshape(shape)),
+                _frozen(np.asarray(self.amp_power_w, dtype=float).reshape(shape)),
+            )
+
+        return self._memoised("amps", compute)
+
+    def _log_sensitivities(self) -> tuple[FloatArray, FloatArray]:
+        def compute() -> tuple[FloatArray, FloatArray]:
+            a_w, a_i, a_p = self._amps()
+            with np.errstate(divide="ignore", invalid="ignore"):
+                return _frozen(np.log(a_i / a_w)), _frozen(np.log(a_p / a_w))
+
+        return self._memoised("log_sensitivities", compute)
 
     def log_sensitivities(self) -> tuple[FloatArray, FloatArray]:
         """``(ln S_I, ln S_P)``, each ``(windows, rotors)``."""
-        a_w, a_i, a_p = self._amps()
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return np.log(a_i / a_w), np.log(a_p / a_w)
+        ls_i, ls_p = self._log_sensitivities()
+        return ls_i.copy(), ls_p.copy()
+
+    def _pair_scores(self) -> FloatArray:
+        def compute() -> FloatArray:
+            ls_i, ls_p = self._log_sensitivities()
+            cols = []
+            for i, j in self.pairs:
+                cols.append(
+                    adaptive_select(
+                        ls_i[:, i - 1] - ls_i[:, j - 1], ls_p[:, i - 1] - ls_p[:, j - 1]
+                    )
+                )
+            return _frozen(np.stack(cols, axis=-1) if cols else np.zeros((self.windows_used, 0)))
+
+        return self._memoised("pair_scores", compute)
 
     def pair_scores(self) -> FloatArray:
         """``(windows, pairs)`` adaptive pairwise scores ``s_ij`` per window."""
-        ls_i, ls_p = self.log_sensitivities()
-        cols = []
-        for i, j in self.pairs:
-            cols.append(
-                adaptive_select(ls_i[:, i - 1] - ls_i[:, j - 1], ls_p[:, i - 1] - ls_p[:, j - 1])
-            )
-        return np.stack(cols, axis=-1) if cols else np.zeros((self.windows_used, 0))
+        return self._pair_scores().copy()
+
+    def _isolation_scores(self) -> FloatArray:
+        def compute() -> FloatArray:
+            ls_i, ls_p = self._log_sensitivities()
+            return _frozen(adaptive_select(isolation(ls_i), isolation(ls_p)))
+
+        return self._memoised("isolation_scores", compute)
 
     def isolation_scores(self) -> FloatArray:
         """``(windows, rotors)`` adaptive per-rotor isolation scores per window."""
-        ls_i, ls_p = self.log_sensitivities()
-        return adaptive_select(isolation(ls_i), isolation(ls_p))
+        return self._isolation_scores().copy()
 
     @property
     def pair_names(self) -> tuple[str, ...]:
@@ -248,15 +337,16 @@ class SessionFeatures:
 
     def pair_medians(self) -> dict[str, float]:
         """Time-median of each pairwise score over the valid windows."""
-        s = self.pair_scores()
-        return {
-            name: float(np.median(s[:, p])) if s.shape[0] else math.nan
-            for p, name in enumerate(self.pair_names)
-        }
+
+        def compute() -> dict[str, float]:
+            med = _column_medians(self._pair_scores())
+            return dict(zip(self.pair_names, med, strict=True))
+
+        return dict(self._memoised("pair_medians", compute))
 
     def pair_spreads(self) -> dict[str, float]:
         """Standard deviation of each pairwise score over the valid windows."""
-        s = self.pair_scores()
+        s = self._pair_scores()
         return {
             name: float(np.std(s[:, p], ddof=1)) if s.shape[0] > 1 else math.nan
             for p, name in enumerate(self.pair_names)
@@ -275,8 +365,14 @@ class SessionFeatures:
 
     def isolation_medians(self) -> FloatArray:
         """Per-rotor time-median of the isolation scores."""
-        iso = self.isolation_scores()
-        return np.median(iso, axis=0) if iso.shape[0] else np.full(self.n_rotors, math.nan)
+
+        def compute() -> FloatArray:
+            iso = self._isolation_scores()
+            return _frozen(
+                np.median(iso, axis=0) if iso.shape[0] else np.full(self.n_rotors, math.nan)
+            )
+
+        return self._memoised("isolation_medians", compute).copy()
 
     # ----- derived: speed response per unit command (open-loop ESCs) ---------------
     def speed_response_pair_scores(self) -> FloatArray:
@@ -295,17 +391,34 @@ class SessionFeatures:
         (duty) ESCs"). These are the only lock-in scores left when a rotor's
         current channel is refused.
         """
-        a_w, _, _ = self._amps()
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ln_w = np.log(a_w)
-        cols = [ln_w[:, i - 1] - ln_w[:, j - 1] for i, j in self.pairs]
-        return np.stack(cols, axis=-1) if cols else np.zeros((self.windows_used, 0))
+        return self._speed_response_pair_scores().copy()
+
+    def _ln_speed_amplitude(self) -> FloatArray:
+        def compute() -> FloatArray:
+            a_w, _, _ = self._amps()
+            with np.errstate(divide="ignore", invalid="ignore"):
+                return _frozen(np.log(a_w))
+
+        return self._memoised("ln_speed_amplitude", compute)
+
+    def _speed_response_pair_scores(self) -> FloatArray:
+        def compute() -> FloatArray:
+            ln_w = self._ln_speed_amplitude()
+            cols = [ln_w[:, i - 1] - ln_w[:, j - 1] for i, j in self.pairs]
+            return _frozen(np.stack(cols, axis=-1) if cols else np.zeros((self.windows_used, 0)))
+
+        return self._memoised("speed_response_pair_scores", compute)
+
+    def _speed_response_isolation_scores(self) -> FloatArray:
+        def compute() -> FloatArray:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                return _frozen(isolation(self._ln_speed_amplitude()))
+
+        return self._memoised("speed_response_isolation_scores", compute)
 
     def speed_response_isolation_scores(self) -> FloatArray:
         """``(windows, rotors)`` ``ln A_w,m - median_{k != m} ln A_w,k`` per window."""
-        a_w, _, _ = self._amps()
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return isolation(np.log(a_w))
+        return self._speed_response_isolation_scores().copy()
 
     @property
     def speed_response_names(self) -> tuple[str, ...]:
@@ -314,26 +427,37 @@ class SessionFeatures:
 
     def speed_response_medians(self) -> dict[str, float]:
         """Time-medians of the speed-response pair (``w12``) and isolation (``w_iso_m``) scores."""
-        s = self.speed_response_pair_scores()
-        iso = self.speed_response_isolation_scores()
-        out = {
-            name: float(np.median(s[:, p])) if s.shape[0] else math.nan
-            for p, name in enumerate(self.speed_response_names)
-        }
-        for m in range(self.n_rotors):
-            out[f"w_iso_{m + 1}"] = float(np.median(iso[:, m])) if iso.shape[0] else math.nan
-        return out
+
+        def compute() -> dict[str, float]:
+            s = _column_medians(self._speed_response_pair_scores())
+            iso = _column_medians(self._speed_response_isolation_scores())
+            out = dict(zip(self.speed_response_names, s, strict=True))
+            for m in range(self.n_rotors):
+                out[f"w_iso_{m + 1}"] = iso[m]
+            return out
+
+        return dict(self._memoised("speed_response_medians", compute))
+
+    def _cm_windows_rpm(self) -> FloatArray:
+        def compute() -> FloatArray:
+            a_w, _, _ = self._amps()
+            return _frozen(np.median(a_w, axis=1) if a_w.shape[0] else np.zeros(0))
+
+        return self._memoised("cm_windows_rpm", compute)
 
     def cm_windows_rpm(self) -> FloatArray:
         """Per-window common-mode indicator ``median_m A_w,m`` [rpm]."""
-        a_w, _, _ = self._amps()
-        return np.median(a_w, axis=1) if a_w.shape[0] else np.zeros(0)
+        return self._cm_windows_rpm().copy()
 
     @property
     def cm_rpm(self) -> float:
         """Session CM: time-median of the per-window ``median_m A_w,m`` [rpm]."""
-        cm = self.cm_windows_rpm()
-        return float(np.median(cm)) if cm.size else math.nan
+
+        def compute() -> float:
+            cm = self._cm_windows_rpm()
+            return float(np.median(cm)) if cm.size else math.nan
+
+        return self._memoised("cm_rpm", compute)
 
     # ----- derived: steady state ---------------------------------------------------
     def ln_power_per_speed3(self) -> FloatArray:
@@ -625,6 +749,10 @@ def esc_rates_hz(estimates: WindowEstimates, session: int = 0) -> FloatArray:
     span = estimates.last_s[session] - estimates.first_s[session]
     with np.errstate(divide="ignore", invalid="ignore"):
         rate = np.where((n >= 2) & (span > 0), (n - 1) / span, np.nan)
+    if rate.shape[0] and np.isfinite(rate).all():
+        # Every window measured every rotor: one median per column at once.
+        all_rates: FloatArray = np.median(rate, axis=0)
+        return all_rates
     out = np.full(rate.shape[1], np.nan)
     for m in range(rate.shape[1]):
         col = rate[:, m]
@@ -634,12 +762,35 @@ def esc_rates_hz(estimates: WindowEstimates, session: int = 0) -> FloatArray:
     return out
 
 
+def _esc_rates_all(estimates: WindowEstimates) -> FloatArray | None:
+    """(V, R) :func:`esc_rates_hz` of every session at once, when the windows that
+    measured a rate are the same for every rotor of every session (the ones at the
+    ends of the measuring interval often measure none): one median per lane over
+    those windows, the same values; else None."""
+    if estimates.count.size == 0 or estimates.count.shape[1] == 0:
+        return None
+    n = estimates.count.astype(float)  # (V, W, R)
+    span = estimates.last_s - estimates.first_s
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rate = np.where((n >= 2) & (span > 0), (n - 1) / span, np.nan)
+    finite = np.isfinite(rate)
+    windows = np.asarray(finite.all(axis=(0, 2)), dtype=bool)
+    if not windows.any() or not np.array_equal(
+        finite, np.broadcast_to(windows[None, :, None], finite.shape)
+    ):
+        return None
+    rates: FloatArray = np.median(rate[:, windows], axis=1)
+    return rates
+
+
 def features_from_windows(
     estimates: WindowEstimates,
     config: DiagnosisConfig,
     session: int = 0,
     temperature_c: float | None = None,
     notes: Sequence[str] = (),
+    *,
+    esc_rate_hz: FloatArray | None = None,
 ) -> SessionFeatures:
     """Session features from solved windows (the common tail of both feeds).
 
@@ -647,6 +798,8 @@ def features_from_windows(
     Adds the one validity check that needs the whole session: a window whose
     mean rotor speeds stray from the session median by more than
     ``max_speed_spread_frac`` was not flown in the same steady hover.
+    ``esc_rate_hz``: this session's :func:`esc_rates_hz`, when the caller
+    computed every session's at once (:func:`_esc_rates_all`).
     """
     v = session
     reasons: dict[str, int] = {}
@@ -718,7 +871,7 @@ def features_from_windows(
         current_valid=cur_ok,
         power_valid=pow_ok,
         channel_reasons=refused,
-        esc_rate_hz=_tuple1(esc_rates_hz(estimates, v)),
+        esc_rate_hz=_tuple1(esc_rates_hz(estimates, v) if esc_rate_hz is None else esc_rate_hz),
     )
 
 
@@ -881,7 +1034,13 @@ def analyse_sessions(
         fin = np.isfinite(tc)
         for k in range(w.shape[0]):
             temps[k] = float(np.mean(tc[k][fin[k]])) if fin[k].any() else None
-    return [features_from_windows(estimates, config, k, temps[k]) for k in range(w.shape[0])]
+    rates = _esc_rates_all(estimates)
+    return [
+        features_from_windows(
+            estimates, config, k, temps[k], esc_rate_hz=None if rates is None else rates[k]
+        )
+        for k in range(w.shape[0])
+    ]
 
 
 def _padded(values: Sequence[float], n: int) -> FloatArray:
