@@ -94,6 +94,7 @@ class MqttTap:
         self._stop = threading.Event()
         self._ready = threading.Event()
         self._lock = threading.Lock()
+        self._sub: MqttSubscriber | None = None
         self._thread = threading.Thread(
             target=lambda: asyncio.run(self._main(host, port, topic)), daemon=True
         )
@@ -103,6 +104,7 @@ class MqttTap:
 
     async def _main(self, host: str, port: int, topic: str) -> None:
         async with mqtt_subscribed(host, port, topic, timeout_s=20.0) as sub:
+            self._sub = sub
             self._ready.set()
             seen = 0
             while not self._stop.is_set():
@@ -110,6 +112,16 @@ class MqttTap:
                     self.messages.extend(sub.messages[seen:])
                 seen = len(sub.messages)
                 await asyncio.sleep(0.05)
+
+    def wait_subscribed(self, timeout_s: float) -> None:
+        """Until the tap is subscribed now (again, after a broker restart)."""
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            sub = self._sub
+            if sub is not None and sub.ready.is_set():
+                return
+            time.sleep(0.05)
+        raise AssertionError(f"the MQTT tap did not resubscribe within {timeout_s} s")
 
     def of(self, topic: str) -> list[bytes]:
         """Payloads received on exactly ``topic``."""

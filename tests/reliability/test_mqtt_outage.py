@@ -18,6 +18,7 @@ import pytest
 
 from harness.flight import RelayFlight, ServiceProc
 from harness.mqtt_tap import MqttTap
+from harness.tcp_gate import TcpGate
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
@@ -47,10 +48,16 @@ def _config(short_session: tuple[str, ...], tmp: Path) -> tuple[str, ...]:
 def test_reports_queued_while_the_broker_is_down_arrive_once_in_order(
     flight: RelayFlight, short_session: tuple[str, ...], mqtt_broker: Any, tmp_path: Path
 ) -> None:
-    with MqttTap(mqtt_broker.host, mqtt_broker.port, "fleet/#") as tap:
+    # The service reaches the broker through a gate opened only once the tap has
+    # resubscribed to the restarted broker: else a service that reconnects first
+    # publishes before the tap listens, and the tap sees only the retained report.
+    with (
+        MqttTap(mqtt_broker.host, mqtt_broker.port, "fleet/#") as tap,
+        TcpGate(mqtt_broker.host, mqtt_broker.port) as gate,
+    ):
         mqtt_broker.stop()
         svc = ServiceProc(
-            flight, *_config(short_session, tmp_path), "--mqtt", mqtt_broker.url, name="svc-mqtt"
+            flight, *_config(short_session, tmp_path), "--mqtt", gate.url, name="svc-mqtt"
         )
         try:
             verdicts = []
@@ -59,6 +66,8 @@ def test_reports_queued_while_the_broker_is_down_arrive_once_in_order(
                 verdicts.append(svc.wait_verdict(90.0))
             assert not tap.of(REPORT)  # nothing could have left yet
             mqtt_broker.start()
+            tap.wait_subscribed(30.0)
+            gate.open()
             tap.wait_for(lambda: len(tap.of(REPORT)) >= 2, 30.0, "both reports")
             tap.wait_for(
                 lambda: sum(json.loads(e)["event"] == "session_finish" for e in tap.of(EVENT)) >= 2,
