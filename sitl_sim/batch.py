@@ -280,7 +280,7 @@ def run_hover_batch(
     xs = state.values
     us = inp.broadcast(n_veh).copy()
     pattern = np.asarray(pattern, dtype=float)
-    rec = np.empty((n_veh, n_samples, 5, n_rot))
+    rec = np.empty((5, n_veh, n_samples, n_rot))
     # In slices, so a long batch reports its progress; the state carries over.
     n_slices = 1 if progress is None else min(50, max(1, total_steps // 1000))
     bounds = np.linspace(0, total_steps, n_slices + 1).round().astype(int)
@@ -304,7 +304,7 @@ def run_hover_batch(
             progress(int(k1) / total_steps)
     # The sample instants: the same for every vehicle, the state's t_s after the step.
     t_rec = np.asarray((settle_steps + every * np.arange(1, n_samples + 1)) * d.dt_s, dtype=float)
-    omega, cur, volt, cmd, temp = (np.ascontiguousarray(rec[:, :, f, :]) for f in range(5))
+    omega, cur, volt, cmd, temp = rec
     return BatchRecord(
         t_s=t_rec,
         omega_rad_s=omega,

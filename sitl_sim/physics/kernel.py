@@ -512,7 +512,7 @@ def _hover_one(
 
     The offset of the step that starts at ``t_s`` is ``amp sin(w_e t_s) pattern``
     (the time base of the live vehicle). After ``settle_steps``, every ``every``
-    steps a sample goes to ``rec[sample, field, rotor]``: speed [rad/s], DC current
+    steps a sample goes to ``rec[field, sample, rotor]``: speed [rad/s], DC current
     [A], bus voltage [V], applied command, temperature [degC].
     """
     n = int(c[C_N])
@@ -531,11 +531,11 @@ def _hover_one(
             j = (m_next - settle_steps) // every - 1
             _electrical(x, c, n, cur, 0)
             for i in range(n):
-                rec[j, 0, i] = x[NS + F_W * n + i]
-                rec[j, 1, i] = cur[i]
-                rec[j, 2, i] = x[V_BUS]
-                rec[j, 3, i] = x[NS + F_U * n + i]
-                rec[j, 4, i] = x[NS + F_TEMP * n + i]
+                rec[0, j, i] = x[NS + F_W * n + i]
+                rec[1, j, i] = cur[i]
+                rec[2, j, i] = x[V_BUS]
+                rec[3, j, i] = x[NS + F_U * n + i]
+                rec[4, j, i] = x[NS + F_TEMP * n + i]
 
 
 @pjit
@@ -554,7 +554,7 @@ def _hover_batch_compiled(
     rec: Any,
 ) -> None:
     for j in prange(xs.shape[0]):
-        _hover_one(xs[j], us[j], c, g, pattern, amp, w_e, k0, k1, settle_steps, every, rec[j])
+        _hover_one(xs[j], us[j], c, g, pattern, amp, w_e, k0, k1, settle_steps, every, rec[:, j])
 
 
 @jit
@@ -573,7 +573,7 @@ def _hover_batch_serial(
     rec: Any,
 ) -> None:
     for j in range(xs.shape[0]):
-        _hover_one(xs[j], us[j], c, g, pattern, amp, w_e, k0, k1, settle_steps, every, rec[j])
+        _hover_one(xs[j], us[j], c, g, pattern, amp, w_e, k0, k1, settle_steps, every, rec[:, j])
 
 
 def step_batch(xs: Any, us: Any, c: Any, g: Any, n_steps: int) -> None:
@@ -610,7 +610,8 @@ def hover_batch(
 ) -> None:
     """Steps ``k0 .. k1 - 1`` of the excited hover of every vehicle (see :func:`_hover_one`).
 
-    ``rec`` is ``(N, n_samples, 5, n)``; ``us`` rows are changed (the offsets).
+    ``rec`` is ``(5, N, n_samples, n)`` (one contiguous block per field); ``us``
+    rows are changed (the offsets).
     ``parallel``: over numba's threads (else one vehicle after the other).
     """
     if COMPILED:
@@ -620,7 +621,7 @@ def hover_batch(
     cl, gl, pl = c.tolist(), g.tolist(), [float(v) for v in pattern]
     for j in range(xs.shape[0]):
         row, urow = xs[j].tolist(), us[j].tolist()
-        _hover_one(row, urow, cl, gl, pl, amp, w_e, k0, k1, settle_steps, every, rec[j])
+        _hover_one(row, urow, cl, gl, pl, amp, w_e, k0, k1, settle_steps, every, rec[:, j])
         xs[j] = row
         us[j] = urow
 
@@ -646,7 +647,7 @@ def warm_up(batch: bool = True) -> None:
         xs = np.ascontiguousarray(x[None, :])
         us = np.ascontiguousarray(u[None, :])
         step_batch(xs, us, d.consts, d.rotor_table, 1)
-        rec = np.empty((1, 1, 5, n))
+        rec = np.empty((5, 1, 1, n))
         for parallel in (True, False):
             hover_batch(
                 xs,
