@@ -541,6 +541,11 @@ def run(args: argparse.Namespace) -> int:
         esc_rate_hz=getattr(args, "esc_rate", None),
     )
     core.set_fast_framing(getattr(args, "framing", "fast") == "fast")
+    # Load (or compile) the physics' machine code before the clock starts: its
+    # first call costs about a second, which would slip the clock at boot.
+    from sitl_sim.physics.kernel import warm_up
+
+    warm_up(batch=False)
     try:
         asyncio.run(
             serve(core, links, args.speedup, datagrams=getattr(args, "datagrams", "batched"))
