@@ -360,8 +360,14 @@ def test_flight_diag_hover_and_faults(
             t_mode = t_seen
             break
     assert t_mode is not None and t_mode - t_last_offset <= 1.1
+    fly_until(client, lambda: latest_time_s(client) > t_mode + 3.0, 10)
 
-    # --- PARAM_SET SIM_M3_KT=0.9 in flight raises rotor 3's rpm. The client first reads
+    # --- PARAM_SET SIM_M3_KT=0.9 in flight raises rotor 3's rpm. Set once the vehicle has
+    # settled in POSHOLD: the yaw loop takes the null space back from the excitation over
+    # the first second or so, which moves rotors 1-2 against 3-4 by up to 1 %, and a
+    # "before" window on that transient made rotor 1's change look as large as rotor 3's
+    # (measured, in fresh-clone CI runs under load: +3.46 % against +2.97 %; in steady
+    # hover the physics gives +1.35 % on rotors 1-2, +4.0 % on rotor 3). The client first reads
     # what queued up while it computed (a reply that meets a full socket buffer is
     # lost), retries as a ground station does (PARAM_SET is idempotent), and dates the
     # change by the telemetry around the PARAM_VALUE reply, on the vehicle's clock.
