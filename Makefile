@@ -32,12 +32,16 @@ check: $(STAMP)
 	$(BIN)/mypy companion rotorlink sitl_sim harness tests benchmarks
 	env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest -q -m "not integration and not slow"
 
-# The whole suite: what CI runs (.ci/run).
+# The whole suite: what CI runs (.ci/run). On WORKERS processes (pytest-xdist): most
+# of its wall time is flight tests waiting on simulated time, a third of a core each;
+# harness/scheduling.py orders the suite longest first and keeps tests that share a
+# flight on one worker.
+WORKERS ?= 3
 test: $(STAMP)
 	$(BIN)/ruff check companion rotorlink sitl_sim harness tests benchmarks
 	$(BIN)/ruff format --check companion rotorlink sitl_sim harness tests benchmarks
 	$(BIN)/mypy companion rotorlink sitl_sim harness tests benchmarks
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(WORKERS) --dist loadgroup
 
 lint: $(STAMP)
 	$(BIN)/ruff check companion rotorlink sitl_sim harness tests benchmarks

@@ -33,8 +33,12 @@ import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
+
+from harness.scheduling import TestFacts, order_key, shared_fixture_groups
+from harness.slips import scan_slips
 
 # The harness lives outside tests/, where pytest rewrites no asserts by itself; the
 # ground station's asserts (harness/mavclient.py, once in tests/sitl_sim/conftest.py)
@@ -53,6 +57,64 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     from sitl_sim.physics.kernel import warm_up
 
     warm_up()
+
+
+def _facts(item: pytest.Item) -> TestFacts:
+    """What :mod:`harness.scheduling` needs of a collected test."""
+    mark = item.get_closest_marker("timeout")
+    timeout_s = None
+    if mark is not None and (mark.args or "timeout" in mark.kwargs):
+        timeout_s = float(mark.args[0] if mark.args else mark.kwargs["timeout"])
+    shared: set[tuple[str, str]] = set()
+    info: Any = getattr(item, "_fixtureinfo", None)
+    for name, defs in info.name2fixturedefs.items() if info is not None else ():
+        fixturedef = defs[-1]
+        module = getattr(fixturedef.func, "__module__", "") or ""
+        if fixturedef.scope != "function" and module.split(".")[0] in ("tests", "harness"):
+            shared.add((fixturedef.baseid, name))
+    return TestFacts(
+        nodeid=item.nodeid,
+        integration=item.get_closest_marker("integration") is not None,
+        slow=item.get_closest_marker("slow") is not None,
+        timeout_s=timeout_s,
+        shared_fixtures=frozenset(shared),
+    )
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(session: pytest.Session, items: list[pytest.Item]) -> None:
+    """Order the suite longest first and keep tests sharing a fixture on one worker.
+
+    See :mod:`harness.scheduling` (``make test`` runs the suite on several xdist
+    workers). Runs before xdist's own hook, which reads the ``xdist_group`` marks.
+    """
+    facts = [_facts(item) for item in items]
+    key = order_key(facts)
+    groups = shared_fixture_groups(facts)
+    for item in items:
+        if (group := groups.get(item.nodeid)) is not None:
+            item.add_marker(pytest.mark.xdist_group(group))
+    items.sort(key=lambda item: key[item.nodeid])
+
+
+def pytest_terminal_summary(terminalreporter: Any, exitstatus: int, config: pytest.Config) -> None:
+    """Name the emulator runs that slipped their clock (see :mod:`harness.slips`)."""
+    factory = getattr(config, "_tmp_path_factory", None)
+    if factory is None or hasattr(config, "workerinput"):
+        return  # an xdist worker: the controller scans every worker's directory
+    try:
+        root = factory.getbasetemp()
+    except OSError:
+        return
+    reports = scan_slips(root)
+    if not reports:
+        return
+    write = terminalreporter.write_line
+    terminalreporter.section("emulator clock slips (the machine could not hold the speed-up)")
+    total = sum(r.slipped_s for r in reports)
+    write(f"{len(reports)} emulator run(s) slipped, {total:.1f} s of simulated time in all:")
+    for r in reports[:10]:
+        write(f"  {r.slips} slip(s), {r.slipped_s:.1f} s at --speedup {r.speedup:g}: {r.path}")
 
 
 def pick_free_tcp_port(host: str = "127.0.0.1") -> int:

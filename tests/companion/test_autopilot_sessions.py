@@ -31,7 +31,7 @@ from rotorlink.stacks import (
 )
 from sitl_sim.params import friction_for_fraction
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 LOITER = int(ArduCopterMode.LOITER)
 GUIDED = int(ArduCopterMode.GUIDED)

@@ -28,7 +28,7 @@ from harness.mavclient import REPO, MavClient, free_udp_port
 from rotorlink.dialect import COMPANION_COMPONENT_ID, MODE_DIAG_HOVER, MODE_POSHOLD, mavlink
 from sitl_sim.params import friction_for_fraction
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(240)]
 
 SPEEDUP = 2.0
 #: These tests prove the plumbing end to end (real UDP, real CLI, real routing) with

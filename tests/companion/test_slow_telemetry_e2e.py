@@ -17,7 +17,7 @@ import pytest
 from companion.diagnosis.plan import samples_needed
 from harness.flight import RelayFlight
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(600)]
 
 
 @pytest.fixture
