@@ -39,6 +39,7 @@ if TYPE_CHECKING:
     from sitl_sim.batch import BatchRecord
 
 __all__ = [
+    "DRAW_BLOCK_REPORTS",
     "NOISE_PRESETS",
     "PAPER_LIVE_WINDOW_S",
     "PAPER_NOISE_FRAC",
@@ -55,6 +56,9 @@ NOISE_PRESETS = ("none", "paper", "realistic")
 PAPER_NOISE_FRAC = 0.02
 #: Trailing window over which a live vehicle measures a signal's std for ``paper``.
 PAPER_LIVE_WINDOW_S = 2.0
+#: Reports whose noise :class:`LiveEscNoise` draws from the generator at once (about
+#: a second of 250 Hz telemetry; 15 values each for four rotors).
+DRAW_BLOCK_REPORTS = 256
 
 
 @dataclass(frozen=True)
@@ -189,7 +193,20 @@ class LiveEscNoise:
     n_rotors
         Number of ESCs.
     rng
-        The vehicle's seeded generator (reproducible telemetry).
+        The vehicle's seeded generator (reproducible telemetry). From here on this
+        object is its only user: it draws ahead (see Notes).
+
+    Notes
+    -----
+    Each report takes ``3 + 3 n_rotors`` standard normal values (3 drift
+    innovations, then one white value per channel and rotor). They are drawn from
+    ``rng`` :data:`DRAW_BLOCK_REPORTS` reports at a time: a NumPy ``Generator``
+    fills an array element by element from one stream (its ziggurat keeps no
+    cached value between calls), so one draw of ``k m`` values is the same values,
+    in the same order, as ``k`` draws of ``m``, and the telemetry is bit-identical
+    to drawing per report (tests/sitl_sim/test_telemetry.py holds it to that).
+    One draw per report cost more in the call than in the arithmetic: it was a
+    quarter of the live emulator's noise model.
     """
 
     def __init__(
@@ -212,6 +229,15 @@ class LiveEscNoise:
         self._mean = np.zeros((3, n_rotors))
         self._var = np.zeros((3, n_rotors))
         self._primed = False
+        # Draws of the reports ahead: _draws[_next:] are the next reports' values.
+        self._per_report = 3 + 3 * n_rotors
+        self._draws: list[float] = []
+        self._next = 0
+        # The drift's decay over the last interval (live reports come at a steady
+        # rate, so the same interval's exp and sqrt are taken once).
+        self._alpha_dt_s = math.nan
+        self._alpha = 1.0
+        self._gain = 0.0
 
     def apply(
         self,
@@ -232,29 +258,48 @@ class LiveEscNoise:
         if self.preset == "none":
             return rpm, voltage_v, current_a
         n = self._n
-        # One draw per report: 3 drift innovations + 3 white values per rotor.
-        z = self._rng.standard_normal(3 + 3 * n).tolist()
-        dt = 0.0 if self._t_last is None else max(0.0, t_s - self._t_last)
-        if self._t_last is not None:
-            alpha = math.exp(-2.0 * math.pi * self._drift.cutoff_hz * dt)
-            g = math.sqrt(1.0 - alpha * alpha)
+        # This report's 3 drift innovations + 3 white values per rotor: z[p:p + 3 + 3n].
+        p = self._next
+        z = self._draws
+        if p + self._per_report > len(z):
+            z = self._draws = self._rng.standard_normal(
+                DRAW_BLOCK_REPORTS * self._per_report
+            ).tolist()
+            p = 0
+        self._next = p + self._per_report
+        t_last = self._t_last
+        dt = 0.0 if t_last is None else max(0.0, t_s - t_last)
+        if t_last is not None:
+            if dt != self._alpha_dt_s:
+                self._alpha_dt_s = dt
+                self._alpha = math.exp(-2.0 * math.pi * self._drift.cutoff_hz * dt)
+                self._gain = math.sqrt(1.0 - self._alpha * self._alpha)
+            alpha, g = self._alpha, self._gain
             d = self._d
-            self._d = [alpha * d[0] + g * z[0], alpha * d[1] + g * z[1], alpha * d[2] + g * z[2]]
+            self._d = [
+                alpha * d[0] + g * z[p],
+                alpha * d[1] + g * z[p + 1],
+                alpha * d[2] + g * z[p + 2],
+            ]
         self._t_last = t_s
         d0, d1, d2 = self._d
         dr = self._drift
         fw = 1.0 + dr.speed_frac * d0
         fi = 1.0 + dr.current_frac * d1
         fv = 1.0 + dr.voltage_frac * d2
-        w = z[3:]
+        w_rpm = z[p + 3 : p + 3 + n]
+        w_cur = z[p + 3 + n : p + 3 + 2 * n]
+        w_volt = z[p + 3 + 2 * n : p + 3 + 3 * n]
         if self.preset == "realistic":
             q = self._real
+            rpm_std, quantum = q.rpm_std, q.rpm_quantum
+            cur_std, volt_std = q.current_std_a, q.voltage_std_v
             rpm_n = [
-                round((rpm[i] * fw + q.rpm_std * w[i]) / q.rpm_quantum) * q.rpm_quantum
-                for i in range(n)
+                round((r * fw + rpm_std * e) / quantum) * quantum
+                for r, e in zip(rpm, w_rpm, strict=True)
             ]
-            cur_n = [current_a[i] * fi + q.current_std_a * w[n + i] for i in range(n)]
-            volt_n = [voltage_v[i] * fv + q.voltage_std_v * w[2 * n + i] for i in range(n)]
+            cur_n = [c * fi + cur_std * e for c, e in zip(current_a, w_cur, strict=True)]
+            volt_n = [v * fv + volt_std * e for v, e in zip(voltage_v, w_volt, strict=True)]
             return rpm_n, volt_n, cur_n
         x = np.array([rpm, current_a, voltage_v], dtype=float)
         if not self._primed:
@@ -266,7 +311,7 @@ class LiveEscNoise:
             self._mean = self._mean + k * delta
             self._var = (1.0 - k) * (self._var + k * delta * delta)
         sd = (np.sqrt(self._var) * PAPER_NOISE_FRAC).tolist()
-        rpm_n = [rpm[i] * fw + sd[0][i] * w[i] for i in range(n)]
-        cur_n = [current_a[i] * fi + sd[1][i] * w[n + i] for i in range(n)]
-        volt_n = [voltage_v[i] * fv + sd[2][i] * w[2 * n + i] for i in range(n)]
+        rpm_n = [rpm[i] * fw + sd[0][i] * w_rpm[i] for i in range(n)]
+        cur_n = [current_a[i] * fi + sd[1][i] * w_cur[i] for i in range(n)]
+        volt_n = [voltage_v[i] * fv + sd[2][i] * w_volt[i] for i in range(n)]
         return rpm_n, volt_n, cur_n

@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 
 from sitl_sim.batch import BatchRecord
-from sitl_sim.telemetry import DriftSpec, LiveEscNoise, apply_noise, drift_series
+from sitl_sim.telemetry import (
+    DRAW_BLOCK_REPORTS,
+    DriftSpec,
+    LiveEscNoise,
+    RealisticNoise,
+    apply_noise,
+    drift_series,
+)
 
 
 def _record(n_veh: int = 64, n_samp: int = 4000, fs: float = 200.0) -> BatchRecord:
@@ -85,3 +92,67 @@ def test_live_noise_matches_presets_and_is_seeded() -> None:
     assert np.std(cur[:, 0] - cur[:, 1]) / math.sqrt(2) == pytest.approx(0.25, rel=0.1)
     with pytest.raises(ValueError):
         LiveEscNoise("loud", 4, np.random.default_rng(0))
+
+
+def _per_report_reference(
+    preset: str, n: int, rng: np.random.Generator, reports: list[tuple[float, list[float]]]
+) -> list[tuple[list[float], list[float], list[float]]]:
+    """The live noise as it was written before its draws came in blocks: one draw of
+    ``3 + 3 n`` values per report (the drift's decay computed at each report)."""
+    drift, real = DriftSpec(), RealisticNoise()
+    d = rng.standard_normal(3).tolist()
+    t_last: float | None = None
+    mean = var = np.zeros((3, n))
+    out = []
+    for t_s, x in reports:
+        rpm, volt, cur = x[:n], x[n : 2 * n], x[2 * n :]
+        z = rng.standard_normal(3 + 3 * n).tolist()
+        dt = 0.0 if t_last is None else max(0.0, t_s - t_last)
+        if t_last is not None:
+            alpha = math.exp(-2.0 * math.pi * drift.cutoff_hz * dt)
+            g = math.sqrt(1.0 - alpha * alpha)
+            d = [alpha * d[j] + g * z[j] for j in range(3)]
+        fw, fi, fv = (1.0 + f * dj for f, dj in zip((0.01, 0.015, 0.02), d, strict=True))
+        w = z[3:]
+        if preset == "realistic":
+            out.append(
+                (
+                    [round((rpm[i] * fw + 20.0 * w[i]) / 1.0) * 1.0 for i in range(n)],
+                    [volt[i] * fv + real.voltage_std_v * w[2 * n + i] for i in range(n)],
+                    [cur[i] * fi + real.current_std_a * w[n + i] for i in range(n)],
+                )
+            )
+        else:
+            arr = np.array([rpm, cur, volt])
+            if t_last is None:
+                mean = arr.copy()
+            else:
+                k = 1.0 - math.exp(-dt / 2.0) if dt > 0 else 0.0
+                delta = arr - mean
+                mean = mean + k * delta
+                var = (1.0 - k) * (var + k * delta * delta)
+            sd = (np.sqrt(var) * 0.02).tolist()
+            out.append(
+                (
+                    [rpm[i] * fw + sd[0][i] * w[i] for i in range(n)],
+                    [volt[i] * fv + sd[2][i] * w[2 * n + i] for i in range(n)],
+                    [cur[i] * fi + sd[1][i] * w[n + i] for i in range(n)],
+                )
+            )
+        t_last = t_s
+    return out
+
+
+@pytest.mark.parametrize("preset", ["realistic", "paper"])
+def test_live_noise_drawn_in_blocks_is_the_per_report_stream(preset: str) -> None:
+    # Block draws reproduce one-draw-per-report exactly (the same values in the same
+    # order from the generator), across block boundaries and at uneven intervals.
+    gen = np.random.default_rng(11)
+    n_reports = 3 * DRAW_BLOCK_REPORTS + 17
+    stamps = np.cumsum(gen.choice([0.0, 0.001, 0.004, 0.0043, 0.1], n_reports))
+    values = gen.random((n_reports, 12)) * np.repeat([4500.0, 15.0, 2.6], 4)
+    reports = [(float(t), v.tolist()) for t, v in zip(stamps, values, strict=True)]
+    live = LiveEscNoise(preset, 4, np.random.default_rng(7))
+    got = [live.apply_floats(t, x[:4], x[4:8], x[8:]) for t, x in reports]
+    want = _per_report_reference(preset, 4, np.random.default_rng(7), reports)
+    assert got == want
