@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import heapq
 import math
-from dataclasses import dataclass
 
 __all__ = ["MAX_RATE_HZ", "StreamSchedule"]
 
@@ -17,12 +16,17 @@ __all__ = ["MAX_RATE_HZ", "StreamSchedule"]
 MAX_RATE_HZ = 1000.0
 
 
-@dataclass
 class _Stream:
-    interval_s: float
-    anchor_s: float
-    k: int
-    generation: int
+    """One active stream. ``live`` turns False when it is changed or stopped, which
+    makes its heap entries stale."""
+
+    __slots__ = ("anchor_s", "interval_s", "k", "live")
+
+    def __init__(self, interval_s: float, anchor_s: float) -> None:
+        self.interval_s = interval_s
+        self.anchor_s = anchor_s
+        self.k = 0
+        self.live = True
 
 
 class StreamSchedule:
@@ -30,14 +34,18 @@ class StreamSchedule:
 
     Notes
     -----
-    A heap holds one entry per active stream; changing or stopping a stream bumps
-    its generation so that stale heap entries are skipped lazily, which keeps
-    every operation O(log n) even when a client changes rates in a loop.
+    A heap holds one entry per active stream; changing or stopping a stream marks
+    its object dead so that stale heap entries are skipped lazily, which keeps
+    every operation O(log n) even when a client changes rates in a loop. An entry
+    is ``(due_s, link, msg_id, generation, stream)``: the generation (unique per
+    entry's stream) settles every tie before the stream object would be compared,
+    and the entry carries its stream, so a send costs no dictionary look-up.
     """
 
     def __init__(self) -> None:
         self._streams: dict[tuple[int, int], _Stream] = {}
-        self._heap: list[tuple[float, int, int, int]] = []  # (due_s, link, msg_id, generation)
+        # (due_s, link, msg_id, generation, stream)
+        self._heap: list[tuple[float, int, int, int, _Stream]] = []
         self._generation = 0
 
     def set_interval(self, link: int, msg_id: int, interval_s: float | None, now_s: float) -> None:
@@ -51,17 +59,21 @@ class StreamSchedule:
         key = (link, msg_id)
         self._generation += 1
         if interval_s is None:
-            self._streams.pop(key, None)
+            old = self._streams.pop(key, None)
+            if old is not None:
+                old.live = False
             return
         if not (math.isfinite(interval_s) and interval_s > 0.0):
             raise ValueError(f"stream interval must be positive and finite, got {interval_s}")
         interval_s = max(interval_s, 1.0 / MAX_RATE_HZ)
         old = self._streams.get(key)
-        if old is not None and old.interval_s == interval_s:
-            return  # a repeated request (MAVSDK retries) must not reset the phase
-        stream = _Stream(interval_s, now_s, 0, self._generation)
+        if old is not None:
+            if old.interval_s == interval_s:
+                return  # a repeated request (MAVSDK retries) must not reset the phase
+            old.live = False
+        stream = _Stream(interval_s, now_s)
         self._streams[key] = stream
-        heapq.heappush(self._heap, (now_s, link, msg_id, stream.generation))
+        heapq.heappush(self._heap, (now_s, link, msg_id, self._generation, stream))
 
     def interval_s(self, link: int, msg_id: int) -> float | None:
         """The current interval of a stream, None when it is off."""
@@ -70,8 +82,13 @@ class StreamSchedule:
 
     def next_due_s(self) -> float:
         """Simulated time of the earliest pending send (inf when nothing streams)."""
-        self._drop_stale()
-        return self._heap[0][0] if self._heap else math.inf
+        heap = self._heap
+        while heap:
+            head = heap[0]
+            if head[4].live:
+                return head[0]
+            heapq.heappop(heap)
+        return math.inf
 
     def pop_due(self, now_s: float) -> list[tuple[int, int]]:
         """All (link, msg_id) due at or before ``now_s``, each once, rescheduled.
@@ -85,29 +102,20 @@ class StreamSchedule:
         due: list[tuple[int, int]] = []
         limit = now_s + 1e-9
         heap = self._heap
-        streams = self._streams
+        floor = math.floor
+        replace = heapq.heapreplace
         while heap:
-            due_s, link, msg_id, generation = heap[0]
-            stream = streams.get((link, msg_id))
-            if stream is None or stream.generation != generation:
+            due_s, link, msg_id, generation, stream = heap[0]
+            if not stream.live:
                 heapq.heappop(heap)
                 continue
             if due_s > limit:
                 return due
             due.append((link, msg_id))
-            stream.k = k = max(
-                stream.k + 1, math.floor((limit - stream.anchor_s) / stream.interval_s) + 1
-            )
-            heapq.heapreplace(
-                heap, (stream.anchor_s + k * stream.interval_s, link, msg_id, generation)
-            )
+            anchor_s, interval_s = stream.anchor_s, stream.interval_s
+            k = floor((limit - anchor_s) / interval_s) + 1
+            if k <= stream.k:  # (max(k + 1, ...) without the call)
+                k = stream.k + 1
+            stream.k = k
+            replace(heap, (anchor_s + k * interval_s, link, msg_id, generation, stream))
         return due
-
-    def _drop_stale(self) -> None:
-        heap = self._heap
-        while heap:
-            _, link, msg_id, generation = heap[0]
-            stream = self._streams.get((link, msg_id))
-            if stream is not None and stream.generation == generation:
-                return
-            heapq.heappop(heap)
