@@ -403,9 +403,10 @@ class SimVehicle:
         rpm = [w * k for w in s.w.tolist()]
         volt = [s.v_bus] * len(rpm)
         cur = electrical(s, self._d)
-        rpm_n, volt_n, cur_n = self._noise.apply_floats(s.t_s, rpm, volt, cur)
+        t_s = s.t_s
+        rpm_n, volt_n, cur_n = self._noise.apply_floats(t_s, rpm, volt, cur)
         return EscSample(
-            time_s=s.t_s,
+            time_s=t_s,
             rpm=tuple(rpm_n),
             voltage_v=tuple(volt_n),
             current_a=tuple(cur_n),
@@ -428,7 +429,7 @@ class SimVehicle:
 
     def actuator_outputs(self) -> tuple[float, ...]:
         """Normalised motor commands (0..1) actually applied, excitation included."""
-        return tuple(float(u) for u in self._state.u)
+        return tuple(self._state.u.tolist())
 
     def is_steady_hover(self) -> bool:
         """Airborne, holding position, level and calm for at least STEADY_FOR_S."""

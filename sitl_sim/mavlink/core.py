@@ -176,19 +176,12 @@ class _FaceCore:
         only for its own header, CRC and signature (:func:`fastframe.frame`). A
         :class:`Prepacked` message comes packed already.
         """
-        encoder = self._links[link].encoder
+        state = self._links[link]
+        encoder = state.encoder
         seq = encoder.seq
         if self._fast_framing:
             if type(msg) is Prepacked:
-                frame = fast_frame(
-                    msg.msg_id,
-                    msg.crc_extra,
-                    msg.body,
-                    seq,
-                    self.system_id,
-                    self.component_id,
-                    encoder.signing,
-                )
+                frame = msg.frame(seq, self.system_id, self.component_id, encoder.signing)
             else:
                 # (``msg.id`` would be wrong: BATTERY_STATUS and STATUSTEXT have an ``id`` field)
                 msg_id = msg.get_msgId()
@@ -211,8 +204,8 @@ class _FaceCore:
             if type(msg) is Prepacked:
                 msg = msg.message()
             frame = msg.pack(encoder)
-        encoder.seq = (seq + 1) % 256
-        self._links[link].counters.tx_messages += 1
+        encoder.seq = (seq + 1) & 0xFF
+        state.counters.tx_messages += 1
         self._outbox.append((link, frame))
 
     def _broadcast(self, msg: Any) -> None:

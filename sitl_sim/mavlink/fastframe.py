@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import inspect
+import struct
 from collections.abc import Callable
 from typing import Any, Final
 
@@ -36,6 +37,7 @@ _HEADER_LEN: Final = 10
 _IFLAG_SIGNED: Final = 0x01  # MAVLINK_IFLAG_SIGNED
 _TIMESTAMP_MASK: Final = (1 << 48) - 1
 _sha256: Final = hashlib.sha256
+_pack_crc: Final = struct.Struct("<H").pack
 
 
 def frame(
@@ -105,23 +107,39 @@ class Prepacked:
     ``body`` is the payload as it goes on the wire (trailing zeros trimmed).
     """
 
-    __slots__ = ("args", "body", "cls", "crc_extra", "msg_id", "payload")
+    __slots__ = ("_head", "_ids", "_tail", "args", "body", "cls", "crc_extra", "msg_id", "payload")
 
     def __init__(self, cls: Any, payload: bytes, args: tuple[Any, ...]) -> None:
         self.cls = cls
         self.payload = payload
         self.args = args
-        self.body = payload.rstrip(b"\x00") or payload[:1]
-        self.msg_id: int = cls.id
-        self.crc_extra: int = cls.crc_extra
+        body = self.body = payload.rstrip(b"\x00") or payload[:1]
+        msg_id: int = cls.id
+        crc_extra: int = cls.crc_extra
+        self.msg_id = msg_id
+        self.crc_extra = crc_extra
+        # What every link's unsigned frame shares, made once per message: the
+        # header bytes around (seq, sysid, compid), and the body with CRC_EXTRA
+        # (the CRC's last input).
+        self._head = bytes((len(body), 0, 0))
+        self._ids = bytes((msg_id & 0xFF, (msg_id >> 8) & 0xFF, msg_id >> 16))
+        self._tail = body + bytes((crc_extra,))
 
     def message(self) -> Any:
         """The equivalent pymavlink message object."""
         return self.cls(*self.args)
 
     def frame(self, seq: int, system_id: int, component_id: int, signing: Any = None) -> bytes:
-        """The frame of this message (signed when ``signing`` says so)."""
-        return frame(self.msg_id, self.crc_extra, self.body, seq, system_id, component_id, signing)
+        """The frame of this message (signed when ``signing`` says so): :func:`frame`'s bytes."""
+        if signing is not None and signing.sign_outgoing:
+            return frame(
+                self.msg_id, self.crc_extra, self.body, seq, system_id, component_id, signing
+            )
+        # The unsigned frame of :func:`frame`, from the parts made once: one frame per
+        # link and stream instant is the emulator's commonest call.
+        assert _CRC is not None, "fast framing needs fastcrc"
+        header = self._head + bytes((seq, system_id, component_id)) + self._ids
+        return b"\xfd" + header + self.body + _pack_crc(_CRC(self._tail, _CRC(header, 0xFFFF)))
 
 
 def prepack(cls: Any, *args: Any) -> Prepacked:

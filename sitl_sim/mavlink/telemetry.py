@@ -72,6 +72,9 @@ ESC_RATE_PARAM: Final = "SIM_ESC_RATE"
 
 _EARTH_RADIUS_M: Final = 6_378_137.0
 
+_INT32_MIN: Final = -(2**31)
+_INT32_MAX: Final = 2**31 - 1
+
 
 class _Telemetry(_FaceCore):
     """Stream scheduling and the message builders (the layer above :class:`_FaceCore`)."""
@@ -302,9 +305,13 @@ class _Telemetry(_FaceCore):
             ML.MAVLink_esc_status_message,
             0,
             round(sample.time_s * 1e6),
-            [_clamp_int(v, -(2**31), 2**31 - 1) for v in sample.rpm],
-            [float(v) for v in sample.voltage_v],
-            [float(v) for v in sample.current_a],
+            # _clamp_int's value, without its call for the in-range (finite) value
+            [
+                round(v) if _INT32_MIN <= v <= _INT32_MAX else _clamp_int(v, _INT32_MIN, _INT32_MAX)
+                for v in sample.rpm
+            ],
+            list(map(float, sample.voltage_v)),
+            list(map(float, sample.current_a)),
         )
 
     def _esc_info(self) -> Any:
@@ -329,7 +336,7 @@ class _Telemetry(_FaceCore):
         )
 
     def _actuator_output_status(self) -> Any:
-        outputs = [float(u) for u in self._vehicle.actuator_outputs()]
+        outputs = list(map(float, self._vehicle.actuator_outputs()))
         return prepack(
             ML.MAVLink_actuator_output_status_message,
             self._boot_us(),
