@@ -223,7 +223,7 @@ class LiveEscNoise:
         self._rng = rng
         self._drift = drift or DriftSpec()
         self._real = realistic or RealisticNoise()
-        self._d = rng.standard_normal(3).tolist()  # stationary start
+        self._d = tuple(rng.standard_normal(3).tolist())  # stationary start
         self._t_last: float | None = None
         # Exponentially weighted mean and variance per channel x rotor (paper preset).
         self._mean = np.zeros((3, n_rotors))
@@ -233,6 +233,14 @@ class LiveEscNoise:
         self._per_report = 3 + 3 * n_rotors
         self._draws: list[float] = []
         self._next = 0
+        # ``realistic`` multiplies each white value by its channel's std: done on the
+        # whole block at once (the same products, one IEEE multiplication each).
+        real = self._real
+        self._white_std = (
+            np.repeat([real.rpm_std, real.current_std_a, real.voltage_std_v], n_rotors)
+            if preset == "realistic"
+            else None
+        )
         # The drift's decay over the last interval (live reports come at a steady
         # rate, so the same interval's exp and sqrt are taken once).
         self._alpha_dt_s = math.nan
@@ -258,48 +266,46 @@ class LiveEscNoise:
         if self.preset == "none":
             return rpm, voltage_v, current_a
         n = self._n
-        # This report's 3 drift innovations + 3 white values per rotor: z[p:p + 3 + 3n].
+        # This report's 3 drift innovations, then the white values of speed, current
+        # and voltage per rotor: z[p : p + 3 + 3 n].
+        m = self._per_report
         p = self._next
         z = self._draws
-        if p + self._per_report > len(z):
-            z = self._draws = self._rng.standard_normal(
-                DRAW_BLOCK_REPORTS * self._per_report
-            ).tolist()
+        if p + m > len(z):
+            block = self._rng.standard_normal((DRAW_BLOCK_REPORTS, m))
+            if self._white_std is not None:
+                block[:, 3:] *= self._white_std
+            z = self._draws = block.ravel().tolist()
             p = 0
-        self._next = p + self._per_report
+        self._next = p + m
         t_last = self._t_last
-        dt = 0.0 if t_last is None else max(0.0, t_s - t_last)
-        if t_last is not None:
+        self._t_last = t_s
+        dt = 0.0
+        if t_last is None:
+            d0, d1, d2 = self._d
+        else:
+            dt = t_s - t_last
+            dt = dt if dt > 0.0 else 0.0  # max(0.0, dt), NaN included
             if dt != self._alpha_dt_s:
                 self._alpha_dt_s = dt
                 self._alpha = math.exp(-2.0 * math.pi * self._drift.cutoff_hz * dt)
                 self._gain = math.sqrt(1.0 - self._alpha * self._alpha)
             alpha, g = self._alpha, self._gain
-            d = self._d
-            self._d = [
-                alpha * d[0] + g * z[p],
-                alpha * d[1] + g * z[p + 1],
-                alpha * d[2] + g * z[p + 2],
-            ]
-        self._t_last = t_s
-        d0, d1, d2 = self._d
+            d0, d1, d2 = self._d
+            d0 = alpha * d0 + g * z[p]
+            d1 = alpha * d1 + g * z[p + 1]
+            d2 = alpha * d2 + g * z[p + 2]
+            self._d = (d0, d1, d2)
         dr = self._drift
         fw = 1.0 + dr.speed_frac * d0
         fi = 1.0 + dr.current_frac * d1
         fv = 1.0 + dr.voltage_frac * d2
-        w_rpm = z[p + 3 : p + 3 + n]
-        w_cur = z[p + 3 + n : p + 3 + 2 * n]
-        w_volt = z[p + 3 + 2 * n : p + 3 + 3 * n]
-        if self.preset == "realistic":
-            q = self._real
-            rpm_std, quantum = q.rpm_std, q.rpm_quantum
-            cur_std, volt_std = q.current_std_a, q.voltage_std_v
-            rpm_n = [
-                round((r * fw + rpm_std * e) / quantum) * quantum
-                for r, e in zip(rpm, w_rpm, strict=True)
-            ]
-            cur_n = [c * fi + cur_std * e for c, e in zip(current_a, w_cur, strict=True)]
-            volt_n = [v * fv + volt_std * e for v, e in zip(voltage_v, w_volt, strict=True)]
+        w = p + 3  # speed's white values; current's at w + n, voltage's at w + 2 n
+        if self._white_std is not None:  # realistic: z[w:] already times its std
+            quantum = self._real.rpm_quantum
+            rpm_n = [round((rpm[i] * fw + z[w + i]) / quantum) * quantum for i in range(n)]
+            cur_n = [current_a[i] * fi + z[w + n + i] for i in range(n)]
+            volt_n = [voltage_v[i] * fv + z[w + 2 * n + i] for i in range(n)]
             return rpm_n, volt_n, cur_n
         x = np.array([rpm, current_a, voltage_v], dtype=float)
         if not self._primed:
@@ -311,7 +317,7 @@ class LiveEscNoise:
             self._mean = self._mean + k * delta
             self._var = (1.0 - k) * (self._var + k * delta * delta)
         sd = (np.sqrt(self._var) * PAPER_NOISE_FRAC).tolist()
-        rpm_n = [rpm[i] * fw + sd[0][i] * w_rpm[i] for i in range(n)]
-        cur_n = [current_a[i] * fi + sd[1][i] * w_cur[i] for i in range(n)]
-        volt_n = [voltage_v[i] * fv + sd[2][i] * w_volt[i] for i in range(n)]
+        rpm_n = [rpm[i] * fw + sd[0][i] * z[w + i] for i in range(n)]
+        cur_n = [current_a[i] * fi + sd[1][i] * z[w + n + i] for i in range(n)]
+        volt_n = [voltage_v[i] * fv + sd[2][i] * z[w + 2 * n + i] for i in range(n)]
         return rpm_n, volt_n, cur_n

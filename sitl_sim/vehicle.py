@@ -33,7 +33,7 @@ from sitl_sim.params import (
     isa_pressure_pa,
 )
 from sitl_sim.physics.core import CoreInputs, CoreState, derive, electrical, initial_state, step
-from sitl_sim.physics.kernel import steady_now, step_kernel
+from sitl_sim.physics.kernel import electrical_kernel, steady_now, step_kernel
 from sitl_sim.physics.layout import COMPILED, PZ, T_S
 from sitl_sim.telemetry import LiveEscNoise
 
@@ -203,6 +203,7 @@ class SimVehicle:
         spread = self.params.propulsion.kt_spread_frac if manufacturing_spread else 0.0
         self._spread = [float(x) for x in 1.0 + rng.uniform(-spread, spread, n)]
         self._noise = LiveEscNoise(noise, n, rng)
+        self._current_a = np.empty(n)  # esc_sample's buffer
         # The barometer's own generator: the ESC noise stream is the same as without it.
         self._baro_rng = (
             None
@@ -402,8 +403,12 @@ class SimVehicle:
         k = 60.0 / (2.0 * math.pi)
         rpm = [w * k for w in s.w.tolist()]
         volt = [s.v_bus] * len(rpm)
-        cur = electrical(s, self._d)
-        t_s = s.t_s
+        if COMPILED:  # electrical()'s kernel into a buffer of its own (one per ESC_STATUS)
+            electrical_kernel(s.values, self._d.consts, self._current_a)
+            cur = self._current_a.tolist()
+        else:
+            cur = electrical(s, self._d)
+        t_s = float(s.values[T_S])
         rpm_n, volt_n, cur_n = self._noise.apply_floats(t_s, rpm, volt, cur)
         return EscSample(
             time_s=t_s,
