@@ -32,7 +32,15 @@ from sitl_sim.params import (
     VehicleParams,
     isa_pressure_pa,
 )
-from sitl_sim.physics.core import CoreInputs, CoreState, derive, electrical, initial_state, step
+from sitl_sim.physics.core import (
+    STEP_INDEX,
+    CoreInputs,
+    CoreState,
+    derive,
+    electrical,
+    initial_state,
+    step,
+)
 from sitl_sim.physics.kernel import electrical_kernel, steady_now, step_kernel
 from sitl_sim.physics.layout import COMPILED, PZ, T_S
 from sitl_sim.telemetry import LiveEscNoise
@@ -221,6 +229,9 @@ class SimVehicle:
             payload_kg=env.payload_kg,
             ambient_offset_k=env.ambient_offset_k,
         )
+        # The state vector itself (CoreState views it and never replaces it): the hot
+        # reads (time, the step, the ESC sample) index it without the property.
+        self._x = self._state.values
         self._inp = CoreInputs(
             armed=0.0,
             flying=0.0,
@@ -262,7 +273,7 @@ class SimVehicle:
     @property
     def time_s(self) -> float:
         """Simulated seconds since boot."""
-        return float(self._state.values[T_S])
+        return float(self._x[T_S])
 
     @property
     def esc_mode(self) -> str:
@@ -278,14 +289,17 @@ class SimVehicle:
         """Integrate the vehicle for ``duration_s`` simulated seconds (whole physics steps)."""
         if not duration_s > 0.0:
             return
-        dt = self._d.dt_s
-        done = self._state.step_count
+        d = self._d
+        dt = d.dt_s
+        x, u, c, g = self._x, self._inp.values, d.consts, d.rotor_table
+        done = int(x[STEP_INDEX])  # (CoreState.step_count of one vehicle, without the property)
         target_steps = done + int(duration_s / dt + 1e-9)
         chunk = max(1, round(SUPERVISOR_DT_S / dt))
-        x, u, c, g = self._state.values, self._inp.values, self._d.consts, self._d.rotor_table
         # The compiled step straight on the vectors; core.step when interpreted.
         while done < target_steps:
-            k = min(chunk, target_steps - done)
+            k = target_steps - done
+            if k > chunk:
+                k = chunk
             if COMPILED:
                 step_kernel(x, u, c, g, k)
             else:
@@ -404,11 +418,11 @@ class SimVehicle:
         rpm = [w * k for w in s.w.tolist()]
         volt = [s.v_bus] * len(rpm)
         if COMPILED:  # electrical()'s kernel into a buffer of its own (one per ESC_STATUS)
-            electrical_kernel(s.values, self._d.consts, self._current_a)
+            electrical_kernel(self._x, self._d.consts, self._current_a)
             cur = self._current_a.tolist()
         else:
             cur = electrical(s, self._d)
-        t_s = float(s.values[T_S])
+        t_s = float(self._x[T_S])
         rpm_n, volt_n, cur_n = self._noise.apply_floats(t_s, rpm, volt, cur)
         return EscSample(
             time_s=t_s,
@@ -448,7 +462,7 @@ class SimVehicle:
             return False
         return bool(
             steady_now(
-                self._state.values,
+                self._x,
                 self._inp.values,
                 STEADY_SPEED_M_S,
                 STEADY_TILT_RAD,
@@ -706,7 +720,7 @@ class SimVehicle:
         self._set_offsets_zero()
 
     def _supervise(self) -> None:
-        x = self._state.values
+        x = self._x
         t = float(x[T_S])
         pz = float(x[PZ])
         # Steady-hover timer.

@@ -19,7 +19,13 @@ from rotorlink.dialect import UNSIGNED_ALLOWED_IDS, mavlink
 from sitl_sim.esc_telemetry import EscTelemetryModel
 from sitl_sim.mavlink.fastframe import FAST_FRAMING, Prepacked, body_of
 from sitl_sim.mavlink.fastframe import frame as fast_frame
-from sitl_sim.mavlink.interface import HomePosition, LinkCounters, VehicleLike, _EscSample
+from sitl_sim.mavlink.interface import (
+    HomePosition,
+    LinkCounters,
+    VehicleLike,
+    _EscSample,
+    _Event,
+)
 from sitl_sim.mavlink.streams import StreamSchedule
 from sitl_sim.personality.esc import EscRoundRobin
 
@@ -213,9 +219,10 @@ class _FaceCore:
         for link in range(len(self._links)):
             self._send(link, msg, packed)
 
-    def _emit_events(self) -> list[str]:
+    def _emit_events(self, events: Sequence[_Event] | None = None) -> list[str]:
+        """Say the vehicle's events (``events``, else those it has now); their texts."""
         said = []
-        for event in self._vehicle.pop_events():
+        for event in self._vehicle.pop_events() if events is None else events:
             self.send_statustext(event.severity, event.text)
             said.append(event.text)
         return said

@@ -114,16 +114,15 @@ class Prepacked:
         self.payload = payload
         self.args = args
         body = self.body = payload.rstrip(b"\x00") or payload[:1]
-        msg_id: int = cls.id
-        crc_extra: int = cls.crc_extra
-        self.msg_id = msg_id
-        self.crc_extra = crc_extra
+        parts = _CLASS_PARTS.get(cls)
+        if parts is None:
+            parts = _CLASS_PARTS[cls] = _class_parts(cls)
+        self.msg_id, self.crc_extra, self._ids, extra = parts
         # What every link's unsigned frame shares, made once per message: the
         # header bytes around (seq, sysid, compid), and the body with CRC_EXTRA
         # (the CRC's last input).
-        self._head = bytes((len(body), 0, 0))
-        self._ids = bytes((msg_id & 0xFF, (msg_id >> 8) & 0xFF, msg_id >> 16))
-        self._tail = body + bytes((crc_extra,))
+        self._head = _HEADS[len(body)]
+        self._tail = body + extra
 
     def message(self) -> Any:
         """The equivalent pymavlink message object."""
@@ -140,6 +139,19 @@ class Prepacked:
         assert _CRC is not None, "fast framing needs fastcrc"
         header = self._head + bytes((seq, system_id, component_id)) + self._ids
         return b"\xfd" + header + self.body + _pack_crc(_CRC(self._tail, _CRC(header, 0xFFFF)))
+
+
+#: (len, incompat_flags, compat_flags) of an unsigned MAVLink 2 header, by payload length.
+_HEADS: Final = tuple(bytes((n, 0, 0)) for n in range(256))
+#: cls -> (msg_id, crc_extra, the header's three msgid bytes, CRC_EXTRA as a byte).
+_CLASS_PARTS: dict[Any, tuple[int, int, bytes, bytes]] = {}
+
+
+def _class_parts(cls: Any) -> tuple[int, int, bytes, bytes]:
+    msg_id: int = cls.id
+    crc_extra: int = cls.crc_extra
+    ids = bytes((msg_id & 0xFF, (msg_id >> 8) & 0xFF, msg_id >> 16))
+    return msg_id, crc_extra, ids, bytes((crc_extra,))
 
 
 def prepack(cls: Any, *args: Any) -> Prepacked:

@@ -150,16 +150,27 @@ class MavlinkVehicle(_Commands):
         interleaves telemetry the way a real flight controller would.
         """
         vehicle = self._vehicle
+        schedule = self._schedule
         dt = vehicle.physics_dt_s
+        last_s = target_time_s - 0.5 * dt
+        ceil = math.ceil
+        # One turn per stream instant (250 Hz streams make it the face's commonest
+        # path): min() and max() written out, the events popped here.
         while True:
             now = vehicle.time_s
             self._emit_due(now)
-            if now >= target_time_s - 0.5 * dt:
+            if now >= last_s:
                 return
-            stop = min(target_time_s, self._schedule.next_due_s(), now + max_chunk_s)
-            steps = max(1, math.ceil((stop - now) / dt - 1e-6))
-            vehicle.advance(steps * dt)
-            self._emit_events()
+            stop = schedule.next_due_s()
+            if target_time_s < stop:
+                stop = target_time_s
+            if now + max_chunk_s < stop:
+                stop = now + max_chunk_s
+            steps = ceil((stop - now) / dt - 1e-6)
+            vehicle.advance((steps if steps > 1 else 1) * dt)
+            events = vehicle.pop_events()
+            if events:
+                self._emit_events(events)
 
     def receive(self, link: int, datagram: bytes) -> None:
         """Take one datagram that arrived on ``link``: parse, route, act.
