@@ -42,7 +42,7 @@ from sitl_sim.physics.core import (
     step,
 )
 from sitl_sim.physics.kernel import electrical_kernel, steady_now, step_kernel
-from sitl_sim.physics.layout import COMPILED, PZ, T_S
+from sitl_sim.physics.layout import COMPILED, F_TEMP, F_U, F_W, NS, PZ, T_S, V_BUS
 from sitl_sim.telemetry import LiveEscNoise
 
 __all__ = [
@@ -232,6 +232,9 @@ class SimVehicle:
         # The state vector itself (CoreState views it and never replaces it): the hot
         # reads (time, the step, the ESC sample) index it without the property.
         self._x = self._state.values
+        self._n_rotors = n
+        # Where CoreState's rotor fields w, temp_c and u start in that vector.
+        self._w_at, self._temp_at, self._u_at = (NS + f * n for f in (F_W, F_TEMP, F_U))
         self._inp = CoreInputs(
             armed=0.0,
             flying=0.0,
@@ -413,23 +416,26 @@ class SimVehicle:
 
     def esc_sample(self) -> EscSample:
         """ESC telemetry now, with the noise preset applied (draws noise)."""
-        s = self._state
+        # CoreState's w, v_bus, temp_c and t_s, read straight from the state vector.
+        x = self._x
+        n = self._n_rotors
         k = 60.0 / (2.0 * math.pi)
-        rpm = [w * k for w in s.w.tolist()]
-        volt = [s.v_bus] * len(rpm)
+        rpm = [w * k for w in x[self._w_at : self._w_at + n].tolist()]
+        volt = [float(x[V_BUS])] * n
         if COMPILED:  # electrical()'s kernel into a buffer of its own (one per ESC_STATUS)
-            electrical_kernel(self._x, self._d.consts, self._current_a)
+            electrical_kernel(x, self._d.consts, self._current_a)
             cur = self._current_a.tolist()
         else:
-            cur = electrical(s, self._d)
-        t_s = float(self._x[T_S])
+            cur = electrical(self._state, self._d)
+        t_s = float(x[T_S])
         rpm_n, volt_n, cur_n = self._noise.apply_floats(t_s, rpm, volt, cur)
+        temp0 = self._temp_at
         return EscSample(
             time_s=t_s,
             rpm=tuple(rpm_n),
             voltage_v=tuple(volt_n),
             current_a=tuple(cur_n),
-            temperature_c=tuple(s.temp_c.tolist()),
+            temperature_c=tuple(x[temp0 : temp0 + n].tolist()),
         )
 
     def esc_current_average(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
@@ -448,7 +454,8 @@ class SimVehicle:
 
     def actuator_outputs(self) -> tuple[float, ...]:
         """Normalised motor commands (0..1) actually applied, excitation included."""
-        return tuple(self._state.u.tolist())
+        u0 = self._u_at
+        return tuple(self._x[u0 : u0 + self._n_rotors].tolist())
 
     def is_steady_hover(self) -> bool:
         """Airborne, holding position, level and calm for at least STEADY_FOR_S."""

@@ -22,7 +22,7 @@ from sitl_sim.mavlink.core import (
     _FaceCore,
     _finite,
 )
-from sitl_sim.mavlink.fastframe import prepack
+from sitl_sim.mavlink.fastframe import Prepacked, prepack
 from sitl_sim.mavlink.interface import _EscSample
 from sitl_sim.personality.esc import EscRoundRobin
 
@@ -85,6 +85,9 @@ class _Telemetry(_FaceCore):
             return
         built: dict[int, Any] = {}
         packed: dict[int, tuple[bytes, int]] = {}
+        fast = self._fast_framing
+        links = self._links
+        outbox = self._outbox
         for link, msg_id in due:
             if link == INTERNAL_LINK:
                 self._internal[msg_id]()
@@ -92,7 +95,19 @@ class _Telemetry(_FaceCore):
             msg = built.get(msg_id)
             if msg is None:
                 msg = built[msg_id] = self._builders[msg_id]()
-            self._send(link, msg, packed)
+            if fast and type(msg) is Prepacked:
+                # _send's fast path written out: a 250 Hz stream on two links is
+                # a thousand frames per simulated second, and the call was a tenth
+                # of each.
+                state = links[link]
+                encoder = state.encoder
+                seq = encoder.seq
+                frame = msg.frame(seq, self.system_id, self.component_id, encoder.signing)
+                encoder.seq = (seq + 1) & 0xFF
+                state.counters.tx_messages += 1
+                outbox.append((link, frame))
+            else:
+                self._send(link, msg, packed)
 
     def _set_interval(self, link: int, p1: float, p2: float) -> tuple[int, str]:
         if not _finite(p1, p2):
