@@ -21,10 +21,18 @@ Figures:
 3. the sans-I/O core (``MavlinkVehicle``: physics + telemetry + framing, no sockets);
 4. the real ``quad-sitl run`` subprocess at ``--speedup 1000`` (as fast as it can)
    with two real UDP peers: achieved simulated/wall ratio and the process's CPU
-   seconds per simulated second, (a) then (b), ``--rounds`` times.
+   seconds per simulated second, (a) then (b), once per round.
 
-Bar: >= 20x, goal: >= 100x (full emulator). Run: ``python benchmarks/bench_emulator.py``.
-The machine's load matters: the script prints the load average beside the figures.
+Every figure is taken for this tree and for a reference commit (default
+:data:`REFERENCE_REV`, the code before issue 14's cuts to the emulator's CPU),
+extracted with ``git archive`` and measured in a subprocess by this same script
+(:mod:`harness.reference`), the trees alternating ``--rounds`` times; the best
+of the rounds is printed for each, with the ratio reference / this.
+
+Bar: >= 100x on one free core, i.e. <= 10 ms of process CPU per simulated second
+(goal 300x, 3.3 ms). Run: ``python benchmarks/bench_emulator.py [--reference REV |
+--reference none] [--rounds 2] [--seconds 5]``. The machine's load matters: the
+script prints the load average before and after the figures.
 """
 
 from __future__ import annotations
@@ -32,6 +40,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import json
 import os
 import socket
 import struct
@@ -41,12 +50,23 @@ import time
 from pathlib import Path
 from typing import Any, cast
 
+# The harness from this repository, after the tree under test (PYTHONPATH): a
+# reference tree's packages must not be shadowed by this tree's.
+sys.path.append(str(Path(__file__).resolve().parents[1]))
+
+import sitl_sim
+from harness.reference import reference_tree, run_measurement
 from rotorlink.dialect import mavlink, new_codec
 from sitl_sim.emulator import SLICE_SIM_S, LinkSpec, _Emulator, _open_link
 from sitl_sim.mavlink import MavlinkVehicle, VehicleLike
 from sitl_sim.vehicle import SimVehicle
 
-REPO = Path(__file__).resolve().parents[1]
+#: The tree whose code is measured (this repository, or a reference tree on PYTHONPATH).
+TREE = Path(sitl_sim.__file__).resolve().parents[1]
+#: The code before issue 14's cuts (noise block draws, framing, schedule, vehicle reads).
+REFERENCE_REV = "444f68a"
+BAR_CPU_MS = 10.0
+GOAL_CPU_MS = 1000.0 / 300.0
 SIM_S = 10.0
 STREAM_IDS = (291, 375)  # ESC_STATUS, ACTUATOR_OUTPUT_STATUS
 CLK_TCK = os.sysconf("SC_CLK_TCK")
@@ -186,6 +206,8 @@ def bench_physics() -> tuple[float, float]:
 def bench_esc_sample() -> float:
     """CPU seconds of one ``SimVehicle.esc_sample()`` (the ESC noise model, one per ESC_STATUS)."""
     vehicle = hovering_vehicle()
+    for _ in range(100):  # the DC-current kernel's first calls load it
+        vehicle.esc_sample()
     c0 = time.process_time()
     for _ in range(2000):
         vehicle.esc_sample()
@@ -242,7 +264,7 @@ def bench_emulator(
     args += ["--framing", framing, "--datagrams", datagrams]
     for sock in peers:
         args += ["--out", f"udp:127.0.0.1:{sock.getsockname()[1]}"]
-    proc = subprocess.Popen(args, cwd=REPO)
+    proc = subprocess.Popen(args, cwd=TREE)
     encs = [new_codec(1, 191), new_codec(255, 190)]
     addrs: list[tuple[str, int] | None] = [None, None]
     try:
@@ -303,86 +325,112 @@ def bench_emulator(
     return rtf, cpu / (rtf * duration_s), delivered_hz, n_datagrams, n_frames
 
 
+def measure(seconds: float) -> dict[str, float]:
+    """One tree's figures, in this process (the tree imported): CPU per simulated s,
+    per tick and per call, and one emulator process run per path."""
+    got: dict[str, float] = {}
+    got["physics_ms"] = bench_physics()[1] * 1e3
+    got["esc_sample_us"] = bench_esc_sample() * 1e6
+    for _, framing, datagrams in PATHS:
+        p = "a" if framing == "pymavlink" else "b"
+        us, _ = bench_face_io(framing == "fast", datagrams)
+        got[f"face_io_us_{p}"] = us
+        got[f"face_alone_us_{p}"] = bench_face_alone(framing == "fast") * TICK_S * 1e6
+        got[f"core_ms_{p}"] = bench_core(framing == "fast")[1] * 1e3
+    for _, framing, datagrams in PATHS:
+        p = "a" if framing == "pymavlink" else "b"
+        rtf, cpu_per_s, esc_hz, n_dgrams, n_frames = bench_emulator(framing, datagrams, seconds)
+        got[f"proc_ms_{p}"] = cpu_per_s * 1e3
+        got[f"proc_rtf_{p}"] = rtf
+        got[f"proc_esc_hz_{p}"] = esc_hz
+        got[f"proc_frames_per_datagram_{p}"] = n_frames / max(n_dgrams / 2, 1)
+    return got
+
+
+def best_of(rounds: list[dict[str, float]]) -> dict[str, float]:
+    """Each CPU figure's lowest round; the process run's rate, frames per datagram and
+    real-time factor from the round of its lowest CPU."""
+    lowest = min(rounds, key=lambda r: r["proc_ms_b"])
+    return {k: lowest[k] if k in _FROM_LOWEST else min(r[k] for r in rounds) for k in rounds[0]}
+
+
+_FROM_LOWEST = frozenset(
+    f"proc_{k}_{p}" for k in ("rtf", "esc_hz", "frames_per_datagram") for p in "ab"
+)
+#: (key, label, unit, lower is better) of the printed figures.
+FIGURES = (
+    ("physics_ms", "physics alone, 4 ms chunks", "ms CPU / sim s", True),
+    ("esc_sample_us", "ESC noise model (esc_sample, one per ESC_STATUS instant)", "us", True),
+    ("face_alone_us_a", "MAVLink face, no sockets, (a) pymavlink", "us / tick", True),
+    ("face_alone_us_b", "MAVLink face, no sockets, (b) fast", "us / tick", True),
+    ("face_io_us_a", "MAVLink side + real sends, (a) 1 frame/datagram", "us / tick", True),
+    ("face_io_us_b", "MAVLink side + real sends, (b) batched", "us / tick", True),
+    ("core_ms_a", "sans-I/O core (physics + telemetry + framing), (a)", "ms CPU / sim s", True),
+    ("core_ms_b", "sans-I/O core (physics + telemetry + framing), (b)", "ms CPU / sim s", True),
+    ("proc_ms_a", "emulator process, (a) pymavlink, single", "ms CPU / sim s", True),
+    ("proc_ms_b", "emulator process, (b) fast, batched", "ms CPU / sim s", True),
+    ("proc_rtf_b", "  (b) achieved at --speedup 1000 on this machine", "x real time", False),
+    ("proc_esc_hz_b", "  (b) ESC_STATUS delivered on link 0", "Hz (simulated)", False),
+    ("proc_frames_per_datagram_b", "  (b) frames per datagram", "", False),
+)
+
+
+def _load() -> str:
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
-        "--rounds", type=int, default=2, help="emulator process runs per path, (a) (b) alternating"
+        "--rounds", type=int, default=2, help="alternations of the trees (best of them is printed)"
     )
     parser.add_argument("--seconds", type=float, default=5.0, help="wall seconds per process run")
+    parser.add_argument("--reference", default=REFERENCE_REV, help="git revision, or 'none'")
+    parser.add_argument("--measure-only", action="store_true", help=argparse.SUPPRESS)
     opts = parser.parse_args(argv)
-    load = os.getloadavg()
-    print(f"machine: {os.cpu_count()} CPUs, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
-    print("(CPU ms per simulated second is the load-independent figure;")
-    print(" 1000 / that = the real-time factor one free core would give)")
-    ref, ref_cpu = bench_physics()
+    if opts.measure_only:
+        print(json.dumps(measure(opts.seconds)))
+        return 0
+    print(f"machine: {os.cpu_count()} CPUs, load average {_load()}")
+    print("(CPU per simulated second is the load-independent figure;")
+    print(" 1000 / (ms per simulated s) = the real-time factor one free core would give)")
+    script = Path(__file__).resolve()
+    args = ["--measure-only", "--seconds", str(opts.seconds)]
+    rounds: dict[str, list[dict[str, float]]] = {"this": [], "reference": []}
+    with reference_tree(opts.reference) as ref_tree:
+        trees = {"this": TREE} if ref_tree is None else {"this": TREE, "reference": ref_tree}
+        for _ in range(opts.rounds):
+            for label, tree in trees.items():
+                rounds[label].append(run_measurement(tree, script, args))
+    this = best_of(rounds["this"])
+    ref = best_of(rounds["reference"]) if rounds["reference"] else {}
+    name = opts.reference if ref else "none"
+    print(f"best of {opts.rounds} round(s); reference {name}")
+    print(f"{'':62s} {'this':>9s} {'reference':>10s} {'ref/this':>9s}")
+    for key, label, unit, lower_better in FIGURES:
+        line = f"{label:62s} {this[key]:9.2f}"
+        if key in ref:
+            ratio = ref[key] / this[key] if lower_better else this[key] / ref[key]
+            line += f" {ref[key]:10.2f} {ratio:8.2f}x"
+        print(f"{line}  {unit}")
+    face_ab = this["face_io_us_a"] / this["face_io_us_b"]
     print(
-        f"physics alone, 4 ms chunks                  {ref:7.1f} x real time,"
-        f" {ref_cpu * 1e3:6.1f} ms CPU per simulated s"
+        f"paths (a) / (b) in this tree: MAVLink side with sends {face_ab:.2f},"
+        f" process CPU {this['proc_ms_a'] / this['proc_ms_b']:.2f}"
     )
-    esc_us = bench_esc_sample() * 1e6
+    beyond_us = (this["proc_ms_b"] - this["physics_ms"]) * TICK_S * 1e3
     print(
-        f"  + the vehicle's ESC noise model (esc_sample, once per ESC_STATUS instant):"
-        f" {esc_us:.1f} us per tick"
+        f"process CPU beyond the physics, per 250 Hz tick: {beyond_us:.0f} us"
+        " (MAVLink side + ESC noise model + event loop)"
     )
-
-    print("MAVLink side per 250 Hz tick (2 links x 2 streams + default telemetry, real sends):")
-    face: dict[str, float] = {}
-    for label, framing, datagrams in PATHS:
-        us, per_datagram = bench_face_io(framing == "fast", datagrams)
-        face[framing] = us
-        alone = bench_face_alone(framing == "fast") * TICK_S * 1e6
-        print(
-            f"  {label:32s} {us:6.1f} us CPU per tick (framing without sockets"
-            f" {alone:5.1f} us), {per_datagram:4.1f} frames per datagram"
-        )
-    print(f"  ratio (a) / (b)                  {face['pymavlink'] / face['fast']:6.2f}")
-
-    core: dict[str, float] = {}
-    for label, framing, _ in PATHS:
-        core_rtf, core_cpu, core_frames = bench_core(framing == "fast")
-        core[framing] = core_cpu
-        print(
-            f"core {label:32s} {core_rtf:6.1f} x real time, {core_cpu * 1e3:6.1f} ms CPU per"
-            f" simulated s ({core_frames / SIM_S:.0f} frames/s),"
-            f" {core_cpu / ref_cpu:5.2f} x physics"
-        )
-    print(f"  ratio (a) / (b)                       {core['pymavlink'] / core['fast']:6.2f}")
-
-    runs: dict[str, list[tuple[float, float, float, int, int]]] = {f: [] for _, f, _ in PATHS}
-    for _ in range(opts.rounds):
-        for _, framing, datagrams in PATHS:
-            runs[framing].append(bench_emulator(framing, datagrams, opts.seconds))
-    print("emulator process, --speedup 1000, 2 real UDP peers (median of the rounds):")
-    best: dict[str, tuple[float, float]] = {}
-    for label, framing, _ in PATHS:
-        results = sorted(runs[framing])
-        rtf, cpu_per_s, esc_hz, n_dgrams, n_frames = results[len(results) // 2]
-        best[framing] = (rtf, cpu_per_s)
-        print(
-            f"  {label:32s} {rtf:7.1f} x real time, {cpu_per_s * 1e3:6.1f} ms CPU per simulated s"
-            f" ({cpu_per_s / ref_cpu:4.2f} x physics); ESC_STATUS {esc_hz:.0f} Hz on link 0,"
-            f" {n_frames / max(n_dgrams / 2, 1):.1f} frames per datagram"
-        )
-        print("    rounds: " + ", ".join(f"{r[0]:.1f}x" for r in runs[framing]))
-    (rtf_a, cpu_a), (rtf_b, cpu_b) = best["pymavlink"], best["fast"]
+    one_core = 1000.0 / this["proc_ms_b"]
     print(
-        f"  ratio (b) / (a) real-time factor {rtf_b / rtf_a:6.2f},"
-        f" CPU (a) / (b) {cpu_a / cpu_b:6.2f}"
+        f"one free core: {one_core:.0f}x real time; bar >= 100x"
+        f" ({BAR_CPU_MS:g} ms): {'met' if this['proc_ms_b'] <= BAR_CPU_MS else 'NOT met'};"
+        f" goal >= 300x ({GOAL_CPU_MS:.1f} ms): "
+        f"{'met' if this['proc_ms_b'] <= GOAL_CPU_MS else 'not met'}"
     )
-    mav_a = (cpu_a - ref_cpu) * TICK_S * 1e6
-    mav_b = (cpu_b - ref_cpu) * TICK_S * 1e6
-    print(
-        f"  process CPU beyond the physics, per tick: (a) {mav_a:.0f} us, (b) {mav_b:.0f} us"
-        f" (MAVLink side + ESC noise model + event loop)"
-    )
-    one_core = 1.0 / cpu_b
-    print(
-        f"  bar >= 20x: {'met' if rtf_b >= 20 else 'NOT met'} (measured),"
-        f" {'met' if one_core >= 20 else 'NOT met'} (one free core: {one_core:.0f}x);"
-        f" goal >= 100x: {'met' if rtf_b >= 100 else 'not met'}"
-    )
-    load = os.getloadavg()
-    print(f"load average at the end {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+    print(f"load average at the end {_load()}")
     return 0
 
 

@@ -20,4 +20,7 @@ never imports it (``tests/test_import_boundaries.py``).
   :class:`~harness.mqtt_tap.MqttTap`, on its own thread).
 - :mod:`harness.real_sitl`: the real ArduCopter and PX4 SITLs (and their pytest fixtures),
   when their builds are installed.
+- :mod:`harness.reference`: a reference commit's packages (``git archive`` into a
+  temporary directory) and a benchmark script run on them in a subprocess, for
+  benchmarks that compare this tree with a reference in one run.
 """
