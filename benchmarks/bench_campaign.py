@@ -27,7 +27,6 @@ import argparse
 import json
 import os
 import resource
-import subprocess
 import sys
 import tempfile
 import time
@@ -35,6 +34,11 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
+# The harness from this repository, after the tree under test (PYTHONPATH).
+sys.path.append(str(ROOT))
+
+from harness.reference import reference_tree, run_measurement  # noqa: E402
+
 #: The last commit before the analysis was made to scale (physics already compiled).
 REFERENCE_REV = "5d32430"
 #: results.json fields that are timings (not compared).
@@ -84,15 +88,7 @@ def measure(out: Path, argv: list[str]) -> dict[str, Any]:
 
 def _run(tree: Path, out: Path, argv: list[str]) -> dict[str, Any]:
     t0 = time.perf_counter()
-    proc = subprocess.run(
-        [sys.executable, str(Path(__file__).resolve()), "--measure-only", str(out), *argv],
-        cwd=tree,
-        env={**os.environ, "PYTHONPATH": str(tree)},
-        check=True,
-        capture_output=True,
-        text=True,
-    )
-    got: dict[str, Any] = json.loads(proc.stdout.strip().splitlines()[-1])
+    got = run_measurement(tree, Path(__file__).resolve(), ["--measure-only", str(out), *argv])
     got["command_wall_s"] = time.perf_counter() - t0  # interpreter start-up included
     return got
 
@@ -151,17 +147,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     load_before = os.getloadavg()
     best: dict[str, dict[str, Any]] = {}
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, reference_tree(args.reference, SOURCES) as ref:
         trees: dict[str, Path] = {"this": ROOT}
-        if args.reference != "none":
-            ref = Path(tmp) / "ref"
-            ref.mkdir()
-            archive = subprocess.run(
-                ["git", "-C", str(ROOT), "archive", args.reference, *SOURCES],
-                check=True,
-                capture_output=True,
-            ).stdout
-            subprocess.run(["tar", "-x", "-C", str(ref)], input=archive, check=True)
+        if ref is not None:
             trees["reference"] = ref
         outs = {label: Path(tmp) / f"out-{label}" for label in trees}
         warm = [*campaign_argv[:2], "--realizations", "1", "--jobs", "1", "--no-figures"]

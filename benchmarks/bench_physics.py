@@ -20,8 +20,8 @@ the model pays) and of a warm one (loading the cache), and the load average.
         [--reference REV | --reference none] [--rounds 2]
 
 The reference tree is extracted with ``git archive`` into a temporary directory
-and measured in a subprocess with the same code below (the model's API is the
-same except for the step's ``ops`` argument, handled here).
+and measured in a subprocess with the same code below (:mod:`harness.reference`;
+the model's API is the same except for the step's ``ops`` argument, handled here).
 """
 
 from __future__ import annotations
@@ -38,6 +38,11 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+# The harness from this repository, after the tree under test (PYTHONPATH).
+sys.path.append(str(ROOT))
+
+from harness.reference import reference_tree, run_measurement  # noqa: E402
+
 #: The last commit whose model ran interpreted (before the compiled kernel).
 REFERENCE_REV = "477e611"
 
@@ -114,18 +119,6 @@ def measure(n_veh: int, sim_s: float) -> dict[str, float]:
     }
 
 
-def _run(tree: Path, args: list[str], env: dict[str, str] | None = None) -> dict[str, float]:
-    out = subprocess.run(
-        [sys.executable, str(Path(__file__).resolve()), *args],
-        cwd=tree,
-        env={**os.environ, "PYTHONPATH": str(tree), **(env or {})},
-        check=True,
-        capture_output=True,
-        text=True,
-    )
-    return dict(json.loads(out.stdout.strip().splitlines()[-1]))
-
-
 def startup_times() -> dict[str, float]:
     """Seconds to the first step and first batch in a fresh process: cold cache, then warm."""
     code = (
@@ -163,22 +156,13 @@ def main(argv: list[str] | None = None) -> int:
 
     figures = ["--measure-only", "--vehicles", str(args.vehicles), "--seconds", str(args.seconds)]
     best: dict[str, dict[str, float]] = {"this": {}, "reference": {}}
-    with tempfile.TemporaryDirectory() as tmp:
-        ref_tree = None
-        if args.reference != "none":
-            ref_tree = Path(tmp) / "ref"
-            ref_tree.mkdir()
-            archive = subprocess.run(
-                ["git", "-C", str(ROOT), "archive", args.reference, "sitl_sim", "companion"],
-                check=True,
-                capture_output=True,
-            ).stdout
-            subprocess.run(["tar", "-x", "-C", str(ref_tree)], input=archive, check=True)
+    # (The reference predates rotorlink.)
+    with reference_tree(args.reference, ("sitl_sim", "companion")) as ref_tree:
         for _ in range(args.rounds):
             for label, tree in (("this", ROOT), ("reference", ref_tree)):
                 if tree is None:
                     continue
-                got = _run(tree, figures)
+                got = run_measurement(tree, Path(__file__).resolve(), figures)
                 for k, v in got.items():
                     best[label][k] = max(best[label].get(k, 0.0), v)
     start = startup_times() if COMPILED else {}
