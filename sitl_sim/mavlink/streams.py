@@ -10,10 +10,12 @@ from __future__ import annotations
 import heapq
 import math
 
-__all__ = ["MAX_RATE_HZ", "StreamSchedule"]
+__all__ = ["DUE_SLACK_S", "MAX_RATE_HZ", "StreamSchedule"]
 
 #: The physics runs at 1 kHz; faster streams would only repeat samples.
 MAX_RATE_HZ = 1000.0
+#: A send due this little after ``now`` is due now (float round-off of the grid).
+DUE_SLACK_S = 1e-9
 
 
 class _Stream:
@@ -100,7 +102,7 @@ class StreamSchedule:
         # links at 250 Hz): stale entries are dropped inline and a due entry is
         # rescheduled in place (heapreplace), one heap operation per send.
         due: list[tuple[int, int]] = []
-        limit = now_s + 1e-9
+        limit = now_s + DUE_SLACK_S
         heap = self._heap
         floor = math.floor
         replace = heapq.heapreplace

@@ -84,17 +84,19 @@ class _Telemetry(_FaceCore):
         if not due:
             return
         built: dict[int, Any] = {}
-        packed: dict[int, tuple[bytes, int]] = {}
+        packed: dict[int, tuple[bytes, int]] | None = None
+        builders = self._builders
         fast = self._fast_framing
         links = self._links
         outbox = self._outbox
+        system_id, component_id = self.system_id, self.component_id
         for link, msg_id in due:
             if link == INTERNAL_LINK:
                 self._internal[msg_id]()
                 continue
             msg = built.get(msg_id)
             if msg is None:
-                msg = built[msg_id] = self._builders[msg_id]()
+                msg = built[msg_id] = builders[msg_id]()
             if fast and type(msg) is Prepacked:
                 # _send's fast path written out: a 250 Hz stream on two links is
                 # a thousand frames per simulated second, and the call was a tenth
@@ -102,11 +104,13 @@ class _Telemetry(_FaceCore):
                 state = links[link]
                 encoder = state.encoder
                 seq = encoder.seq
-                frame = msg.frame(seq, self.system_id, self.component_id, encoder.signing)
+                frame = msg.frame(seq, system_id, component_id, encoder.signing)
                 encoder.seq = (seq + 1) & 0xFF
                 state.counters.tx_messages += 1
                 outbox.append((link, frame))
             else:
+                if packed is None:
+                    packed = {}
                 self._send(link, msg, packed)
 
     def _set_interval(self, link: int, p1: float, p2: float) -> tuple[int, str]:
@@ -351,10 +355,11 @@ class _Telemetry(_FaceCore):
         )
 
     def _actuator_output_status(self) -> Any:
-        outputs = list(map(float, self._vehicle.actuator_outputs()))
+        vehicle = self._vehicle
+        outputs = list(map(float, vehicle.actuator_outputs()))
         return prepack(
             ML.MAVLink_actuator_output_status_message,
-            self._boot_us(),
+            round(vehicle.time_s * 1e6),  # (_boot_us)
             0b1111,
             outputs + [0.0] * (32 - len(outputs)),
         )

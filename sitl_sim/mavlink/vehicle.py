@@ -23,7 +23,7 @@ from sitl_sim.mavlink.commands import _Commands
 from sitl_sim.mavlink.core import ML, _allow_unsigned, _finite, _Link, _reset_parser
 from sitl_sim.mavlink.fastframe import FAST_FRAMING
 from sitl_sim.mavlink.interface import DEFAULT_HOME, HomePosition, VehicleLike
-from sitl_sim.mavlink.streams import StreamSchedule
+from sitl_sim.mavlink.streams import DUE_SLACK_S, StreamSchedule
 from sitl_sim.mavlink.telemetry import _ESC_POLL, DEFAULT_RATES_HZ
 
 __all__ = ["MavlinkVehicle"]
@@ -156,11 +156,10 @@ class MavlinkVehicle(_Commands):
         ceil = math.ceil
         # One turn per stream instant (250 Hz streams make it the face's commonest
         # path): min() and max() written out, the events popped here.
-        while True:
-            now = vehicle.time_s
+        now = vehicle.time_s
+        if schedule.next_due_s() <= now + DUE_SLACK_S:  # (else _emit_due has nothing to do)
             self._emit_due(now)
-            if now >= last_s:
-                return
+        while now < last_s:
             stop = schedule.next_due_s()
             if target_time_s < stop:
                 stop = target_time_s
@@ -171,6 +170,8 @@ class MavlinkVehicle(_Commands):
             events = vehicle.pop_events()
             if events:
                 self._emit_events(events)
+            now = vehicle.time_s
+            self._emit_due(now)
 
     def receive(self, link: int, datagram: bytes) -> None:
         """Take one datagram that arrived on ``link``: parse, route, act.
