@@ -59,9 +59,14 @@ DEFAULT_OUTS: Final = ("udp:127.0.0.1:14550", "udp:127.0.0.1:14540")
 #: Wall-clock period of the pacing loop. Short enough that 250 Hz telemetry at
 #: speedup 1 leaves in ones and twos, long enough to cost little CPU when idle.
 TICK_WALL_S: Final = 0.002
-#: Longest stretch of simulated time run without letting the event loop read
-#: the sockets (so a command is never held up behind seconds of physics).
+#: Longest stretch of simulated time one physics slice runs (the core's advance_to).
 SLICE_SIM_S: Final = 0.02
+#: Longest wall time the clock runs slices while catching up without sending what
+#: they queued and letting the event loop read the sockets (so a command is never
+#: held up behind seconds of physics). Per slice, as before, cost a flush and an
+#: event-loop turn every 20 ms of simulated time: at high --speedup a tenth of the
+#: process's CPU, in sendto() calls of half-full datagrams and empty loop turns.
+YIELD_WALL_S: Final = 0.001
 MAX_SPEEDUP: Final = 1000.0
 #: If the process was starved (CPU contention, a suspended laptop) for longer than
 #: this much wall time, the clock slips instead of catching up: catching up would
@@ -402,10 +407,14 @@ class _Emulator:
             if (now_unix := time.time()) - last_signing_s >= 1.0:
                 core.set_signing_time(signing_timestamp(now_unix))
                 last_signing_s = now_unix
+            yielded = loop.time()
             while target - core.time_s >= dt and not stop.is_set():
                 core.advance_to(min(target, core.time_s + SLICE_SIM_S))
-                self.flush()
-                await asyncio.sleep(0)  # let datagrams in between slices
+                if loop.time() - yielded >= YIELD_WALL_S:
+                    self.flush()
+                    await asyncio.sleep(0)  # let datagrams in between slices
+                    yielded = loop.time()
+            self.flush()
             # A plain sleep (stop is checked each tick): wait_for would build a task
             # 500 times a second.
             await asyncio.sleep(TICK_WALL_S)
