@@ -75,7 +75,7 @@ MAX_LAG_WALL_S: Final = 0.25
 #: Most datagrams one link takes per event-loop turn (asyncio alone gives one).
 DRAIN_MAX_DATAGRAMS: Final = 64
 #: Largest datagram a batched link sends: whole frames queued since the last flush
-#: (one physics slice, or one pacing tick) go out together up to this size, never a
+#: (YIELD_WALL_S of catching up, or one pacing tick) go out together up to this size, never a
 #: frame split. 1500-byte Ethernet MTU minus the IPv4 and UDP headers, so a batch is
 #: never IP-fragmented on a real network (PX4 reports 1500 bytes, "max length of one
 #: packet", as a UDP link's free space: Mavlink::get_free_tx_buf,
@@ -294,8 +294,9 @@ class _LinkProtocol(asyncio.DatagramProtocol):
     def datagram_received(self, data: bytes, addr: tuple[Any, ...]) -> None:
         self._take(data, addr)
         # asyncio hands over one datagram per event-loop turn, and while the clock
-        # catches up the loop turns once per physics slice (SLICE_SIM_S): a starved
-        # emulator then read 50 datagrams per simulated second, fewer than a
+        # catches up the loop turns once per YIELD_WALL_S (starved, once per physics
+        # slice, SLICE_SIM_S): a starved emulator read 50 datagrams per simulated
+        # second, fewer than a
         # companion's offsets, and its inbound queue (and every command's latency)
         # grew without bound. So take what is already queued now, up to a bound.
         sock = self._sock
