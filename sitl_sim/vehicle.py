@@ -297,7 +297,7 @@ class SimVehicle:
         x, u, c, g = self._x, self._inp.values, d.consts, d.rotor_table
         done = int(x[STEP_INDEX])  # (CoreState.step_count of one vehicle, without the property)
         target_steps = done + int(duration_s / dt + 1e-9)
-        chunk = max(1, round(SUPERVISOR_DT_S / dt))
+        chunk = round(SUPERVISOR_DT_S / dt) or 1  # (max(1, ...) without the call)
         # The compiled step straight on the vectors; core.step when interpreted.
         while done < target_steps:
             k = target_steps - done
@@ -462,20 +462,6 @@ class SimVehicle:
         return (
             self._steady_since_s is not None
             and self.time_s - self._steady_since_s >= STEADY_FOR_S - 1e-9
-        )
-
-    def _instant_steady(self) -> bool:
-        if not (self._armed and self._landed_state == LANDED_IN_AIR):
-            return False
-        return bool(
-            steady_now(
-                self._x,
-                self._inp.values,
-                STEADY_SPEED_M_S,
-                STEADY_TILT_RAD,
-                STEADY_RATE_RAD_S,
-                STEADY_POS_ERR_M,
-            )
         )
 
     # -------------------------------------------------------------- commands
@@ -730,8 +716,19 @@ class SimVehicle:
         x = self._x
         t = float(x[T_S])
         pz = float(x[PZ])
-        # Steady-hover timer.
-        if self._instant_steady():
+        # Steady-hover timer: armed, in the air, and steady at this instant.
+        if (
+            self._armed
+            and self._landed_state == LANDED_IN_AIR
+            and steady_now(
+                x,
+                self._inp.values,
+                STEADY_SPEED_M_S,
+                STEADY_TILT_RAD,
+                STEADY_RATE_RAD_S,
+                STEADY_POS_ERR_M,
+            )
+        ):
             if self._steady_since_s is None:
                 self._steady_since_s = t
         else:

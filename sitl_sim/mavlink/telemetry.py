@@ -319,7 +319,12 @@ class _Telemetry(_FaceCore):
                 [r.voltage_v for r in held],
                 [r.current_a for r in held],
             )
-        sample = self._esc_now(fresh=True)
+        # (_esc_now(fresh=True), written out: once per ESC_STATUS instant)
+        now = self._vehicle.time_s
+        sample = self._esc_cache
+        if sample is None or self._esc_cache_time_s != now:
+            sample = self._esc_cache = self._vehicle.esc_sample()
+            self._esc_cache_time_s = now
         return prepack(
             ML.MAVLink_esc_status_message,
             0,
