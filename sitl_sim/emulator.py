@@ -59,9 +59,14 @@ DEFAULT_OUTS: Final = ("udp:127.0.0.1:14550", "udp:127.0.0.1:14540")
 #: Wall-clock period of the pacing loop. Short enough that 250 Hz telemetry at
 #: speedup 1 leaves in ones and twos, long enough to cost little CPU when idle.
 TICK_WALL_S: Final = 0.002
-#: Longest stretch of simulated time run without letting the event loop read
-#: the sockets (so a command is never held up behind seconds of physics).
+#: Longest stretch of simulated time one physics slice runs (the core's advance_to).
 SLICE_SIM_S: Final = 0.02
+#: Longest wall time the clock runs slices while catching up without sending what
+#: they queued and letting the event loop read the sockets (so a command is never
+#: held up behind seconds of physics). Per slice, as before, cost a flush and an
+#: event-loop turn every 20 ms of simulated time: at high --speedup a tenth of the
+#: process's CPU, in sendto() calls of half-full datagrams and empty loop turns.
+YIELD_WALL_S: Final = 0.001
 MAX_SPEEDUP: Final = 1000.0
 #: If the process was starved (CPU contention, a suspended laptop) for longer than
 #: this much wall time, the clock slips instead of catching up: catching up would
@@ -70,7 +75,7 @@ MAX_LAG_WALL_S: Final = 0.25
 #: Most datagrams one link takes per event-loop turn (asyncio alone gives one).
 DRAIN_MAX_DATAGRAMS: Final = 64
 #: Largest datagram a batched link sends: whole frames queued since the last flush
-#: (one physics slice, or one pacing tick) go out together up to this size, never a
+#: (YIELD_WALL_S of catching up, or one pacing tick) go out together up to this size, never a
 #: frame split. 1500-byte Ethernet MTU minus the IPv4 and UDP headers, so a batch is
 #: never IP-fragmented on a real network (PX4 reports 1500 bytes, "max length of one
 #: packet", as a UDP link's free space: Mavlink::get_free_tx_buf,
@@ -289,8 +294,9 @@ class _LinkProtocol(asyncio.DatagramProtocol):
     def datagram_received(self, data: bytes, addr: tuple[Any, ...]) -> None:
         self._take(data, addr)
         # asyncio hands over one datagram per event-loop turn, and while the clock
-        # catches up the loop turns once per physics slice (SLICE_SIM_S): a starved
-        # emulator then read 50 datagrams per simulated second, fewer than a
+        # catches up the loop turns once per YIELD_WALL_S (starved, once per physics
+        # slice, SLICE_SIM_S): a starved emulator read 50 datagrams per simulated
+        # second, fewer than a
         # companion's offsets, and its inbound queue (and every command's latency)
         # grew without bound. So take what is already queued now, up to a bound.
         sock = self._sock
@@ -402,10 +408,14 @@ class _Emulator:
             if (now_unix := time.time()) - last_signing_s >= 1.0:
                 core.set_signing_time(signing_timestamp(now_unix))
                 last_signing_s = now_unix
+            yielded = loop.time()
             while target - core.time_s >= dt and not stop.is_set():
                 core.advance_to(min(target, core.time_s + SLICE_SIM_S))
-                self.flush()
-                await asyncio.sleep(0)  # let datagrams in between slices
+                if loop.time() - yielded >= YIELD_WALL_S:
+                    self.flush()
+                    await asyncio.sleep(0)  # let datagrams in between slices
+                    yielded = loop.time()
+            self.flush()
             # A plain sleep (stop is checked each tick): wait_for would build a task
             # 500 times a second.
             await asyncio.sleep(TICK_WALL_S)

@@ -32,9 +32,17 @@ from sitl_sim.params import (
     VehicleParams,
     isa_pressure_pa,
 )
-from sitl_sim.physics.core import CoreInputs, CoreState, derive, electrical, initial_state, step
-from sitl_sim.physics.kernel import steady_now, step_kernel
-from sitl_sim.physics.layout import COMPILED, PZ, T_S
+from sitl_sim.physics.core import (
+    STEP_INDEX,
+    CoreInputs,
+    CoreState,
+    derive,
+    electrical,
+    initial_state,
+    step,
+)
+from sitl_sim.physics.kernel import electrical_kernel, steady_now, step_kernel
+from sitl_sim.physics.layout import COMPILED, F_TEMP, F_U, F_W, NS, PZ, T_S, V_BUS
 from sitl_sim.telemetry import LiveEscNoise
 
 __all__ = [
@@ -203,6 +211,7 @@ class SimVehicle:
         spread = self.params.propulsion.kt_spread_frac if manufacturing_spread else 0.0
         self._spread = [float(x) for x in 1.0 + rng.uniform(-spread, spread, n)]
         self._noise = LiveEscNoise(noise, n, rng)
+        self._current_a = np.empty(n)  # esc_sample's buffer
         # The barometer's own generator: the ESC noise stream is the same as without it.
         self._baro_rng = (
             None
@@ -220,6 +229,12 @@ class SimVehicle:
             payload_kg=env.payload_kg,
             ambient_offset_k=env.ambient_offset_k,
         )
+        # The state vector itself (CoreState views it and never replaces it): the hot
+        # reads (time, the step, the ESC sample) index it without the property.
+        self._x = self._state.values
+        self._n_rotors = n
+        # Where CoreState's rotor fields w, temp_c and u start in that vector.
+        self._w_at, self._temp_at, self._u_at = (NS + f * n for f in (F_W, F_TEMP, F_U))
         self._inp = CoreInputs(
             armed=0.0,
             flying=0.0,
@@ -261,7 +276,7 @@ class SimVehicle:
     @property
     def time_s(self) -> float:
         """Simulated seconds since boot."""
-        return float(self._state.values[T_S])
+        return float(self._x[T_S])
 
     @property
     def esc_mode(self) -> str:
@@ -277,14 +292,17 @@ class SimVehicle:
         """Integrate the vehicle for ``duration_s`` simulated seconds (whole physics steps)."""
         if not duration_s > 0.0:
             return
-        dt = self._d.dt_s
-        done = self._state.step_count
+        d = self._d
+        dt = d.dt_s
+        x, u, c, g = self._x, self._inp.values, d.consts, d.rotor_table
+        done = int(x[STEP_INDEX])  # (CoreState.step_count of one vehicle, without the property)
         target_steps = done + int(duration_s / dt + 1e-9)
-        chunk = max(1, round(SUPERVISOR_DT_S / dt))
-        x, u, c, g = self._state.values, self._inp.values, self._d.consts, self._d.rotor_table
+        chunk = round(SUPERVISOR_DT_S / dt) or 1  # (max(1, ...) without the call)
         # The compiled step straight on the vectors; core.step when interpreted.
         while done < target_steps:
-            k = min(chunk, target_steps - done)
+            k = target_steps - done
+            if k > chunk:
+                k = chunk
             if COMPILED:
                 step_kernel(x, u, c, g, k)
             else:
@@ -398,18 +416,26 @@ class SimVehicle:
 
     def esc_sample(self) -> EscSample:
         """ESC telemetry now, with the noise preset applied (draws noise)."""
-        s = self._state
+        # CoreState's w, v_bus, temp_c and t_s, read straight from the state vector.
+        x = self._x
+        n = self._n_rotors
         k = 60.0 / (2.0 * math.pi)
-        rpm = [w * k for w in s.w.tolist()]
-        volt = [s.v_bus] * len(rpm)
-        cur = electrical(s, self._d)
-        rpm_n, volt_n, cur_n = self._noise.apply_floats(s.t_s, rpm, volt, cur)
+        rpm = [w * k for w in x[self._w_at : self._w_at + n].tolist()]
+        volt = [float(x[V_BUS])] * n
+        if COMPILED:  # electrical()'s kernel into a buffer of its own (one per ESC_STATUS)
+            electrical_kernel(x, self._d.consts, self._current_a)
+            cur = self._current_a.tolist()
+        else:
+            cur = electrical(self._state, self._d)
+        t_s = float(x[T_S])
+        rpm_n, volt_n, cur_n = self._noise.apply_floats(t_s, rpm, volt, cur)
+        temp0 = self._temp_at
         return EscSample(
-            time_s=s.t_s,
+            time_s=t_s,
             rpm=tuple(rpm_n),
             voltage_v=tuple(volt_n),
             current_a=tuple(cur_n),
-            temperature_c=tuple(s.temp_c.tolist()),
+            temperature_c=tuple(x[temp0 : temp0 + n].tolist()),
         )
 
     def esc_current_average(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
@@ -428,27 +454,14 @@ class SimVehicle:
 
     def actuator_outputs(self) -> tuple[float, ...]:
         """Normalised motor commands (0..1) actually applied, excitation included."""
-        return tuple(float(u) for u in self._state.u)
+        u0 = self._u_at
+        return tuple(self._x[u0 : u0 + self._n_rotors].tolist())
 
     def is_steady_hover(self) -> bool:
         """Airborne, holding position, level and calm for at least STEADY_FOR_S."""
         return (
             self._steady_since_s is not None
             and self.time_s - self._steady_since_s >= STEADY_FOR_S - 1e-9
-        )
-
-    def _instant_steady(self) -> bool:
-        if not (self._armed and self._landed_state == LANDED_IN_AIR):
-            return False
-        return bool(
-            steady_now(
-                self._state.values,
-                self._inp.values,
-                STEADY_SPEED_M_S,
-                STEADY_TILT_RAD,
-                STEADY_RATE_RAD_S,
-                STEADY_POS_ERR_M,
-            )
         )
 
     # -------------------------------------------------------------- commands
@@ -700,11 +713,22 @@ class SimVehicle:
         self._set_offsets_zero()
 
     def _supervise(self) -> None:
-        x = self._state.values
+        x = self._x
         t = float(x[T_S])
         pz = float(x[PZ])
-        # Steady-hover timer.
-        if self._instant_steady():
+        # Steady-hover timer: armed, in the air, and steady at this instant.
+        if (
+            self._armed
+            and self._landed_state == LANDED_IN_AIR
+            and steady_now(
+                x,
+                self._inp.values,
+                STEADY_SPEED_M_S,
+                STEADY_TILT_RAD,
+                STEADY_RATE_RAD_S,
+                STEADY_POS_ERR_M,
+            )
+        ):
             if self._steady_since_s is None:
                 self._steady_since_s = t
         else:

@@ -19,7 +19,13 @@ from rotorlink.dialect import UNSIGNED_ALLOWED_IDS, mavlink
 from sitl_sim.esc_telemetry import EscTelemetryModel
 from sitl_sim.mavlink.fastframe import FAST_FRAMING, Prepacked, body_of
 from sitl_sim.mavlink.fastframe import frame as fast_frame
-from sitl_sim.mavlink.interface import HomePosition, LinkCounters, VehicleLike, _EscSample
+from sitl_sim.mavlink.interface import (
+    HomePosition,
+    LinkCounters,
+    VehicleLike,
+    _EscSample,
+    _Event,
+)
 from sitl_sim.mavlink.streams import StreamSchedule
 from sitl_sim.personality.esc import EscRoundRobin
 
@@ -176,19 +182,12 @@ class _FaceCore:
         only for its own header, CRC and signature (:func:`fastframe.frame`). A
         :class:`Prepacked` message comes packed already.
         """
-        encoder = self._links[link].encoder
+        state = self._links[link]
+        encoder = state.encoder
         seq = encoder.seq
         if self._fast_framing:
             if type(msg) is Prepacked:
-                frame = fast_frame(
-                    msg.msg_id,
-                    msg.crc_extra,
-                    msg.body,
-                    seq,
-                    self.system_id,
-                    self.component_id,
-                    encoder.signing,
-                )
+                frame = msg.frame(seq, self.system_id, self.component_id, encoder.signing)
             else:
                 # (``msg.id`` would be wrong: BATTERY_STATUS and STATUSTEXT have an ``id`` field)
                 msg_id = msg.get_msgId()
@@ -211,8 +210,8 @@ class _FaceCore:
             if type(msg) is Prepacked:
                 msg = msg.message()
             frame = msg.pack(encoder)
-        encoder.seq = (seq + 1) % 256
-        self._links[link].counters.tx_messages += 1
+        encoder.seq = (seq + 1) & 0xFF
+        state.counters.tx_messages += 1
         self._outbox.append((link, frame))
 
     def _broadcast(self, msg: Any) -> None:
@@ -220,9 +219,10 @@ class _FaceCore:
         for link in range(len(self._links)):
             self._send(link, msg, packed)
 
-    def _emit_events(self) -> list[str]:
+    def _emit_events(self, events: Sequence[_Event] | None = None) -> list[str]:
+        """Say the vehicle's events (``events``, else those it has now); their texts."""
         said = []
-        for event in self._vehicle.pop_events():
+        for event in self._vehicle.pop_events() if events is None else events:
             self.send_statustext(event.severity, event.text)
             said.append(event.text)
         return said

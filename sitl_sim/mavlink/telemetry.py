@@ -22,7 +22,7 @@ from sitl_sim.mavlink.core import (
     _FaceCore,
     _finite,
 )
-from sitl_sim.mavlink.fastframe import prepack
+from sitl_sim.mavlink.fastframe import Prepacked, prepack
 from sitl_sim.mavlink.interface import _EscSample
 from sitl_sim.personality.esc import EscRoundRobin
 
@@ -72,6 +72,9 @@ ESC_RATE_PARAM: Final = "SIM_ESC_RATE"
 
 _EARTH_RADIUS_M: Final = 6_378_137.0
 
+_INT32_MIN: Final = -(2**31)
+_INT32_MAX: Final = 2**31 - 1
+
 
 class _Telemetry(_FaceCore):
     """Stream scheduling and the message builders (the layer above :class:`_FaceCore`)."""
@@ -81,15 +84,34 @@ class _Telemetry(_FaceCore):
         if not due:
             return
         built: dict[int, Any] = {}
-        packed: dict[int, tuple[bytes, int]] = {}
+        packed: dict[int, tuple[bytes, int]] | None = None
+        builders = self._builders
+        fast = self._fast_framing
+        links = self._links
+        outbox = self._outbox
+        system_id, component_id = self.system_id, self.component_id
         for link, msg_id in due:
             if link == INTERNAL_LINK:
                 self._internal[msg_id]()
                 continue
             msg = built.get(msg_id)
             if msg is None:
-                msg = built[msg_id] = self._builders[msg_id]()
-            self._send(link, msg, packed)
+                msg = built[msg_id] = builders[msg_id]()
+            if fast and type(msg) is Prepacked:
+                # _send's fast path written out: a 250 Hz stream on two links is
+                # a thousand frames per simulated second, and the call was a tenth
+                # of each.
+                state = links[link]
+                encoder = state.encoder
+                seq = encoder.seq
+                frame = msg.frame(seq, system_id, component_id, encoder.signing)
+                encoder.seq = (seq + 1) & 0xFF
+                state.counters.tx_messages += 1
+                outbox.append((link, frame))
+            else:
+                if packed is None:
+                    packed = {}
+                self._send(link, msg, packed)
 
     def _set_interval(self, link: int, p1: float, p2: float) -> tuple[int, str]:
         if not _finite(p1, p2):
@@ -297,14 +319,23 @@ class _Telemetry(_FaceCore):
                 [r.voltage_v for r in held],
                 [r.current_a for r in held],
             )
-        sample = self._esc_now(fresh=True)
+        # (_esc_now(fresh=True), written out: once per ESC_STATUS instant)
+        now = self._vehicle.time_s
+        sample = self._esc_cache
+        if sample is None or self._esc_cache_time_s != now:
+            sample = self._esc_cache = self._vehicle.esc_sample()
+            self._esc_cache_time_s = now
         return prepack(
             ML.MAVLink_esc_status_message,
             0,
             round(sample.time_s * 1e6),
-            [_clamp_int(v, -(2**31), 2**31 - 1) for v in sample.rpm],
-            [float(v) for v in sample.voltage_v],
-            [float(v) for v in sample.current_a],
+            # _clamp_int's value, without its call for the in-range (finite) value
+            [
+                round(v) if _INT32_MIN <= v <= _INT32_MAX else _clamp_int(v, _INT32_MIN, _INT32_MAX)
+                for v in sample.rpm
+            ],
+            list(map(float, sample.voltage_v)),
+            list(map(float, sample.current_a)),
         )
 
     def _esc_info(self) -> Any:
@@ -329,10 +360,11 @@ class _Telemetry(_FaceCore):
         )
 
     def _actuator_output_status(self) -> Any:
-        outputs = [float(u) for u in self._vehicle.actuator_outputs()]
+        vehicle = self._vehicle
+        outputs = list(map(float, vehicle.actuator_outputs()))
         return prepack(
             ML.MAVLink_actuator_output_status_message,
-            self._boot_us(),
+            round(vehicle.time_s * 1e6),  # (_boot_us)
             0b1111,
             outputs + [0.0] * (32 - len(outputs)),
         )
