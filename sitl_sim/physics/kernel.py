@@ -249,7 +249,7 @@ def step_kernel(x: Any, u: Any, c: Any, g: Any, n_steps: int) -> None:
     The inputs ``u`` are held for the span (the live vehicle changes them between
     calls); see :func:`_advance` for the parameters and the method.
     """
-    _advance(x, u, c, g, n_steps, False, 0.0, 0.0, g)
+    _advance(x, u, c, g, n_steps, None, None, None, 0, 0, 0)
 
 
 @jit
@@ -259,10 +259,12 @@ def _advance(
     c: Any,
     g: Any,
     n_steps: int,
-    excite: bool,
-    amp: float,
-    w_e: float,
+    exc: Any,
     pattern: Any,
+    rec: Any,
+    to_sample: int,
+    every: int,
+    sample: int,
 ) -> None:
     """Advance one vehicle's state ``x`` by ``n_steps`` physics steps, in place.
 
@@ -271,15 +273,22 @@ def _advance(
     x
         State vector (``state_size(n)`` floats), changed in place.
     u
-        Input vector (``input_size(n)`` floats), read only.
+        Input vector (``input_size(n)`` floats), read only (but the offsets with ``exc``).
     c, g
         Constants and the per-rotor table of :class:`~sitl_sim.physics.core.Derived`.
     n_steps
         Whole steps of ``c[C_DT]`` seconds.
-    excite, amp, w_e, pattern
-        With ``excite``, each step starts by setting the offsets to
-        ``amp sin(w_e t_s) pattern`` (the campaign's excitation, on the step's
-        own time base); else ``u``'s offsets are held.
+    exc, pattern
+        With ``exc`` (``n_steps`` values, or None), the ``s``-th step of the span
+        starts by setting the offsets to ``exc[s] * pattern`` (the campaign's
+        excitation, one table for every vehicle); None: ``u``'s offsets are held.
+    rec, to_sample, every, sample
+        With ``rec`` (``(5, n_samples, n)``, or None), the telemetry after the
+        ``to_sample``-th step of the span and then after every ``every``-th goes
+        to ``rec[:, sample]``, ``rec[:, sample + 1]``, ... (:func:`_sample`); the
+        sampling runs in the step loop, as the excitation does, so a whole slice
+        of the campaign's hover is one call (a call per sample cost a fifth of
+        the batch's time in loop set-up).
 
     Notes
     -----
@@ -320,9 +329,10 @@ def _advance(
     ph_pos = k % pos_every
     ph_att = k % att_every
     ph_rate = k % rate_every
-    for _ in range(n_steps):
-        if excite:
-            e = amp * math.sin(w_e * x[T_S])
+    for s in range(n_steps):
+        # ``is None`` on an argument: numba compiles only the branch the call takes.
+        if exc is not None:
+            e = exc[s]
             for i in range(n):
                 u[ioff + i] = e * pattern[i]
         if ph_slow == 0:
@@ -439,6 +449,12 @@ def _advance(
         k += 1
         x[STEP_COUNT] = float(k)
         x[T_S] = k * dt
+        if rec is not None:
+            to_sample -= 1
+            if to_sample == 0 and sample < rec.shape[1]:
+                _sample(x, c, n, rec, sample)
+                sample += 1
+                to_sample = every
 
 
 @jit
@@ -494,14 +510,41 @@ def _step_batch_compiled(xs: Any, us: Any, c: Any, g: Any, n_steps: int) -> None
 
 
 @jit
+def _sample(x: Any, c: Any, n: int, rec: Any, j: int) -> None:
+    """The telemetry of state ``x`` into ``rec[:, j]``: speed [rad/s], DC current [A],
+    bus voltage [V], applied command, temperature [degC] of every rotor."""
+    _electrical(x, c, n, rec[1, j], 0)
+    for i in range(n):
+        rec[0, j, i] = x[NS + F_W * n + i]
+        rec[2, j, i] = x[V_BUS]
+        rec[3, j, i] = x[NS + F_U * n + i]
+        rec[4, j, i] = x[NS + F_TEMP * n + i]
+
+
+@jit
+def _excitation_table(c: Any, amp: float, w_e: float, k0: int, k1: int) -> Any:
+    """``amp sin(w_e t_s)`` at the start of steps ``k0 .. k1 - 1`` (``t_s = k dt``).
+
+    The same for every vehicle of a batch: computed once per slice rather than
+    once per vehicle and step (a sine per step was a sixth of the step's cost),
+    with the step's own time arithmetic (``k * dt``, as ``x[T_S]`` holds it), so
+    the offsets are bit for bit those of the live vehicle's time base.
+    """
+    dt = c[C_DT]
+    out = np.empty(k1 - k0)
+    for k in range(k0, k1):
+        out[k - k0] = amp * math.sin(w_e * (k * dt))
+    return out
+
+
+@jit
 def _hover_one(
     x: Any,
     u: Any,
     c: Any,
     g: Any,
     pattern: Any,
-    amp: float,
-    w_e: float,
+    exc: Any,
     k0: int,
     k1: int,
     settle_steps: int,
@@ -510,70 +553,53 @@ def _hover_one(
 ) -> None:
     """Steps ``k0 .. k1 - 1`` of the campaign's excited hover for one vehicle.
 
-    The offset of the step that starts at ``t_s`` is ``amp sin(w_e t_s) pattern``
-    (the time base of the live vehicle). After ``settle_steps``, every ``every``
-    steps a sample goes to ``rec[field, sample, rotor]``: speed [rad/s], DC current
-    [A], bus voltage [V], applied command, temperature [degC].
+    The offset of the step ``k`` is ``exc[k - k0] pattern`` (:func:`_excitation_table`).
+    After ``settle_steps``, every ``every`` steps a sample goes to
+    ``rec[field, sample, rotor]`` (:func:`_sample`): sample ``j`` is the state
+    after step ``settle_steps + (j + 1) every``.
     """
-    n = int(c[C_N])
-    cur = np.empty(n)
-    k = k0
-    while k < k1:
-        # Run to the next sample instant (or the end of the slice) in one call.
-        if k < settle_steps + every:
-            m_next = settle_steps + every
-        else:
-            m_next = settle_steps + ((k - settle_steps) // every + 1) * every
-        stop = m_next if m_next < k1 else k1
-        _advance(x, u, c, g, stop - k, True, amp, w_e, pattern)
-        k = stop
-        if k == m_next:
-            j = (m_next - settle_steps) // every - 1
-            _electrical(x, c, n, cur, 0)
-            for i in range(n):
-                rec[0, j, i] = x[NS + F_W * n + i]
-                rec[1, j, i] = cur[i]
-                rec[2, j, i] = x[V_BUS]
-                rec[3, j, i] = x[NS + F_U * n + i]
-                rec[4, j, i] = x[NS + F_TEMP * n + i]
+    if k0 < settle_steps + every:
+        m_next = settle_steps + every
+    else:
+        m_next = settle_steps + ((k0 - settle_steps) // every + 1) * every
+    j = (m_next - settle_steps) // every - 1
+    _advance(x, u, c, g, k1 - k0, exc, pattern, rec, m_next - k0, every, j)
 
 
-@pjit
-def _hover_batch_compiled(
-    xs: Any,
-    us: Any,
-    c: Any,
-    g: Any,
-    pattern: Any,
-    amp: float,
-    w_e: float,
-    k0: int,
-    k1: int,
-    settle_steps: int,
-    every: int,
-    rec: Any,
-) -> None:
-    for j in prange(xs.shape[0]):
-        _hover_one(xs[j], us[j], c, g, pattern, amp, w_e, k0, k1, settle_steps, every, rec[:, j])
+def _hover_batch_loop(parallel: bool) -> Any:
+    """The hover batch's loop over vehicles: numba's threads (``prange``), or one after the other.
+
+    One source for both (the serial one is what a campaign's worker process,
+    one per core, runs), compiled by the decorator the flag picks.
+    """
+    loop = prange if parallel else range
+
+    def hover_vehicles(
+        xs: Any,
+        us: Any,
+        c: Any,
+        g: Any,
+        pattern: Any,
+        amp: float,
+        w_e: float,
+        k0: int,
+        k1: int,
+        settle_steps: int,
+        every: int,
+        rec: Any,
+    ) -> None:
+        exc = _excitation_table(c, amp, w_e, k0, k1)
+        for j in loop(xs.shape[0]):
+            _hover_one(xs[j], us[j], c, g, pattern, exc, k0, k1, settle_steps, every, rec[:, j])
+
+    hover_vehicles.__name__ = hover_vehicles.__qualname__ = (
+        "hover_vehicles_parallel" if parallel else "hover_vehicles_serial"
+    )
+    return (pjit if parallel else jit)(hover_vehicles)
 
 
-@jit
-def _hover_batch_serial(
-    xs: Any,
-    us: Any,
-    c: Any,
-    g: Any,
-    pattern: Any,
-    amp: float,
-    w_e: float,
-    k0: int,
-    k1: int,
-    settle_steps: int,
-    every: int,
-    rec: Any,
-) -> None:
-    for j in range(xs.shape[0]):
-        _hover_one(xs[j], us[j], c, g, pattern, amp, w_e, k0, k1, settle_steps, every, rec[:, j])
+_hover_batch_compiled = _hover_batch_loop(parallel=True)
+_hover_batch_serial = _hover_batch_loop(parallel=False)
 
 
 def step_batch(xs: Any, us: Any, c: Any, g: Any, n_steps: int) -> None:
@@ -619,9 +645,10 @@ def hover_batch(
         run(xs, us, c, g, pattern, amp, w_e, k0, k1, settle_steps, every, rec)
         return
     cl, gl, pl = c.tolist(), g.tolist(), [float(v) for v in pattern]
+    exc = _excitation_table(cl, amp, w_e, k0, k1).tolist()
     for j in range(xs.shape[0]):
         row, urow = xs[j].tolist(), us[j].tolist()
-        _hover_one(row, urow, cl, gl, pl, amp, w_e, k0, k1, settle_steps, every, rec[:, j])
+        _hover_one(row, urow, cl, gl, pl, exc, k0, k1, settle_steps, every, rec[:, j])
         xs[j] = row
         us[j] = urow
 
