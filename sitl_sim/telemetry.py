@@ -29,6 +29,7 @@ live path advance it over uneven sample intervals.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
@@ -141,41 +142,73 @@ def apply_noise(
     fw = (1.0 + drift.speed_frac * d[0])[:, :, None]
     fi = (1.0 + drift.current_frac * d[1])[:, :, None]
     fv = (1.0 + drift.voltage_frac * d[2])[:, :, None]
-    rpm = record.omega_rad_s * (60.0 / (2.0 * math.pi))
-    cur = record.current_a
-    volt = record.voltage_v
+    to_rpm = 60.0 / (2.0 * math.pi)
     if preset == "paper":
         # 2 % of each signal's own std, per vehicle and rotor, over the record.
-        rpm_n = _noisy(rpm, fw, PAPER_NOISE_FRAC * rpm.std(axis=1, keepdims=True), rng)
-        cur_n = _noisy(cur, fi, PAPER_NOISE_FRAC * cur.std(axis=1, keepdims=True), rng)
-        volt_n = _noisy(volt, fv, PAPER_NOISE_FRAC * volt.std(axis=1, keepdims=True), rng)
+        def scale(x: NDArray[np.float64]) -> NDArray[np.float64] | float:
+            std: NDArray[np.float64] = x.std(axis=1, keepdims=True)
+            return PAPER_NOISE_FRAC * std
+
+        rpm_n = _noisy(record.omega_rad_s, fw, scale, rng, unit=to_rpm)
+        cur_n = _noisy(record.current_a, fi, scale, rng)
+        volt_n = _noisy(record.voltage_v, fv, scale, rng)
     else:
-        rpm_n = _noisy(rpm, fw, realistic.rpm_std, rng)
-        # round(rpm / q) * q, in place
-        np.divide(rpm_n, realistic.rpm_quantum, out=rpm_n)
-        np.round(rpm_n, out=rpm_n)
-        rpm_n *= realistic.rpm_quantum
-        cur_n = _noisy(cur, fi, realistic.current_std_a, rng)
-        volt_n = _noisy(volt, fv, realistic.voltage_std_v, rng)
+        q = realistic.rpm_quantum
+
+        def quantise(x: NDArray[np.float64]) -> None:  # round(rpm / q) * q, in place
+            np.divide(x, q, out=x)
+            np.round(x, out=x)
+            x *= q
+
+        rpm_n = _noisy(
+            record.omega_rad_s,
+            fw,
+            lambda _: realistic.rpm_std,
+            rng,
+            unit=to_rpm,
+            then=quantise,
+        )
+        cur_n = _noisy(record.current_a, fi, lambda _: realistic.current_std_a, rng)
+        volt_n = _noisy(record.voltage_v, fv, lambda _: realistic.voltage_std_v, rng)
     rpm_n *= 2.0 * math.pi / 60.0  # back to rad/s
     return replace(record, omega_rad_s=rpm_n, current_a=cur_n, voltage_v=volt_n)
+
+
+#: Vehicles per block of the noise arithmetic: a block's signal and draws (3.2 MB
+#: each at 20 s) stay in the cache; whole-record temporaries (130 MB per channel
+#: for a 1,000-vehicle batch) made every pass a trip to memory.
+NOISE_BLOCK_VEHICLES = 25
 
 
 def _noisy(
     x: NDArray[np.float64],
     factor: NDArray[np.float64],
-    scale: NDArray[np.float64] | float,
+    scale: Callable[[NDArray[np.float64]], NDArray[np.float64] | float],
     rng: np.random.Generator,
+    *,
+    unit: float | None = None,
+    then: Callable[[NDArray[np.float64]], None] | None = None,
 ) -> NDArray[np.float64]:
-    """``x * factor + scale * z``, ``z`` fresh standard normal draws of ``x``'s shape.
+    """``y * factor + scale(y) * z`` with ``y = x * unit`` (or ``x``), ``z`` fresh standard normals.
 
-    The same products and sum as the expression, in place (no temporaries the
-    size of the record beyond the result and the draws).
+    In blocks of :data:`NOISE_BLOCK_VEHICLES` vehicles (the first axis), with
+    ``then`` applied to each block's result in place. The draws are bit for bit
+    those of one ``rng.standard_normal(x.shape)``: the generator fills an array
+    one value after the other, so consecutive blocks along the first (C-order)
+    axis continue one stream. ``scale`` is given a block's ``y`` and reduces over
+    the time axis only, so it sees what it would on the whole record.
     """
-    z = rng.standard_normal(x.shape)
-    z *= scale
-    out: NDArray[np.float64] = x * factor
-    out += z
+    out = np.empty(x.shape)
+    for a in range(0, x.shape[0], NOISE_BLOCK_VEHICLES):
+        blk = slice(a, a + NOISE_BLOCK_VEHICLES)
+        y = x[blk] if unit is None else x[blk] * unit
+        z = rng.standard_normal(y.shape)
+        z *= scale(y)
+        o = out[blk]
+        np.multiply(y, factor[blk], out=o)
+        o += z
+        if then is not None:
+            then(o)
     return out
 
 
