@@ -226,10 +226,16 @@ def _receive(
     )
 
 
+#: Sessions per call of the analysis: 25 sessions' telemetry (3.2 MB per channel at
+#: 20 s) stays in the cache through the lock-in's passes; 100 did not (features
+#: 4.1-5.6 ms per session against 2.6-2.7 at 25, the same bits).
+SUB_BATCH_SESSIONS = 25
+
+
 def _features_all(
-    rx: _Received, config: DiagnosisConfig, sub_batch: int = 100
+    rx: _Received, config: DiagnosisConfig, sub_batch: int = SUB_BATCH_SESSIONS
 ) -> list[SessionFeatures]:
-    """Features of every vehicle of ``rx`` (sub-batched to bound memory)."""
+    """Features of every vehicle of ``rx``, ``sub_batch`` sessions per call."""
     out: list[SessionFeatures] = []
     n_veh = rx.rpm.shape[0]
     if rx.t_s.ndim == 2:
