@@ -111,13 +111,14 @@ from sitl_sim.physics.layout import (
     Q,
     R,
     clip,
+    ijit,
     jit,
 )
 
 __all__ = ["attitude_loop", "mix", "position_loop", "rate_loop_and_mixer"]
 
 
-@jit
+@ijit
 def position_loop(x: Any, u: Any, c: Any) -> None:
     """Position P -> velocity PI -> thrust vector -> roll/pitch setpoints and thrust."""
     dt = c[C_DT] * c[C_POS_EVERY]
@@ -181,7 +182,7 @@ def attitude_loop(x: Any, u: Any, c: Any) -> None:
     x[RATE_SP_R] = clip(c[C_ATT_KP_Z] * ey + u[YAW_RATE_FF], -1.5, 1.5)
 
 
-@jit
+@ijit
 def rate_loop_and_mixer(x: Any, u: Any, c: Any, g: Any, n: int) -> None:
     """Rate PID -> torques -> allocation -> normalised motor commands."""
     dt = c[C_DT] * c[C_RATE_EVERY]

@@ -116,6 +116,7 @@ from sitl_sim.physics.layout import (
     Q,
     R,
     clip,
+    ijit,
     jit,
     pjit,
     prange,
@@ -155,7 +156,7 @@ def _electrical(x: Any, c: Any, n: int, out: Any, out0: int) -> None:
         out[out0 + i] = p_in * inv_v
 
 
-@jit
+@ijit
 def _slow_update(x: Any, u: Any, c: Any, n: int, dt: float) -> None:
     """Battery, bus voltage, temperatures and per-rotor coefficients (every 5 ms).
 

@@ -13,6 +13,7 @@ the flight controller) keeps every quantity in flat float vectors:
 cached on disk) when numba is installed and ``ROTOR_HEALTH_JIT`` is not ``0``;
 otherwise it returns the function unchanged, and the same source runs in CPython
 (on lists of floats, which is what makes the interpreted path tolerable).
+:func:`ijit` is :func:`jit` for a function numba inlines into its callers.
 
 The on-disk cache lives under ``$XDG_CACHE_HOME/rotor-health/numba/<fingerprint>``
 (``~/.cache`` by default; ``NUMBA_CACHE_DIR`` wins when set), the fingerprint a
@@ -39,6 +40,7 @@ __all__ = [
     "STATE_SCALARS",
     "cache_dir",
     "clip",
+    "ijit",
     "input_size",
     "jit",
     "pjit",
@@ -379,6 +381,7 @@ class _Decorator(Protocol):
 
 jit: _Decorator
 pjit: _Decorator
+ijit: _Decorator
 prange: Callable[..., Any]
 try:  # The compiler is a dependency of the emulator's extra, not of the service.
     if not _jit_wanted():
@@ -392,6 +395,13 @@ try:  # The compiler is a dependency of the emulator's extra, not of the service
     # A dispatcher is called like the function it compiles (numba's stubs say Dispatcher).
     jit = cast(_Decorator, _numba.njit(cache=True, nogil=True, error_model="numpy"))
     pjit = cast(_Decorator, _numba.njit(cache=True, nogil=True, parallel=True, error_model="numpy"))
+    # Inlined into the caller by numba: the controller's loops and the slow update,
+    # called from the step loop every few steps, each with four arrays to pass
+    # (numba's calling convention: seven words per array) and a status to check.
+    ijit = cast(
+        _Decorator,
+        _numba.njit(cache=True, nogil=True, error_model="numpy", inline="always"),
+    )
     prange = _numba.prange
 except ImportError:
     COMPILED = False
@@ -401,6 +411,7 @@ except ImportError:
         return f
 
     pjit = jit
+    ijit = jit
     prange = range
 
 
