@@ -112,7 +112,6 @@ from sitl_sim.physics.layout import (
     R,
     clip,
     ijit,
-    jit,
 )
 
 __all__ = ["attitude_loop", "mix", "position_loop", "rate_loop_and_mixer"]
@@ -160,7 +159,7 @@ def position_loop(x: Any, u: Any, c: Any) -> None:
     x[THRUST_SP] = c[C_MASS] * math.sqrt(fx * fx + fy * fy + fz * fz)
 
 
-@jit
+@ijit
 def attitude_loop(x: Any, u: Any, c: Any) -> None:
     """Euler attitude from the quaternion, P control to body-rate setpoints."""
     qw = x[QW]
@@ -212,7 +211,7 @@ def rate_loop_and_mixer(x: Any, u: Any, c: Any, g: Any, n: int) -> None:
         x[NS + F_U_CMD * n + i] = mix(g, i * NG, tx, ty, tz, thrust, rel, fly, c)
 
 
-@jit
+@ijit
 def mix(
     g: Any,
     o: int,

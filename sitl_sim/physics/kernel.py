@@ -133,7 +133,7 @@ __all__ = [
 ]
 
 
-@jit
+@ijit
 def _electrical(x: Any, c: Any, n: int, out: Any, out0: int) -> None:
     """DC input currents into ``out[out0 : out0 + n]``.
 
@@ -194,7 +194,7 @@ def _slow_update(x: Any, u: Any, c: Any, n: int, dt: float) -> None:
     ) - c[C_R_INT] * (i_total)
 
 
-@jit
+@ijit
 def rotor_step(
     w: float,
     u_cmd: float,

@@ -395,9 +395,10 @@ try:  # The compiler is a dependency of the emulator's extra, not of the service
     # A dispatcher is called like the function it compiles (numba's stubs say Dispatcher).
     jit = cast(_Decorator, _numba.njit(cache=True, nogil=True, error_model="numpy"))
     pjit = cast(_Decorator, _numba.njit(cache=True, nogil=True, parallel=True, error_model="numpy"))
-    # Inlined into the caller by numba: the controller's loops and the slow update,
-    # called from the step loop every few steps, each with four arrays to pass
-    # (numba's calling convention: seven words per array) and a status to check.
+    # Inlined into the caller by numba: the step's parts (the controller's loops, the
+    # slow update, a rotor's step, the mixer), called from the step loop, each call
+    # passing its arrays (numba's calling convention: seven words per array) and
+    # checking a status; LLVM inlined some of them, not all.
     ijit = cast(
         _Decorator,
         _numba.njit(cache=True, nogil=True, error_model="numpy", inline="always"),
