@@ -363,10 +363,13 @@ def _jit_wanted() -> bool:
     return os.environ.get("ROTOR_HEALTH_JIT", "1").strip().lower() not in ("0", "no", "false")
 
 
-def cache_dir(numba_version: str) -> Path:
-    """Where the compiled model is cached for this source and this numba."""
+def cache_dir(numba_version: str, sources: tuple[Path, ...] = MODEL_SOURCES) -> Path:
+    """Where the compiled model is cached for this source and this numba.
+
+    ``sources``: the files hashed (the model's, :data:`MODEL_SOURCES`).
+    """
     h = hashlib.sha256(numba_version.encode())
-    for path in MODEL_SOURCES:
+    for path in sources:
         h.update(path.read_bytes())
     base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
     return base / "rotor-health" / "numba" / h.hexdigest()[:16]

@@ -104,8 +104,30 @@ def test_compiled_and_interpreted_runs_agree() -> None:
     assert np.ptp(w) > 1.0
 
 
-def test_the_cache_directory_follows_the_model_source(tmp_path: Path) -> None:
-    a = layout.cache_dir("0.0")
-    assert a == layout.cache_dir("0.0")
-    assert a != layout.cache_dir("0.1")
-    assert a.parent.name == "numba"
+def test_the_cache_directory_follows_the_model_source(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # A copy of the model's sources: editing any one of them, or changing numba,
+    # must move the cache (numba itself checks only the timestamp of the file a
+    # cached function is defined in, not of the files it calls into).
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    copies = []
+    for k, src in enumerate(layout.MODEL_SOURCES):
+        dst = tmp_path / "src" / str(k) / src.name
+        dst.parent.mkdir(parents=True)
+        dst.write_bytes(src.read_bytes())
+        copies.append(dst)
+    sources = tuple(copies)
+    a = layout.cache_dir("0.0", sources)
+    assert a.parent == tmp_path / "cache" / "rotor-health" / "numba"
+    assert a == layout.cache_dir("0.0", sources)
+    assert a != layout.cache_dir("0.1", sources)
+    # The real sources hash like their copies.
+    assert layout.cache_dir("0.0") == a
+    for path in sources:
+        original = path.read_bytes()
+        path.write_bytes(original.replace(b"\n", b"\n\n", 1))
+        edited = layout.cache_dir("0.0", sources)
+        assert edited != a, path.name
+        path.write_bytes(original)
+        assert layout.cache_dir("0.0", sources) == a
