@@ -38,6 +38,11 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+# harness/ from this repository; the tree measured comes first (its PYTHONPATH).
+sys.path.append(str(ROOT))
+
+from harness.hover import hover_inputs  # noqa: E402
+
 #: The last commit whose model ran interpreted (before the compiled kernel).
 REFERENCE_REV = "477e611"
 
@@ -62,18 +67,7 @@ def step_factor(sim_s: float) -> float:
 
     d = core.derive(DEFAULT_PARAMS)
     s = core.initial_state(d, zeros=0.0, hover=True, altitude_m=5.0, soc=0.55)
-    inp = core.CoreInputs(
-        armed=1.0,
-        flying=1.0,
-        x_sp_m=0.0,
-        y_sp_m=0.0,
-        z_sp_m=-5.0,
-        yaw_sp_rad=0.0,
-        yaw_release=1.0,
-        offsets=[0.0] * 4,
-        kt_scale=[1.0] * 4,
-        friction_nms_rad=[0.0] * 4,
-    )
+    inp = hover_inputs(altitude_m=5.0)
     n = round(sim_s / d.dt_s)
     try:  # the reference's interpreted model takes its arithmetic back-end
         from sitl_sim.physics.ops import SCALAR_OPS  # type: ignore[import-not-found, import-untyped, unused-ignore]

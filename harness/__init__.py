@@ -18,6 +18,8 @@ never imports it (``tests/test_import_boundaries.py``).
   wired through a relay, with a pymavlink ground station.
 - :mod:`harness.mqtt_tap`: recording MQTT subscribers (``mqtt_subscribed``, async;
   :class:`~harness.mqtt_tap.MqttTap`, on its own thread).
+- :mod:`harness.hover`: ``hover_inputs()``, the physics model's inputs of a vehicle holding
+  its spot (the physics tests' and benchmarks' hover).
 - :mod:`harness.real_sitl`: the real ArduCopter and PX4 SITLs (and their pytest fixtures),
   when their builds are installed.
 """

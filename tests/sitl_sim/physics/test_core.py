@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from harness.hover import hover_inputs
 from sitl_sim.params import DEFAULT_PARAMS, friction_for_fraction
 from sitl_sim.physics.core import (
     CoreInputs,
@@ -19,18 +20,7 @@ from sitl_sim.physics.core import (
 
 
 def _inputs(n: int, kt: list[float], fr: list[float], release: float) -> CoreInputs:
-    return CoreInputs(
-        armed=1.0,
-        flying=1.0,
-        x_sp_m=0.0,
-        y_sp_m=0.0,
-        z_sp_m=-5.0,
-        yaw_sp_rad=0.0,
-        yaw_release=release,
-        offsets=[0.0] * n,
-        kt_scale=list(kt),
-        friction_nms_rad=list(fr),
-    )
+    return hover_inputs(n, yaw_release=release, kt_scale=kt, friction_nms_rad=fr)
 
 
 def _stack(states: list[CoreState]) -> CoreState:
@@ -54,15 +44,8 @@ def test_scalar_and_array_paths_agree() -> None:
         scalars.append(s)
         inputs.append(_inputs(4, kt, fr, rel))
     batch = _stack([s.copy() for s in scalars])
-    binp = CoreInputs(
-        armed=1.0,
-        flying=1.0,
-        x_sp_m=0.0,
-        y_sp_m=0.0,
-        z_sp_m=-5.0,
-        yaw_sp_rad=0.0,
+    binp = hover_inputs(
         yaw_release=np.array([c[2] for c in cases]),
-        offsets=[0.0] * 4,
         kt_scale=[np.array([c[0][i] for c in cases]) for i in range(4)],
         friction_nms_rad=[np.array([c[1][i] for c in cases]) for i in range(4)],
     )

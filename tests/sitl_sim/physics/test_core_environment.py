@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from harness.hover import hover_inputs
 from sitl_sim.params import DEFAULT_PARAMS, Environment
 from sitl_sim.physics.core import CoreInputs, CoreState, derive, initial_state, step
 from tests.sitl_sim.physics.test_core import _stack
@@ -21,17 +22,7 @@ ENVS = (
 
 
 def _inputs(env: Environment) -> CoreInputs:
-    return CoreInputs(
-        armed=1.0,
-        flying=1.0,
-        x_sp_m=0.0,
-        y_sp_m=0.0,
-        z_sp_m=-5.0,
-        yaw_sp_rad=0.0,
-        yaw_release=1.0,
-        offsets=[0.0] * 4,
-        kt_scale=[1.0] * 4,
-        friction_nms_rad=[0.0] * 4,
+    return hover_inputs(
         density_ratio=env.density_ratio,
         payload_kg=env.payload_kg,
         ambient_offset_k=env.ambient_offset_k,
@@ -70,17 +61,7 @@ def test_scalar_and_array_paths_agree_in_an_environment() -> None:
     stacked = _stack([s.copy() for s in scalars])
     for name in ("w", "i_ph", "v_bus", "int_vz", "temp_c", "esc_int"):
         np.testing.assert_allclose(getattr(batch, name), getattr(stacked, name), rtol=1e-14)
-    binp = CoreInputs(
-        armed=1.0,
-        flying=1.0,
-        x_sp_m=0.0,
-        y_sp_m=0.0,
-        z_sp_m=-5.0,
-        yaw_sp_rad=0.0,
-        yaw_release=1.0,
-        offsets=[0.0] * 4,
-        kt_scale=[1.0] * 4,
-        friction_nms_rad=[0.0] * 4,
+    binp = hover_inputs(
         density_ratio=arr([e.density_ratio for e in ENVS]),
         payload_kg=arr([e.payload_kg for e in ENVS]),
         ambient_offset_k=arr([e.ambient_offset_k for e in ENVS]),

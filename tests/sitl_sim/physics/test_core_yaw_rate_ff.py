@@ -8,24 +8,13 @@ import math
 import numpy as np
 import pytest
 
+from harness.hover import hover_inputs
 from sitl_sim.params import DEFAULT_PARAMS
 from sitl_sim.physics.core import CoreInputs, derive, initial_state, step
 
 
 def _inputs(ff: float | np.ndarray, yaw: float | np.ndarray) -> CoreInputs:
-    return CoreInputs(
-        armed=1.0,
-        flying=1.0,
-        x_sp_m=0.0,
-        y_sp_m=0.0,
-        z_sp_m=-5.0,
-        yaw_sp_rad=yaw,
-        yaw_release=0.0,
-        offsets=[0.0] * 4,
-        kt_scale=[1.0] * 4,
-        friction_nms_rad=[0.0] * 4,
-        yaw_rate_ff_rad_s=ff,
-    )
+    return hover_inputs(yaw_sp_rad=yaw, yaw_release=0.0, yaw_rate_ff_rad_s=ff)
 
 
 @pytest.mark.slow
