@@ -64,6 +64,9 @@ Progress = Callable[[str, float], None]
 
 #: Rate of the batch record the telemetry model samples from [Hz] (BatchSpec's default).
 RECORD_RATE_HZ = 200.0
+#: The physics' share of a batch's work, for the progress report (about a third:
+#: 1,700 vehicles x 23 s flown in 6-7 CPU seconds, analysed in 13).
+PHYSICS_SHARE = 0.35
 
 
 @dataclass(frozen=True)
@@ -317,8 +320,6 @@ class _ChunkTask:
     params: VehicleParams
     telemetry: EscTelemetryModel = field(default_factory=EscTelemetryModel)
     esc_mode: str = "speed"
-    #: Spread the physics over threads (False in a pool of one process per core).
-    threads: bool = True
 
 
 @dataclass
@@ -352,9 +353,18 @@ def _drop_samples(rx: _Received, loss: float, rng: np.random.Generator) -> _Rece
     )
 
 
-def _run_chunk(task: _ChunkTask, progress: Callable[[float], None] | None = None) -> _ChunkOut:
-    """Fly one batch, apply the noise and the telemetry model, analyse every vehicle
-    (and calibrate)."""
+@dataclass(frozen=True)
+class _Flown:
+    """One batch's noise-free record and what flying it cost."""
+
+    clean: BatchRecord
+    physics_s: float
+    physics_cpu_s: float
+
+
+def _fly(task: _ChunkTask, progress: Callable[[float], None] | None = None) -> _Flown:
+    """Fly one batch (the noise-free record of every vehicle of the task), over the
+    compiler's threads."""
     bspec = BatchSpec(
         kt_scale=task.kt_scale,
         friction_nms_rad=task.friction_nms_rad,
@@ -365,7 +375,17 @@ def _run_chunk(task: _ChunkTask, progress: Callable[[float], None] | None = None
         sample_rate_hz=RECORD_RATE_HZ,
         esc_mode=task.esc_mode,
     )
-    cpu = {"physics": 0.0, "noise": 0.0, "features": 0.0}
+    t0 = time.perf_counter()
+    c0 = time.process_time()  # every thread of the process
+    clean = run_hover_batch(bspec, task.params, progress=progress)
+    return _Flown(clean, time.perf_counter() - t0, time.process_time() - c0)
+
+
+def _analyse(task: _ChunkTask, flown: _Flown) -> _ChunkOut:
+    """Noise, the telemetry model and the analysis of every vehicle of a flown batch
+    (and the calibration sessions of the one holding the baseline scenario)."""
+    clean = flown.clean
+    cpu = {"physics": flown.physics_cpu_s, "noise": 0.0, "features": 0.0}
 
     def lap(stage: str, since: float) -> float:
         now = time.process_time()
@@ -374,10 +394,6 @@ def _run_chunk(task: _ChunkTask, progress: Callable[[float], None] | None = None
 
     t0 = time.perf_counter()
     c0 = time.process_time()
-    clean = run_hover_batch(bspec, task.params, progress=progress, threads=task.threads)
-    physics_s = time.perf_counter() - t0
-    c0 = lap("physics", c0)
-    t0 = time.perf_counter()
     model = task.telemetry
     noisy = apply_noise(clean, task.noise, np.random.default_rng([task.seed, task.index, 1]))
     # The telemetry model's own stream (arrival jitter), so ``ideal`` draws exactly
@@ -416,20 +432,23 @@ def _run_chunk(task: _ChunkTask, progress: Callable[[float], None] | None = None
             features=features[0],
         )
     return _ChunkOut(
-        task.index, features, calibration, chain, physics_s, time.perf_counter() - t0, cpu
+        task.index,
+        features,
+        calibration,
+        chain,
+        flown.physics_s,
+        time.perf_counter() - t0,
+        cpu,
     )
 
 
-def _run_chunk_queued(task: _ChunkTask, queue: Any) -> _ChunkOut:
-    """:func:`_run_chunk` in a worker, reporting physics progress through ``queue``."""
-    last = [0.0]
+#: The batches flown before the analysis workers fork (inherited, never pickled).
+_FLOWN: list[_Flown] = []
 
-    def progress(frac: float) -> None:
-        if frac - last[0] >= 0.01 or frac >= 1.0:
-            queue.put((task.index, frac))
-            last[0] = frac
 
-    return _run_chunk(task, progress)
+def _analyse_forked(task: _ChunkTask) -> _ChunkOut:
+    """:func:`_analyse` in a forked worker, of the batch the parent flew."""
+    return _analyse(task, _FLOWN[task.index])
 
 
 def _split(
@@ -439,8 +458,8 @@ def _split(
 
     The first batch also analyses ``first_extra`` calibration sessions, so it
     gets that many fewer vehicles (but at least ``first_min``: the whole
-    baseline scenario). A batch's physics costs nearly the same whatever its
-    size (the step loop's overhead dominates), its analysis is per session.
+    baseline scenario). The analysis is per session; the physics needs no
+    balancing here (:func:`run_campaign` flies every batch over all cores first).
     """
     if workers <= 1:
         sizes = [max(first_min, min(cap, len(jobs)))]
@@ -492,9 +511,10 @@ def run_campaign(
         Fraction of ESC messages lost on the radio link, per vehicle at
         random (0: every sample arrives).
     jobs
-        Worker processes; the vehicles are split into at least this many
-        batches. The noise draws are seeded per batch, so the same ``seed``
-        and ``jobs`` reproduce a campaign exactly.
+        Worker processes for the analysis; the vehicles are split into at
+        least this many batches (the physics runs first, in this process, over
+        the compiler's threads). The noise draws are seeded per batch, so the
+        same ``seed`` and ``jobs`` reproduce a campaign exactly.
     max_batch_vehicles
         Largest number of vehicles flown in one batch (memory bound:
         ~0.65 kB per vehicle and recorded second).
@@ -559,8 +579,6 @@ def run_campaign(
                 esc_mode=spec.esc_mode,
             )
         )
-    if jobs > 1 and len(tasks) > 1:
-        tasks = [replace(t, threads=False) for t in tasks]
     total = float(len(all_jobs))
     done = [0.0]
 
@@ -569,42 +587,51 @@ def run_campaign(
         if progress is not None:
             progress(stage, min(done[0] / total, 1.0))
 
+    def fly(task: _ChunkTask) -> _Flown:
+        seen = [0.0]
+        n_task = PHYSICS_SHARE * len(task.jobs)
+
+        def physics_progress(frac: float) -> None:
+            report("physics", (frac - seen[0]) * n_task)
+            seen[0] = frac
+
+        flown = _fly(task, physics_progress)
+        report("physics", (1.0 - seen[0]) * n_task)
+        return flown
+
+    def analysed(task: _ChunkTask, out: _ChunkOut) -> _ChunkOut:
+        report("diagnosis", (1.0 - PHYSICS_SHARE) * len(task.jobs))
+        return out
+
     results: list[_ChunkOut] = []
     if jobs <= 1 or len(tasks) == 1:
         for task in tasks:
-            seen = [0.0]
-            n_task = 0.9 * len(task.jobs)
-
-            def physics_progress(frac: float, n: float = n_task, last: list[float] = seen) -> None:
-                report("physics", (frac - last[0]) * n)
-                last[0] = frac
-
-            out = _run_chunk(task, physics_progress)
-            report("diagnosis", 0.1 * len(task.jobs) + (1.0 - seen[0]) * n_task)
-            results.append(out)
+            results.append(analysed(task, _analyse(task, fly(task))))
     else:
+        # Every batch is flown here first, over the compiler's threads (one per core:
+        # the vehicles are shared out evenly, whatever the batches' sizes), then the
+        # workers analyse the batches, inheriting the records through the fork. A
+        # worker flying its own batch had the physics of a batch's size: the batches
+        # are sized for equal analysis, so the one without the calibration sessions
+        # (650 against 1,050 vehicles at 17 x 100) left a core idle for seconds.
+        # The records are the same bits either way (a vehicle's trajectory does not
+        # depend on the batch it flies in, threaded or not). The workers run no
+        # compiled parallel code (numba's OpenMP layer is not safe to use after a fork).
         import multiprocessing as mp
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-        ctx = mp.get_context("fork")
-        with ctx.Manager() as manager, ProcessPoolExecutor(jobs, mp_context=ctx) as pool:
-            queue = manager.Queue()
-            futures = {pool.submit(_run_chunk_queued, task, queue): task for task in tasks}
-            seen_frac = {task.index: 0.0 for task in tasks}
-            pending = set(futures)
-            while pending:
-                finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
-                while not queue.empty():
-                    idx, frac = queue.get()
-                    n_task = 0.9 * len(tasks[idx].jobs)
-                    report("physics", (frac - seen_frac[idx]) * n_task)
-                    seen_frac[idx] = frac
-                for fut in finished:
-                    task = futures[fut]
-                    results.append(fut.result())
-                    n_task = 0.9 * len(task.jobs)
-                    report("diagnosis", 0.1 * len(task.jobs) + (1 - seen_frac[task.index]) * n_task)
-                    seen_frac[task.index] = 1.0
+        _FLOWN[:] = [fly(task) for task in tasks]
+        try:
+            ctx = mp.get_context("fork")
+            with ProcessPoolExecutor(jobs, mp_context=ctx) as pool:
+                futures = {pool.submit(_analyse_forked, task): task for task in tasks}
+                pending = set(futures)
+                while pending:
+                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for fut in finished:
+                        results.append(analysed(futures[fut], fut.result()))
+        finally:
+            _FLOWN.clear()
     results.sort(key=lambda o: o.index)
 
     c_decision = time.process_time()

@@ -1,4 +1,4 @@
-"""Campaign runner pieces that need no physics."""
+"""Campaign runner pieces (all but the last without physics)."""
 
 from __future__ import annotations
 
@@ -95,3 +95,27 @@ def test_round_robin_telemetry_gives_one_fresh_esc_per_message() -> None:
     lost = _drop_samples(rx, 0.5, np.random.default_rng(1))
     frac = np.mean(np.isnan(lost.rpm).all(axis=-1))
     assert frac == pytest.approx(0.5, abs=0.05)
+
+
+def test_workers_analyse_the_batches_the_parent_flew_as_one_process_would() -> None:
+    # Two scenarios x two vehicles, two calibration sessions: one worker with a
+    # two-vehicle cap and two workers make the same two batches (so the same noise
+    # draws), flown and analysed in this process, or flown here over threads and
+    # analysed by forked workers. Every outcome must agree to the bit.
+    from dataclasses import replace
+
+    from sitl_sim.campaign.runner import run_campaign
+    from sitl_sim.campaign.scenarios import paper_scenarios
+
+    paper = paper_scenarios(4)
+    spec = replace(paper, duration_s=6.0, scenarios=(paper.scenarios[0], paper.scenarios[5]))
+    one, two = (
+        run_campaign(
+            spec, 2, seed=3, jobs=jobs, calibration_sessions=2, max_batch_vehicles=2, settle_s=1.0
+        )
+        for jobs in (1, 2)
+    )
+    assert one.outcomes == two.outcomes
+    assert one.spread == two.spread
+    # Real flights: the faulty vehicles are found.
+    assert {o.verdict for o in two.outcomes[paper.scenarios[5].name]} == {"localized"}
