@@ -111,13 +111,13 @@ from sitl_sim.physics.layout import (
     Q,
     R,
     clip,
-    jit,
+    ijit,
 )
 
 __all__ = ["attitude_loop", "mix", "position_loop", "rate_loop_and_mixer"]
 
 
-@jit
+@ijit
 def position_loop(x: Any, u: Any, c: Any) -> None:
     """Position P -> velocity PI -> thrust vector -> roll/pitch setpoints and thrust."""
     dt = c[C_DT] * c[C_POS_EVERY]
@@ -159,7 +159,7 @@ def position_loop(x: Any, u: Any, c: Any) -> None:
     x[THRUST_SP] = c[C_MASS] * math.sqrt(fx * fx + fy * fy + fz * fz)
 
 
-@jit
+@ijit
 def attitude_loop(x: Any, u: Any, c: Any) -> None:
     """Euler attitude from the quaternion, P control to body-rate setpoints."""
     qw = x[QW]
@@ -181,7 +181,7 @@ def attitude_loop(x: Any, u: Any, c: Any) -> None:
     x[RATE_SP_R] = clip(c[C_ATT_KP_Z] * ey + u[YAW_RATE_FF], -1.5, 1.5)
 
 
-@jit
+@ijit
 def rate_loop_and_mixer(x: Any, u: Any, c: Any, g: Any, n: int) -> None:
     """Rate PID -> torques -> allocation -> normalised motor commands."""
     dt = c[C_DT] * c[C_RATE_EVERY]
@@ -211,7 +211,7 @@ def rate_loop_and_mixer(x: Any, u: Any, c: Any, g: Any, n: int) -> None:
         x[NS + F_U_CMD * n + i] = mix(g, i * NG, tx, ty, tz, thrust, rel, fly, c)
 
 
-@jit
+@ijit
 def mix(
     g: Any,
     o: int,

@@ -13,6 +13,7 @@ the flight controller) keeps every quantity in flat float vectors:
 cached on disk) when numba is installed and ``ROTOR_HEALTH_JIT`` is not ``0``;
 otherwise it returns the function unchanged, and the same source runs in CPython
 (on lists of floats, which is what makes the interpreted path tolerable).
+:func:`ijit` is :func:`jit` for a function numba inlines into its callers.
 
 The on-disk cache lives under ``$XDG_CACHE_HOME/rotor-health/numba/<fingerprint>``
 (``~/.cache`` by default; ``NUMBA_CACHE_DIR`` wins when set), the fingerprint a
@@ -39,6 +40,7 @@ __all__ = [
     "STATE_SCALARS",
     "cache_dir",
     "clip",
+    "ijit",
     "input_size",
     "jit",
     "pjit",
@@ -361,10 +363,13 @@ def _jit_wanted() -> bool:
     return os.environ.get("ROTOR_HEALTH_JIT", "1").strip().lower() not in ("0", "no", "false")
 
 
-def cache_dir(numba_version: str) -> Path:
-    """Where the compiled model is cached for this source and this numba."""
+def cache_dir(numba_version: str, sources: tuple[Path, ...] = MODEL_SOURCES) -> Path:
+    """Where the compiled model is cached for this source and this numba.
+
+    ``sources``: the files hashed (the model's, :data:`MODEL_SOURCES`).
+    """
     h = hashlib.sha256(numba_version.encode())
-    for path in MODEL_SOURCES:
+    for path in sources:
         h.update(path.read_bytes())
     base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
     return base / "rotor-health" / "numba" / h.hexdigest()[:16]
@@ -379,6 +384,7 @@ class _Decorator(Protocol):
 
 jit: _Decorator
 pjit: _Decorator
+ijit: _Decorator
 prange: Callable[..., Any]
 try:  # The compiler is a dependency of the emulator's extra, not of the service.
     if not _jit_wanted():
@@ -392,6 +398,14 @@ try:  # The compiler is a dependency of the emulator's extra, not of the service
     # A dispatcher is called like the function it compiles (numba's stubs say Dispatcher).
     jit = cast(_Decorator, _numba.njit(cache=True, nogil=True, error_model="numpy"))
     pjit = cast(_Decorator, _numba.njit(cache=True, nogil=True, parallel=True, error_model="numpy"))
+    # Inlined into the caller by numba: the step's parts (the controller's loops, the
+    # slow update, a rotor's step, the mixer), called from the step loop, each call
+    # passing its arrays (numba's calling convention: seven words per array) and
+    # checking a status; LLVM inlined some of them, not all.
+    ijit = cast(
+        _Decorator,
+        _numba.njit(cache=True, nogil=True, error_model="numpy", inline="always"),
+    )
     prange = _numba.prange
 except ImportError:
     COMPILED = False
@@ -401,6 +415,7 @@ except ImportError:
         return f
 
     pjit = jit
+    ijit = jit
     prange = range
 
 
