@@ -31,6 +31,7 @@ from rotorlink.dialect import COMPANION_COMPONENT_ID, MAV_CMD_USER_1, mavlink
 
 __all__ = [
     "ENV",
+    "FLIGHT_SPEEDUP",
     "CompanionRun",
     "RelayFlight",
     "ServiceProc",
@@ -40,6 +41,25 @@ __all__ = [
 ]
 
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+
+def _flight_speedup() -> float:
+    raw = os.environ.get("RH_TEST_SPEEDUP", "2")
+    try:
+        value = float(raw)
+    except ValueError:
+        raise ValueError(f"RH_TEST_SPEEDUP must be a number, got {raw!r}") from None
+    if not 0.1 <= value <= 50.0:
+        raise ValueError(f"RH_TEST_SPEEDUP must be within 0.1-50, got {value:g}")
+    return value
+
+
+#: Simulated seconds per wall second of the flight tests (the emulator's ``--speedup``):
+#: one figure for all of them, ``RH_TEST_SPEEDUP`` in the environment overrides it.
+#: What a loaded 2-core machine holds with three flights side by side (``make test``'s
+#: workers) is in the README ("How fast the tests fly"); the
+#: end-of-run summary names every emulator run that slipped its clock anyway.
+FLIGHT_SPEEDUP: float = _flight_speedup()
 
 
 def companion_cmd(*args: str) -> list[str]:
@@ -89,7 +109,7 @@ class RelayFlight:
     """An emulator flying with a ground station, its companion link through a relay."""
 
     tmp: Path
-    speedup: float = 2.0
+    speedup: float = FLIGHT_SPEEDUP
     seed: int = 3
     noise: str = "realistic"
     profile: LinkProfile = CLEAN

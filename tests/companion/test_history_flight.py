@@ -53,9 +53,6 @@ from tests.conftest import MqttBroker
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(2400)]
 
-#: Simulated seconds per wall second: what the other flight tests use on a loaded
-#: 2-core machine (tests/reliability/conftest.py says why not 3).
-SPEEDUP = 2.0
 #: Short sessions (10 s of excitation instead of 20), for the baseline and the service
 #: alike: the baseline's spreads are then those of the sessions it judges.
 SESSION_TOML = "[session]\nmeasure_s = 20.0\n"
@@ -236,7 +233,7 @@ def test_friction_on_all_rotors_over_many_sessions_is_a_global_change(
     cfg = tmp_path / "session.toml"
     cfg.write_text(SESSION_TOML)
     rng = random.Random(WEATHER_SEED)
-    flight = RelayFlight(tmp_path, speedup=SPEEDUP, seed=3, noise="paper")
+    flight = RelayFlight(tmp_path, seed=3, noise="paper")
     healthy: list[Flown] = []
     faulty: list[Flown] = []
     try:

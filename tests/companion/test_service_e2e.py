@@ -23,14 +23,14 @@ from typing import Any
 
 import pytest
 
-from harness.flight import companion_cmd, run_companion, set_param
+from harness.flight import FLIGHT_SPEEDUP, companion_cmd, run_companion, set_param
 from harness.mavclient import REPO, MavClient, free_udp_port
 from rotorlink.dialect import COMPANION_COMPONENT_ID, MODE_DIAG_HOVER, MODE_POSHOLD, mavlink
 from sitl_sim.params import friction_for_fraction
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(240)]
 
-SPEEDUP = 2.0
+SPEEDUP = FLIGHT_SPEEDUP
 #: These tests prove the plumbing end to end (real UDP, real CLI, real routing) with
 #: verdicts that come out of the model. Detection rates at the ``realistic`` preset
 #: are measured by the Monte Carlo campaign (sitl_sim.campaign), not asserted here:

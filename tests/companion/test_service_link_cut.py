@@ -28,7 +28,7 @@ def _vehicle_time_after(gcs: Any, wall_s: float) -> float:
 
 
 def test_link_cut_mid_session_aborts_and_the_vehicle_is_back_in_poshold(tmp_path: Path) -> None:
-    flight = RelayFlight(tmp_path, speedup=2.0, noise="paper")
+    flight = RelayFlight(tmp_path, noise="paper")
     try:
         flight.start_emulator()
         flight.take_off()

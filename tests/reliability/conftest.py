@@ -12,13 +12,14 @@ from collections.abc import Iterator
 
 import pytest
 
-from harness.flight import RelayFlight
+from harness.flight import FLIGHT_SPEEDUP, RelayFlight
 from harness.relay import CLEAN
 
-#: Simulated seconds per wall second: 2 is reliable on a loaded 2-core machine; 3 is
-#: not (measured: the emulator slipped its clock by ~1 s several times per session,
-#: the excitation lost coherence and sessions went inconclusive or mislocalised).
-SPEEDUP = 2.0
+#: Simulated seconds per wall second (harness.flight.FLIGHT_SPEEDUP). History: 2 was
+#: reliable on a loaded 2-core machine and 3 was not (measured before the compiled
+#: physics: the emulator slipped its clock by ~1 s several times per session, the
+#: excitation lost coherence and sessions went inconclusive or mislocalised).
+SPEEDUP = FLIGHT_SPEEDUP
 
 #: Session length for the tests that exercise the session's life cycle (dropout,
 #: reboot, fuzz, signing) rather than its detection power: 10 s of excitation instead
