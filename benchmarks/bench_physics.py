@@ -27,6 +27,7 @@ same except for the step's ``ops`` argument, handled here).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import subprocess
@@ -37,7 +38,9 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _reference import ROOT, reference_tree, tree_env
+
 #: The last commit whose model ran interpreted (before the compiled kernel).
 REFERENCE_REV = "477e611"
 
@@ -118,7 +121,7 @@ def _run(tree: Path, args: list[str], env: dict[str, str] | None = None) -> dict
     out = subprocess.run(
         [sys.executable, str(Path(__file__).resolve()), *args],
         cwd=tree,
-        env={**os.environ, "PYTHONPATH": str(tree), **(env or {})},
+        env=tree_env(tree, **(env or {})),
         check=True,
         capture_output=True,
         text=True,
@@ -163,17 +166,10 @@ def main(argv: list[str] | None = None) -> int:
 
     figures = ["--measure-only", "--vehicles", str(args.vehicles), "--seconds", str(args.seconds)]
     best: dict[str, dict[str, float]] = {"this": {}, "reference": {}}
-    with tempfile.TemporaryDirectory() as tmp:
+    with contextlib.ExitStack() as stack:
         ref_tree = None
         if args.reference != "none":
-            ref_tree = Path(tmp) / "ref"
-            ref_tree.mkdir()
-            archive = subprocess.run(
-                ["git", "-C", str(ROOT), "archive", args.reference, "sitl_sim", "companion"],
-                check=True,
-                capture_output=True,
-            ).stdout
-            subprocess.run(["tar", "-x", "-C", str(ref_tree)], input=archive, check=True)
+            ref_tree = stack.enter_context(reference_tree(args.reference, "sitl_sim", "companion"))
         for _ in range(args.rounds):
             for label, tree in (("this", ROOT), ("reference", ref_tree)):
                 if tree is None:
