@@ -109,6 +109,8 @@ class UdpLink(Link):
         loop = self._loop
         if next_poll_s is not None and loop is not None and not self._closed:
             # The poller reads from now on; the link only steps in if it stops.
+            # (A timer re-armed per poll, not one that fires and checks the promise:
+            # that one woke the loop by itself between a 60 Hz poller's wake-ups.)
             self._unwatch()
             if self._timer is not None:
                 self._timer.cancel()
@@ -146,30 +148,33 @@ class UdpLink(Link):
         sock = self._sock
         if sock is None:
             return 0
-        n = 0
-        while n < _MAX_DATAGRAMS_PER_READ:
+        # First every read, then every datagram's decoding, in arrival order: the
+        # system calls in between evicted the decoder's code and data from the caches
+        # each time, which cost more than the decoding itself (at 580 datagrams/s).
+        received: list[tuple[bytes, Any]] = []
+        recvfrom = sock.recvfrom
+        while len(received) < _MAX_DATAGRAMS_PER_READ:
             try:
-                data, addr = sock.recvfrom(_MAX_DATAGRAM_BYTES)
+                received.append(recvfrom(_MAX_DATAGRAM_BYTES))
             except (BlockingIOError, InterruptedError):
                 break
             except OSError as exc:
                 # ICMP port-unreachable while the peer is not up yet: normal, keep going.
                 _log.debug("%s: %s", self.name, exc)
                 break
-            n += 1
-            self._on_datagram(data, addr)
-        if n:
-            self.stats.reads += 1
-        return n
-
-    def _on_datagram(self, data: bytes, addr: Any) -> None:
-        if self._codec.buf_len() > 0:
-            # A datagram carries whole frames: a truncated one left by the previous
-            # datagram must not swallow the start of this one.
-            self.stats.bad += 1
-            self._reset_parser()
-        if self.feed(data, datagram=True) and self._url.scheme == "udpin":
-            self._peer = addr
+        if not received:
+            return 0
+        self.stats.reads += 1
+        codec, feed, learn = self._codec, self.feed, self._url.scheme == "udpin"
+        for data, addr in received:
+            if codec.buf_len() > 0:
+                # A datagram carries whole frames: a truncated one left by the previous
+                # datagram must not swallow the start of this one.
+                self.stats.bad += 1
+                self._reset_parser()
+            if feed(data, datagram=True) and learn:
+                self._peer = addr
+        return len(received)
 
     def _write(self, frame: bytes) -> bool:
         sock = self._sock
