@@ -94,41 +94,86 @@ IDLE_BATCH_S = 0.05
 SHUTDOWN_MODE_TIMEOUT_S = 2.0
 
 
-class _Waker:
-    """Sleep until a deadline or an explicit :meth:`wake`, whichever comes first.
+class _TimerLoop:
+    """Run a ``step()`` again and again from event-loop timers; ``step`` returns the delay
+    [s] to its next run. :meth:`wake` brings the next run forward to now (or to
+    ``not_before``).
 
-    What ``asyncio.timeout`` + ``Event.wait`` do, without their cancellation: a
-    timeout there cancels the task and turns the CancelledError into a TimeoutError,
-    which at 50 wake-ups per second was a measurable part of the service's CPU.
-    A wake before the sleep is not lost: the next sleep returns at once.
+    A coroutine that sleeps costs two event-loop passes per wake-up (the timer
+    resolves a future, then the task's step is scheduled); a timer callback costs
+    one. At the 60 Hz of the offsets that was a tenth of the service's CPU.
+    :meth:`run` is the coroutine a TaskGroup holds: it never returns, raises what
+    ``step`` raised, and cancels the timer when cancelled. A wake is never lost: one
+    during a step, or before :meth:`run`, makes the next run come at once.
     """
 
     def __init__(self) -> None:
-        self._pending = False
-        self._fut: asyncio.Future[None] | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._step: Callable[[], float] | None = None
+        self._done: asyncio.Future[None] | None = None
+        self._timer: asyncio.TimerHandle | None = None
+        #: Loop time of the next run (inf: none scheduled).
+        self._next_at = math.inf
+        self._stepping = False
+        self._woken = False
 
-    def wake(self) -> None:
-        self._pending = True
-        fut = self._fut
-        if fut is not None and not fut.done():
-            fut.set_result(None)
+    async def run(self, step: Callable[[], float], first_delay_s: float) -> None:
+        """Run ``step`` first after ``first_delay_s`` (at once if woken meanwhile), then
+        after each delay it returns, until cancelled or ``step`` raises."""
+        loop = self._loop = asyncio.get_running_loop()
+        self._step = step
+        done = self._done = loop.create_future()
+        self._schedule(loop.time() + (0.0 if self._woken else max(first_delay_s, 0.0)))
+        try:
+            await done
+        finally:
+            self._cancel_timer()
+            self._loop = self._step = self._done = None
 
-    async def sleep(self, delay_s: float) -> None:
-        if not self._pending and delay_s > 0:
-            loop = asyncio.get_running_loop()
-            fut = self._fut = loop.create_future()
-            timer = loop.call_later(delay_s, _resolve, fut)
-            try:
-                await fut
-            finally:
-                timer.cancel()
-                self._fut = None
-        self._pending = False
+    def wake(self, not_before: float | None = None) -> None:
+        """Run the step now, or at loop time ``not_before``, if that is sooner than planned."""
+        loop = self._loop
+        if loop is None or self._stepping:
+            self._woken = True  # taken at the end of this step, or by run()
+            return
+        at = loop.time() if not_before is None else not_before
+        if at < self._next_at - _WAKE_SLACK_S:
+            self._schedule(at)
+
+    def _schedule(self, at: float) -> None:
+        loop = self._loop
+        assert loop is not None
+        self._cancel_timer()
+        self._next_at = at
+        self._timer = loop.call_at(at, self._fire)
+
+    def _cancel_timer(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+        self._next_at = math.inf
+
+    def _fire(self) -> None:
+        self._timer = None
+        self._next_at = math.inf
+        done, loop, step = self._done, self._loop, self._step
+        if done is None or loop is None or step is None or done.done():
+            return
+        self._stepping, self._woken = True, False
+        try:
+            delay_s = step()
+        except Exception as exc:  # ends run() with it, as a failing task would end
+            done.set_exception(exc)
+            return
+        finally:
+            self._stepping = False
+        self._schedule(loop.time() + (0.0 if self._woken else max(delay_s, 0.0)))
+        self._woken = False
 
 
-def _resolve(fut: asyncio.Future[None]) -> None:
-    if not fut.done():
-        fut.set_result(None)
+#: A wake this little sooner than the planned run does not re-arm the timer [s]
+#: (each report of a callback transport asks for the same batch deadline).
+_WAKE_SLACK_S = 1e-4
 
 
 class RotorHealthService:
@@ -162,7 +207,7 @@ class RotorHealthService:
         self.report_count = 0
         self.latest: SessionReport | None = None
         self._report_event = asyncio.Event()
-        self._waker = _Waker()
+        self._pump = _TimerLoop()
         self._tg: asyncio.TaskGroup | None = None
         self._mode_task: asyncio.Task[None] | None = None
         self._last_text: tuple[float, str] | None = None
@@ -334,45 +379,52 @@ class RotorHealthService:
         ``ACTIVE_TICK_S`` while otherwise active, ``IDLE_TICK_S`` when idle) and reads
         the UDP socket then; the kernel holds the datagrams in between. Links that deliver from
         callbacks (TCP, serial, in-memory) wake the loop on reports instead, at
-        most every ``REPORT_BATCH_S`` (``IDLE_BATCH_S`` when idle).
+        most every ``REPORT_BATCH_S`` (``IDLE_BATCH_S`` when idle). Each pass runs
+        from an event-loop timer (:class:`_TimerLoop`), not from a sleeping task.
         """
         pollable = vehicle.pollable
-        waker = self._waker
+        loop = asyncio.get_running_loop()
         next_auto = 0.0
         last_pass = -math.inf
-        with vehicle.subscribe(on_push=None if pollable else waker.wake) as reports:
-            while True:
-                now = self._clock()
-                active = self.session.active
-                deadline = self.session.next_deadline_s(now)
-                delay = IDLE_TICK_S if deadline is None else min(deadline - now, ACTIVE_TICK_S)
-                if pollable or not len(reports):
-                    await waker.sleep(delay)
-                if not pollable and len(reports):
-                    # Reports wake the loop; let a batch gather before handling it.
-                    batch_s = REPORT_BATCH_S if active else IDLE_BATCH_S
-                    hold_s = min(last_pass + batch_s, now + delay) - self._clock()
-                    if hold_s > 0:
-                        await asyncio.sleep(hold_s)
-                last_pass = self._clock()
-                if pollable:
-                    busy = self.session.active
-                    vehicle.poll(next_poll_s=ACTIVE_TICK_S if busy else IDLE_TICK_S)
-                # Caught up with the link here: its silences are measured to this read,
-                # not to the tick below (a stall in between is ours, not the link's).
-                self.session.monitor.link_read(self._clock())
-                for rep in reports.take_all():
-                    if isinstance(rep, CommandRequest):
-                        self._on_command(vehicle, rep)
-                        continue
-                    if isinstance(rep, StatusTextReport):
-                        self._last_text = (rep.received_s, rep.text)
-                    self._execute(self.session.handle(rep))
-                now = self._clock()
-                self._execute(self.session.tick(now))
-                if now >= next_auto:
-                    next_auto = now + 1.0
-                    self._maybe_auto_start(now)
+
+        def delay_s(now: float) -> float:
+            deadline = self.session.next_deadline_s(now)
+            return IDLE_TICK_S if deadline is None else min(deadline - now, ACTIVE_TICK_S)
+
+        def on_push() -> None:
+            # Reports wake the loop; let a batch gather before handling it.
+            batch_s = REPORT_BATCH_S if self.session.active else IDLE_BATCH_S
+            pump.wake(not_before=loop.time() + max(0.0, last_pass + batch_s - self._clock()))
+
+        def step() -> float:
+            nonlocal next_auto, last_pass
+            last_pass = self._clock()
+            session = self.session
+            if pollable:
+                vehicle.poll(next_poll_s=ACTIVE_TICK_S if session.active else IDLE_TICK_S)
+            # Caught up with the link here: its silences are measured to this read,
+            # not to the tick below (a stall in between is ours, not the link's).
+            session.monitor.link_read(self._clock())
+            handle, execute = session.handle, self._execute
+            for rep in reports.take_all():
+                if isinstance(rep, CommandRequest):
+                    self._on_command(vehicle, rep)
+                    continue
+                if isinstance(rep, StatusTextReport):
+                    self._last_text = (rep.received_s, rep.text)
+                actions = handle(rep)
+                if actions:
+                    execute(actions)
+            now = self._clock()
+            self._execute(session.tick(now))
+            if now >= next_auto:
+                next_auto = now + 1.0
+                self._maybe_auto_start(now)
+            return delay_s(self._clock())
+
+        pump = self._pump
+        with vehicle.subscribe(on_push=None if pollable else on_push) as reports:
+            await pump.run(step, delay_s(self._clock()))
 
     async def _repeat_named_values(self, vehicle: Vehicle) -> None:
         while True:
@@ -409,7 +461,7 @@ class RotorHealthService:
                 session_started_event(self.vehicle_name, self._started_utc, trigger=trigger.value)
             )
         self._execute(actions)
-        self._waker.wake()
+        self._pump.wake()
         return True
 
     def _maybe_auto_start(self, now: float) -> None:
