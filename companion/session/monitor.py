@@ -117,12 +117,12 @@ class VehicleMonitor:
         if isinstance(report, EscReport):
             self._observe_time(report.received_s, report.time_s)
             self.last_fresh = self.fresh_mask(report, record=True)
-            for i in range(min(self._n, len(report.rpm))):
-                rpm = report.rpm[i]
+            seen, valid, received_s = self._esc_seen_s, self._esc_valid_s, report.received_s
+            for i, rpm in enumerate(report.rpm[: self._n]):
                 if math.isfinite(rpm):
-                    self._esc_seen_s[i] = report.received_s
+                    seen[i] = received_s
                     if rpm > 0.0:
-                        self._esc_valid_s[i] = report.received_s
+                        valid[i] = received_s
         elif isinstance(report, ActuatorReport):
             self._observe_time(report.received_s, report.time_s)
         elif isinstance(report, AttitudeReport):
@@ -186,17 +186,20 @@ class VehicleMonitor:
         sample times feed :meth:`esc_rate_hz`.
         """
         out: list[bool] = []
-        n = min(self._n, len(report.rpm), len(report.current_a), len(report.voltage_v))
+        rpms, currents, voltages = report.rpm, report.current_a, report.voltage_v
+        n = min(self._n, len(rpms), len(currents), len(voltages))
         counts = report.sample_count
+        last = self._esc_last
         for i in range(n):
+            rpm = rpms[i]
             if len(counts) > i:
                 # The ESC's own packet counter: a repeat of every value is still a sample.
                 key: tuple[float, float, float] = (float(counts[i]), 0.0, 0.0)
             else:
-                key = (report.rpm[i], report.current_a[i], report.voltage_v[i])
-            fresh = key != self._esc_last[i] and math.isfinite(report.rpm[i])
+                key = (rpm, currents[i], voltages[i])
+            fresh = key != last[i] and math.isfinite(rpm)
             if record and fresh:
-                self._esc_last[i] = key
+                last[i] = key
                 self._esc_fresh_v[i].append(report.time_s)
             out.append(fresh)
         return tuple(out)

@@ -215,6 +215,12 @@ class FrameDecoder:
             return None
         return checked[1], data[5], data[6], checked[3]
 
+    def values(self, data: bytes) -> tuple[Any, ...] | None:
+        """:meth:`decode_values`' ``values`` alone (the header's addresses are
+        ``data[5]`` and ``data[6]``), else None: one tuple fewer per message."""
+        checked = self._checked(data)
+        return None if checked is None else checked[3]
+
     def decode(self, data: bytes) -> Any | None:
         """The message in ``data``, or None when ``data`` is not exactly one plain frame."""
         checked = self._checked(data)

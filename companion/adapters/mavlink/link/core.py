@@ -191,16 +191,18 @@ class Link:
 
     def _feed_frame(self, data: bytes) -> int:
         """One whole frame (or what should be one): the fast decoder, else pymavlink."""
-        if self._values_receivers and len(data) > 10:
-            values_receiver = self._values_receivers.get(data[7] | (data[8] << 8) | (data[9] << 16))
+        receivers = self._values_receivers
+        if receivers and len(data) > 10:
+            msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
+            values_receiver = receivers.get(msg_id)
             if values_receiver is not None:
-                got = self._fast.decode_values(data)
-                if got is not None:
+                values = self._fast.values(data)
+                if values is not None:
                     self.stats.received += 1
                     try:
-                        values_receiver(got[1], got[2], got[3])
+                        values_receiver(data[5], data[6], values)
                     except Exception:  # the receiver's bug must not kill the transport
-                        _log.exception("%s: values receiver failed on id %d", self.name, got[0])
+                        _log.exception("%s: values receiver failed on id %d", self.name, msg_id)
                     return 1
         msg = self._fast.decode(data)
         if msg is not None:

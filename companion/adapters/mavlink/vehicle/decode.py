@@ -226,8 +226,12 @@ class _Decoder(_Commands):
         return now if src_component == AUTOPILOT_COMPONENT_ID else None
 
     def _esc_status_values(self, src_system: int, src_component: int, v: tuple[Any, ...]) -> None:
-        now = self._accept_values(ID_ESC_STATUS, src_system, src_component)
-        if now is None:
+        # _accept_values written out: this runs 250 times a second.
+        now = self._clock()
+        if src_system != self.system_id:
+            return
+        self._last_seen_s[ID_ESC_STATUS] = now
+        if src_component != AUTOPILOT_COMPONENT_ID:
             return
         index, time_usec, rpm, voltage, current = self._esc_at
         self._esc_status(now, v[index], v[time_usec], v[rpm], v[voltage], v[current])
@@ -261,8 +265,11 @@ class _Decoder(_Commands):
     def _actuator_output_values(
         self, src_system: int, src_component: int, v: tuple[Any, ...]
     ) -> None:
-        now = self._accept_values(ID_ACTUATOR_OUTPUT_STATUS, src_system, src_component)
-        if now is None:
+        now = self._clock()  # _accept_values written out, as above
+        if src_system != self.system_id:
+            return
+        self._last_seen_s[ID_ACTUATOR_OUTPUT_STATUS] = now
+        if src_component != AUTOPILOT_COMPONENT_ID:
             return
         time_usec, actuator = self._act_at
         self._actuator_output(now, v[time_usec], v[actuator])

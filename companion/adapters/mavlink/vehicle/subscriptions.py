@@ -58,6 +58,9 @@ class Subscription:
         self._hard_cap = maxsize + 1024
         self._kinds = kinds
         self._wakeup = asyncio.Event()
+        #: Mirrors ``_wakeup.is_set()``: a push sets the event only when it is clear
+        #: (Event.set per report was a call per message at 500 msg/s).
+        self._signalled = False
         self._on_push = on_push
         self._closed = False
         self._on_close = on_close
@@ -76,7 +79,9 @@ class Subscription:
                 items.popleft()
                 self.dropped += 1
         items.append(report)
-        self._wakeup.set()
+        if not self._signalled:
+            self._signalled = True
+            self._wakeup.set()
         if self._on_push is not None:
             self._on_push()
 
@@ -143,6 +148,7 @@ class Subscription:
         while not self._items:
             if self._closed:
                 raise LinkError("subscription closed")
+            self._signalled = False
             self._wakeup.clear()
             await self._wakeup.wait()
 
@@ -157,6 +163,7 @@ class Subscription:
         """Stop receiving; queued reports can still be read."""
         if not self._closed:
             self._closed = True
+            self._signalled = True
             self._wakeup.set()
             self._on_close(self)
 
