@@ -37,6 +37,7 @@ Where the caps come from:
 from __future__ import annotations
 
 import math
+import operator
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -165,6 +166,9 @@ class NullSpaceAmplitude:
         if norm2 <= 0:
             raise ValueError("pattern must not be zero")
         self._p = p / norm2
+        #: The same weights as Python floats: the per-sample projection is a 4-term
+        #: dot product, which numpy's array set-up made ten times dearer (250 Hz).
+        self._p_list: tuple[float, ...] = tuple(float(w) for w in self._p)
         self._w = 2.0 * math.pi * frequency_hz
         self._window_s = window_s
         self._t: deque[float] = deque()
@@ -172,9 +176,10 @@ class NullSpaceAmplitude:
 
     def add(self, time_s: float, command: Sequence[float]) -> None:
         """One applied-command sample at vehicle time ``time_s``."""
-        if len(command) < len(self._p) or not math.isfinite(time_s):
+        weights = self._p_list
+        if len(command) < len(weights) or not math.isfinite(time_s):
             return
-        c = float(np.dot(self._p, np.asarray(command[: len(self._p)], dtype=float)))
+        c = sum(map(operator.mul, weights, map(float, command)), 0.0)
         if not math.isfinite(c):
             return
         self._t.append(time_s)

@@ -190,6 +190,17 @@ class VehicleMonitor:
         n = min(self._n, len(rpms), len(currents), len(voltages))
         counts = report.sample_count
         last = self._esc_last
+        isfinite = math.isfinite
+        if not counts:
+            # ESC_STATUS (no packet counters): the keys are the value triples, built by
+            # zip in one go (this runs for every ESC report, 250 times a second).
+            for i, triple in enumerate(zip(rpms[:n], currents, voltages, strict=False)):
+                fresh = triple != last[i] and isfinite(triple[0])
+                if record and fresh:
+                    last[i] = triple
+                    self._esc_fresh_v[i].append(report.time_s)
+                out.append(fresh)
+            return tuple(out)
         for i in range(n):
             rpm = rpms[i]
             if len(counts) > i:
@@ -197,7 +208,7 @@ class VehicleMonitor:
                 key: tuple[float, float, float] = (float(counts[i]), 0.0, 0.0)
             else:
                 key = (rpm, currents[i], voltages[i])
-            fresh = key != last[i] and math.isfinite(rpm)
+            fresh = key != last[i] and isfinite(rpm)
             if record and fresh:
                 last[i] = key
                 self._esc_fresh_v[i].append(report.time_s)
@@ -278,6 +289,15 @@ class VehicleMonitor:
         silent link is :meth:`heartbeat_fresh`'s to report).
         """
         timeout = self._cfg.esc_timeout_s
+        rx_s = self._rx_s
+        # Every ESC fresh and turning (what each session tick finds): nothing to say.
+        # A never-seen ESC (-inf) fails the test (inf or NaN is not <= the timeout).
+        if (
+            self._n
+            and all(rx_s - s <= timeout for s in self._esc_seen_s)
+            and all(rx_s - s <= timeout for s in self._esc_valid_s)
+        ):
+            return []
         stale = [i + 1 for i in range(self._n) if self._stale(self._esc_seen_s[i], timeout)]
         if len(stale) == self._n:
             never = all(s == -math.inf for s in self._esc_seen_s)
