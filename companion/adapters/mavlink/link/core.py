@@ -10,7 +10,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Final
 
-from companion.adapters.mavlink.fastpath import FrameDecoder, split_frames
+from companion.adapters.mavlink.fastpath import FrameDecoder, FrameEncoder, split_frames
 from companion.adapters.mavlink.signing import enable_signing, signing_timestamp
 from companion.errors import LinkError
 from rotorlink.dialect import COMPANION_COMPONENT_ID, mavlink, new_codec
@@ -102,6 +102,7 @@ class Link:
         self._receiver: Callable[[Any], None] | None = None
         self._values_receivers: dict[int, ValuesReceiver] = {}
         self._fast = FrameDecoder()
+        self._fast_out = FrameEncoder()
         self._closed = False
         self._closed_event = asyncio.Event()
         self._error: LinkError | None = None
@@ -155,6 +156,32 @@ class Link:
         if self._closed:
             raise LinkError(f"{self.name}: link is closed") from self._error
         frame = self.encode(msg)
+        if self._write(frame):
+            self.stats.sent += 1
+            self.stats.bytes_sent += len(frame)
+            return True
+        self.stats.send_failed += 1
+        return False
+
+    def send_fields(self, msg_id: int, fields: dict[str, Any]) -> bool:
+        """Send message ``msg_id`` with ``fields`` (every field by name) now, as
+        :meth:`send_nowait` would send the message object: the same bytes, without
+        building one on an unsigned link (the service's 60 Hz offsets).
+
+        Raises
+        ------
+        LinkError
+            The link is closed.
+        """
+        codec = self._codec
+        if self._signed:
+            return self.send_nowait(mavlink.mavlink_map[msg_id](**fields))
+        if self._closed:
+            raise LinkError(f"{self.name}: link is closed") from self._error
+        frame = self._fast_out.encode(
+            msg_id, codec.seq, codec.srcSystem, codec.srcComponent, fields
+        )
+        codec.seq = (codec.seq + 1) % 256
         if self._write(frame):
             self.stats.sent += 1
             self.stats.bytes_sent += len(frame)

@@ -11,6 +11,7 @@ from rotorlink.dialect import ACTUATOR_GROUP_DIAG, AUTOPILOT_COMPONENT_ID, mavli
 
 #: SET_POSITION_TARGET_LOCAL_NED.type_mask: position and yaw rate used, the rest ignored.
 POSITION_YAW_RATE_TYPE_MASK: Final = 1528
+_ID_SET_ACTUATOR_CONTROL_TARGET: Final = mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET
 
 
 class _Senders(_VehicleState):
@@ -46,14 +47,18 @@ class _Senders(_VehicleState):
         if self.system_id is None:
             return False
         controls = [float(v) for v in offsets] + [0.0] * (8 - len(offsets))
-        msg = self._link.codec.set_actuator_control_target_encode(
-            int(self.uptime_s() * 1e6),
-            ACTUATOR_GROUP_DIAG,
-            self.system_id,
-            AUTOPILOT_COMPONENT_ID,
-            controls,
-        )
-        return self._send(msg)
+        fields = {
+            "time_usec": int(self.uptime_s() * 1e6),
+            "group_mlx": ACTUATOR_GROUP_DIAG,
+            "target_system": self.system_id,
+            "target_component": AUTOPILOT_COMPONENT_ID,
+            "controls": controls,
+        }
+        # Packed without a message object (the same bytes): 60 times a second.
+        try:
+            return self._link.send_fields(_ID_SET_ACTUATOR_CONTROL_TARGET, fields)
+        except LinkError:
+            return False
 
     def send_position_target(
         self, x_m: float, y_m: float, z_m: float, yaw_rate_rad_s: float

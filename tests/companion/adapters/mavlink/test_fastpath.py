@@ -8,7 +8,8 @@ from typing import Any
 
 import pytest
 
-from companion.adapters.mavlink.fastpath import FrameDecoder, split_frames
+from companion.adapters.mavlink.fastpath import FrameDecoder, FrameEncoder, split_frames
+from companion.adapters.mavlink.link import Link
 from companion.adapters.mavlink.signing import enable_signing
 from rotorlink.dialect import mavlink, new_codec
 
@@ -136,3 +137,52 @@ def test_link_feed_decodes_every_frame_of_a_multi_frame_datagram_on_the_fast_pat
     v1 = tx.attitude_encode(9, 0.1, 0.2, 0.3, 0, 0, 0).pack(tx, force_mavlink1=True)
     assert link.feed(v1 + frames[0], datagram=True) == 2
     assert calls[-1] == v1 + frames[0]
+
+
+@pytest.mark.parametrize("zero", [False, True])
+@pytest.mark.parametrize("msg_id", sorted(mavlink.mavlink_map))
+def test_fast_encode_equals_pymavlink(msg_id: int, zero: bool) -> None:
+    cls = mavlink.mavlink_map[msg_id]
+    args = _args(cls, msg_id, zero)
+    tx = new_codec(42, 17)
+    tx.seq = 99
+    frame = cls(*args).pack(tx)
+    fields = dict(zip(cls.fieldnames, args, strict=True))
+    assert FrameEncoder().encode(msg_id, 99, 42, 17, fields) == frame
+
+
+def test_link_send_fields_sends_what_send_nowait_sends_signed_or_not() -> None:
+    sent: list[bytes] = []
+
+    class Capture(Link):
+        def _write(self, frame: bytes) -> bool:
+            sent.append(frame)
+            return True
+
+    msg_id = mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET
+    fields = {
+        "time_usec": 123_456,
+        "group_mlx": 3,
+        "target_system": 1,
+        "target_component": 1,
+        "controls": [0.01, -0.02, 0.03, -0.04, 0.0, 0.0, 0.0, 0.0],
+    }
+    for key in (None, hashlib.sha256(b"k").digest()):
+        sent.clear()
+        link = Capture(source_system=7, signing_key=key)
+        assert link.send_fields(msg_id, fields)
+        assert link.send_nowait(link.codec.set_actuator_control_target_encode(**fields))
+        assert link.stats.sent == 2 and link.codec.seq == 2
+        first, second = sent
+        if key is None:
+            # The same bytes but for the sequence number (and so the CRC).
+            assert first[4] == 0 and second[4] == 1
+            assert first[:4] + first[5:-2] == second[:4] + second[5:-2]
+        else:
+            assert first[2] & mavlink.MAVLINK_IFLAG_SIGNED  # signed: pymavlink's frames
+        rx = new_codec(1, 1)
+        if key is not None:
+            enable_signing(rx, key)
+        got = [m for f in sent for m in (rx.parse_buffer(f) or [])]
+        assert [m.get_type() for m in got] == ["SET_ACTUATOR_CONTROL_TARGET"] * 2
+        assert got[0].to_dict() == got[1].to_dict()
