@@ -104,7 +104,8 @@ class _TimerLoop:
     one. At the 60 Hz of the offsets that was a tenth of the service's CPU.
     :meth:`run` is the coroutine a TaskGroup holds: it never returns, raises what
     ``step`` raised, and cancels the timer when cancelled. A wake is never lost: one
-    during a step, or before :meth:`run`, makes the next run come at once.
+    before :meth:`run` makes the first run come at once, one during a step brings the
+    next run forward to the time it asked for.
     """
 
     def __init__(self) -> None:
@@ -115,7 +116,8 @@ class _TimerLoop:
         #: Loop time of the next run (inf: none scheduled).
         self._next_at = math.inf
         self._stepping = False
-        self._woken = False
+        #: Earliest run a wake asked for during a step or before run() (inf: none).
+        self._wake_at = math.inf
 
     async def run(self, step: Callable[[], float], first_delay_s: float) -> None:
         """Run ``step`` first after ``first_delay_s`` (at once if woken meanwhile), then
@@ -123,7 +125,8 @@ class _TimerLoop:
         loop = self._loop = asyncio.get_running_loop()
         self._step = step
         done = self._done = loop.create_future()
-        self._schedule(loop.time() + (0.0 if self._woken else max(first_delay_s, 0.0)))
+        self._schedule(min(loop.time() + max(first_delay_s, 0.0), self._wake_at))
+        self._wake_at = math.inf
         try:
             await done
         finally:
@@ -133,18 +136,20 @@ class _TimerLoop:
     def wake(self, not_before: float | None = None) -> None:
         """Run the step now, or at loop time ``not_before``, if that is sooner than planned."""
         loop = self._loop
-        if loop is None or self._stepping:
-            self._woken = True  # taken at the end of this step, or by run()
+        if loop is None:
+            self._wake_at = -math.inf  # run() starts at once
             return
         at = loop.time() if not_before is None else not_before
-        if at < self._next_at - _WAKE_SLACK_S:
+        if self._stepping:
+            self._wake_at = min(self._wake_at, at)  # taken at the end of this step
+        elif at < self._next_at - _WAKE_SLACK_S:
             self._schedule(at)
 
     def _schedule(self, at: float) -> None:
         loop = self._loop
         assert loop is not None
         self._cancel_timer()
-        self._next_at = at
+        self._next_at = at = max(at, loop.time())  # -inf: a wake before run()
         self._timer = loop.call_at(at, self._fire)
 
     def _cancel_timer(self) -> None:
@@ -159,7 +164,7 @@ class _TimerLoop:
         done, loop, step = self._done, self._loop, self._step
         if done is None or loop is None or step is None or done.done():
             return
-        self._stepping, self._woken = True, False
+        self._stepping = True
         try:
             delay_s = step()
         except Exception as exc:  # ends run() with it, as a failing task would end
@@ -167,8 +172,8 @@ class _TimerLoop:
             return
         finally:
             self._stepping = False
-        self._schedule(loop.time() + (0.0 if self._woken else max(delay_s, 0.0)))
-        self._woken = False
+        self._schedule(min(loop.time() + max(delay_s, 0.0), self._wake_at))
+        self._wake_at = math.inf
 
 
 #: A wake this little sooner than the planned run does not re-arm the timer [s]

@@ -92,6 +92,29 @@ def test_timer_loop_a_wake_during_the_step_runs_it_again_at_once() -> None:
     _run(main())
 
 
+def test_timer_loop_a_wake_during_the_step_keeps_its_not_before() -> None:
+    async def main() -> None:
+        loop = asyncio.get_running_loop()
+        times: list[float] = []
+        pump = _TimerLoop()
+
+        def step() -> float:
+            times.append(loop.time())
+            if len(times) == 1:
+                # A report pushed while the step runs asks for a batch 0.1 s on.
+                pump.wake(not_before=loop.time() + 0.1)
+            return 5.0
+
+        task = asyncio.create_task(pump.run(step, 0.0))
+        await asyncio.sleep(0.3)
+        assert len(times) == 2 and 0.095 <= times[1] - times[0] < 0.25
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+
+    _run(main())
+
+
 def test_timer_loop_raises_what_its_step_raised_and_leaves_no_timer_behind() -> None:
     async def main() -> None:
         loop = asyncio.get_running_loop()
