@@ -217,16 +217,8 @@ class _Decoder(_Commands):
             now, msg.index, msg.time_usec, msg.rpm[:n], msg.voltage[:n], msg.current[:n]
         )
 
-    def _accept_values(self, msg_id: int, src_system: int, src_component: int) -> float | None:
-        """Local time now if a bare payload passes _handle's filters (in its order)."""
-        now = self._clock()
-        if src_system != self.system_id:
-            return None
-        self._last_seen_s[msg_id] = now
-        return now if src_component == AUTOPILOT_COMPONENT_ID else None
-
     def _esc_status_values(self, src_system: int, src_component: int, v: tuple[Any, ...]) -> None:
-        # _accept_values written out: this runs 250 times a second.
+        # _handle's filters in its order, written out (this runs 250 times a second).
         now = self._clock()
         if src_system != self.system_id:
             return
@@ -265,7 +257,7 @@ class _Decoder(_Commands):
     def _actuator_output_values(
         self, src_system: int, src_component: int, v: tuple[Any, ...]
     ) -> None:
-        now = self._clock()  # _accept_values written out, as above
+        now = self._clock()  # _handle's filters, as above
         if src_system != self.system_id:
             return
         self._last_seen_s[ID_ACTUATOR_OUTPUT_STATUS] = now
