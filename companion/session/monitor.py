@@ -117,12 +117,12 @@ class VehicleMonitor:
         if isinstance(report, EscReport):
             self._observe_time(report.received_s, report.time_s)
             self.last_fresh = self.fresh_mask(report, record=True)
-            for i in range(min(self._n, len(report.rpm))):
-                rpm = report.rpm[i]
+            seen, valid, received_s = self._esc_seen_s, self._esc_valid_s, report.received_s
+            for i, rpm in enumerate(report.rpm[: self._n]):
                 if math.isfinite(rpm):
-                    self._esc_seen_s[i] = report.received_s
+                    seen[i] = received_s
                     if rpm > 0.0:
-                        self._esc_valid_s[i] = report.received_s
+                        valid[i] = received_s
         elif isinstance(report, ActuatorReport):
             self._observe_time(report.received_s, report.time_s)
         elif isinstance(report, AttitudeReport):
@@ -186,17 +186,31 @@ class VehicleMonitor:
         sample times feed :meth:`esc_rate_hz`.
         """
         out: list[bool] = []
-        n = min(self._n, len(report.rpm), len(report.current_a), len(report.voltage_v))
+        rpms, currents, voltages = report.rpm, report.current_a, report.voltage_v
+        n = min(self._n, len(rpms), len(currents), len(voltages))
         counts = report.sample_count
+        last = self._esc_last
+        isfinite = math.isfinite
+        if not counts:
+            # ESC_STATUS (no packet counters): the keys are the value triples, built by
+            # zip in one go (this runs for every ESC report, 250 times a second).
+            for i, triple in enumerate(zip(rpms[:n], currents, voltages, strict=False)):
+                fresh = triple != last[i] and isfinite(triple[0])
+                if record and fresh:
+                    last[i] = triple
+                    self._esc_fresh_v[i].append(report.time_s)
+                out.append(fresh)
+            return tuple(out)
         for i in range(n):
+            rpm = rpms[i]
             if len(counts) > i:
                 # The ESC's own packet counter: a repeat of every value is still a sample.
                 key: tuple[float, float, float] = (float(counts[i]), 0.0, 0.0)
             else:
-                key = (report.rpm[i], report.current_a[i], report.voltage_v[i])
-            fresh = key != self._esc_last[i] and math.isfinite(report.rpm[i])
+                key = (rpm, currents[i], voltages[i])
+            fresh = key != last[i] and isfinite(rpm)
             if record and fresh:
-                self._esc_last[i] = key
+                last[i] = key
                 self._esc_fresh_v[i].append(report.time_s)
             out.append(fresh)
         return tuple(out)
@@ -275,6 +289,15 @@ class VehicleMonitor:
         silent link is :meth:`heartbeat_fresh`'s to report).
         """
         timeout = self._cfg.esc_timeout_s
+        rx_s = self._rx_s
+        # Every ESC fresh and turning (what each session tick finds): nothing to say.
+        # A never-seen ESC (-inf) fails the test (inf or NaN is not <= the timeout).
+        if (
+            self._n
+            and all(rx_s - s <= timeout for s in self._esc_seen_s)
+            and all(rx_s - s <= timeout for s in self._esc_valid_s)
+        ):
+            return []
         stale = [i + 1 for i in range(self._n) if self._stale(self._esc_seen_s[i], timeout)]
         if len(stale) == self._n:
             never = all(s == -math.inf for s in self._esc_seen_s)

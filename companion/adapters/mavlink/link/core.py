@@ -10,7 +10,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Final
 
-from companion.adapters.mavlink.fastpath import FrameDecoder, split_frames
+from companion.adapters.mavlink.fastpath import FrameDecoder, FrameEncoder, split_frames
 from companion.adapters.mavlink.signing import enable_signing, signing_timestamp
 from companion.errors import LinkError
 from rotorlink.dialect import COMPANION_COMPONENT_ID, mavlink, new_codec
@@ -102,6 +102,7 @@ class Link:
         self._receiver: Callable[[Any], None] | None = None
         self._values_receivers: dict[int, ValuesReceiver] = {}
         self._fast = FrameDecoder()
+        self._fast_out = FrameEncoder()
         self._closed = False
         self._closed_event = asyncio.Event()
         self._error: LinkError | None = None
@@ -162,6 +163,32 @@ class Link:
         self.stats.send_failed += 1
         return False
 
+    def send_fields(self, msg_id: int, fields: dict[str, Any]) -> bool:
+        """Send message ``msg_id`` with ``fields`` (every field by name) now, as
+        :meth:`send_nowait` would send the message object: the same bytes, without
+        building one on an unsigned link (the service's 60 Hz offsets).
+
+        Raises
+        ------
+        LinkError
+            The link is closed.
+        """
+        codec = self._codec
+        if self._signed:
+            return self.send_nowait(mavlink.mavlink_map[msg_id](**fields))
+        if self._closed:
+            raise LinkError(f"{self.name}: link is closed") from self._error
+        frame = self._fast_out.encode(
+            msg_id, codec.seq, codec.srcSystem, codec.srcComponent, fields
+        )
+        codec.seq = (codec.seq + 1) % 256
+        if self._write(frame):
+            self.stats.sent += 1
+            self.stats.bytes_sent += len(frame)
+            return True
+        self.stats.send_failed += 1
+        return False
+
     async def send(self, msg: Any) -> bool:
         """Send ``msg``; on stream transports wait while the peer's window is full."""
         ok = self.send_nowait(msg)
@@ -191,16 +218,18 @@ class Link:
 
     def _feed_frame(self, data: bytes) -> int:
         """One whole frame (or what should be one): the fast decoder, else pymavlink."""
-        if self._values_receivers and len(data) > 10:
-            values_receiver = self._values_receivers.get(data[7] | (data[8] << 8) | (data[9] << 16))
+        receivers = self._values_receivers
+        if receivers and len(data) > 10:
+            msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
+            values_receiver = receivers.get(msg_id)
             if values_receiver is not None:
-                got = self._fast.decode_values(data)
-                if got is not None:
+                values = self._fast.values(data)
+                if values is not None:
                     self.stats.received += 1
                     try:
-                        values_receiver(got[1], got[2], got[3])
+                        values_receiver(data[5], data[6], values)
                     except Exception:  # the receiver's bug must not kill the transport
-                        _log.exception("%s: values receiver failed on id %d", self.name, got[0])
+                        _log.exception("%s: values receiver failed on id %d", self.name, msg_id)
                     return 1
         msg = self._fast.decode(data)
         if msg is not None:
