@@ -137,6 +137,31 @@ def bracket(client: MavClient, reply: Any) -> tuple[float, float]:
     return before.time_usec * 1e-6, after.time_usec * 1e-6
 
 
+def clean_stretch(
+    sent_at: Sequence[float], t_from: float, t_to: float
+) -> tuple[tuple[float, float], int]:
+    """The longest stretch of offsets sent without a gap of 3 send periods, within
+    ``[t_from, t_to]`` (vehicle time), and the number of such gaps.
+
+    A starved client leaves gaps in which the vehicle fades the offsets out
+    (DIAG_TIMEOUT), as it must; the excitation is judged where the client kept sending.
+    """
+    sends = np.asarray(sent_at, dtype=float)
+    if sends.size < 2:
+        return (t_from, t_from), 0
+    cuts = np.flatnonzero(np.diff(sends) > 3.0 / OFFSET_RATE_HZ)
+    starts = np.maximum(sends[np.concatenate([[0], cuts + 1])], t_from)
+    ends = np.minimum(sends[np.concatenate([cuts, [sends.size - 1]])], t_to)
+    best = int(np.argmax(ends - starts))
+    return (float(starts[best]), float(ends[best])), int(cuts.size)
+
+
+def stretch_s(sent_at: Sequence[float], t_from: float, t_to: float) -> float:
+    """Length of :func:`clean_stretch` [s of vehicle time]."""
+    (a_s, b_s), _ = clean_stretch(sent_at, t_from, t_to)
+    return b_s - a_s
+
+
 def fly_until(client: MavClient, cond: Callable[[], bool], timeout_s: float) -> None:
     """Pump (sending the companion heartbeat) until ``cond()``; fail after ``timeout_s``."""
     end = time.monotonic() + timeout_s
@@ -239,7 +264,11 @@ def test_flight_diag_hover_and_faults(
     last_hb = 0.0
     next_offset_s = t_diag0
     sent_at: list[float] = []  # vehicle time of each offset, as the client knew it
-    while (t_now := vehicle_now(client)) < t_diag0 + 4.0:
+    # 4 s at least; a client starved by a loaded machine keeps going (up to 12 s) until
+    # it has sent one clean stretch of 1.5 s to judge the amplitude on (see below).
+    while (t_now := vehicle_now(client)) < t_diag0 + 4.0 or (
+        t_now < t_diag0 + 12.0 and stretch_s(sent_at, t_diag0 + 1.0, t_now) < 1.5
+    ):
         if t_now >= next_offset_s:
             client.send(offset_message(t_now))
             sent_at.append(t_now)
@@ -304,16 +333,10 @@ def test_flight_diag_hover_and_faults(
     # gaps in which the vehicle fades the offsets out (DIAG_TIMEOUT), which is the
     # vehicle doing its job, not a lost excitation. The longest stretch without a gap
     # of more than 3 send periods is used; under 1 s (5 periods) is no measurement.
-    sends = np.asarray(sent_at)
-    cuts = np.flatnonzero(np.diff(sends) > 3.0 / OFFSET_RATE_HZ)
-    starts = np.concatenate([[0], cuts + 1])
-    ends = np.concatenate([cuts, [sends.size - 1]])
-    best = int(np.argmax(sends[ends] - sends[starts]))
-    a_s = max(float(sends[starts[best]]), t_diag0 + 1.0)
-    b_s = min(float(sends[ends[best]]), t_last_offset - 0.2)
+    (a_s, b_s), cuts = clean_stretch(sent_at, t_diag0 + 1.0, t_last_offset - 0.2)
     if b_s - a_s < 1.0:
         pytest.skip(
-            f"the client was starved: {cuts.size} send gap(s), longest clean stretch "
+            f"the client was starved: {cuts} send gap(s) in 12 s, longest clean stretch "
             f"{b_s - a_s:.2f} s of vehicle time"
         )
     tw, uw = window(t_act, u_act, a_s, b_s)
@@ -321,7 +344,7 @@ def test_flight_diag_hover_and_faults(
     for amp, _ in amp_phase:
         # Not more than sent (the vehicle clips at DIAG_MAX_AMP), and all of it where the
         # offsets kept coming.
-        assert 0.85 * AMP < amp < 1.1 * AMP, (amp_phase, cuts.size, a_s, b_s)
+        assert 0.85 * AMP < amp < 1.1 * AMP, (amp_phase, cuts, a_s, b_s)
     ph = [p for _, p in amp_phase]
 
     def same(a: float, b: float) -> bool:
