@@ -98,6 +98,9 @@ def soak(sessions: int, speedup: float, swap_every: int) -> int:
                         reasons[v.text[:120]] += 1
                         if reasons[v.text[:120]] == 1:
                             print(f"  session {k + 1}: {v.text}", flush=True)
+                    elif v.verdict in (1, 2):
+                        # No fault is injected: every such verdict is a false alarm.
+                        print(f"  session {k + 1}: FALSE ALARM {v.text}", flush=True)
                     samples.append(proc_figures(svc.pid))
                     # The gcs log grows with every message; keep the bench's own memory flat.
                     if len(flight.gcs.log) > 50_000:
