@@ -2,11 +2,11 @@
 
 docs/DIAGNOSIS.md ("In flight"): the live ratio scattered 0.9-1.7 % from flight to
 flight against 0.36-0.5 % in the batch histories. Measured with
-benchmarks/acdc_alias_study.py: seen at every physics step, the live vehicle
+harness/acdc_alias.py: seen at every physics step, the live vehicle
 (offsets as the companion sends them, 60 Hz zero-order hold, taken at the
 emulator's ~4 ms ticks) and the batch (a sine per step) agree within 0.08 % at
 two densities and two charges; at the 200 Hz instantaneous samples the live
-ratio moves by -2.4 % to +6 % with the offset steps' timing against the
+ratio moves by -8 % to +6 % with the offset steps' timing against the
 sample grid, and by at most 0.12 % with the air and the charge.
 """
 
@@ -16,7 +16,7 @@ import math
 
 import pytest
 
-from benchmarks.acdc_alias_study import fly_batch, fly_live
+from harness.acdc_alias import fly_batch, fly_live
 from sitl_sim.params import Environment
 
 ENVS = (Environment(baro_alt_m=0.0), Environment(baro_alt_m=1500.0))  # ln rho 0, -0.181

@@ -16,7 +16,7 @@ companion's own feature code (``analyse_sessions``) from:
 - ``avg``: current and command averaged over each 5 ms report interval;
 - ``full``: every 1 kHz physics step (no sampling at all).
 
-Run: ``PYTHONPATH=. nice -n 15 .venv/bin/python benchmarks/acdc_alias_study.py``
+Run: ``PYTHONPATH=. nice -n 15 .venv/bin/python -m harness.acdc_alias``
 (about a minute). Figures measured with it are in docs/DIAGNOSIS.md.
 """
 
