@@ -14,7 +14,14 @@ companion's own feature code (``analyse_sessions``) from:
 - ``inst``: the 200 Hz instantaneous samples (what ESC_STATUS and
   ACTUATOR_OUTPUT_STATUS carry, and what the batch records);
 - ``avg``: current and command averaged over each 5 ms report interval;
-- ``full``: every 1 kHz physics step (no sampling at all).
+- ``imean``: current averaged over each interval, command instantaneous;
+- ``full``: every 1 kHz physics step (no sampling at all);
+- ``report``: what the emulator's 200 Hz reports now carry
+  (``SimVehicle.esc_report`` and ``reported_outputs``: each interval's mean
+  current and command, from the integrals the step keeps at 1 kHz).
+
+The batch records each sample interval's mean current and command
+(``sitl_sim.batch``), so ``report`` is the one to compare with it.
 
 Run: ``PYTHONPATH=. nice -n 15 .venv/bin/python -m harness.acdc_alias``
 (about a minute). Figures measured with it are in docs/DIAGNOSIS.md.
@@ -58,6 +65,10 @@ class LiveRecord:
     current_a: NDArray[np.float64]
     voltage_v: NDArray[np.float64]
     command: NDArray[np.float64]
+    #: What the 200 Hz reports carry at every fifth step (``esc_report``,
+    #: ``reported_outputs``: interval means).
+    report_current_a: NDArray[np.float64]
+    report_command: NDArray[np.float64]
 
     def _ratio(self, t, rpm, cur, volt, cmd) -> float:  # type: ignore[no-untyped-def]
         f = analyse_sessions(t, rpm[None], volt[None], cur[None], t, cmd[None], CONFIG)[0]
@@ -76,7 +87,9 @@ class LiveRecord:
         return {
             "inst": self._ratio(t, w, self.current_a[s], v, self.command[s]),
             "avg": self._ratio(t, w, mean(self.current_a), v, mean(self.command)),
+            "imean": self._ratio(t, w, mean(self.current_a), v, self.command[s]),
             "full": self._ratio(self.t_s, self.rpm, self.current_a, self.voltage_v, self.command),
+            "report": self._ratio(t, w, self.report_current_a, v, self.report_command),
         }
 
 
@@ -105,6 +118,8 @@ def fly_live(
     next_send, next_tick = t0, t0
     latest: tuple[float, ...] | None = None
     rows: list[tuple[float, ...]] = []
+    reports: list[tuple[float, ...]] = []
+    per = round(1.0 / (SAMPLE_RATE_HZ * dt))
     while v.time_s < t_stop - 1e-9:
         now = v.time_s
         while next_send <= now + 1e-9:  # the companion sends on its grid...
@@ -119,10 +134,23 @@ def fly_live(
         if t_meas0 - 0.5 / SAMPLE_RATE_HZ < v.time_s < t_meas0 + measure_s:
             e = v.esc_sample()
             rows.append((e.time_s, *e.rpm, *e.current_a, *e.voltage_v, *v.actuator_outputs()))
+            if len(rows) % per == 0 or len(rows) == 1:
+                # The reports at the sample instants; the one at the first step
+                # opens the first interval (so the first report's mean is over
+                # one step fewer than the others').
+                r = (*v.esc_report().current_a, *v.reported_outputs())
+                if len(rows) % per == 0:
+                    reports.append(r)
     assert v.mode is FlightMode.DIAG_HOVER
     a = np.array(rows)
     n = v.params.n_rotors
-    return LiveRecord(a[:, 0], *(a[:, 1 + k * n : 1 + (k + 1) * n] for k in range(4)))
+    rep = np.array(reports)
+    return LiveRecord(
+        a[:, 0],
+        *(a[:, 1 + k * n : 1 + (k + 1) * n] for k in range(4)),
+        rep[:, :n],
+        rep[:, n:],
+    )
 
 
 def fly_batch(

@@ -6,8 +6,12 @@ vehicles of the same compiled step the live emulator runs,
 It flies every vehicle in yaw-released diagnostic hover (DIAG_HOVER) with the
 null-space excitation applied from the start, lets the loops settle for
 ``settle_s``, then records noise-free ESC telemetry and the applied commands at
-``sample_rate_hz`` for ``duration_s``. Noise is applied afterwards with
-:func:`sitl_sim.telemetry.apply_noise`, as the paper did.
+``sample_rate_hz`` for ``duration_s``: each sample's current and command are
+their means over the interval since the previous sample (an ESC reports its
+mean current since its previous report; the command is reported the same way,
+see :meth:`sitl_sim.vehicle.SimVehicle.actuator_outputs_mean`), from the
+charge and command integrals the step keeps at 1 kHz. Noise is applied
+afterwards with :func:`sitl_sim.telemetry.apply_noise`, as the paper did.
 
 The live emulator calls the same step for one vehicle; a test checks that both
 give the same trajectories for the same inputs.
@@ -178,7 +182,13 @@ def _or_default(value: NDArray[np.float64] | None, n: int, default: float) -> ND
 
 @dataclass(frozen=True)
 class BatchRecord:
-    """Noise-free telemetry of N vehicles over K samples (rotor order per docs/INTERFACES.md)."""
+    """Noise-free telemetry of N vehicles over K samples (rotor order per docs/INTERFACES.md).
+
+    ``current_a`` and ``command`` are each sample interval's means (the
+    module's notes); ``charge_as`` (N, K, n) is each ESC's charge since boot at
+    the samples [A s] (None in a record made without it), for a telemetry
+    model's means over longer intervals.
+    """
 
     t_s: NDArray[np.float64]
     omega_rad_s: NDArray[np.float64]
@@ -186,6 +196,7 @@ class BatchRecord:
     voltage_v: NDArray[np.float64]
     command: NDArray[np.float64]
     temperature_c: NDArray[np.float64]
+    charge_as: NDArray[np.float64] | None = None
 
     @property
     def rpm(self) -> NDArray[np.float64]:
@@ -280,10 +291,14 @@ def run_hover_batch(
     xs = state.values
     us = inp.broadcast(n_veh).copy()
     pattern = np.asarray(pattern, dtype=float)
-    rec = np.empty((5, n_veh, n_samples, n_rot))
+    rec = np.empty((7, n_veh, n_samples, n_rot))
     # In slices, so a long batch reports its progress; the state carries over.
+    # One slice ends where the recording starts: the integrals there open the
+    # first sample's interval.
     n_slices = 1 if progress is None else min(50, max(1, total_steps // 1000))
     bounds = np.linspace(0, total_steps, n_slices + 1).round().astype(int)
+    bounds = np.unique(np.append(bounds, settle_steps))
+    at_start = state.copy()
     for k0, k1 in itertools.pairwise(bounds):
         kernel.hover_batch(
             xs,
@@ -300,16 +315,31 @@ def run_hover_batch(
             rec,
             parallel=threads,
         )
+        if int(k1) == settle_steps:
+            at_start = state.copy()
         if progress is not None:
             progress(int(k1) / total_steps)
     # The sample instants: the same for every vehicle, the state's t_s after the step.
     t_rec = np.asarray((settle_steps + every * np.arange(1, n_samples + 1)) * d.dt_s, dtype=float)
-    omega, cur, volt, cmd, temp = rec
+    omega, _, volt, _, temp, charge, u_int = rec
+    span_s = every * d.dt_s
     return BatchRecord(
         t_s=t_rec,
         omega_rad_s=omega,
-        current_a=cur,
+        current_a=_interval_means(charge, np.asarray(at_start.q_dc_as).T, span_s),
         voltage_v=volt,
-        command=cmd,
+        command=_interval_means(u_int, np.asarray(at_start.u_int_s).T, span_s),
         temperature_c=temp,
+        charge_as=charge,
     )
+
+
+def _interval_means(
+    integral: NDArray[np.float64], start: NDArray[np.float64], span_s: float
+) -> NDArray[np.float64]:
+    """(N, K, n) means over each sample interval from an integral at the samples.
+
+    ``start`` (N, n) is the integral where the first interval opens.
+    """
+    before = np.concatenate([start[:, None, :], integral[:, :-1]], axis=1)
+    return np.asarray((integral - before) / span_s)

@@ -42,7 +42,18 @@ from sitl_sim.physics.core import (
     step,
 )
 from sitl_sim.physics.kernel import electrical_kernel, steady_now, step_kernel
-from sitl_sim.physics.layout import COMPILED, F_TEMP, F_U, F_W, NS, PZ, T_S, V_BUS
+from sitl_sim.physics.layout import (
+    COMPILED,
+    F_Q_DC,
+    F_TEMP,
+    F_U,
+    F_U_INT,
+    F_W,
+    NS,
+    PZ,
+    T_S,
+    V_BUS,
+)
 from sitl_sim.telemetry import LiveEscNoise
 
 __all__ = [
@@ -151,6 +162,33 @@ BARO_TEMPERATURE_STD_C = 0.01
 GENERIC_ESC_RATE_HZ = 0.0
 
 
+class _IntervalMean:
+    """The mean of a signal over each report's interval, from its integral at the reports.
+
+    :meth:`mean` at a later time than the last report closes a new interval
+    (from the last report to now); at the same time it returns the last one again.
+    """
+
+    __slots__ = ("_t0", "_q0", "_t1", "_q1")
+
+    def __init__(self) -> None:
+        self._t0: float | None = None
+        self._q0: list[float] = []
+        self._t1: float | None = None
+        self._q1: list[float] = []
+
+    def mean(self, t_s: float, integral: list[float]) -> list[float] | None:
+        """Means over the interval that ends now, None for the first report."""
+        if self._t1 is None or t_s > self._t1:
+            self._t0, self._q0 = self._t1, self._q1
+            self._t1, self._q1 = t_s, integral
+        t0 = self._t0
+        if t0 is None or self._t1 is None or not self._t1 > t0:
+            return None
+        inv = 1.0 / (self._t1 - t0)
+        return [(b - a) * inv for a, b in zip(self._q0, self._q1, strict=True)]
+
+
 class SimVehicle:
     """A live simulated quadrotor (one vehicle of the one model, :mod:`sitl_sim.physics.kernel`).
 
@@ -235,6 +273,10 @@ class SimVehicle:
         self._n_rotors = n
         # Where CoreState's rotor fields w, temp_c and u start in that vector.
         self._w_at, self._temp_at, self._u_at = (NS + f * n for f in (F_W, F_TEMP, F_U))
+        self._q_at, self._ui_at = NS + F_Q_DC * n, NS + F_U_INT * n
+        # The reports' intervals (esc_report, reported_outputs).
+        self._esc_interval = _IntervalMean()
+        self._out_interval = _IntervalMean()
         self._inp = CoreInputs(
             armed=0.0,
             flying=0.0,
@@ -447,6 +489,54 @@ class SimVehicle:
         s = self._state
         now = electrical(s, self._d)
         return tuple(float(q) for q in s.q_dc_as), tuple(float(i) for i in now)
+
+    def esc_report(self) -> EscSample:
+        """ESC telemetry when every ESC reports at every call (SIM_ESC_RATE 0).
+
+        :meth:`esc_sample`, but the current is each ESC's mean since the
+        previous report, as ESC firmware reports it: BLHeli_32 and AM32 average
+        the shunt between telemetry frames (docs/TELEMETRY.md, step 2). The
+        mean comes from the charge integral the step keeps at every 1 kHz step,
+        the noise rides on top (``noisy point + (clean mean - clean point)``, the
+        rule of :mod:`sitl_sim.esc_telemetry`); the first report is a point
+        sample. A second call at the same instant repeats the interval. A point
+        sample would alias the current's kicks at each offset step (the speed
+        ESC's proportional gain acts at once) onto the excitation by the
+        timing of the emulator's ticks against the stream's grid
+        (docs/DIAGNOSIS.md, "In flight").
+        """
+        sample = self.esc_sample()
+        x = self._x
+        n = self._n_rotors
+        mean = self._esc_interval.mean(float(x[T_S]), x[self._q_at : self._q_at + n].tolist())
+        if mean is None:
+            return sample
+        point = electrical(self._state, self._d)
+        cur = [c + (m - p) for c, m, p in zip(sample.current_a, mean, point, strict=True)]
+        return replace(sample, current_a=tuple(cur))
+
+    def reported_outputs(self) -> tuple[float, ...]:
+        """Motor commands (0..1) as ACTUATOR_OUTPUT_STATUS reports them: each rotor's
+        mean applied command since the previous report (the first: :meth:`actuator_outputs`).
+
+        Why a mean and not the last output: the emulator applies the companion's
+        offsets at its pacing ticks (a few ms of wall clock, stretched by load),
+        an artefact of the emulator that a real flight controller (its mixer at
+        a fixed loop rate) does not have, while the telemetry's 200 Hz grid is
+        the vehicle's. The last output at each report would show the command's
+        steps at a pattern of delays set by the ticks against that grid and
+        alias them onto the excitation (measured: the current AC/DC ratio off by
+        -1.2 % at ticks locked to 4 ms, with the ESCs' mean current;
+        harness/acdc_alias.py). What the rotors got over the interval, the
+        mean, is the same linear measurement as the ESCs' mean current, so the
+        ratio of the two is the batch's at any tick timing. From the command
+        integral the step keeps at every 1 kHz step; a second call at the same
+        instant repeats the interval.
+        """
+        x = self._x
+        n = self._n_rotors
+        mean = self._out_interval.mean(float(x[T_S]), x[self._ui_at : self._ui_at + n].tolist())
+        return self.actuator_outputs() if mean is None else tuple(mean)
 
     def applied_offsets(self) -> tuple[float, ...]:
         """Excitation offsets in force now (clipped, projected, faded), normalised."""

@@ -266,9 +266,15 @@ class _Telemetry(_FaceCore):
         now = self._vehicle.time_s
         cached = self._esc_cache
         if cached is None or (fresh and self._esc_cache_time_s != now):
-            cached = self._esc_cache = self._vehicle.esc_sample()
+            cached = self._esc_cache = self._esc_report()
             self._esc_cache_time_s = now
         return cached
+
+    def _esc_report(self) -> _EscSample:
+        """A report of every ESC now: the mean current since the previous one where
+        the vehicle keeps the charge (:meth:`sitl_sim.vehicle.SimVehicle.esc_report`)."""
+        report = getattr(self._vehicle, "esc_report", None)
+        return report() if report is not None else self._vehicle.esc_sample()
 
     def set_esc_telemetry_model(self, model: EscTelemetryModel | None) -> None:
         """Apply an ESC telemetry model (a preset of :mod:`sitl_sim.esc_telemetry`) to the poll.
@@ -323,7 +329,7 @@ class _Telemetry(_FaceCore):
         now = self._vehicle.time_s
         sample = self._esc_cache
         if sample is None or self._esc_cache_time_s != now:
-            sample = self._esc_cache = self._vehicle.esc_sample()
+            sample = self._esc_cache = self._esc_report()
             self._esc_cache_time_s = now
         return prepack(
             ML.MAVLink_esc_status_message,
@@ -361,7 +367,10 @@ class _Telemetry(_FaceCore):
 
     def _actuator_output_status(self) -> Any:
         vehicle = self._vehicle
-        outputs = list(map(float, vehicle.actuator_outputs()))
+        # The mean command since the previous report where the vehicle keeps its
+        # integral (SimVehicle.reported_outputs says why), else the last output.
+        reported = getattr(vehicle, "reported_outputs", None)
+        outputs = list(map(float, reported() if reported is not None else vehicle.actuator_outputs()))
         return prepack(
             ML.MAVLink_actuator_output_status_message,
             round(vehicle.time_s * 1e6),  # (_boot_us)

@@ -48,9 +48,11 @@ which dominates the current response at 5 Hz, is modelled.
 
 ESC DC input current (what ESC telemetry reports):
     I_dc = (P_phase + P_q + R_esc i^2 + k_sw V |i|) / V,  P_phase = (Ke w + R i) i
-Battery: V_bus = OCV(soc) - R_int sum I_dc. The slow states (charge, bus
+Battery: V_bus = OCV(soc) - R_int sum I_dc. The slow states (state of charge, bus
 voltage, temperatures) are updated every 5 ms from the currents of that instant
 (no algebraic loop; the bus has capacitance anyway), see :func:`_slow_update`.
+Each ESC's charge and each rotor's command integral are summed at every 1 ms
+step (what the telemetry's interval means are taken from).
 Thermal, per rotor: C dT/dt = (R + R_esc) i^2 + P_q + P_sw - (T - T_amb)/R_th;
 the winding resistance follows T (copper tempco): a slow, reversible,
 environmental effect on the current.
@@ -404,10 +406,12 @@ class CoreState(_FlatView):
     ...) as an ``(n,)`` view, or ``(n, N)`` for a batch (index 0 = rotor 1): copy
     it to keep a value across a step. Assigning to an attribute, or to an
     element of a per-rotor view, writes the vector.
-    ``q_dc_as`` is each ESC's DC input charge since boot [A s], integrated with
-    the slow states: an ESC that reports the mean current since its last report
+    ``q_dc_as`` is each ESC's DC input charge since boot [A s] and ``u_int_s``
+    the integral of each rotor's applied command [s], both integrated at every
+    physics step: an ESC that reports the mean current since its last report
     (current sensing averages; a point sample would alias the command's
-    high-frequency content) reads it as a charge difference.
+    high-frequency content) reads it as a charge difference, and the actuator
+    report its mean command likewise.
     """
 
     __slots__ = ()
@@ -451,6 +455,7 @@ class CoreState(_FlatView):
     i_ph: Any
     i_dc: Any
     q_dc_as: Any
+    u_int_s: Any
     temp_c: Any
     inv_rw: Any
     kt: Any
@@ -722,6 +727,7 @@ def initial_state(
         s.thrust_sp = z + 0.0
     s.temp_c = [z + t_amb for _ in range(d.n)]
     s.q_dc_as = [z + 0.0 for _ in range(d.n)]
+    s.u_int_s = [z + 0.0 for _ in range(d.n)]
     s.inv_rw = [z + 1.0 / (d.r20 * (1.0 + d.tempco * (t_amb - 20.0))) for _ in range(d.n)]
     s.kt = [z + d.kt_nom for _ in range(d.n)]
     s.b = [z + d.b0 for _ in range(d.n)]

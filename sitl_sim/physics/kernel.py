@@ -82,6 +82,7 @@ from sitl_sim.physics.layout import (
     F_TEMP,
     F_U,
     F_U_CMD,
+    F_U_INT,
     F_W,
     FLYING,
     G_NEG_SJ,
@@ -134,26 +135,24 @@ __all__ = [
 
 
 @ijit
-def _electrical(x: Any, c: Any, n: int, out: Any, out0: int) -> None:
-    """DC input currents into ``out[out0 : out0 + n]``.
+def _dc_input(x: Any, c: Any, n: int, i: int) -> float:
+    """ESC ``i``'s DC input current [A] at the state ``x``.
 
-    ``I_dc = ((Ke w + R i) i + P_q + R_esc i^2 + k_sw V |i|) / V`` per ESC.
+    ``I_dc = ((Ke w + R i) i + P_q + R_esc i^2 + k_sw V |i|) / V``.
     """
     v = x[V_BUS]
-    inv_v = 1.0 / v
-    ke = c[C_KE]
-    r20 = c[C_R20]
-    tempco = c[C_TEMPCO]
-    esc_r = c[C_ESC_R]
-    q_w = c[C_ESC_Q_W]
-    ksw = c[C_ESC_KSW]
-    on = x[ESC_ON]
+    i_ph = x[NS + F_I_PH * n + i]
+    r_w = c[C_R20] * (1.0 + c[C_TEMPCO] * (x[NS + F_TEMP * n + i] - 20.0))
+    p_in = (c[C_KE] * x[NS + F_W * n + i] + (r_w + c[C_ESC_R]) * i_ph) * i_ph
+    p_in = p_in + x[ESC_ON] * c[C_ESC_Q_W] + c[C_ESC_KSW] * v * abs(i_ph)
+    return p_in * (1.0 / v)  # type: ignore[no-any-return]
+
+
+@ijit
+def _electrical(x: Any, c: Any, n: int, out: Any, out0: int) -> None:
+    """DC input currents into ``out[out0 : out0 + n]`` (:func:`_dc_input` per ESC)."""
     for i in range(n):
-        i_ph = x[NS + F_I_PH * n + i]
-        r_w = r20 * (1.0 + tempco * (x[NS + F_TEMP * n + i] - 20.0))
-        p_in = (ke * x[NS + F_W * n + i] + (r_w + esc_r) * i_ph) * i_ph
-        p_in = p_in + on * q_w + ksw * v * abs(i_ph)
-        out[out0 + i] = p_in * inv_v
+        out[out0 + i] = _dc_input(x, c, n, i)
 
 
 @ijit
@@ -184,9 +183,7 @@ def _slow_update(x: Any, u: Any, c: Any, n: int, dt: float) -> None:
         x[NS + F_INV_RW * n + i] = 1.0 / (r20 * (1.0 + tempco * (temp_new - 20.0)))
         x[NS + F_KT * n + i] = c[C_KT_NOM] * u[NU + I_KT * n + i] * rho_ratio
         x[NS + F_B * n + i] = c[C_B0] + u[NU + I_FRIC * n + i]
-        i_dc = x[NS + F_I_DC * n + i]
-        i_total = i_total + i_dc
-        x[NS + F_Q_DC * n + i] = x[NS + F_Q_DC * n + i] + i_dc * dt
+        i_total = i_total + x[NS + F_I_DC * n + i]
     soc = x[SOC] - i_total * (dt / c[C_CAPACITY])
     x[SOC] = soc
     x[V_BUS] = c[C_CELLS] * (
@@ -284,7 +281,7 @@ def _advance(
         starts by setting the offsets to ``exc[s] * pattern`` (the campaign's
         excitation, one table for every vehicle); None: ``u``'s offsets are held.
     rec, to_sample, every, sample
-        With ``rec`` (``(5, n_samples, n)``, or None), the telemetry after the
+        With ``rec`` (``(7, n_samples, n)``, or None), the telemetry after the
         ``to_sample``-th step of the span and then after every ``every``-th goes
         to ``rec[:, sample]``, ``rec[:, sample + 1]``, ... (:func:`_sample`); the
         sampling runs in the step loop, as the excitation does, so a whole slice
@@ -322,6 +319,8 @@ def _advance(
     ib = NS + F_B * n
     iu = NS + F_U * n
     iuc = NS + F_U_CMD * n
+    iq = NS + F_Q_DC * n
+    iui = NS + F_U_INT * n
     ioff = NU + I_OFF * n
     k = int(x[STEP_COUNT])
     # Each loop's phase, counted rather than taken modulo at every step (an
@@ -382,6 +381,13 @@ def _advance(
             x[iint + i] = integ
             x[iu + i] = cmd
             x[iph + i] = i_ph
+            # The ESC's charge and the applied command integrated at every step
+            # (the rectangle of each step's end value, what a telemetry sample
+            # there reads), so that a report can carry its interval's mean
+            # exactly: integrated every 5 ms with the slow states, the charge
+            # itself would alias the current's step-to-step content.
+            x[iq + i] = x[iq + i] + _dc_input(x, c, n, i) * dt
+            x[iui + i] = x[iui + i] + cmd * dt
             o = i * NG
             thrust_total = thrust_total + f
             tau_x = tau_x + g[o + G_NEG_Y] * f
@@ -513,9 +519,13 @@ def _step_batch_compiled(xs: Any, us: Any, c: Any, g: Any, n_steps: int) -> None
 @jit
 def _sample(x: Any, c: Any, n: int, rec: Any, j: int) -> None:
     """The telemetry of state ``x`` into ``rec[:, j]``: speed [rad/s], DC current [A],
-    bus voltage [V], applied command, temperature [degC] of every rotor."""
+    bus voltage [V], applied command, temperature [degC], charge since boot [A s] and
+    applied command's integral since boot [s] of every rotor (the last two give
+    the caller each sample interval's mean current and command)."""
     _electrical(x, c, n, rec[1, j], 0)
     for i in range(n):
+        rec[5, j, i] = x[NS + F_Q_DC * n + i]
+        rec[6, j, i] = x[NS + F_U_INT * n + i]
         rec[0, j, i] = x[NS + F_W * n + i]
         rec[2, j, i] = x[V_BUS]
         rec[3, j, i] = x[NS + F_U * n + i]
@@ -637,7 +647,7 @@ def hover_batch(
 ) -> None:
     """Steps ``k0 .. k1 - 1`` of the excited hover of every vehicle (see :func:`_hover_one`).
 
-    ``rec`` is ``(5, N, n_samples, n)`` (one contiguous block per field); ``us``
+    ``rec`` is ``(7, N, n_samples, n)`` (one contiguous block per field); ``us``
     rows are changed (the offsets).
     ``parallel``: over numba's threads (else one vehicle after the other).
     """
@@ -675,7 +685,7 @@ def warm_up(batch: bool = True) -> None:
         xs = np.ascontiguousarray(x[None, :])
         us = np.ascontiguousarray(u[None, :])
         step_batch(xs, us, d.consts, d.rotor_table, 1)
-        rec = np.empty((5, 1, 1, n))
+        rec = np.empty((7, 1, 1, n))
         for parallel in (True, False):
             hover_batch(
                 xs,

@@ -94,6 +94,7 @@ ROTOR_FIELDS = (
     "i_ph",
     "i_dc",
     "q_dc_as",
+    "u_int_s",
     "temp_c",
     "inv_rw",
     "kt",
@@ -246,7 +247,7 @@ ROTOR_CONSTANTS = (
     T_S,
 ) = range(len(STATE_SCALARS))
 NS = len(STATE_SCALARS)
-(F_W, F_ESC_INT, F_I_PH, F_I_DC, F_Q_DC, F_TEMP, F_INV_RW, F_KT, F_B, F_U, F_U_CMD) = range(
+(F_W, F_ESC_INT, F_I_PH, F_I_DC, F_Q_DC, F_U_INT, F_TEMP, F_INV_RW, F_KT, F_B, F_U, F_U_CMD) = range(
     len(ROTOR_FIELDS)
 )
 (
