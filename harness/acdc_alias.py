@@ -145,12 +145,8 @@ def fly_live(
     a = np.array(rows)
     n = v.params.n_rotors
     rep = np.array(reports)
-    return LiveRecord(
-        a[:, 0],
-        *(a[:, 1 + k * n : 1 + (k + 1) * n] for k in range(4)),
-        rep[:, :n],
-        rep[:, n:],
-    )
+    cols = [a[:, 1 + k * n : 1 + (k + 1) * n] for k in range(4)]
+    return LiveRecord(a[:, 0], cols[0], cols[1], cols[2], cols[3], rep[:, :n], rep[:, n:])
 
 
 def fly_batch(

@@ -169,7 +169,7 @@ class _IntervalMean:
     (from the last report to now); at the same time it returns the last one again.
     """
 
-    __slots__ = ("_t0", "_q0", "_t1", "_q1")
+    __slots__ = ("_q0", "_q1", "_t0", "_t1")
 
     def __init__(self) -> None:
         self._t0: float | None = None

@@ -370,7 +370,8 @@ class _Telemetry(_FaceCore):
         # The mean command since the previous report where the vehicle keeps its
         # integral (SimVehicle.reported_outputs says why), else the last output.
         reported = getattr(vehicle, "reported_outputs", None)
-        outputs = list(map(float, reported() if reported is not None else vehicle.actuator_outputs()))
+        now = reported() if reported is not None else vehicle.actuator_outputs()
+        outputs = list(map(float, now))
         return prepack(
             ML.MAVLink_actuator_output_status_message,
             round(vehicle.time_s * 1e6),  # (_boot_us)

@@ -247,8 +247,8 @@ ROTOR_CONSTANTS = (
     T_S,
 ) = range(len(STATE_SCALARS))
 NS = len(STATE_SCALARS)
-(F_W, F_ESC_INT, F_I_PH, F_I_DC, F_Q_DC, F_U_INT, F_TEMP, F_INV_RW, F_KT, F_B, F_U, F_U_CMD) = range(
-    len(ROTOR_FIELDS)
+(F_W, F_ESC_INT, F_I_PH, F_I_DC, F_Q_DC, F_U_INT, F_TEMP, F_INV_RW, F_KT, F_B, F_U, F_U_CMD) = (
+    range(len(ROTOR_FIELDS))
 )
 (
     ARMED,
