@@ -21,9 +21,9 @@ The model, in the order the signal meets it:
    values always belong together.
 2. **Mean current.** The current an ESC reports is its mean since its previous
    refresh (ESC firmware averages the shunt between telemetry frames), from the
-   charge integral when the record has one (``charge_as``, what the live core
-   keeps as ``q_dc_as``), otherwise the trapezoidal integral of the recorded
-   samples. The first refresh of each ESC has no previous one and is a point
+   charge integral when the record has one (``charge_as``: the batch record's,
+   what the core keeps as ``q_dc_as``, summed at every 1 kHz step), otherwise
+   the trapezoidal integral of the recorded samples. The first refresh of each ESC has no previous one and is a point
    sample, as in the live path. Noise already on the record (the presets of
    :mod:`sitl_sim.telemetry` describe reported values) stays on top of the mean:
    ``reported = noisy point + (clean mean - clean point)``, the live path's rule.
@@ -91,7 +91,9 @@ class EscTelemetryModel:
         Preset name, or ``"custom"``.
     esc_rate_hz
         Refresh rate of each ESC [Hz]; None: every recorded sample refreshes
-        every ESC with point values, exactly the record (the ``ideal`` preset).
+        every ESC with the record's values, exactly the record (the ``ideal``
+        preset; a :class:`sitl_sim.batch.BatchRecord`'s current is already each
+        sample interval's mean).
     round_robin
         One ESC per poll (True) or all at once (False).
     timestamps
@@ -231,8 +233,9 @@ _JITTER_S = 0.005
 
 #: The named models (docs/TELEMETRY.md gives the sources).
 TELEMETRY_PRESETS: dict[str, EscTelemetryModel] = {
-    # Today's campaign: every recorded sample (200 Hz) of every ESC, timestamped,
-    # no rounding beyond the noise preset's. The default: results do not change.
+    # The campaign's default: every recorded sample (200 Hz) of every ESC,
+    # timestamped, no rounding beyond the noise preset's; the record's current is
+    # each 5 ms interval's mean (sitl_sim.batch), as an ESC reports it.
     "ideal": EscTelemetryModel(name="ideal"),
     # DroneCAN uavcan.equipment.esc.Status: every ESC broadcasts on its own at a
     # rate set in the ESC (typically 50-100 Hz; docs/METHOD.md, "What real
