@@ -23,9 +23,10 @@ The model, in the order the signal meets it:
    refresh (ESC firmware averages the shunt between telemetry frames), from the
    charge integral when the record has one (``charge_as``: the batch record's,
    what the core keeps as ``q_dc_as``, summed at every 1 kHz step), otherwise
-   the trapezoidal integral of the recorded samples. The first refresh of each ESC has no previous one and is a point
-   sample, as in the live path. Noise already on the record (the presets of
-   :mod:`sitl_sim.telemetry` describe reported values) stays on top of the mean:
+   the trapezoidal integral of the recorded samples. The first refresh of each
+   ESC has no previous one and is a point sample, as in the live path. Noise
+   already on the record (the presets of :mod:`sitl_sim.telemetry` describe
+   reported values) stays on top of the mean:
    ``reported = noisy point + (clean mean - clean point)``, the live path's rule.
 3. **Slow current** (``current_rate_hz``, DShot extended telemetry): current and
    voltage come in their own, slower frames; between them the last ones are held

@@ -215,9 +215,10 @@ class SimVehicle:
     accepted offset, default 0.08), ``DIAG_TIMEOUT`` (offset fade-out timeout
     [s], default 0.3) and ``SIM_ESC_RATE`` (per-ESC telemetry refresh rate [Hz],
     ESCs polled round-robin; 0 = refresh at every sample, the default, with
-    :meth:`esc_report`'s mean currents; read by the MAVLink face) and ``SIM_ESC_MODE`` (0 = speed ESCs, closed speed loop; 1 =
-    duty ESCs, open loop; default from ``params.propulsion.esc_mode``, 0 for the
-    default vehicle). Fault parameters and SIM_ESC_MODE act at once, in flight
+    :meth:`esc_report`'s mean currents; read by the MAVLink face) and
+    ``SIM_ESC_MODE`` (0 = speed ESCs, closed speed loop; 1 = duty ESCs, open
+    loop; default from ``params.propulsion.esc_mode``, 0 for the default
+    vehicle). Fault parameters and SIM_ESC_MODE act at once, in flight
     (the mode switch is bumpless: the mixer's thrust curve follows the mode and
     the speed loop's integrator tracks the duty while open loop).
 
