@@ -64,9 +64,10 @@ HEALTHY = 8
 #: Monitored healthy sessions (history ``in_control``) required before the fault.
 MONITORED_HEALTHY = 2
 #: Sessions with friction on all rotors at most before the test gives up. Measured
-#: on this emulator: the alarm (by P/w^3) came after 4, 4, 6, 5 and 5 faulty flights;
-#: the flight-to-flight scatter of the live AC/DC ratio (0.9-1.7 %, against 0.36 % in
-#: the batch histories) keeps that indicator from catching it first.
+#: on this emulator: the alarm (by P/w^3) came after 4, 4, 6, 5, 5 and (with the
+#: interval-mean reports) 5 faulty flights; the flight-to-flight scatter of the live
+#: AC/DC ratio (0.6 % with mean reports, 0.9-1.7 % with point samples, against
+#: 0.36-0.5 % in the batch histories) keeps that indicator from catching it first.
 MAX_FAULTY = 10
 #: Wall seconds one session may take on a loaded machine (about 10 s when idle).
 SESSION_TIMEOUT_S = 240.0
