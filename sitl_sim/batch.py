@@ -321,25 +321,34 @@ def run_hover_batch(
             progress(int(k1) / total_steps)
     # The sample instants: the same for every vehicle, the state's t_s after the step.
     t_rec = np.asarray((settle_steps + every * np.arange(1, n_samples + 1)) * d.dt_s, dtype=float)
-    omega, _, volt, _, temp, charge, u_int = rec
+    omega, cur, volt, cmd, temp, charge, u_int = rec
     span_s = every * d.dt_s
+    # The point samples of current and command give way to the interval means,
+    # in place: a 1,000 x 30 s record is 190 MB per field, and fresh arrays for
+    # the means cost the batch a third of its throughput (bench_physics).
+    _interval_means_into(cur, charge, np.asarray(at_start.q_dc_as).T, span_s)
+    _interval_means_into(cmd, u_int, np.asarray(at_start.u_int_s).T, span_s)
     return BatchRecord(
         t_s=t_rec,
         omega_rad_s=omega,
-        current_a=_interval_means(charge, np.asarray(at_start.q_dc_as).T, span_s),
+        current_a=cur,
         voltage_v=volt,
-        command=_interval_means(u_int, np.asarray(at_start.u_int_s).T, span_s),
+        command=cmd,
         temperature_c=temp,
         charge_as=charge,
     )
 
 
-def _interval_means(
-    integral: NDArray[np.float64], start: NDArray[np.float64], span_s: float
-) -> NDArray[np.float64]:
-    """(N, K, n) means over each sample interval from an integral at the samples.
+def _interval_means_into(
+    out: NDArray[np.float64],
+    integral: NDArray[np.float64],
+    start: NDArray[np.float64],
+    span_s: float,
+) -> None:
+    """(N, K, n) means over each sample interval, from an integral at the samples, into ``out``.
 
     ``start`` (N, n) is the integral where the first interval opens.
     """
-    before = np.concatenate([start[:, None, :], integral[:, :-1]], axis=1)
-    return np.asarray((integral - before) / span_s)
+    np.subtract(integral[:, 1:], integral[:, :-1], out=out[:, 1:])
+    np.subtract(integral[:, 0], start, out=out[:, 0])
+    np.divide(out, span_s, out=out)

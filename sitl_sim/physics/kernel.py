@@ -321,7 +321,13 @@ def _advance(
     iuc = NS + F_U_CMD * n
     iq = NS + F_Q_DC * n
     iui = NS + F_U_INT * n
+    itemp = NS + F_TEMP * n
     ioff = NU + I_OFF * n
+    r20 = c[C_R20]
+    tempco = c[C_TEMPCO]
+    esc_r = c[C_ESC_R]
+    esc_q_w = c[C_ESC_Q_W]
+    ksw = c[C_ESC_KSW]
     k = int(x[STEP_COUNT])
     # Each loop's phase, counted rather than taken modulo at every step (an
     # integer division per loop and step was a third of the step's cost).
@@ -351,6 +357,11 @@ def _advance(
         armed = u[ARMED]
         fly = u[FLYING]
         v = x[V_BUS]
+        # The DC input current's step constants (bus voltage, ESC on, winding
+        # temperature change only in the slow update).
+        esc_q = x[ESC_ON] * esc_q_w
+        ksw_v = ksw * v
+        inv_v = 1.0 / v
         thrust_total = 0.0
         tau_x = 0.0
         tau_y = 0.0
@@ -386,7 +397,13 @@ def _advance(
             # there reads), so that a report can carry its interval's mean
             # exactly: integrated every 5 ms with the slow states, the charge
             # itself would alias the current's step-to-step content.
-            x[iq + i] = x[iq + i] + _dc_input(x, c, n, i) * dt
+            # _dc_input's expression, term for term (the same bits), on the
+            # hoisted constants: calling it per rotor and step cost the batch
+            # 44 % of its throughput (bench_physics, 15,007 -> 8,368 vehicle-s/s).
+            r_w = r20 * (1.0 + tempco * (x[itemp + i] - 20.0))
+            p_in = (ke * w_new + (r_w + esc_r) * i_ph) * i_ph
+            p_in = p_in + esc_q + ksw_v * abs(i_ph)
+            x[iq + i] = x[iq + i] + p_in * inv_v * dt
             x[iui + i] = x[iui + i] + cmd * dt
             o = i * NG
             thrust_total = thrust_total + f
