@@ -69,6 +69,7 @@ from companion.telemetry import (
     GlobalPositionReport,
     HeartbeatReport,
     PositionReport,
+    StatusTextReport,
     TelemetryReport,
 )
 from rotorlink.stacks import GENERIC, Stack
@@ -412,6 +413,12 @@ class DiagnosticSession:
                 self._temperature.add(report.temperature_c)
         elif isinstance(report, HeartbeatReport):
             self._on_heartbeat(report, actions)
+        elif isinstance(report, StatusTextReport):
+            if not report.text.startswith("RH: "):  # ours, routed back by the autopilot
+                # What the vehicle says during a session (why it left a mode, why it
+                # refused one) goes in the log beside the session's own transitions:
+                # an abort for a foreign mode change names only the mode.
+                _log.info("vehicle says (severity %d): %s", report.severity, report.text)
         elif isinstance(report, ExtendedStateReport):
             if in_diag and report.landed_state != MAV_LANDED_STATE_IN_AIR:
                 what = _LANDED_NAMES.get(report.landed_state, "not airborne")

@@ -485,6 +485,23 @@ def test_full_session_visits_every_state_in_order() -> None:
     assert report.metadata.final_state is S.FINISHED
 
 
+def test_what_the_vehicle_says_during_a_session_is_logged(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    session, _ = make_session()
+    said = "DIAG_HOVER: no offsets for 1 s, back to POSHOLD"
+    with caplog.at_level("INFO", logger="companion.session.machine"):
+        session.handle(StatusTextReport(1.0, 4, "before any session"))
+        sim = SimVehicle(session)
+        sim.run_until(0.5)
+        sim.start()
+        sim.run_to_state(S.MEASURING)
+        session.handle(StatusTextReport(sim.now_s, 4, said))
+        session.handle(StatusTextReport(sim.now_s, 6, "RH: healthy, our own report"))
+    says = [r.getMessage() for r in caplog.records if "vehicle says" in r.getMessage()]
+    assert says == [f"vehicle says (severity 4): {said}"]
+
+
 def test_measuring_feeds_only_samples_inside_the_interval() -> None:
     sim, backend = started()
     sim.run_to_state(S.FINISHED)
