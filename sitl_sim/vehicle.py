@@ -459,6 +459,10 @@ class SimVehicle:
 
     def esc_sample(self) -> EscSample:
         """ESC telemetry now, with the noise preset applied (draws noise)."""
+        return self._esc(mean_current=False)
+
+    def _esc(self, *, mean_current: bool) -> EscSample:
+        """:meth:`esc_sample`, or with ``mean_current`` :meth:`esc_report`."""
         # CoreState's w, v_bus, temp_c and t_s, read straight from the state vector.
         x = self._x
         n = self._n_rotors
@@ -472,6 +476,12 @@ class SimVehicle:
             cur = electrical(self._state, self._d)
         t_s = float(x[T_S])
         rpm_n, volt_n, cur_n = self._noise.apply_floats(t_s, rpm, volt, cur)
+        if mean_current:
+            q0 = self._q_at
+            mean = self._esc_interval.mean(t_s, x[q0 : q0 + n].tolist())
+            if mean is not None:
+                # noisy point + (clean mean - clean point), the point being ``cur``
+                cur_n = [c + (m - p) for c, m, p in zip(cur_n, mean, cur, strict=True)]
         temp0 = self._temp_at
         return EscSample(
             time_s=t_s,
@@ -506,15 +516,7 @@ class SimVehicle:
         timing of the emulator's ticks against the stream's grid
         (docs/DIAGNOSIS.md, "In flight").
         """
-        sample = self.esc_sample()
-        x = self._x
-        n = self._n_rotors
-        mean = self._esc_interval.mean(float(x[T_S]), x[self._q_at : self._q_at + n].tolist())
-        if mean is None:
-            return sample
-        point = electrical(self._state, self._d)
-        cur = [c + (m - p) for c, m, p in zip(sample.current_a, mean, point, strict=True)]
-        return replace(sample, current_a=tuple(cur))
+        return self._esc(mean_current=True)
 
     def reported_outputs(self) -> tuple[float, ...]:
         """Motor commands (0..1) as ACTUATOR_OUTPUT_STATUS reports them: each rotor's
