@@ -535,17 +535,16 @@ def _step_batch_compiled(xs: Any, us: Any, c: Any, g: Any, n_steps: int) -> None
 
 @jit
 def _sample(x: Any, c: Any, n: int, rec: Any, j: int) -> None:
-    """The telemetry of state ``x`` into ``rec[:, j]``: speed [rad/s], DC current [A],
-    bus voltage [V], applied command, temperature [degC], charge since boot [A s] and
-    applied command's integral since boot [s] of every rotor (the last two give
-    the caller each sample interval's mean current and command)."""
-    _electrical(x, c, n, rec[1, j], 0)
+    """The telemetry of state ``x`` into ``rec[:, j]``: speed [rad/s] (field 0), bus
+    voltage [V] (2), temperature [degC] (4), charge since boot [A s] (5) and applied
+    command's integral since boot [s] (6) of every rotor. Fields 1 and 3 are the
+    caller's: each sample interval's mean current and command, from the last two
+    (``sitl_sim.batch``); a point sample there would only be overwritten."""
     for i in range(n):
         rec[5, j, i] = x[NS + F_Q_DC * n + i]
         rec[6, j, i] = x[NS + F_U_INT * n + i]
         rec[0, j, i] = x[NS + F_W * n + i]
         rec[2, j, i] = x[V_BUS]
-        rec[3, j, i] = x[NS + F_U * n + i]
         rec[4, j, i] = x[NS + F_TEMP * n + i]
 
 
