@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -27,7 +28,9 @@ from typing import Any
 
 from harness.mavclient import REPO, MavClient, free_udp_port
 from harness.relay import CLEAN, LinkProfile, LossyRelay
+from harness.slips import count_slips
 from rotorlink.dialect import COMPANION_COMPONENT_ID, MAV_CMD_USER_1, mavlink
+from sitl_sim.emulator import CATCH_UP_NOTE_WALL_S
 
 __all__ = [
     "ENV",
@@ -41,6 +44,8 @@ __all__ = [
 ]
 
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+#: The emulator's catch-up note (sitl_sim/emulator.py, ``_Emulator.pace``): wall seconds.
+_CATCH_UP = re.compile(r"catching up [0-9.]+ s of simulated time \(([0-9.]+) s of wall")
 
 
 def _flight_speedup() -> float:
@@ -212,6 +217,21 @@ class RelayFlight:
             since=len(self.gcs.log),
         )
         return int(beat.custom_mode)
+
+    def link_report(self) -> str:
+        """Where a session's datagrams could have been held up, for a failure message.
+
+        The relay's counters per direction (``max_overdue_s``: its own hold-up) and the
+        emulator's catch-ups and clock slips over every boot (a starved vehicle process).
+        """
+        text = self.emulator_log()
+        held = [float(w) for w in _CATCH_UP.findall(text)]
+        slips, slipped_s, _ = count_slips(text)
+        return (
+            f"relay up {self.relay.stats('up')}; relay down {self.relay.stats('down')}; "
+            f"emulator: {len(held)} catch-up(s) over {CATCH_UP_NOTE_WALL_S} s wall, "
+            f"longest {max(held, default=0.0):.3f} s; {slips} clock slip(s), {slipped_s:.3f} s"
+        )
 
     def alive(self) -> bool:
         """The emulator process is running."""

@@ -104,6 +104,9 @@ class DirectionStats:
     transformed_away: int = 0
     injected: int = 0
     late: int = 0  # delivered out of arrival order
+    #: Longest a datagram waited past its due time in the relay (its own hold-up:
+    #: scheduling, the GIL), seconds.
+    max_overdue_s: float = 0.0
 
 
 @dataclass
@@ -293,8 +296,9 @@ class LossyRelay:
     def _deliver_due(self, now: float) -> float | None:
         """Send what is due; return the time until the next delivery (None: nothing pending)."""
         while self._heap and self._heap[0][0] <= now:
-            _, _, direction, seq, data = heapq.heappop(self._heap)
+            due, _, direction, seq, data = heapq.heappop(self._heap)
             chain = self._chains[direction]
+            chain.stats.max_overdue_s = max(chain.stats.max_overdue_s, now - due)
             if seq < chain.last_seq_delivered:
                 chain.stats.late += 1
             chain.last_seq_delivered = max(chain.last_seq_delivered, seq)

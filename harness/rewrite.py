@@ -11,6 +11,7 @@ original sequence number, system and component, so only the content changes.
 
 from __future__ import annotations
 
+import itertools
 import time
 
 from rotorlink.dialect import MAVLINK_MSG_ID_ESC_STATUS, mavlink, new_codec
@@ -75,3 +76,8 @@ class MsgTap:
     def count(self, msg_id: int, after_s: float, before_s: float = float("inf")) -> int:
         """Frames of ``msg_id`` seen in ``(after_s, before_s)`` (monotonic seconds)."""
         return sum(1 for t, m in list(self.seen) if m == msg_id and after_s < t < before_s)
+
+    def longest_gap_s(self, msg_id: int, after_s: float) -> float:
+        """The longest stretch (monotonic seconds) without ``msg_id`` after ``after_s``."""
+        times = [t for t, m in list(self.seen) if m == msg_id and t > after_s]
+        return max((b - a for a, b in itertools.pairwise(times)), default=0.0)

@@ -72,6 +72,10 @@ MAX_SPEEDUP: Final = 1000.0
 #: this much wall time, the clock slips instead of catching up: catching up would
 #: burst seconds of telemetry at once and overflow every peer's socket buffer.
 MAX_LAG_WALL_S: Final = 0.25
+#: A catch-up longer than this much wall time (but under MAX_LAG_WALL_S) is logged:
+#: the peers saw nothing from the vehicle for that long and, at --speedup X, the
+#: vehicle's own timeouts (DIAG_HOVER's 1 s offset timeout) see X times as much.
+CATCH_UP_NOTE_WALL_S: Final = 0.1
 #: Most datagrams one link takes per event-loop turn (asyncio alone gives one).
 DRAIN_MAX_DATAGRAMS: Final = 64
 #: Largest datagram a batched link sends: whole frames queued since the last flush
@@ -405,6 +409,12 @@ class _Emulator:
                 )
                 wall0, sim0 = loop.time(), core.time_s
                 target = sim0
+            elif lag_s > CATCH_UP_NOTE_WALL_S * self.speedup:
+                log.info(
+                    "catching up %.3f s of simulated time (%.3f s of wall time held up)",
+                    lag_s,
+                    lag_s / self.speedup,
+                )
             if (now_unix := time.time()) - last_signing_s >= 1.0:
                 core.set_signing_time(signing_timestamp(now_unix))
                 last_signing_s = now_unix

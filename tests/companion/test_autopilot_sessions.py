@@ -83,6 +83,17 @@ def _vehicle_mode(f: RelayFlight) -> int:
     return f.vehicle_mode(within_s=5.0)
 
 
+def _assert_mode(f: RelayFlight, expected: int) -> None:
+    """The vehicle is in ``expected``; if not, say what the vehicle said and the link did."""
+    mode = _vehicle_mode(f)
+    said = [
+        str(m.text)
+        for m in f.gcs.log[-3000:]
+        if m.get_type() == "STATUSTEXT" and m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+    ]
+    assert mode == expected, f"mode {mode}, vehicle said {said[-6:]}; {f.link_report()}"
+
+
 def _wait_mode(f: RelayFlight, mode: int, timeout_s: float = 60.0) -> None:
     mark = len(f.gcs.log)
     f.gcs.wait_for(
@@ -172,7 +183,7 @@ def test_calibrate_then_healthy_kt_and_friction_verdicts(
     f, tap = _flight(flights, tmp_path, stack, "--esc-rate", "50")
     cal = f.calibrate(sessions=5)
     assert cal.rc == 0, cal.stderr[-2000:]
-    assert _vehicle_mode(f) == HOLD[stack.name]
+    _assert_mode(f, HOLD[stack.name])
 
     healthy = f.diagnose()
     assert healthy.rc == 0, healthy.stderr[-2000:]
@@ -184,7 +195,7 @@ def test_calibrate_then_healthy_kt_and_friction_verdicts(
     # mode is the history work, not this session's.
     assert healthy.report["verdict"] in ("healthy", "global"), healthy.report["text"]
     _check_excitation(healthy.report, stack)
-    assert _vehicle_mode(f) == HOLD[stack.name]
+    _assert_mode(f, HOLD[stack.name])
     # Every mode the companion asked for was the excite mode or the hold mode it left.
     asked = {stack.mode_from_set_mode(p2, p3) for p2, p3 in tap.mode_requests()}
     assert asked == {EXCITE[stack.name], HOLD[stack.name]}
@@ -196,7 +207,7 @@ def test_calibrate_then_healthy_kt_and_friction_verdicts(
         "text"
     ]
     _check_excitation(weak.report, stack)
-    assert _vehicle_mode(f) == HOLD[stack.name]
+    _assert_mode(f, HOLD[stack.name])
 
     f.set_param("SIM_M3_KT", 1.0)
     f.set_param("SIM_M1_FRIC", friction_for_fraction(0.05))
@@ -205,7 +216,7 @@ def test_calibrate_then_healthy_kt_and_friction_verdicts(
     assert (drag.report["verdict"], drag.report["rotors"]) == ("localized", [1]), drag.report[
         "text"
     ]
-    assert _vehicle_mode(f) == HOLD[stack.name]
+    _assert_mode(f, HOLD[stack.name])
     for name, run in (("healthy", healthy), ("kT x0.9 rotor 3", weak), ("friction rotor 1", drag)):
         print(f"{stack.name} {name}: {run.report['text']} | {run.report['excitation']}")
 
@@ -241,7 +252,7 @@ def test_ardupilot_at_25_hz_esc_telemetry_excites_lower_and_localises_a_weak_rot
     # (docs/DIAGNOSIS.md, "Excitation planned from the telemetry's rate").
     assert exc["frequency_hz"] == pytest.approx(min(rates) * 10 / 76.2, rel=0.08), exc
     _check_excitation(weak.report, ARDUPILOT)
-    assert _vehicle_mode(f) == LOITER
+    _assert_mode(f, LOITER)
     print(f"ardupilot 25 Hz kT x0.9 rotor 3: {_why(weak, f)} | {exc}")
 
 
@@ -254,7 +265,7 @@ def test_ardupilot_default_blheli_rate_is_refused_naming_servo_blh_trate(
     assert run.report["verdict"] == "inconclusive"
     assert "SERVO_BLH_TRATE" in run.report["reason"]
     assert tap.mode_requests() == []
-    assert _vehicle_mode(f) == LOITER
+    _assert_mode(f, LOITER)
 
 
 def test_pilot_switch_to_loiter_mid_session_aborts_without_a_mode_request(
@@ -277,7 +288,7 @@ def test_pilot_switch_to_loiter_mid_session_aborts_without_a_mode_request(
     assert run.report["verdict"] == "aborted"
     assert "mode changed" in run.report["reason"]
     assert tap.mode_requests(since=switched["at"]) == []
-    assert _vehicle_mode(f) == LOITER
+    _assert_mode(f, LOITER)
 
 
 def test_companion_killed_mid_session_px4_failsafe_leaves_offboard(

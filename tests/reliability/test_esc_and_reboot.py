@@ -102,8 +102,13 @@ def test_reboot_during_and_between_sessions_service_recovers(
         # the rebooted vehicle needs the reconnect and the 200 Hz streams re-requested.
         flight.restart_emulator()
         assert svc.trigger() == 0
+        second_boot = flight.booted_at
         v2 = svc.wait_verdict(90.0)
-        assert v2.verdict == 0, v2
+        gap_s = tap.longest_gap_s(SET_ACTUATOR_CONTROL_TARGET, second_boot)
+        assert v2.verdict == 0, (
+            f"{v2}; offsets' longest gap entering the relay {gap_s:.3f} s; "
+            f"{flight.link_report()}; service log:\n{svc.log()[-2500:]}"
+        )
         assert svc.proc.poll() is None
     finally:
         rc = svc.stop()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import random
+import re
 import signal
 import time
 from collections.abc import Callable
@@ -261,3 +262,24 @@ def test_clock_does_not_drift_at_speedup_10(
     assert sim[-1] - sim[0] > 0.85 * speedup * 3.2
     for ratio in ratios:
         assert ratio == pytest.approx(speedup, rel=0.01)
+
+
+def test_a_held_up_emulator_says_so(
+    emulator_with_client: Callable[..., tuple[Emulator, MavClient]],
+) -> None:
+    # A process held up for less than MAX_LAG_WALL_S catches up instead of slipping;
+    # either way the log says it (a peer saw nothing for that long, and the vehicle's
+    # timeouts saw speed-up times as much), so a failed flight can be read against it.
+    emu, client = emulator_with_client("--speedup", "2", "--noise", "none")
+    client.pump(0.5)
+    emu.proc.send_signal(signal.SIGSTOP)
+    time.sleep(0.15)
+    emu.proc.send_signal(signal.SIGCONT)
+    client.pump(0.5)
+    assert emu.stop() == 0
+    text = emu.stderr()
+    held = [
+        float(w) for w in re.findall(r"catching up [0-9.]+ s of simulated time \(([0-9.]+) s", text)
+    ]
+    # Starved further by a loaded machine it may pass MAX_LAG_WALL_S and slip instead.
+    assert any(w >= 0.1 for w in held) or "slipping the clock" in text, text[-2000:]
