@@ -1,17 +1,18 @@
 """Real autopilot SITLs (ArduCopter, PX4 SIH) as test fixtures.
 
-The SITL builds are test tools beside the project, not part of it. They are
-looked for in a ``shared/`` folder beside the repository (``shared/ardupilot/
-arducopter`` with its ``copter.parm`` / ``copter-X.parm``, ``shared/px4/`` with
-``start-sih`` and the SIH tarball), or where the environment says:
+The SITL builds are test tools, not part of the project: the repository never
+assumes where they live outside itself. They are used where the environment says:
 
 ``ARDUPILOT_SITL``
     the ``arducopter`` binary (or the folder holding it and its ``.parm`` files).
 ``PX4_SITL``
     the folder holding ``start-sih`` and ``px4_sitl_sih_portable.tar.gz``.
 
-When absent, :func:`require_arducopter` / :func:`require_px4` (and the fixtures)
-call ``pytest.skip`` with the reason.
+or else in the repository's own (gitignored) ``.sitl/`` folder, where a developer
+links them once: ``.sitl/ardupilot/arducopter`` beside its ``copter.parm`` /
+``copter-X.parm``, ``.sitl/px4/`` with ``start-sih`` and the SIH tarball. When
+absent, :func:`require_arducopter` / :func:`require_px4` (and the fixtures) call
+``pytest.skip`` with the reason.
 
 Use::
 
@@ -94,8 +95,8 @@ __all__ = [
 ]
 
 REPO = Path(__file__).resolve().parents[1]
-#: The folder beside the repository that holds the SITL builds by default.
-SHARED = REPO.parent / "shared"
+#: Where the SITL builds are looked for when the environment does not say (gitignored).
+SITL_DIR = REPO / ".sitl"
 
 #: pymavlink's ardupilotmega dialect (what MavConn parses with). It lacks ESC_INFO /
 #: ESC_STATUS (290 / 291): take those ids from ``rotorlink.dialect``.
@@ -115,7 +116,7 @@ MAV_RESULT_ACCEPTED = 0
 def arducopter_paths() -> tuple[Path, list[Path]] | None:
     """(binary, default .parm files) of the ArduCopter SITL, or None when absent."""
     env = os.environ.get("ARDUPILOT_SITL")
-    path = Path(env) if env else SHARED / "ardupilot" / "arducopter"
+    path = Path(env) if env else SITL_DIR / "ardupilot" / "arducopter"
     binary = path / "arducopter" if path.is_dir() else path
     if not (binary.is_file() and os.access(binary, os.X_OK)):
         return None
@@ -126,7 +127,7 @@ def arducopter_paths() -> tuple[Path, list[Path]] | None:
 def px4_dir() -> Path | None:
     """The folder holding ``start-sih`` and the PX4 SIH tarball, or None when absent."""
     env = os.environ.get("PX4_SITL")
-    path = Path(env) if env else SHARED / "px4"
+    path = Path(env) if env else SITL_DIR / "px4"
     if path.is_file():
         path = path.parent
     if (path / "start-sih").is_file() and (path / "px4_sitl_sih_portable.tar.gz").is_file():
@@ -140,7 +141,7 @@ def require_arducopter() -> tuple[Path, list[Path]]:
     if found is None:
         pytest.skip(
             "no ArduCopter SITL: set ARDUPILOT_SITL to the arducopter binary "
-            "(default: shared/ardupilot/arducopter beside the repository)"
+            "(default: .sitl/ardupilot/arducopter in the repository)"
         )
     return found
 
@@ -151,7 +152,7 @@ def require_px4() -> Path:
     if found is None:
         pytest.skip(
             "no PX4 SITL: set PX4_SITL to the folder with start-sih "
-            "(default: shared/px4 beside the repository)"
+            "(default: .sitl/px4 in the repository)"
         )
     return found
 

@@ -21,6 +21,8 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 #: Built from two parts so that this file does not contain what it looks for.
 OUTSIDE = (".." + "/shared").encode()
+#: The same place reached through a path object: the repository's parent joined with it.
+OUTSIDE_JOINED = re.compile(rb"parents?(\[\d\])?\s*/\s*[\"']" + b"shared" + rb"[\"'/]")
 #: ``[text](target)`` and ``[text](target "title")``; images too (``![alt](...)``).
 LINK = re.compile(r"\[[^\]]*\]\(\s*<?([^)\s>]+)>?(?:\s+\"[^\"]*\")?\s*\)")
 SCHEME = re.compile(r"^[a-zA-Z][a-zA-Z0-9+.-]*:")
@@ -55,7 +57,9 @@ def test_no_tracked_file_points_into_the_shared_folder_beside_the_repo() -> None
     offenders = [
         str(p.relative_to(REPO))
         for p in files
-        if p.is_file() and not p.is_symlink() and OUTSIDE in p.read_bytes()
+        if p.is_file()
+        and not p.is_symlink()
+        and (OUTSIDE in (data := p.read_bytes()) or OUTSIDE_JOINED.search(data))
     ]
     assert offenders == []
 
