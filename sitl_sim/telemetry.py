@@ -36,6 +36,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
+from sitl_sim.physics.layout import COMPILED, jit
+
 if TYPE_CHECKING:
     from sitl_sim.batch import BatchRecord
 
@@ -49,6 +51,8 @@ __all__ = [
     "RealisticNoise",
     "apply_noise",
     "drift_series",
+    "time_std",
+    "warm_up_noise",
 ]
 
 NOISE_PRESETS = ("none", "paper", "realistic")
@@ -111,6 +115,33 @@ def drift_series(
     gain = math.sqrt(1.0 - alpha * alpha)
     if e.size == 0:
         return e
+    if COMPILED:
+        rows = e.reshape(-1, shape[-1])
+        d = np.empty(rows.shape)
+        _ou_rows(rows, gain, alpha, d)
+        return d.reshape(shape)
+    return _ou_rows_numpy(e, gain, alpha)
+
+
+@jit
+def _ou_rows(e: NDArray[np.float64], gain: float, alpha: float, out: NDArray[np.float64]) -> None:
+    """The drift recursion along each row of ``e`` (innovations) into ``out``, compiled.
+
+    ``out[j, k] = e[j, k] gain + out[j, k-1] alpha`` with ``out[j, 0] = e[j, 0]``: the
+    two roundings of :func:`_ou_rows_numpy` in the same order (numba contracts no
+    multiply-add without fastmath), so the series are the same bits.
+    """
+    for j in range(e.shape[0]):
+        prev = e[j, 0]
+        out[j, 0] = prev
+        for k in range(1, e.shape[1]):
+            prev = e[j, k] * gain + prev * alpha
+            out[j, k] = prev
+
+
+def _ou_rows_numpy(e: NDArray[np.float64], gain: float, alpha: float) -> NDArray[np.float64]:
+    """The drift recursion along the last axis of ``e``, one vector operation per sample."""
+    shape = e.shape
     lanes = e.reshape(-1, shape[-1]).T  # (time, processes) view
     x = np.multiply(lanes, gain, order="C")  # time-major rows: each step reads one contiguous row
     out = np.empty(x.shape)
@@ -119,6 +150,52 @@ def drift_series(
         np.multiply(out[k - 1], alpha, out=out[k])
         np.add(x[k], out[k], out=out[k])
     return np.ascontiguousarray(out.T).reshape(shape)
+
+
+def time_std(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``x.std(axis=1, keepdims=True)`` of a (vehicles, samples, rotors) record block.
+
+    Compiled, it is one pass for the mean and one for the squares, with numpy's
+    sums in numpy's order (a reduction over a middle axis adds the rows one after
+    the other), so the same bits in a tenth of the time: numpy's strided reduction
+    and its full-size temporaries were a third of the paper preset's noise.
+    """
+    if not COMPILED or x.ndim != 3:
+        std: NDArray[np.float64] = x.std(axis=1, keepdims=True)
+        return std
+    out = np.empty((x.shape[0], 1, x.shape[2]))
+    _time_std_into(np.ascontiguousarray(x), out)
+    return out
+
+
+@jit
+def _time_std_into(x: NDArray[np.float64], out: NDArray[np.float64]) -> None:
+    """:func:`time_std` compiled: per vehicle, the mean over samples, then the squares."""
+    n_t = x.shape[1]
+    n_r = x.shape[2]
+    acc = np.empty(n_r)
+    for v in range(x.shape[0]):
+        acc[:] = x[v, 0, :]
+        for t in range(1, n_t):
+            for r in range(n_r):
+                acc[r] += x[v, t, r]
+        for r in range(n_r):
+            acc[r] = acc[r] / n_t
+        for r in range(n_r):
+            dev = x[v, 0, r] - acc[r]
+            out[v, 0, r] = dev * dev
+        for t in range(1, n_t):
+            for r in range(n_r):
+                dev = x[v, t, r] - acc[r]
+                out[v, 0, r] += dev * dev
+        for r in range(n_r):
+            out[v, 0, r] = math.sqrt(out[v, 0, r] / n_t)
+
+
+def warm_up_noise() -> None:
+    """Compile (or load from the cache) the noise's compiled parts now (see ``warm_up``)."""
+    time_std(np.zeros((1, 2, 1)))
+    drift_series((1, 2), 200.0, np.random.default_rng(0), 0.01)
 
 
 def apply_noise(
@@ -150,8 +227,7 @@ def apply_noise(
     if preset == "paper":
         # 2 % of each signal's own std, per vehicle and rotor, over the record.
         def scale(x: NDArray[np.float64]) -> NDArray[np.float64] | float:
-            std: NDArray[np.float64] = x.std(axis=1, keepdims=True)
-            return PAPER_NOISE_FRAC * std
+            return PAPER_NOISE_FRAC * time_std(x)
 
         rpm_n = _noisy(record.omega_rad_s, fw, scale, rng, unit=to_rpm)
         cur_n = _noisy(record.current_a, fi, scale, rng)

@@ -55,8 +55,10 @@ __all__ = [
 def pytest_sessionstart(session: pytest.Session) -> None:
     """Compile the physics model once before any test starts an emulator."""
     from sitl_sim.physics.kernel import warm_up
+    from sitl_sim.telemetry import warm_up_noise
 
     warm_up()
+    warm_up_noise()
 
 
 def _facts(item: pytest.Item) -> TestFacts:

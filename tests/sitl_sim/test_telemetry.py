@@ -13,8 +13,10 @@ from sitl_sim.telemetry import (
     DriftSpec,
     LiveEscNoise,
     RealisticNoise,
+    _ou_rows_numpy,
     apply_noise,
     drift_series,
+    time_std,
 )
 
 
@@ -156,3 +158,23 @@ def test_live_noise_drawn_in_blocks_is_the_per_report_stream(preset: str) -> Non
     got = [live.apply_floats(t, x[:4], x[4:8], x[8:]) for t, x in reports]
     want = _per_report_reference(preset, 4, np.random.default_rng(7), reports)
     assert got == want
+
+
+@pytest.mark.parametrize("shape", [(25, 4000, 4), (7, 401, 4), (1, 10, 1), (3, 2, 6)])
+def test_time_std_is_numpys_std_over_samples_bit_for_bit(shape: tuple[int, int, int]) -> None:
+    # Compiled (where numba is) it must still be numpy's figure: the paper preset's
+    # noise level, and so every campaign draw, rides on it.
+    x = np.random.default_rng(5).standard_normal(shape) * 37.0 + 500.0
+    assert np.array_equal(time_std(x), x.std(axis=1, keepdims=True))
+    assert np.array_equal(time_std(x[:, ::2]), x[:, ::2].std(axis=1, keepdims=True))
+
+
+@pytest.mark.parametrize("shape", [(3, 20, 4000), (3, 1, 5), (2, 7, 1)])
+def test_compiled_drift_is_the_vector_recursion_bit_for_bit(shape: tuple[int, ...]) -> None:
+    fs_hz, cutoff_hz = 200.0, 0.01
+    got = drift_series(shape, fs_hz, np.random.default_rng(1), cutoff_hz)
+    alpha = math.exp(-2.0 * math.pi * cutoff_hz / fs_hz)
+    e = np.random.default_rng(1).standard_normal(shape)
+    want = _ou_rows_numpy(e, math.sqrt(1.0 - alpha * alpha), alpha)
+    assert np.array_equal(got, want)
+    assert np.array_equal(got[..., 0], e[..., 0])  # starts stationary
