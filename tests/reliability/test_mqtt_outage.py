@@ -115,8 +115,17 @@ def test_a_flapping_broker_does_not_grow_the_service(
         flap(3)
         before = _figures(svc.pid)
         during = flap(8)
+        # Settled: the last reconnect may still be in flight (its socket and the
+        # connect's executor thread) on a loaded machine, where it took over a second;
+        # a leak per reconnect never settles (eight reconnects: eight of it).
         flight.gcs.pump(1.0)
         after = _figures(svc.pid)
+        settle_end = time.monotonic() + 15.0
+        while (
+            after["fds"] > before["fds"] + 1 or after["threads"] > before["threads"]
+        ) and time.monotonic() < settle_end:
+            flight.gcs.pump(0.5)
+            after = _figures(svc.pid)
         assert svc.proc.poll() is None
     finally:
         assert svc.stop() == 0

@@ -194,6 +194,7 @@ class _Decoder(_Commands):
             self._request_all_streams("vehicle detected")
         elif gap_s > self.config.vehicle_timeout_s:
             self._on_reboot(f"heartbeat back after {gap_s:.1f} s")
+            self._send_held_texts()
         report = HeartbeatReport(
             received_s=now,
             armed=bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),

@@ -5,7 +5,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any, Final
 
-from companion.adapters.mavlink.vehicle.state import _STATUSTEXT_CHUNK, _VehicleState
+from companion.adapters.mavlink.vehicle.state import (
+    _STATUSTEXT_CHUNK,
+    _log,
+    _VehicleState,
+)
 from companion.errors import LinkError
 from rotorlink.dialect import ACTUATOR_GROUP_DIAG, AUTOPILOT_COMPONENT_ID, mavlink
 
@@ -95,8 +99,25 @@ class _Senders(_VehicleState):
     def send_statustext(self, severity: int, text: str) -> int:
         """STATUSTEXT; texts over 50 characters go as MAVLink 2 chunks (id, chunk_seq).
 
-        Returns the number of frames handed to the link.
+        Returns the number of frames handed to the link. While a vehicle that was
+        there is gone (no heartbeat for ``vehicle_timeout_s``: a reboot, a dead radio)
+        the text is held instead (the latest :data:`HELD_STATUSTEXTS`) and sent when
+        its heartbeat is back: ground stations hear the companion only through the
+        vehicle, and a session's report said into a dead link was lost for good.
         """
+        if self.detected and not self.connected:
+            self._held_texts.append((severity, text))
+            _log.info("vehicle gone: STATUSTEXT held until it is back: %s", text)
+            return 0
+        return self._send_statustext_now(severity, text)
+
+    def _send_held_texts(self) -> None:
+        """The STATUSTEXTs held while the vehicle was gone, oldest first."""
+        while self._held_texts:
+            severity, text = self._held_texts.popleft()
+            self._send_statustext_now(severity, text)
+
+    def _send_statustext_now(self, severity: int, text: str) -> int:
         data = text.encode("ascii", "replace")[: _STATUSTEXT_CHUNK * 256 - 1]
         codec = self._link.codec
         if len(data) <= _STATUSTEXT_CHUNK:

@@ -11,6 +11,7 @@ import contextlib
 import logging
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Final, TypeVar
@@ -27,6 +28,9 @@ _log = logging.getLogger("companion.mavlink.vehicle")
 _R = TypeVar("_R")
 
 _STATUSTEXT_CHUNK: Final = 50
+#: STATUSTEXTs kept while the vehicle is gone (the latest ones: a session's report and
+#: what led to it); a ground station reaches the companion only through the vehicle.
+HELD_STATUSTEXTS: Final = 8
 
 ID_HEARTBEAT: Final = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 ID_ESC_STATUS: Final = mavlink.MAVLINK_MSG_ID_ESC_STATUS
@@ -98,6 +102,8 @@ class _VehicleState:
         self._params: dict[str, float] = {}
         self._param_waiters: dict[str, list[asyncio.Future[float]]] = {}
         self._texts: dict[tuple[int, int, int], dict[int, str]] = {}
+        #: Our STATUSTEXTs said while the vehicle was gone, sent when its heartbeat is back.
+        self._held_texts: deque[tuple[int, str]] = deque(maxlen=HELD_STATUSTEXTS)
         self._statustext_id = 0
 
     # -- state -------------------------------------------------------------------------

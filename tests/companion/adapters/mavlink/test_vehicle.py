@@ -514,6 +514,56 @@ def test_subscription_ends_when_link_closes() -> None:
     assert run(main()) >= 1
 
 
+def test_statustext_said_while_the_vehicle_is_gone_is_sent_when_it_is_back() -> None:
+    # A session's report made while the vehicle reboots would go into a dead link:
+    # the ground station hears the companion only through the vehicle.
+    now = [100.0]
+
+    async def main() -> None:
+        autopilot, us = memory_link_pair()
+
+        def beat() -> None:
+            autopilot.send_nowait(
+                autopilot.codec.heartbeat_encode(
+                    mavlink.MAV_TYPE_QUADROTOR,
+                    mavlink.MAV_AUTOPILOT_GENERIC,
+                    0,
+                    MODE_POSHOLD,
+                    mavlink.MAV_STATE_ACTIVE,
+                )
+            )
+
+        def texts() -> list[str]:
+            out = []
+            while (m := autopilot.recv_nowait()) is not None:
+                if m.get_type() == "STATUSTEXT":
+                    out.append(str(m.text))
+            return out
+
+        async with open_vehicle(us, FAST, clock=lambda: now[0]) as vehicle:
+            beat()
+            await vehicle.wait_detected(2)
+            assert vehicle.send_statustext(mavlink.MAV_SEVERITY_INFO, "RH: before") == 1
+            assert texts() == ["RH: before"]
+            now[0] += FAST.vehicle_timeout_s + 0.1  # no heartbeat since: gone
+            assert not vehicle.connected
+            assert vehicle.send_statustext(mavlink.MAV_SEVERITY_WARNING, "RH: aborted") == 0
+            long = "RH: inconclusive: " + "z" * 60  # chunked when sent
+            assert vehicle.send_statustext(mavlink.MAV_SEVERITY_WARNING, long) == 0
+            await asyncio.sleep(0.05)
+            assert texts() == []
+            beat()  # back
+            await until(lambda: vehicle.reboots >= 1)
+            await asyncio.sleep(0.05)
+            got = texts()
+            assert got[0] == "RH: aborted"
+            assert "".join(got[1:]) == long
+            assert vehicle.send_statustext(mavlink.MAV_SEVERITY_INFO, "RH: after") == 1
+            assert texts() == ["RH: after"]
+
+    run(main())
+
+
 def test_config_validation() -> None:
     with pytest.raises(ConfigError):
         VehicleConfig(fast_rate_hz=0)
