@@ -153,10 +153,13 @@ class RelayFlight:
         args = [
             sys.executable, "-m", "sitl_sim", "run",
             "--out", f"udp:127.0.0.1:{self.gcs.port}",
-            # One frame per datagram on the relayed link, as PX4 and ArduPilot send:
-            # the relay models a radio datagram by datagram (loss, duplicates,
-            # reordering) and its transforms look at one frame per datagram.
-            "--out", f"udp:127.0.0.1:{self.relay.vehicle_port},single",
+            # Batched datagrams on the relayed link too (the emulator's default, as PX4
+            # sends): the relay judges each frame on its own (loss, duplicates,
+            # reordering, its transforms) and passes the survivors of a datagram on
+            # together. One frame per datagram cost the emulator a third more CPU in
+            # sendto() (ardupilot personality at --speedup 2: 17-26 % of a core against
+            # 11-16 %), which on a loaded machine starved it into clock slips.
+            "--out", f"udp:127.0.0.1:{self.relay.vehicle_port}",
             "--speedup", str(self.speedup), "--seed", str(self.seed), "--noise", self.noise,
             *self.extra_args,
         ]  # fmt: skip

@@ -7,9 +7,15 @@ source port) is followed without help. The *companion side* sends from its own
 ephemeral socket to the companion's ``udpin`` port; the companion learns that
 socket as its peer and replies to it, and the relay carries the replies back.
 
-Every datagram is judged once by a :class:`LinkProfile`, with one seeded
+Every MAVLink frame is judged once by a :class:`LinkProfile`, with one seeded
 :class:`random.Random` per direction (so the two directions do not perturb
-each other's draws):
+each other's draws). A datagram holding several frames (the emulator batches
+its telemetry, as PX4 does; ArduPilot's UDP ports send what the loop queued) is
+split into its frames first, and the frames of one datagram that survive with
+the same delivery time go on together, in one datagram as they came: on a clean
+link nothing changes, and on a bad one each frame has its own fate, as it had
+when every frame was a datagram. Bytes that are not MAVLink frames are one unit.
+The judgement:
 
 - loss: independent (``loss``) and bursty (a Gilbert-Elliott two-state
   chain: ``burst_enter`` / ``burst_exit`` per datagram, ``burst_loss`` inside
@@ -22,7 +28,7 @@ each other's draws):
 
 ``cut()`` drops everything in both directions until ``restore()``. Optional
 per-direction ``transform`` callables may rewrite (or drop, by returning None)
-a datagram before it is judged: the ESC-dropout test uses it. ``inject_*``
+a frame before it is judged: the ESC-dropout test uses it. ``inject_*``
 put arbitrary bytes on the wire as if they came from that side (the fuzzer's
 way in), bypassing the profile.
 
@@ -44,18 +50,20 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from types import TracebackType
-from typing import Literal
+from typing import Any, Literal
 
 __all__ = [
     "CLEAN",
+    "MAX_DATAGRAM",
     "RADIO_BAD",
     "DirectionStats",
     "LinkProfile",
     "LossyRelay",
     "Transform",
+    "split_frames",
 ]
 
-#: Rewrites one datagram (or drops it: None). Runs on the relay thread.
+#: Rewrites one frame (or drops it: None). Runs on the relay thread.
 Transform = Callable[[bytes], bytes | None]
 Direction = Literal["up", "down"]  # up: vehicle -> companion, down: companion -> vehicle
 
@@ -92,7 +100,7 @@ RADIO_BAD = LinkProfile(loss=0.20, duplicate=0.05, reorder=0.05, latency_s=0.030
 
 @dataclass
 class DirectionStats:
-    """Counters of one direction (datagrams)."""
+    """Counters of one direction (frames; bytes that are not MAVLink count as one)."""
 
     received: int = 0
     delivered: int = 0
@@ -115,6 +123,34 @@ class _Chain:
     in_burst: bool = False
     last_seq_delivered: int = -1
     stats: DirectionStats = field(default_factory=DirectionStats)
+
+
+#: Largest datagram the relay puts together from one datagram's surviving frames.
+MAX_DATAGRAM = 65507
+
+
+def split_frames(data: bytes) -> list[bytes]:
+    """The MAVLink 1 / 2 frames of ``data``, in order; what does not parse is one last unit.
+
+    Frame lengths from the headers alone (MAVLink 2: 10 header + payload + 2 CRC, plus
+    13 of signature when the incompat flag says signed; MAVLink 1: 6 + payload + 2):
+    the relay judges frames, it does not check them (the endpoints do).
+    """
+    units: list[bytes] = []
+    i, n = 0, len(data)
+    while i < n:
+        magic = data[i]
+        if magic == 0xFD and i + 3 <= n:
+            length = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
+        elif magic == 0xFE and i + 2 <= n:
+            length = 8 + data[i + 1]
+        else:
+            length = n - i
+        if i + length > n:
+            length = n - i
+        units.append(data[i : i + length])
+        i += length
+    return units
 
 
 class LossyRelay:
@@ -169,9 +205,11 @@ class LossyRelay:
         }
         self._cut = False
         self._lock = threading.Lock()
-        self._heap: list[tuple[float, int, Direction, int, bytes]] = []
+        # (due, order, direction, arrival seq, source datagram (-1: never merged), bytes)
+        self._heap: list[tuple[float, int, Direction, int, int, bytes]] = []
         self._order = itertools.count()
         self._arrival = {"up": itertools.count(), "down": itertools.count()}
+        self._datagrams = itertools.count()
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_r.setblocking(False)
         self._stop = threading.Event()
@@ -251,7 +289,14 @@ class LossyRelay:
             sock.sendto(data, addr)
 
     def _judge(self, direction: Direction, data: bytes, now: float) -> None:
-        """Decide the fate of one received datagram; schedule its deliveries."""
+        """Decide the fate of each frame of one received datagram; schedule its deliveries."""
+        units = split_frames(data)
+        group = next(self._datagrams) if len(units) > 1 else -1
+        for unit in units:
+            self._judge_unit(direction, unit, now, group)
+
+    def _judge_unit(self, direction: Direction, data: bytes, now: float, group: int) -> None:
+        """Decide the fate of one frame; schedule its deliveries (copies never merged)."""
         chain = self._chains[direction]
         st = chain.stats
         st.received += 1
@@ -284,29 +329,53 @@ class LossyRelay:
         copies = 2 if rng.random() < p.duplicate else 1
         if copies == 2:
             st.duplicated += 1
-        for _ in range(copies):
+        for copy in range(copies):
             delay = p.latency_s + (rng.uniform(-p.jitter_s, p.jitter_s) if p.jitter_s else 0.0)
             if rng.random() < p.reorder:
                 st.reordered += 1
                 delay += p.reorder_delay_s
             heapq.heappush(
-                self._heap, (now + max(delay, 0.0), next(self._order), direction, seq, data)
+                self._heap,
+                (
+                    now + max(delay, 0.0),
+                    next(self._order),
+                    direction,
+                    seq,
+                    group if copy == 0 else -1,
+                    data,
+                ),
             )
 
     def _deliver_due(self, now: float) -> float | None:
         """Send what is due; return the time until the next delivery (None: nothing pending)."""
+        # [direction, source datagram, due, bytes]: frames of one datagram due together
+        # go on together, in their order.
+        out: list[list[Any]] = []
         while self._heap and self._heap[0][0] <= now:
-            due, _, direction, seq, data = heapq.heappop(self._heap)
+            due, _, direction, seq, group, data = heapq.heappop(self._heap)
             chain = self._chains[direction]
             chain.stats.max_overdue_s = max(chain.stats.max_overdue_s, now - due)
             if seq < chain.last_seq_delivered:
                 chain.stats.late += 1
             chain.last_seq_delivered = max(chain.last_seq_delivered, seq)
             chain.stats.delivered += 1
+            last = out[-1] if out else None
+            if (
+                group >= 0
+                and last is not None
+                and last[0] == direction
+                and last[1] == group
+                and last[2] == due
+                and len(last[3]) + len(data) <= MAX_DATAGRAM
+            ):
+                last[3] += data
+            else:
+                out.append([direction, group, due, bytearray(data)])
+        for direction, _, _, data in out:
             if direction == "up":
-                self._sendto(self._cside, data, self._companion_addr)
+                self._sendto(self._cside, bytes(data), self._companion_addr)
             elif self.vehicle_addr is not None:
-                self._sendto(self._vside, data, self.vehicle_addr)
+                self._sendto(self._vside, bytes(data), self.vehicle_addr)
         return self._heap[0][0] - now if self._heap else None
 
     def _run(self) -> None:

@@ -13,7 +13,7 @@ import time
 import pytest
 
 from harness.fuzz import KINDS, MavFuzzer
-from harness.relay import CLEAN, LinkProfile, LossyRelay
+from harness.relay import CLEAN, LinkProfile, LossyRelay, split_frames
 from harness.rewrite import EscDropout
 from rotorlink.dialect import (
     AUTOPILOT_COMPONENT_ID,
@@ -91,6 +91,63 @@ def test_clean_relay_carries_both_ways_and_follows_a_new_vehicle_port(ends: obje
     e.recv(e.comp)
     e.comp.sendto(b"\0\0\0\x09", peer)
     assert [s for _, s in e.recv(e.veh)] == [9]
+
+
+def _frames(n: int, *, signed: bool = False) -> list[bytes]:
+    """``n`` NAMED_VALUE_FLOAT frames (value = index), MAVLink 2 (signed if asked)."""
+    codec = new_codec(1, AUTOPILOT_COMPONENT_ID)
+    if signed:
+        codec.signing.secret_key = bytes(range(32))
+        codec.signing.sign_outgoing = True
+        codec.signing.timestamp = 1
+    return [
+        mavlink.MAVLink_named_value_float_message(0, b"N", float(i)).pack(codec) for i in range(n)
+    ]
+
+
+def _values(data: bytes) -> list[int]:
+    codec = new_codec(255, 0)
+    return [int(m.value) for m in codec.parse_buffer(data) or []]
+
+
+def test_split_frames_finds_each_frame_and_keeps_what_is_not_one() -> None:
+    plain, signed = _frames(3), _frames(2, signed=True)
+    # A MAVLink 1 HEARTBEAT's shape (0xFE, 9-byte payload): only the lengths matter here.
+    one = b"\xfe\x09" + bytes(4) + bytes(9) + b"\x00\x00"
+    assert one[0] == 0xFE
+    data = b"".join(plain + signed) + one + b"\x01\x02junk"
+    assert split_frames(data) == [*plain, *signed, one, b"\x01\x02junk"]
+    assert split_frames(plain[0][:7]) == [plain[0][:7]]  # a cut frame is one unit
+    assert split_frames(b"") == []
+
+
+def test_a_batched_datagram_is_judged_frame_by_frame_and_survivors_go_on_together(
+    ends: object,
+) -> None:
+    # Clean: the datagram arrives as it was sent.
+    e: _Ends = ends(CLEAN)  # type: ignore[operator]
+    batch = b"".join(_frames(12))
+    e.veh.sendto(batch, ("127.0.0.1", e.relay.vehicle_port))
+    e.comp.settimeout(2.0)
+    assert e.comp.recvfrom(65536)[0] == batch
+    assert e.relay.stats("up").received == 12
+
+    # Lossy: each frame has its own fate; what is left of one datagram is one datagram.
+    lossy: _Ends = ends(LinkProfile(loss=0.5), 7)  # type: ignore[operator]
+    kept: list[list[int]] = []
+    for _ in range(40):
+        lossy.veh.sendto(batch, ("127.0.0.1", lossy.relay.vehicle_port))
+        lossy.comp.settimeout(0.3)
+        try:
+            kept.append(_values(lossy.comp.recvfrom(65536)[0]))
+        except TimeoutError:
+            kept.append([])  # all twelve lost: nothing to send
+    st = lossy.relay.stats("up")
+    assert st.received == 40 * 12
+    assert sum(map(len, kept)) == 40 * 12 - st.lost
+    assert all(k == sorted(k) for k in kept)  # in their order
+    sizes = {len(k) for k in kept}
+    assert len(sizes) > 3 and max(sizes) < 12  # partial datagrams, not all or nothing
 
 
 def test_loss_and_duplication_rates_match_the_profile(ends: object) -> None:
