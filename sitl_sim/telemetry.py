@@ -336,9 +336,17 @@ class LiveEscNoise:
         w = p + 3  # speed's white values; current's at w + n, voltage's at w + 2 n
         if self._white_std is not None:  # realistic: z[w:] already times its std
             quantum = self._real.rpm_quantum
-            rpm_n = [round((rpm[i] * fw + z[w + i]) / quantum) * quantum for i in range(n)]
-            cur_n = [current_a[i] * fi + z[w + n + i] for i in range(n)]
-            volt_n = [voltage_v[i] * fv + z[w + 2 * n + i] for i in range(n)]
+            # One loop, not three comprehensions: once per ESC_STATUS, and each
+            # comprehension cost more in its own call than in its four values.
+            rpm_n: list[float] = []
+            cur_n: list[float] = []
+            volt_n: list[float] = []
+            w_i = w + n
+            w_v = w_i + n
+            for i in range(n):
+                rpm_n.append(round((rpm[i] * fw + z[w + i]) / quantum) * quantum)
+                cur_n.append(current_a[i] * fi + z[w_i + i])
+                volt_n.append(voltage_v[i] * fv + z[w_v + i])
             return rpm_n, volt_n, cur_n
         x = np.array([rpm, current_a, voltage_v], dtype=float)
         if not self._primed:

@@ -161,6 +161,10 @@ BARO_TEMPERATURE_STD_C = 0.01
 #: SIM_ESC_RATE of the generic vehicle: 0 = every ESC refreshed at every sample.
 GENERIC_ESC_RATE_HZ = 0.0
 
+_RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
+# SimVehicle._esc reads the rotor fields w .. temp_c as one span of the state vector.
+assert F_W < F_Q_DC < F_TEMP, "the rotor fields' order changed: see SimVehicle._esc"
+
 
 class _IntervalMean:
     """The mean of a signal over each report's interval, from its integral at the reports.
@@ -179,14 +183,21 @@ class _IntervalMean:
 
     def mean(self, t_s: float, integral: list[float]) -> list[float] | None:
         """Means over the interval that ends now, None for the first report."""
-        if self._t1 is None or t_s > self._t1:
-            self._t0, self._q0 = self._t1, self._q1
-            self._t1, self._q1 = t_s, integral
-        t0 = self._t0
-        if t0 is None or self._t1 is None or not self._t1 > t0:
+        # Twice per 250 Hz stream instant (ESC_STATUS, ACTUATOR_OUTPUT_STATUS): the
+        # attributes read once, the means by index (zip(strict=True) cost half again).
+        t1 = self._t1
+        if t1 is None or t_s > t1:
+            t0, q0 = t1, self._q1
+            t1, q1 = t_s, integral
+            self._t0, self._q0, self._t1, self._q1 = t0, q0, t1, q1
+        else:
+            t0, q0, q1 = self._t0, self._q0, self._q1
+        if t0 is None or not t1 > t0:
             return None
-        inv = 1.0 / (self._t1 - t0)
-        return [(b - a) * inv for a, b in zip(self._q0, self._q1, strict=True)]
+        if len(q0) != len(q1):
+            raise ValueError("integrals of different lengths")
+        inv = 1.0 / (t1 - t0)
+        return [(q1[i] - q0[i]) * inv for i in range(len(q1))]
 
 
 class SimVehicle:
@@ -290,6 +301,9 @@ class SimVehicle:
             kt_scale=list(self._spread),
             friction_nms_rad=[0.0] * n,
         )
+        # The input vector itself, as _x (CoreInputs never replaces it): read by the
+        # step and the steady-hover test at every supervisor chunk.
+        self._u = self._inp.values
         self._apply_environment()
         self._params: dict[str, float] = {}
         for i in range(n):
@@ -337,7 +351,7 @@ class SimVehicle:
             return
         d = self._d
         dt = d.dt_s
-        x, u, c, g = self._x, self._inp.values, d.consts, d.rotor_table
+        x, u, c, g = self._x, self._u, d.consts, d.rotor_table
         done = int(x[STEP_INDEX])  # (CoreState.step_count of one vehicle, without the property)
         target_steps = done + int(duration_s / dt + 1e-9)
         chunk = round(SUPERVISOR_DT_S / dt) or 1  # (max(1, ...) without the call)
@@ -459,15 +473,19 @@ class SimVehicle:
 
     def esc_sample(self) -> EscSample:
         """ESC telemetry now, with the noise preset applied (draws noise)."""
-        return self._esc(mean_current=False)
+        return self._esc(False)
 
-    def _esc(self, *, mean_current: bool) -> EscSample:
+    def _esc(self, mean_current: bool) -> EscSample:
         """:meth:`esc_sample`, or with ``mean_current`` :meth:`esc_report`."""
-        # CoreState's w, v_bus, temp_c and t_s, read straight from the state vector.
+        # CoreState's w, q_dc_as, temp_c, v_bus and t_s, read straight from the state
+        # vector: the rotor fields from w to temp_c in one slice (one list instead of
+        # three, at every ESC_STATUS instant), indexed from the start of w.
         x = self._x
         n = self._n_rotors
-        k = 60.0 / (2.0 * math.pi)
-        rpm = [w * k for w in x[self._w_at : self._w_at + n].tolist()]
+        w0 = self._w_at
+        rotor = x[w0 : self._temp_at + n].tolist()
+        k = _RPM_PER_RAD_S
+        rpm = [rotor[i] * k for i in range(n)]
         volt = [float(x[V_BUS])] * n
         if COMPILED:  # electrical()'s kernel into a buffer of its own (one per ESC_STATUS)
             electrical_kernel(x, self._d.consts, self._current_a)
@@ -477,18 +495,14 @@ class SimVehicle:
         t_s = float(x[T_S])
         rpm_n, volt_n, cur_n = self._noise.apply_floats(t_s, rpm, volt, cur)
         if mean_current:
-            q0 = self._q_at
-            mean = self._esc_interval.mean(t_s, x[q0 : q0 + n].tolist())
+            q0 = self._q_at - w0
+            mean = self._esc_interval.mean(t_s, rotor[q0 : q0 + n])
             if mean is not None:
                 # noisy point + (clean mean - clean point), the point being ``cur``
-                cur_n = [c + (m - p) for c, m, p in zip(cur_n, mean, cur, strict=True)]
-        temp0 = self._temp_at
+                cur_n = [cur_n[i] + (mean[i] - cur[i]) for i in range(n)]
+        temp0 = self._temp_at - w0
         return EscSample(
-            time_s=t_s,
-            rpm=tuple(rpm_n),
-            voltage_v=tuple(volt_n),
-            current_a=tuple(cur_n),
-            temperature_c=tuple(x[temp0 : temp0 + n].tolist()),
+            t_s, tuple(rpm_n), tuple(volt_n), tuple(cur_n), tuple(rotor[temp0 : temp0 + n])
         )
 
     def esc_current_average(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
@@ -516,7 +530,7 @@ class SimVehicle:
         timing of the emulator's ticks against the stream's grid
         (docs/DIAGNOSIS.md, "In flight").
         """
-        return self._esc(mean_current=True)
+        return self._esc(True)
 
     def reported_outputs(self) -> tuple[float, ...]:
         """Motor commands (0..1) as ACTUATOR_OUTPUT_STATUS reports them: each rotor's
@@ -815,7 +829,7 @@ class SimVehicle:
             and self._landed_state == LANDED_IN_AIR
             and steady_now(
                 x,
-                self._inp.values,
+                self._u,
                 STEADY_SPEED_M_S,
                 STEADY_TILT_RAD,
                 STEADY_RATE_RAD_S,
