@@ -95,6 +95,13 @@ class _FaceCore:
     _schedule: StreamSchedule
     _default_rates: dict[int, float]
     _builders: dict[int, Callable[[], Any]]
+    #: A report of every ESC now: the mean current since the previous report where the
+    #: vehicle keeps the charge (:meth:`sitl_sim.vehicle.SimVehicle.esc_report`), else
+    #: its ``esc_sample``.
+    _esc_report: Callable[[], _EscSample]
+    #: The motor commands ACTUATOR_OUTPUT_STATUS reports: the mean since the previous
+    #: report where the vehicle keeps it (``reported_outputs``), else ``actuator_outputs``.
+    _reported_outputs: Callable[[], Sequence[float]]
     _esc_cache: _EscSample | None
     _esc_cache_time_s: float
     _esc_info_counter: int

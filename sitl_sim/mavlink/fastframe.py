@@ -25,7 +25,15 @@ from typing import Any, Final
 
 from rotorlink.dialect import mavlink
 
-__all__ = ["FAST_FRAMING", "Prepacked", "body_of", "frame", "frame_v2", "prepack"]
+__all__ = [
+    "FAST_FRAMING",
+    "Prepacked",
+    "body_of",
+    "frame",
+    "frame_v2",
+    "lead_packer",
+    "prepack",
+]
 
 _ML: Any = mavlink
 _CRC: Callable[[bytes, int], int] | None = getattr(_ML, "mcrf4xx", None)
@@ -104,10 +112,23 @@ class Prepacked:
 
     ``args`` (in the class's constructor order) rebuild the pymavlink message when
     a link needs what only pymavlink does (no fastcrc, or the reference path).
-    ``body`` is the payload as it goes on the wire (trailing zeros trimmed).
+    ``payload`` is the packed payload, or its start when the rest is zeros
+    (:func:`lead_packer`); ``body`` is the payload as it goes on the wire (trailing
+    zeros trimmed).
     """
 
-    __slots__ = ("_head", "_ids", "_tail", "args", "body", "cls", "crc_extra", "msg_id", "payload")
+    __slots__ = (
+        "_crc0",
+        "_head",
+        "_ids",
+        "_tail",
+        "args",
+        "body",
+        "cls",
+        "crc_extra",
+        "msg_id",
+        "payload",
+    )
 
     def __init__(self, cls: Any, payload: bytes, args: tuple[Any, ...]) -> None:
         self.cls = cls
@@ -119,9 +140,10 @@ class Prepacked:
             parts = _CLASS_PARTS[cls] = _class_parts(cls)
         self.msg_id, self.crc_extra, self._ids, extra = parts
         # What every link's unsigned frame shares, made once per message: the
-        # header bytes around (seq, sysid, compid), and the body with CRC_EXTRA
-        # (the CRC's last input).
+        # header bytes before (seq, sysid, compid) and their CRC, and the body with
+        # CRC_EXTRA (the CRC's last input).
         self._head = _HEADS[len(body)]
+        self._crc0 = _HEAD_CRCS[len(body)]
         self._tail = body + extra
 
     def message(self) -> Any:
@@ -136,13 +158,19 @@ class Prepacked:
             )
         # The unsigned frame of :func:`frame`, from the parts made once: one frame per
         # link and stream instant is the emulator's commonest call.
+        # The CRC runs on from the header's constant start (_crc0), over the rest of
+        # the header and the body in one call.
         assert _CRC is not None, "fast framing needs fastcrc"
-        header = self._head + bytes((seq, system_id, component_id)) + self._ids
-        return b"\xfd" + header + self.body + _pack_crc(_CRC(self._tail, _CRC(header, 0xFFFF)))
+        rest = bytes((seq, system_id, component_id)) + self._ids
+        return self._head + rest + self.body + _pack_crc(_CRC(rest + self._tail, self._crc0))
 
 
-#: (len, incompat_flags, compat_flags) of an unsigned MAVLink 2 header, by payload length.
-_HEADS: Final = tuple(bytes((n, 0, 0)) for n in range(256))
+#: (magic, len, incompat_flags, compat_flags) of an unsigned MAVLink 2 header, by
+#: payload length.
+_HEADS: Final = tuple(bytes((0xFD, n, 0, 0)) for n in range(256))
+#: The CRC of (len, incompat_flags, compat_flags), by payload length (the magic is not
+#: in the CRC).
+_HEAD_CRCS: Final = tuple(0 if _CRC is None else _CRC(h[1:], 0xFFFF) for h in _HEADS)
 #: cls -> (msg_id, crc_extra, the header's three msgid bytes, CRC_EXTRA as a byte).
 _CLASS_PARTS: dict[Any, tuple[int, int, bytes, bytes]] = {}
 
@@ -172,6 +200,36 @@ def prepack(cls: Any, *args: Any) -> Prepacked:
 
 
 _PACKERS: dict[Any, Callable[..., bytes]] = {}
+
+
+def lead_packer(cls: Any, n_last: int) -> Callable[..., bytes]:
+    """``pack(*wire_values) -> payload start``: ``cls``'s wire layout up to the first
+    ``n_last`` values of its last field on the wire (an array), the rest left out.
+
+    For a message whose last array is mostly zeros (ACTUATOR_OUTPUT_STATUS: 32 outputs,
+    4 in use): the zeros are the tail MAVLink 2 trims, so ``Prepacked(cls, start, args)``
+    makes the same body as the whole payload, for a fraction of the packing (the
+    unused outputs were two thirds of that message's cost). The layout is the
+    dialect's own format with the last count changed.
+
+    Raises
+    ------
+    ValueError
+        The last field on the wire is not an array of at least ``n_last`` values.
+    """
+    key = (cls, n_last)
+    packer = _LEAD_PACKERS.get(key)
+    if packer is None:
+        fmt: str = cls.unpacker.format
+        length = int(cls.array_lengths[-1])
+        head, sep, tail = fmt.rpartition(str(length))
+        if not (sep and 0 <= n_last <= length and len(tail) == 1 and tail.isalpha()):
+            raise ValueError(f"{cls.msgname}: the last field on the wire is not a long array")
+        packer = _LEAD_PACKERS[key] = struct.Struct(f"{head}{n_last}{tail}").pack
+    return packer
+
+
+_LEAD_PACKERS: dict[tuple[Any, int], Callable[..., bytes]] = {}
 
 
 def _compile_packer(cls: Any) -> Callable[..., bytes]:

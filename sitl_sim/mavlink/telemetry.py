@@ -22,7 +22,7 @@ from sitl_sim.mavlink.core import (
     _FaceCore,
     _finite,
 )
-from sitl_sim.mavlink.fastframe import Prepacked, prepack
+from sitl_sim.mavlink.fastframe import Prepacked, lead_packer, prepack
 from sitl_sim.mavlink.interface import _EscSample
 from sitl_sim.personality.esc import EscRoundRobin
 
@@ -71,6 +71,10 @@ ESC_RATE_PARAM: Final = "SIM_ESC_RATE"
 
 
 _EARTH_RADIUS_M: Final = 6_378_137.0
+
+_AOS: Final = ML.MAVLink_actuator_output_status_message
+#: ACTUATOR_OUTPUT_STATUS's outputs (the length of its array).
+_N_ACTUATORS: Final = 32
 
 _INT32_MIN: Final = -(2**31)
 _INT32_MAX: Final = 2**31 - 1
@@ -270,12 +274,6 @@ class _Telemetry(_FaceCore):
             self._esc_cache_time_s = now
         return cached
 
-    def _esc_report(self) -> _EscSample:
-        """A report of every ESC now: the mean current since the previous one where
-        the vehicle keeps the charge (:meth:`sitl_sim.vehicle.SimVehicle.esc_report`)."""
-        report = getattr(self._vehicle, "esc_report", None)
-        return report() if report is not None else self._vehicle.esc_sample()
-
     def set_esc_telemetry_model(self, model: EscTelemetryModel | None) -> None:
         """Apply an ESC telemetry model (a preset of :mod:`sitl_sim.esc_telemetry`) to the poll.
 
@@ -366,17 +364,18 @@ class _Telemetry(_FaceCore):
         )
 
     def _actuator_output_status(self) -> Any:
-        vehicle = self._vehicle
         # The mean command since the previous report where the vehicle keeps its
         # integral (SimVehicle.reported_outputs says why), else the last output.
-        reported = getattr(vehicle, "reported_outputs", None)
-        now = reported() if reported is not None else vehicle.actuator_outputs()
-        outputs = list(map(float, now))
-        return prepack(
-            ML.MAVLink_actuator_output_status_message,
-            round(vehicle.time_s * 1e6),  # (_boot_us)
-            0b1111,
-            outputs + [0.0] * (32 - len(outputs)),
+        outputs = list(map(float, self._reported_outputs()))
+        time_us = round(self._vehicle.time_s * 1e6)  # (_boot_us)
+        n = len(outputs)
+        if n > _N_ACTUATORS:
+            raise ValueError("ACTUATOR_OUTPUT_STATUS: an array field has the wrong length")
+        # (prepack's payload, without packing the unused outputs: lead_packer says why)
+        return Prepacked(
+            _AOS,
+            lead_packer(_AOS, n)(time_us, 0b1111, *outputs),
+            (time_us, 0b1111, outputs + [0.0] * (_N_ACTUATORS - n)),
         )
 
     def _scaled_pressure(self) -> Any:

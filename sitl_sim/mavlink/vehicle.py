@@ -118,6 +118,9 @@ class MavlinkVehicle(_Commands):
             ML.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version,
             ML.MAVLINK_MSG_ID_SCALED_PRESSURE: self._scaled_pressure,
         }
+        # Resolved once, not per message: both are built at 250 Hz on the companion's link.
+        self._esc_report = getattr(vehicle, "esc_report", vehicle.esc_sample)
+        self._reported_outputs = getattr(vehicle, "reported_outputs", vehicle.actuator_outputs)
         self._esc_cache = None
         self._esc_cache_time_s = math.nan
         self._esc_info_counter = 0
