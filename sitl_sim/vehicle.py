@@ -20,6 +20,7 @@ import enum
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import Final
 
 import numpy as np
 
@@ -98,6 +99,12 @@ class FlightMode(enum.IntEnum):
     LAND = 9
     POSHOLD = 16
     DIAG_HOVER = 25
+
+
+# The supervisor's modes as plain names: an enum member read through its class costs
+# several times a global's, and the supervisor reads three every 5 ms of simulated time.
+_LAND: Final = FlightMode.LAND
+_DIAG_HOVER: Final = FlightMode.DIAG_HOVER
 
 
 @dataclass(frozen=True)
@@ -846,7 +853,8 @@ class SimVehicle:
             self._say(_SEV_INFO, "Takeoff complete, POSHOLD")
         # Touchdown and auto-disarm after landing.
         on_ground = pz >= -1e-6
-        if self._mode is FlightMode.LAND and on_ground:
+        mode = self._mode
+        if mode is _LAND and on_ground:
             if self._ground_since_s is None:
                 self._ground_since_s = t
             elif t - self._ground_since_s >= 1.0:
@@ -857,13 +865,13 @@ class SimVehicle:
                 self._inp.z_sp_m = 0.0
                 self._say(_SEV_INFO, "Landed")
                 self._disarm()
-        elif self._mode is not FlightMode.LAND:
+        elif mode is not _LAND:
             self._ground_since_s = None
         # DIAG_HOVER envelope. The companion's liveness is its last message of
         # either kind: its 1 Hz heartbeat alone cannot carry a 1 s timeout (one
         # late packet would end every session, and at --speedup X heartbeats
         # arrive X simulated seconds apart), while its >= 50 Hz offsets can.
-        if self._mode is FlightMode.DIAG_HOVER:
+        if self._mode is _DIAG_HOVER:
             since_offset = t - max(self._last_offset_s, self._diag_entered_s)
             since_hb = t - max(self._last_companion_hb_s, self._diag_entered_s)
             timeout = self._params["DIAG_TIMEOUT"]
