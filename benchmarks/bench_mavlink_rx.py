@@ -73,8 +73,14 @@ def micro(n: int, per_datagram: int = 1) -> tuple[float, float]:
     # Wired as the proxy's receive loop wires it: message objects to the vehicle, and
     # the two 250 Hz streams as bare payloads (Link.set_values_receiver).
     us.set_receiver(vehicle._handle_safely)
-    us.set_values_receiver(ID_ESC_STATUS, vehicle._esc_status_values)
-    us.set_values_receiver(ID_ACTUATOR_OUTPUT_STATUS, vehicle._actuator_output_values)
+    us.set_values_receiver(
+        ID_ESC_STATUS, vehicle._esc_status_values, count=vehicle._esc_values_count
+    )
+    us.set_values_receiver(
+        ID_ACTUATOR_OUTPUT_STATUS,
+        vehicle._actuator_output_values,
+        count=vehicle._act_values_count,
+    )
     t0 = time.process_time()
     for d in datagrams:
         us.feed(d, datagram=True)

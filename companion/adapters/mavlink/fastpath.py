@@ -18,6 +18,8 @@ Equivalence with pymavlink's ``decode`` is tested for every message of the diale
 
 from __future__ import annotations
 
+import re
+import struct
 from collections.abc import Callable
 from typing import Any, Final
 
@@ -74,12 +76,14 @@ class _Plan:
         "cls",
         "crc_extra",
         "names",
+        "prefixes",
         "simple_order",
         "size",
         "slices",
         "strings",
         "template",
         "unpack",
+        "unpack_from",
     )
 
     def __init__(self, cls: Any) -> None:
@@ -98,7 +102,11 @@ class _Plan:
             self.template = {k: v for k, v in vars(sample).items() if k not in skip}
         self.crc_extra = bytes([cls.crc_extra])
         self.unpack = cls.unpacker.unpack
+        self.unpack_from = cls.unpacker.unpack_from
         self.size = cls.unpacker.size
+        #: ``count`` -> (unpack, unpack_from, size) of the payload's first ``count``
+        #: values in wire order (:meth:`prefix`).
+        self.prefixes: dict[int, tuple[Any, Any, int]] = {}
         orders: list[int] = list(cls.orders)
         lengths: list[int] = list(cls.lengths)
         # ``lengths`` is in wire order; ``orders[i]`` is the wire position of the
@@ -111,6 +119,36 @@ class _Plan:
         self.build: Callable[[tuple[Any, ...]], dict[str, Any]] | None = None
         if self.template is not None:
             self.build = _compile_builder(self.names, self.slices)
+
+    def prefix(self, count: int) -> tuple[Any, Any, int]:
+        """(unpack, unpack_from, size) of a struct over the first ``count`` values.
+
+        Raises
+        ------
+        ValueError
+            ``count`` is not within the payload's values, or the message has text
+            fields (a text field is one value of many bytes: no prefix by count).
+        """
+        got = self.prefixes.get(count)
+        if got is not None:
+            return got
+        fmt: str = self.cls.unpacker.format
+        tokens = re.findall(r"(\d*)([a-zA-Z?])", fmt)
+        if self.strings or any(code == "s" for _, code in tokens):
+            raise ValueError(f"{self.cls.msgname}: text fields, no prefix unpacking")
+        total = sum(int(k or 1) for k, _ in tokens)
+        if not 1 <= count <= total:
+            raise ValueError(f"{self.cls.msgname}: {count} values of {total}")
+        parts, left = [], count
+        for k, code in tokens:
+            take = min(int(k or 1), left)
+            parts.append(f"{take}{code}")
+            left -= take
+            if left == 0:
+                break
+        packer = struct.Struct(fmt[0] + "".join(parts))
+        got = self.prefixes[count] = (packer.unpack, packer.unpack_from, packer.size)
+        return got
 
 
 def _compile_builder(
@@ -180,8 +218,28 @@ class FrameDecoder:
         plan = self._plans[msg_id] = _Plan(cls)
         return plan
 
-    def _checked(self, data: bytes) -> tuple[_Plan, int, int, tuple[Any, ...]] | None:
-        """(plan, msg_id, crc, unpacked payload in wire order) of one plain frame, else None."""
+    def check_count(self, msg_id: int, count: int) -> None:
+        """Refuse a ``count`` that :meth:`values` could not serve for ``msg_id``.
+
+        Raises
+        ------
+        KeyError
+            The dialect has no message ``msg_id``.
+        ValueError
+            See :meth:`_Plan.prefix`.
+        """
+        plan = self._plans.get(msg_id) or self._new_plan(msg_id)
+        if plan is None:
+            raise KeyError(msg_id)
+        plan.prefix(count)
+
+    def _checked(
+        self, data: bytes, count: int | None = None
+    ) -> tuple[_Plan, int, int, tuple[Any, ...]] | None:
+        """(plan, msg_id, crc, unpacked payload in wire order) of one plain frame, else None.
+
+        ``count``: only the payload's first ``count`` values (the CRC still covers
+        the whole frame)."""
         n = len(data)
         if n < _HEADER_LEN + _CRC_LEN + 1 or data[0] != _MAGIC_V2 or data[2] != 0:
             return None
@@ -194,13 +252,17 @@ class FrameDecoder:
         crc = data[-2] | (data[-1] << 8)
         if self._crc16(data[1:-2] + plan.crc_extra, 0xFFFF) != crc:
             return None
-        payload = data[_HEADER_LEN:-_CRC_LEN]
-        if len(payload) < plan.size:
-            # MAVLink 2 drops trailing zero bytes of the payload.
-            payload = payload + bytes(plan.size - len(payload))
-        elif len(payload) > plan.size:
-            payload = payload[: plan.size]
-        return plan, msg_id, crc, plan.unpack(payload)
+        if count is None:
+            unpack, unpack_from, size = plan.unpack, plan.unpack_from, plan.size
+        else:
+            unpack, unpack_from, size = plan.prefix(count)
+        if n - _HEADER_LEN - _CRC_LEN >= size:
+            # Straight from the frame (no payload copy); longer payloads' extra bytes
+            # (extension fields) are left unread as before.
+            return plan, msg_id, crc, unpack_from(data, _HEADER_LEN)
+        # MAVLink 2 drops trailing zero bytes of the payload (one copy, not two:
+        # both 250 Hz streams end in zeros).
+        return plan, msg_id, crc, unpack(data[_HEADER_LEN:-_CRC_LEN].ljust(size, b"\x00"))
 
     def decode_values(self, data: bytes) -> tuple[int, int, int, tuple[Any, ...]] | None:
         """``(msg_id, src_system, src_component, values)`` of one plain frame, else None.
@@ -215,10 +277,16 @@ class FrameDecoder:
             return None
         return checked[1], data[5], data[6], checked[3]
 
-    def values(self, data: bytes) -> tuple[Any, ...] | None:
+    def values(self, data: bytes, count: int | None = None) -> tuple[Any, ...] | None:
         """:meth:`decode_values`' ``values`` alone (the header's addresses are
-        ``data[5]`` and ``data[6]``), else None: one tuple fewer per message."""
-        checked = self._checked(data)
+        ``data[5]`` and ``data[6]``), else None: one tuple fewer per message.
+
+        ``count``: only the first ``count`` of them (a receiver that reads a few
+        leading fields of a long payload: ACTUATOR_OUTPUT_STATUS carries 32
+        actuators, a quadrotor's receiver reads 4), declining what :meth:`decode`
+        declines all the same.
+        """
+        checked = self._checked(data, count)
         return None if checked is None else checked[3]
 
     def decode(self, data: bytes) -> Any | None:

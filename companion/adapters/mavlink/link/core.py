@@ -100,7 +100,7 @@ class Link:
             enable_signing(self._codec, signing_key)
         self._queue: asyncio.Queue[Any] = asyncio.Queue(queue_size)
         self._receiver: Callable[[Any], None] | None = None
-        self._values_receivers: dict[int, ValuesReceiver] = {}
+        self._values_receivers: dict[int, tuple[ValuesReceiver, int | None]] = {}
         self._fast = FrameDecoder()
         self._fast_out = FrameEncoder()
         self._closed = False
@@ -221,9 +221,10 @@ class Link:
         receivers = self._values_receivers
         if receivers and len(data) > 10:
             msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
-            values_receiver = receivers.get(msg_id)
-            if values_receiver is not None:
-                values = self._fast.values(data)
+            wanted = receivers.get(msg_id)
+            if wanted is not None:
+                values_receiver, count = wanted
+                values = self._fast.values(data, count)
                 if values is not None:
                     self.stats.received += 1
                     try:
@@ -335,11 +336,14 @@ class Link:
         """
         return 0
 
-    def set_values_receiver(self, msg_id: int, receiver: ValuesReceiver | None) -> None:
+    def set_values_receiver(
+        self, msg_id: int, receiver: ValuesReceiver | None, *, count: int | None = None
+    ) -> None:
         """Hand plain frames of ``msg_id`` to ``receiver(src_system, src_component, values)``.
 
         ``values`` is the payload unpacked in wire order
-        (:meth:`~companion.adapters.mavlink.fastpath.FrameDecoder.decode_values`); no pymavlink
+        (:meth:`~companion.adapters.mavlink.fastpath.FrameDecoder.decode_values`), only
+        its first ``count`` values when ``count`` is given; no pymavlink
         object is built, which is most of a message's receive cost. Only whole
         unsigned MAVLink 2 frames of a datagram (one, or several back to back) take
         this path; everything else (stream transports, signed links, MAVLink 1)
@@ -349,7 +353,9 @@ class Link:
         if receiver is None:
             self._values_receivers.pop(msg_id, None)
         else:
-            self._values_receivers[msg_id] = receiver
+            if count is not None:
+                self._fast.check_count(msg_id, count)  # refused here, not per frame
+            self._values_receivers[msg_id] = (receiver, count)
 
     def set_receiver(self, receiver: Callable[[Any], None] | None) -> None:
         """Deliver messages by calling ``receiver(msg)`` on the receive path instead of queueing.

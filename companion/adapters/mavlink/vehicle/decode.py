@@ -26,11 +26,12 @@ its 32-bit ``time_usec`` is unwrapped.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
 from collections.abc import Callable, Sequence
-from typing import Any, Final
+from typing import Any, Final, TypeVar
 
 from companion.adapters.mavlink.fastpath import wire_layout
 from companion.adapters.mavlink.link import Link
@@ -68,6 +69,7 @@ from rotorlink.dialect import AUTOPILOT_COMPONENT_ID, mavlink
 __all__ = ["scaled_pressure_report"]
 
 _log = logging.getLogger("companion.mavlink.vehicle")
+_T = TypeVar("_T")
 
 _INT16_MAX: Final = 32767
 _MAX_PENDING_TEXTS: Final = 16
@@ -84,6 +86,43 @@ _ARRIVAL_REF_MAX_AGE_S: Final = 0.1
 #: does not qualify. After an outage the counter lands within 8 of the old
 #: reference by chance (8 in 256): one or two samples then keep the old time.
 _ARRIVAL_REF_MAX_FRAMES: Final = 8
+
+
+def _slot_builder(cls: type[_T]) -> Callable[..., _T]:
+    """A constructor of the frozen, slotted dataclass ``cls`` that sets its slots through
+    their descriptors: the same instance as ``cls(...)`` with the same arguments
+    (positional, in field order; defaults kept) at about half the cost.
+
+    The generated ``__init__`` of a frozen dataclass goes through
+    ``object.__setattr__`` per field, which is most of what building the two
+    250 Hz reports costs; the slot descriptors' setters skip that lookup. Only for
+    classes without ``__post_init__`` or default factories (checked here).
+    """
+    fields = dataclasses.fields(cls)  # type: ignore[arg-type]
+    if hasattr(cls, "__post_init__") or any(
+        f.default_factory is not dataclasses.MISSING or not f.init for f in fields
+    ):
+        raise TypeError(f"{cls.__name__}: not a plain frozen dataclass")
+    namespace: dict[str, Any] = {"_new": object.__new__, "_cls": cls}
+    params, body = [], []
+    for k, f in enumerate(fields):
+        if not f.name.isidentifier():
+            raise ValueError(f"unexpected field name {f.name!r}")
+        namespace[f"_set{k}"] = vars(cls)[f.name].__set__
+        if f.default is dataclasses.MISSING:
+            params.append(f.name)
+        else:
+            namespace[f"_default{k}"] = f.default
+            params.append(f"{f.name}=_default{k}")
+        body.append(f"    _set{k}(o, {f.name})\n")
+    source = f"def build({', '.join(params)}):\n    o = _new(_cls)\n{''.join(body)}    return o\n"
+    exec(source, namespace)
+    builder: Callable[..., _T] = namespace["build"]
+    return builder
+
+
+_esc_report: Final = _slot_builder(EscReport)
+_actuator_report: Final = _slot_builder(ActuatorReport)
 
 
 def _index(where: slice | int) -> int:
@@ -139,6 +178,12 @@ class _Decoder(_Commands):
             _first(esc["current"], n),
         )
         self._act_at = (_index(act["time_usec"]), _first(act["actuator"], n))
+        #: How many leading values the two receivers read (ACTUATOR_OUTPUT_STATUS:
+        #: 4 of 32 actuators on a quadrotor; the rest are not even unpacked).
+        self._esc_values_count = 1 + max(
+            self._esc_at[0], self._esc_at[1], *(s.stop - 1 for s in self._esc_at[2:])
+        )
+        self._act_values_count = 1 + max(self._act_at[0], self._act_at[1].stop - 1)
         #: MAVLink ``seq`` of the message that set ``_time_ref`` (-1: unknown, e.g. a
         #: bare payload of the fast path, which carries none).
         self._time_ref_seq = -1
@@ -242,13 +287,7 @@ class _Decoder(_Commands):
         time_s = time_usec * 1e-6
         self._note_boot_time(time_s, now)
         self._publish(
-            EscReport(
-                received_s=now,
-                time_s=time_s,
-                rpm=tuple(map(float, rpm)),
-                voltage_v=tuple(voltage),
-                current_a=tuple(current),
-            )
+            _esc_report(now, time_s, tuple(map(float, rpm)), tuple(voltage), tuple(current))
         )
 
     def _on_actuator_output_status(self, msg: Any, now: float) -> None:
@@ -273,7 +312,7 @@ class _Decoder(_Commands):
             # Real PX4 fills ACTUATOR_OUTPUT_STATUS with the output driver's values:
             # PWM in microseconds (1000-2000, 900 disarmed), not 0..1 commands.
             command = [self._normalise_pwm(v) if math.isfinite(v) else math.nan for v in command]
-        self._publish(ActuatorReport(received_s=now, time_s=time_s, command=tuple(command)))
+        self._publish(_actuator_report(now, time_s, tuple(command)))
 
     def _on_esc_info(self, msg: Any, now: float) -> None:
         if msg.index != 0:

@@ -52,8 +52,12 @@ class Vehicle(_Decoder):
         # datagram fewer than a queue + consumer task (it matters at 500 msg/s).
         link.set_receiver(self._handle_safely)
         # ... and the two 250 Hz streams without building pymavlink objects at all.
-        link.set_values_receiver(ID_ESC_STATUS, self._esc_status_values)
-        link.set_values_receiver(ID_ACTUATOR_OUTPUT_STATUS, self._actuator_output_values)
+        link.set_values_receiver(
+            ID_ESC_STATUS, self._esc_status_values, count=self._esc_values_count
+        )
+        link.set_values_receiver(
+            ID_ACTUATOR_OUTPUT_STATUS, self._actuator_output_values, count=self._act_values_count
+        )
         try:
             await link.wait_closed()
             _log.info("vehicle link closed")

@@ -63,6 +63,38 @@ def test_fast_decode_equals_pymavlink(msg_id: int, zero: bool) -> None:
     assert fast.pack(tx) != b""
 
 
+@pytest.mark.parametrize("msg_id", sorted(mavlink.mavlink_map))
+def test_values_of_a_prefix_are_the_full_values_cut(msg_id: int) -> None:
+    cls = mavlink.mavlink_map[msg_id]
+    dec = FrameDecoder()
+    if any(t == "char" for t in cls.fieldtypes):
+        with pytest.raises(ValueError, match="text fields"):
+            dec.check_count(msg_id, 1)
+        return
+    for zero in (False, True):
+        tx = new_codec(42, 17)
+        frame = cls(*_args(cls, msg_id, zero)).pack(tx)
+        full = dec.values(frame)
+        assert full is not None
+        for count in range(1, len(full) + 1):
+            dec.check_count(msg_id, count)
+            assert dec.values(frame, count) == full[:count]
+        with pytest.raises(ValueError):
+            dec.check_count(msg_id, len(full) + 1)
+        bad = bytearray(frame)
+        bad[-1] ^= 0xFF
+        assert dec.values(bytes(bad), 1) is None  # the CRC still covers the whole frame
+
+
+def test_link_refuses_a_values_count_the_message_cannot_serve() -> None:
+    link = Link(source_system=255)
+    with pytest.raises(ValueError):
+        link.set_values_receiver(mavlink.MAVLINK_MSG_ID_ESC_STATUS, lambda s, c, v: None, count=99)
+    with pytest.raises(ValueError, match="text fields"):
+        link.set_values_receiver(mavlink.MAVLINK_MSG_ID_STATUSTEXT, lambda s, c, v: None, count=1)
+    link.set_values_receiver(mavlink.MAVLINK_MSG_ID_ESC_STATUS, lambda s, c, v: None, count=14)
+
+
 def test_declines_what_it_does_not_handle() -> None:
     tx = new_codec(1, 1)
     good = tx.attitude_encode(5, 0.1, 0.2, 0.3, 0, 0, 0).pack(tx)

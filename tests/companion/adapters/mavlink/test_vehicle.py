@@ -661,3 +661,35 @@ def test_bare_payload_path_gives_the_same_reports_as_message_objects() -> None:
         float for r in objects if isinstance(r, EscReport) for _ in r.rpm
     ]
     assert bare_seen == objects_seen and len(bare_seen) == 2
+
+
+def test_slot_builders_build_what_the_dataclass_constructors_build() -> None:
+    # The receive path builds its two 250 Hz reports through the slots' setters;
+    # what it builds must be the same frozen report, defaults and all.
+    from companion.adapters.mavlink.vehicle.decode import (
+        _actuator_report,
+        _esc_report,
+        _slot_builder,
+    )
+
+    t = (1.0, 2.0, math.nan, 4.0)
+    esc = _esc_report(0.5, 1.5, t, (15.0,) * 4, (2.0,) * 4)
+    ref = EscReport(received_s=0.5, time_s=1.5, rpm=t, voltage_v=(15.0,) * 4, current_a=(2.0,) * 4)
+    assert type(esc) is EscReport
+    assert dataclasses.astuple(esc) == dataclasses.astuple(ref)
+    assert esc.source == "ESC_STATUS" and esc.sample_count == ()
+    act = _actuator_report(0.5, 1.5, t, "SERVO_OUTPUT_RAW")
+    assert dataclasses.astuple(act) == dataclasses.astuple(
+        ActuatorReport(received_s=0.5, time_s=1.5, command=t, source="SERVO_OUTPUT_RAW")
+    )
+    assert _actuator_report(0.0, 0.0, ()) == ActuatorReport(received_s=0.0, time_s=0.0, command=())
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        esc.time_s = 2.0  # type: ignore[misc]
+    assert hash(_actuator_report(0.0, 1.0, (0.5,))) == hash(ActuatorReport(0.0, 1.0, (0.5,)))
+
+    @dataclasses.dataclass(frozen=True, slots=True)
+    class Factory:
+        xs: list[int] = dataclasses.field(default_factory=list)
+
+    with pytest.raises(TypeError):
+        _slot_builder(Factory)
