@@ -116,6 +116,8 @@ class VehicleMonitor:
             self._rx_s = report.received_s
         if isinstance(report, EscReport):
             self._observe_time(report.received_s, report.time_s)
+            if not report.sample_count and self._take_esc_status(report):
+                return
             self.last_fresh = self.fresh_mask(report, record=True)
             seen, valid, received_s = self._esc_seen_s, self._esc_valid_s, report.received_s
             for i, rpm in enumerate(report.rpm[: self._n]):
@@ -175,6 +177,34 @@ class VehicleMonitor:
         elif isinstance(report, StatusTextReport) and not report.text.startswith("RH: "):
             # Our own reports may come back through the autopilot's routing.
             self.last_statustext = report
+
+    def _take_esc_status(self, report: EscReport) -> bool:
+        """:meth:`update`'s ESC bookkeeping (``fresh_mask(record=True)``, then the seen
+        and valid times) in one pass, for reports without packet counters whose three
+        value tuples are equally long (ESC_STATUS, 250 times a second); False, having
+        done nothing, for any other report."""
+        rpms, currents, voltages = report.rpm, report.current_a, report.voltage_v
+        if not len(rpms) == len(currents) == len(voltages):
+            return False
+        last, fresh_v = self._esc_last, self._esc_fresh_v
+        seen, valid = self._esc_seen_s, self._esc_valid_s
+        received_s, time_s = report.received_s, report.time_s
+        isfinite = math.isfinite
+        out: list[bool] = []
+        for i, triple in enumerate(zip(rpms[: self._n], currents, voltages, strict=False)):
+            rpm = triple[0]
+            if isfinite(rpm):
+                seen[i] = received_s
+                if rpm > 0.0:
+                    valid[i] = received_s
+                if triple != last[i]:
+                    last[i] = triple
+                    fresh_v[i].append(time_s)
+                    out.append(True)
+                    continue
+            out.append(False)
+        self.last_fresh = tuple(out)
+        return True
 
     def fresh_mask(self, report: EscReport, *, record: bool = False) -> tuple[bool, ...]:
         """Which ESCs in ``report`` carry a new sample.
