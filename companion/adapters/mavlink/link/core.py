@@ -102,6 +102,9 @@ class Link:
         self._receiver: Callable[[Any], None] | None = None
         self._values_receivers: dict[int, tuple[ValuesReceiver, int | None]] = {}
         self._fast = FrameDecoder()
+        #: pymavlink's parser has taken bytes since its buffer was last known empty
+        #: (only then can a datagram have left a partial frame in it).
+        self._parser_fed = False
         self._fast_out = FrameEncoder()
         self._closed = False
         self._closed_event = asyncio.Event()
@@ -242,6 +245,7 @@ class Link:
     def _parse(self, data: bytes) -> int:
         """pymavlink's parser over ``data`` (any transport, any frame)."""
         stats = self.stats
+        self._parser_fed = True
         try:
             msgs = self._codec.parse_buffer(data)
         except Exception as exc:  # a parser bug must not kill the link
@@ -287,6 +291,15 @@ class Link:
             what = getattr(msg, "reason", "bad data")
         if _log.isEnabledFor(logging.DEBUG):
             _log.debug("%s: dropped frame (%s)", self.name, what)
+
+    def _parser_holds_bytes(self) -> bool:
+        """Whether pymavlink's parser buffers a partial frame (the fast path never feeds it)."""
+        if not self._parser_fed:
+            return False
+        if self._codec.buf_len() > 0:
+            return True
+        self._parser_fed = False
+        return False
 
     def _reset_parser(self) -> None:
         codec = self._codec

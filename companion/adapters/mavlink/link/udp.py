@@ -165,9 +165,9 @@ class UdpLink(Link):
         if not received:
             return 0
         self.stats.reads += 1
-        codec, feed, learn = self._codec, self.feed, self._url.scheme == "udpin"
+        feed, learn = self.feed, self._url.scheme == "udpin"
         for data, addr in received:
-            if codec.buf_len() > 0:
+            if self._parser_holds_bytes():
                 # A datagram carries whole frames: a truncated one left by the previous
                 # datagram must not swallow the start of this one.
                 self.stats.bad += 1
