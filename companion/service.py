@@ -82,8 +82,11 @@ REPORTS_KEPT = 16
 NAMED_VALUE_PERIOD_S = 5.0
 #: A vehicle STATUSTEXT this recent explains a refused mode request [s].
 REFUSAL_TEXT_WINDOW_S = 1.5
-#: Tick period while no session runs [s].
-IDLE_TICK_S = 0.1
+#: Tick period while no session runs [s]. Each pass costs a fixed amount besides its
+#: messages (the wake-up, the whole receive path from cold caches: measured live, a
+#: pump at 60 Hz idle costs 2.3x one at 10 Hz), and idle only the gate, the auto
+#: trigger (checked once a second) and ground-station commands (acked within a tick) wait on it.
+IDLE_TICK_S = 0.2
 #: Longest tick period while a session runs (loss and excursion checks) [s].
 ACTIVE_TICK_S = 0.02
 #: Reports are handed over in batches at most this often [s].
