@@ -18,6 +18,7 @@ Used by the tests (``tests/sitl_sim/conftest.py``'s emulator fixtures,
 from __future__ import annotations
 
 import contextlib
+import gc
 import socket
 import time
 from collections.abc import Callable
@@ -38,6 +39,10 @@ def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.bind(("127.0.0.1", 0))
         return int(sock.getsockname()[1])
+
+
+#: Messages kept between two ``gc.freeze()`` calls (see :meth:`MavClient.pump`).
+FREEZE_EVERY_MESSAGES = 5000
 
 
 class MavClient:
@@ -64,6 +69,7 @@ class MavClient:
         self.peer: tuple[str, int] | None = None
         self.log: list[Any] = []
         self.wall: list[float] = []  # arrival wall time of each entry of ``log``
+        self._frozen_at = 0  # len(log) at the last gc.freeze()
 
     def close(self) -> None:
         self.sock.close()
@@ -85,6 +91,15 @@ class MavClient:
                     got.append(msg)
                     self.log.append(msg)
                     self.wall.append(now)
+            if len(self.log) - self._frozen_at >= FREEZE_EVERY_MESSAGES:
+                # The log keeps every message of a flight (tests index into it), hundreds
+                # of thousands of objects that each full collection walked while holding
+                # the GIL: 25-61 ms of CPU per gen-2 pass on a quiet machine, and on a
+                # loaded one a relay thread in the same process held a companion frame
+                # 0.77 s past due (the PX4 personality's offboard-loss failsafe then
+                # flew RTL). Frozen, the kept messages are no longer walked.
+                gc.freeze()
+                self._frozen_at = len(self.log)
         return got
 
     def wait_for(

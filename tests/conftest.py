@@ -25,6 +25,7 @@ cache filled instead of each compiling it, side by side, on a fresh machine.
 from __future__ import annotations
 
 import contextlib
+import gc
 import os
 import shutil
 import socket
@@ -59,6 +60,10 @@ def pytest_sessionstart(session: pytest.Session) -> None:
 
     warm_up()
     warm_up_noise()
+    # What is loaded now (modules, the compiled model) lives for the session: out of
+    # the collector's way, so a full collection in a flight test's process (the
+    # relay thread shares it) walks only what the tests made (harness.mavclient).
+    gc.freeze()
 
 
 def _facts(item: pytest.Item) -> TestFacts:
