@@ -18,7 +18,7 @@ when every frame was a datagram. Bytes that are not MAVLink frames are one unit.
 The judgement:
 
 - loss: independent (``loss``) and bursty (a Gilbert-Elliott two-state
-  chain: ``burst_enter`` / ``burst_exit`` per datagram, ``burst_loss`` inside
+  chain: ``burst_enter`` / ``burst_exit`` per frame, ``burst_loss`` inside
   a burst);
 - duplication (``duplicate``: a second copy, with its own delay);
 - latency ``latency_s`` plus uniform jitter in ``[-jitter_s, +jitter_s]``
@@ -70,7 +70,7 @@ Direction = Literal["up", "down"]  # up: vehicle -> companion, down: companion -
 
 @dataclass(frozen=True)
 class LinkProfile:
-    """What the link does to each datagram (probabilities per datagram, times in seconds)."""
+    """What the link does to each frame (probabilities per frame, times in seconds)."""
 
     loss: float = 0.0
     burst_enter: float = 0.0
@@ -112,7 +112,7 @@ class DirectionStats:
     transformed_away: int = 0
     injected: int = 0
     late: int = 0  # delivered out of arrival order
-    #: Longest a datagram waited past its due time in the relay (its own hold-up:
+    #: Longest a frame waited past its due time in the relay (its own hold-up:
     #: scheduling, the GIL), seconds.
     max_overdue_s: float = 0.0
 
@@ -283,7 +283,7 @@ class LossyRelay:
     # --- the link --------------------------------------------------------------------------
 
     @staticmethod
-    def _sendto(sock: socket.socket, data: bytes, addr: tuple[str, int]) -> None:
+    def _sendto(sock: socket.socket, data: bytes | bytearray, addr: tuple[str, int]) -> None:
         # A full buffer or a peer that went away: a radio drops it too.
         with contextlib.suppress(OSError):
             sock.sendto(data, addr)
@@ -373,9 +373,9 @@ class LossyRelay:
                 out.append([direction, group, due, bytearray(data)])
         for direction, _, _, data in out:
             if direction == "up":
-                self._sendto(self._cside, bytes(data), self._companion_addr)
+                self._sendto(self._cside, data, self._companion_addr)
             elif self.vehicle_addr is not None:
-                self._sendto(self._vside, bytes(data), self.vehicle_addr)
+                self._sendto(self._vside, data, self.vehicle_addr)
         return self._heap[0][0] - now if self._heap else None
 
     def _run(self) -> None:

@@ -346,20 +346,25 @@ def test_ardupilot_alternative_sources() -> None:
     run(main())
 
 
+def _beat(autopilot: Any) -> None:
+    """One generic autopilot HEARTBEAT in POSHOLD from the in-memory autopilot end."""
+    autopilot.send_nowait(
+        autopilot.codec.heartbeat_encode(
+            mavlink.MAV_TYPE_QUADROTOR,
+            mavlink.MAV_AUTOPILOT_GENERIC,
+            0,
+            MODE_POSHOLD,
+            mavlink.MAV_STATE_ACTIVE,
+        )
+    )
+
+
 # -- in memory --------------------------------------------------------------------------------
 def test_statustext_chunking_round_trip_and_reassembly() -> None:
     async def main() -> None:
         autopilot, us = memory_link_pair()
         async with open_vehicle(us, FAST) as vehicle:
-            autopilot.send_nowait(
-                autopilot.codec.heartbeat_encode(
-                    mavlink.MAV_TYPE_QUADROTOR,
-                    mavlink.MAV_AUTOPILOT_GENERIC,
-                    0,
-                    MODE_POSHOLD,
-                    mavlink.MAV_STATE_ACTIVE,
-                )
-            )
+            _beat(autopilot)
             await vehicle.wait_detected(2)
             for text, frames in (("RH: short", 1), ("x" * 100, 3), ("RH: " + "y" * 116, 3)):
                 n0 = autopilot._queue.qsize()
@@ -394,15 +399,7 @@ def test_slow_consumer_drops_old_telemetry_never_acks() -> None:
     async def main() -> None:
         autopilot, us = memory_link_pair()
         async with open_vehicle(us, FAST) as vehicle:
-            autopilot.send_nowait(
-                autopilot.codec.heartbeat_encode(
-                    mavlink.MAV_TYPE_QUADROTOR,
-                    mavlink.MAV_AUTOPILOT_GENERIC,
-                    0,
-                    MODE_POSHOLD,
-                    mavlink.MAV_STATE_ACTIVE,
-                )
-            )
+            _beat(autopilot)
             await vehicle.wait_detected(2)
             with vehicle.subscribe(maxsize=50) as sub:
                 c = autopilot.codec
@@ -447,15 +444,7 @@ def test_ignores_other_systems_and_components() -> None:
         gimbal, _ = memory_link_pair(a_system=1, a_component=154)
         other, _ = memory_link_pair(a_system=9)
         async with open_vehicle(us, FAST) as vehicle:
-            autopilot.send_nowait(
-                autopilot.codec.heartbeat_encode(
-                    mavlink.MAV_TYPE_QUADROTOR,
-                    mavlink.MAV_AUTOPILOT_GENERIC,
-                    0,
-                    MODE_POSHOLD,
-                    mavlink.MAV_STATE_ACTIVE,
-                )
-            )
+            _beat(autopilot)
             await vehicle.wait_detected(2)
             with vehicle.subscribe(kinds=(AttitudeReport, HeartbeatReport)) as sub:
                 for src in (gimbal, other):
@@ -498,15 +487,7 @@ def test_subscription_ends_when_link_closes() -> None:
         autopilot, us = memory_link_pair()
         async with open_vehicle(us, FAST) as vehicle:
             sub = vehicle.subscribe()
-            autopilot.send_nowait(
-                autopilot.codec.heartbeat_encode(
-                    mavlink.MAV_TYPE_QUADROTOR,
-                    mavlink.MAV_AUTOPILOT_GENERIC,
-                    0,
-                    MODE_POSHOLD,
-                    mavlink.MAV_STATE_ACTIVE,
-                )
-            )
+            _beat(autopilot)
             await vehicle.wait_detected(2)
             us.close()
             return len([r async for r in sub])
@@ -522,17 +503,6 @@ def test_statustext_said_while_the_vehicle_is_gone_is_sent_when_it_is_back() -> 
     async def main() -> None:
         autopilot, us = memory_link_pair()
 
-        def beat() -> None:
-            autopilot.send_nowait(
-                autopilot.codec.heartbeat_encode(
-                    mavlink.MAV_TYPE_QUADROTOR,
-                    mavlink.MAV_AUTOPILOT_GENERIC,
-                    0,
-                    MODE_POSHOLD,
-                    mavlink.MAV_STATE_ACTIVE,
-                )
-            )
-
         def texts() -> list[str]:
             out = []
             while (m := autopilot.recv_nowait()) is not None:
@@ -541,7 +511,7 @@ def test_statustext_said_while_the_vehicle_is_gone_is_sent_when_it_is_back() -> 
             return out
 
         async with open_vehicle(us, FAST, clock=lambda: now[0]) as vehicle:
-            beat()
+            _beat(autopilot)
             await vehicle.wait_detected(2)
             assert vehicle.send_statustext(mavlink.MAV_SEVERITY_INFO, "RH: before") == 1
             assert texts() == ["RH: before"]
@@ -552,7 +522,7 @@ def test_statustext_said_while_the_vehicle_is_gone_is_sent_when_it_is_back() -> 
             assert vehicle.send_statustext(mavlink.MAV_SEVERITY_WARNING, long) == 0
             await asyncio.sleep(0.05)
             assert texts() == []
-            beat()  # back
+            _beat(autopilot)  # back
             await until(lambda: vehicle.reboots >= 1)
             await asyncio.sleep(0.05)
             got = texts()
@@ -575,15 +545,7 @@ def test_senders_after_link_closed_do_not_raise() -> None:
     async def main() -> None:
         autopilot, us = memory_link_pair()
         async with open_vehicle(us, FAST) as vehicle:
-            autopilot.send_nowait(
-                autopilot.codec.heartbeat_encode(
-                    mavlink.MAV_TYPE_QUADROTOR,
-                    mavlink.MAV_AUTOPILOT_GENERIC,
-                    0,
-                    MODE_POSHOLD,
-                    mavlink.MAV_STATE_ACTIVE,
-                )
-            )
+            _beat(autopilot)
             await vehicle.wait_detected(2)
             assert vehicle.send_offsets([0.0] * 4)
             us.close()
@@ -606,15 +568,7 @@ def test_heartbeat_takes_the_detected_system_id() -> None:
                 first.get_type() == "HEARTBEAT"
                 and first.get_srcComponent() == COMPANION_COMPONENT_ID
             )
-            autopilot.send_nowait(
-                autopilot.codec.heartbeat_encode(
-                    mavlink.MAV_TYPE_QUADROTOR,
-                    mavlink.MAV_AUTOPILOT_GENERIC,
-                    0,
-                    MODE_POSHOLD,
-                    mavlink.MAV_STATE_ACTIVE,
-                )
-            )
+            _beat(autopilot)
             await vehicle.wait_detected(2)
             # ... and with the vehicle's system id from detection on.
             async with asyncio.timeout(2):
@@ -664,15 +618,7 @@ def test_bare_payload_path_gives_the_same_reports_as_message_objects() -> None:
         autopilot, us = memory_link_pair()
         tick = itertools.count()
         async with open_vehicle(us, FAST, clock=lambda: float(next(tick))) as vehicle:
-            autopilot.send_nowait(
-                autopilot.codec.heartbeat_encode(
-                    mavlink.MAV_TYPE_QUADROTOR,
-                    mavlink.MAV_AUTOPILOT_GENERIC,
-                    0,
-                    MODE_POSHOLD,
-                    mavlink.MAV_STATE_ACTIVE,
-                )
-            )
+            _beat(autopilot)
             await vehicle.wait_detected(2)
             parsed = 0
             parse_buffer = us.codec.parse_buffer
